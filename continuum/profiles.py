@@ -1,0 +1,354 @@
+"""Phase-averaged profiles on a (y, gamma) grid: the project's common data.
+
+This module is the only code that knows the HDF5 layout. Layout (version 1)::
+
+    /                         attrs: format="suspflow-profiles", version=1,
+                                     provenance (JSON), scene (TOML text or ""),
+                                     sigma_w, H_y, ... (free-form scalar metadata)
+    /grid/y       (ny,)       attrs: units="a"  (wall-normal position, lower wall y = 0)
+    /grid/gamma   (ng,)       attrs: units="1"  (accumulated strain)
+    /species/<name>/<field>   (ny, ng) float64, attrs: units, scaling, description,
+                                     DIMENSION_LIST -> /grid/y, /grid/gamma
+
+Species are "all" (monodisperse) or "large", "small" and "all" (bidisperse).
+Fields are in simulation units a = 1, mu = 1; stresses are not divided by the
+wall shear stress sigma_w = f^D h, which is stored in the root attributes so a
+report can scale them.  Files are written atomically: a temporary file in the
+same folder, then ``os.replace``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "suspflow-profiles"
+VERSION = 1
+
+FIELDS = {
+    "phi": ("1", "volume fraction"),
+    "flux": ("a/time", "wall-normal particle flux j_perp"),
+    "u_z": ("a/time", "streamwise particle velocity"),
+    "sigma11": ("mu/time", "particle stress, spanwise normal"),
+    "sigma22": ("mu/time", "particle stress, wall-normal normal"),
+    "sigma33": ("mu/time", "particle stress, streamwise normal"),
+    "sigma12": ("mu/time", "particle stress 12"),
+    "sigma13": ("mu/time", "particle stress 13"),
+    "sigma23": ("mu/time", "particle shear stress 23"),
+    "pressure": ("mu/time", "contact pressure Pi = -tr(S^C)/3"),
+}
+# Derived fields written by solvers (recovered stress, implied flux, exact references).
+EXTRA_FIELDS = {
+    "sigma22_recovered": ("mu/time", "sigma22 recovered by least squares"),
+    "flux_recovered": ("a/time", "flux implied by the recovered sigma22"),
+    "sigma22_exact": ("mu/time", "exact sigma22 of a manufactured problem"),
+    "shear_rate": ("1/time", "shear rate du_z/dy"),
+}
+SPECIES = ("all", "large", "small")
+STRESS_FIELDS = ("sigma11", "sigma22", "sigma33", "sigma12", "sigma13", "sigma23", "pressure")
+
+
+class ProfilesError(ValueError):
+    """Bad profile data or file; the message is one line naming what is wrong."""
+
+
+def _known(name):
+    return name in FIELDS or name in EXTRA_FIELDS
+
+
+@dataclass
+class Profiles:
+    """Fields on a tensor (y, gamma) grid, per species.
+
+    ``fields[species][name]`` is an array of shape (len(y), len(gamma)).
+    """
+
+    y: np.ndarray
+    gamma: np.ndarray
+    fields: dict = field(default_factory=dict)
+    attrs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.y = np.asarray(self.y, dtype=float)
+        self.gamma = np.asarray(self.gamma, dtype=float)
+        for name, axis in (("y", self.y), ("gamma", self.gamma)):
+            if axis.ndim != 1 or axis.size < 2:
+                raise ProfilesError(f"grid {name} must be 1-D with at least 2 points, got shape {axis.shape}")
+            if not np.all(np.isfinite(axis)):
+                raise ProfilesError(f"grid {name} has NaN or inf values")
+            if np.any(np.diff(axis) <= 0):
+                raise ProfilesError(f"grid {name} must be strictly increasing (no duplicate points)")
+        shape = (self.y.size, self.gamma.size)
+        clean = {}
+        for sp, fs in self.fields.items():
+            if sp not in SPECIES:
+                raise ProfilesError(f"unknown species {sp!r}; allowed: {', '.join(SPECIES)}")
+            clean[sp] = {}
+            for name, arr in fs.items():
+                if not _known(name):
+                    raise ProfilesError(f"unknown field {name!r}; allowed: {', '.join(list(FIELDS) + list(EXTRA_FIELDS))}")
+                arr = np.asarray(arr, dtype=float)
+                if arr.shape != shape:
+                    raise ProfilesError(f"field {sp}/{name} has shape {arr.shape}, grid needs {shape}")
+                if not np.all(np.isfinite(arr)):
+                    raise ProfilesError(f"field {sp}/{name} has NaN or inf values")
+                clean[sp][name] = arr
+        self.fields = clean
+
+    # ------------------------------------------------------------------ access
+    @property
+    def species(self):
+        return tuple(self.fields)
+
+    @property
+    def shape(self):
+        return (self.y.size, self.gamma.size)
+
+    def has(self, name, species="all"):
+        return name in self.fields.get(species, {})
+
+    def field(self, name, species="all"):
+        try:
+            return self.fields[species][name]
+        except KeyError:
+            have = ", ".join(f"{s}/{n}" for s in self.fields for n in self.fields[s]) or "none"
+            raise ProfilesError(f"no field {species}/{name} in the profiles (present: {have})") from None
+
+    def with_fields(self, species, new):
+        """Return a copy with the fields ``new`` (name -> array) added to ``species``."""
+        fields = {sp: dict(fs) for sp, fs in self.fields.items()}
+        fields.setdefault(species, {}).update(new)
+        return Profiles(self.y, self.gamma, fields, dict(self.attrs))
+
+    def bidisperse(self):
+        return "large" in self.fields and "small" in self.fields
+
+    def radius(self, species):
+        """Particle radius of a species in units of a (the large radius)."""
+        if species == "small":
+            if "radius_small" not in self.attrs:
+                raise ProfilesError("profiles have species 'small' but no attribute radius_small")
+            return float(self.attrs["radius_small"])
+        return float(self.attrs.get("radius_large", self.attrs.get("radius", 1.0)))
+
+    # ------------------------------------------------------------------ HDF5
+    def save(self, path):
+        """Write atomically to ``path`` (HDF5)."""
+        import h5py
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        try:
+            with h5py.File(tmp, "w") as f:
+                f.attrs["format"] = FORMAT
+                f.attrs["version"] = VERSION
+                for key, val in self.attrs.items():
+                    if isinstance(val, (dict, list, tuple)):
+                        f.attrs[key] = json.dumps(val)
+                    elif val is None:
+                        continue
+                    else:
+                        f.attrs[key] = val
+                g = f.create_group("grid")
+                dy = g.create_dataset("y", data=self.y)
+                dy.attrs["units"] = "a"
+                dy.attrs["description"] = "wall-normal position, lower wall at y = 0"
+                dg = g.create_dataset("gamma", data=self.gamma)
+                dg.attrs["units"] = "1"
+                dg.attrs["description"] = "accumulated strain"
+                dy.make_scale("y")
+                dg.make_scale("gamma")
+                for sp, fs in self.fields.items():
+                    gs = f.create_group(f"species/{sp}")
+                    for name, arr in fs.items():
+                        d = gs.create_dataset(name, data=arr)
+                        units, desc = FIELDS.get(name) or EXTRA_FIELDS[name]
+                        d.attrs["units"] = units
+                        d.attrs["description"] = desc
+                        d.attrs["scaling"] = ("divide by root attribute sigma_w for stresses in wall-shear units"
+                                              if units == "mu/time" else "none")
+                        d.dims[0].attach_scale(dy)
+                        d.dims[1].attach_scale(dg)
+                        d.dims[0].label = "y"
+                        d.dims[1].label = "gamma"
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path):
+        import h5py
+
+        path = Path(path)
+        if not path.is_file():
+            raise ProfilesError(f"{path}: no such file")
+        try:
+            f = h5py.File(path, "r")
+        except OSError:
+            raise ProfilesError(f"{path}: not an HDF5 file") from None
+        with f:
+            if f.attrs.get("format") != FORMAT:
+                raise ProfilesError(f"{path}: not a suspflow profiles file (root attribute format != {FORMAT!r})")
+            if int(f.attrs.get("version", -1)) != VERSION:
+                raise ProfilesError(f"{path}: profiles version {f.attrs.get('version')} not supported (allowed: {VERSION})")
+            try:
+                y = f["grid/y"][()]
+                gamma = f["grid/gamma"][()]
+            except KeyError:
+                raise ProfilesError(f"{path}: missing grid/y or grid/gamma") from None
+            fields = {}
+            for sp in f.get("species", {}):
+                fields[sp] = {name: f[f"species/{sp}/{name}"][()] for name in f[f"species/{sp}"]}
+            attrs = {}
+            for key, val in f.attrs.items():
+                if key in ("format", "version"):
+                    continue
+                if isinstance(val, bytes):
+                    val = val.decode()
+                if isinstance(val, np.generic):
+                    val = val.item()
+                if isinstance(val, str) and val[:1] in "[{":
+                    try:
+                        val = json.loads(val)
+                    except ValueError:
+                        pass
+                attrs[key] = val
+        try:
+            return cls(y, gamma, fields, attrs)
+        except ProfilesError as exc:
+            raise ProfilesError(f"{path}: {exc}") from None
+
+    # ------------------------------------------------------------------ tables
+    @classmethod
+    def from_table(cls, path, species="all", attrs=None):
+        """Read a whitespace- or comma-separated table with a header naming its columns.
+
+        Columns: y, gamma and any of the fields (phi, flux, u_z, sigma11 ... sigma23,
+        pressure). Rows must cover a tensor grid (every y with every gamma, any
+        order, uniform or not) exactly once. An optional ``species`` column holds
+        the species of each row; otherwise all rows belong to ``species``.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ProfilesError(f"{path}: no such file")
+        text = path.read_text()
+        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        if len(lines) < 2:
+            raise ProfilesError(f"{path}: needs a header line and at least one data row")
+        sep = "," if "," in lines[0] else None
+        header = [h.strip() for h in lines[0].split(sep)]
+        allowed = ["species", "y", "gamma", *FIELDS]
+        for h in header:
+            if h not in allowed:
+                raise ProfilesError(f"{path}: unknown column {h!r}; allowed: {', '.join(allowed)}")
+        if len(set(header)) != len(header):
+            raise ProfilesError(f"{path}: duplicate column names in header")
+        for req in ("y", "gamma"):
+            if req not in header:
+                raise ProfilesError(f"{path}: missing column {req!r} (a table needs y and gamma)")
+        rows = []
+        for i, ln in enumerate(lines[1:], start=2):
+            parts = [p.strip() for p in ln.split(sep)]
+            if len(parts) != len(header):
+                raise ProfilesError(f"{path}: data row {i} has {len(parts)} values, header has {len(header)}")
+            rows.append(parts)
+        sp_col = header.index("species") if "species" in header else None
+        num_cols = [h for h in header if h != "species"]
+        by_species = {}
+        for i, parts in enumerate(rows, start=2):
+            sp = parts[sp_col] if sp_col is not None else species
+            if sp not in SPECIES:
+                raise ProfilesError(f"{path}: row {i}: unknown species {sp!r}; allowed: {', '.join(SPECIES)}")
+            try:
+                vals = [float(parts[header.index(h)]) for h in num_cols]
+            except ValueError:
+                raise ProfilesError(f"{path}: row {i}: non-numeric value") from None
+            by_species.setdefault(sp, []).append(vals)
+        fields = {}
+        y_ref = g_ref = None
+        for sp, vals in by_species.items():
+            arr = np.array(vals)
+            if not np.all(np.isfinite(arr)):
+                bad = np.argwhere(~np.isfinite(arr))[0]
+                raise ProfilesError(f"{path}: NaN or inf in column {num_cols[bad[1]]!r} (species {sp})")
+            yc, gc = arr[:, num_cols.index("y")], arr[:, num_cols.index("gamma")]
+            ys, yi = np.unique(yc, return_inverse=True)
+            gs, gi = np.unique(gc, return_inverse=True)
+            if ys.size < 2 or gs.size < 2:
+                raise ProfilesError(f"{path}: needs at least 2 distinct y and 2 distinct gamma values")
+            flat = yi * gs.size + gi
+            if np.unique(flat).size != flat.size:
+                raise ProfilesError(f"{path}: duplicate (y, gamma) points (species {sp})")
+            if flat.size != ys.size * gs.size:
+                raise ProfilesError(
+                    f"{path}: not a tensor grid: {flat.size} rows for {ys.size} y x {gs.size} gamma values (species {sp})")
+            if y_ref is None:
+                y_ref, g_ref = ys, gs
+            elif ys.shape != y_ref.shape or gs.shape != g_ref.shape or not (
+                    np.allclose(ys, y_ref) and np.allclose(gs, g_ref)):
+                raise ProfilesError(f"{path}: species {sp} is on a different grid from the others")
+            fields[sp] = {}
+            for c, name in enumerate(num_cols):
+                if name in ("y", "gamma"):
+                    continue
+                grid = np.empty(ys.size * gs.size)
+                grid[flat] = arr[:, c]
+                fields[sp][name] = grid.reshape(ys.size, gs.size)
+        meta = {"source": f"table {path.name}"}
+        meta.update(attrs or {})
+        return cls(y_ref, g_ref, fields, meta)
+
+    def to_csv(self, path):
+        """Write a CSV with header species, y, gamma, then every field present (atomic)."""
+        path = Path(path)
+        names = []
+        for fs in self.fields.values():
+            for n in fs:
+                if n not in names:
+                    names.append(n)
+        Y, G = np.meshgrid(self.y, self.gamma, indexing="ij")
+        lines = [",".join(["species", "y", "gamma", *names])]
+        for sp, fs in self.fields.items():
+            cols = [fs.get(n, np.full(self.shape, np.nan)) for n in names]
+            for i in range(self.y.size):
+                for k in range(self.gamma.size):
+                    vals = [repr(float(Y[i, k])), repr(float(G[i, k]))]
+                    vals += ["" if np.isnan(c[i, k]) else repr(float(c[i, k])) for c in cols]
+                    lines.append(",".join([sp, *vals]))
+        _atomic_write_text(path, "\n".join(lines) + "\n")
+        return path
+
+    def to_xdmf(self, path):
+        """Export every field to XDMF (meshio) as point data on a quad mesh in (y, gamma)."""
+        import meshio
+
+        path = Path(path)
+        ny, ng = self.shape
+        Y, G = np.meshgrid(self.y, self.gamma, indexing="ij")
+        points = np.column_stack([Y.ravel(), G.ravel(), np.zeros(Y.size)])
+        idx = np.arange(ny * ng).reshape(ny, ng)
+        quads = np.column_stack([idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(),
+                                 idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()])
+        data = {f"{sp}_{n}": a.ravel() for sp, fs in self.fields.items() for n, a in fs.items()}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meshio.write(path, meshio.Mesh(points, [("quad", quads)], point_data=data))
+        return path
+
+
+def _atomic_write_text(path, text):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)

@@ -1,0 +1,438 @@
+"""Least-squares variational stress recovery: flux and volume fraction -> sigma_22.
+
+The problem (paper Eqs. 13, 15, 21 and Appendix A.2; physics.md section 5), on
+Omega = (y0, y1) x (gamma0, gamma1) with species a, b, ...:
+
+    (B s)_a = k_a sum_b E_ab ds_b/dy,     k_a = 2 a_a^2 / (9 mu) f_a(phi)
+
+    a(s, t) = sum_a int_Omega (B s)_a (B t)_a dOmega + C sum_a int_Gamma s_a t_a dgamma
+    L(t)    = sum_a int_Omega j_a (B t)_a dOmega     + C sum_a int_Gamma g_a t_a dgamma
+
+with Gamma the line y = y0, g the boundary stress, E the coupling matrix (ones on
+the diagonal, E_ab = eps_ab). The exact minimiser satisfies B s = j and s = g on
+Gamma: ds/dy = E^-1 (j / k).  Its energy norm is ||e||_a = a(e, e)^(1/2).
+
+How data reaches the quadrature points: the (y, gamma) grid data of phi and j
+are interpolated by tensor-product splines (scipy ``RectBivariateSpline``,
+cubic when the grid has at least 4 points in a direction, else linear); k is
+then evaluated from the interpolated phi through the hindrance function at each
+quadrature point (interpolating phi rather than k keeps k positive).  The cubic
+spline adds an O(h^4) data error for smooth data on a grid of spacing h, far
+below the Q1/Q2 discretisation error at the default meshes; for noisy data the
+spline interpolates the noise, which the least-squares problem then averages
+over each element.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import closures
+
+DEFAULT_C = 0.1
+WALL_OFFSET = 5.0  # eps_w in units of a: the recovery window starts 5a from each wall
+COND_WARN = 1e-2   # warn when 1 - eps_ab eps_ba falls below this
+
+
+class RecoveryError(ValueError):
+    """Ill-posed recovery request; the message is one line."""
+
+
+class ConditioningWarning(UserWarning):
+    """The coupling matrix is close to singular."""
+
+
+def coupling_matrix(species, eps_ab=0.0, eps_ba=0.0):
+    """E = [[1, eps_ab], [eps_ba, 1]] for two species, [[1]] for one.
+
+    eps_ab eps_ba = 1 makes E singular: the phase stresses are then not
+    separately determined, and this is a RecoveryError.
+    """
+    ns = len(species)
+    if ns == 1:
+        if eps_ab or eps_ba:
+            raise RecoveryError("coupling eps_ab/eps_ba needs two species (bidisperse data)")
+        return np.ones((1, 1))
+    if ns != 2:
+        raise RecoveryError(f"recovery handles one or two species, got {ns}")
+    det = 1.0 - eps_ab * eps_ba
+    if abs(det) <= 1e-12:
+        raise RecoveryError(
+            f"eps_ab * eps_ba = {eps_ab * eps_ba:g} makes the coupled problem singular; allowed: product != 1")
+    if abs(det) < COND_WARN:
+        warnings.warn(f"1 - eps_ab*eps_ba = {det:.3g}: the coupled recovery is ill-conditioned "
+                      f"(condition number of E ~ {np.linalg.cond([[1, eps_ab], [eps_ba, 1]]):.3g})",
+                      ConditioningWarning, stacklevel=2)
+    return np.array([[1.0, eps_ab], [eps_ba, 1.0]])
+
+
+@dataclass
+class RecoveryProblem:
+    """The least-squares recovery problem: coefficients as callables of (y, gamma).
+
+    ``k(y, gamma)``, ``j(y, gamma)`` return arrays (ns, *y.shape); ``g(gamma)``
+    returns (ns, *gamma.shape); ``exact`` (optional) returns the exact sigma.
+    """
+
+    species: tuple
+    window: tuple
+    k: Callable
+    j: Callable
+    g: Callable
+    coupling: np.ndarray = field(default_factory=lambda: np.ones((1, 1)))
+    C: float = DEFAULT_C
+    exact: Optional[Callable] = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        y0, y1, g0, g1 = map(float, self.window)
+        if not (y1 > y0 and g1 > g0):
+            raise RecoveryError(f"empty recovery window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}]")
+        self.window = (y0, y1, g0, g1)
+        self.coupling = np.asarray(self.coupling, dtype=float)
+        if self.coupling.shape != (len(self.species),) * 2:
+            raise RecoveryError("coupling matrix does not match the number of species")
+        if not (np.isfinite(self.C) and self.C > 0):
+            raise RecoveryError(f"boundary weight C = {self.C!r}; allowed: C > 0")
+
+    @property
+    def ns(self):
+        return len(self.species)
+
+    def sigma_derivative(self, y, gamma):
+        """ds/dy of the exact minimiser, E^-1 (j / k), shape (ns, *shape)."""
+        q = self.j(y, gamma) / self.k(y, gamma)
+        Einv = np.linalg.inv(self.coupling)
+        return np.einsum("ab,b...->a...", Einv, q)
+
+    def exact_minimiser(self, y, gamma, n=64):
+        """sigma = g + int_{y0}^{y} E^-1 j/k dy' by Gauss-Legendre quadrature (n points).
+
+        Independent of any mesh: the reference for data given on a grid.
+        """
+        y = np.asarray(y, dtype=float)
+        gamma = np.broadcast_to(np.asarray(gamma, dtype=float), y.shape)
+        y0 = self.window[0]
+        xi, wi = np.polynomial.legendre.leggauss(n)
+        half = 0.5 * (y - y0)
+        ys = y0 + half[..., None] * (xi + 1.0)
+        gs = np.broadcast_to(gamma[..., None], ys.shape)
+        d = self.sigma_derivative(ys, gs)
+        integral = np.sum(d * wi, axis=-1) * half
+        return self.g(gamma) + integral
+
+    # ------------------------------------------------------------------ data
+    @classmethod
+    def from_profiles(cls, profiles, species=None, window=None, hindrance=None, alpha=closures.ALPHA,
+                      phi_m=closures.PHI_M, coupling=(0.0, 0.0), C=DEFAULT_C, boundary_stress=None,
+                      mu=1.0):
+        """Build the problem from Profiles data (phi and flux per species).
+
+        species: None picks ("all",) for monodisperse data and ("large", "small")
+        for bidisperse data. window: (y0, y1, gamma0, gamma1); None gives the
+        data's y-range clipped to [5a, H_y - 5a] when H_y is known, and its whole
+        strain range. boundary_stress: g at y = y0 (a number); None takes it from
+        the data's sigma22 at y0.
+        """
+        from .profiles import ProfilesError  # noqa: F401  (errors from field access)
+
+        if species is None:
+            species = ("large", "small") if profiles.bidisperse() else ("all",)
+        species = tuple(species)
+        for sp_ in species:
+            for name in ("phi", "flux"):
+                profiles.field(name, sp_)
+        if hindrance is None:
+            hindrance = "shauly" if len(species) == 2 else "richardson-zaki"
+        if hindrance not in closures.HINDRANCES:
+            raise RecoveryError(f"unknown hindrance {hindrance!r}; allowed: {', '.join(closures.HINDRANCES)}")
+        if len(species) == 2 and hindrance not in ("shauly", "shauly-total"):
+            pass  # a monodisperse hindrance per species is allowed: f_a(phi_a)
+        if len(species) == 1 and hindrance.startswith("shauly"):
+            raise RecoveryError("the Shauly hindrance needs bidisperse data (species large and small)")
+        y, gm = profiles.y, profiles.gamma
+        if window is None:
+            lo, hi = y[0], y[-1]
+            if "H_y" in profiles.attrs:
+                H = float(profiles.attrs["H_y"])
+                lo, hi = max(lo, WALL_OFFSET), min(hi, H - WALL_OFFSET)
+            window = (lo, hi, gm[0], gm[-1])
+        y0, y1, g0, g1 = map(float, window)
+        if not (y1 > y0 and g1 > g0):
+            raise RecoveryError(f"empty recovery window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}]")
+        tol = 1e-9 * max(1.0, abs(y[-1]), abs(gm[-1]))
+        if y0 < y[0] - tol or y1 > y[-1] + tol or g0 < gm[0] - tol or g1 > gm[-1] + tol:
+            raise RecoveryError(
+                f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] leaves the data range "
+                f"y in [{y[0]:g}, {y[-1]:g}], gamma in [{gm[0]:g}, {gm[-1]:g}]")
+        phi_i = {s: GridInterpolant(y, gm, profiles.field("phi", s)) for s in species}
+        flux_i = {s: GridInterpolant(y, gm, profiles.field("flux", s)) for s in species}
+        radii = {s: profiles.radius(s) for s in species}
+        lam = radii.get("small", 1.0) / radii.get("large", 1.0)
+        pmax = float(phi_m)
+        for s in species:
+            pmax_data = float(profiles.field("phi", s).max())
+            if len(species) == 1 and pmax_data >= phi_m:
+                raise RecoveryError(f"volume fraction reaches {pmax_data:.4g} >= phi_m = {phi_m:g}; "
+                                    "allowed: phi < phi_m")
+        del pmax
+
+        def k(yq, gq):
+            phis = {s: np.clip(phi_i[s](yq, gq), 0.0, None) for s in species}
+            out = []
+            for s in species:
+                if hindrance.startswith("shauly"):
+                    f = closures.hindrance(hindrance, phis[s], phi_L=phis["large"], phi_S=phis["small"], lam=lam)
+                else:
+                    f = closures.hindrance(hindrance, phis[s], alpha=alpha, phi_m=phi_m)
+                out.append(closures.mobility_prefactor(radii[s], mu) * f)
+            return np.stack(out)
+
+        def j(yq, gq):
+            return np.stack([flux_i[s](yq, gq) for s in species])
+
+        if boundary_stress is None:
+            if not all(profiles.has("sigma22", s) for s in species):
+                raise RecoveryError("the data has no sigma22 for the boundary value at y0; "
+                                    "give --boundary-stress (a number)")
+            sig_i = {s: GridInterpolant(y, gm, profiles.field("sigma22", s)) for s in species}
+
+            def g(gq):
+                gq = np.asarray(gq, dtype=float)
+                return np.stack([sig_i[s](np.full_like(gq, y0), gq) for s in species])
+        else:
+            gval = np.broadcast_to(np.asarray(boundary_stress, dtype=float), (len(species),)).copy()
+
+            def g(gq):
+                gq = np.asarray(gq, dtype=float)
+                return np.stack([np.full_like(gq, v) for v in gval])
+
+        E = coupling_matrix(species, *coupling)
+        return cls(species, (y0, y1, g0, g1), k, j, g, E, C,
+                   meta={"hindrance": hindrance, "alpha": alpha, "phi_m": phi_m, "radii": radii,
+                         "eps_ab": coupling[0], "eps_ba": coupling[1]})
+
+
+class GridInterpolant:
+    """Tensor-product spline through grid data f(y_i, gamma_k); evaluates at any points."""
+
+    def __init__(self, y, gamma, values):
+        from scipy.interpolate import RectBivariateSpline
+
+        ky = 3 if len(y) >= 4 else 1
+        kg = 3 if len(gamma) >= 4 else 1
+        self.spline = RectBivariateSpline(y, gamma, values, kx=ky, ky=kg, s=0)
+        self.y_range = (y[0], y[-1])
+        self.g_range = (gamma[0], gamma[-1])
+
+    def __call__(self, y, gamma):
+        y = np.asarray(y, dtype=float)
+        gamma = np.broadcast_to(np.asarray(gamma, dtype=float), y.shape)
+        yc = np.clip(y, *self.y_range)
+        gc = np.clip(gamma, *self.g_range)
+        return self.spline.ev(yc.ravel(), gc.ravel()).reshape(y.shape)
+
+
+# ---------------------------------------------------------------------- finite elements
+def _forms():
+    from skfem import BilinearForm, LinearForm
+
+    @BilinearForm
+    def lsq_stiffness(u, v, w):
+        """(k E ds/dy, k E dt/dy) block: w.c = sum_a k_a^2 E_ab E_ac."""
+        return w["c"] * u.grad[0] * v.grad[0]
+
+    @LinearForm
+    def lsq_load(v, w):
+        """(j, k E dt/dy) block: w.r = sum_a j_a k_a E_ac."""
+        return w["r"] * v.grad[0]
+
+    @BilinearForm
+    def boundary_mass(u, v, w):
+        return w["C"] * u * v
+
+    @LinearForm
+    def boundary_load(v, w):
+        return w["C"] * w["g"] * v
+
+    return lsq_stiffness, lsq_load, boundary_mass, boundary_load
+
+
+ELEMENTS = {1: "ElementQuad1", 2: "ElementQuad2"}
+
+
+def make_mesh(window, shape, grading=None):
+    """Tensor quad mesh of (ny, ngamma) cells on the window (x-coordinate = y).
+
+    grading: None for uniform spacing, or a callable mapping [0, 1] -> [0, 1]
+    (monotone) that places the y nodes (e.g. clustering near y0).
+    """
+    from skfem import MeshQuad
+
+    y0, y1, g0, g1 = window
+    ny, ng = shape
+    if ny < 1 or ng < 1:
+        raise RecoveryError(f"mesh shape {shape}; allowed: at least 1 x 1 cells")
+    t = np.linspace(0.0, 1.0, ny + 1)
+    if grading is not None:
+        t = np.asarray(grading(t), dtype=float)
+        if np.any(np.diff(t) <= 0) or abs(t[0]) > 1e-14 or abs(t[-1] - 1) > 1e-14:
+            raise RecoveryError("mesh grading must map [0, 1] monotonically onto [0, 1]")
+    ys = y0 + (y1 - y0) * t
+    gs = np.linspace(g0, g1, ng + 1)
+    return MeshQuad.init_tensor(ys, gs)
+
+
+def make_basis(mesh, order=2, intorder=None):
+    import skfem
+
+    if order not in ELEMENTS:
+        raise RecoveryError(f"element order {order}; allowed: {', '.join(map(str, ELEMENTS))}")
+    elem = getattr(skfem, ELEMENTS[order])()
+    return skfem.Basis(mesh, elem, intorder=intorder or 2 * order + 2)
+
+
+def assemble_fe(problem, basis):
+    """Assemble the block system (A, b) of the least-squares problem on ``basis``.
+
+    Returns sparse A (ns*N x ns*N) and b (ns*N,), species-major ordering.
+    """
+    from skfem import FacetBasis, asm
+
+    lsq_stiffness, lsq_load, boundary_mass, boundary_load = _forms()
+    mesh = basis.mesh
+    X = basis.global_coordinates().value
+    yq, gq = X[0], X[1]
+    K = problem.k(yq, gq)  # (ns, nel, nqp)
+    J = problem.j(yq, gq)
+    if not (np.all(np.isfinite(K)) and np.all(K > 0)):
+        raise RecoveryError("the hindrance k f(phi) is not positive and finite on the window "
+                            "(volume fraction at or beyond its maximum?)")
+    if not np.all(np.isfinite(J)):
+        raise RecoveryError("the flux data is not finite on the window")
+    E = problem.coupling
+    ns = problem.ns
+    y0 = problem.window[0]
+    facets = mesh.facets_satisfying(lambda x: np.isclose(x[0], y0, atol=1e-12 * max(1.0, abs(y0))))
+    fb = FacetBasis(mesh, basis.elem, facets=facets, intorder=basis.intorder if hasattr(basis, "intorder") else 6)
+    gf = problem.g(fb.global_coordinates().value[1])
+    M = asm(boundary_mass, fb, C=problem.C)
+    blocks = [[None] * ns for _ in range(ns)]
+    rhs = []
+    for b in range(ns):
+        for c in range(ns):
+            coef = np.einsum("a...,a,a->...", K**2, E[:, b], E[:, c])
+            Abc = asm(lsq_stiffness, basis, c=coef)
+            if b == c:
+                Abc = Abc + M
+            blocks[b][c] = Abc
+        r = np.einsum("a...,a...,a->...", J, K, E[:, b])
+        rhs.append(asm(lsq_load, basis, r=r) + asm(boundary_load, fb, C=problem.C, g=gf[b]))
+    return sp.bmat(blocks, format="csr"), np.concatenate(rhs)
+
+
+@dataclass
+class FESolution:
+    """Finite-element solution of the recovery: one scalar field per species."""
+
+    problem: RecoveryProblem
+    basis: object
+    coefficients: np.ndarray  # (ns, N)
+    timings: dict
+
+    def _probe(self, y, gamma, grad=False):
+        y = np.asarray(y, dtype=float)
+        gamma = np.broadcast_to(np.asarray(gamma, dtype=float), y.shape)
+        y0, y1, g0, g1 = self.problem.window
+        pts = np.vstack([np.clip(y.ravel(), y0, y1), np.clip(gamma.ravel(), g0, g1)])
+        b = self.basis
+        cells = b.mesh.element_finder(mapping=b.mapping)(*pts)
+        loc = b.mapping.invF(pts[:, :, None], tind=cells)
+        rows, cols, vals = [], [], []
+        n = pts.shape[1]
+        for i in range(b.Nbfun):
+            df = b.elem.gbasis(b.mapping, loc, i, tind=cells)[0]
+            v = df.grad[0] if grad else df.value
+            rows.append(np.arange(n))
+            cols.append(b.element_dofs[i, cells])
+            vals.append(np.asarray(v).reshape(n))
+        P = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(n, b.N)).tocsr()
+        return P, y.shape
+
+    def evaluate(self, y, gamma):
+        """sigma at points (y, gamma): array (ns, *y.shape)."""
+        P, shape = self._probe(y, gamma)
+        return np.stack([(P @ c).reshape(shape) for c in self.coefficients])
+
+    def derivative(self, y, gamma):
+        """d sigma/dy at points, (ns, *shape)."""
+        P, shape = self._probe(y, gamma, grad=True)
+        return np.stack([(P @ c).reshape(shape) for c in self.coefficients])
+
+    def implied_flux(self, y, gamma):
+        """The flux the recovered stress implies, j_a = k_a sum_b E_ab ds_b/dy."""
+        y = np.asarray(y, dtype=float)
+        gamma = np.broadcast_to(np.asarray(gamma, dtype=float), y.shape)
+        d = self.derivative(y, gamma)
+        return self.problem.k(y, gamma) * np.einsum("ab,b...->a...", self.problem.coupling, d)
+
+    @property
+    def ndofs(self):
+        return self.coefficients.size
+
+
+def recover_fe(problem, shape=(64, 32), order=2, grading=None, intorder=None):
+    """Solve the least-squares recovery with Q``order`` elements on a ``shape`` mesh."""
+    t0 = time.perf_counter()
+    mesh = make_mesh(problem.window, shape, grading)
+    basis = make_basis(mesh, order, intorder)
+    t1 = time.perf_counter()
+    A, b = assemble_fe(problem, basis)
+    t2 = time.perf_counter()
+    x = spla.spsolve(A.tocsc(), b)
+    t3 = time.perf_counter()
+    if not np.all(np.isfinite(x)):
+        raise RecoveryError("the finite-element system could not be solved (non-finite solution)")
+    return FESolution(problem, basis, x.reshape(problem.ns, basis.N),
+                      {"mesh": t1 - t0, "assemble": t2 - t1, "solve": t3 - t2})
+
+
+# ---------------------------------------------------------------------- errors
+def l2_error(problem, fn, ref=None, n=(96, 48)):
+    """Relative and absolute L2 errors of fn against the exact minimiser (or ``ref``).
+
+    Gauss-Legendre tensor quadrature with n points, mapped to the window; a
+    quadrature independent of any mesh.
+    """
+    Y, G, W = gauss_grid(problem.window, n)
+    ref_fn = ref or problem.exact or problem.exact_minimiser
+    e = fn(Y, G) - ref_fn(Y, G)
+    r = ref_fn(Y, G)
+    abs_err = np.sqrt(np.sum(W * e**2))
+    norm = np.sqrt(np.sum(W * r**2))
+    return abs_err / norm, abs_err
+
+
+def gauss_grid(window, n):
+    y0, y1, g0, g1 = window
+    xy, wy = np.polynomial.legendre.leggauss(n[0])
+    xg, wg = np.polynomial.legendre.leggauss(n[1])
+    ys = y0 + 0.5 * (y1 - y0) * (xy + 1)
+    gs = g0 + 0.5 * (g1 - g0) * (xg + 1)
+    Y, G = np.meshgrid(ys, gs, indexing="ij")
+    W = np.outer(wy, wg) * 0.25 * (y1 - y0) * (g1 - g0)
+    return Y, G, W
+
+
+def rmse(a, b):
+    """Root-mean-square difference over all points (paper Eq. 12)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.sqrt(np.mean((a - b) ** 2)))
