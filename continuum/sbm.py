@@ -47,7 +47,14 @@ METHODS = ("esdirk3", "trbdf2")
 
 
 class SBMError(ValueError):
-    """An impossible or inconsistent forward-model request; the message is one line."""
+    """An impossible or inconsistent forward-model request; the message is one line.
+
+    ``key``, ``value`` and ``allowed`` name the offending parameter when there is one.
+    """
+
+    def __init__(self, message, key=None, value=None, allowed=None):
+        super().__init__(message)
+        self.key, self.value, self.allowed = key, value, allowed
 
 
 class SBMSolveError(RuntimeError):
@@ -129,7 +136,7 @@ class SBMParams:
     def validate(self):
         """Raise SBMError (one line) for anything impossible, before any work."""
         def bad(key, value, allowed):
-            raise SBMError(f"sbm: {key} = {value!r}; allowed: {allowed}")
+            raise SBMError(f"sbm: {key} = {value!r}; allowed: {allowed}", key, value, allowed)
 
         if self.kind not in KINDS:
             bad("kind", self.kind, " | ".join(KINDS))
@@ -159,13 +166,16 @@ class SBMParams:
                     bad(key, v, "[0, 1]")
             if self.eps_ab * self.eps_ba >= 1.0 - 1e-12:
                 raise SBMError(f"sbm: eps_ab * eps_ba = {self.eps_ab * self.eps_ba:g} leaves the phase stresses "
-                               "undetermined; allowed: eps_ab * eps_ba < 1")
+                               "undetermined; allowed: eps_ab * eps_ba < 1", "eps_ba", self.eps_ba,
+                               f"eps_ab * eps_ba < 1 (here eps_ab = {self.eps_ab:g}: the phase stresses "
+                               "would not be separately determined)")
         elif self.eps_ab or self.eps_ba:
-            bad("eps_ab/eps_ba", (self.eps_ab, self.eps_ba), "0 for a monodisperse suspension")
+            bad("eps_ab", self.eps_ab if self.eps_ab else self.eps_ba, "0 for a monodisperse suspension")
         pmax = float(self.max_packing(self.bulk))
         if not (np.isfinite(self.phi_B) and 0 < self.phi_B < pmax):
-            what = "phi_m" if not self.bidisperse else "phi_c (Eq. 18 at the bulk composition)"
-            bad("phi_B", self.phi_B, f"(0, {pmax:.6g}) below {what}")
+            what = f"phi_m of the {self.closure} closure" if not self.bidisperse else \
+                "phi_c of Eq. 18 at the bulk composition"
+            bad("phi_B", self.phi_B, f"0 < phi_B < {pmax:.6g} ({what})")
         return self
 
     # ------------------------------------------------------------------ closures

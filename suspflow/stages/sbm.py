@@ -1,0 +1,144 @@
+"""[sbm] stage: the forward suspension balance model (continuum.sbm).
+
+Used by ``suspflow forward SCENE -o OUT.h5`` and ``suspflow run SCENE``. The
+physical system comes from [channel] (H_y, f_D) and [suspension] (kind, phi_B,
+lambda, beta); every closure parameter can be overridden here. Empty defaults
+(phi_m, K_n, hindrance = "auto") take the closure's own values (physics.md section 4).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from continuum import closures
+from continuum.sbm import DOMAINS, METHODS, SBMError, SBMNumerics, SBMParams, ChannelSBM, to_profiles
+
+from ..schema import Key
+
+SCHEMA = {
+    "closure": Key(str, default="morris-boulay", choices=closures.CLOSURES),
+    "phi_m": Key(float, default=None, lo=0, hi=1, lo_open=True, hi_open=True,
+                 doc="maximum packing (monodisperse); default 0.68 Morris-Boulay, 0.585 Boyer"),
+    "K_s": Key(float, default=closures.K_S, lo=0),
+    "K_n": Key(float, default=None, lo=0, lo_open=True, doc="default 0.75 Morris-Boulay, 1 Boyer"),
+    "lambda_2": Key(float, default=closures.LAMBDA_2, lo=0, lo_open=True),
+    "lambda_3": Key(float, default=closures.LAMBDA_3, lo=0, lo_open=True),
+    "mu_1": Key(float, default=closures.MU_1_BOYER, lo=0, doc="Boyer mu(J)"),
+    "mu_2": Key(float, default=closures.MU_2_BOYER, lo=0, doc="Boyer mu(J)"),
+    "I_0": Key(float, default=closures.I_0_BOYER, lo=0, doc="Boyer mu(J)"),
+    "phi_mono_c": Key(float, default=closures.PHI_MONO_C, lo=0, hi=1, lo_open=True, hi_open=True,
+                      doc="Eq. 18 monodisperse packing (bidisperse)"),
+    "packing_c": Key(float, default=closures.PACKING_C, lo=0, doc="Eq. 18 coefficient c (bidisperse)"),
+    "hindrance": Key(str, default="auto", choices=("auto",) + closures.HINDRANCES,
+                     doc="auto: richardson-zaki (mono), shauly (bi)"),
+    "alpha": Key(float, default=closures.ALPHA, lo=0, lo_open=True),
+    "xi": Key(float, default=1.0, lo=0, doc="non-local shear rate coefficient (0: off)"),
+    "eps_ab": Key(float, default=0.0, lo=0, hi=1, doc="coupling of the small-phase stress into the large flux"),
+    "eps_ba": Key(float, default=0.0, lo=0, hi=1, doc="coupling of the large-phase stress into the small flux"),
+    "strain": Key(float, default=400.0, lo=0, lo_open=True, doc="final accumulated strain"),
+    "strains": Key(list, default=None, item=float, doc="output strains (default: n_strains evenly to strain)"),
+    "n_strains": Key(int, default=81, lo=2, hi=100001),
+    "ny_out": Key(int, default=201, lo=2, hi=100001, doc="output points across the whole gap"),
+    "plot_strains": Key(list, default=None, item=float, doc="strains drawn in the PNG (nearest output strains)"),
+    "n_y": Key(int, default=SBMNumerics.n_y, lo=2, hi=200000, doc="elements per half gap"),
+    "order": Key(int, default=SBMNumerics.order, choices=(1, 2, 3), doc="Lagrange element order in y"),
+    "domain": Key(str, default=SBMNumerics.domain, choices=DOMAINS, doc="half gap with symmetry, or the full gap"),
+    "tol": Key(float, default=SBMNumerics.tol, lo=1e-12, hi=0.1, doc="local error tolerance on phi per strain step"),
+    "method": Key(str, default=SBMNumerics.method, choices=METHODS),
+}
+
+_SECTION = {"phi_B": "suspension", "lambda": "suspension", "lam": "suspension", "beta": "suspension",
+            "kind": "suspension", "H_y": "channel", "f_D": "channel"}
+
+
+def build(scene):
+    """(SBMParams, SBMNumerics, y, gamma) of a validated scene."""
+    s, ch, su = scene["sbm"], scene.channel, scene.suspension
+    kw = dict(kind=su["kind"], H_y=ch["H_y"], f_D=ch["f_D"], phi_B=su["phi_B"])
+    if su["kind"] == "bidisperse":
+        kw.update(lam=su["lambda"], beta=su["beta"])
+    for key in ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_1", "mu_2", "I_0",
+                "phi_mono_c", "packing_c", "alpha", "xi", "eps_ab", "eps_ba"):
+        if s[key] is not None:
+            kw[key] = s[key]
+    if s["hindrance"] != "auto":
+        kw["hindrance"] = s["hindrance"]
+    params = SBMParams(**kw)
+    numerics = SBMNumerics(n_y=s["n_y"], order=s["order"], domain=s["domain"], tol=s["tol"], method=s["method"])
+    if s["strains"] is not None:
+        gamma = np.array(sorted(set(float(g) for g in s["strains"])))
+    else:
+        gamma = np.linspace(0.0, s["strain"], s["n_strains"])
+    y = np.linspace(0.0, ch["H_y"], s["ny_out"])
+    return params, numerics, y, gamma
+
+
+def validate(scene):
+    s = scene["sbm"]
+    if not scene.channel["walls"]:
+        raise scene.error("channel", "walls", False, "true for the [sbm] stage (a wall-bounded channel)")
+    if s["strains"] is not None:
+        g = s["strains"]
+        if len(g) < 2 or min(g) < 0 or len(set(g)) != len(g):
+            raise scene.error("sbm", "strains", g, "at least 2 distinct strains >= 0")
+    if not scene.bidisperse and (s["eps_ab"] or s["eps_ba"]):
+        key = "eps_ab" if s["eps_ab"] else "eps_ba"
+        raise scene.error("sbm", key, s[key], "0 for a monodisperse suspension")
+    if not scene.bidisperse and s["hindrance"].startswith("shauly"):
+        raise scene.error("sbm", "hindrance", s["hindrance"], "richardson-zaki or miller-morris for a monodisperse suspension")
+    try:
+        params, numerics, _, _ = build(scene)
+        params.validate()
+        numerics.validate()
+    except SBMError as exc:
+        if exc.key is None:
+            raise scene.error("sbm", "?", None, str(exc)) from None
+        key = "lambda" if exc.key == "lam" else exc.key
+        raise scene.error(_SECTION.get(exc.key, "sbm"), key, exc.value, exc.allowed) from None
+
+
+def _nearest(gamma, wanted):
+    return np.unique([int(np.argmin(np.abs(gamma - w))) for w in wanted])
+
+
+def run(scene, out, progress=True):
+    """Run the forward model; write Profiles to ``out`` and a PNG beside it; return summary lines."""
+    params, numerics, y, gamma = build(scene)
+    t0 = time.perf_counter()
+    solver = ChannelSBM(params, numerics)
+    states, times, _ = solver.integrate(gamma, progress=progress)
+    wall = time.perf_counter() - t0
+    prof = to_profiles(solver, states, times, y, gamma)
+    prof.attrs["scene"] = scene.text
+    out = Path(out)
+    prof.save(out)
+    png = out.with_suffix(".png")
+    from ..plots import plot_profiles
+
+    wanted = scene["sbm"]["plot_strains"]
+    if wanted is None:
+        wanted = [g for g in (0, 20, 60, 120, 260, 400, 635) if g <= gamma[-1]] + [gamma[-1]]
+    species = list(prof.species)
+    if params.bidisperse:
+        species = ["all", "large", "small"]
+    plot_profiles(prof, ["phi", "sigma22", "flux"], png, species=species, strains=_nearest(gamma, wanted),
+                  title=f"SBM ({params.closure}, {params.kind}, phi_B = {params.phi_B:g}"
+                        + (f", lambda = {params.lam:g}, beta = {params.beta:g}" if params.bidisperse else "") + ")")
+    v0 = solver.volumes(solver.initial_state())
+    drift = max(float(np.max(np.abs(solver.volumes(x) / v0 - 1.0))) for x in states)
+    st = solver.stats
+    phi_all = prof.field("phi", "all")
+    lines = [
+        f"sbm: {params.kind}, {params.closure}, hindrance {params.hindrance}, xi = {params.xi:g}"
+        + (f", eps = ({params.eps_ab:g}, {params.eps_ba:g})" if params.bidisperse else ""),
+        f"P{numerics.order}, {numerics.n_y} elements per half gap ({numerics.domain}), {numerics.method} tol "
+        f"{numerics.tol:g}: {st.steps} steps ({st.rejected} rejected), {st.newton} Newton iterations, {wall:.2f} s",
+        f"to strain {gamma[-1]:g} (time {times[-1]:.4g}): bulk velocity U_z = {prof.attrs['bulk_velocity'][-1]:.4f}, "
+        f"centreline phi = {phi_all[np.argmin(np.abs(y - params.h)), -1]:.4f}, wall phi = {phi_all[0, -1]:.4f}",
+        f"species volume drift (max relative) {drift:.2e}",
+        f"wrote {out} and {png}",
+    ]
+    return lines
