@@ -46,7 +46,7 @@ def sigma_exact(species, y, gamma):
     """Closed-form particle normal stress sigma_22 (negative, compressive), in mu/time units."""
     c, s = _shape(y, gamma)
     amp = {"all": 1.0, "large": 0.35, "small": 0.65}[species]
-    return -SIGMA_W * amp * (0.6 + 0.3 * np.tanh(gamma / 150.0)) * (1.0 + 0.25 * s * c
+    return -SIGMA_W * amp * (0.6 + 0.3 * np.tanh(gamma / 150.0)) * (1.0 - 0.25 * s * c
                                                                     + 0.05 * np.sin(0.05 * y * (1 + gamma / 200.0)))
 
 
@@ -56,7 +56,7 @@ def dsigma_dy(species, y, gamma, h=None):
     dc = -np.pi / 20.0 * np.sin(np.pi * (y - 20.0) / 20.0)
     amp = {"all": 1.0, "large": 0.35, "small": 0.65}[species]
     k = 0.05 * (1 + gamma / 200.0)
-    return -SIGMA_W * amp * (0.6 + 0.3 * np.tanh(gamma / 150.0)) * (0.25 * s * dc + 0.05 * k * np.cos(k * y))
+    return -SIGMA_W * amp * (0.6 + 0.3 * np.tanh(gamma / 150.0)) * (-0.25 * s * dc + 0.05 * k * np.cos(k * y))
 
 
 def species_of(kind):

@@ -308,7 +308,7 @@ def assemble_fe(problem, basis):
 
     lsq_stiffness, lsq_load, boundary_mass, boundary_load = _forms()
     mesh = basis.mesh
-    X = basis.global_coordinates().value
+    X = np.asarray(basis.global_coordinates())
     yq, gq = X[0], X[1]
     K = problem.k(yq, gq)  # (ns, nel, nqp)
     J = problem.j(yq, gq)
@@ -322,7 +322,7 @@ def assemble_fe(problem, basis):
     y0 = problem.window[0]
     facets = mesh.facets_satisfying(lambda x: np.isclose(x[0], y0, atol=1e-12 * max(1.0, abs(y0))))
     fb = FacetBasis(mesh, basis.elem, facets=facets, intorder=basis.intorder if hasattr(basis, "intorder") else 6)
-    gf = problem.g(fb.global_coordinates().value[1])
+    gf = problem.g(np.asarray(fb.global_coordinates())[1])
     M = asm(boundary_mass, fb, C=problem.C)
     blocks = [[None] * ns for _ in range(ns)]
     rhs = []
@@ -347,19 +347,46 @@ class FESolution:
     coefficients: np.ndarray  # (ns, N)
     timings: dict
 
+    def _locate(self, pts):
+        """Element index and reference coordinates of points on the tensor mesh.
+
+        The mesh is a tensor grid of rectangles, so the element is found by
+        bisection in each direction and the reference coordinates by the
+        element's affine map (exact for rectangles); much cheaper than a
+        general element finder and inverse mapping.
+        """
+        if not hasattr(self, "_cellmap"):
+            mesh, mapping = self.basis.mesh, self.basis.mapping
+            self._ys = np.unique(mesh.p[0])
+            self._gs = np.unique(mesh.p[1])
+            cen = mesh.p[:, mesh.t].mean(axis=1)
+            ci = np.searchsorted(self._ys, cen[0]) - 1
+            cj = np.searchsorted(self._gs, cen[1]) - 1
+            self._cellmap = np.empty((self._ys.size - 1, self._gs.size - 1), dtype=np.int64)
+            self._cellmap[ci, cj] = np.arange(mesh.t.shape[1])
+            F = mapping.F(np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]))  # (2, nel, 3)
+            self._origin = F[:, :, 0]
+            self._edges = np.stack([F[:, :, 1] - F[:, :, 0], F[:, :, 2] - F[:, :, 0]], axis=-1)  # (2, nel, 2)
+        i = np.clip(np.searchsorted(self._ys, pts[0], side="right") - 1, 0, self._ys.size - 2)
+        j = np.clip(np.searchsorted(self._gs, pts[1], side="right") - 1, 0, self._gs.size - 2)
+        cells = self._cellmap[i, j]
+        M = np.moveaxis(self._edges[:, cells, :], 1, 0)  # (n, 2, 2)
+        rhs = (pts - self._origin[:, cells]).T[..., None]
+        loc = np.linalg.solve(M, rhs)[..., 0].T  # (2, n)
+        return cells, loc[:, :, None]
+
     def _probe(self, y, gamma, grad=False):
         y = np.asarray(y, dtype=float)
         gamma = np.broadcast_to(np.asarray(gamma, dtype=float), y.shape)
         y0, y1, g0, g1 = self.problem.window
         pts = np.vstack([np.clip(y.ravel(), y0, y1), np.clip(gamma.ravel(), g0, g1)])
         b = self.basis
-        cells = b.mesh.element_finder(mapping=b.mapping)(*pts)
-        loc = b.mapping.invF(pts[:, :, None], tind=cells)
+        cells, loc = self._locate(pts)
         rows, cols, vals = [], [], []
         n = pts.shape[1]
         for i in range(b.Nbfun):
             df = b.elem.gbasis(b.mapping, loc, i, tind=cells)[0]
-            v = df.grad[0] if grad else df.value
+            v = df.grad[0] if grad else np.asarray(df)
             rows.append(np.arange(n))
             cols.append(b.element_dofs[i, cells])
             vals.append(np.asarray(v).reshape(n))

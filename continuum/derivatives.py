@@ -1,0 +1,147 @@
+"""Fluxes from profiles: the paper's forward check (Eq. 11) and flux from volume fraction (Eq. 22).
+
+Eq. 11:  j = (2 a^2 / (9 mu)) f(phi) d sigma_22/dy, which needs the derivative of a
+noisy measured stress. Two derivative methods, per strain column:
+
+- ``polyfit``: the paper's least-squares polynomial of degree 20 (in a scaled
+  variable, numpy's Polynomial.fit), differentiated exactly.
+- ``fe``: a regularised finite-element projection: u in the C1 cubic Hermite
+  space on a 1-D mesh minimising sum_i (u(y_i) - sigma_i)^2 + alpha int (u'')^2 dy
+  (a finite-element smoothing spline), with alpha chosen by generalised
+  cross-validation (GCV) over a log grid unless given; then du/dy.  Penalising
+  the curvature rather than the slope (an H1 penalty) leaves linear trends, and
+  so the mean derivative, unbiased; an H1 penalty shrinks every derivative
+  toward zero.
+
+Eq. 22:  d phi/dt + dj/dy = 0 in a unidirectional channel, so with
+d gamma/dt = U_z / h,  j(y) = -(U_z / h) int_{wall}^{y} d phi/d gamma dy'.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+METHODS = ("polyfit", "fe")
+
+
+class DerivativeError(ValueError):
+    """Bad request for a derivative; one-line message."""
+
+
+def derivative_polyfit(y, values, degree=20):
+    """d/dy of a degree-``degree`` least-squares polynomial fit, column by column.
+
+    values: (ny, ncol). Returns (fit, derivative), both (ny, ncol).
+    """
+    from numpy.polynomial import Polynomial
+
+    y = np.asarray(y, dtype=float)
+    values = np.atleast_2d(np.asarray(values, dtype=float).T).T
+    if degree >= y.size:
+        raise DerivativeError(f"polynomial degree {degree} needs more than {degree} points in y, got {y.size}")
+    fit = np.empty_like(values)
+    der = np.empty_like(values)
+    for c in range(values.shape[1]):
+        p = Polynomial.fit(y, values[:, c], degree)
+        fit[:, c] = p(y)
+        der[:, c] = p.deriv()(y)
+    return fit, der
+
+
+def _fe_smoother(y, n_el=None):
+    from skfem import Basis, BilinearForm, ElementLineHermite, MeshLine, asm
+
+    @BilinearForm
+    def curvature_energy(u, v, _):
+        return u.hess[0][0] * v.hess[0][0]
+
+    n_el = n_el or max(8, y.size // 2)
+    mesh = MeshLine(np.linspace(y[0], y[-1], n_el + 1))
+    basis = Basis(mesh, ElementLineHermite())
+    K = asm(curvature_energy, basis).toarray()
+    P = basis.probes(y[None, :]).toarray()
+    cells = mesh.element_finder()(y)
+    loc = basis.mapping.invF(y[None, :, None], tind=cells)
+    D = np.zeros_like(P)
+    for i in range(basis.Nbfun):
+        g = basis.elem.gbasis(basis.mapping, loc, i, tind=cells)[0].grad[0].reshape(-1)
+        np.add.at(D, (np.arange(y.size), basis.element_dofs[i, cells]), g)
+    return P, K, D
+
+
+def derivative_fe(y, values, alpha=None, alphas=None):
+    """Curvature-regularised Hermite projection of each column and its derivative.
+
+    alpha: the regularisation weight; None picks it by GCV (one alpha for all
+    columns, minimising the summed GCV score). Returns (fit, derivative, alpha).
+    """
+    y = np.asarray(y, dtype=float)
+    values = np.atleast_2d(np.asarray(values, dtype=float).T).T
+    P, K, D = _fe_smoother(y)
+    PtP = P.T @ P
+    Pt = P.T
+    n = y.size
+    scale = np.trace(PtP) / max(np.trace(K), 1e-300)
+
+    def solve(a):
+        A = PtP + a * scale * K
+        coef = np.linalg.solve(A, Pt @ values)
+        return coef, A
+
+    if alpha is None:
+        grid = alphas if alphas is not None else np.logspace(-12, 4, 65)
+        best = None
+        for a in grid:
+            coef, A = solve(a)
+            H = P @ np.linalg.solve(A, Pt)
+            resid = values - P @ coef
+            tr = n - np.trace(H)
+            score = n * np.sum(resid**2) / max(tr, 1e-12) ** 2
+            if best is None or score < best[0]:
+                best = (score, a)
+        alpha = best[1]
+    coef, _ = solve(alpha)
+    return P @ coef, D @ coef, float(alpha)
+
+
+def flux_from_stress(y, sigma22, k, method="fe", degree=20, alpha=None):
+    """Eq. 11: j = k d sigma22/dy with k = 2 a^2 f(phi)/(9 mu) given on the same grid (ny, ncol)."""
+    if method == "polyfit":
+        _, d = derivative_polyfit(y, sigma22, degree)
+        return k * d
+    if method == "fe":
+        _, d, _ = derivative_fe(y, sigma22, alpha)
+        return k * d
+    raise DerivativeError(f"unknown derivative method {method!r}; allowed: {', '.join(METHODS)}")
+
+
+def flux_from_phi(y, gamma, phi, bulk_velocity, h, side="nearest"):
+    """Eq. 22: j(y, gamma) = -(U_z/h) int_{wall}^{y} d phi/d gamma dy'.
+
+    y must start at the lower wall side (``side="lower"``), end at the upper wall
+    side (``"upper"``), or both (``"nearest"``: each point integrates from the
+    closer end, which halves the accumulated error; mass conservation makes the
+    two agree for exact data). d phi/d gamma is second-order finite differences
+    on the (possibly non-uniform) strain grid; the y-integral is the cumulative
+    trapezoid rule. bulk_velocity: a number or an array over gamma.
+    """
+    from scipy.integrate import cumulative_trapezoid
+
+    y = np.asarray(y, dtype=float)
+    gamma = np.asarray(gamma, dtype=float)
+    phi = np.asarray(phi, dtype=float)
+    if gamma.size < 3:
+        raise DerivativeError("flux from volume fraction needs at least 3 strain values")
+    U = np.broadcast_to(np.asarray(bulk_velocity, dtype=float), gamma.shape)
+    dphi = np.gradient(phi, gamma, axis=1, edge_order=2)
+    rate = dphi * (U / h)[None, :]  # d phi / dt
+    from_lower = -cumulative_trapezoid(rate, y, axis=0, initial=0.0)
+    from_upper = -cumulative_trapezoid(rate[::-1], y[::-1], axis=0, initial=0.0)[::-1]
+    if side == "lower":
+        return from_lower
+    if side == "upper":
+        return from_upper
+    if side == "nearest":
+        mid = 0.5 * (y[0] + y[-1])
+        return np.where((y <= mid)[:, None], from_lower, from_upper)
+    raise DerivativeError(f"unknown side {side!r}; allowed: lower, upper, nearest")

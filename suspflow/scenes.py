@@ -1,0 +1,144 @@
+"""Scene files: load, validate every key before any work, and say what went wrong in one line.
+
+A scene (TOML) names the physical system once, in [channel] and [suspension],
+then only the stages it wants, each in its own section. Stages run in the fixed
+order of ``STAGE_ORDER``; a stage that the scene does not name is not computed.
+Every stage is one module ``suspflow.stages.<name>`` with ``SCHEMA`` (its keys),
+``validate(scene)`` (cross-key checks) and ``run(...)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import tomllib
+from pathlib import Path
+
+from .schema import BadValue, Key, SceneError, fmt
+
+STAGE_ORDER = ("data", "particles", "sbm", "recover")
+
+COMMON = {
+    "channel": {
+        "H_y": Key(float, lo=0, lo_open=True, doc="gap between the walls, in units of the (large) radius a"),
+        "L_x": Key(float, default=None, lo=0, lo_open=True, doc="spanwise period (particles only)"),
+        "L_z": Key(float, default=None, lo=0, lo_open=True, doc="streamwise period (particles only)"),
+        "f_D": Key(float, default=0.0288, lo=0, lo_open=True, doc="driving pressure gradient (body force on the fluid)"),
+        "walls": Key(bool, default=True, doc="no-slip walls at y = 0 and y = H_y (false: periodic in y)"),
+    },
+    "suspension": {
+        "kind": Key(str, default="monodisperse", choices=("monodisperse", "bidisperse")),
+        "phi_B": Key(float, lo=0, hi=1, lo_open=True, hi_open=True, doc="bulk volume fraction"),
+        "lambda": Key(float, default=None, lo=0, hi=1, lo_open=True, doc="size ratio a_S / a_L (bidisperse)"),
+        "beta": Key(float, default=None, lo=0, hi=1, doc="small-particle fraction phi_S / phi_B (bidisperse)"),
+    },
+}
+
+
+class Scene:
+    """A validated scene: ``scene["sbm"]["xi"]``; ``scene.stages`` lists the named stages in run order."""
+
+    def __init__(self, path, text, sections, stages):
+        self.path = Path(path)
+        self.text = text
+        self.sections = sections
+        self.stages = stages
+
+    def __getitem__(self, name):
+        return self.sections[name]
+
+    def has(self, name):
+        return name in self.sections
+
+    @property
+    def channel(self):
+        return self.sections["channel"]
+
+    @property
+    def suspension(self):
+        return self.sections["suspension"]
+
+    @property
+    def bidisperse(self):
+        return self.suspension["kind"] == "bidisperse"
+
+    @property
+    def name(self):
+        return self.path.stem
+
+    def error(self, section, key, value, allowed):
+        """A SceneError naming the file, the key, its value and what is allowed."""
+        return SceneError(f"{self.path}: [{section}] {key} = {fmt(value)}: allowed {allowed}")
+
+
+def stage_module(name):
+    return importlib.import_module(f"suspflow.stages.{name}")
+
+
+def _check_section(path, section, raw, schema):
+    if not isinstance(raw, dict):
+        raise SceneError(f"{path}: [{section}] must be a table of keys")
+    out = {}
+    for key, value in raw.items():
+        if key not in schema:
+            raise SceneError(f"{path}: [{section}] unknown key {key!r}; allowed: {', '.join(schema)}")
+        try:
+            out[key] = schema[key].check(value)
+        except BadValue as exc:
+            raise SceneError(f"{path}: [{section}] {key} = {fmt(value)}: allowed {exc}") from None
+    for key, spec in schema.items():
+        if key not in out:
+            if spec.required:
+                raise SceneError(f"{path}: [{section}] missing key {key!r} ({spec.allowed()}"
+                                 + (f": {spec.doc}" if spec.doc else "") + ")")
+            out[key] = spec.default
+    return out
+
+
+def load_scene(path):
+    """Read and validate a scene; raise SceneError (one line) on anything wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise SceneError(f"{path}: no such scene file")
+    text = path.read_text()
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: not valid TOML: {exc}") from None
+    allowed_sections = list(COMMON) + list(STAGE_ORDER)
+    for section in raw:
+        if section not in allowed_sections:
+            raise SceneError(f"{path}: unknown section [{section}]; allowed: "
+                             + ", ".join(f"[{s}]" for s in allowed_sections))
+    stages = [s for s in STAGE_ORDER if s in raw]
+    if not stages:
+        raise SceneError(f"{path}: names no stage; allowed stages: " + ", ".join(f"[{s}]" for s in STAGE_ORDER))
+    sections = {}
+    for section, schema in COMMON.items():
+        if section not in raw:
+            raise SceneError(f"{path}: missing section [{section}]")
+        sections[section] = _check_section(path, section, raw[section], schema)
+    modules = {}
+    for st in stages:
+        try:
+            modules[st] = stage_module(st)
+        except ModuleNotFoundError:
+            raise SceneError(f"{path}: stage [{st}] is not available in this installation") from None
+        sections[st] = _check_section(path, st, raw[st], modules[st].SCHEMA)
+    scene = Scene(path, text, sections, stages)
+    _validate_common(scene)
+    for st in stages:
+        modules[st].validate(scene)
+    return scene
+
+
+def _validate_common(scene):
+    sus = scene.suspension
+    if sus["kind"] == "bidisperse":
+        for key in ("lambda", "beta"):
+            if sus[key] is None:
+                raise SceneError(f"{scene.path}: [suspension] kind = \"bidisperse\" needs {key!r} "
+                                 f"({COMMON['suspension'][key].allowed()})")
+    else:
+        for key in ("lambda", "beta"):
+            if sus[key] is not None:
+                raise scene.error("suspension", key, sus[key], "only with kind = \"bidisperse\"")

@@ -1,0 +1,111 @@
+"""Typed keys of scene sections: each key knows its type, default and allowed range.
+
+A stage module declares ``SCHEMA = {"key": Key(float, default=1.0, lo=0, lo_open=True)}``;
+the scene loader checks every key of the section against it before any work
+starts, and a bad value becomes a one-line SceneError naming file, key, value and
+what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+REQUIRED = object()
+
+
+class SceneError(Exception):
+    """A scene that cannot run; str() is one line naming file, key, value and what is allowed."""
+
+
+class BadValue(ValueError):
+    """Raised by Key.check with the 'allowed' text."""
+
+
+_TYPE_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true or false", list: "a list"}
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scene key. ``type`` is float, int, str, bool or list (then ``item`` types the entries)."""
+
+    type: type
+    default: Any = REQUIRED
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple | None = None
+    item: type | None = None
+    length: int | None = None
+    doc: str = ""
+
+    @property
+    def required(self):
+        return self.default is REQUIRED
+
+    def allowed(self) -> str:
+        if self.choices is not None:
+            prefix = "a list of " if self.type is list else "one of "
+            return prefix + ", ".join(fmt(c) for c in self.choices)
+        base = _TYPE_NAMES.get(self.type, self.type.__name__)
+        if self.type is list and self.item is not None:
+            base = f"a list of {_TYPE_NAMES.get(self.item, self.item.__name__).replace('a ', '').replace('an ', '')}s"
+            if self.length:
+                base = f"a list of {self.length} " + base.split("a list of ")[1]
+        rng = []
+        if self.lo is not None:
+            rng.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+        if self.hi is not None:
+            rng.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
+        return base + (" " + " and ".join(rng) if rng else "")
+
+    def _scalar(self, value, typ):
+        if typ is bool:
+            if not isinstance(value, bool):
+                raise BadValue(self.allowed())
+            return value
+        if typ is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise BadValue(self.allowed())
+        elif typ is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise BadValue(self.allowed())
+            value = float(value)
+            if not math.isfinite(value):
+                raise BadValue(self.allowed())
+        elif typ is str:
+            if not isinstance(value, str):
+                raise BadValue(self.allowed())
+        if typ in (int, float):
+            if self.lo is not None and (value < self.lo or (self.lo_open and value == self.lo)):
+                raise BadValue(self.allowed())
+            if self.hi is not None and (value > self.hi or (self.hi_open and value == self.hi)):
+                raise BadValue(self.allowed())
+        return value
+
+    def check(self, value):
+        """Return the value converted to the key's type, or raise BadValue(allowed)."""
+        if self.type is list:
+            if not isinstance(value, list):
+                raise BadValue(self.allowed())
+            if self.length is not None and len(value) != self.length:
+                raise BadValue(self.allowed())
+            out = [self._scalar(v, self.item) if self.item else v for v in value]
+            if self.choices is not None and any(v not in self.choices for v in out):
+                raise BadValue(self.allowed())
+            return out
+        value = self._scalar(value, self.type)
+        if self.choices is not None and value not in self.choices:
+            raise BadValue(self.allowed())
+        return value
+
+
+def fmt(value) -> str:
+    """Show a value as it would appear in TOML."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return repr(value).replace("'", '"')
+    return repr(value)

@@ -1,0 +1,1 @@
+"""Scene stages: one module per stage, each with SCHEMA, validate(scene) and run(...)."""

@@ -1,0 +1,172 @@
+"""[recover] stage: least-squares stress recovery from flux and volume fraction.
+
+Used by ``suspflow run`` (a scene's [recover] section) and ``suspflow recover``.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from continuum import closures
+from continuum.profiles import Profiles
+from continuum.recovery import RecoveryProblem, recover_fe, rmse
+
+from ..schema import Key
+
+SCHEMA = {
+    "method": Key(str, default="fe", choices=("fe", "gnn")),
+    "input": Key(str, default="", doc="profiles file; empty: the profiles of the scene's previous stage"),
+    "window": Key(list, default=None, item=float, length=4, doc="[y0, y1, gamma0, gamma1]"),
+    "order": Key(int, default=2, choices=(1, 2)),
+    "mesh": Key(list, default=[64, 32], item=int, length=2, doc="cells in y and gamma"),
+    "C": Key(float, default=0.1, lo=0, lo_open=True),
+    "hindrance": Key(str, default="auto", choices=("auto",) + closures.HINDRANCES),
+    "alpha": Key(float, default=closures.ALPHA, lo=0),
+    "phi_m": Key(float, default=closures.PHI_M, lo=0, hi=1, lo_open=True, hi_open=True),
+    "eps_ab": Key(float, default=0.0),
+    "eps_ba": Key(float, default=0.0),
+    "boundary_stress": Key(float, default=None),
+    "n_bases": Key(int, default=7, lo=1, hi=12),
+    "width0": Key(int, default=20, lo=1),
+    "quadrature": Key(list, default=[256, 128], item=int, length=2),
+    "epochs": Key(int, default=None, lo=1),
+    "seed": Key(int, default=0, lo=0),
+    "device": Key(str, default="cpu", choices=("cpu", "cuda")),
+    "compare_fe": Key(bool, default=False, doc="with method = gnn: also solve with FE and report the difference"),
+}
+
+
+def validate(scene):
+    r = scene["recover"]
+    if r["eps_ab"] * r["eps_ba"] == 1.0:
+        raise scene.error("recover", "eps_ba", r["eps_ba"], "eps_ab * eps_ba != 1 (the coupled problem is singular)")
+    if (r["eps_ab"] or r["eps_ba"]) and not scene.bidisperse:
+        raise scene.error("recover", "eps_ab", r["eps_ab"], "0 for a monodisperse suspension")
+    if r["window"] is not None:
+        y0, y1, g0, g1 = r["window"]
+        if not (y1 > y0 and g1 > g0):
+            raise scene.error("recover", "window", r["window"], "[y0, y1, gamma0, gamma1] with y1 > y0, gamma1 > gamma0")
+    for key in ("mesh", "quadrature"):
+        if any(v < 1 for v in r[key]):
+            raise scene.error("recover", key, r[key], "positive integers")
+    if r["input"] and not Path(r["input"]).is_file() and not (scene.path.parent / r["input"]).is_file():
+        raise scene.error("recover", "input", r["input"], "an existing profiles file")
+    if not r["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
+        raise scene.error("recover", "input", r["input"], "a profiles file, or a [data], [sbm] or [particles] stage before it")
+
+
+def recover_profiles(profiles, opts, progress=False):
+    """Recover sigma22 on ``profiles``; returns (output Profiles, report dict, solution).
+
+    opts: the [recover] keys (SCHEMA) plus optional "species".
+    """
+    species = opts.get("species")
+    hindrance = None if opts.get("hindrance", "auto") == "auto" else opts["hindrance"]
+    problem = RecoveryProblem.from_profiles(
+        profiles, species=species, window=opts.get("window"), hindrance=hindrance,
+        alpha=opts.get("alpha", closures.ALPHA), phi_m=opts.get("phi_m", closures.PHI_M),
+        coupling=(opts.get("eps_ab", 0.0), opts.get("eps_ba", 0.0)), C=opts.get("C", 0.1),
+        boundary_stress=opts.get("boundary_stress"))
+    report = {"method": opts.get("method", "fe"), "species": list(problem.species),
+              "window": list(problem.window), "hindrance": problem.meta["hindrance"]}
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        if opts.get("method", "fe") == "gnn":
+            sol = _recover_gnn(problem, opts, progress)
+            report["estimates"] = [float(e) for e in sol.estimates]
+        else:
+            sol = recover_fe(problem, shape=tuple(opts.get("mesh", (64, 32))), order=opts.get("order", 2))
+            report["timings"] = sol.timings
+            report["dofs"] = int(sol.ndofs)
+    report["warnings"] = [str(w.message) for w in caught]
+    report["wall_time"] = time.perf_counter() - t0
+
+    y0, y1, g0, g1 = problem.window
+    eps = 1e-9 * max(1.0, abs(y1), abs(g1))
+    ym = (profiles.y >= y0 - eps) & (profiles.y <= y1 + eps)
+    gm = (profiles.gamma >= g0 - eps) & (profiles.gamma <= g1 + eps)
+    if ym.sum() < 2 or gm.sum() < 2:
+        from continuum.recovery import RecoveryError
+
+        raise RecoveryError("the recovery window holds fewer than 2 data points in y or gamma")
+    y, gamma = profiles.y[ym], profiles.gamma[gm]
+    Y, G = np.meshgrid(y, gamma, indexing="ij")
+    S = sol.evaluate(Y, G)
+    J = sol.implied_flux(Y, G)
+    fields = {sp: {n: a[np.ix_(ym, gm)] for n, a in fs.items()} for sp, fs in profiles.fields.items()}
+    sw = profiles.attrs.get("sigma_w")
+    for i, sp in enumerate(problem.species):
+        fields[sp]["sigma22_recovered"] = S[i]
+        fields[sp]["flux_recovered"] = J[i]
+        if "sigma22" in fields[sp]:
+            e = rmse(S[i], fields[sp]["sigma22"])
+            report[f"rmse_sigma22_{sp}"] = e
+            if sw:
+                report[f"rmse_sigma22_scaled_{sp}"] = e / float(sw)
+            ref = np.sqrt(np.mean(fields[sp]["sigma22"] ** 2))
+            report[f"rel_rms_sigma22_{sp}"] = e / ref if ref > 0 else float("nan")
+        report[f"rmse_flux_{sp}"] = rmse(J[i], fields[sp]["flux"])
+    attrs = dict(profiles.attrs)
+    attrs["recovery"] = {k: v for k, v in report.items() if not isinstance(v, float) or np.isfinite(v)}
+    out = Profiles(y, gamma, fields, attrs)
+    return out, report, sol
+
+
+def _recover_gnn(problem, opts, progress):
+    from inverse.gnn import recover_gnn
+
+    kw = dict(n_bases=opts.get("n_bases", 7), width0=opts.get("width0", 20),
+              quadrature=tuple(opts.get("quadrature", (256, 128))), seed=opts.get("seed", 0),
+              device=opts.get("device", "cpu"))
+    if opts.get("epochs"):
+        kw["epochs"] = opts["epochs"]
+    return recover_gnn(problem, **kw)
+
+
+def report_lines(report):
+    lines = [f"method: {report['method']}  species: {', '.join(report['species'])}  "
+             f"window: y in [{report['window'][0]:g}, {report['window'][1]:g}], "
+             f"gamma in [{report['window'][2]:g}, {report['window'][3]:g}]  hindrance: {report['hindrance']}"]
+    for key, val in report.items():
+        if key.startswith(("rmse_", "rel_rms_")):
+            lines.append(f"{key}: {val:.4g}")
+    if "timings" in report:
+        t = report["timings"]
+        lines.append(f"dofs: {report['dofs']}  assemble: {t['assemble']:.3f} s  solve: {t['solve']:.3f} s")
+    if "estimates" in report:
+        lines.append("per-basis error estimates: " + ", ".join(f"{e:.3g}" for e in report["estimates"]))
+    for w in report.get("warnings", []):
+        lines.append(f"warning: {w}")
+    return lines
+
+
+def run(scene, out, progress=True, input_path=None):
+    """Run the [recover] stage; ``out`` is the output .h5 path. Returns summary lines."""
+    r = dict(scene["recover"])
+    src = r["input"] or input_path
+    if r["input"] and not Path(src).is_file():
+        src = scene.path.parent / r["input"]
+    profiles = Profiles.load(src)
+    res, report, sol = recover_profiles(profiles, r, progress)
+    out = Path(out)
+    res.save(out)
+    png = out.with_suffix(".png")
+    from ..plots import plot_profiles
+
+    plot_profiles(res, ["sigma22", "flux"], png, species=list(report["species"]),
+                  overlays={"sigma22": "sigma22_recovered", "flux": "flux_recovered"},
+                  title=f"stress recovery ({report['method']}): data solid, recovered dashed")
+    lines = report_lines(report)
+    if r["method"] == "gnn" and r["compare_fe"]:
+        fe_res, fe_report, fe_sol = recover_profiles(profiles, {**r, "method": "fe"}, progress)
+        Y, G = np.meshgrid(res.y, res.gamma, indexing="ij")
+        diff = sol.evaluate(Y, G) - fe_sol.evaluate(Y, G)
+        lines.append(f"GNN vs FE: max |sigma22 difference| = {np.abs(diff).max():.3g} "
+                     f"(GNN {report['wall_time']:.1f} s, FE {fe_report['wall_time']:.2f} s)")
+    lines.append(f"wrote {out} and {png}")
+    return lines
