@@ -82,15 +82,17 @@ def _k_fn(species, hindrance, phi_fn):
     return k
 
 
-def manufactured_problem(kind="mono", C=0.1, phi_centre=0.0, window=WINDOW):
+def manufactured_problem(kind="mono", C=0.1, phi_centre=0.0, window=WINDOW, hindrance=None):
     """A RecoveryProblem with ``exact`` set. kind in {"mono", "bi", "coupled"}.
 
-    phi_centre shifts the monodisperse volume fraction (to push it toward phi_m).
+    phi_centre shifts the monodisperse volume fraction (to push it toward phi_m);
+    hindrance overrides the default (Richardson-Zaki mono, Shauly bidisperse).
     """
     species = species_of(kind)
     eps = (0.3, 0.1) if kind == "coupled" else (0.0, 0.0)
     E = coupling_matrix(species, *eps)
-    hindrance = "richardson-zaki" if kind == "mono" else "shauly"
+    if hindrance is None:
+        hindrance = "richardson-zaki" if kind == "mono" else "shauly"
 
     def phi_fn(s, y, g):
         return phi_exact(s, y, g, phi_centre if s == "all" else 0.0)

@@ -236,7 +236,9 @@ class Profiles:
         Columns: y, gamma and any of the fields (phi, flux, u_z, sigma11 ... sigma23,
         pressure). Rows must cover a tensor grid (every y with every gamma, any
         order, uniform or not) exactly once. An optional ``species`` column holds
-        the species of each row; otherwise all rows belong to ``species``.
+        the species of each row; otherwise all rows belong to ``species``. A
+        column left empty for every row of a species means that field is absent
+        for that species (as ``to_csv`` writes bidisperse data).
         """
         path = Path(path)
         if not path.is_file():
@@ -247,7 +249,7 @@ class Profiles:
             raise ProfilesError(f"{path}: needs a header line and at least one data row")
         sep = "," if "," in lines[0] else None
         header = [h.strip() for h in lines[0].split(sep)]
-        allowed = ["species", "y", "gamma", *FIELDS]
+        allowed = ["species", "y", "gamma", *FIELDS, *EXTRA_FIELDS]
         for h in header:
             if h not in allowed:
                 raise ProfilesError(f"{path}: unknown column {h!r}; allowed: {', '.join(allowed)}")
@@ -269,15 +271,19 @@ class Profiles:
             sp = parts[sp_col] if sp_col is not None else species
             if sp not in SPECIES:
                 raise ProfilesError(f"{path}: row {i}: unknown species {sp!r}; allowed: {', '.join(SPECIES)}")
+            raw = [parts[header.index(h)] for h in num_cols]
             try:
-                vals = [float(parts[header.index(h)]) for h in num_cols]
+                vals = [float(v) if v != "" else 0.0 for v in raw]
             except ValueError:
                 raise ProfilesError(f"{path}: row {i}: non-numeric value") from None
-            by_species.setdefault(sp, []).append(vals)
+            if raw[num_cols.index("y")] == "" or raw[num_cols.index("gamma")] == "":
+                raise ProfilesError(f"{path}: row {i}: empty y or gamma")
+            by_species.setdefault(sp, []).append((vals, [v == "" for v in raw]))
         fields = {}
         y_ref = g_ref = None
-        for sp, vals in by_species.items():
-            arr = np.array(vals)
+        for sp, rows_sp in by_species.items():
+            arr = np.array([r[0] for r in rows_sp])
+            empty = np.array([r[1] for r in rows_sp])
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(arr))[0]
                 raise ProfilesError(f"{path}: NaN or inf in column {num_cols[bad[1]]!r} (species {sp})")
@@ -299,8 +305,10 @@ class Profiles:
                 raise ProfilesError(f"{path}: species {sp} is on a different grid from the others")
             fields[sp] = {}
             for c, name in enumerate(num_cols):
-                if name in ("y", "gamma"):
-                    continue
+                if name in ("y", "gamma") or empty[:, c].all():
+                    continue  # a column left empty for a whole species: that field is absent there
+                if empty[:, c].any():
+                    raise ProfilesError(f"{path}: column {name!r} has empty cells (species {sp})")
                 grid = np.empty(ys.size * gs.size)
                 grid[flat] = arr[:, c]
                 fields[sp][name] = grid.reshape(ys.size, gs.size)
@@ -311,11 +319,8 @@ class Profiles:
     def to_csv(self, path):
         """Write a CSV with header species, y, gamma, then every field present (atomic)."""
         path = Path(path)
-        names = []
-        for fs in self.fields.values():
-            for n in fs:
-                if n not in names:
-                    names.append(n)
+        order = list(FIELDS) + list(EXTRA_FIELDS)
+        names = sorted({n for fs in self.fields.values() for n in fs}, key=order.index)
         Y, G = np.meshgrid(self.y, self.gamma, indexing="ij")
         lines = [",".join(["species", "y", "gamma", *names])]
         for sp, fs in self.fields.items():

@@ -1,0 +1,147 @@
+"""The command line and scenes: the quickstart, tables through recovery, one-line errors that write nothing."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from continuum.manufactured import manufactured_problem, manufactured_profiles
+from continuum.profiles import Profiles
+from suspflow.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(args, capsys):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_table_through_command_line_recovers_manufactured_solution(tmp_path, capsys):
+    """A 201 x 91 manufactured table, imported and recovered with default settings: rel. L2 <= 1e-4."""
+    prof = manufactured_profiles("mono", ny=201, ng=91)
+    table = prof.to_csv(tmp_path / "mono.csv")
+    code, out, err = run_cli(["import", table, "-o", tmp_path / "d.h5", "--H-y", 40, "--f-D", 0.0288], capsys)
+    assert code == 0, err
+    code, out, err = run_cli(["recover", tmp_path / "d.h5", "--method", "fe", "-o", tmp_path / "r.h5"], capsys)
+    assert code == 0, err
+    assert "rmse_sigma22_all" in out
+    r = Profiles.load(tmp_path / "r.h5")
+    assert r.y[0] == pytest.approx(5.0) and r.y[-1] == pytest.approx(35.0)
+    Y, G = np.meshgrid(r.y, r.gamma, indexing="ij")
+    exact = manufactured_problem("mono").exact(Y, G)[0]
+    rel = np.linalg.norm(r.field("sigma22_recovered") - exact) / np.linalg.norm(exact)
+    assert rel <= 1e-4
+    assert r.attrs["recovery"]["rel_rms_sigma22_all"] == pytest.approx(rel, rel=1e-6)
+    code, out, err = run_cli(["export", tmp_path / "r.h5", "-o", tmp_path / "r.csv"], capsys)
+    assert code == 0 and (tmp_path / "r.csv").read_text().startswith("species,y,gamma,phi,flux,sigma22,sigma22_recovered,flux_recovered\n")
+
+
+def test_bidisperse_coupled_command_line(tmp_path, capsys):
+    prof = manufactured_profiles("coupled", ny=81, ng=31)
+    prof.save(tmp_path / "c.h5")
+    code, out, err = run_cli(["recover", tmp_path / "c.h5", "-o", tmp_path / "r.h5", "--eps-ab", 0.3,
+                              "--eps-ba", 0.1, "--mesh", "32x16"], capsys)
+    assert code == 0, err
+    r = Profiles.load(tmp_path / "r.h5")
+    for sp in ("large", "small"):
+        e = r.field("sigma22_recovered", sp) - r.field("sigma22", sp)
+        assert np.abs(e).max() < 1e-4 * np.abs(r.field("sigma22", sp)).max()
+
+
+def test_flux_from_phi_then_recover(tmp_path, capsys):
+    """phi-only data: Eq. 22 gives the flux, which feeds the recovery."""
+    y = np.linspace(0, 40, 161)
+    g = np.linspace(0, 100, 101)
+    Y, G = np.meshgrid(y, g, indexing="ij")
+    A, H, U = 1e-3, 40.0, 1.3
+    phi = 0.4 + (20 / U) * A * 2 * np.pi / H * np.cos(2 * np.pi * Y / H) * 50 * (np.exp(-G / 50) - 1)
+    Profiles(y, g, {"all": {"phi": phi}}, {"H_y": H, "bulk_velocity": U}).save(tmp_path / "phi.h5")
+    code, out, err = run_cli(["flux", tmp_path / "phi.h5", "--from", "phi", "-o", tmp_path / "j.h5"], capsys)
+    assert code == 0, err
+    j = Profiles.load(tmp_path / "j.h5").field("flux")
+    exact = A * np.sin(2 * np.pi * Y / H) * np.exp(-G / 50)
+    assert np.abs(j - exact).max() < 2e-3 * np.abs(exact).max()
+    code, out, err = run_cli(["recover", tmp_path / "j.h5", "-o", tmp_path / "r.h5", "--boundary-stress", -0.4],
+                             capsys)
+    assert code == 0, err
+
+
+def test_quickstart_scene_runs(tmp_path, capsys):
+    code, out, err = run_cli(["run", ROOT / "cases" / "quickstart.toml", "-o", tmp_path / "qs"], capsys)
+    assert code == 0, err
+    assert (tmp_path / "qs" / "recover.png").stat().st_size > 10_000
+    r = Profiles.load(tmp_path / "qs" / "recover.h5")
+    assert r.attrs["recovery"]["rel_rms_sigma22_all"] < 1e-5
+
+
+BAD_SCENES = [
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[recover]\nmethod = 'xx'\n", "method"),
+    ("[channel]\nH_y = -1.0\n[suspension]\nphi_B = 0.4\n[data]\n", "H_y"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[data]\ncolour = 1\n", "unknown key 'colour'"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[dat]\n", "unknown section [dat]"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 'high'\n[data]\n", "phi_B"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n", "names no stage"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\nlambda = 0.6\n[data]\n", "lambda"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nkind = 'bidisperse'\nphi_B = 0.4\nlambda = 1.5\nbeta = 0.5\n[data]\n",
+     "lambda = 1.5"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[data]\n[recover]\nmesh = [0, 3]\n", "mesh"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nkind = 'bidisperse'\nphi_B = 0.4\nlambda = 0.6\nbeta = 0.5\n"
+     "[data]\nkind = 'bi'\n[recover]\neps_ab = 1.0\neps_ba = 1.0\n", "eps_ab * eps_ba != 1"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[data]\n[recover]\nwindow = [30.0, 10.0, 20.0, 200.0]\n",
+     "window"),
+    ("[channel\nH_y = 40.0\n", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text,needle", BAD_SCENES)
+def test_bad_scene_is_one_line_error_and_writes_nothing(tmp_path, capsys, text, needle):
+    scene = tmp_path / "bad.toml"
+    scene.write_text(text)
+    out_dir = tmp_path / "out"
+    code, out, err = run_cli(["run", scene, "-o", out_dir], capsys)
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("suspflow: error: ") and needle in err
+    assert "Traceback" not in err and not out_dir.exists()
+    code, out, err2 = run_cli(["check", scene], capsys)
+    assert code == 2 and err2 == err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["recover", "missing.h5", "-o", "x.h5"], "no such file"),
+    (["recover", "{data}", "-o", "x.txt"], "allowed file types"),
+    (["recover", "{data}", "-o", "x.h5", "--mesh", "ten"], "--mesh"),
+    (["recover", "{data}", "-o", "x.h5", "--window", "20,20,20,200"], "empty recovery window"),
+    (["recover", "{data}", "-o", "x.h5", "-C", "-1"], "-C"),
+    (["recover", "{data}", "-o", "x.h5", "--method", "svd"], "invalid choice"),
+    (["flux", "{data}", "--from", "phi", "-o", "x.h5"], "--bulk-velocity"),
+    (["import", "{data}", "-o", "x.h5"], "unknown column"),
+    (["frobnicate"], "invalid choice"),
+    ([], "a command is needed"),
+])
+def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, needle):
+    data = tmp_path / "d.h5"
+    manufactured_profiles("mono", ny=21, ng=9).save(data)
+    if args[:1] == ["import"]:
+        data = tmp_path / "t.csv"
+        data.write_text("y,gamma,colour\n0,0,1\n")
+    args = [a.replace("{data}", str(data)) for a in args]
+    before = sorted(p.name for p in tmp_path.iterdir())
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        code, out, err = run_cli(args, capsys)
+    finally:
+        os.chdir(cwd)
+    assert code == 2 and err.count("\n") == 1 and needle in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_console_script_installed():
+    exe = Path(sys.executable).with_name("suspflow")
+    res = subprocess.run([str(exe), "check", str(ROOT / "cases" / "quickstart.toml")], capture_output=True, text=True)
+    assert res.returncode == 0 and "valid" in res.stdout
