@@ -503,9 +503,13 @@ class ChannelSBM:
             R = self.M_apply(Y) - theta * F - base
             dY = -solve(R)
             self.stats.newton += 1
-            Y = Y + dY
-            if not self.admissible(Y):
+            for _ in range(8):  # damp the update until phi stays in [0, phi_max)
+                if self.admissible(Y + dY):
+                    break
+                dY = 0.5 * dY
+            else:
                 return None
+            Y = Y + dY
             nrm = np.max(np.abs(dY))
             if nrm <= xtol:
                 F, U_z = self.rhs(Y)
@@ -674,6 +678,8 @@ class ChannelSBM:
         phis = np.stack([Pv @ ph for ph in Phi])
         S_nodal = p.normal_stress(Phi, self.ydof, gnl)
         dS = np.stack([Pd @ s for s in S_nodal])
+        if self.num.domain == "half":  # mean of the one-sided derivative and its mirror image
+            dS[:, np.abs(yc - p.h) < 1e-12 * p.h] = 0.0
         flux = (p.mobility[:, None] * p.hindrances(phis)) * (p.coupling @ dS) * parity
         eta_s, eta_n = p.viscosities(phis)
         gdot = p.f_D * (p.h - yc) / eta_s

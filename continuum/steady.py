@@ -85,7 +85,7 @@ def _phi_of_stress(params: SBMParams, y, Pi, gnl, comp, pmax, iters=64):
         up = val > Pi
         hi = np.where(up, mid, hi)
         lo = np.where(up, lo, mid)
-    return 0.5 * (lo + hi)
+    return np.minimum(0.5 * (lo + hi), pmax * (1.0 - 1e-14))
 
 
 def steady_state(params: SBMParams, y=None, quadrature=None) -> SteadyState:
