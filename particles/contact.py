@@ -1,0 +1,108 @@
+"""Short-range repulsive contact force of the paper's Eq. 1, between pairs and with walls.
+
+For two spheres of radii a_i, a_j with centre distance r and abar = (a_i + a_j)/2,
+
+    |F| = 6 pi mu abar F_ref ((R_ref^2 - r^2) / (R_ref^2 - 4 abar^2))^6,   r <= R_ref = 2.01 abar,
+
+zero beyond R_ref, directed along the line of centres and repulsive (physics.md
+section 2 reads the printed sign as the force on i). A wall acts as the particle's
+mirror image: r = 2 d with d the centre-wall distance, abar = a_i, along the wall
+normal. Units: mu = 1, lengths in a_L, forces in mu a_L^2 gdot units of the run.
+
+Contact stress of particle n (each particle takes half of each pair's virial):
+
+    S^C_n = -(1/2) sum_m r_nm (x) F_nm,    r_nm = Y_n - Y_m,  F_nm the force on n,
+
+and for a wall the particle takes the half of the virial of its mirror pair,
+-(1/2)(2 d n)(x) F = -d n (x) F. Repulsion gives a compressive (negative) stress;
+the contact pressure is Pi = -(1/3) tr S^C (Eq. 4).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+F_REF = 100.0
+R_REF_FACTOR = 2.01
+
+
+@numba.njit(cache=True, inline="always")
+def contact_force_magnitude(r, abar, f_ref, r_ref_factor):
+    """Eq. 1 magnitude (repulsive, >= 0) at centre distance r for mean radius abar."""
+    r_ref = r_ref_factor * abar
+    if r >= r_ref:
+        return 0.0
+    x = (r_ref * r_ref - r * r) / (r_ref * r_ref - 4.0 * abar * abar)
+    x2 = x * x
+    return 6.0 * math.pi * abar * f_ref * x2 * x2 * x2
+
+
+@numba.njit(cache=True)
+def pair_contact_forces(pos, radii, lengths, periodic, pairs, npairs, f_ref, r_ref_factor,
+                        forces, stress):
+    """Add Eq. 1 pair forces (N, 3) and contact stresses (N, 3, 3) for a half pair list.
+
+    ``lengths`` are the box edges (x, y, z) and ``periodic`` flags the periodic axes
+    (minimum image). Returns the number of pairs inside the force range.
+    """
+    active = 0
+    d = np.empty(3)
+    for p in range(npairs):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        r2 = 0.0
+        for k in range(3):
+            dk = pos[i, k] - pos[j, k]
+            if periodic[k]:
+                dk -= lengths[k] * np.rint(dk / lengths[k])
+            d[k] = dk
+            r2 += dk * dk
+        abar = 0.5 * (radii[i] + radii[j])
+        r_ref = r_ref_factor * abar
+        if r2 >= r_ref * r_ref:
+            continue
+        r = math.sqrt(r2)
+        fmag = contact_force_magnitude(r, abar, f_ref, r_ref_factor)
+        active += 1
+        for k in range(3):
+            fk = fmag * d[k] / r
+            forces[i, k] += fk
+            forces[j, k] -= fk
+            for m in range(3):
+                s = -0.5 * d[m] * fk
+                stress[i, m, k] += s
+                stress[j, m, k] += s
+    return active
+
+
+@numba.njit(cache=True)
+def wall_contact_forces(pos, radii, ly, f_ref, r_ref_factor, forces, stress):
+    """Add the mirror-image contact force of the walls y = 0 and y = ly.
+
+    Returns the number of particle-wall contacts inside the force range.
+    """
+    active = 0
+    n = pos.shape[0]
+    for i in range(n):
+        a = radii[i]
+        d_lo = pos[i, 1]
+        d_hi = ly - pos[i, 1]
+        f_lo = contact_force_magnitude(2.0 * d_lo, a, f_ref, r_ref_factor)
+        f_hi = contact_force_magnitude(2.0 * d_hi, a, f_ref, r_ref_factor)
+        if f_lo > 0.0:
+            active += 1
+            forces[i, 1] += f_lo
+            stress[i, 1, 1] -= d_lo * f_lo
+        if f_hi > 0.0:
+            active += 1
+            forces[i, 1] -= f_hi
+            stress[i, 1, 1] -= d_hi * f_hi
+    return active
+
+
+def contact_pressure(stress):
+    """Eq. 4: Pi = -(1/3) tr S^C for contact stresses of shape (..., 3, 3)."""
+    return -np.trace(stress, axis1=-2, axis2=-1) / 3.0

@@ -1,0 +1,519 @@
+"""FCM dynamics of a suspension in a pressure-driven channel: effects, integrator, driver.
+
+Recipe (paper Sec. 2): composition and random start (``initial``), then the
+overdamped motion dY_n/dt = V_n with V_n from the FCM mobility problem driven by
+the body force f^D e_z on the fluid and the particle forces of the scene's
+effects. Only the effects a scene names are built:
+
+- ``walls``      no-slip walls at y = 0, H_y (otherwise triply periodic) and, with
+                 ``contact``, the mirror-image wall contact of Eq. 1;
+- ``contact``    Eq. 1 pair forces on a Verlet list (``cells``);
+- ``stresslets`` the rigid-particle stresslets of the mobility solve.
+
+Each force effect is one callable ``effect(positions, forces, stress) -> active``
+adding into the force and contact-stress arrays; the velocity function sums the
+effects it was given and calls ``mobility.solve`` once.
+
+Integrator: variable-step second-order Adams-Bashforth,
+
+    Y^{n+1} = Y^n + h [ (1 + h/(2 h')) V^n - h/(2 h') V^{n-1} ],
+
+(h' the previous step, Euler for the first), one mobility solve per step.
+Step sizes grow by at most a factor 2 from one (sub)step to the next, which
+keeps the variable-step coefficients bounded. Guard: a proposed displacement is refused if some pair would end inside the
+contact range R_ref = 2.01 abar after approaching by more than ``guard_fraction``
+of that range's width 0.01 abar (or a particle would end inside the wall range
+1.005 a_i after approaching the wall by more than ``guard_fraction`` 0.005 a_i):
+a step is also refused when h k m > 1 for some active contact, with k the
+free-draining relative stiffness of Eq. 1 at its present separation and m =
+``contact_mobility`` (0.35: the FCM relative mobility of two touching spheres
+along their line of centres, monopoles only; stresslets lower it to 0.24), which
+is the stability bound of AB2 for the stiff contact modes. A refused step is
+subdivided by halves, up to 2^max_subdivisions pieces, and the
+run stops with :class:`GuardError` if even that is not enough.
+
+Strain: gamma += (1/h) mean_n(dY_n,z) per (sub)step, the same quadrature as the
+positions, i.e. gamma = (1/h) int U_z dt with U_z the bulk particle velocity and
+h = H_y / 2 (physics.md section 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import pathlib
+import time as _time
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from . import h5md
+from .cells import NeighbourList
+from .contact import F_REF, R_REF_FACTOR, pair_contact_forces, wall_contact_forces
+from .initial import composition, random_start
+
+EFFECTS = ("walls", "contact", "stresslets", "lubrication")
+IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets")
+
+
+class GuardError(RuntimeError):
+    """A step would let particles skip the contact force even after subdivision."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a run (lengths in a_L, mu = 1)."""
+
+    lx: float
+    ly: float
+    lz: float
+    walls: bool = True
+    f_d: float = 0.0288
+    kind: str = "monodisperse"
+    phi_b: float = 0.4
+    lam: float = 1.0
+    beta: float = 0.0
+    effects: tuple = ("walls", "contact", "stresslets")
+    dt: float = 2e-3
+    strain: float = 10.0
+    grid_spacing: float = 1.0 / 3.0
+    tol: float = 1e-2
+    seed: int = 0
+    output_every: float = 0.5
+    checkpoint_every: float = 5.0
+    inflation_steps: int = 1000
+    f_ref: float = F_REF
+    guard_fraction: float = 1.0
+    contact_mobility: float = 0.35
+    max_subdivisions: int = 8
+    skin: float = 0.2
+
+    def to_dict(self):
+        d = dataclasses.asdict(self)
+        d["effects"] = list(self.effects)
+        return d
+
+    @property
+    def lengths(self):
+        return np.array([self.lx, self.ly, self.lz], dtype=np.float64)
+
+    @property
+    def half_height(self):
+        return 0.5 * self.ly
+
+
+def max_dt(config):
+    """Largest time step the contact law allows (physics.md section 8).
+
+    Neighbours at contact (centres 2 a apart) in the particle-free wall shear rate
+    gdot_w = f^D h / mu separate or approach at 2 a gdot_w; one step may move them by
+    at most ``guard_fraction`` of the force range 0.01 a (the guard's allowance), so
+    dt <= guard_fraction 0.01 / (2 gdot_w), with a the smallest radius cancelling.
+    A triply periodic box without driving has no such bound (inf).
+    """
+    gdot_w = config.f_d * config.half_height if config.walls else 0.0
+    if gdot_w <= 0.0:
+        return math.inf
+    return config.guard_fraction * (R_REF_FACTOR - 2.0) / (2.0 * gdot_w)
+
+
+# --------------------------------------------------------------------------- effects
+
+def pair_contact_effect(radii, lengths, periodic, nlist, f_ref):
+    """Eq. 1 between all pairs of the neighbour list."""
+    def contact(pos, forces, stress):
+        return pair_contact_forces(pos, radii, lengths, periodic, nlist.pairs, nlist.npairs,
+                                   f_ref, R_REF_FACTOR, forces, stress)
+    contact.name = "contact"
+    return contact
+
+
+def wall_contact_effect(radii, ly, f_ref):
+    """Eq. 1 with the mirror image in the walls y = 0 and y = H_y."""
+    def wall_contact(pos, forces, stress):
+        return wall_contact_forces(pos, radii, ly, f_ref, R_REF_FACTOR, forces, stress)
+    wall_contact.name = "wall_contact"
+    return wall_contact
+
+
+def build_force_effects(config, radii, nlist):
+    """The force effects a scene names, in a fixed order."""
+    effects = []
+    if "contact" in config.effects:
+        periodic = np.array([True, not config.walls, True])
+        effects.append(pair_contact_effect(radii, config.lengths, periodic, nlist, config.f_ref))
+        if config.walls:
+            effects.append(wall_contact_effect(radii, config.ly, config.f_ref))
+    return effects
+
+
+def default_mobility(config, radii):
+    """particles.Mobility in particles.Box, as the scene's effects ask."""
+    import particles
+
+    box = particles.Box(config.lx, config.ly, config.lz, walls=config.walls)
+    return particles.Mobility(box, radii, grid_spacing=config.grid_spacing,
+                              stresslets="stresslets" in config.effects, tol=config.tol)
+
+
+# --------------------------------------------------------------------------- state and step
+
+@dataclass
+class State:
+    positions: np.ndarray
+    images: np.ndarray
+    step: int = 0
+    time: float = 0.0
+    strain: float = 0.0
+    dt_prev: float = 0.0
+    v_prev: np.ndarray | None = None
+    next_output: float = 0.0
+    next_checkpoint: float = 0.0
+    frames: int = 0
+    substeps: int = 0
+    level: int = 0
+
+
+@dataclass
+class Evaluation:
+    velocities: np.ndarray
+    stresslets: np.ndarray
+    contact_stress: np.ndarray
+    forces: np.ndarray
+    contacts: int
+    result: object = None
+
+
+@numba.njit(cache=True)
+def _guard_ratio(pos, disp, radii, lengths, periodic, pairs, npairs, walls, width_pair,
+                 frac, h, f_ref, mobility):
+    """Largest of (approach / allowed) over pairs and walls that end inside the force
+    range, and of h k m (AB2 is stable for h k m < 1) over active contacts, with k
+    the free-draining relative stiffness of Eq. 1 and m the hydrodynamic reduction."""
+    worst = 0.0
+    width_wall = 0.5 * width_pair
+    r_ref_factor = 2.0 + width_pair
+    for p in range(npairs):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        r2 = 0.0
+        rn2 = 0.0
+        for k in range(3):
+            dk = pos[i, k] - pos[j, k]
+            if periodic[k]:
+                dk -= lengths[k] * np.rint(dk / lengths[k])
+            dn = dk + disp[i, k] - disp[j, k]
+            r2 += dk * dk
+            rn2 += dn * dn
+        abar = 0.5 * (radii[i] + radii[j])
+        r_ref = r_ref_factor * abar
+        if rn2 < r_ref * r_ref:
+            approach = math.sqrt(r2) - math.sqrt(rn2)
+            worst = max(worst, approach / (frac * width_pair * abar))
+        if r2 < r_ref * r_ref:
+            x = (r_ref * r_ref - r2) / (r_ref * r_ref - 4.0 * abar * abar)
+            dfdr = 6.0 * math.pi * abar * f_ref * 6.0 * x**5 * 2.0 * math.sqrt(r2) \
+                / (r_ref * r_ref - 4.0 * abar * abar)
+            k_rel = dfdr * (1.0 / radii[i] + 1.0 / radii[j]) / (6.0 * math.pi)
+            worst = max(worst, h * k_rel * mobility)
+    if walls:
+        for i in range(pos.shape[0]):
+            a = radii[i]
+            zone = (1.0 + width_wall) * a
+            y_new = pos[i, 1] + disp[i, 1]
+            if y_new < zone and disp[i, 1] < 0.0:
+                worst = max(worst, -disp[i, 1] / (frac * width_wall * a))
+            if lengths[1] - y_new < zone and disp[i, 1] > 0.0:
+                worst = max(worst, disp[i, 1] / (frac * width_wall * a))
+            d = min(pos[i, 1], lengths[1] - pos[i, 1])
+            if d < zone:
+                r_ref = r_ref_factor * a
+                x = (r_ref * r_ref - 4.0 * d * d) / (r_ref * r_ref - 4.0 * a * a)
+                dfdd = 6.0 * math.pi * a * f_ref * 6.0 * x**5 * 8.0 * d / (r_ref * r_ref - 4.0 * a * a)
+                worst = max(worst, h * dfdd / (6.0 * math.pi * a) * mobility)
+    return worst
+
+
+@numba.njit(cache=True)
+def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
+    """(min r_ij / (2 abar_ij) over the listed pairs, min wall distance / a_i)."""
+    best_pair = np.inf
+    for p in range(npairs):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        r2 = 0.0
+        for k in range(3):
+            dk = pos[i, k] - pos[j, k]
+            if periodic[k]:
+                dk -= lengths[k] * np.rint(dk / lengths[k])
+            r2 += dk * dk
+        best_pair = min(best_pair, math.sqrt(r2) / (radii[i] + radii[j]))
+    best_wall = np.inf
+    if walls:
+        for i in range(pos.shape[0]):
+            best_wall = min(best_wall, min(pos[i, 1], lengths[1] - pos[i, 1]) / radii[i])
+    return best_pair, best_wall
+
+
+class Stepper:
+    """The step function built from a scene: velocity evaluation plus AB2 with guard."""
+
+    def __init__(self, config, radii, mobility):
+        self.config = config
+        self.radii = np.ascontiguousarray(radii, dtype=np.float64)
+        self.mobility = mobility
+        self.lengths = config.lengths
+        self.periodic = np.array([True, not config.walls, True])
+        self.nlist = NeighbourList(self.lengths, self.periodic,
+                                   R_REF_FACTOR * self.radii.max(), config.skin,
+                                   capacity=4 * len(radii) + 16)
+        self.force_effects = build_force_effects(config, self.radii, self.nlist)
+        self.body_force = (0.0, 0.0, config.f_d) if config.walls else None
+        self.timers = {"contacts": 0.0, "mobility": 0.0, "guard": 0.0}
+        self.mobility_timings = {}
+        self.cg_iterations = 0
+        self.solves = 0
+        self.min_pair = math.inf
+        self.min_wall = math.inf
+        self.warm_start = "stresslets" in config.effects
+        self.guess = None
+        self.guess_used = None
+
+    def evaluate(self, pos):
+        """Velocities, stresslets and contact stresses at ``pos``."""
+        n = pos.shape[0]
+        t0 = _time.perf_counter()
+        forces = np.zeros((n, 3))
+        stress = np.zeros((n, 3, 3))
+        contacts = 0
+        if self.force_effects:
+            self.nlist.update(pos)
+            for effect in self.force_effects:
+                contacts += effect(pos, forces, stress)
+            p, w = _min_gaps(pos, self.radii, self.lengths, self.periodic, self.nlist.pairs,
+                             self.nlist.npairs, self.config.walls)
+            self.min_pair, self.min_wall = min(self.min_pair, p), min(self.min_wall, w)
+        t1 = _time.perf_counter()
+        if self.warm_start:
+            self.guess_used = self.guess
+            res = self.mobility.solve(pos, forces, torques=None, body_force=self.body_force,
+                                      stresslet_guess=self.guess)
+            self.guess = np.asarray(res.stresslets)
+        else:
+            res = self.mobility.solve(pos, forces, torques=None, body_force=self.body_force)
+        t2 = _time.perf_counter()
+        self.timers["contacts"] += t1 - t0
+        self.timers["mobility"] += t2 - t1
+        self.solves += 1
+        self.cg_iterations += int(getattr(res, "cg_iterations", 0) or 0)
+        for key, value in (getattr(res, "timings", None) or {}).items():
+            self.mobility_timings[key] = self.mobility_timings.get(key, 0.0) + float(value)
+        stresslets = getattr(res, "stresslets", None)
+        if stresslets is None:
+            stresslets = np.zeros((n, 3, 3))
+        return Evaluation(np.asarray(res.velocities, dtype=np.float64), np.asarray(stresslets),
+                          stress, forces, contacts, res)
+
+    def _guard(self, pos, disp, h):
+        if self.force_effects:
+            ref = self.nlist.reference
+            if ref is None or np.max(np.abs(pos + disp - ref)) > 0.5 * self.config.skin:
+                self.nlist.build(pos)
+        pairs = self.nlist.pairs if self.force_effects else np.zeros((0, 2), np.int64)
+        npairs = self.nlist.npairs if self.force_effects else 0
+        walls = self.config.walls and "contact" in self.config.effects
+        return _guard_ratio(pos, disp, self.radii, self.lengths, self.periodic, pairs, npairs,
+                            walls, R_REF_FACTOR - 2.0, self.config.guard_fraction, h,
+                            self.config.f_ref, self.config.contact_mobility)
+
+    def advance(self, state, ev):
+        """One step of length dt from ``state`` (with ``ev`` at its positions)."""
+        cfg = self.config
+        units = 1 << cfg.max_subdivisions
+        done, level = 0, max(state.level - 1, 0)
+        while done < units:
+            piece = min(units >> level, units - done)
+            h = cfg.dt * piece / units
+            if state.v_prev is None:
+                disp = h * ev.velocities
+            else:
+                c = h / (2.0 * state.dt_prev)
+                disp = h * ((1.0 + c) * ev.velocities - c * state.v_prev)
+            t0 = _time.perf_counter()
+            ratio = self._guard(state.positions, disp, h)
+            self.timers["guard"] += _time.perf_counter() - t0
+            if ratio > 1.0:
+                level += 1
+                if level > cfg.max_subdivisions:
+                    raise GuardError(
+                        f"step {state.step}: guard ratio {ratio:.2f} > 1 (contact skipped or "
+                        f"unstable) even at dt / 2^{cfg.max_subdivisions}")
+                continue
+            new = state.positions + disp
+            shift = np.floor(new / self.lengths) * self.periodic
+            state.positions = new - shift * self.lengths
+            state.images = state.images + shift.astype(np.int64)
+            state.strain += float(np.mean(disp[:, 2])) / cfg.half_height
+            state.time += h
+            state.v_prev = ev.velocities
+            state.dt_prev = h
+            state.substeps += 1
+            state.level = level
+            done += piece
+            level = max(level - 1, 0)
+            ev = self.evaluate(state.positions)
+        state.step += 1
+        return ev
+
+
+# --------------------------------------------------------------------------- driver
+
+CHECKPOINT = "checkpoint.h5"
+TRAJECTORY = "trajectory.h5"
+WISDOM = "fftw_wisdom.pkl"
+RESUME_FREE_KEYS = ("strain",)
+
+
+def _with_wisdom(path, build):
+    """Build the mobility with the run's FFTW wisdom: a resumed run plans the same
+    transforms as the first one, which keeps a restart bitwise identical."""
+    import pickle
+
+    import pyfftw
+
+    if path.exists():
+        pyfftw.import_wisdom(pickle.loads(path.read_bytes()))
+    mobility = build()
+    if not path.exists():
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(pyfftw.export_wisdom()))
+        os.replace(tmp, path)
+    return mobility
+
+
+def _checkpoint(path, state, stepper, comp, config):
+    nlist = stepper.nlist
+    arrays = dict(positions=state.positions, images=state.images,
+                  radii=comp.radii, species=comp.species)
+    if state.v_prev is not None:
+        arrays["v_prev"] = state.v_prev
+    if nlist.reference is not None:
+        arrays["nlist_reference"] = nlist.reference
+    if stepper.guess_used is not None:
+        arrays["stresslet_guess"] = stepper.guess_used
+    scalars = dict(step=state.step, time=state.time, strain=state.strain,
+                   dt_prev=state.dt_prev, next_output=state.next_output,
+                   next_checkpoint=state.next_checkpoint, frames=state.frames,
+                   substeps=state.substeps, level=state.level)
+    h5md.write_checkpoint(path, arrays, scalars, config.to_dict())
+
+
+def _same_run(a, b):
+    return {k: v for k, v in a.items() if k not in RESUME_FREE_KEYS} == \
+           {k: v for k, v in b.items() if k not in RESUME_FREE_KEYS}
+
+
+def simulate(config, out, steps=None, strain=None, progress=True, mobility_factory=None):
+    """Run (or resume) the dynamics into directory ``out``; return summary lines.
+
+    ``steps`` and ``strain`` are totals counted from the start of the run (a
+    resumed run with the same arguments ends where an uninterrupted one ends);
+    ``strain`` defaults to ``config.strain``. Writes ``trajectory.h5`` (H5MD 1.1)
+    and ``checkpoint.h5``; an existing checkpoint in ``out`` is resumed.
+    """
+    if "lubrication" in config.effects:
+        raise ValueError("effect 'lubrication' is not implemented yet")
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path, traj_path = out / CHECKPOINT, out / TRAJECTORY
+    strain_target = config.strain if strain is None else float(strain)
+    steps_target = math.inf if steps is None else int(steps)
+    comp = composition(config.lx, config.ly, config.lz, config.phi_b, config.kind,
+                       config.lam, config.beta)
+    params = config.to_dict()
+    t_start = _time.perf_counter()
+    resumed = ckpt_path.exists()
+    if resumed:
+        arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
+        if not _same_run(saved, params):
+            diff = sorted(k for k in params if saved.get(k) != params[k] and k not in RESUME_FREE_KEYS)
+            raise ValueError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)})")
+        state = State(positions=arrays["positions"], images=arrays["images"],
+                      v_prev=arrays.get("v_prev"), **{k: scalars[k] for k in (
+                          "step", "time", "strain", "dt_prev", "next_output",
+                          "next_checkpoint", "frames", "substeps", "level")})
+        init_seconds = 0.0
+    else:
+        pos = random_start(comp, config.lengths, config.walls, config.seed,
+                           config.inflation_steps)
+        state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
+        init_seconds = _time.perf_counter() - t_start
+    if mobility_factory is None:
+        mobility = _with_wisdom(out / WISDOM, lambda: default_mobility(config, comp.radii))
+    else:
+        mobility = mobility_factory(config, comp.radii)
+    stepper = Stepper(config, comp.radii, mobility)
+    if resumed and "nlist_reference" in arrays:
+        stepper.nlist.build(arrays["nlist_reference"])
+    if resumed and "stresslet_guess" in arrays:
+        stepper.guess = arrays["stresslet_guess"]
+    parameters = dict(config=params, composition=comp.report(),
+                      n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
+    writer = h5md.TrajectoryWriter(traj_path, comp.radii, comp.species, config.lengths,
+                                   config.walls, parameters,
+                                   resume_frames=state.frames if resumed else None)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
+                   bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
+    step0, sub0 = state.step, state.substeps
+    t_dyn = _time.perf_counter()
+    strain0 = state.strain
+    try:
+        ev = stepper.evaluate(state.positions)
+        while True:
+            if state.strain >= state.next_output:
+                writer.write(state.step, state.time, state.positions, state.images,
+                             ev.velocities, ev.stresslets, ev.contact_stress, state.strain,
+                             float(np.mean(ev.velocities[:, 2])))
+                while state.next_output <= state.strain:
+                    state.next_output += config.output_every
+                state.frames = writer.frames
+            if state.strain >= state.next_checkpoint:
+                while state.next_checkpoint <= state.strain:
+                    state.next_checkpoint += config.checkpoint_every
+                _checkpoint(ckpt_path, state, stepper, comp, config)
+            if state.step >= steps_target or state.strain >= strain_target:
+                break
+            before = state.strain
+            ev = stepper.advance(state, ev)
+            if bar is not None:
+                bar.update(min(state.strain, strain_target) - min(before, strain_target))
+                rate = (state.step - step0) / max(_time.perf_counter() - t_dyn, 1e-9)
+                bar.set_postfix_str(f"step {state.step}, {rate:.1f} steps/s")
+        _checkpoint(ckpt_path, state, stepper, comp, config)
+    finally:
+        writer.close()
+        if bar is not None:
+            bar.close()
+    wall = _time.perf_counter() - t_dyn
+    nsteps = state.step - step0
+    rate = comp.n * nsteps / wall if wall > 0 else 0.0
+    u_z = float(np.mean(ev.velocities[:, 2]))
+    lines = [
+        f"particles: {comp.report()}",
+        (f"resumed at step {step0}, strain {strain0:.4f}" if resumed else
+         f"random start, inflation over {config.inflation_steps} steps in {init_seconds:.1f} s"),
+        f"steps: {state.step} (this run {nsteps}, substeps {state.substeps - sub0}), "
+        f"time {state.time:.4f}, strain {state.strain:.4f}, U_z {u_z:.4f}",
+        f"min pair distance / 2 abar: {stepper.min_pair:.5f}, "
+        f"min wall distance / a_i: {stepper.min_wall:.5f} (this run)",
+        f"CG iterations per solve: {stepper.cg_iterations / max(stepper.solves, 1):.2f}",
+        f"particle-steps/s: {rate:.1f}",
+        f"wrote: {traj_path} ({writer.frames} frames), {ckpt_path}",
+    ]
+    return lines
+

@@ -1,0 +1,199 @@
+"""H5MD 1.1 trajectories and atomic checkpoints of the FCM dynamics.
+
+Trajectory layout (``trajectory.h5``, readable by standard H5MD readers)::
+
+    h5md/                      version = [1, 1]; author/name, creator/name, version
+    particles/all/
+        box/                   dimension = 3, boundary = [periodic, none|periodic, periodic]
+            edges              (3,)  L_x, H_y, L_z in a_L
+        species                (N,)  0 = large (or monodisperse), 1 = small
+        radius                 (N,)  a_i / a_L
+        position/{step,time,value}      value (T, N, 3)  wrapped into the box
+        image/{step,time,value}         value (T, N, 3)  periodic image counts
+        velocity/{step,time,value}      value (T, N, 3)  V_n in units a_L / time
+        stresslet/{step,time,value}     value (T, N, 3, 3)  FCM S_n (mu = 1)
+        contact_stress/{step,time,value} value (T, N, 3, 3) -(1/2) sum_m r_nm F_nm
+    observables/
+        strain/{step,time,value}        gamma = (1/h) int U_z dt
+        bulk_velocity/{step,time,value} U_z, mean particle streamwise velocity
+    parameters/                attrs: the run's configuration (JSON) and composition
+
+``step`` and ``time`` are stored once (under position) and hard-linked into every
+other element of the same cadence. Each frame is followed by a flush, so a process
+killed between frames leaves a readable file; a resumed run truncates the file to
+the frames its checkpoint has counted.
+
+Checkpoints (``checkpoint.h5``) hold everything a restart needs and are written to
+a temporary file, fsynced and renamed over the previous one: at any instant the
+directory holds one complete checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import h5py
+import numpy as np
+
+TIME_ELEMENTS = {
+    "position": ((3,), np.float64),
+    "image": ((3,), np.int64),
+    "velocity": ((3,), np.float64),
+    "stresslet": ((3, 3), np.float64),
+    "contact_stress": ((3, 3), np.float64),
+}
+OBSERVABLES = ("strain", "bulk_velocity")
+
+
+class TrajectoryWriter:
+    """Append frames to an H5MD 1.1 file; ``frames`` is the count written so far."""
+
+    def __init__(self, path, radii, species, lengths, walls, parameters, version="0.1.0",
+                 resume_frames=None):
+        self.path = os.fspath(path)
+        n = len(radii)
+        if resume_frames is None:
+            self.f = h5py.File(self.path, "w")
+            self._create(n, radii, species, lengths, walls, parameters, version)
+            self.frames = 0
+        else:
+            self.f = h5py.File(self.path, "r+")
+            self.frames = int(resume_frames)
+            self._truncate(self.frames)
+        self.f.flush()
+
+    def _create(self, n, radii, species, lengths, walls, parameters, version):
+        f = self.f
+        h = f.create_group("h5md")
+        h.attrs["version"] = np.array([1, 1], dtype=np.int32)
+        h.create_group("author").attrs["name"] = "suspflow"
+        c = h.create_group("creator")
+        c.attrs["name"] = "suspflow particles"
+        c.attrs["version"] = version
+        g = f.create_group("particles/all")
+        box = g.create_group("box")
+        box.attrs["dimension"] = np.int32(3)
+        box.attrs["boundary"] = np.array(
+            [b.encode() for b in ("periodic", "none" if walls else "periodic", "periodic")],
+            dtype="S8")
+        box.create_dataset("edges", data=np.asarray(lengths, dtype=np.float64))
+        g.create_dataset("species", data=np.asarray(species, dtype=np.int64))
+        g.create_dataset("radius", data=np.asarray(radii, dtype=np.float64))
+        pos = g.create_group("position")
+        step = pos.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64,
+                                  chunks=(256,))
+        time = pos.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64,
+                                  chunks=(256,))
+        time.attrs["unit"] = "a_L / (f^D a_L)  (mu = 1)"
+        for name, (shape, dtype) in TIME_ELEMENTS.items():
+            grp = pos if name == "position" else g.create_group(name)
+            if name != "position":
+                grp["step"] = step
+                grp["time"] = time
+            grp.create_dataset("value", shape=(0, n) + shape, maxshape=(None, n) + shape,
+                               dtype=dtype, chunks=(1, n) + shape)
+        obs = f.create_group("observables")
+        for name in OBSERVABLES:
+            grp = obs.create_group(name)
+            grp["step"] = step
+            grp["time"] = time
+            grp.create_dataset("value", shape=(0,), maxshape=(None,), dtype=np.float64,
+                               chunks=(256,))
+        par = f.create_group("parameters")
+        for key, value in parameters.items():
+            par.attrs[key] = json.dumps(value)
+
+    def _datasets(self):
+        g = self.f["particles/all"]
+        yield g["position/step"]
+        yield g["position/time"]
+        for name in TIME_ELEMENTS:
+            yield g[name]["value"]
+        for name in OBSERVABLES:
+            yield self.f["observables"][name]["value"]
+
+    def _truncate(self, frames):
+        for ds in self._datasets():
+            if ds.shape[0] < frames:
+                raise RuntimeError(f"{self.path} holds {ds.shape[0]} frames, checkpoint expects {frames}")
+            ds.resize(frames, axis=0)
+
+    def write(self, step, time, positions, images, velocities, stresslets, contact_stress,
+              strain, bulk_velocity):
+        """Append one frame and flush it to disk."""
+        k = self.frames
+        values = dict(position=positions, image=images, velocity=velocities,
+                      stresslet=stresslets, contact_stress=contact_stress)
+        g = self.f["particles/all"]
+        for name, value in values.items():
+            ds = g[name]["value"]
+            ds.resize(k + 1, axis=0)
+            ds[k] = value
+        for name, value in (("strain", strain), ("bulk_velocity", bulk_velocity)):
+            ds = self.f["observables"][name]["value"]
+            ds.resize(k + 1, axis=0)
+            ds[k] = value
+        for name, value in (("step", step), ("time", time)):
+            ds = g["position"][name]
+            ds.resize(k + 1, axis=0)
+            ds[k] = value
+        self.frames = k + 1
+        self.f.flush()
+
+    def close(self):
+        if self.f.id.valid:
+            self.f.close()
+
+
+def read_trajectory(path):
+    """Dict of numpy arrays from a trajectory: step, time, strain, bulk_velocity,
+    position, image, velocity, stresslet, contact_stress, radius, species, edges, walls.
+    Opens without a file lock, so a running simulation's file can be read."""
+    with h5py.File(path, "r", locking=False) as f:
+        g = f["particles/all"]
+        n = min(g[name]["value"].shape[0] for name in TIME_ELEMENTS)
+        out = {name: g[name]["value"][:n] for name in TIME_ELEMENTS}
+        out["step"] = g["position/step"][:n]
+        out["time"] = g["position/time"][:n]
+        for name in OBSERVABLES:
+            out[name] = f["observables"][name]["value"][:n]
+        out["radius"] = g["radius"][()]
+        out["species"] = g["species"][()]
+        out["edges"] = g["box/edges"][()]
+        out["walls"] = g["box"].attrs["boundary"][1] == b"none"
+        out["parameters"] = {k: json.loads(v) for k, v in f["parameters"].attrs.items()}
+    return out
+
+
+def write_checkpoint(path, arrays, scalars, parameters):
+    """Atomically write a checkpoint: temporary file, fsync, rename."""
+    path = os.fspath(path)
+    tmp = path + ".tmp"
+    with h5py.File(tmp, "w") as f:
+        for key, value in arrays.items():
+            f.create_dataset(key, data=value)
+        for key, value in scalars.items():
+            f.attrs[key] = value
+        f.attrs["parameters"] = json.dumps(parameters)
+        f.flush()
+        fd = f.id.get_vfd_handle()
+        os.fsync(fd)
+    os.replace(tmp, path)
+    dfd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
+def read_checkpoint(path):
+    """(arrays, scalars, parameters) from a checkpoint file."""
+    with h5py.File(path, "r") as f:
+        arrays = {key: f[key][()] for key in f.keys()}
+        scalars = {key: f.attrs[key] for key in f.attrs.keys() if key != "parameters"}
+        parameters = json.loads(f.attrs["parameters"])
+    for key, value in scalars.items():
+        if isinstance(value, np.generic):
+            scalars[key] = value.item()
+    return arrays, scalars, parameters
