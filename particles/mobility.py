@@ -1,0 +1,295 @@
+"""FCM mobility problem: particle velocities, rotation rates and rigidity stresslets.
+
+Given positions Y_n, radii a_n, forces F_n, torques T_n and a uniform driving force
+f^D, solve (physics.md section 2)
+
+    grad p - mu lap u = f^D + sum_n [ F_n Delta_n + G_n . grad Delta'_n ],   G_n = S_n + (1/2) eps . T_n
+    V_n = int u Delta_n,   W_n = (1/2) int omega Delta'_n,   E_n = int e Delta'_n,
+
+with the stresslets S_n (symmetric, traceless) chosen so that every E_n = 0. Writing
+S_n = sum_k s_nk B_k in an orthonormal basis B_k of symmetric traceless tensors, the
+map s -> -E(s) is symmetric positive definite; it is solved by conjugate gradients
+preconditioned with the single-sphere self term, s = (20/3) pi mu a^3 e. Each
+iteration costs one spread-solve-interpolate, whose velocities and rotations are
+accumulated, so the final answer needs no extra solve.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+
+from . import fcm_kernels as K
+from .box import Box
+from .stokes import StokesSolver
+
+__all__ = ["Mobility", "MobilityResult", "FluidField", "STRESSLET_BASIS"]
+
+_R2 = 1.0 / np.sqrt(2.0)
+_R6 = 1.0 / np.sqrt(6.0)
+#: Orthonormal (Frobenius) basis of symmetric traceless 3 x 3 tensors.
+STRESSLET_BASIS = np.array([
+    [[_R2, 0, 0], [0, -_R2, 0], [0, 0, 0]],
+    [[_R6, 0, 0], [0, _R6, 0], [0, 0, -2 * _R6]],
+    [[0, _R2, 0], [_R2, 0, 0], [0, 0, 0]],
+    [[0, 0, _R2], [0, 0, 0], [_R2, 0, 0]],
+    [[0, 0, 0], [0, 0, _R2], [0, _R2, 0]],
+])
+
+_EPS = np.zeros((3, 3, 3))
+_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
+_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+
+
+@dataclass
+class FluidField:
+    """Fluid velocity on the grid nodes x (nx), y (ny), z (nz): u has shape (3, nx, ny, nz)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+
+
+@dataclass
+class MobilityResult:
+    """Outcome of :meth:`Mobility.solve` (units: a, mu, force).
+
+    velocities (N, 3), rotations (N, 3), stresslets (N, 3, 3) (zeros when the mobility
+    has ``stresslets=False``); strain_rates (N, 3, 3): the particle-averaged strain rates
+    left (zero up to the CG tolerance); cg_iterations, cg_residual (relative 2-norm of the
+    strain-rate residual); wall_stress (2, 3): mean tangential stress the fluid exerts on
+    the walls y = 0 (row 0) and y = ly (row 1), x and z components (y entry zero);
+    force_on_fluid (3,): the driving force plus the particles' forces on the fluid inside
+    the channel; solves: number of Stokes solves; timings: seconds per phase; fluid: the
+    velocity field when asked for.
+    """
+
+    velocities: np.ndarray
+    rotations: np.ndarray
+    stresslets: np.ndarray
+    strain_rates: np.ndarray
+    cg_iterations: int = 0
+    cg_residual: float = 0.0
+    wall_stress: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    force_on_fluid: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    solves: int = 0
+    timings: dict = field(default_factory=dict)
+    fluid: FluidField | None = None
+
+
+class Mobility:
+    """FCM mobility solver for N particles of given radii in a :class:`Box`.
+
+    Parameters
+    ----------
+    box : Box
+    radii : (N,) particle radii (units of a).
+    grid_spacing : target grid spacing (the actual one is <= it); a/3 by default.
+    stresslets : solve for the rigidity stresslets (False: S = 0, one Stokes solve).
+    tol : relative residual of the stresslet conjugate gradients.
+    mu : fluid viscosity.
+    support : truncation radius of the envelopes in units of the monopole width s = a/sqrt(pi).
+    max_iter : cap on CG iterations.
+    threads : threads for FFTW and the Numba kernels (default: Numba's).
+    planner : FFTW planner flag ("FFTW_MEASURE", "FFTW_ESTIMATE", ...).
+    """
+
+    def __init__(self, box: Box, radii, grid_spacing: float | None = None, stresslets: bool = True,
+                 tol: float = 1e-2, mu: float = 1.0, support: float = 4.0, max_iter: int = 200,
+                 threads: int | None = None, planner: str = "FFTW_MEASURE"):
+        radii = np.atleast_1d(np.asarray(radii, dtype=np.float64))
+        if radii.ndim != 1 or np.any(~np.isfinite(radii)) or np.any(radii <= 0):
+            raise ValueError("radii must be a 1-D array of positive radii")
+        if not tol > 0:
+            raise ValueError("tol must be positive")
+        if not support > 0:
+            raise ValueError("support must be positive")
+        self.box = box
+        self.radii = radii
+        self.n = radii.size
+        self.mu = float(mu)
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+        self.stresslets = bool(stresslets)
+        self.support = float(support)
+        if grid_spacing is None:
+            grid_spacing = radii.min() / 3.0 if radii.size else 1.0 / 3.0
+        self.threads = int(threads or nb.config.NUMBA_NUM_THREADS)
+        self.sigma_m = radii * K.MONOPOLE_WIDTH
+        self.sigma_d = radii * K.DIPOLE_WIDTH
+        self.trunc = self.support * self.sigma_m
+        rmax = float(self.trunc.max()) if radii.size else 0.0
+        self.stokes = StokesSolver(box, grid_spacing, mu=mu, pad=rmax, threads=self.threads, planner=planner)
+        g = self.stokes.grid
+        self.grid = g
+        self.half = int(max(np.ceil(rmax / h - 1e-12) for h in g.spacing))
+        w = 2 * self.half + 1
+        self._idx = np.zeros((self.n, 3, w), dtype=np.int64)
+        self._gm = np.zeros((self.n, 3, w))
+        self._gd = np.zeros((self.n, 3, w))
+        self._dgd = np.zeros((self.n, 3, w))
+        self._cells = np.zeros(self.n, dtype=np.int64)
+        self._order = np.zeros(self.n, dtype=np.int64)
+        self._start = np.zeros(g.nx + 1, dtype=np.int64)
+        self._nodes = np.array([g.nx, g.nyp, g.nz], dtype=np.int64)
+        self._precond = (20.0 / 3.0) * np.pi * self.mu * radii ** 3
+        self._timings = {}
+
+    # ------------------------------------------------------------------ pieces
+    def _tick(self, key, t0):
+        t1 = time.perf_counter()
+        self._timings[key] = self._timings.get(key, 0.0) + (t1 - t0)
+        return t1
+
+    def _set_positions(self, positions):
+        pos = np.ascontiguousarray(positions, dtype=np.float64)
+        if pos.shape != (self.n, 3):
+            raise ValueError(f"positions must have shape ({self.n}, 3), got {pos.shape}")
+        if not np.all(np.isfinite(pos)):
+            raise ValueError("positions must be finite")
+        pos = self.box.wrap(pos)
+        if self.box.walls and self.n and (pos[:, 1].min() < 0.0 or pos[:, 1].max() > self.box.ly):
+            raise ValueError("particle centres must lie between the walls, 0 <= y <= ly")
+        t = time.perf_counter()
+        K.envelope_weights(pos, self.sigma_m, self.sigma_d, self.trunc, self.grid.spacing, self._nodes,
+                           self.half, self._idx, self._gm, self._gd, self._dgd, self._cells)
+        K.sort_by_cell(self._cells, self.grid.nx, self._order, self._start)
+        self._tick("weights", t)
+        return pos
+
+    def _stokes(self, forces, dipoles, body_force, gradient=True):
+        """One spread-solve-interpolate; returns velocities, gradient tensors, wall stress."""
+        st = self.stokes
+        t = time.perf_counter()
+        st.force[...] = 0.0
+        if dipoles is None:
+            K.spread_monopoles(st.force, self._order, self._start, self._idx, self._gm, forces, self.half)
+        else:
+            K.spread_multipoles(st.force, self._order, self._start, self._idx, self._gm, self._gd, self._dgd,
+                                forces, dipoles, self.half)
+        t = self._tick("spread", t)
+        st.timings = self._timings
+        st.solve(body_force)
+        t = time.perf_counter()
+        v = np.empty((self.n, 3))
+        g = self.grid
+        if gradient:
+            grad = np.empty((self.n, 3, 3))
+            K.interpolate_velocity_gradient(st.velocity, self._idx, self._gm, self._gd, self._dgd, g.quad_y,
+                                            g.cell_volume, self.half, v, grad)
+        else:
+            grad = None
+            K.interpolate_velocity(st.velocity, self._idx, self._gm, g.quad_y, g.cell_volume, self.half, v)
+        self._tick("interpolate", t)
+        self._nsolves += 1
+        return v, grad, st.wall_stress.copy()
+
+    @staticmethod
+    def _strain_coords(grad):
+        """Components e_k = B_k : E of the strain rate E = sym(grad)."""
+        return np.einsum("kij,nij->nk", STRESSLET_BASIS, grad)
+
+    @staticmethod
+    def _rotation(grad):
+        """W_k = (1/2) eps_kmi Gamma_im, with Gamma_im = <d_m u_i>."""
+        return 0.5 * np.einsum("kmi,nim->nk", _EPS, grad)
+
+    # ------------------------------------------------------------------ public
+    def solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
+              stresslet_guess=None) -> MobilityResult:
+        """Velocities, rotation rates and stresslets of the particles.
+
+        positions, forces, torques: (N, 3); body_force: uniform force density on the fluid
+        (the driving pressure gradient, e.g. (0, 0, f^D)); fluid: also return the fluid
+        velocity; stresslet_guess: (N, 3, 3) initial CG iterate (e.g. the previous step's).
+        """
+        nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
+        self._timings = {}
+        self._nsolves = 0
+        t_all = time.perf_counter()
+        self._set_positions(positions)
+        forces = np.ascontiguousarray(forces, dtype=np.float64).reshape(self.n, 3)
+        body = np.asarray(body_force, dtype=np.float64).reshape(3)
+        dip0 = None
+        if torques is not None:
+            torques = np.asarray(torques, dtype=np.float64).reshape(self.n, 3)
+            dip0 = np.ascontiguousarray(0.5 * np.einsum("ijk,nk->nij", _EPS, torques))
+        need_grad = True
+        v, grad, wall = self._stokes(forces, dip0, body, gradient=need_grad)
+        s = np.zeros((self.n, 5))
+        iters, resid = 0, 0.0
+        if self.stresslets:
+            s, dv, dgrad, dwall, iters, resid = self._stresslet_cg(self._strain_coords(grad), stresslet_guess)
+            v = v + dv
+            grad = grad + dgrad
+            wall = wall + dwall
+        stresslets = np.einsum("nk,kij->nij", s, STRESSLET_BASIS)
+        strain = 0.5 * (grad + grad.transpose(0, 2, 1))
+        strain -= np.eye(3)[None] * (np.trace(strain, axis1=1, axis2=2)[:, None, None] / 3.0)
+        res = MobilityResult(velocities=v, rotations=self._rotation(grad), stresslets=stresslets,
+                             strain_rates=strain, cg_iterations=iters, cg_residual=resid)
+        if self.box.walls:
+            res.wall_stress = wall
+            res.force_on_fluid = (wall[0] + wall[1]) * self.box.lx * self.box.lz
+        else:
+            res.force_on_fluid = body * self.box.volume + forces.sum(axis=0)
+        if fluid:
+            dip = np.ascontiguousarray(stresslets if dip0 is None else stresslets + dip0)
+            self._stokes(forces, dip, body, gradient=False)
+            x, y, z = self.grid.coordinates()
+            res.fluid = FluidField(x, y, z, self.stokes.velocity[:, :, : self.grid.ny, :].copy())
+        res.solves = self._nsolves
+        self._timings["total"] = time.perf_counter() - t_all
+        res.timings = dict(self._timings)
+        return res
+
+    def _apply(self, s):
+        """-E(s): minus the particle-averaged strain rates of stresslets s (N, 5); plus by-products."""
+        dip = np.ascontiguousarray(np.einsum("nk,kij->nij", s, STRESSLET_BASIS))
+        v, grad, wall = self._stokes(np.zeros((self.n, 3)), dip, np.zeros(3))
+        return -self._strain_coords(grad), v, grad, wall
+
+    def _stresslet_cg(self, e0, guess):
+        """Preconditioned CG for A s = e0 with A s = -E(s); returns s and the accumulated flow."""
+        t = time.perf_counter()
+        n = self.n
+        x = np.zeros((n, 5))
+        dv = np.zeros((n, 3))
+        dgrad = np.zeros((n, 3, 3))
+        dwall = np.zeros((2, 3))
+        bnorm = np.linalg.norm(e0)
+        if bnorm == 0.0:
+            return x, dv, dgrad, dwall, 0, 0.0
+        r = e0.copy()
+        if guess is not None:
+            x = self._strain_coords(np.asarray(guess, dtype=np.float64).reshape(n, 3, 3))
+            ax, dv, dgrad, dwall = self._apply(x)
+            r = e0 - ax
+        precond = self._precond[:, None]
+        z = precond * r
+        p = z.copy()
+        rz = np.vdot(r, z)
+        resid = np.linalg.norm(r) / bnorm
+        it = 0
+        self._tick("cg", t)
+        while resid > self.tol and it < self.max_iter:
+            ap, vp, gp, wp = self._apply(p)
+            t = time.perf_counter()
+            alpha = rz / np.vdot(p, ap)
+            x += alpha * p
+            dv += alpha * vp
+            dgrad += alpha * gp
+            dwall += alpha * wp
+            r -= alpha * ap
+            it += 1
+            resid = np.linalg.norm(r) / bnorm
+            z = precond * r
+            rz_new = np.vdot(r, z)
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+            self._tick("cg", t)
+        return x, dv, dgrad, dwall, it, float(resid)
