@@ -212,6 +212,7 @@ def _guard_ratio(pos, disp, radii, lengths, periodic, pairs, npairs, walls, widt
         if rn2 < r_ref * r_ref:
             approach = math.sqrt(r2) - math.sqrt(rn2)
             worst = max(worst, approach / (frac * width_pair * abar))
+        r2 = min(r2, rn2)
         if r2 < r_ref * r_ref:
             x = (r_ref * r_ref - r2) / (r_ref * r_ref - 4.0 * abar * abar)
             dfdr = 6.0 * math.pi * abar * f_ref * 6.0 * x**5 * 2.0 * math.sqrt(r2) \
@@ -227,7 +228,7 @@ def _guard_ratio(pos, disp, radii, lengths, periodic, pairs, npairs, walls, widt
                 worst = max(worst, -disp[i, 1] / (frac * width_wall * a))
             if lengths[1] - y_new < zone and disp[i, 1] > 0.0:
                 worst = max(worst, disp[i, 1] / (frac * width_wall * a))
-            d = min(pos[i, 1], lengths[1] - pos[i, 1])
+            d = min(pos[i, 1], lengths[1] - pos[i, 1], y_new, lengths[1] - y_new)
             if d < zone:
                 r_ref = r_ref_factor * a
                 x = (r_ref * r_ref - 4.0 * d * d) / (r_ref * r_ref - 4.0 * a * a)

@@ -1,0 +1,33 @@
+"""Test double for the FCM mobility (tests only): free-draining spheres in Poiseuille flow.
+
+Runs with it set contact_mobility = 1 (free draining has no hydrodynamic reduction of
+the relative mobility at contact, which the guard's stability bound assumes).
+
+V_n = F_n / (6 pi a_n) + u_z(Y_n) e_z with u_z = f^D y (H_y - y) / 2 (walls), no
+hydrodynamic interactions and no stresslets. Same ``solve`` signature as
+``particles.Mobility``.
+"""
+
+from types import SimpleNamespace
+
+import numpy as np
+
+
+class FreeDrainingMobility:
+    def __init__(self, config, radii):
+        self.radii = np.asarray(radii, dtype=float)
+        self.ly = config.ly
+        self.walls = config.walls
+
+    def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None):
+        v = forces / (6.0 * np.pi * self.radii[:, None])
+        if body_force is not None and self.walls:
+            y = positions[:, 1]
+            v[:, 2] += body_force[2] * y * (self.ly - y) / 2.0
+        n = len(self.radii)
+        return SimpleNamespace(velocities=v, rotations=np.zeros((n, 3)),
+                               stresslets=np.zeros((n, 3, 3)), iterations=0, timings={})
+
+
+def free_draining(config, radii):
+    return FreeDrainingMobility(config, radii)

@@ -1,0 +1,128 @@
+"""Checkpoint/resume (bitwise) and SIGKILL safety of the FCM dynamics output."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from dyn_doubles import free_draining
+from particles.dynamics import SimConfig, simulate
+from particles.h5md import read_checkpoint, read_trajectory
+
+HERE = Path(__file__).parent
+ARRAYS = ("position", "image", "velocity", "stresslet", "contact_stress", "step", "time",
+          "strain", "bulk_velocity")
+
+FD_CONFIG = dict(lx=10.0, ly=10.0, lz=10.0, f_d=0.1152, dt=4e-3, strain=5.0, output_every=0.02,
+                 checkpoint_every=0.1, contact_mobility=1.0, seed=2)
+
+
+def assert_same_trajectory(a, b):
+    ta, tb = read_trajectory(Path(a) / "trajectory.h5"), read_trajectory(Path(b) / "trajectory.h5")
+    assert len(ta["step"]) == len(tb["step"]) > 2
+    for key in ARRAYS:
+        assert np.array_equal(ta[key], tb[key]), key
+    ca, cb = read_checkpoint(Path(a) / "checkpoint.h5"), read_checkpoint(Path(b) / "checkpoint.h5")
+    for key in ca[0]:
+        assert np.array_equal(ca[0][key], cb[0][key]), key
+    assert ca[1] == cb[1]
+
+
+def test_resume_is_bitwise_free_draining(tmp_path):
+    cfg = SimConfig(**FD_CONFIG)
+    simulate(cfg, tmp_path / "a", steps=300, progress=False, mobility_factory=free_draining)
+    simulate(cfg, tmp_path / "b", steps=130, progress=False, mobility_factory=free_draining)
+    lines = simulate(cfg, tmp_path / "b", steps=300, progress=False, mobility_factory=free_draining)
+    assert lines[1].startswith("resumed at step 130")
+    assert_same_trajectory(tmp_path / "a", tmp_path / "b")
+
+
+def test_resume_is_bitwise_fcm_with_stresslets(tmp_path):
+    """Real FCM mobility with stresslets (warm-started CG) and FFTW wisdom."""
+    cfg = SimConfig(lx=8.0, ly=8.0, lz=8.0, f_d=0.144, dt=4e-3, strain=5.0, output_every=0.004,
+                    checkpoint_every=0.02, effects=("walls", "contact", "stresslets"))
+    simulate(cfg, tmp_path / "a", steps=40, progress=False)
+    simulate(cfg, tmp_path / "b", steps=17, progress=False)
+    simulate(cfg, tmp_path / "b", steps=40, progress=False)
+    assert_same_trajectory(tmp_path / "a", tmp_path / "b")
+    assert np.any(read_trajectory(tmp_path / "a" / "trajectory.h5")["stresslet"] != 0)
+
+
+def test_resume_refuses_a_different_run(tmp_path):
+    simulate(SimConfig(**FD_CONFIG), tmp_path, steps=5, progress=False, mobility_factory=free_draining)
+    other = SimConfig(**{**FD_CONFIG, "dt": 2e-3})
+    with pytest.raises(ValueError, match="differs in dt"):
+        simulate(other, tmp_path, steps=10, progress=False, mobility_factory=free_draining)
+
+
+def test_h5md_layout(tmp_path):
+    simulate(SimConfig(**FD_CONFIG), tmp_path, steps=20, progress=False, mobility_factory=free_draining)
+    with h5py.File(tmp_path / "trajectory.h5", "r") as f:
+        assert list(f["h5md"].attrs["version"]) == [1, 1]
+        assert "name" in f["h5md/author"].attrs and "name" in f["h5md/creator"].attrs
+        box = f["particles/all/box"]
+        assert box.attrs["dimension"] == 3
+        assert [b.decode() for b in box.attrs["boundary"]] == ["periodic", "none", "periodic"]
+        np.testing.assert_array_equal(box["edges"][()], [10.0, 10.0, 10.0])
+        for name in ("position", "image", "velocity", "stresslet", "contact_stress"):
+            g = f["particles/all"][name]
+            assert set(g) == {"step", "time", "value"}
+            assert g["value"].shape[0] == g["step"].shape[0]
+        assert f["particles/all/velocity/step"].id == f["particles/all/position/step"].id
+        assert f["observables/strain/value"].shape == f["particles/all/position/step"].shape
+        assert json.loads(f["parameters"].attrs["config"])["dt"] == 4e-3
+
+
+KILL_SCRIPT = """
+import json, sys
+sys.path.insert(0, {here!r})
+from dyn_doubles import free_draining
+from particles.dynamics import SimConfig, simulate
+simulate(SimConfig(**json.loads(sys.argv[1])), sys.argv[2], steps=int(sys.argv[3]),
+         progress=False, mobility_factory=free_draining)
+"""
+
+
+def frames_on_disk(path):
+    try:
+        return len(read_trajectory(path)["step"])
+    except Exception:
+        return 0
+
+
+@pytest.mark.parametrize("kill_after_frames", [6, 17])
+def test_sigkill_leaves_readable_files_and_resume_matches(tmp_path, kill_after_frames):
+    steps = 2500
+    cfg = dict(FD_CONFIG)
+    script = tmp_path / "run.py"
+    script.write_text(KILL_SCRIPT.format(here=str(HERE)))
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, str(script), json.dumps(cfg), str(out), str(steps)])
+    try:
+        deadline = time.time() + 240
+        while frames_on_disk(out / "trajectory.h5") < kill_after_frames:
+            assert proc.poll() is None, "run ended before it could be killed"
+            assert time.time() < deadline
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    traj = read_trajectory(out / "trajectory.h5")
+    arrays, scalars, _ = read_checkpoint(out / "checkpoint.h5")
+    lost = traj["strain"][-1] - scalars["strain"]
+    assert lost <= cfg["checkpoint_every"] + cfg["output_every"]
+    assert scalars["frames"] <= len(traj["step"])
+    simulate(SimConfig(**cfg), out, steps=steps, progress=False, mobility_factory=free_draining)
+    simulate(SimConfig(**cfg), tmp_path / "straight", steps=steps, progress=False,
+             mobility_factory=free_draining)
+    assert_same_trajectory(out, tmp_path / "straight")
