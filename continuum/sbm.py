@@ -239,7 +239,7 @@ class SBMNumerics:
     tol is the local error tolerance on phi (max norm, absolute) per step.
     """
 
-    n_y: int = 64
+    n_y: int = 128
     order: int = 2
     domain: str = "half"
     tol: float = 1e-4
