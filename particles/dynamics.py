@@ -469,10 +469,12 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
+                   mininterval=0.5,
                    bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
     step0, sub0 = state.step, state.substeps
     t_dyn = _time.perf_counter()
     strain0 = state.strain
+    last_bar = t_dyn
     try:
         ev = stepper.evaluate(state.positions)
         while True:
@@ -492,9 +494,12 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
             before = state.strain
             ev = stepper.advance(state, ev)
             if bar is not None:
+                now = _time.perf_counter()
+                if now - last_bar > 0.5:
+                    rate = (state.step - step0) / max(now - t_dyn, 1e-9)
+                    bar.set_postfix_str(f"step {state.step}, {rate:.1f} steps/s", refresh=False)
+                    last_bar = now
                 bar.update(min(state.strain, strain_target) - min(before, strain_target))
-                rate = (state.step - step0) / max(_time.perf_counter() - t_dyn, 1e-9)
-                bar.set_postfix_str(f"step {state.step}, {rate:.1f} steps/s")
         _checkpoint(ckpt_path, state, stepper, comp, config)
     finally:
         writer.close()
