@@ -416,20 +416,85 @@ class FESolution:
         return self.coefficients.size
 
 
-def recover_fe(problem, shape=(64, 32), order=2, grading=None, intorder=None):
-    """Solve the least-squares recovery with Q``order`` elements on a ``shape`` mesh."""
+DIRECT_MAX_DOFS = 20000
+SOLVERS = ("auto", "direct", "pcg")
+
+
+def strain_lumped_preconditioner(A, basis, ns):
+    """Factorised preconditioner: A with its couplings in gamma lumped onto the diagonal.
+
+    The operator has no gamma-derivatives, so the only coupling between strain
+    levels is the (consistent) mass of the gamma basis functions. Moving every
+    entry A[(s,i,m),(s',j,n)] to column (s',j,m) (row-sum lumping in gamma only)
+    leaves one banded y-problem per gamma node; spectrally equivalent to A with
+    constants independent of the mesh (those of lumped versus consistent mass),
+    so preconditioned CG converges in a mesh-independent number of iterations,
+    each costing O(dofs).
+    """
+    locs = basis.doflocs
+    iy = np.unique(np.round(locs[0], 12), return_inverse=True)[1]
+    ig = np.unique(np.round(locs[1], 12), return_inverse=True)[1]
+    N = basis.N
+    ny_nodes = iy.max() + 1
+    ng_nodes = ig.max() + 1
+    s_of = np.repeat(np.arange(ns), N)
+    iy_all = np.tile(iy, ns)
+    ig_all = np.tile(ig, ns)
+    key = (ig_all * ny_nodes + iy_all) * ns + s_of  # gamma-major blocks, species interleaved: narrow bands
+    lookup = np.full(ns * ny_nodes * ng_nodes, -1, dtype=np.int64)
+    lookup[key] = np.arange(ns * N)
+    C = A.tocoo()
+    cols = lookup[(ig_all[C.row] * ny_nodes + iy_all[C.col]) * ns + s_of[C.col]]
+    P = sp.coo_matrix((C.data, (key[C.row], key[cols])), shape=A.shape).tocsc()
+    lu = spla.splu(P, permc_spec="NATURAL")  # block diagonal with banded blocks: no fill beyond the bands
+
+    return spla.LinearOperator(A.shape, matvec=lambda r: _perm_solve(lu, key, r))
+
+
+def _perm_solve(lu, key, r):
+    z = np.empty_like(r)
+    z[key] = r
+    return lu.solve(z)[key]
+
+
+def solve_system(A, b, basis, ns, solver="auto", rtol=1e-12):
+    """Solve the SPD least-squares system; returns (x, info dict)."""
+    if solver not in SOLVERS:
+        raise RecoveryError(f"solver {solver!r}; allowed: {', '.join(SOLVERS)}")
+    if solver == "direct" or (solver == "auto" and A.shape[0] <= DIRECT_MAX_DOFS):
+        lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+        return lu.solve(b), {"solver": "direct", "iterations": 0}
+    M = strain_lumped_preconditioner(A, basis, ns)
+    it = [0]
+
+    def count(_):
+        it[0] += 1
+
+    x, info = spla.cg(A.tocsr(), b, M=M, rtol=rtol, atol=0.0, maxiter=2000, callback=count)
+    if info != 0:
+        raise RecoveryError(f"preconditioned CG did not reach rtol {rtol:g} in {it[0]} iterations")
+    return x, {"solver": "pcg", "iterations": it[0]}
+
+
+def recover_fe(problem, shape=(64, 32), order=2, grading=None, intorder=None, solver="auto"):
+    """Solve the least-squares recovery with Q``order`` elements on a ``shape`` mesh.
+
+    solver: "direct" (SuperLU, symmetric minimum-degree ordering), "pcg"
+    (conjugate gradients preconditioned by the gamma-lumped operator,
+    ``strain_lumped_preconditioner``), or "auto" (direct up to 20000 dofs).
+    """
     t0 = time.perf_counter()
     mesh = make_mesh(problem.window, shape, grading)
     basis = make_basis(mesh, order, intorder)
     t1 = time.perf_counter()
     A, b = assemble_fe(problem, basis)
     t2 = time.perf_counter()
-    x = spla.spsolve(A.tocsc(), b)
+    x, info = solve_system(A, b, basis, problem.ns, solver)
     t3 = time.perf_counter()
     if not np.all(np.isfinite(x)):
         raise RecoveryError("the finite-element system could not be solved (non-finite solution)")
     return FESolution(problem, basis, x.reshape(problem.ns, basis.N),
-                      {"mesh": t1 - t0, "assemble": t2 - t1, "solve": t3 - t2})
+                      {"mesh": t1 - t0, "assemble": t2 - t1, "solve": t3 - t2, **info})
 
 
 # ---------------------------------------------------------------------- errors

@@ -139,3 +139,16 @@ def test_missing_boundary_stress_is_an_error():
         RecoveryProblem.from_profiles(prof)
     p = RecoveryProblem.from_profiles(prof, boundary_stress=-0.3)
     assert p.g(np.array([30.0]))[0, 0] == -0.3
+
+
+@pytest.mark.parametrize("kind", ["mono", "coupled"])
+def test_pcg_matches_direct_with_mesh_independent_iterations(kind):
+    """The gamma-lumped preconditioner: same solution as SuperLU, iterations not growing with the mesh."""
+    p = manufactured_problem(kind)
+    its = []
+    for n in (16, 64):
+        d = recover_fe(p, shape=(n, n // 2), solver="direct")
+        c = recover_fe(p, shape=(n, n // 2), solver="pcg")
+        np.testing.assert_allclose(c.coefficients, d.coefficients, atol=1e-9 * np.abs(d.coefficients).max())
+        its.append(c.timings["iterations"])
+    assert its[1] <= its[0] + 2 and its[1] < 30, its
