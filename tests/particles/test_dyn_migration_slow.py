@@ -1,0 +1,56 @@
+"""Migration in the small FCM channels (slow: about 2 h (mono) and longer (bidisperse)
+on one core; recorded output in benchmarks/results/fcm_migration_*.md)."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from particles.averages import trajectory_profiles
+from suspflow.pipeline import run_stage
+from suspflow.scenes import load_scene
+
+CASES = Path(__file__).parents[2] / "cases"
+
+
+def regions(prof, species="all"):
+    phi = prof.field("phi", species)
+    phi = 0.5 * (phi + phi[::-1])
+    H = prof.y[-1] + prof.y[0]
+    centre = np.abs(prof.y - H / 2) < 1.0
+    wall = (prof.y < 2.0) | (prof.y > H - 2.0)
+    return phi, centre, wall
+
+
+def out_dir(tmp_path, name):
+    keep = os.environ.get("SUSPFLOW_MIGRATION_OUT")
+    return Path(keep) / name if keep else tmp_path / name
+
+
+@pytest.mark.slow
+def test_monodisperse_centreline_enriches_and_wall_region_thins(tmp_path):
+    scene = load_scene(CASES / "small_mono_fcm.toml")
+    out = out_dir(tmp_path, "small_mono_fcm")
+    run_stage(scene, "particles", out, progress=False, strain=60.0)
+    prof = trajectory_profiles(out / "trajectory.h5")
+    phi, centre, wall = regions(prof)
+    g = prof.gamma
+    early, late = g < 5.0, g >= g[-1] - 10.0
+    assert g[-1] >= 60.0
+    assert phi[centre][:, late].mean() > phi[centre][:, early].mean() + 0.02
+    assert phi[wall][:, late].mean() < phi[wall][:, early].mean() - 0.01
+
+
+@pytest.mark.slow
+def test_bidisperse_large_particles_enrich_the_centreline(tmp_path):
+    scene = load_scene(CASES / "small_bi_fcm.toml")
+    out = out_dir(tmp_path, "small_bi_fcm")
+    run_stage(scene, "particles", out, progress=False, strain=60.0)
+    prof = trajectory_profiles(out / "trajectory.h5")
+    phi, centre, wall = regions(prof)
+    phil, _, _ = regions(prof, "large")
+    g = prof.gamma
+    early, late = g < 5.0, g >= g[-1] - 10.0
+    share = lambda sel, t: phil[sel][:, t].mean() / phi[sel][:, t].mean()
+    assert share(centre, late) > share(centre, early) + 0.03
