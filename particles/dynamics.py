@@ -271,7 +271,7 @@ class Stepper:
                                    R_REF_FACTOR * self.radii.max(), config.skin,
                                    capacity=4 * len(radii) + 16)
         self.force_effects = build_force_effects(config, self.radii, self.nlist)
-        self.body_force = (0.0, 0.0, config.f_d) if config.walls else None
+        self.body_force = (0.0, 0.0, config.f_d) if config.walls else (0.0, 0.0, 0.0)
         self.timers = {"contacts": 0.0, "mobility": 0.0, "guard": 0.0}
         self.mobility_timings = {}
         self.cg_iterations = 0

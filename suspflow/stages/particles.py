@@ -8,7 +8,6 @@ transforms) and profiles.h5 (phasic averages, continuum.profiles layout).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from particles.dynamics import EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, max_dt, simulate
@@ -93,7 +92,7 @@ def validate(scene):
     if packed > PACKING_LIMIT:
         raise scene.error("suspension", "phi_B", sus["phi_B"],
                           f"<= {PACKING_LIMIT / 1.005**3:.4f} (random start with inflation cannot pack more)")
-    if cfg.output_every > cfg.strain or cfg.checkpoint_every <= 0 or not math.isfinite(cfg.dt):
+    if cfg.output_every > cfg.strain:
         raise scene.error("particles", "output_every", cfg.output_every, f"<= strain ({cfg.strain:g})")
 
 
