@@ -12,9 +12,9 @@ Interpolation:  V_ni = int u_i Delta_n dV,
 
 The gradient is interpolated through the derivative of the envelope (integration by
 parts): there is no boundary term because u = 0 on the walls and the envelope is
-negligible on the faces of its truncation cube. In y the interpolation integral carries
-the grid's quadrature weights (trapezoidal, zero outside the fluid), so an envelope that
-crosses a wall is truncated at it.
+negligible on the faces of its truncation cube. In y the interpolation integral runs over the
+fluid nodes only (trapezoidal rule on [0, H]; u = 0 on the wall nodes), so an envelope
+that crosses a wall is truncated at it.
 
 Parallelism: the weights and the interpolation loop over particles (prange, read-only
 on the grid). Spreading loops over x planes of the grid (prange): each thread writes
@@ -38,7 +38,8 @@ def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, g
 
     idx[n, d, w]: grid index (periodically wrapped) of stencil node w in direction d;
     gm, gd: monopole and dipole Gaussians; dgd: d/dx_d of the dipole Gaussian; all zero
-    beyond the truncation radius. cells[n]: the x index of the node nearest particle n.
+    beyond the truncation radius, each normalised on the grid (sum h gm = sum h gd = 1,
+    -sum h (x - Y) dgd = 1). cells[n]: the x index of the node nearest particle n.
     """
     n_part = pos.shape[0]
     width = 2 * half + 1
@@ -53,6 +54,9 @@ def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, g
             c = int(np.floor(pos[n, d] / h + 0.5))
             if d == 0:
                 cells[n] = c % nodes[0]
+            sum_m = 0.0
+            sum_d = 0.0
+            moment = 0.0
             for w in range(width):
                 j = c - half + w
                 dist = j * h - pos[n, d]
@@ -66,6 +70,18 @@ def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, g
                     e = cd * np.exp(-0.5 * dist * dist / sd2)
                     gd[n, d, w] = e
                     dgd[n, d, w] = -dist / sd2 * e
+                    sum_m += gm[n, d, w]
+                    sum_d += e
+                    moment -= dist * dgd[n, d, w]
+            # discrete normalisation: unit mass of both envelopes, unit first moment of the
+            # derivative (the spread force and force dipole are exactly F and G)
+            fm = 1.0 / (h * sum_m)
+            fd = 1.0 / (h * sum_d)
+            f1 = 1.0 / (h * moment)
+            for w in range(width):
+                gm[n, d, w] *= fm
+                dgd[n, d, w] *= f1
+                gd[n, d, w] *= fd
 
 
 @nb.njit(cache=True)
@@ -161,7 +177,7 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
 
 @nb.njit(parallel=True, cache=True)
 def interpolate_velocity(vel, idx, gm, quad_y, dvol, half, out):
-    """out[n, i] = int u_i Delta_n dV (trapezoidal in y, zero weight outside the fluid)."""
+    """out[n, i] = int u_i Delta_n dV over the fluid (quad_y: weights in y, zero outside the fluid)."""
     width = 2 * half + 1
     for n in nb.prange(idx.shape[0]):
         s0 = 0.0

@@ -35,6 +35,10 @@ from .box import Box
 __all__ = ["StokesGrid", "StokesSolver", "smooth_size"]
 
 
+#: Grids with fewer nodes than this run their FFTs on one thread.
+SMALL_GRID = 1 << 17
+
+
 def smooth_size(n: int) -> int:
     """Smallest integer >= n whose prime factors are 2, 3, 5 and 7 (fast FFT sizes)."""
     n = max(int(n), 1)
@@ -53,8 +57,9 @@ class StokesGrid:
 
     With walls, j = 0 .. ny-1 (ny = n + 1) are the fluid nodes from y = 0 to y = H, and
     j = ny .. nyp-1 the padding nodes (they stand for y > H and, wrapped, for y < 0).
-    ``quad_y`` holds the trapezoidal quadrature weights in y (1 inside, 1/2 on the
-    walls, 0 in the padding); multiplied by dx dy dz it integrates over the fluid.
+    ``quad_y`` is the quadrature weight in y: 1 on the fluid nodes, 0 in the padding
+    (the velocity vanishes on the wall nodes, so this is the trapezoidal rule on [0, H]);
+    multiplied by dx dy dz it integrates over the fluid.
     """
 
     def __init__(self, box: Box, grid_spacing: float, pad: float = 0.0):
@@ -71,9 +76,7 @@ class StokesGrid:
             self.ny = n + 1
             pad_points = int(np.ceil(pad / self.dy - 1e-9))
             self.nyp = smooth_size(self.ny + pad_points)
-            q = np.zeros(self.nyp)
-            q[: self.ny] = 1.0
-            q[0] = q[self.ny - 1] = 0.5
+            q = (np.arange(self.nyp) < self.ny).astype(np.float64)
         else:
             self.nyp = self.ny = smooth_size(int(np.ceil(box.ly / grid_spacing - 1e-9)))
             self.dy = box.ly / self.ny
@@ -254,6 +257,8 @@ class StokesSolver:
         self.mu = float(mu)
         self.grid = g = StokesGrid(box, grid_spacing, pad)
         self.threads = int(threads or nb.config.NUMBA_NUM_THREADS or os.cpu_count() or 1)
+        # FFTW threads only pay on large grids (thread start-up dominates small transforms)
+        self.fft_threads = self.threads if g.points >= SMALL_GRID else 1
         nzr = g.nz // 2 + 1
         self.force = pyfftw.zeros_aligned((3, g.nx, g.nyp, g.nz), dtype=np.float64)
         self.velocity = pyfftw.zeros_aligned((3, g.nx, g.nyp, g.nz), dtype=np.float64)
@@ -262,15 +267,15 @@ class StokesSolver:
         flags = (planner, "FFTW_DESTROY_INPUT")
         t0 = time.perf_counter()
         self._fft_forward = pyfftw.FFTW(self.force, self._fk, axes=(1, 2, 3), direction="FFTW_FORWARD",
-                                        flags=flags, threads=self.threads)
+                                        flags=flags, threads=self.fft_threads)
         if box.walls:
             self._fft_y = pyfftw.FFTW(self._fk, self._gk, axes=(2,), direction="FFTW_BACKWARD",
-                                      flags=flags, threads=self.threads)
+                                      flags=flags, threads=self.fft_threads)
             self._fft_xz = pyfftw.FFTW(self._gk, self.velocity, axes=(1, 3), direction="FFTW_BACKWARD",
-                                       flags=flags, threads=self.threads)
+                                       flags=flags, threads=self.fft_threads)
         else:
             self._fft_back = pyfftw.FFTW(self._fk, self.velocity, axes=(1, 2, 3), direction="FFTW_BACKWARD",
-                                         flags=flags, threads=self.threads)
+                                         flags=flags, threads=self.fft_threads)
         self.planning_time = time.perf_counter() - t0
         self.force[...] = 0.0
         self.velocity[...] = 0.0

@@ -1,0 +1,146 @@
+"""FCM mobility problem: periodic array, single sphere in channel flow, symmetry, force balance, CG."""
+
+import numpy as np
+import pytest
+from scipy.special import erf
+
+from particles import Box, Mobility, fcm_kernels as K
+from particles.fcm_references import hasimoto
+
+ESTIMATE = "FFTW_ESTIMATE"
+
+
+@pytest.mark.parametrize("length", [10.0, 20.0, 40.0])
+def test_hasimoto_periodic_array(length):
+    """One sphere in a triply periodic cube of side L: mobility within 0.5 % of Hasimoto."""
+    box = Box(length, length, length, walls=False)
+    mob = Mobility(box, [1.0], grid_spacing=1 / 3, stresslets=True, tol=1e-6, planner=ESTIMATE)
+    res = mob.solve([[0.3, 0.7, 1.1]], [[0.0, 0.0, 1.0]])
+    m = 6 * np.pi * res.velocities[0, 2]
+    assert abs(m / hasimoto(1 / length) - 1) < 5e-3
+    assert np.abs(res.velocities[0, :2]).max() < 1e-8
+
+
+def test_single_sphere_in_channel_flow():
+    """Force-free sphere in Poiseuille flow: Faxen velocity, S = (20/3) pi mu a^3 E, W = T/(8 pi mu a^3)."""
+    mu, f, height = 1.0, 0.5, 20.0
+    box = Box(16.0, height, 16.0, walls=True)
+    mob = Mobility(box, [1.0], grid_spacing=1 / 3, stresslets=True, tol=1e-8, mu=mu, planner=ESTIMATE)
+    y0 = 6.0                                                        # 6a and 14a from the walls
+    res = mob.solve([[3.0, y0, 5.0]], [[0.0, 0.0, 0.0]], body_force=(0.0, 0.0, f))
+    u = f * y0 * (height - y0) / (2 * mu)
+    faxen = u + (1.0 / 6.0) * (-f / mu)
+    assert abs(res.velocities[0, 2] / faxen - 1) < 1e-2
+    assert np.abs(res.velocities[0, :2]).max() < 1e-2 * faxen
+    strain = np.zeros((3, 3))
+    strain[1, 2] = strain[2, 1] = 0.5 * f * (height - 2 * y0) / (2 * mu)
+    expected = 20.0 / 3.0 * np.pi * mu * strain
+    assert np.abs(res.stresslets[0] - expected).max() < 1e-2 * np.abs(expected).max()
+    assert res.cg_residual <= 1e-8
+    # a torque on the sphere in the middle of the channel (10a from both walls)
+    torque = np.array([[0.3, -1.0, 2.0]])
+    res = mob.solve([[3.0, 10.0, 5.0]], [[0.0, 0.0, 0.0]], torques=torque)
+    np.testing.assert_allclose(res.rotations, torque / (8 * np.pi * mu), rtol=0, atol=1e-2 * 2 / (8 * np.pi))
+
+
+def _random_positions(rng, box, n, margin):
+    pos = rng.uniform(0, 1, (n, 3)) * box.lengths
+    pos[:, 1] = rng.uniform(margin, box.ly - margin, n)
+    return pos
+
+
+def _grand_mobility(mob, pos):
+    """(F, T) -> (V, W) matrix, one column per unit force or torque component."""
+    n = pos.shape[0]
+    cols = []
+    for j in range(6 * n):
+        load = np.zeros(6 * n)
+        load[j] = 1.0
+        res = mob.solve(pos, load[: 3 * n].reshape(n, 3), torques=load[3 * n:].reshape(n, 3))
+        cols.append(np.concatenate([res.velocities.ravel(), res.rotations.ravel()]))
+    return np.array(cols).T
+
+
+@pytest.mark.parametrize("walls", [True, False], ids=["channel", "periodic"])
+def test_mobility_matrix_symmetric_positive_definite(walls):
+    """Random configuration, bidisperse: the grand mobility (F, T) -> (V, W) is SPD.
+
+    Symmetric to 1e-5 when no envelope reaches a wall (margin 2.5a > 4 s; solver precision
+    in the periodic box and away from walls);
+    an envelope crossing a wall (centre 1.3a from it) leaves a discretisation-level
+    asymmetry (documented in docs/fcm_core.md), bounded here.
+    """
+    rng = np.random.default_rng(4)
+    box = Box(9.0, 10.0, 9.0, walls=walls)
+    radii = np.array([1.0, 0.8, 1.0, 0.9])
+    pos = _random_positions(rng, box, 4, 2.5)
+    for stresslets, tol in ((False, 1e-2), (True, 1e-9)):
+        mob = Mobility(box, radii, grid_spacing=1 / 3, stresslets=stresslets, tol=tol, planner=ESTIMATE)
+        m = _grand_mobility(mob, pos)
+        asym = np.abs(m - m.T).max() / np.abs(m).max()
+        assert asym < 1e-5, (stresslets, asym)
+        assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0
+    if walls:
+        pos[0, 1] = 1.3
+        m = _grand_mobility(mob, pos)
+        asym = np.abs(m - m.T).max() / np.abs(m).max()
+        assert asym < 5e-4, asym
+        assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0
+
+
+def test_force_on_fluid_balances_wall_shear():
+    """Channel: mean wall shear stress x wall area = f^D V + sum of the forces the particles put in the fluid."""
+    rng = np.random.default_rng(7)
+    box = Box(10.0, 12.0, 11.0, walls=True)
+    n = 12
+    pos = _random_positions(rng, box, n, 1.0)
+    pos[:3, 1] = [0.6, 1.2, 11.3]                      # envelopes crossing the walls
+    forces = rng.normal(size=(n, 3))
+    body = np.array([0.1, 0.0, 0.7])
+    mob = Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=True, tol=1e-6, planner=ESTIMATE)
+    torques = rng.normal(size=(n, 3))
+    res = mob.solve(pos, forces, torques=torques, body_force=body)
+    # an envelope crossing a wall is truncated there: the monopole keeps the fraction inside
+    # 0 < y < H, and the dipole G . grad Delta' gains a net force G_iy [g'(H - Y) - g'(Y)]
+    s, sd = K.MONOPOLE_WIDTH, K.DIPOLE_WIDTH
+    y = pos[:, 1]
+    inside = 0.5 * (erf(y / (np.sqrt(2) * s)) + erf((box.ly - y) / (np.sqrt(2) * s)))
+
+    def gauss(r):
+        return np.exp(-0.5 * r * r / sd ** 2) / np.sqrt(2 * np.pi * sd ** 2)
+
+    eps = np.zeros((3, 3, 3))
+    eps[0, 1, 2] = eps[1, 2, 0] = eps[2, 0, 1] = 1
+    eps[0, 2, 1] = eps[2, 1, 0] = eps[1, 0, 2] = -1
+    dipoles = res.stresslets + 0.5 * np.einsum("ijk,nk->nij", eps, torques)
+    dipole_force = (dipoles[:, :, 1] * (gauss(box.ly - y) - gauss(y))[:, None]).sum(axis=0)
+    expected = body * box.volume + (inside[:, None] * forces).sum(axis=0) + dipole_force
+    wall_force = (res.wall_stress[0] + res.wall_stress[1]) * box.lx * box.lz
+    scale = np.abs(forces).sum() + np.abs(body).max() * box.volume
+    assert np.abs(wall_force[[0, 2]] - expected[[0, 2]]).max() < 1e-4 * scale
+    np.testing.assert_allclose(res.force_on_fluid, wall_force)
+
+
+def test_stresslets_optional_and_cg_controls():
+    """stresslets=False costs one solve; tol bounds the residual; a converged guess needs no iteration."""
+    rng = np.random.default_rng(11)
+    box = Box(12.0, 12.0, 12.0, walls=True)
+    n = 30
+    pos = _random_positions(rng, box, n, 1.2)
+    forces = rng.normal(size=(n, 3))
+    plain = Mobility(box, np.ones(n), grid_spacing=0.5, stresslets=False, planner=ESTIMATE)
+    res = plain.solve(pos, forces, body_force=(0, 0, 1.0))
+    assert res.solves == 1 and res.cg_iterations == 0 and not res.stresslets.any()
+    iters = []
+    for tol in (1e-2, 1e-4, 1e-6):
+        mob = Mobility(box, np.ones(n), grid_spacing=0.5, stresslets=True, tol=tol, planner=ESTIMATE)
+        res = mob.solve(pos, forces, body_force=(0, 0, 1.0))
+        assert res.cg_residual <= tol
+        assert res.solves == 1 + res.cg_iterations
+        rel = np.linalg.norm(res.strain_rates) / np.linalg.norm(res.stresslets) * (20 / 3 * np.pi)
+        assert rel < 10 * tol
+        iters.append(res.cg_iterations)
+    assert iters[0] < iters[1] < iters[2]
+    again = mob.solve(pos, forces, body_force=(0, 0, 1.0), stresslet_guess=res.stresslets)
+    assert again.cg_iterations <= 1
+    np.testing.assert_allclose(again.velocities, res.velocities, atol=1e-5 * np.abs(res.velocities).max())
