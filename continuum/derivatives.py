@@ -72,36 +72,43 @@ def _fe_smoother(y, n_el=None):
 def derivative_fe(y, values, alpha=None, alphas=None):
     """Curvature-regularised Hermite projection of each column and its derivative.
 
-    alpha: the regularisation weight; None picks it by GCV (one alpha for all
-    columns, minimising the summed GCV score). Returns (fit, derivative, alpha).
+    alpha: the regularisation weight (relative to trace(P^T P)/trace(K)); None
+    picks it by GCV, one alpha for all columns, minimising the summed score.
+    The generalised eigenbasis of (K, P^T P) (Demmler-Reinsch) makes every
+    trial alpha cost O(n^2): influence-matrix trace sum 1/(1 + alpha lambda_i).
+    Returns (fit, derivative, alpha).
     """
+    from scipy.linalg import eigh
+
     y = np.asarray(y, dtype=float)
     values = np.atleast_2d(np.asarray(values, dtype=float).T).T
-    P, K, D = _fe_smoother(y)
-    PtP = P.T @ P
-    Pt = P.T
     n = y.size
+    P, K, D = _fe_smoother(y, n_el=max(4, n // 3))
+    PtP = P.T @ P
     scale = np.trace(PtP) / max(np.trace(K), 1e-300)
+    lam, V = eigh(scale * K, PtP + 1e-14 * np.trace(PtP) / PtP.shape[0] * np.eye(PtP.shape[0]))
+    lam = np.clip(lam, 0.0, None)
+    PV = P @ V            # (n, m), PV^T PV = I
+    beta = PV.T @ values  # (m, ncol)
 
-    def solve(a):
-        A = PtP + a * scale * K
-        coef = np.linalg.solve(A, Pt @ values)
-        return coef, A
+    def coefs(a):
+        return V @ (beta / (1.0 + a * lam)[:, None])
 
     if alpha is None:
         grid = alphas if alphas is not None else np.logspace(-12, 4, 65)
+        vv = np.sum(values**2)
         best = None
         for a in grid:
-            coef, A = solve(a)
-            H = P @ np.linalg.solve(A, Pt)
-            resid = values - P @ coef
-            tr = n - np.trace(H)
-            score = n * np.sum(resid**2) / max(tr, 1e-12) ** 2
+            shrink = 1.0 / (1.0 + a * lam)
+            fitted = PV @ (beta * shrink[:, None])
+            rss = max(vv - 2 * np.sum(values * fitted) + np.sum(fitted**2), 0.0)
+            tr = n - np.sum(shrink)
+            score = n * rss / max(tr, 1e-12) ** 2
             if best is None or score < best[0]:
                 best = (score, a)
         alpha = best[1]
-    coef, _ = solve(alpha)
-    return P @ coef, D @ coef, float(alpha)
+    c = coefs(alpha)
+    return P @ c, D @ c, float(alpha)
 
 
 def flux_from_stress(y, sigma22, k, method="fe", degree=20, alpha=None):
