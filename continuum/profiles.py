@@ -3,7 +3,9 @@
 This module is the only code that knows the HDF5 layout. Layout (version 1)::
 
     /                         attrs: format="suspflow-profiles", version=1,
-                                     provenance (JSON), scene (TOML text or ""),
+                                     provenance (JSON: version, time, command line),
+                                     history (JSON list: provenance of the inputs),
+                                     scene (TOML text, when a scene made it),
                                      sigma_w, H_y, ... (free-form scalar metadata)
     /grid/y       (ny,)       attrs: units="a"  (wall-normal position, lower wall y = 0)
     /grid/gamma   (ng,)       attrs: units="1"  (accumulated strain)
@@ -149,7 +151,11 @@ class Profiles:
             with h5py.File(tmp, "w") as f:
                 f.attrs["format"] = FORMAT
                 f.attrs["version"] = VERSION
-                for key, val in self.attrs.items():
+                attrs = dict(self.attrs)
+                if "provenance" in attrs:  # data from an earlier step: keep its record in the history
+                    attrs["history"] = list(attrs.get("history", [])) + [attrs["provenance"]]
+                attrs["provenance"] = _provenance()
+                for key, val in attrs.items():
                     if isinstance(val, (dict, list, tuple)):
                         f.attrs[key] = json.dumps(val)
                     elif val is None:
@@ -348,6 +354,21 @@ class Profiles:
         path.parent.mkdir(parents=True, exist_ok=True)
         meshio.write(path, meshio.Mesh(points, [("quad", quads)], point_data=data))
         return path
+
+
+def _provenance():
+    """Who wrote the file: package version, time, command line, Python and platform."""
+    import platform
+    import sys
+    from datetime import datetime, timezone
+    from importlib import metadata
+
+    try:
+        version = metadata.version("suspflow")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    return {"suspflow": version, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "argv": list(sys.argv), "python": platform.python_version(), "platform": platform.platform()}
 
 
 def _atomic_write_text(path, text):
