@@ -8,7 +8,8 @@ steps after two warm-up steps (Numba compiled, FFTW planned). Reported: particle
 steps per second, mobility solves per step, CG iterations per solve and the cost
 split per step (spreading = envelope weights + spreading, transforms = FFTs,
 y-solve = the y boundary-value problems and wall correction, interpolation, CG
-bookkeeping, contacts = neighbour list + Eq. 1 + guard). The projected wall time of
+vector work and the rest of the solve (total minus the four phases), contacts =
+neighbour list + Eq. 1 + guard). The projected wall time of
 the paper's monodisperse run (600 strains, U_z = 1.28, h = 20a) is
 
     T = 600 (h / U_z) / dt  x  (solves per step in steady flow)  x  (seconds per solve at N = 6875),
@@ -32,7 +33,7 @@ from particles.initial import composition, random_start
 
 RESULTS = Path(__file__).resolve().parent / "results"
 PHASES = {"spreading": ("weights", "spread"), "transforms": ("fft",),
-          "y-solve": ("green", "wall_correction"), "interpolation": ("interpolate",), "cg": ("cg",)}
+          "y-solve": ("green", "wall_correction"), "interpolation": ("interpolate",)}
 
 
 def geometry(n):
@@ -64,6 +65,7 @@ def measure(n, stresslets, steps):
     wall = time.perf_counter() - t0
     solves = stepper.solves - solves0
     split = {k: sum(stepper.mobility_timings.get(p, 0.0) for p in ps) / steps for k, ps in PHASES.items()}
+    split["cg"] = stepper.mobility_timings.get("total", 0.0) / steps - sum(split.values())
     split["contacts"] = (stepper.timers["contacts"] + stepper.timers["guard"]) / steps
     return dict(n=comp.n, stresslets=stresslets, wall=wall, steps=steps, solves=solves,
                 rate=comp.n * steps / wall, per_solve=wall / solves,
@@ -75,7 +77,7 @@ def measure(n, stresslets, steps):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000, 6875])
-    ap.add_argument("--steps-per-strain-factor", type=float, default=3.9,
+    ap.add_argument("--steps-per-strain-factor", type=float, default=4.0,
                     help="steady mobility solves per step (recorded small_mono_fcm run)")
     args = ap.parse_args()
     rows = []
@@ -92,7 +94,8 @@ def main():
              f"--sizes {' '.join(map(str, args.sizes))}`", "",
              "phi_B = 0.4, walls, contact on, dt = 4e-3, grid spacing a/3, CG tol 1e-2 (warm-started).",
              "Steps timed after two warm-up steps from the random start (few contacts: about 1 solve per step).",
-             "Cost split in seconds per step.", "",
+             "Cost split in seconds per step; cg = the rest of the mobility solve (CG vector work, assembly).",
+             "A warm-started stresslet solve costs two Stokes solves even at 0 CG iterations (the guess is applied once).", "",
              "| N | stresslets | grid | particle-steps/s | s/solve | solves/step | CG it/solve | spreading | transforms | y-solve | interpolation | cg | contacts |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -85,7 +85,7 @@ class TrajectoryWriter:
                                   chunks=(256,))
         time = pos.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64,
                                   chunks=(256,))
-        time.attrs["unit"] = "a_L / (f^D a_L)  (mu = 1)"
+        time.attrs["unit"] = "simulation units (a_L = 1, mu = 1, forces as given)"
         for name, (shape, dtype) in TIME_ELEMENTS.items():
             grp = pos if name == "position" else g.create_group(name)
             if name != "position":
