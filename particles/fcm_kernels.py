@@ -99,10 +99,17 @@ def sort_by_cell(cells, ncell, order, start):
         fill[c] += 1
 
 
+@nb.njit(cache=True, inline="always")
+def _z_start(idx, n, width, nz):
+    """First z index of particle n's stencil if the stencil is contiguous (no wrap), else -1."""
+    z0 = idx[n, 2, 0]
+    return z0 if z0 + width <= nz else -1
+
+
 @nb.njit(parallel=True, cache=True)
 def spread_monopoles(force, order, start, idx, gm, forces, half):
     """force[:, x, y, z] += sum_n F_n Delta_n(x, y, z)."""
-    nx = force.shape[1]
+    nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
     for i in nb.prange(nx):
         for w in range(width):
@@ -112,26 +119,42 @@ def spread_monopoles(force, order, start, idx, gm, forces, half):
                 wx = gm[n, 0, w]
                 if wx == 0.0:
                     continue
-                f0 = forces[n, 0] * wx
-                f1 = forces[n, 1] * wx
-                f2 = forces[n, 2] * wx
+                z0 = _z_start(idx, n, width, nz)
                 for b in range(width):
-                    wy = gm[n, 1, b]
+                    wy = gm[n, 1, b] * wx
                     if wy == 0.0:
                         continue
                     jy = idx[n, 1, b]
-                    for c in range(width):
-                        wz = gm[n, 2, c] * wy
-                        jz = idx[n, 2, c]
-                        force[0, i, jy, jz] += f0 * wz
-                        force[1, i, jy, jz] += f1 * wz
-                        force[2, i, jy, jz] += f2 * wz
+                    a0 = forces[n, 0] * wy
+                    a1 = forces[n, 1] * wy
+                    a2 = forces[n, 2] * wy
+                    r0 = force[0, i, jy]
+                    r1 = force[1, i, jy]
+                    r2 = force[2, i, jy]
+                    if z0 >= 0:
+                        for c in range(width):
+                            wz = gm[n, 2, c]
+                            r0[z0 + c] += a0 * wz
+                            r1[z0 + c] += a1 * wz
+                            r2[z0 + c] += a2 * wz
+                    else:
+                        for c in range(width):
+                            wz = gm[n, 2, c]
+                            jz = idx[n, 2, c]
+                            r0[jz] += a0 * wz
+                            r1[jz] += a1 * wz
+                            r2[jz] += a2 * wz
 
 
 @nb.njit(parallel=True, cache=True)
 def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, half):
-    """force[:, x] += sum_n F_n Delta_n(x) + G_n . grad Delta'_n(x)  (f_i += G_ij d_j Delta')."""
-    nx = force.shape[1]
+    """force[:, x] += sum_n F_n Delta_n(x) + G_n . grad Delta'_n(x)  (f_i += G_ij d_j Delta').
+
+    Separable: along a z row of the stencil the contribution of component i is
+    alpha_i gm_z + beta_i gd_z + gamma_i dgd_z with
+    alpha_i = F_i gm_x gm_y, beta_i = G_i0 dgd_x gd_y + G_i1 gd_x dgd_y, gamma_i = G_i2 gd_x gd_y.
+    """
+    nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
     for i in nb.prange(nx):
         for w in range(width):
@@ -139,47 +162,63 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
             for p in range(start[cell], start[cell + 1]):
                 n = order[p]
                 mx = gm[n, 0, w]
-                dx0 = gd[n, 0, w]
-                dx1 = dgd[n, 0, w]
-                if mx == 0.0 and dx0 == 0.0:
+                ex = gd[n, 0, w]
+                dx = dgd[n, 0, w]
+                if mx == 0.0 and ex == 0.0:
                     continue
-                f0 = forces[n, 0]
-                f1 = forces[n, 1]
-                f2 = forces[n, 2]
-                g00 = dipoles[n, 0, 0]
-                g01 = dipoles[n, 0, 1]
-                g02 = dipoles[n, 0, 2]
-                g10 = dipoles[n, 1, 0]
-                g11 = dipoles[n, 1, 1]
-                g12 = dipoles[n, 1, 2]
-                g20 = dipoles[n, 2, 0]
-                g21 = dipoles[n, 2, 1]
-                g22 = dipoles[n, 2, 2]
+                z0 = _z_start(idx, n, width, nz)
                 for b in range(width):
-                    jy = idx[n, 1, b]
-                    mxy = mx * gm[n, 1, b]
-                    t0 = dx1 * gd[n, 1, b]      # d_x Delta' / (z factor)
-                    t1 = dx0 * dgd[n, 1, b]     # d_y Delta'
-                    t2 = dx0 * gd[n, 1, b]      # Delta' (x, y factors), z derivative below
-                    if mxy == 0.0 and t2 == 0.0 and t1 == 0.0:
+                    my = gm[n, 1, b] * mx
+                    e_dy = dx * gd[n, 1, b]
+                    dy_e = ex * dgd[n, 1, b]
+                    ee = ex * gd[n, 1, b]
+                    if my == 0.0 and ee == 0.0 and dy_e == 0.0:
                         continue
-                    for c in range(width):
-                        jz = idx[n, 2, c]
-                        wm = mxy * gm[n, 2, c]
-                        ez = gd[n, 2, c]
-                        w0 = t0 * ez
-                        w1 = t1 * ez
-                        w2 = t2 * dgd[n, 2, c]
-                        force[0, i, jy, jz] += f0 * wm + g00 * w0 + g01 * w1 + g02 * w2
-                        force[1, i, jy, jz] += f1 * wm + g10 * w0 + g11 * w1 + g12 * w2
-                        force[2, i, jy, jz] += f2 * wm + g20 * w0 + g21 * w1 + g22 * w2
+                    jy = idx[n, 1, b]
+                    al0 = forces[n, 0] * my
+                    al1 = forces[n, 1] * my
+                    al2 = forces[n, 2] * my
+                    be0 = dipoles[n, 0, 0] * e_dy + dipoles[n, 0, 1] * dy_e
+                    be1 = dipoles[n, 1, 0] * e_dy + dipoles[n, 1, 1] * dy_e
+                    be2 = dipoles[n, 2, 0] * e_dy + dipoles[n, 2, 1] * dy_e
+                    ga0 = dipoles[n, 0, 2] * ee
+                    ga1 = dipoles[n, 1, 2] * ee
+                    ga2 = dipoles[n, 2, 2] * ee
+                    r0 = force[0, i, jy]
+                    r1 = force[1, i, jy]
+                    r2 = force[2, i, jy]
+                    zm = gm[n, 2]
+                    ze = gd[n, 2]
+                    zd = dgd[n, 2]
+                    if z0 >= 0:
+                        s0 = r0[z0: z0 + width]
+                        s1 = r1[z0: z0 + width]
+                        s2 = r2[z0: z0 + width]
+                        for c in range(width):
+                            s0[c] += al0 * zm[c] + be0 * ze[c] + ga0 * zd[c]
+                            s1[c] += al1 * zm[c] + be1 * ze[c] + ga1 * zd[c]
+                            s2[c] += al2 * zm[c] + be2 * ze[c] + ga2 * zd[c]
+                    else:
+                        for c in range(width):
+                            jz = idx[n, 2, c]
+                            r0[jz] += al0 * zm[c] + be0 * ze[c] + ga0 * zd[c]
+                            r1[jz] += al1 * zm[c] + be1 * ze[c] + ga1 * zd[c]
+                            r2[jz] += al2 * zm[c] + be2 * ze[c] + ga2 * zd[c]
 
 
 @nb.njit(parallel=True, cache=True)
-def interpolate_velocity(vel, idx, gm, quad_y, dvol, half, out):
-    """out[n, i] = int u_i Delta_n dV over the fluid (quad_y: weights in y, zero outside the fluid)."""
+def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
+    """out[n, i] = int u_i Delta_n dV over the fluid (quad_y: weights in y, zero outside the fluid).
+
+    Particles are visited in ``order`` (a spatial sort, so that neighbouring stencils share
+    cache lines: in random order the gathers run at memory latency).
+    """
     width = 2 * half + 1
-    for n in nb.prange(idx.shape[0]):
+    nz = vel.shape[3]
+    for p in nb.prange(idx.shape[0]):
+        n = order[p]
+        z0 = _z_start(idx, n, width, nz)
+        zm = gm[n, 2]
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
@@ -193,24 +232,53 @@ def interpolate_velocity(vel, idx, gm, quad_y, dvol, half, out):
                 wxy = wx * gm[n, 1, b] * quad_y[jy]
                 if wxy == 0.0:
                     continue
-                for c in range(width):
-                    jz = idx[n, 2, c]
-                    w = wxy * gm[n, 2, c]
-                    s0 += vel[0, ix, jy, jz] * w
-                    s1 += vel[1, ix, jy, jz] * w
-                    s2 += vel[2, ix, jy, jz] * w
+                r0 = vel[0, ix, jy]
+                r1 = vel[1, ix, jy]
+                r2 = vel[2, ix, jy]
+                t0 = 0.0
+                t1 = 0.0
+                t2 = 0.0
+                if z0 >= 0:
+                    s0_ = r0[z0: z0 + width]
+                    s1_ = r1[z0: z0 + width]
+                    s2_ = r2[z0: z0 + width]
+                    for c in range(width):
+                        wz = zm[c]
+                        t0 += s0_[c] * wz
+                        t1 += s1_[c] * wz
+                        t2 += s2_[c] * wz
+                else:
+                    for c in range(width):
+                        jz = idx[n, 2, c]
+                        wz = zm[c]
+                        t0 += r0[jz] * wz
+                        t1 += r1[jz] * wz
+                        t2 += r2[jz] * wz
+                s0 += wxy * t0
+                s1 += wxy * t1
+                s2 += wxy * t2
         out[n, 0] = s0 * dvol
         out[n, 1] = s1 * dvol
         out[n, 2] = s2 * dvol
 
 
 @nb.njit(parallel=True, cache=True)
-def interpolate_velocity_gradient(vel, idx, gm, gd, dgd, quad_y, dvol, half, out_v, out_g):
-    """out_v[n, i] = int u_i Delta_n dV;  out_g[n, i, m] = int (d_m u_i) Delta'_n dV."""
+def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, half, out_v, out_g):
+    """out_v[n, i] = int u_i Delta_n dV;  out_g[n, i, m] = int (d_m u_i) Delta'_n dV.
+
+    Separable contraction: each z row of u is reduced against gm_z, gd_z and dgd_z, then
+    the rows are weighted by the x and y factors of the four integrands. Particles are
+    visited in ``order`` (see :func:`interpolate_velocity`).
+    """
     width = 2 * half + 1
-    for n in nb.prange(idx.shape[0]):
-        v = np.zeros(3)
-        g = np.zeros((3, 3))
+    nz = vel.shape[3]
+    for p in nb.prange(idx.shape[0]):
+        n = order[p]
+        z0 = _z_start(idx, n, width, nz)
+        acc = np.zeros((3, 4))       # [component, (monopole, d_x, d_y, d_z)]
+        zm = gm[n, 2]
+        ze = gd[n, 2]
+        zd = dgd[n, 2]
         for a in range(width):
             mx = gm[n, 0, a]
             ex = gd[n, 0, a]
@@ -223,24 +291,33 @@ def interpolate_velocity_gradient(vel, idx, gm, gd, dgd, quad_y, dvol, half, out
                 q = quad_y[jy]
                 if q == 0.0:
                     continue
-                mxy = mx * gm[n, 1, b] * q
-                t0 = dx * gd[n, 1, b] * q
-                t1 = ex * dgd[n, 1, b] * q
-                t2 = ex * gd[n, 1, b] * q
-                for c in range(width):
-                    jz = idx[n, 2, c]
-                    wm = mxy * gm[n, 2, c]
-                    ez = gd[n, 2, c]
-                    w0 = t0 * ez
-                    w1 = t1 * ez
-                    w2 = t2 * dgd[n, 2, c]
-                    for comp in range(3):
-                        u = vel[comp, ix, jy, jz]
-                        v[comp] += u * wm
-                        g[comp, 0] -= u * w0
-                        g[comp, 1] -= u * w1
-                        g[comp, 2] -= u * w2
+                my = mx * gm[n, 1, b] * q
+                e_dy = dx * gd[n, 1, b] * q
+                dy_e = ex * dgd[n, 1, b] * q
+                ee = ex * gd[n, 1, b] * q
+                for comp in range(3):
+                    row = vel[comp, ix, jy]
+                    tm = 0.0
+                    te = 0.0
+                    td = 0.0
+                    if z0 >= 0:
+                        seg = row[z0: z0 + width]
+                        for c in range(width):
+                            u = seg[c]
+                            tm += u * zm[c]
+                            te += u * ze[c]
+                            td += u * zd[c]
+                    else:
+                        for c in range(width):
+                            u = row[idx[n, 2, c]]
+                            tm += u * zm[c]
+                            te += u * ze[c]
+                            td += u * zd[c]
+                    acc[comp, 0] += my * tm
+                    acc[comp, 1] += e_dy * te
+                    acc[comp, 2] += dy_e * te
+                    acc[comp, 3] += ee * td
         for comp in range(3):
-            out_v[n, comp] = v[comp] * dvol
+            out_v[n, comp] = acc[comp, 0] * dvol
             for m in range(3):
-                out_g[n, comp, m] = g[comp, m] * dvol
+                out_g[n, comp, m] = -acc[comp, m + 1] * dvol

@@ -158,6 +158,10 @@ class Mobility:
         K.envelope_weights(pos, self.sigma_m, self.sigma_d, self.trunc, self.grid.spacing, self._nodes,
                            self.half, self._idx, self._gm, self._gd, self._dgd, self._cells)
         K.sort_by_cell(self._cells, self.grid.nx, self._order, self._start)
+        # visiting order for interpolation: blocks of about a stencil in x and y, then z
+        block = max(self.half, 1)
+        centre = self._idx[:, :, self.half]
+        self._locality = np.lexsort((centre[:, 2], centre[:, 1] // block, centre[:, 0] // block))
         self._tick("weights", t)
         return pos
 
@@ -179,11 +183,11 @@ class Mobility:
         g = self.grid
         if gradient:
             grad = np.empty((self.n, 3, 3))
-            K.interpolate_velocity_gradient(st.velocity, self._idx, self._gm, self._gd, self._dgd, g.quad_y,
+            K.interpolate_velocity_gradient(st.velocity, self._locality, self._idx, self._gm, self._gd, self._dgd, g.quad_y,
                                             g.cell_volume, self.half, v, grad)
         else:
             grad = None
-            K.interpolate_velocity(st.velocity, self._idx, self._gm, g.quad_y, g.cell_volume, self.half, v)
+            K.interpolate_velocity(st.velocity, self._locality, self._idx, self._gm, g.quad_y, g.cell_volume, self.half, v)
         self._tick("interpolate", t)
         self._nsolves += 1
         return v, grad, st.wall_stress.copy()

@@ -1,0 +1,291 @@
+"""Benchmarks and accuracy studies of the FCM core (particles.Mobility).
+
+    python benchmarks/bench_fcm_core.py            # timings + accuracy tables (about 6 minutes on 2 cores)
+    python benchmarks/bench_fcm_core.py --quick    # smaller sizes, for a smoke run
+
+Writes benchmarks/results/fcm_core.md (and fcm_core.png). Timings are medians of
+repeated solves after a Numba/FFTW warm-up; every ratio compares numbers measured in
+the same run on the same grid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+import particles
+from particles import Box, Mobility, fcm_kernels as K
+from particles.fcm_references import channel_reference, hasimoto
+
+RESULTS = Path(__file__).resolve().parent / "results"
+PAPER_BOX = np.array([30.0, 40.0, 60.0])
+PAPER_N = 6875
+
+
+def median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+def paper_density_scene(n, rng):
+    """N spheres of radius 1 at phi = 0.4 in a walled box of the paper's aspect ratio."""
+    lengths = PAPER_BOX * (n / PAPER_N) ** (1.0 / 3.0)
+    box = Box(*lengths, walls=True)
+    pos = rng.uniform(0, 1, (n, 3)) * lengths
+    pos[:, 1] = rng.uniform(1.0, lengths[1] - 1.0, n)
+    return box, pos
+
+
+def bench_solves(sizes, repeats, rng, lines, threads):
+    lines += ["## Mobility solve against N (phi = 0.4, box 30 x 40 x 60 a scaled, walls, dx = a/3, "
+              f"{threads} threads)", "",
+              "| N | grid | points | stresslets | CG its | solves | t solve [s] | bare FFTs [s] | "
+              "solve / (solves x FFTs) | spread | FFT | green+wall | interp | weights |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = []
+    for n in sizes:
+        box, pos = paper_density_scene(n, rng)
+        forces = rng.normal(size=(n, 3))
+        for stresslets in (False, True):
+            mob = Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=stresslets, tol=1e-2,
+                           threads=threads)
+            mob.solve(pos, forces, body_force=(0, 0, 0.0288))
+            out = {}
+
+            def run():
+                out["res"] = mob.solve(pos, forces, body_force=(0, 0, 0.0288))
+
+            t = median_time(run, repeats)
+            res = out["res"]
+            t_fft = median_time(mob.stokes.transforms_only, max(3, repeats))
+            tm = res.timings
+            g = mob.grid
+            split = [tm.get("spread", 0), tm.get("fft", 0), tm.get("green", 0) + tm.get("wall_correction", 0),
+                     tm.get("interpolate", 0), tm.get("weights", 0)]
+            lines.append(f"| {n} | {g.nx}x{g.nyp}x{g.nz} | {g.points / 1e6:.2f}M | {stresslets} | "
+                         f"{res.cg_iterations} | {res.solves} | {t:.3f} | {t_fft:.3f} | "
+                         f"{t / (res.solves * t_fft):.2f} | " + " | ".join(f"{x:.3f}" for x in split) + " |")
+            rows.append((n, stresslets, t, t_fft, res.solves))
+            print(lines[-1], flush=True)
+    lines += ["", "Phase columns: seconds inside one solve (all its Stokes solves); 'bare FFTs': the "
+              "forward and inverse transforms of one Stokes solve (3 components) on the same grid.", ""]
+    return rows
+
+
+def bench_grid(spacings, repeats, rng, lines, threads):
+    n = 1000
+    box, pos = paper_density_scene(n, rng)
+    forces = rng.normal(size=(n, 3))
+    lines += [f"## Mobility solve against grid spacing (N = {n}, box {box.lx:.1f} x {box.ly:.1f} x "
+              f"{box.lz:.1f} a, no stresslets)", "",
+              "| dx/a | grid | points | t solve [s] | bare FFTs [s] | ratio |", "|---|---|---|---|---|---|"]
+    for dx in spacings:
+        mob = Mobility(box, np.ones(n), grid_spacing=dx, stresslets=False, threads=threads)
+        mob.solve(pos, forces)
+        t = median_time(lambda: mob.solve(pos, forces), repeats)
+        t_fft = median_time(mob.stokes.transforms_only, max(3, repeats))
+        g = mob.grid
+        lines.append(f"| {dx:.3f} | {g.nx}x{g.nyp}x{g.nz} | {g.points / 1e6:.2f}M | {t:.3f} | {t_fft:.3f} | "
+                     f"{t / t_fft:.2f} |")
+        print(lines[-1], flush=True)
+    lines.append("")
+
+
+def bench_kernels(n, repeats, rng, lines, threads_list):
+    box, pos = paper_density_scene(n, rng)
+    lines += [f"## Spreading and interpolation per particle (N = {n}, dx = a/3, support 4 s: "
+              "15^3 nodes per particle)", "",
+              "| threads | weights | spread F | spread F + G | interp V | interp V + grad V |",
+              "|---|---|---|---|---|---|"]
+    for threads in threads_list:
+        mob = Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=True, threads=threads)
+        nb.set_num_threads(threads)
+        st, g = mob.stokes, mob.grid
+        forces = rng.normal(size=(n, 3))
+        dip = rng.normal(size=(n, 3, 3))
+        v = np.empty((n, 3))
+        grad = np.empty((n, 3, 3))
+        st.velocity[...] = rng.normal(size=st.velocity.shape)
+        fns = [
+            lambda: mob._set_positions(pos),
+            lambda: K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half),
+            lambda: K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
+                                        forces, dip, mob.half),
+            lambda: K.interpolate_velocity(st.velocity, mob._locality, mob._idx, mob._gm, g.quad_y, g.cell_volume, mob.half, v),
+            lambda: K.interpolate_velocity_gradient(st.velocity, mob._locality, mob._idx, mob._gm, mob._gd, mob._dgd, g.quad_y,
+                                                    g.cell_volume, mob.half, v, grad),
+        ]
+        for f in fns:
+            f()
+        us = [median_time(f, repeats) / n * 1e6 for f in fns]
+        lines.append(f"| {threads} | " + " | ".join(f"{u:.2f} us" for u in us) + " |")
+        print(lines[-1], flush=True)
+    lines.append("")
+
+
+def bench_threads(n, repeats, rng, lines):
+    box, pos = paper_density_scene(n, rng)
+    forces = rng.normal(size=(n, 3))
+    lines += [f"## Thread scaling (N = {n}, dx = a/3)", "",
+              "| stresslets | t 1 thread [s] | t 2 threads [s] | speed-up |", "|---|---|---|---|"]
+    for stresslets in (False, True):
+        ts = []
+        for threads in (1, 2):
+            mob = Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=stresslets, tol=1e-2, threads=threads)
+            mob.solve(pos, forces)
+            ts.append(median_time(lambda: mob.solve(pos, forces), repeats))
+        lines.append(f"| {stresslets} | {ts[0]:.3f} | {ts[1]:.3f} | {ts[0] / ts[1]:.2f} |")
+        print(lines[-1], flush=True)
+    lines.append("")
+
+
+def bench_tolerance(n, rng, lines, threads):
+    box, pos = paper_density_scene(n, rng)
+    forces = rng.normal(size=(n, 3))
+    ref = Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=True, tol=1e-8, threads=threads)
+    r_ref = ref.solve(pos, forces, body_force=(0, 0, 0.0288))
+    lines += [f"## Stresslet CG tolerance: cost and error (N = {n}, phi = 0.4)", "",
+              "| tol | CG its | t solve [s] | max velocity error (vs tol 1e-8) | max stresslet error |",
+              "|---|---|---|---|---|"]
+    vscale = np.abs(r_ref.velocities).max()
+    sscale = np.abs(r_ref.stresslets).max()
+    for tol in (1e-1, 1e-2, 1e-3, 1e-4, 1e-6):
+        mob = Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=True, tol=tol, threads=threads)
+        t = time.perf_counter()
+        r = mob.solve(pos, forces, body_force=(0, 0, 0.0288))
+        t = time.perf_counter() - t
+        lines.append(f"| {tol:g} | {r.cg_iterations} | {t:.3f} | "
+                     f"{np.abs(r.velocities - r_ref.velocities).max() / vscale:.1e} | "
+                     f"{np.abs(r.stresslets - r_ref.stresslets).max() / sscale:.1e} |")
+        print(lines[-1], flush=True)
+    lines += ["", f"(tol 1e-8 took {r_ref.cg_iterations} iterations; errors relative to the largest value.)", ""]
+
+
+def accuracy_support(lines):
+    lines += ["## Envelope truncation radius (periodic cube L = 10a, dx = a/3)", "",
+              "| support R/s | stencil | mobility error vs Hasimoto | rotation W 8 pi a^3 / T |",
+              "|---|---|---|---|"]
+    box = Box(10.0, 10.0, 10.0, walls=False)
+    for sup in (3.0, 3.5, 4.0, 5.0):
+        mob = Mobility(box, [1.0], grid_spacing=1 / 3, stresslets=True, tol=1e-8, support=sup,
+                       planner="FFTW_ESTIMATE")
+        r = mob.solve([[5.1, 4.9, 5.05]], [[1, 0, 0]], torques=[[0, 0, 1]])
+        lines.append(f"| {sup} | {2 * mob.half + 1}^3 | {r.velocities[0, 0] * 6 * np.pi / hasimoto(0.1) - 1:+.1e} | "
+                     f"{r.rotations[0, 2] * 8 * np.pi:.5f} |")
+        print(lines[-1], flush=True)
+    lines += ["", "(the rotation includes the periodic-array correction, about -c = -0.0042 at L = 10a)", ""]
+
+
+def accuracy_hasimoto(lines):
+    lines += ["## Periodic cubic array (Hasimoto), dx = a/3", "", "| L/a | FCM | Hasimoto | error |",
+              "|---|---|---|---|"]
+    for length in (10.0, 20.0, 40.0):
+        box = Box(length, length, length, walls=False)
+        mob = Mobility(box, [1.0], grid_spacing=1 / 3, stresslets=True, tol=1e-6, planner="FFTW_ESTIMATE")
+        m = 6 * np.pi * mob.solve([[0.3, 0.7, 1.1]], [[0, 0, 1.0]]).velocities[0, 2]
+        lines.append(f"| {length:.0f} | {m:.5f} | {hasimoto(1 / length):.5f} | {m / hasimoto(1 / length) - 1:+.2e} |")
+        print(lines[-1], flush=True)
+    lines.append("")
+
+
+def accuracy_wall(spacings, lines, length=40.0, height=40.0):
+    heights = (1.2, 1.5, 2.0, 3.0, 5.0, 10.0)
+    refs = {(h, d): channel_reference(h, height, d, length, length) for h in heights
+            for d in ("perpendicular", "parallel")}
+    lines += [f"## Sphere near a wall: channel {length:.0f} x {height:.0f} x {length:.0f} a, stresslets (tol 1e-4)", "",
+              "Reference: Brenner (perpendicular) / Faxen (parallel) for the near wall; far wall by "
+              "superposition plus its exact point-force multiple-reflection term; periodic images of the "
+              "box at the same order (particles.fcm_references). Errors in per cent.", "",
+              "| h/a | direction | reference | superposition only | " +
+              " | ".join(f"FCM dx=a/{1 / dx:.0f}" for dx in spacings) + " | " +
+              " | ".join(f"err a/{1 / dx:.0f}" for dx in spacings) + " | err vs superposition (a/3) |",
+              "|---|---|---|---|" + "---|" * (2 * len(spacings)) + "---|"]
+    values = {}
+    for dx in spacings:
+        box = Box(length, height, length, walls=True)
+        mob = Mobility(box, [1.0], grid_spacing=dx, stresslets=True, tol=1e-4, planner="FFTW_ESTIMATE")
+        for h in heights:
+            values[dx, h] = 6 * np.pi * mob.solve([[length / 2, h, length / 2]], [[1.0, 1.0, 0.0]]).velocities[0]
+        del mob
+    for h in heights:
+        for comp, d in ((1, "perpendicular"), (0, "parallel")):
+            ref = refs[h, d]
+            ms = [values[dx, h][comp] for dx in spacings]
+            errs = [100 * (m / ref["periodic"] - 1) for m in ms]
+            sup_err = 100 * (values[min(spacings, key=lambda s: abs(s - 1 / 3)), h][comp] / ref["superposition"] - 1)
+            lines.append(f"| {h} | {d} | {ref['periodic']:.4f} | {ref['superposition']:.4f} | " +
+                         " | ".join(f"{m:.4f}" for m in ms) + " | " + " | ".join(f"{e:+.2f}" for e in errs) +
+                         f" | {sup_err:+.2f} |")
+            print(lines[-1], flush=True)
+    lines.append("")
+
+
+def plot(rows, path):
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for stresslets, style in ((False, "o-"), (True, "s-")):
+        r = [row for row in rows if row[1] == stresslets]
+        ax.loglog([x[0] for x in r], [x[2] for x in r], style, label=f"solve, stresslets={stresslets}")
+    r = [row for row in rows if not row[1]]
+    ax.loglog([x[0] for x in r], [x[3] for x in r], "k--", label="bare FFTs of one Stokes solve")
+    ax.set_xlabel("N (phi = 0.4)")
+    ax.set_ylabel("time [s]")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
+    parser.add_argument("--threads", type=int, default=nb.config.NUMBA_NUM_THREADS)
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(2024)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    # warm up the Numba kernels (compilation or cache load) and FFTW
+    warm = Mobility(Box(6.0, 8.0, 6.0), np.ones(4), stresslets=True, planner="FFTW_ESTIMATE")
+    warm.solve(np.array([[1, 2, 3], [3, 4, 1], [5, 6, 2], [2, 2, 5.0]]), np.ones((4, 3)), torques=np.ones((4, 3)))
+    sizes = (300, 1000) if args.quick else (300, 1000, 3000, PAPER_N)
+    big = 1000 if args.quick else PAPER_N
+    repeats = 2 if args.quick else 3
+    lines = ["# FCM core benchmarks (particles.Mobility)", "",
+             f"Command: `python benchmarks/bench_fcm_core.py{' --quick' if args.quick else ''}`  ",
+             f"Machine: {platform.processor() or platform.machine()}, {nb.config.NUMBA_NUM_THREADS} Numba threads, "
+             f"Python {sys.version.split()[0]}, numba {nb.__version__}, numpy {np.__version__}  ",
+             f"Date: {time.strftime('%Y-%m-%d %H:%M')}; the cores are shared with other jobs, so absolute "
+             "times carry noise of tens of per cent; ratios are measured in the same run.", ""]
+    rows = bench_solves(sizes, repeats, rng, lines, args.threads)
+    bench_grid((0.5, 1 / 3, 0.25) if not args.quick else (0.5, 1 / 3), repeats, rng, lines, args.threads)
+    bench_kernels(big, repeats, rng, lines, (1, 2))
+    bench_threads(big, repeats, rng, lines)
+    bench_tolerance(1000 if not args.quick else 300, rng, lines, args.threads)
+    accuracy_hasimoto(lines)
+    accuracy_support(lines)
+    accuracy_wall((0.5, 1 / 3, 0.25) if not args.quick else (0.5, 1 / 3), lines)
+    lines.append(f"Total benchmark time: {time.perf_counter() - t0:.0f} s (particles {particles.__name__}).")
+    text = "\n".join(lines) + "\n"
+    out = RESULTS / ("fcm_core_quick.md" if args.quick else "fcm_core.md")
+    out.write_text(text)
+    plot(rows, out.with_suffix(".png"))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
