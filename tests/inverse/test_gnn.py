@@ -1,0 +1,152 @@
+"""Galerkin neural network stress recovery on the manufactured problems (reduced budgets).
+
+The default suite uses 3 bases (widths 20, 40, 80) on a 64 x 32 training rule with 300
+epochs per basis; the paper's settings (7 bases, 256 x 128) are in test_gnn_paper.py (slow).
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from continuum.manufactured import manufactured_problem, manufactured_profiles
+from continuum.recovery import RecoveryProblem, recover_fe
+from inverse.forms import RecoveryForms, Trace
+from inverse.gnn import GNNResult, recover_gnn
+from inverse.quadrature import tensor_gauss_legendre
+
+torch.set_num_threads(2)
+FAST = dict(n_bases=3, quadrature=(64, 32), epochs=200, validation=(96, 48))
+ROUND_OFF = 1e-10
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {kind: recover_gnn(manufactured_problem(kind), **FAST) for kind in ("mono", "coupled")}
+
+
+def energy_difference(problem, f, h, shape=(96, 48)):
+    """||f - h||_a on a Gauss rule, f, h given as (value fn, dy fn)."""
+    q = tensor_gauss_legendre(problem.window, shape)
+    forms = RecoveryForms(problem, q)
+    yb = np.full_like(q.gamma_b, q.y0)
+    d = Trace(torch.as_tensor(f[1](q.y, q.gamma) - h[1](q.y, q.gamma)),
+              torch.as_tensor(f[0](yb, q.gamma_b) - h[0](yb, q.gamma_b)))
+    return math.sqrt(float(forms.bilinear(d, d)))
+
+
+@pytest.mark.parametrize("kind,target", [("mono", 1e-3), ("coupled", 3e-3)])
+def test_error_falls_with_every_basis_and_meets_target(runs, kind, target):
+    res = runs[kind]
+    errs = res.errors
+    assert all(b < a for a, b in zip(errs[:-1], errs[1:])), errs
+    rel = [r["rel_l2"] for r in res.report["bases"]]
+    assert rel[-1] <= target, rel
+    assert all(np.isfinite(res.report["errors_validation"]))
+
+
+@pytest.mark.parametrize("kind", ["mono", "coupled"])
+def test_estimate_is_a_lower_bound_within_factor_two(runs, kind):
+    for r in runs[kind].report["bases"]:
+        # training-quadrature energy error: Cauchy-Schwarz bound, up to round-off
+        assert r["estimate"] <= r["error_before"] * (1 + ROUND_OFF), r
+        assert r["ratio"] >= 0.5, r
+        # the finer validation rule measures the same error
+        assert r["estimate"] <= r["error_before_validation"] * (1 + 1e-3), r
+
+
+@pytest.mark.parametrize("kind", ["mono", "bi"])
+def test_gnn_and_converged_fe_differ_by_less_than_the_estimate(kind):
+    problem = manufactured_problem(kind)
+    res = recover_gnn(problem, n_bases=2, quadrature=(48, 24), epochs=150, validation=None)
+    fe = recover_fe(problem, shape=(48, 24), order=2)
+    gnn_fns = (res.evaluate, lambda y, g: res.evaluate(y, g, dy=True)[1])
+    fe_fns = (fe.evaluate, fe.derivative)
+    diff = energy_difference(problem, gnn_fns, fe_fns)
+    fe_err = energy_difference(problem, fe_fns, (problem.exact, problem.sigma_derivative))
+    assert fe_err < 0.1 * res.estimates[-1]
+    assert diff <= res.estimates[-1], (diff, res.estimates)
+
+
+def test_same_seed_same_result():
+    problem = manufactured_problem("mono")
+    kw = dict(n_bases=2, quadrature=(32, 16), epochs=60, validation=None, seed=3)
+    a, b = recover_gnn(problem, **kw), recover_gnn(problem, **kw)
+    y = np.linspace(5, 35, 7)
+    g = np.full_like(y, 100.0)
+    assert np.array_equal(a.evaluate(y, g), b.evaluate(y, g))
+    assert a.estimates == b.estimates
+    c = recover_gnn(problem, **dict(kw, seed=4))
+    assert not np.array_equal(a.evaluate(y, g), c.evaluate(y, g))
+
+
+def test_save_load_evaluates_without_retraining(tmp_path, runs):
+    res = runs["coupled"]
+    path = tmp_path / "gnn.pt"
+    res.save(path)
+    back = GNNResult.load(path)
+    Y, G = np.meshgrid(np.linspace(5, 35, 9), np.linspace(20, 200, 5), indexing="ij")
+    assert np.array_equal(res.evaluate(Y, G), back.evaluate(Y, G))
+    assert back.estimates == res.estimates and back.species == ("large", "small")
+    assert back.report["settings"]["widths"] == [20, 40, 80]
+    problem = manufactured_problem("coupled")
+    j = back.flux(problem, Y, G)
+    assert np.max(np.abs(j - problem.j(Y, G))) < 1e-2 * np.max(np.abs(problem.j(Y, G)))
+
+
+def test_fe_initial_approximation_is_improved():
+    problem = manufactured_problem("mono")
+    coarse = recover_fe(problem, shape=(4, 4), order=1)
+    res = recover_gnn(problem, n_bases=2, quadrature=(64, 32), epochs=150, validation=None,
+                      init=coarse)
+    zero_error = float(RecoveryForms(problem, tensor_gauss_legendre(problem.window, (64, 32)))
+                       .energy_error(None))
+    assert res.errors[0] < 0.1 * zero_error  # sigma_0 = coarse FE, far better than zero
+    assert res.errors[2] < res.errors[1] < res.errors[0]
+    assert res.estimates[0] <= res.errors[0] * (1 + ROUND_OFF)
+
+
+def test_without_least_squares_output_layer_it_still_converges():
+    problem = manufactured_problem("mono")
+    res = recover_gnn(problem, n_bases=2, quadrature=(32, 16), epochs=200, validation=None,
+                      lsq_output=False)
+    assert res.errors[2] < res.errors[1] < res.errors[0]
+    assert all(r["estimate"] <= r["error_before"] * (1 + ROUND_OFF) for r in res.report["bases"])
+
+
+def test_cuda_asked_without_cuda_is_an_error():
+    if torch.cuda.is_available():
+        pytest.skip("CUDA present")
+    with pytest.raises(ValueError, match="CUDA"):
+        recover_gnn(manufactured_problem("mono"), n_bases=1, epochs=1, device="cuda")
+
+
+# ------------------------------------------------------------------------ hard cases
+HARD = dict(n_bases=2, quadrature=(32, 16), epochs=100, validation=None)
+
+
+def _finite_and_bounded(res):
+    for r in res.report["bases"]:
+        assert np.isfinite(r["estimate"]) and np.isfinite(r["error_after"])
+        assert r["estimate"] <= r["error_before"] * (1 + ROUND_OFF)
+    assert res.errors[-1] < res.errors[0]
+
+
+@pytest.mark.parametrize("noise", [0.1, 0.5])
+def test_noisy_flux_does_not_diverge(noise):
+    prof = manufactured_profiles("mono", ny=81, ng=37, noise=noise, seed=1)
+    problem = RecoveryProblem.from_profiles(prof)
+    res = recover_gnn(problem, **HARD)
+    _finite_and_bounded(res)
+
+
+def test_phi_near_packing_does_not_diverge():
+    problem = manufactured_problem("mono", phi_centre=0.15)  # centreline phi 0.67, phi_m = 0.68
+    res = recover_gnn(problem, **HARD)
+    _finite_and_bounded(res)
+
+
+def test_tiny_C_does_not_diverge():
+    res = recover_gnn(manufactured_problem("coupled", C=1e-8), **HARD)
+    _finite_and_bounded(res)
