@@ -11,6 +11,7 @@ the same run on the same grid.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -19,7 +20,6 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-import particles
 from particles import Box, Mobility, fcm_kernels as K
 from particles.fcm_references import channel_reference, hasimoto
 
@@ -38,11 +38,26 @@ def median_time(fn, repeats):
 
 
 def paper_density_scene(n, rng):
-    """N spheres of radius 1 at phi = 0.4 in a walled box of the paper's aspect ratio."""
+    """N spheres of radius 1 at phi = 0.4 in a walled box of the paper's aspect ratio.
+
+    Non-overlapping: N sites of the coarsest simple-cubic lattice (spacing d > 2a) that
+    offers N sites with centres at least 1a from the walls, each jittered by up to
+    0.45 (d - 2) a per direction, so every gap is positive.
+    """
     lengths = PAPER_BOX * (n / PAPER_N) ** (1.0 / 3.0)
     box = Box(*lengths, walls=True)
-    pos = rng.uniform(0, 1, (n, 3)) * lengths
-    pos[:, 1] = rng.uniform(1.0, lengths[1] - 1.0, n)
+    d = 2.4
+    while True:
+        counts = [int(lengths[0] // d), int((lengths[1] - 2.0) // d) + 1, int(lengths[2] // d)]
+        if np.prod(counts) >= n or d < 2.02:
+            break
+        d -= 0.005
+    grid = np.stack(np.meshgrid(*(np.arange(c) for c in counts), indexing="ij"), -1).reshape(-1, 3) * d
+    grid[:, 1] += 1.0
+    grid[:, [0, 2]] += 0.5 * d
+    pos = grid[rng.choice(len(grid), size=n, replace=False)]
+    pos += rng.uniform(-1, 1, pos.shape) * 0.45 * (d - 2.0)
+    pos[:, 1] = np.clip(pos[:, 1], 1.0, lengths[1] - 1.0)
     return box, pos
 
 
@@ -269,8 +284,11 @@ def main(argv=None):
              f"Command: `python benchmarks/bench_fcm_core.py{' --quick' if args.quick else ''}`  ",
              f"Machine: {platform.processor() or platform.machine()}, {nb.config.NUMBA_NUM_THREADS} Numba threads, "
              f"Python {sys.version.split()[0]}, numba {nb.__version__}, numpy {np.__version__}  ",
-             f"Date: {time.strftime('%Y-%m-%d %H:%M')}; the cores are shared with other jobs, so absolute "
-             "times carry noise of tens of per cent; ratios are measured in the same run.", ""]
+             f"Date: {time.strftime('%Y-%m-%d %H:%M')}; load average at start {os.getloadavg()[0]:.1f} on "
+             f"{os.cpu_count()} cores (shared with other jobs: absolute times carry noise of tens of per cent, "
+             "thread scaling is only meaningful on an idle machine); ratios are measured in the same run.  ",
+             "Configurations: non-overlapping spheres (a = 1) at phi = 0.4 on a jittered lattice, walls at "
+             "y = 0 and ly, driving force f^D = 0.0288, stresslet tol 1e-2, support 4 s.", ""]
     rows = bench_solves(sizes, repeats, rng, lines, args.threads)
     bench_grid((0.5, 1 / 3, 0.25) if not args.quick else (0.5, 1 / 3), repeats, rng, lines, args.threads)
     bench_kernels(big, repeats, rng, lines, (1, 2))
@@ -279,7 +297,8 @@ def main(argv=None):
     accuracy_hasimoto(lines)
     accuracy_support(lines)
     accuracy_wall((0.5, 1 / 3, 0.25) if not args.quick else (0.5, 1 / 3), lines)
-    lines.append(f"Total benchmark time: {time.perf_counter() - t0:.0f} s (particles {particles.__name__}).")
+    lines.append(f"Total benchmark time: {time.perf_counter() - t0:.0f} s; load average at the end "
+                 f"{os.getloadavg()[0]:.1f}.")
     text = "\n".join(lines) + "\n"
     out = RESULTS / ("fcm_core_quick.md" if args.quick else "fcm_core.md")
     out.write_text(text)

@@ -115,7 +115,7 @@ def test_channel_mode_matches_chebyshev(y0, width):
     y = np.arange(solver.grid.ny) * solver.grid.dy
     ref = channel_mode_chebyshev(kx, kz, amp, bump, dbump, box.ly, y)
     err = np.abs(got - ref).max() / np.abs(ref).max()
-    assert err < 1e-7, err
+    assert err < 1e-9, err
     # no slip holds on the wall nodes
     assert np.abs(solver.velocity[:, :, 0, :]).max() < 1e-10 * np.abs(ref).max()
 
