@@ -14,7 +14,8 @@ The gradient is interpolated through the derivative of the envelope (integration
 parts): there is no boundary term because u = 0 on the walls and the envelope is
 negligible on the faces of its truncation cube. In y the interpolation integral runs over the
 fluid nodes only (trapezoidal rule on [0, H]; u = 0 on the wall nodes), so an envelope
-that crosses a wall is truncated at it.
+that crosses a wall is truncated at it; for such an envelope the Euler-Maclaurin end
+term, built from du/dy on the wall, is added (:func:`wall_quadrature_correction`).
 
 Parallelism: the weights and the interpolation loop over particles (prange, read-only
 on the grid). Spreading loops over x planes of the grid (prange): each thread writes
@@ -321,3 +322,55 @@ def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, ha
             out_v[n, comp] = acc[comp, 0] * dvol
             for m in range(3):
                 out_g[n, comp, m] = -acc[comp, m + 1] * dvol
+
+
+@nb.njit(parallel=True, cache=True)
+def wall_quadrature_correction(wall_gradient, idx, gm, gd, dgd, ny, dy, darea, half, gradient, out_v, out_g):
+    """Euler-Maclaurin end terms of the y quadrature for envelopes that reach a wall.
+
+    With u = 0 on the walls, the fluid-node sum of g(y) = int int u Delta dx dz is the
+    trapezoidal rule, whose leading error is (dy^2/12)[g'(H) - g'(0)], and
+    g'(wall) = int int (du/dy) Delta dx dz on the wall. Adding (dy^2/12)[g'(0) - g'(H)]
+    makes the interpolation of a wall-crossing envelope fourth-order accurate (as its
+    spreading already is spectrally), for V and, with ``gradient``, for
+    Gamma_im = -int u_i d_m Delta'. ``wall_gradient`` (2, 3, nx, nz): du/dy on y = 0, H.
+    """
+    width = 2 * half + 1
+    c12 = dy * dy / 12.0 * darea
+    for n in nb.prange(idx.shape[0]):
+        for wall in range(2):
+            node = 0 if wall == 0 else ny - 1
+            sign = 1.0 if wall == 0 else -1.0
+            w = -1
+            for b in range(width):
+                if idx[n, 1, b] == node and (gm[n, 1, b] != 0.0 or gd[n, 1, b] != 0.0):
+                    w = b
+            if w < 0:
+                continue
+            my = gm[n, 1, w]
+            ey = gd[n, 1, w]
+            dy_ = dgd[n, 1, w]
+            for comp in range(3):
+                sv = 0.0
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                for a in range(width):
+                    ix = idx[n, 0, a]
+                    mx = gm[n, 0, a]
+                    ex = gd[n, 0, a]
+                    dx = dgd[n, 0, a]
+                    if mx == 0.0 and ex == 0.0:
+                        continue
+                    for c in range(width):
+                        t = wall_gradient[wall, comp, ix, idx[n, 2, c]]
+                        sv += t * mx * gm[n, 2, c]
+                        if gradient:
+                            s0 += t * dx * gd[n, 2, c]
+                            s1 += t * ex * gd[n, 2, c]
+                            s2 += t * ex * dgd[n, 2, c]
+                out_v[n, comp] += sign * c12 * sv * my
+                if gradient:
+                    out_g[n, comp, 0] -= sign * c12 * s0 * ey
+                    out_g[n, comp, 1] -= sign * c12 * s1 * dy_
+                    out_g[n, comp, 2] -= sign * c12 * s2 * ey

@@ -137,6 +137,7 @@ class Mobility:
         self._start = np.zeros(g.nx + 1, dtype=np.int64)
         self._nodes = np.array([g.nx, g.nyp, g.nz], dtype=np.int64)
         self._precond = (20.0 / 3.0) * np.pi * self.mu * radii ** 3
+        self._nograd = np.zeros((self.n, 3, 3))
         self._timings = {}
 
     # ------------------------------------------------------------------ pieces
@@ -188,6 +189,9 @@ class Mobility:
         else:
             grad = None
             K.interpolate_velocity(st.velocity, self._locality, self._idx, self._gm, g.quad_y, g.cell_volume, self.half, v)
+        if self.box.walls and self.n:
+            K.wall_quadrature_correction(st.wall_gradient, self._idx, self._gm, self._gd, self._dgd, g.ny, g.dy,
+                                         g.dx * g.dz, self.half, gradient, v, grad if gradient else self._nograd)
         self._tick("interpolate", t)
         self._nsolves += 1
         return v, grad, st.wall_stress.copy()

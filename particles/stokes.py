@@ -123,7 +123,7 @@ def _apply_periodic_green(fk, kx, ky, kz, scale, mu):
 
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
-def _add_wall_correction(gk, kx, kz, minv, ny, dy, height):
+def _add_wall_correction(gk, kx, kz, minv, ny, dy, height, dwall):
     """Add to the mixed (kx, y, kz) field the homogeneous Stokes flow cancelling it on the walls.
 
     gk[c, i, j, m] is the coefficient of exp(i kx x + i kz z) at y = j dy; the wall
@@ -145,6 +145,9 @@ def _add_wall_correction(gk, kx, kz, minv, ny, dy, height):
                     gk[0, i, j, m] = 0.0
                     gk[1, i, j, m] = 0.0
                     gk[2, i, j, m] = 0.0
+                for c in range(3):
+                    dwall[0, c, i, m] = 0.0
+                    dwall[1, c, i, m] = 0.0
                 continue
             k2 = a * a + b * b
             if k2 == 0.0:
@@ -170,6 +173,23 @@ def _add_wall_correction(gk, kx, kz, minv, ny, dy, height):
             coef[5, m] = (etah - e * eta0) / den
             kk[m] = k
             active[m] = True
+            # d/dy on the walls: D2v = [-2kB + k^2 (A + B y)] e1 + [-2kD + k^2 (C + D zeta)] e2,
+            # D eta = -k P e1 + k Q e2; u_x' = (i kx D2v - i kz D eta)/k^2, u_z' likewise, u_y' = Dv
+            for wall in range(2):
+                y = 0.0 if wall == 0 else height
+                e1 = 1.0 if wall == 0 else e
+                e2 = e if wall == 0 else 1.0
+                zeta = height - y
+                ca = coef[0, m]
+                cb = coef[1, m]
+                cc = coef[2, m]
+                cd = coef[3, m]
+                dv = (cb - k * (ca + cb * y)) * e1 + (-cd + k * (cc + cd * zeta)) * e2
+                d2v = (-2.0 * k * cb + k2 * (ca + cb * y)) * e1 + (-2.0 * k * cd + k2 * (cc + cd * zeta)) * e2
+                deta = -k * coef[4, m] * e1 + k * coef[5, m] * e2
+                dwall[wall, 0, i, m] += (1j * a * d2v - 1j * b * deta) / k2
+                dwall[wall, 1, i, m] += dv
+                dwall[wall, 2, i, m] += (1j * b * d2v + 1j * a * deta) / k2
             step = np.exp(-k * dy)
             decay[0, m] = 1.0
             for j in range(1, ny):
@@ -195,6 +215,24 @@ def _add_wall_correction(gk, kx, kz, minv, ny, dy, height):
                 gk[0, i, j, m] += ia * dv - ib * eta
                 gk[1, i, j, m] += v
                 gk[2, i, j, m] += ib * dv + ia * eta
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def _periodic_wall_derivative(fk, iky, phase_top, dwall):
+    """dwall[b, c, i, m] = d/dy of the periodic solution's mode (kx_i, kz_m) on wall b (y = 0, H)."""
+    nx, nyp, nzr = fk.shape[1], fk.shape[2], fk.shape[3]
+    for i in nb.prange(nx):
+        for c in range(3):
+            for m in range(nzr):
+                dwall[0, c, i, m] = 0.0
+                dwall[1, c, i, m] = 0.0
+            for j in range(nyp):
+                d0 = iky[j]
+                dh = iky[j] * phase_top[j]
+                for m in range(nzr):
+                    f = fk[c, i, j, m]
+                    dwall[0, c, i, m] += d0 * f
+                    dwall[1, c, i, m] += dh * f
 
 
 # ----------------------------------------------------------------------------- solver
@@ -287,6 +325,11 @@ class StokesSolver:
         if box.walls:
             self._minv = _wall_system_inverse(self._kx, self._kz, box.ly)
             self._yw = np.arange(g.ny) * g.dy
+            self._iky = 1j * np.nan_to_num(self._ky)
+            self._phase_top = np.exp(self._iky * box.ly)
+            self._dwall = np.zeros((2, 3, g.nx, nzr), dtype=np.complex128)
+        #: d u / d y on the wall nodes, shape (2, 3, nx, nz): [y = 0 | y = ly, component, x, z]
+        self.wall_gradient = np.zeros((2, 3, g.nx, g.nz))
         self.wall_stress = np.zeros((2, 3))
         self.timings = {}
 
@@ -309,17 +352,16 @@ class StokesSolver:
             self._fft_back.execute()
             self._tick("fft", t)
             return self.velocity
-        # mean-mode wall-normal derivative of the periodic part, at y = 0 and y = H
-        col = self._fk[:, 0, :, 0]
-        iky = 1j * np.nan_to_num(self._ky)
-        phase = np.exp(iky * self.box.ly)
-        dp0 = (col * iky).sum(axis=1).real
-        dph = (col * iky * phase).sum(axis=1).real
+        # wall-normal derivative of the periodic part on both walls, every (kx, kz)
+        _periodic_wall_derivative(self._fk, self._iky, self._phase_top, self._dwall)
+        dp0 = self._dwall[0, :, 0, 0].real.copy()
+        dph = self._dwall[1, :, 0, 0].real.copy()
         t = self._tick("green", t)
         self._fft_y.execute()
         t = self._tick("fft", t)
-        _add_wall_correction(self._gk, self._kx, self._kz, self._minv, g.ny, g.dy, self.box.ly)
+        _add_wall_correction(self._gk, self._kx, self._kz, self._minv, g.ny, g.dy, self.box.ly, self._dwall)
         self._mean_mode(mean_force, np.asarray(body_force, dtype=np.float64), dp0, dph)
+        self.wall_gradient[...] = np.fft.irfft2(self._dwall, s=(g.nx, g.nz), axes=(2, 3)) * (g.nx * g.nz)
         t = self._tick("wall_correction", t)
         self._fft_xz.execute()
         self._tick("fft", t)
@@ -338,7 +380,10 @@ class StokesSolver:
             duh = dph[c] - fbar[c] * h / mu - body[c] * h / (2 * mu) + b
             self.wall_stress[0, c] = mu * du0
             self.wall_stress[1, c] = -mu * duh
+            self._dwall[0, c, 0, 0] = du0
+            self._dwall[1, c, 0, 0] = duh
         col[1] = 0.0
+        self._dwall[:, 1, 0, 0] = 0.0
 
     def transforms_only(self) -> None:
         """The bare FFTs of one solve (forward and inverse, three components), for benchmarks."""

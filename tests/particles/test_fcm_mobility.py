@@ -65,10 +65,9 @@ def _grand_mobility(mob, pos):
 def test_mobility_matrix_symmetric_positive_definite(walls):
     """Random configuration, bidisperse: the grand mobility (F, T) -> (V, W) is SPD.
 
-    Symmetric to 1e-5 when no envelope reaches a wall (margin 2.5a > 4 s; solver precision
-    in the periodic box and away from walls);
-    an envelope crossing a wall (centre 1.3a from it) leaves a discretisation-level
-    asymmetry (documented in docs/fcm_core.md), bounded here.
+    Symmetric to 1e-12 in the periodic box; in the channel the wall correction leaves a
+    discretisation-level asymmetry of a few 1e-6 (docs/fcm_core.md), also with an
+    envelope crossing a wall (centre 1.3a from it).
     """
     rng = np.random.default_rng(4)
     box = Box(9.0, 10.0, 9.0, walls=walls)
@@ -78,13 +77,13 @@ def test_mobility_matrix_symmetric_positive_definite(walls):
         mob = Mobility(box, radii, grid_spacing=1 / 3, stresslets=stresslets, tol=tol, planner=ESTIMATE)
         m = _grand_mobility(mob, pos)
         asym = np.abs(m - m.T).max() / np.abs(m).max()
-        assert asym < 1e-5, (stresslets, asym)
+        assert asym < (1e-5 if walls else 1e-9), (stresslets, asym)
         assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0
     if walls:
         pos[0, 1] = 1.3
         m = _grand_mobility(mob, pos)
         asym = np.abs(m - m.T).max() / np.abs(m).max()
-        assert asym < 5e-4, asym
+        assert asym < 2e-5, asym
         assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0
 
 

@@ -44,13 +44,14 @@ def channel_mode_chebyshev(kx, kz, amp, bump, dbump, height, y_out, n=72, mu=1.0
     dv = d @ v
     u = (1j * kx * dv - 1j * kz * eta) / k2
     w = (1j * kz * dv + 1j * kx * eta) / k2
-    # evaluate the Chebyshev interpolants at the requested points
+    # evaluate the Chebyshev interpolants at the requested points; d/dy on the walls
     xo = 1 - 2 * np.asarray(y_out) / height
     out = []
     for f in (u, v, w):
         coef = np.polynomial.chebyshev.chebfit(x, f, n)
         out.append(np.polynomial.chebyshev.chebval(xo, coef))
-    return np.array(out)
+    walls = np.array([[(d @ f)[0] for f in (u, v, w)], [(d @ f)[-1] for f in (u, v, w)]])  # y = 0, H
+    return np.array(out), walls
 
 
 def test_poiseuille_without_particles():
@@ -67,6 +68,9 @@ def test_poiseuille_without_particles():
     assert np.abs(res.fluid.u[:2]).max() < 1e-8 * exact.max()
     # the walls carry the driving force: tau = f H / 2 on each
     np.testing.assert_allclose(res.wall_stress[:, 2], f * height / 2, rtol=1e-10)
+    grad = mob.stokes.wall_gradient
+    np.testing.assert_allclose(grad[0, 2], f * height / (2 * mu), rtol=1e-10)
+    np.testing.assert_allclose(grad[1, 2], -f * height / (2 * mu), rtol=1e-10)
     np.testing.assert_allclose(res.force_on_fluid, [0, 0, f * box.volume], rtol=1e-10, atol=1e-12)
 
 
@@ -113,9 +117,14 @@ def test_channel_mode_matches_chebyshev(y0, width):
     solver.solve()
     got = _mode_amplitude(solver, kx, kz)
     y = np.arange(solver.grid.ny) * solver.grid.dy
-    ref = channel_mode_chebyshev(kx, kz, amp, bump, dbump, box.ly, y)
+    ref, ref_walls = channel_mode_chebyshev(kx, kz, amp, bump, dbump, box.ly, y)
     err = np.abs(got - ref).max() / np.abs(ref).max()
     assert err < 1e-9, err
+    # wall-normal derivative on both walls (used by the interpolation's end correction)
+    g = solver.grid
+    phase = np.exp(-1j * (kx * np.arange(g.nx)[:, None] * g.dx + kz * np.arange(g.nz)[None, :] * g.dz))
+    got_walls = 2.0 * (solver.wall_gradient * phase).mean(axis=(2, 3))
+    assert np.abs(got_walls - ref_walls).max() < 1e-8 * np.abs(ref_walls).max()
     # no slip holds on the wall nodes
     assert np.abs(solver.velocity[:, :, 0, :]).max() < 1e-10 * np.abs(ref).max()
 
