@@ -130,11 +130,10 @@ def _wall_response(k, kx, kz, force, y0, height=None):
     return _velocity_from_v_eta(k, kx, kz, v, dv, eta)
 
 
-def _self_wall_velocity(comp, y0, height=None, smoothing=0.0):
+def _self_wall_velocity(comp, y0, height=None):
     """Wall-induced velocity (component comp) at a unit point force in direction comp, mu = 1.
 
-    Integral over all wavevectors (continuous, no periodic images); ``smoothing`` s
-    multiplies the integrand by exp(-k^2 s^2) (used only with the free part added).
+    Integral over all wavevectors (continuous, no periodic images).
     """
     force = np.zeros(3)
     force[comp] = 1.0
