@@ -77,8 +77,8 @@ def measure(n, stresslets, steps):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000, 6875])
-    ap.add_argument("--steps-per-strain-factor", type=float, default=4.0,
-                    help="steady mobility solves per step (recorded small_mono_fcm run)")
+    ap.add_argument("--steps-per-strain-factor", type=float, default=3.5,
+                    help="mobility solves per step over the recorded 60-strain small_mono_fcm run (288856 / 82649)")
     args = ap.parse_args()
     rows = []
     for n in args.sizes:

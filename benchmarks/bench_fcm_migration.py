@@ -5,8 +5,8 @@
 
 Runs (or resumes) the scene's [particles] stage into --out, then averages the
 volume fraction over strain windows of width W, symmetrised about the centreline,
-and reports the centreline value (|y - h| < 1 a), the wall region (within 2 a of
-a wall) and, for bidisperse runs, the large-particle share phi_L / phi there.
+and reports the centreline value (|y - h| < 1 a), the wall layer (within 2 a of
+a wall), the outer halves of the half-channels (|y - h| > h/2) and, for bidisperse runs, the large-particle share phi_L / phi there.
 Writes benchmarks/results/fcm_migration_<scene>.md and .png.
 """
 
@@ -56,19 +56,22 @@ def main():
     h = 0.5 * H
     centre = np.abs(prof.y - h) < 1.0
     wall = (prof.y < 2.0) | (prof.y > H - 2.0)
+    outer = np.abs(prof.y - h) > 0.5 * h
     bi = prof.bidisperse()
     lines = [f"# Migration, {scene.name}", "",
              f"Command: `python benchmarks/bench_fcm_migration.py --scene {args.scene} --out {out}"
              + (f" --strain {args.strain:g}" if args.strain else "") + "`", "",
              f"Trajectory: {len(prof.gamma)} frames, strain {prof.gamma[0]:.2f} to {prof.gamma[-1]:.2f}; "
              f"H_y = {H:g} a, profiles symmetrised about y = h, windows of {args.window:g} strain.", "",
-             "| strain window | frames | phi centre (abs(y-h) < 1) | phi wall region (2 a) | phi mean |"
-             + (" phi_L/phi centre | phi_L/phi wall region |" if bi else ""),
-             "|---|---|---|---|---|" + ("---|---|" if bi else "")]
+             "| strain window | frames | phi centre (abs(y-h) < 1) | phi wall layer (2 a) "
+             "| phi outer halves (abs(y-h) > h/2) | phi mean |"
+             + (" phi_L/phi centre | phi_L/phi wall layer |" if bi else ""),
+             "|---|---|---|---|---|---|" + ("---|---|" if bi else "")]
     wins = window_means(prof, "all", args.window)
     large = window_means(prof, "large", args.window) if bi else None
     for k, (lo, hi, phi, nf) in enumerate(wins):
-        row = f"| {lo:g}-{hi:g} | {nf} | {phi[centre].mean():.4f} | {phi[wall].mean():.4f} | {phi.mean():.4f} |"
+        row = (f"| {lo:g}-{hi:g} | {nf} | {phi[centre].mean():.4f} | {phi[wall].mean():.4f} "
+               f"| {phi[outer].mean():.4f} | {phi.mean():.4f} |")
         if bi:
             pl = large[k][2]
             row += f" {pl[centre].mean() / phi[centre].mean():.4f} | {pl[wall].mean() / phi[wall].mean():.4f} |"
