@@ -16,7 +16,7 @@ from inverse.forms import RecoveryForms, Trace
 from inverse.gnn import GNNResult, recover_gnn
 from inverse.quadrature import tensor_gauss_legendre
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)
 FAST = dict(n_bases=3, quadrature=(64, 32), epochs=200, validation=(96, 48))
 ROUND_OFF = 1e-10
 

@@ -1,0 +1,28 @@
+"""The paper's settings: 7 bases, widths 20 * 2^(i-1), 256 x 128 Gauss-Legendre (slow).
+
+On CPU the last bases (widths 640, 1280 on 32768 nodes) take hours; these tests use CUDA
+when present (``pytest -m slow tests/inverse/test_gnn_paper.py``).
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from continuum.manufactured import manufactured_problem
+from inverse.gnn import recover_gnn
+
+DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind,target", [("mono", 1e-3), ("coupled", 3e-3)])
+def test_paper_settings_accuracy_and_estimator(kind, target):
+    res = recover_gnn(manufactured_problem(kind), device=DEVICE)
+    bases = res.report["bases"]
+    assert len(bases) == 7 and [b["width"] for b in bases] == [20 * 2**i for i in range(7)]
+    assert all(b < a for a, b in zip(res.errors[:-1], res.errors[1:])), res.errors
+    assert bases[-1]["rel_l2"] <= target
+    for r in bases:
+        assert r["estimate"] <= r["error_before"] * (1 + 1e-10)
+        assert r["ratio"] >= 0.5
+    assert np.all(np.isfinite(res.report["errors_validation"]))
