@@ -114,7 +114,9 @@ def cmd_recover(args):
             "hindrance": args.hindrance, "alpha": args.alpha, "phi_m": args.phi_m,
             "eps_ab": args.eps_ab, "eps_ba": args.eps_ba, "boundary_stress": args.boundary_stress,
             "n_bases": args.bases, "width0": args.width, "quadrature": _shape(args.quadrature, "--quadrature"),
-            "epochs": args.epochs, "seed": args.seed, "device": args.device}
+            "epochs": args.epochs, "seed": args.seed, "device": args.device, "threads": args.threads}
+    if args.threads < 1:
+        raise UsageError(f"--threads {args.threads}: allowed: a positive integer")
     if not args.C > 0:
         raise UsageError(f"-C {args.C}: allowed: a positive number")
     if args.window:
@@ -283,6 +285,7 @@ def build_parser():
     s.add_argument("--epochs", type=int, help="GNN: training epochs per basis")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    s.add_argument("--threads", type=int, default=1, help="GNN: torch CPU threads (default 1)")
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(func=cmd_recover)
 

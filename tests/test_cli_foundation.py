@@ -145,3 +145,19 @@ def test_console_script_installed():
     exe = Path(sys.executable).with_name("suspflow")
     res = subprocess.run([str(exe), "check", str(ROOT / "cases" / "quickstart.toml")], capture_output=True, text=True)
     assert res.returncode == 0 and "valid" in res.stdout
+
+
+def test_gnn_recovery_command_line_saves_reloadable_bases(tmp_path, capsys):
+    """--method gnn on a small budget: close to the exact stress; the saved bases re-evaluate identically."""
+    from inverse.gnn import GNNResult
+
+    manufactured_profiles("mono", ny=61, ng=31).save(tmp_path / "d.h5")
+    code, out, err = run_cli(["recover", tmp_path / "d.h5", "--method", "gnn", "-o", tmp_path / "g.h5", "--bases", 2,
+                              "--quadrature", "48x24", "--epochs", 150, "-q"], capsys)
+    assert code == 0, err
+    assert "per-basis error estimates" in out
+    r = Profiles.load(tmp_path / "g.h5")
+    assert r.attrs["recovery"]["rel_rms_sigma22_all"] < 1e-3
+    res = GNNResult.load(tmp_path / "g.gnn.pt")
+    Y, G = np.meshgrid(r.y, r.gamma, indexing="ij")
+    np.testing.assert_array_equal(res.evaluate(Y, G)[0], r.field("sigma22_recovered"))

@@ -5,6 +5,7 @@ Used by ``suspflow run`` (a scene's [recover] section) and ``suspflow recover``.
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -36,7 +37,9 @@ SCHEMA = {
     "epochs": Key(int, default=None, lo=1),
     "seed": Key(int, default=0, lo=0),
     "device": Key(str, default="cpu", choices=("cpu", "cuda")),
-    "compare_fe": Key(bool, default=False, doc="with method = gnn: also solve with FE and report the difference"),
+    "threads": Key(int, default=1, lo=1, doc="torch CPU threads for the GNN (1: small networks gain nothing from more, "
+                   "and a busy machine makes more threads much slower)"),
+    "compare": Key(bool, default=False, doc="also solve with the other method (fe <-> gnn) and report the difference"),
 }
 
 
@@ -79,6 +82,7 @@ def recover_profiles(profiles, opts, progress=False):
         if opts.get("method", "fe") == "gnn":
             sol = _recover_gnn(problem, opts, progress)
             report["estimates"] = [float(e) for e in sol.estimates]
+            report["n_bases"] = len(sol.estimates)
         else:
             sol = recover_fe(problem, shape=tuple(opts.get("mesh", (64, 32))), order=opts.get("order", 2))
             report["timings"] = sol.timings
@@ -97,7 +101,7 @@ def recover_profiles(profiles, opts, progress=False):
     y, gamma = profiles.y[ym], profiles.gamma[gm]
     Y, G = np.meshgrid(y, gamma, indexing="ij")
     S = sol.evaluate(Y, G)
-    J = sol.implied_flux(Y, G)
+    J = sol.implied_flux(Y, G) if hasattr(sol, "implied_flux") else sol.flux(problem, Y, G)
     fields = {sp: {n: a[np.ix_(ym, gm)] for n, a in fs.items()} for sp, fs in profiles.fields.items()}
     sw = profiles.attrs.get("sigma_w")
     for i, sp in enumerate(problem.species):
@@ -125,7 +129,27 @@ def _recover_gnn(problem, opts, progress):
               device=opts.get("device", "cpu"))
     if opts.get("epochs"):
         kw["epochs"] = opts["epochs"]
-    return recover_gnn(problem, **kw)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=kw["n_bases"], desc="GNN bases", unit="basis", leave=False, file=sys.stderr)
+
+    def step(info):
+        if bar is not None:
+            bar.set_postfix(width=info["width"], estimate=f"{info['estimate']:.2e}")
+            bar.update(1)
+
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(int(opts.get("threads") or 1))
+    try:
+        return recover_gnn(problem, progress=step, **kw)
+    finally:
+        torch.set_num_threads(threads)
+        if bar is not None:
+            bar.close()
 
 
 def report_lines(report):
@@ -142,6 +166,25 @@ def report_lines(report):
         lines.append("per-basis error estimates: " + ", ".join(f"{e:.3g}" for e in report["estimates"]))
     for w in report.get("warnings", []):
         lines.append(f"warning: {w}")
+    return lines
+
+
+def compare_lines(res, report, sol, o_report, o_sol):
+    """FE versus GNN on the same data: their difference is a measured error of the less accurate one."""
+    Y, G = np.meshgrid(res.y, res.gamma, indexing="ij")
+    a, b = sol.evaluate(Y, G), o_sol.evaluate(Y, G)
+    rel = np.linalg.norm(a - b) / np.linalg.norm(b)
+    ta, tb = report["wall_time"], o_report["wall_time"]
+    names = (report["method"].upper(), o_report["method"].upper())
+    lines = [f"{names[0]} vs {names[1]}: relative difference in sigma22 {rel:.3g} "
+             f"(max {np.abs(a - b).max():.3g}); time {names[0]} {ta:.2f} s, {names[1]} {tb:.2f} s, "
+             f"ratio {ta / tb:.3g}"]
+    for rep in (report, o_report):
+        for key, val in rep.items():
+            if key.startswith("rel_rms_sigma22"):
+                lines.append(f"  {rep['method']}: {key} = {val:.3g}")
+        if "estimates" in rep:
+            lines.append(f"  gnn: final error estimate {rep['estimates'][-1]:.3g} after {rep['n_bases']} bases")
     return lines
 
 
@@ -162,11 +205,9 @@ def run(scene, out, progress=True, input_path=None):
                   overlays={"sigma22": "sigma22_recovered", "flux": "flux_recovered"},
                   title=f"stress recovery ({report['method']}): data solid, recovered dashed")
     lines = report_lines(report)
-    if r["method"] == "gnn" and r["compare_fe"]:
-        fe_res, fe_report, fe_sol = recover_profiles(profiles, {**r, "method": "fe"}, progress)
-        Y, G = np.meshgrid(res.y, res.gamma, indexing="ij")
-        diff = sol.evaluate(Y, G) - fe_sol.evaluate(Y, G)
-        lines.append(f"GNN vs FE: max |sigma22 difference| = {np.abs(diff).max():.3g} "
-                     f"(GNN {report['wall_time']:.1f} s, FE {fe_report['wall_time']:.2f} s)")
+    if r["compare"]:
+        other = "fe" if r["method"] == "gnn" else "gnn"
+        _, o_report, o_sol = recover_profiles(profiles, {**r, "method": other}, progress)
+        lines += compare_lines(res, report, sol, o_report, o_sol)
     lines.append(f"wrote {out} and {png}")
     return lines
