@@ -18,6 +18,19 @@ import numba
 import numpy as np
 
 
+@numba.njit(cache=True, inline="always")
+def min_image(a, i, b, j, lengths, periodic, d):
+    """d = a[i] - b[j], minimum image along the periodic axes; returns |d|^2."""
+    r2 = 0.0
+    for k in range(3):
+        dk = a[i, k] - b[j, k]
+        if periodic[k]:
+            dk -= lengths[k] * np.rint(dk / lengths[k])
+        d[k] = dk
+        r2 += dk * dk
+    return r2
+
+
 @numba.njit(cache=True)
 def _axis_neighbours(n, periodic):
     """Neighbour cells along one axis: (n, 3) indices and (n,) counts, no repeats."""
@@ -73,6 +86,7 @@ def build_pairs(pos, lengths, periodic, rc, pairs):
     cap = pairs.shape[0]
     count = 0
     rc2 = rc * rc
+    d = np.empty(3)
     for i in range(n):
         ax, ay, az = cell_of[i, 0], cell_of[i, 1], cell_of[i, 2]
         for a in range(cx[ax]):
@@ -82,12 +96,7 @@ def build_pairs(pos, lengths, periodic, rc, pairs):
                     j = head[lin]
                     while j != -1:
                         if j > i:
-                            r2 = 0.0
-                            for k in range(3):
-                                dk = pos[i, k] - pos[j, k]
-                                if periodic[k]:
-                                    dk -= lengths[k] * np.rint(dk / lengths[k])
-                                r2 += dk * dk
+                            r2 = min_image(pos, i, pos, j, lengths, periodic, d)
                             if r2 < rc2:
                                 if count < cap:
                                     pairs[count, 0] = i
@@ -101,13 +110,9 @@ def build_pairs(pos, lengths, periodic, rc, pairs):
 def max_displacement(pos, ref, lengths, periodic):
     """Largest minimum-image displacement of any particle from ``ref``."""
     best = 0.0
+    d = np.empty(3)
     for i in range(pos.shape[0]):
-        r2 = 0.0
-        for k in range(3):
-            dk = pos[i, k] - ref[i, k]
-            if periodic[k]:
-                dk -= lengths[k] * np.rint(dk / lengths[k])
-            r2 += dk * dk
+        r2 = min_image(pos, i, ref, i, lengths, periodic, d)
         if r2 > best:
             best = r2
     return np.sqrt(best)

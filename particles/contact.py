@@ -25,6 +25,8 @@ import math
 import numba
 import numpy as np
 
+from .cells import min_image
+
 F_REF = 100.0
 R_REF_FACTOR = 2.01
 
@@ -53,13 +55,7 @@ def pair_contact_forces(pos, radii, lengths, periodic, pairs, npairs, f_ref, r_r
     for p in range(npairs):
         i = pairs[p, 0]
         j = pairs[p, 1]
-        r2 = 0.0
-        for k in range(3):
-            dk = pos[i, k] - pos[j, k]
-            if periodic[k]:
-                dk -= lengths[k] * np.rint(dk / lengths[k])
-            d[k] = dk
-            r2 += dk * dk
+        r2 = min_image(pos, i, pos, j, lengths, periodic, d)
         abar = 0.5 * (radii[i] + radii[j])
         r_ref = r_ref_factor * abar
         if r2 >= r_ref * r_ref:

@@ -50,7 +50,7 @@ import numba
 import numpy as np
 
 from . import h5md
-from .cells import NeighbourList
+from .cells import NeighbourList, min_image
 from .contact import F_REF, R_REF_FACTOR, pair_contact_forces, wall_contact_forces
 from .initial import composition, random_start
 
@@ -241,15 +241,11 @@ def _guard_ratio(pos, disp, radii, lengths, periodic, pairs, npairs, walls, widt
 def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
     """(min r_ij / (2 abar_ij) over the listed pairs, min wall distance / a_i)."""
     best_pair = np.inf
+    d = np.empty(3)
     for p in range(npairs):
         i = pairs[p, 0]
         j = pairs[p, 1]
-        r2 = 0.0
-        for k in range(3):
-            dk = pos[i, k] - pos[j, k]
-            if periodic[k]:
-                dk -= lengths[k] * np.rint(dk / lengths[k])
-            r2 += dk * dk
+        r2 = min_image(pos, i, pos, j, lengths, periodic, d)
         best_pair = min(best_pair, math.sqrt(r2) / (radii[i] + radii[j]))
     best_wall = np.inf
     if walls:

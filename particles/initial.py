@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .cells import NeighbourList
+from .cells import NeighbourList, min_image
 from .contact import R_REF_FACTOR
 
 SPECIES_NAMES = ("large", "small")
@@ -90,13 +90,7 @@ def _push_apart(pos, reach, lengths, periodic, walls, pairs, npairs, relax):
     for p in range(npairs):
         i = pairs[p, 0]
         j = pairs[p, 1]
-        r2 = 0.0
-        for k in range(3):
-            dk = pos[i, k] - pos[j, k]
-            if periodic[k]:
-                dk -= lengths[k] * np.rint(dk / lengths[k])
-            d[k] = dk
-            r2 += dk * dk
+        r2 = min_image(pos, i, pos, j, lengths, periodic, d)
         s = reach[i] + reach[j]
         if r2 >= s * s:
             continue
