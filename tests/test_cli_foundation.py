@@ -161,3 +161,12 @@ def test_gnn_recovery_command_line_saves_reloadable_bases(tmp_path, capsys):
     res = GNNResult.load(tmp_path / "g.gnn.pt")
     Y, G = np.meshgrid(r.y, r.gamma, indexing="ij")
     np.testing.assert_array_equal(res.evaluate(Y, G)[0], r.field("sigma22_recovered"))
+
+
+def test_twin_scene_sbm_then_recovery(tmp_path, capsys):
+    """[sbm] then [recover] in one scene: the recovery gives back the model's own sigma22."""
+    code, out, err = run_cli(["run", ROOT / "cases" / "twin_sbm_mono.toml", "-o", tmp_path / "t", "-q"], capsys)
+    assert code == 0, err
+    r = Profiles.load(tmp_path / "t" / "recover.h5")
+    assert r.attrs["source"] == "sbm"
+    assert r.attrs["recovery"]["rel_rms_sigma22_all"] < 1e-4
