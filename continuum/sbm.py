@@ -348,13 +348,13 @@ class ChannelSBM:
         rows = np.arange(ne * nq).reshape(ne, nq)
         R = np.broadcast_to(rows[None], (nloc, ne, nq))
         C = np.broadcast_to(dofs[:, :, None], (nloc, ne, nq))
-        val = np.stack([basis.basis[l][0].value for l in range(nloc)])
+        val = np.stack([np.asarray(basis.basis[l][0]) for l in range(nloc)])
         grd = np.stack([basis.basis[l][0].grad[0] for l in range(nloc)])
         shape = (ne * nq, self.ndof)
         self.B = sp.csr_matrix((val.ravel(), (R.ravel(), C.ravel())), shape=shape)
         self.D = sp.csr_matrix((grd.ravel(), (R.ravel(), C.ravel())), shape=shape)
         self.W = basis.dx.ravel()
-        self.yq = basis.global_coordinates().value[0].ravel()
+        self.yq = np.asarray(basis.global_coordinates())[0].ravel()
         self.ydof = basis.doflocs[0]
         self.nq, self.ne = nq, ne
         self.Bt, self.Dt = self.B.T.tocsr(), self.D.T.tocsr()

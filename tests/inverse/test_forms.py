@@ -21,8 +21,8 @@ def fe_quadrature(problem, basis):
     y0 = problem.window[0]
     facets = mesh.facets_satisfying(lambda x: np.isclose(x[0], y0, atol=1e-12 * max(1.0, abs(y0))))
     fb = FacetBasis(mesh, basis.elem, facets=facets, intorder=getattr(basis, "intorder", 6))  # as assemble_fe
-    X = basis.global_coordinates().value
-    Xb = fb.global_coordinates().value
+    X = np.asarray(basis.global_coordinates())
+    Xb = np.asarray(fb.global_coordinates())
     q = Quadrature(X[0].ravel(), X[1].ravel(), basis.dx.ravel(), Xb[1].ravel(), fb.dx.ravel(), y0)
     return q, fb
 
@@ -41,7 +41,7 @@ def test_forms_match_scikit_fem_assembly(kind):
     def trace(c):
         c = c.reshape(ns, N)
         dy = np.stack([basis.interpolate(ci).grad[0].ravel() for ci in c])
-        bnd = np.stack([fb.interpolate(ci).value.ravel() for ci in c])
+        bnd = np.stack([np.asarray(fb.interpolate(ci)).ravel() for ci in c])
         return Trace(torch.as_tensor(dy), torch.as_tensor(bnd))
 
     tu, tv = trace(u), trace(v)
