@@ -141,8 +141,6 @@ class RecoveryProblem:
         strain range. boundary_stress: g at y = y0 (a number); None takes it from
         the data's sigma22 at y0.
         """
-        from .profiles import ProfilesError  # noqa: F401  (errors from field access)
-
         if species is None:
             species = ("large", "small") if profiles.bidisperse() else ("all",)
         species = tuple(species)
@@ -153,8 +151,6 @@ class RecoveryProblem:
             hindrance = "shauly" if len(species) == 2 else "richardson-zaki"
         if hindrance not in closures.HINDRANCES:
             raise RecoveryError(f"unknown hindrance {hindrance!r}; allowed: {', '.join(closures.HINDRANCES)}")
-        if len(species) == 2 and hindrance not in ("shauly", "shauly-total"):
-            pass  # a monodisperse hindrance per species is allowed: f_a(phi_a)
         if len(species) == 1 and hindrance.startswith("shauly"):
             raise RecoveryError("the Shauly hindrance needs bidisperse data (species large and small)")
         y, gm = profiles.y, profiles.gamma
@@ -176,13 +172,11 @@ class RecoveryProblem:
         flux_i = {s: GridInterpolant(y, gm, profiles.field("flux", s)) for s in species}
         radii = {s: profiles.radius(s) for s in species}
         lam = radii.get("small", 1.0) / radii.get("large", 1.0)
-        pmax = float(phi_m)
-        for s in species:
-            pmax_data = float(profiles.field("phi", s).max())
-            if len(species) == 1 and pmax_data >= phi_m:
+        if len(species) == 1:
+            pmax_data = float(profiles.field("phi", species[0]).max())
+            if pmax_data >= phi_m:
                 raise RecoveryError(f"volume fraction reaches {pmax_data:.4g} >= phi_m = {phi_m:g}; "
                                     "allowed: phi < phi_m")
-        del pmax
 
         def k(yq, gq):
             phis = {s: np.clip(phi_i[s](yq, gq), 0.0, None) for s in species}

@@ -23,6 +23,7 @@ class BadValue(ValueError):
     """Raised by Key.check with the 'allowed' text."""
 
 
+_ITEM_NAMES = {float: "numbers", int: "integers", str: "strings", bool: "booleans"}
 _TYPE_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true or false", list: "a list"}
 
 
@@ -51,9 +52,8 @@ class Key:
             return prefix + ", ".join(fmt(c) for c in self.choices)
         base = _TYPE_NAMES.get(self.type, self.type.__name__)
         if self.type is list and self.item is not None:
-            base = f"a list of {_TYPE_NAMES.get(self.item, self.item.__name__).replace('a ', '').replace('an ', '')}s"
-            if self.length:
-                base = f"a list of {self.length} " + base.split("a list of ")[1]
+            count = f"{self.length} " if self.length else ""
+            base = f"a list of {count}{_ITEM_NAMES.get(self.item, self.item.__name__)}"
         rng = []
         if self.lo is not None:
             rng.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
