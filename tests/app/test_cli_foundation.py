@@ -12,7 +12,7 @@ from continuum.manufactured import manufactured_problem, manufactured_profiles
 from continuum.profiles import Profiles
 from suspflow.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def run_cli(args, capsys):
