@@ -12,7 +12,7 @@ from pathlib import Path
 
 from particles.dynamics import EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, max_dt, simulate
 
-from ..schema import Key
+from ..schema import Key, SceneError
 
 PROFILES = "profiles.h5"
 PACKING_LIMIT = 0.55
@@ -59,7 +59,8 @@ def validate(scene):
     ch, sus, p = scene.channel, scene.suspension, scene["particles"]
     for key in ("L_x", "L_z"):
         if ch[key] is None:
-            raise scene.error("channel", key, ch[key], "a positive length (the [particles] stage needs it)")
+            raise SceneError(f"{scene.path}: [channel] missing key {key!r} (a positive length: the [particles] "
+                             "stage needs the periodic box)")
     effects = p["effects"]
     for eff in effects:
         if eff not in IMPLEMENTED_EFFECTS:
