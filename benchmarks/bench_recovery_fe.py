@@ -96,7 +96,7 @@ def write(rows, drows, cmd):
              f"Command: `{cmd}`  ", f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
              f"python {platform.python_version()}; best of two runs for meshes up to 256x128.", "",
              "Manufactured problems of `continuum/manufactured.py` (relative L2 error against the closed form, "
-             "160x80 Gauss points). Times in seconds; `solve` is SuperLU (scipy spsolve).", "",
+             "160x80 Gauss points). Times in seconds; `solve` is SuperLU with a symmetric minimum-degree ordering up to 20000 dofs, above that CG preconditioned by the gamma-lumped banded operator (`continuum.recovery.solve_system`).", "",
              "| problem | element | mesh | dofs | rel. L2 error | assemble | solve | total |",
              "|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
