@@ -126,7 +126,7 @@ def test_cuda_asked_without_cuda_is_an_error():
 HARD = dict(n_bases=2, quadrature=(32, 16), epochs=100, validation=None)
 
 
-def _finite_and_bounded(res):
+def check_finite_and_bounded(res):
     for r in res.report["bases"]:
         assert np.isfinite(r["estimate"]) and np.isfinite(r["error_after"])
         assert r["estimate"] <= r["error_before"] * (1 + ROUND_OFF)
@@ -138,15 +138,15 @@ def test_noisy_flux_does_not_diverge(noise):
     prof = manufactured_profiles("mono", ny=81, ng=37, noise=noise, seed=1)
     problem = RecoveryProblem.from_profiles(prof)
     res = recover_gnn(problem, **HARD)
-    _finite_and_bounded(res)
+    check_finite_and_bounded(res)
 
 
 def test_phi_near_packing_does_not_diverge():
     problem = manufactured_problem("mono", phi_centre=0.15)  # centreline phi 0.67, phi_m = 0.68
     res = recover_gnn(problem, **HARD)
-    _finite_and_bounded(res)
+    check_finite_and_bounded(res)
 
 
 def test_tiny_C_does_not_diverge():
     res = recover_gnn(manufactured_problem("coupled", C=1e-8), **HARD)
-    _finite_and_bounded(res)
+    check_finite_and_bounded(res)
