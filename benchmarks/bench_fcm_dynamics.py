@@ -1,6 +1,6 @@
 """Throughput of the FCM dynamics at phi_B = 0.4 with walls, with and without stresslets.
 
-    python benchmarks/bench_fcm_dynamics.py [--sizes 300 1000 3000 6875] [--steps-per-strain S]
+    python benchmarks/bench_fcm_dynamics.py [--sizes 300 1000 3000 6875] [--compare-n 300]
 
 For each N a channel with H_y = 20a and L_x = L_z chosen for phi_B = 0.4 (the
 paper's 30a x 40a x 60a for N = 6875) starts from the random state and takes a few
@@ -14,8 +14,12 @@ the paper's monodisperse run (600 strains, U_z = 1.28, h = 20a) is
 
     T = 600 (h / U_z) / dt  x  (solves per step in steady flow)  x  (seconds per solve at N = 6875),
 
-with the steady solves-per-step factor taken from a recorded small run (the
-benchmark's own steps start contact-free). Writes benchmarks/results/fcm_dynamics.md.
+with the steady solves-per-step factor measured on a developed dense state: a
+channel of --compare-n spheres is first run for 2 strain units (IMEX), then each
+contact scheme (explicit AB2 with the stiffness rule, IMEX SBDF2) continues from
+that same state for 0.5 strain units; reported are solves per strain, seconds per
+strain and their ratio, the Newton and CG work of the IMEX step and the closest
+approaches. Writes benchmarks/results/fcm_dynamics.md.
 """
 
 from __future__ import annotations
@@ -44,10 +48,10 @@ def geometry(n):
     return side, ly, side
 
 
-def measure(n, stresslets, steps):
+def measure(n, stresslets, steps, scheme="imex"):
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
-    cfg = SimConfig(lx=lx, ly=ly, lz=lz, f_d=0.0288, dt=4e-3, effects=eff)
+    cfg = SimConfig(lx=lx, ly=ly, lz=lz, f_d=0.0288, dt=4e-3, effects=eff, contact_scheme=scheme)
     comp = composition(lx, ly, lz, 0.4)
     pos = random_start(comp, cfg.lengths, True, seed=0)
     stepper = Stepper(cfg, comp.radii, default_mobility(cfg, comp.radii))
@@ -74,12 +78,49 @@ def measure(n, stresslets, steps):
                 substeps=state.substeps - sub0)
 
 
+def compare_schemes(n, develop=2.0, span=0.5):
+    """Explicit AB2 vs IMEX from the same developed state (monopoles, dt = 4e-3)."""
+    import dataclasses
+
+    lx, ly, lz = geometry(n)
+    cfg = SimConfig(lx=lx, ly=ly, lz=lz, f_d=0.0288, dt=4e-3, effects=("walls", "contact"))
+    comp = composition(lx, ly, lz, 0.4)
+    mob = default_mobility(cfg, comp.radii)
+    stepper = Stepper(cfg, comp.radii, mob)
+    state = State(positions=random_start(comp, cfg.lengths, True, seed=0),
+                  images=np.zeros((comp.n, 3), np.int64))
+    ev = stepper.evaluate(state.positions)
+    while state.strain < develop:
+        ev = stepper.advance(state, ev)
+    start = state.positions.copy()
+    out = {}
+    for scheme in ("explicit", "imex"):
+        st = Stepper(dataclasses.replace(cfg, contact_scheme=scheme), comp.radii, mob)
+        s = State(positions=start.copy(), images=np.zeros((comp.n, 3), np.int64))
+        e = st.evaluate(s.positions)
+        t0 = time.perf_counter()
+        while s.strain < span:
+            e = st.advance(s, e)
+        wall = time.perf_counter() - t0
+        out[scheme] = dict(steps=s.step, substeps=s.substeps, strain=s.strain, wall=wall,
+                           solves_per_step=(st.solves - 1) / s.step,
+                           solves_per_strain=(st.solves - 1) / s.strain, s_per_strain=wall / s.strain,
+                           newton=st.newton_iterations / max(s.substeps, 1),
+                           cg=st.newton_cg_iterations / max(st.newton_iterations, 1),
+                           contacts=e.contacts, min_pair=st.min_pair, min_wall=st.min_wall,
+                           timers={k: v / s.step for k, v in st.timers.items()})
+    return comp.n, out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000, 6875])
-    ap.add_argument("--steps-per-strain-factor", type=float, default=3.5,
-                    help="mobility solves per step over the recorded 60-strain small_mono_fcm run (288856 / 82649)")
+    ap.add_argument("--compare-n", type=int, default=300)
     args = ap.parse_args()
+    n_cmp, cmp = compare_schemes(args.compare_n)
+    for k, v in cmp.items():
+        print(k, v, flush=True)
+    factor = cmp["imex"]["solves_per_step"]
     rows = []
     for n in args.sizes:
         for st in (False, True):
@@ -92,7 +133,7 @@ def main():
     lines = ["# FCM dynamics throughput", "",
              f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py "
              f"--sizes {' '.join(map(str, args.sizes))}`", "",
-             "phi_B = 0.4, walls, contact on, dt = 4e-3, grid spacing a/3, CG tol 1e-2 (warm-started).",
+             "phi_B = 0.4, walls, contact on, dt = 4e-3, grid spacing a/3, CG tol 1e-2 (warm-started), IMEX contacts.",
              "Steps timed after two warm-up steps from the random start (few contacts: about 1 solve per step).",
              "Cost split in seconds per step; cg = the rest of the mobility solve (CG vector work, assembly).",
              "A warm-started stresslet solve costs two Stokes solves even at 0 CG iterations (the guess is applied once).", "",
@@ -104,13 +145,27 @@ def main():
                      f"{r['rate']:.1f} | {r['per_solve']:.3f} | {r['solves'] / r['steps']:.2f} | {r['cg']:.1f} | "
                      + " | ".join(f"{s[k]:.4f}" for k in ("spreading", "transforms", "y-solve", "interpolation", "cg", "contacts"))
                      + " |")
+    ex, im = cmp["explicit"], cmp["imex"]
+    lines += ["", f"## Contact schemes on a developed state (N = {n_cmp}, H_y = 20a, monopoles, dt = 4e-3)", "",
+              f"After 2 strain units from the random start, each scheme runs {im['strain']:.2f} strain units "
+              "from the same positions.", "",
+              "| scheme | steps | solves/step | solves/strain | s/strain | Newton it/step | CG it/Newton | contacts | min r/2abar | min d/a |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, v in cmp.items():
+        lines.append(f"| {name} | {v['steps']} | {v['solves_per_step']:.2f} | {v['solves_per_strain']:.0f} | "
+                     f"{v['s_per_strain']:.2f} | {v['newton']:.2f} | {v['cg']:.1f} | {v['contacts']} | "
+                     f"{v['min_pair']:.5f} | {v['min_wall']:.5f} |")
+    lines += ["", f"Ratio explicit / IMEX: {ex['solves_per_strain'] / im['solves_per_strain']:.2f} in solves per strain, "
+              f"{ex['s_per_strain'] / im['s_per_strain']:.2f} in seconds per strain (same run). "
+              f"IMEX Newton + guard: {im['timers']['guard']:.4f} s per step against "
+              f"{im['timers']['mobility']:.4f} s of mobility solves."]
     paper = [r for r in rows if r["n"] == 6875]
     if paper:
         lines += ["", "## Projected wall time of the paper's monodisperse run", "",
                   f"600 strains x (h / U_z = 20 / 1.28) / dt = {600 * 20 / 1.28 / 4e-3:.3g} steps, "
-                  f"x {args.steps_per_strain_factor} steady solves per step (guard subdivisions):", ""]
+                  f"x {factor:.2f} solves per step (IMEX on the developed state above):", ""]
         for r in paper:
-            t = 600 * 20 / 1.28 / 4e-3 * args.steps_per_strain_factor * r["per_solve"]
+            t = 600 * 20 / 1.28 / 4e-3 * factor * r["per_solve"]
             lines.append(f"- stresslets {'yes' if r['stresslets'] else 'no'}: {r['per_solve']:.2f} s/solve -> "
                          f"{t:.3g} s = {t / 86400:.0f} days on this machine")
     RESULTS.mkdir(exist_ok=True)

@@ -32,6 +32,25 @@ is the stability bound of AB2 for the stiff contact modes. A refused step is
 subdivided by halves, up to 2^max_subdivisions pieces, and the
 run stops with :class:`GuardError` if even that is not enough.
 
+Stiff contacts (``contact_scheme = "imex"``, the default): the stiffness rule
+above caps an explicit step at h < 1 / (k m), about 1e-3 for the pairs a dense
+suspension keeps at contact, a quarter of the usual scene step. The IMEX scheme
+splits the velocity into V = E + M0 F_c, with M0 = diag(1/(6 pi a_i)) the
+free-draining mobility and E = V - M0 F_c the rest of the FCM response (the
+hydrodynamic interactions, including those of the contact forces), and takes the
+stiff local part implicitly: the variable-step second-order IMEX BDF2 (SBDF2),
+
+    ((1 + 2w) / (1 + w)) d - (w^2 / (1 + w)) d' = h [(1 + w) E^n - w E^(n-1)] + h M0 F_c(Y^n + d),
+
+d = Y^(n+1) - Y^n, d' the previous displacement, w = h / h'. The nonlinear
+equation is solved by Newton's method (normal contact stiffness, Jacobi-
+preconditioned CG on the SPD Newton system, tolerance 1e-8 a); the first step is
+implicit Euler. For a stiff relative mode whose FCM mobility is m times the free
+draining one the scheme is stable for every h when m <= 1.5 (two touching spheres
+have m = 0.35, 0.24 with stresslets), so the step is limited only by the approach
+rules of the guard, which stay in force (a Newton failure is treated as a refused
+step and subdivided). Without contacts it is AB2 as above.
+
 Strain: gamma += (1/h) mean_n(dY_n,z) per (sub)step, the same quadrature as the
 positions, i.e. gamma = (1/h) int U_z dt with U_z the bulk particle velocity and
 h = H_y / 2 (physics.md section 1).
@@ -51,10 +70,12 @@ import numpy as np
 
 from . import h5md
 from .cells import NeighbourList, min_image
-from .contact import F_REF, R_REF_FACTOR, pair_contact_forces, wall_contact_forces
+from .contact import (F_REF, R_REF_FACTOR, contact_force_magnitude, pair_contact_forces,
+                      wall_contact_forces)
 from .initial import composition, random_start
 
 EFFECTS = ("walls", "contact", "stresslets", "lubrication")
+CONTACT_SCHEMES = ("imex", "explicit")
 IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets")
 
 
@@ -89,6 +110,7 @@ class SimConfig:
     contact_mobility: float = 0.35
     max_subdivisions: int = 8
     skin: float = 0.2
+    contact_scheme: str = "imex"
 
     def to_dict(self):
         d = dataclasses.asdict(self)
@@ -169,6 +191,7 @@ class State:
     strain: float = 0.0
     dt_prev: float = 0.0
     v_prev: np.ndarray | None = None
+    disp_prev: np.ndarray | None = None
     next_output: float = 0.0
     next_checkpoint: float = 0.0
     frames: int = 0
@@ -254,8 +277,164 @@ def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
     return best_pair, best_wall
 
 
+@numba.njit(cache=True)
+def _wall_stiffness(d, a, f_ref, r_ref_factor):
+    """Magnitude of d/dd of the mirror-image wall force f(2 d)."""
+    r_ref = r_ref_factor * a
+    if 2.0 * d >= r_ref:
+        return 0.0
+    den = r_ref * r_ref - 4.0 * a * a
+    x = (r_ref * r_ref - 4.0 * d * d) / den
+    return 6.0 * math.pi * a * f_ref * 6.0 * x**5 * 8.0 * d / den
+
+
+@numba.njit(cache=True)
+def _linearise(y, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_factor,
+               forces, unit, kn, kw):
+    """Contact forces at ``y`` and the normal stiffness of every listed pair (kn, unit
+    vector unit) and of the walls (kw): B = -dF/dY, tangential part f/r dropped."""
+    forces[:] = 0.0
+    d = np.empty(3)
+    for p in range(npairs):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        r2 = min_image(y, i, y, j, lengths, periodic, d)
+        abar = 0.5 * (radii[i] + radii[j])
+        r_ref = r_ref_factor * abar
+        kn[p] = 0.0
+        if r2 >= r_ref * r_ref:
+            continue
+        r = math.sqrt(r2)
+        den = r_ref * r_ref - 4.0 * abar * abar
+        x = (r_ref * r_ref - r2) / den
+        f = 6.0 * math.pi * abar * f_ref * x**6
+        kn[p] = 6.0 * math.pi * abar * f_ref * 6.0 * x**5 * 2.0 * r / den
+        for k in range(3):
+            unit[p, k] = d[k] / r
+            forces[i, k] += f * d[k] / r
+            forces[j, k] -= f * d[k] / r
+    for i in range(y.shape[0]):
+        kw[i] = 0.0
+        if walls:
+            a = radii[i]
+            lo, hi = y[i, 1], lengths[1] - y[i, 1]
+            forces[i, 1] += contact_force_magnitude(2.0 * lo, a, f_ref, r_ref_factor)
+            forces[i, 1] -= contact_force_magnitude(2.0 * hi, a, f_ref, r_ref_factor)
+            kw[i] = (_wall_stiffness(lo, a, f_ref, r_ref_factor)
+                     + _wall_stiffness(hi, a, f_ref, r_ref_factor))
+
+
+@numba.njit(cache=True)
+def _apply(x, diag, h, pairs, npairs, unit, kn, kw, out):
+    """out = (diag + h B) x for x of shape (N, 3)."""
+    n = x.shape[0]
+    for i in range(n):
+        for k in range(3):
+            out[i, k] = diag[i] * x[i, k]
+        out[i, 1] += h * kw[i] * x[i, 1]
+    for p in range(npairs):
+        if kn[p] == 0.0:
+            continue
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        s = 0.0
+        for k in range(3):
+            s += unit[p, k] * (x[i, k] - x[j, k])
+        s *= h * kn[p]
+        for k in range(3):
+            out[i, k] += s * unit[p, k]
+            out[j, k] -= s * unit[p, k]
+
+
+@numba.njit(cache=True)
+def _imex_newton(pos, rhs, alpha, h, radii, lengths, periodic, pairs, npairs, walls, f_ref,
+                 r_ref_factor, tol, newton_max, cg_max):
+    """Newton for  alpha d - h M0 F_c(pos + d) = rhs  (M0 = 1 / (6 pi a_i)), each Newton
+    correction by Jacobi-preconditioned CG on the SPD system (alpha M0^-1 + h B).
+    Returns (d, Newton iterations, CG iterations, converged)."""
+    n = pos.shape[0]
+    drag = 6.0 * math.pi * radii
+    diag_m = alpha * drag
+    forces = np.zeros((n, 3))
+    unit = np.zeros((max(npairs, 1), 3))
+    kn = np.zeros(max(npairs, 1))
+    kw = np.zeros(n)
+    _linearise(pos, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_factor,
+               forces, unit, kn, kw)
+    d = np.empty((n, 3))
+    for i in range(n):
+        for k in range(3):
+            d[i, k] = (rhs[i, k] + h * forces[i, k] / drag[i]) / alpha
+    g = np.empty((n, 3))
+    x = np.empty((n, 3))
+    r = np.empty((n, 3))
+    z = np.empty((n, 3))
+    q = np.empty((n, 3))
+    ap = np.empty((n, 3))
+    pre = np.empty((n, 3))
+    cg_total = 0
+    for it in range(newton_max):
+        y = pos + d
+        _linearise(y, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_factor,
+                   forces, unit, kn, kw)
+        for i in range(n):
+            for k in range(3):
+                g[i, k] = drag[i] * (alpha * d[i, k] - rhs[i, k]) - h * forces[i, k]
+                pre[i, k] = diag_m[i]
+            pre[i, 1] += h * kw[i]
+        for p in range(npairs):
+            if kn[p] > 0.0:
+                for k in range(3):
+                    c = h * kn[p] * unit[p, k] * unit[p, k]
+                    pre[pairs[p, 0], k] += c
+                    pre[pairs[p, 1], k] += c
+        # CG for (diag + h B) x = -g
+        rr0 = 0.0
+        for i in range(n):
+            for k in range(3):
+                x[i, k] = 0.0
+                r[i, k] = -g[i, k]
+                z[i, k] = r[i, k] / pre[i, k]
+                q[i, k] = z[i, k]
+                rr0 += r[i, k] * r[i, k]
+        rz = np.sum(r * z)
+        target = (1e-3 * tol * alpha * drag.min()) ** 2
+        for cg in range(cg_max):
+            if np.sum(r * r) <= target:
+                break
+            _apply(q, diag_m, h, pairs, npairs, unit, kn, kw, ap)
+            step = rz / np.sum(q * ap)
+            for i in range(n):
+                for k in range(3):
+                    x[i, k] += step * q[i, k]
+                    r[i, k] -= step * ap[i, k]
+                    z[i, k] = r[i, k] / pre[i, k]
+            rz_new = np.sum(r * z)
+            beta = rz_new / rz
+            rz = rz_new
+            for i in range(n):
+                for k in range(3):
+                    q[i, k] = z[i, k] + beta * q[i, k]
+            cg_total += 1
+        worst = 0.0
+        for i in range(n):
+            for k in range(3):
+                d[i, k] += x[i, k]
+                worst = max(worst, abs(x[i, k]))
+        if not np.isfinite(worst):
+            return d, it + 1, cg_total, False
+        if worst <= tol:
+            return d, it + 1, cg_total, True
+    return d, newton_max, cg_total, False
+
+
 class Stepper:
-    """The step function built from a scene: velocity evaluation plus AB2 with guard."""
+    """The step function built from a scene: velocity evaluation plus AB2 (or the
+    IMEX scheme for stiff contacts) with guard."""
+
+    NEWTON_MAX = 25
+    NEWTON_TOL = 1e-8
+    CG_MAX = 2000
 
     def __init__(self, config, radii, mobility):
         self.config = config
@@ -277,6 +456,9 @@ class Stepper:
         self.warm_start = "stresslets" in config.effects
         self.guess = None
         self.guess_used = None
+        self.stabilised = config.contact_scheme == "imex" and bool(self.force_effects)
+        self.newton_iterations = 0
+        self.newton_cg_iterations = 0
 
     def evaluate(self, pos):
         """Velocities, stresslets and contact stresses at ``pos``."""
@@ -313,17 +495,44 @@ class Stepper:
         return Evaluation(np.asarray(res.velocities, dtype=np.float64), np.asarray(stresslets),
                           stress, forces, contacts, res)
 
-    def _guard(self, pos, disp, h):
+    def _refresh(self, pos, disp):
+        """Rebuild the neighbour list unless it still covers pos and pos + disp."""
         if self.force_effects:
             ref = self.nlist.reference
             if ref is None or np.max(np.abs(pos + disp - ref)) > 0.5 * self.config.skin:
                 self.nlist.build(pos)
+
+    def _guard(self, pos, disp, h):
+        self._refresh(pos, disp)
         pairs = self.nlist.pairs if self.force_effects else np.zeros((0, 2), np.int64)
         npairs = self.nlist.npairs if self.force_effects else 0
         walls = self.config.walls and "contact" in self.config.effects
+        m = 0.0 if self.stabilised else self.config.contact_mobility
         return _guard_ratio(pos, disp, self.radii, self.lengths, self.periodic, pairs, npairs,
                             walls, R_REF_FACTOR - 2.0, self.config.guard_fraction, h,
-                            self.config.f_ref, self.config.contact_mobility)
+                            self.config.f_ref, m)
+
+    def explicit_part(self, ev):
+        """E = V - M0 F_c: the FCM velocity less the free-draining response to the
+        contact forces (which the IMEX step takes implicitly)."""
+        return ev.velocities - ev.forces / (6.0 * math.pi * self.radii[:, None])
+
+    def _imex_solve(self, pos, rhs, alpha, h):
+        """Newton for  alpha d - h M0 F_c(pos + d) = rhs;  None if it does not converge."""
+        nl = self.nlist
+        self._refresh(pos, rhs / alpha)
+        walls = self.config.walls and "contact" in self.config.effects
+        d, its, cgs, ok = _imex_newton(pos, np.ascontiguousarray(rhs), alpha, h, self.radii,
+                                       self.lengths, self.periodic, nl.pairs, nl.npairs, walls,
+                                       self.config.f_ref, R_REF_FACTOR,
+                                       self.NEWTON_TOL * self.radii.min(), self.NEWTON_MAX,
+                                       self.CG_MAX)
+        self.newton_iterations += its
+        self.newton_cg_iterations += cgs
+        if not ok:
+            return None
+        self._refresh(pos, d)
+        return d
 
     def advance(self, state, ev):
         """One step of length dt from ``state`` (with ``ev`` at its positions)."""
@@ -333,13 +542,23 @@ class Stepper:
         while done < units:
             piece = min(units >> level, units - done)
             h = cfg.dt * piece / units
-            if state.v_prev is None:
+            t0 = _time.perf_counter()
+            if self.stabilised:
+                e_now = self.explicit_part(ev)
+                if state.v_prev is None or state.disp_prev is None:
+                    alpha, rhs = 1.0, h * e_now          # first step: implicit Euler
+                else:
+                    w = h / state.dt_prev
+                    alpha = (1.0 + 2.0 * w) / (1.0 + w)
+                    rhs = (w * w / (1.0 + w)) * state.disp_prev \
+                        + h * ((1.0 + w) * e_now - w * state.v_prev)
+                disp = self._imex_solve(state.positions, rhs, alpha, h)
+            elif state.v_prev is None:
                 disp = h * ev.velocities
             else:
                 c = h / (2.0 * state.dt_prev)
                 disp = h * ((1.0 + c) * ev.velocities - c * state.v_prev)
-            t0 = _time.perf_counter()
-            ratio = self._guard(state.positions, disp, h)
+            ratio = math.inf if disp is None else self._guard(state.positions, disp, h)
             self.timers["guard"] += _time.perf_counter() - t0
             if ratio > 1.0:
                 level += 1
@@ -354,7 +573,8 @@ class Stepper:
             state.images = state.images + shift.astype(np.int64)
             state.strain += float(np.mean(disp[:, 2])) / cfg.half_height
             state.time += h
-            state.v_prev = ev.velocities
+            state.v_prev = e_now if self.stabilised else ev.velocities
+            state.disp_prev = disp
             state.dt_prev = h
             state.substeps += 1
             state.level = level
@@ -396,6 +616,8 @@ def _checkpoint(path, state, stepper, comp, config):
                   radii=comp.radii, species=comp.species)
     if state.v_prev is not None:
         arrays["v_prev"] = state.v_prev
+    if state.disp_prev is not None:
+        arrays["disp_prev"] = state.disp_prev
     if nlist.reference is not None:
         arrays["nlist_reference"] = nlist.reference
     if stepper.guess_used is not None:
@@ -438,7 +660,7 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
             diff = sorted(k for k in params if saved.get(k) != params[k] and k not in RESUME_FREE_KEYS)
             raise ValueError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)})")
         state = State(positions=arrays["positions"], images=arrays["images"],
-                      v_prev=arrays.get("v_prev"), **{k: scalars[k] for k in (
+                      v_prev=arrays.get("v_prev"), disp_prev=arrays.get("disp_prev"), **{k: scalars[k] for k in (
                           "step", "time", "strain", "dt_prev", "next_output",
                           "next_checkpoint", "frames", "substeps", "level")})
         init_seconds = 0.0

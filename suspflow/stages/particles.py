@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from particles.dynamics import EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, max_dt, simulate
+from particles.dynamics import (CONTACT_SCHEMES, EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, max_dt,
+                                simulate)
 
 from ..schema import Key, SceneError
 
@@ -33,6 +34,9 @@ SCHEMA = {
                           doc="largest approach per step, as a fraction of the contact range 0.01 abar"),
     "contact_mobility": Key(float, default=0.35, lo=0, hi=1, lo_open=True,
                             doc="relative mobility of touching spheres / free draining (stability bound)"),
+    "contact_scheme": Key(str, default="imex", choices=CONTACT_SCHEMES,
+                          doc="stiff contacts: 'imex' (second-order IMEX, contacts implicit, no stiffness "
+                              "cap on the step) or 'explicit' (AB2 with the stiffness rule h k m < 1)"),
     "max_subdivisions": Key(int, default=8, lo=0, hi=20, doc="a step may be halved this many times"),
     "skin": Key(float, default=0.2, lo=0, lo_open=True, doc="neighbour-list skin / a_L"),
     "profile_dy": Key(float, default=0.25, lo=0, lo_open=True, doc="y spacing of the averaged profiles"),
@@ -52,7 +56,7 @@ def config_from_scene(scene):
         checkpoint_every=p["checkpoint_every"], inflation_steps=p["inflation_steps"],
         f_ref=p["f_ref"], guard_fraction=p["guard_fraction"],
         contact_mobility=p["contact_mobility"], max_subdivisions=p["max_subdivisions"],
-        skin=p["skin"])
+        skin=p["skin"], contact_scheme=p["contact_scheme"])
 
 
 def validate(scene):
