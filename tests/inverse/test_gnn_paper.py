@@ -1,7 +1,10 @@
 """The paper's settings: 7 bases, widths 20 * 2^(i-1), 256 x 128 Gauss-Legendre (slow).
 
-On CPU the last bases (widths 640, 1280 on 32768 nodes) take hours; these tests use CUDA
-when present (``pytest -m slow tests/inverse/test_gnn_paper.py``).
+The paper gives no epoch budget. On CUDA every basis gets the default 400 epochs; on CPU
+the wide bases get fewer (the least-squares output layer makes a basis useful after few
+Adam steps): 300, 300, 300, 200, 100, 60, 30, which is what benchmarks/bench_gnn_paper.py
+records (benchmarks/results/gnn_paper_*.md; about an hour per problem on one core).
+``pytest -m slow tests/inverse/test_gnn_paper.py``.
 """
 
 import numpy as np
@@ -12,12 +15,13 @@ from continuum.manufactured import manufactured_problem
 from inverse.gnn import recover_gnn
 
 DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+EPOCHS = 400 if DEVICE == "cuda" else [300, 300, 300, 200, 100, 60, 30]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind,target", [("mono", 1e-3), ("coupled", 3e-3)])
 def test_paper_settings_accuracy_and_estimator(kind, target):
-    res = recover_gnn(manufactured_problem(kind), device=DEVICE)
+    res = recover_gnn(manufactured_problem(kind), quadrature=(256, 128), epochs=EPOCHS, device=DEVICE)
     bases = res.report["bases"]
     assert len(bases) == 7 and [b["width"] for b in bases] == [20 * 2**i for i in range(7)]
     assert all(b < a for a, b in zip(res.errors[:-1], res.errors[1:])), res.errors

@@ -1,0 +1,86 @@
+"""The paper's GNN settings on the manufactured problems: 7 bases, widths 20 * 2^(i-1), 256 x 128.
+
+    python benchmarks/bench_gnn_paper.py [--kinds mono coupled] [--epochs 200 200 200 200 100 50 25]
+        [--device cpu] [--threads 1]
+
+For each problem (monodisperse; bidisperse with coupling eps = (0.3, 0.1)) it runs
+``recover_gnn`` with the paper's bases, widths and training quadrature (Gauss-Legendre
+256 x 128 in (y, gamma)); errors are measured on the 384 x 192 validation rule. The paper
+does not give an epoch budget; the default here spends fewer epochs on the wide bases
+(the output layer is re-solved by least squares every epoch, so a basis is useful after
+few Adam steps) to fit a CPU: on a GPU pass ``--epochs 400`` and ``--device cuda``.
+Reported per basis: width, epochs, seconds, the estimate eta_i, the true energy error of
+sigma_{i-1}, their ratio, the energy error after the basis and the relative L2 error
+against the exact solution. Writes benchmarks/results/gnn_paper_<kinds>.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from continuum.manufactured import manufactured_problem
+from inverse.gnn import recover_gnn
+
+OUT = Path(__file__).parent / "results"
+TARGETS = {"mono": 1e-3, "coupled": 3e-3, "bi": 3e-3}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--kinds", nargs="+", default=["mono", "coupled"], choices=sorted(TARGETS))
+    ap.add_argument("--epochs", type=int, nargs="+", default=[200, 200, 200, 200, 100, 50, 25])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    epochs = args.epochs if len(args.epochs) > 1 else args.epochs * 7
+    lines = ["# GNN at the paper's settings", "",
+             f"Command: `python benchmarks/bench_gnn_paper.py --kinds {' '.join(args.kinds)} "
+             f"--epochs {' '.join(map(str, epochs))} --device {args.device} --threads {args.threads}`", "",
+             f"Machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
+             f"{args.threads} thread(s), float64. 7 bases, widths 20 * 2^(i-1), training rule 256 x 128, "
+             "validation rule 384 x 192 (errors), seed " + str(args.seed) + ".", ""]
+    for kind in args.kinds:
+        problem = manufactured_problem(kind)
+        t0 = time.perf_counter()
+
+        def show(info):
+            print(f"{kind} basis {info['basis']} width {info['width']} epochs {info['epochs']}: "
+                  f"{info['seconds']:.0f} s, estimate {info['estimate']:.3e}, error before "
+                  f"{info['error_before']:.3e}, ratio {info['ratio']:.3f}, rel L2 {info['rel_l2']:.2e}",
+                  flush=True)
+
+        res = recover_gnn(problem, n_bases=7, quadrature=(256, 128), epochs=epochs,
+                          seed=args.seed, device=args.device, progress=show)
+        total = time.perf_counter() - t0
+        bases = res.report["bases"]
+        norm = res.errors[0]
+        lines += [f"## {kind} (target relative L2 <= {TARGETS[kind]:g})", "",
+                  "| basis | width | epochs | seconds | estimate eta_i | error of sigma_{i-1} | ratio | "
+                  "rel. energy error after | rel. L2 after |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for b in bases:
+            lines.append(f"| {b['basis']} | {b['width']} | {b['epochs']} | {b['seconds']:.0f} | "
+                         f"{b['estimate']:.3e} | {b['error_before']:.3e} | {b['ratio']:.3f} | "
+                         f"{b['error_after'] / norm:.2e} | {b['rel_l2']:.2e} |")
+        final = bases[-1]["rel_l2"]
+        falls = all(b < a for a, b in zip(res.errors[:-1], res.errors[1:]))
+        lower = all(b["estimate"] <= b["error_before"] * (1 + 1e-10) for b in bases)
+        lines += ["", f"Total {total:.0f} s. Final relative L2 {final:.2e} "
+                  f"({'meets' if final <= TARGETS[kind] else 'misses'} {TARGETS[kind]:g}); "
+                  f"energy error falls every basis: {falls}; estimate a lower bound every basis: {lower}; "
+                  f"ratios {min(b['ratio'] for b in bases):.3f}-{max(b['ratio'] for b in bases):.3f}.", ""]
+        OUT.mkdir(exist_ok=True)
+        (OUT / f"gnn_paper_{'_'.join(args.kinds)}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
