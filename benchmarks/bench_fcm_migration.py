@@ -47,10 +47,17 @@ def main():
     scene = load_scene(args.scene)
     out = Path(args.out or f"out/{scene.name}")
     if not args.analyse_only:
+        import time
+
         from suspflow.pipeline import run_stage
 
-        for line in run_stage(scene, "particles", out, progress=True, strain=args.strain):
+        t0 = time.perf_counter()
+        summary = run_stage(scene, "particles", out, progress=True, strain=args.strain)
+        summary.append(f"wall time of this invocation: {time.perf_counter() - t0:.0f} s")
+        for line in summary:
             print(line)
+    else:
+        summary = []
     prof = trajectory_profiles(out / "trajectory.h5", dy=0.25)
     H = prof.y[-1] + prof.y[0]
     h = 0.5 * H
@@ -67,6 +74,8 @@ def main():
              "| phi outer halves (abs(y-h) > h/2) | phi mean |"
              + (" phi_L/phi centre | phi_L/phi wall layer |" if bi else ""),
              "|---|---|---|---|---|---|" + ("---|---|" if bi else "")]
+    if summary:
+        lines[4:4] = ["Run summary:", "", "```", *summary, "```", ""]
     wins = window_means(prof, "all", args.window)
     large = window_means(prof, "large", args.window) if bi else None
     for k, (lo, hi, phi, nf) in enumerate(wins):
