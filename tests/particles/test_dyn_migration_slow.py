@@ -1,9 +1,12 @@
-"""Migration in the small monodisperse FCM channel (slow: about 30-60 min on one core;
-recorded output in benchmarks/results/fcm_migration_small_mono_fcm.md).
+"""Migration in the small FCM channels (slow; recorded output in
+benchmarks/results/fcm_migration_*.md).
 
-At h = 5a the centreline enriches, but the near-wall layer densifies with the
-layering rather than thinning (see the recorded table), so only the centreline
-enrichment and conservation are asserted."""
+Monodisperse (h = 5a, about 5 min on one core with the IMEX contacts): the centreline
+enriches; the layer within 2a of the walls densifies with the layering rather than
+thinning (see the recorded tables), so the centreline enrichment and conservation are
+asserted. Bidisperse (cases/medium_bi_fcm.toml, h = 5a, 94 large + 433 small, about
+25 min): the large-particle share rises at the centreline and falls in the outer halves
+of the channel (paper Fig. 7), and the outer halves thin."""
 
 import os
 from pathlib import Path
@@ -44,3 +47,30 @@ def test_monodisperse_centreline_enriches(tmp_path):
     assert g[-1] >= 60.0
     assert phi[centre][:, late].mean() > phi[centre][:, early].mean() + 0.02
     assert abs(phi[:, late].mean() - phi[:, early].mean()) < 1e-3
+
+
+@pytest.mark.slow
+def test_bidisperse_large_particles_enrich_the_centreline(tmp_path):
+    scene = load_scene(CASES / "medium_bi_fcm.toml")
+    out = out_dir(tmp_path, "medium_bi_fcm")
+    run_stage(scene, "particles", out, progress=False, strain=60.0)
+    prof = trajectory_profiles(out / "trajectory.h5")
+    phi = prof.field("phi")
+    phi = 0.5 * (phi + phi[::-1])
+    large = prof.field("phi", "large")
+    large = 0.5 * (large + large[::-1])
+    H = prof.y[-1] + prof.y[0]
+    centre = np.abs(prof.y - H / 2) < 2.0
+    outer = np.abs(prof.y - H / 2) > H / 4
+    g = prof.gamma
+    early, late = g < 5.0, g >= g[-1] - 10.0
+
+    def share(region, sel):
+        return large[region][:, sel].mean() / phi[region][:, sel].mean()
+
+    assert g[-1] >= 60.0
+    assert share(centre, late) > share(centre, early) + 0.02
+    assert share(outer, late) < share(outer, early) - 0.02
+    assert phi[outer][:, late].mean() < phi[outer][:, early].mean() - 0.005
+    assert phi[centre][:, late].mean() > phi[centre][:, early].mean() + 0.03
+    assert abs(large[:, late].mean() - large[:, early].mean()) < 1e-3
