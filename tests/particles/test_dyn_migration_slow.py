@@ -1,11 +1,11 @@
 """Migration in the small FCM channels (slow; recorded output in
 benchmarks/results/fcm_migration_*.md).
 
-Monodisperse (h = 5a, about 5 min on one core with the IMEX contacts): the centreline
+Monodisperse (h = 5a, about 7 min on one core with the IMEX contacts): the centreline
 enriches; the layer within 2a of the walls densifies with the layering rather than
 thinning (see the recorded tables), so the centreline enrichment and conservation are
 asserted. Bidisperse (cases/medium_bi_fcm.toml, h = 5a, 94 large + 433 small, about
-25 min): the large-particle share rises at the centreline and falls in the outer halves
+30-40 min): the large-particle share rises at the centreline and falls in the outer halves
 of the channel (paper Fig. 7), and the outer halves thin."""
 
 import os
