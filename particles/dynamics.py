@@ -456,7 +456,7 @@ class Stepper:
         self.warm_start = "stresslets" in config.effects
         self.guess = None
         self.guess_used = None
-        self.stabilised = config.contact_scheme == "imex" and bool(self.force_effects)
+        self.imex = config.contact_scheme == "imex" and bool(self.force_effects)
         self.newton_iterations = 0
         self.newton_cg_iterations = 0
 
@@ -507,7 +507,7 @@ class Stepper:
         pairs = self.nlist.pairs if self.force_effects else np.zeros((0, 2), np.int64)
         npairs = self.nlist.npairs if self.force_effects else 0
         walls = self.config.walls and "contact" in self.config.effects
-        m = 0.0 if self.stabilised else self.config.contact_mobility
+        m = 0.0 if self.imex else self.config.contact_mobility
         return _guard_ratio(pos, disp, self.radii, self.lengths, self.periodic, pairs, npairs,
                             walls, R_REF_FACTOR - 2.0, self.config.guard_fraction, h,
                             self.config.f_ref, m)
@@ -543,7 +543,7 @@ class Stepper:
             piece = min(units >> level, units - done)
             h = cfg.dt * piece / units
             t0 = _time.perf_counter()
-            if self.stabilised:
+            if self.imex:
                 e_now = self.explicit_part(ev)
                 if state.v_prev is None or state.disp_prev is None:
                     alpha, rhs = 1.0, h * e_now          # first step: implicit Euler
@@ -563,9 +563,9 @@ class Stepper:
             if ratio > 1.0:
                 level += 1
                 if level > cfg.max_subdivisions:
-                    raise GuardError(
-                        f"step {state.step}: guard ratio {ratio:.2f} > 1 (contact skipped or "
-                        f"unstable) even at dt / 2^{cfg.max_subdivisions}")
+                    why = ("the IMEX contact Newton iteration did not converge" if disp is None
+                           else f"guard ratio {ratio:.2f} > 1 (contact skipped or unstable)")
+                    raise GuardError(f"step {state.step}: {why} even at dt / 2^{cfg.max_subdivisions}")
                 continue
             new = state.positions + disp
             shift = np.floor(new / self.lengths) * self.periodic
@@ -573,7 +573,7 @@ class Stepper:
             state.images = state.images + shift.astype(np.int64)
             state.strain += float(np.mean(disp[:, 2])) / cfg.half_height
             state.time += h
-            state.v_prev = e_now if self.stabilised else ev.velocities
+            state.v_prev = e_now if self.imex else ev.velocities
             state.disp_prev = disp
             state.dt_prev = h
             state.substeps += 1
