@@ -6,7 +6,8 @@ enriches; the layer within 2a of the walls densifies with the layering rather th
 thinning (see the recorded tables), so the centreline enrichment and conservation are
 asserted. Bidisperse (cases/medium_bi_fcm.toml, h = 5a, 94 large + 433 small, about
 30-40 min): the large-particle share rises at the centreline and falls in the outer halves
-of the channel (paper Fig. 7), and the outer halves thin."""
+of the channel (paper Fig. 7), and the outer halves thin. Monodisperse in a wider
+channel and box (h = 7.5a, 16a x 16a): the wall region thins as in Fig. 2."""
 
 import os
 from pathlib import Path
@@ -74,3 +75,28 @@ def test_bidisperse_large_particles_enrich_the_centreline(tmp_path):
     assert phi[outer][:, late].mean() < phi[outer][:, early].mean() - 0.005
     assert phi[centre][:, late].mean() > phi[centre][:, early].mean() + 0.03
     assert abs(large[:, late].mean() - large[:, early].mean()) < 1e-3
+
+
+@pytest.mark.slow
+def test_monodisperse_wall_region_thins_in_the_wider_box(tmp_path):
+    """h = 7.5a in a 16a x 16a box (cases/small_mono_h75_wide_fcm.toml, N = 367, about
+    30-40 min): the centreline enriches and the wall region (outer halves of the
+    half-channels) thins, the second wall layer most (paper Fig. 2)."""
+    scene = load_scene(CASES / "small_mono_h75_wide_fcm.toml")
+    out = out_dir(tmp_path, "small_mono_h75_wide_fcm")
+    run_stage(scene, "particles", out, progress=False, strain=60.0)
+    prof = trajectory_profiles(out / "trajectory.h5")
+    phi = prof.field("phi")
+    phi = 0.5 * (phi + phi[::-1])
+    H = prof.y[-1] + prof.y[0]
+    dist = np.minimum(prof.y, H - prof.y)
+    centre = np.abs(prof.y - H / 2) < 1.0
+    outer = dist < H / 4
+    second = (dist >= 2.0) & (dist < 4.0)
+    g = prof.gamma
+    early, late = g < 5.0, g >= g[-1] - 10.0
+    assert g[-1] >= 60.0
+    assert phi[centre][:, late].mean() > phi[centre][:, early].mean() + 0.05
+    assert phi[outer][:, late].mean() < phi[outer][:, early].mean() - 0.008
+    assert phi[second][:, late].mean() < phi[second][:, early].mean() - 0.02
+    assert abs(phi[:, late].mean() - phi[:, early].mean()) < 1e-3
