@@ -42,6 +42,20 @@ def contact_force_magnitude(r, abar, f_ref, r_ref_factor):
     return 6.0 * math.pi * abar * f_ref * x2 * x2 * x2
 
 
+@numba.njit(cache=True, inline="always")
+def contact_force_stiffness(r, abar, f_ref, r_ref_factor):
+    """(|F|, -d|F|/dr) of Eq. 1 at centre distance r (both zero beyond R_ref): the force
+    and the normal stiffness that the IMEX step and the guard's stability rule use."""
+    r_ref = r_ref_factor * abar
+    if r >= r_ref:
+        return 0.0, 0.0
+    den = r_ref * r_ref - 4.0 * abar * abar
+    x = (r_ref * r_ref - r * r) / den
+    x2 = x * x
+    c = 6.0 * math.pi * abar * f_ref
+    return c * x2 * x2 * x2, c * 6.0 * x2 * x2 * x * 2.0 * r / den
+
+
 @numba.njit(cache=True)
 def pair_contact_forces(pos, radii, lengths, periodic, pairs, npairs, f_ref, r_ref_factor,
                         forces, stress):

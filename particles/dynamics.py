@@ -70,7 +70,7 @@ import numpy as np
 
 from . import h5md
 from .cells import NeighbourList, min_image
-from .contact import (F_REF, R_REF_FACTOR, contact_force_magnitude, pair_contact_forces,
+from .contact import (F_REF, R_REF_FACTOR, contact_force_stiffness, pair_contact_forces,
                       wall_contact_forces)
 from .initial import composition, random_start
 
@@ -237,9 +237,7 @@ def _guard_ratio(pos, disp, radii, lengths, periodic, pairs, npairs, walls, widt
             worst = max(worst, approach / (frac * width_pair * abar))
         r2 = min(r2, rn2)
         if r2 < r_ref * r_ref:
-            x = (r_ref * r_ref - r2) / (r_ref * r_ref - 4.0 * abar * abar)
-            dfdr = 6.0 * math.pi * abar * f_ref * 6.0 * x**5 * 2.0 * math.sqrt(r2) \
-                / (r_ref * r_ref - 4.0 * abar * abar)
+            dfdr = contact_force_stiffness(math.sqrt(r2), abar, f_ref, r_ref_factor)[1]
             k_rel = dfdr * (1.0 / radii[i] + 1.0 / radii[j]) / (6.0 * math.pi)
             worst = max(worst, h * k_rel * mobility)
     if walls:
@@ -253,9 +251,7 @@ def _guard_ratio(pos, disp, radii, lengths, periodic, pairs, npairs, walls, widt
                 worst = max(worst, disp[i, 1] / (frac * width_wall * a))
             d = min(pos[i, 1], lengths[1] - pos[i, 1], y_new, lengths[1] - y_new)
             if d < zone:
-                r_ref = r_ref_factor * a
-                x = (r_ref * r_ref - 4.0 * d * d) / (r_ref * r_ref - 4.0 * a * a)
-                dfdd = 6.0 * math.pi * a * f_ref * 6.0 * x**5 * 8.0 * d / (r_ref * r_ref - 4.0 * a * a)
+                dfdd = _wall_force_stiffness(d, a, f_ref, r_ref_factor)[1]
                 worst = max(worst, h * dfdd / (6.0 * math.pi * a) * mobility)
     return worst
 
@@ -278,14 +274,10 @@ def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
 
 
 @numba.njit(cache=True)
-def _wall_stiffness(d, a, f_ref, r_ref_factor):
-    """Magnitude of d/dd of the mirror-image wall force f(2 d)."""
-    r_ref = r_ref_factor * a
-    if 2.0 * d >= r_ref:
-        return 0.0
-    den = r_ref * r_ref - 4.0 * a * a
-    x = (r_ref * r_ref - 4.0 * d * d) / den
-    return 6.0 * math.pi * a * f_ref * 6.0 * x**5 * 8.0 * d / den
+def _wall_force_stiffness(d, a, f_ref, r_ref_factor):
+    """Mirror-image wall law at centre-wall distance d: (|F| = f(2 d), |d f(2 d) / dd|)."""
+    f, k = contact_force_stiffness(2.0 * d, a, f_ref, r_ref_factor)
+    return f, 2.0 * k
 
 
 @numba.njit(cache=True)
@@ -300,15 +292,11 @@ def _linearise(y, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_f
         j = pairs[p, 1]
         r2 = min_image(y, i, y, j, lengths, periodic, d)
         abar = 0.5 * (radii[i] + radii[j])
-        r_ref = r_ref_factor * abar
         kn[p] = 0.0
-        if r2 >= r_ref * r_ref:
+        if r2 >= (r_ref_factor * abar) ** 2:
             continue
         r = math.sqrt(r2)
-        den = r_ref * r_ref - 4.0 * abar * abar
-        x = (r_ref * r_ref - r2) / den
-        f = 6.0 * math.pi * abar * f_ref * x**6
-        kn[p] = 6.0 * math.pi * abar * f_ref * 6.0 * x**5 * 2.0 * r / den
+        f, kn[p] = contact_force_stiffness(r, abar, f_ref, r_ref_factor)
         for k in range(3):
             unit[p, k] = d[k] / r
             forces[i, k] += f * d[k] / r
@@ -317,11 +305,10 @@ def _linearise(y, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_f
         kw[i] = 0.0
         if walls:
             a = radii[i]
-            lo, hi = y[i, 1], lengths[1] - y[i, 1]
-            forces[i, 1] += contact_force_magnitude(2.0 * lo, a, f_ref, r_ref_factor)
-            forces[i, 1] -= contact_force_magnitude(2.0 * hi, a, f_ref, r_ref_factor)
-            kw[i] = (_wall_stiffness(lo, a, f_ref, r_ref_factor)
-                     + _wall_stiffness(hi, a, f_ref, r_ref_factor))
+            f_lo, k_lo = _wall_force_stiffness(y[i, 1], a, f_ref, r_ref_factor)
+            f_hi, k_hi = _wall_force_stiffness(lengths[1] - y[i, 1], a, f_ref, r_ref_factor)
+            forces[i, 1] += f_lo - f_hi
+            kw[i] = k_lo + k_hi
 
 
 @numba.njit(cache=True)

@@ -22,28 +22,24 @@ from suspflow.scenes import load_scene
 CASES = Path(__file__).parents[2] / "cases"
 
 
-def regions(prof, species="all"):
-    phi = prof.field("phi", species)
-    phi = 0.5 * (phi + phi[::-1])
-    H = prof.y[-1] + prof.y[0]
-    centre = np.abs(prof.y - H / 2) < 1.0
-    wall = (prof.y < 2.0) | (prof.y > H - 2.0)
-    return phi, centre, wall
-
-
-def out_dir(tmp_path, name):
+def run_profiles(tmp_path, name, strain=60.0):
+    """Run (or resume) cases/<name>.toml to ``strain``; return (profiles, phi symmetrised
+    about the centreline (species -> array), channel width H, strains).
+    SUSPFLOW_MIGRATION_OUT=DIR keeps (and reuses) the run's output."""
     keep = os.environ.get("SUSPFLOW_MIGRATION_OUT")
-    return Path(keep) / name if keep else tmp_path / name
+    out = Path(keep) / name if keep else tmp_path / name
+    run_stage(load_scene(CASES / f"{name}.toml"), "particles", out, progress=False, strain=strain)
+    prof = trajectory_profiles(out / "trajectory.h5")
+    species = ("all", "large") if prof.bidisperse() else ("all",)
+    phi = {s: 0.5 * (prof.field("phi", s) + prof.field("phi", s)[::-1]) for s in species}
+    return prof, phi, prof.y[-1] + prof.y[0], prof.gamma
 
 
 @pytest.mark.slow
 def test_monodisperse_centreline_enriches(tmp_path):
-    scene = load_scene(CASES / "small_mono_fcm.toml")
-    out = out_dir(tmp_path, "small_mono_fcm")
-    run_stage(scene, "particles", out, progress=False, strain=60.0)
-    prof = trajectory_profiles(out / "trajectory.h5")
-    phi, centre, wall = regions(prof)
-    g = prof.gamma
+    prof, phis, H, g = run_profiles(tmp_path, "small_mono_fcm")
+    phi = phis["all"]
+    centre = np.abs(prof.y - H / 2) < 1.0
     early, late = g < 5.0, g >= g[-1] - 10.0
     assert g[-1] >= 60.0
     assert phi[centre][:, late].mean() > phi[centre][:, early].mean() + 0.02
@@ -52,19 +48,11 @@ def test_monodisperse_centreline_enriches(tmp_path):
 
 @pytest.mark.slow
 def test_bidisperse_large_particles_enrich_the_centreline(tmp_path):
-    scene = load_scene(CASES / "medium_bi_fcm.toml")
-    out = out_dir(tmp_path, "medium_bi_fcm")
-    run_stage(scene, "particles", out, progress=False, strain=60.0)
-    prof = trajectory_profiles(out / "trajectory.h5")
-    phi = prof.field("phi")
-    phi = 0.5 * (phi + phi[::-1])
-    large = prof.field("phi", "large")
-    large = 0.5 * (large + large[::-1])
-    H = prof.y[-1] + prof.y[0]
+    prof, phis, H, g = run_profiles(tmp_path, "medium_bi_fcm")
+    phi, large = phis["all"], phis["large"]
     core = np.abs(prof.y - H / 2) < 1.0
     centre = np.abs(prof.y - H / 2) < 2.0
     outer = np.abs(prof.y - H / 2) > H / 4
-    g = prof.gamma
     # the large-particle share fluctuates by about +-0.02 over 10-20 strains with 94 large
     # spheres (two realisations recorded: the last-10-strain centre share was +0.034 in one
     # and +0.007 in the other), so the developed state is averaged over strains 20-60
@@ -87,18 +75,12 @@ def test_monodisperse_wall_region_thins_in_the_wider_box(tmp_path):
     """h = 7.5a in a 16a x 16a box (cases/small_mono_h75_wide_fcm.toml, N = 367, about
     30-40 min): the centreline enriches and the wall region (outer halves of the
     half-channels) thins, the second wall layer most (paper Fig. 2)."""
-    scene = load_scene(CASES / "small_mono_h75_wide_fcm.toml")
-    out = out_dir(tmp_path, "small_mono_h75_wide_fcm")
-    run_stage(scene, "particles", out, progress=False, strain=60.0)
-    prof = trajectory_profiles(out / "trajectory.h5")
-    phi = prof.field("phi")
-    phi = 0.5 * (phi + phi[::-1])
-    H = prof.y[-1] + prof.y[0]
+    prof, phis, H, g = run_profiles(tmp_path, "small_mono_h75_wide_fcm")
+    phi = phis["all"]
     dist = np.minimum(prof.y, H - prof.y)
     centre = np.abs(prof.y - H / 2) < 1.0
     outer = dist < H / 4
     second = (dist >= 2.0) & (dist < 4.0)
-    g = prof.gamma
     early, late = g < 5.0, g >= g[-1] - 10.0
     assert g[-1] >= 60.0
     assert phi[centre][:, late].mean() > phi[centre][:, early].mean() + 0.05
