@@ -27,6 +27,7 @@ the forms need); for the L2 fit its interior values.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -38,6 +39,16 @@ class Trace(NamedTuple):
 
     interior: torch.Tensor
     boundary: torch.Tensor | None
+
+
+def r_factor(X, b):
+    """(R, z) with ||X c - b||^2 = ||R c - z||^2 + const for every c: the triangular factor of
+    [X b] by Householder QR without forming Q (X itself is returned when it has too few rows)."""
+    n, m = X.shape
+    if n <= m:
+        return X, b
+    R = torch.linalg.qr(torch.cat((X, b[:, None]), dim=1), mode="r").R
+    return R[:m, :m], R[:m, m]
 
 
 def _tensor(x, device, dtype):
@@ -82,6 +93,13 @@ class _LeastSquaresForms:
         """(L(t) - a(s, t)) / a(t, t)^(1/2): the GNN error estimate of s (Eq. 23)."""
         ot = self.observe(t)
         return self.inner(self.defect(s), ot) / torch.sqrt(self.inner(ot, ot))
+
+    def weighted(self, o: Trace):
+        """W^(1/2) o as one vector: <u, v>_W = weighted(u) . weighted(v) for observations u, v."""
+        parts = [(torch.sqrt(self.w) * o.interior).reshape(-1)]
+        if o.boundary is not None and self.C > 0:
+            parts.append((math.sqrt(self.C) * torch.sqrt(self.wb) * o.boundary).reshape(-1))
+        return torch.cat(parts)
 
     def combine(self, coefficients, features: Trace) -> Trace:
         """Trace of t_b = sum_k c[b, k] psi_k from feature traces (nq, m), (nb, m)."""
@@ -155,6 +173,45 @@ class RecoveryForms(_LeastSquaresForms):
                 G[a * m:(a + 1) * m, b * m:(b + 1) * m] = blk
         return G
 
+    def design(self, features: Trace):
+        """Weighted observation matrix A (rows, ns m) of the features: A^T A = gram, A^T b = load
+        with b = weighted(defect). Rows: species c at the interior nodes, then species a on Gamma.
+        """
+        D, P = features.interior, features.boundary
+        m = D.shape[1]
+        sw = torch.sqrt(self.w)
+        blocks = []
+        for c in range(self.ns):
+            Dc = D * (sw * self.k[c])[:, None]
+            blocks.append(torch.cat([self.E[c, b] * Dc for b in range(self.ns)], dim=1))
+        if self.C > 0:
+            Pw = P * (math.sqrt(self.C) * torch.sqrt(self.wb))[:, None]
+            for a in range(self.ns):
+                row = [Pw if b == a else torch.zeros_like(Pw) for b in range(self.ns)]
+                blocks.append(torch.cat(row, dim=1))
+        return torch.cat(blocks, dim=0) if m else D.new_zeros((0, 0))
+
+    def reduced(self, features: Trace, defect: Trace):
+        """(A_r, b_r) with A_r^T A_r = gram and A_r^T b_r = load(features, defect), A_r of
+        ns m + ns nb rows: each species' interior block sqrt(w) k_c D reduced to its triangular
+        factor first (the coupling E only mixes those factors), so the output-layer least squares
+        costs one QR of nq x (m + 1) per species instead of one of (ns nq) x (ns m).
+        """
+        D, P = features.interior, features.boundary
+        sw = torch.sqrt(self.w)
+        rows, rhs = [], []
+        for c in range(self.ns):
+            Rc, zc = r_factor(D * (sw * self.k[c])[:, None], sw * defect.interior[c])
+            rows.append(torch.cat([self.E[c, b] * Rc for b in range(self.ns)], dim=1))
+            rhs.append(zc)
+        if self.C > 0:
+            swb = math.sqrt(self.C) * torch.sqrt(self.wb)
+            Pw = P * swb[:, None]
+            for a in range(self.ns):
+                rows.append(torch.cat([Pw if b == a else torch.zeros_like(Pw) for b in range(self.ns)], dim=1))
+                rhs.append(swb * defect.boundary[a])
+        return torch.cat(rows, dim=0), torch.cat(rhs)
+
     def load(self, features: Trace, defect: Trace):
         """L(e_b psi_k) - a(s, e_b psi_k) = <d - T s, T e_b psi_k>_W, shape (ns m,)."""
         D, P = features.interior, features.boundary
@@ -186,6 +243,17 @@ class L2Forms(_LeastSquaresForms):
         V = features.interior
         M = V.T @ (V * self.w[:, None])
         return torch.block_diag(*([M] * self.ns))
+
+    def design(self, features: Trace):
+        """Weighted observation matrix (ns nq, ns m), block diagonal: A^T A = gram."""
+        V = features.interior * torch.sqrt(self.w)[:, None]
+        return torch.block_diag(*([V] * self.ns))
+
+    def reduced(self, features: Trace, defect: Trace):
+        """(A_r, b_r) with A_r^T A_r = gram, A_r^T b_r = load: per-species triangular factors."""
+        V = features.interior * torch.sqrt(self.w)[:, None]
+        parts = [r_factor(V, torch.sqrt(self.w) * defect.interior[a]) for a in range(self.ns)]
+        return torch.block_diag(*[R for R, _ in parts]), torch.cat([z for _, z in parts])
 
     def load(self, features: Trace, defect: Trace):
         return ((self.w * defect.interior) @ features.interior).reshape(-1)

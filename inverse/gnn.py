@@ -13,12 +13,13 @@ as the a-posteriori estimate.
 
 Training of one basis (defaults, see docs/gnn.md for the measurements behind them):
 Adam, learning rate ``lr`` decayed exponentially to ``lr * lr_final`` over the
-epochs of the basis; hidden weights Glorot-normal with the first layer scaled by
-``first_layer_scale`` and biases uniform in (-1, 1) (inputs are mapped to
-[-1, 1]^2), output layer zero; a fixed epoch budget per basis, keeping the
-parameters of the best quotient seen. With ``lsq_output`` (the authors' public
-code) the output layer is re-solved by least squares before each Adam step, i.e.
-the quotient is maximised exactly over the output weights (variable
+epochs of the basis; first-layer weights normal with standard deviation
+``first_layer_std`` whatever the width, deeper hidden layers Glorot-normal,
+biases uniform in (-1, 1) (inputs are mapped to [-1, 1]^2), output layer zero;
+a fixed epoch budget per basis, keeping the parameters of the best quotient seen.
+With ``lsq_output`` (the authors' public code) the output layer is re-solved by
+least squares before each Adam step (Householder QR by default, ``output_solver``),
+i.e. the quotient is maximised exactly over the output weights (variable
 projection), and Adam moves the hidden layers.
 
 All floating point work is float64 on the chosen device; with a fixed seed
@@ -44,6 +45,9 @@ VERSION = 1
 
 DEFAULT_EPOCHS = 400
 DEFAULT_LR = 1e-2
+DEFAULT_FIRST_LAYER_STD = 1.0
+DEFAULT_OUTPUT_SOLVER = "qr"
+OUTPUT_SOLVERS = ("qr", "cholesky")
 
 
 # --------------------------------------------------------------------------- networks
@@ -68,12 +72,18 @@ class BasisNetwork(nn.Module):
                                     for a, b in zip(dims[:-1], dims[1:]))
         self.out = nn.Linear(int(width), int(n_out), dtype=torch.float64)
 
-    def initialise(self, generator, first_layer_scale=3.0):
-        """Glorot-normal hidden weights (first layer times ``first_layer_scale``), biases U(-1, 1), zero output."""
+    def initialise(self, generator, first_layer_std=DEFAULT_FIRST_LAYER_STD):
+        """First-layer weights N(0, first_layer_std^2) whatever the width, deeper hidden layers
+        Glorot-normal, biases U(-1, 1), zero output.
+
+        The first layer sets the frequencies of the features on [-1, 1]^2, so its scale must not
+        shrink with the width (Glorot's sqrt(2 / (2 + width)) makes a width-1280 first layer
+        nearly linear, and the wide bases, which must carry the finest error, then cannot).
+        """
         with torch.no_grad():
             for i, layer in enumerate(self.hidden):
                 fan_in, fan_out = layer.weight.shape[1], layer.weight.shape[0]
-                std = math.sqrt(2.0 / (fan_in + fan_out)) * (first_layer_scale if i == 0 else 1.0)
+                std = float(first_layer_std) if i == 0 else math.sqrt(2.0 / (fan_in + fan_out))
                 layer.weight.copy_(torch.randn(layer.weight.shape, generator=generator,
                                                dtype=torch.float64) * std)
                 layer.bias.copy_(2.0 * torch.rand(layer.bias.shape, generator=generator,
@@ -151,6 +161,21 @@ def _solve_spd(G, r, ridge=1e-12):
     return torch.linalg.lstsq(A.cpu(), r[:, None].cpu()).solution[:, 0].to(G.device)
 
 
+def _solve_lsq(A, b, ridge=1e-20):
+    """min ||A c - b||^2 + ridge ||S c||^2 by Householder QR of [A S^-1; ridge^(1/2) I] (S the
+    column norms of A): the output layer without forming the Gram matrix, so singular values
+    down to about ridge^(1/2) of the typical column norm are resolved instead of the normal
+    equations' square root of the machine precision."""
+    nrm = torch.linalg.vector_norm(A, dim=0)
+    nrm = torch.where(nrm > 0, nrm, torch.ones_like(nrm))
+    n = A.shape[1]
+    aug = torch.cat((A / nrm, math.sqrt(ridge) * torch.eye(n, dtype=A.dtype, device=A.device)))
+    Q, R = torch.linalg.qr(aug)
+    rhs = Q[: A.shape[0]].T @ b
+    c = torch.linalg.solve_triangular(R, rhs[:, None], upper=True)[:, 0]
+    return c / nrm
+
+
 # --------------------------------------------------------------------------- one basis
 @dataclass
 class BasisReport:
@@ -165,15 +190,15 @@ class BasisReport:
 
 
 def train_basis(forms, current, width, n_out, window, *, epochs=DEFAULT_EPOCHS, lr=DEFAULT_LR,
-                lr_final=0.1, lsq_output=True, first_layer_scale=3.0, seed=0, depth=2,
-                record_every=10):
+                lr_final=0.1, lsq_output=True, first_layer_std=DEFAULT_FIRST_LAYER_STD, seed=0,
+                depth=2, record_every=10, output_solver=DEFAULT_OUTPUT_SOLVER):
     """Maximise (L(t) - a(current, t)) / a(t, t)^(1/2) over networks t (Eq. 23).
 
     Returns (network, estimate, history) with the network at the best quotient seen and
     its output layer set to the optimal least-squares coefficients when ``lsq_output``.
     """
     gen = torch.Generator().manual_seed(int(seed))
-    net = BasisNetwork(width, n_out, window, depth).initialise(gen, first_layer_scale)
+    net = BasisNetwork(width, n_out, window, depth).initialise(gen, first_layer_std)
     net = net.to(forms.device)
     defect = forms.defect(current)
     if not lsq_output:
@@ -189,6 +214,8 @@ def train_basis(forms, current, width, n_out, window, *, epochs=DEFAULT_EPOCHS, 
     def lsq_coefficients(ft):
         with torch.no_grad():
             fd = Trace(ft.interior.detach(), None if ft.boundary is None else ft.boundary.detach())
+            if output_solver == "qr":
+                return _solve_lsq(*forms.reduced(fd, defect)).reshape(n_out, -1)
             G = forms.gram(fd)
             r = forms.load(fd, defect)
             return _solve_spd(G, r).reshape(n_out, -1)
@@ -224,22 +251,13 @@ def train_basis(forms, current, width, n_out, window, *, epochs=DEFAULT_EPOCHS, 
 
 
 def galerkin_solve(forms, traces):
-    """Coefficients c of the Galerkin solution sum_i c_i t_i: a(sum c_j t_j, t_i) = L(t_i)."""
-    obs = [forms.observe(t) for t in traces]
-    n = len(obs)
-    G = torch.zeros((n, n), dtype=forms.dtype, device=forms.device)
-    F = torch.zeros(n, dtype=forms.dtype, device=forms.device)
-    for i in range(n):
-        F[i] = forms.inner(forms.data, obs[i])
-        for j in range(i + 1):
-            G[i, j] = G[j, i] = forms.inner(obs[i], obs[j])
-    d = torch.sqrt(torch.clamp(torch.diagonal(G), min=torch.finfo(G.dtype).tiny))
-    Gs = G / d[:, None] / d[None, :]
-    # eigen-decomposition with a relative cutoff: stable when bases are nearly dependent
-    lam, V = torch.linalg.eigh(Gs)
-    keep = lam > lam.max() * 1e-14
-    cs = V[:, keep] @ ((V[:, keep].T @ (F / d)) / lam[keep])
-    return cs / d
+    """Coefficients c of the Galerkin solution sum_i c_i t_i: a(sum c_j t_j, t_i) = L(t_i).
+
+    Solved as the least-squares problem min_c ||d - T sum c_i t_i||_W (the same minimiser) by
+    QR of the weighted observations, with a tiny ridge so nearly dependent bases stay stable.
+    """
+    A = torch.stack([forms.weighted(forms.observe(t)) for t in traces], dim=1)
+    return _solve_lsq(A, forms.weighted(forms.data))
 
 
 def _sum_traces(traces, coefficients):
@@ -410,7 +428,8 @@ def _plain(obj):
 # --------------------------------------------------------------------------- the solver
 def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, widths=None,
                             epochs=DEFAULT_EPOCHS, lr=DEFAULT_LR, lr_final=0.1, lsq_output=True,
-                            first_layer_scale=3.0, seed=0, init=None, progress=None,
+                            first_layer_std=DEFAULT_FIRST_LAYER_STD, output_solver=DEFAULT_OUTPUT_SOLVER,
+                            seed=0, init=None, progress=None,
                             species=("all",), kind="recovery", validation=None, exact=None):
     """Basis-by-basis GNN on any least-squares forms (RecoveryForms, L2Forms).
 
@@ -419,7 +438,11 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
     finer quadrature on which the energy error of each sigma_i is also measured; ``exact``
     optional exact-solution callable (y, gamma) -> (ns, *shape) for relative L2 errors on the
     validation nodes. ``progress(info)`` is called after each basis with a dict.
+    ``output_solver``: "qr" (least squares on the weighted feature matrix, default) or
+    "cholesky" (normal equations with a 1e-12 ridge) for the output layer with ``lsq_output``.
     """
+    if output_solver not in OUTPUT_SOLVERS:
+        raise ValueError(f"output_solver {output_solver!r}: choose one of {', '.join(OUTPUT_SOLVERS)}")
     widths = list(widths) if widths is not None else [width0 * 2 ** i for i in range(n_bases)]
     if len(widths) != n_bases:
         raise ValueError(f"{len(widths)} widths given for {n_bases} bases")
@@ -462,7 +485,7 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
         t0 = time.perf_counter()
         net, eta, hist = train_basis(forms, current, width, n_out, window, epochs=epochs[i], lr=lr,
                                      lr_final=lr_final, lsq_output=lsq_output,
-                                     first_layer_scale=first_layer_scale,
+                                     first_layer_std=first_layer_std, output_solver=output_solver,
                                      seed=int(seed) * 1000 + i)
         with torch.no_grad():
             ft = feature_trace(forms, net, need_grad=False)
@@ -487,7 +510,7 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
             progress(dict(rec, n_bases=n_bases))
     report = dict(bases=records, settings=dict(
         n_bases=n_bases, widths=widths, epochs=epochs, lr=lr, lr_final=lr_final,
-        lsq_output=lsq_output, first_layer_scale=first_layer_scale, seed=seed,
+        lsq_output=lsq_output, first_layer_std=first_layer_std, output_solver=output_solver, seed=seed,
         device=str(forms.device), quadrature=list(forms.quadrature.shape or ()),
         validation=list(vq.shape or ()) if vq is not None else None),
         errors_validation=verrors, seconds=time.perf_counter() - t_start)
@@ -504,7 +527,8 @@ def _device(device):
 
 def recover_gnn(problem, n_bases=7, width0=20, quadrature=TRAINING_SHAPE, epochs=DEFAULT_EPOCHS,
                 seed=0, device="cpu", init=None, progress=None, *, widths=None, lr=DEFAULT_LR,
-                lr_final=0.1, lsq_output=True, first_layer_scale=3.0,
+                lr_final=0.1, lsq_output=True, first_layer_std=DEFAULT_FIRST_LAYER_STD,
+                output_solver=DEFAULT_OUTPUT_SOLVER,
                 validation=VALIDATION_SHAPE):
     """Recover sigma_22 (per species) of a RecoveryProblem with a Galerkin neural network.
 
@@ -525,7 +549,8 @@ def recover_gnn(problem, n_bases=7, width0=20, quadrature=TRAINING_SHAPE, epochs
     exact = getattr(problem, "exact", None)
     return galerkin_neural_network(
         forms, window, ns, n_bases=n_bases, width0=width0, widths=widths, epochs=epochs, lr=lr,
-        lr_final=lr_final, lsq_output=lsq_output, first_layer_scale=first_layer_scale, seed=seed,
+        lr_final=lr_final, lsq_output=lsq_output, first_layer_std=first_layer_std,
+        output_solver=output_solver, seed=seed,
         init=spline, progress=progress, species=problem.species, kind="recovery",
         validation=vforms, exact=exact if callable(exact) else None)
 

@@ -13,7 +13,7 @@ import torch
 from continuum.manufactured import manufactured_problem, manufactured_profiles
 from continuum.recovery import RecoveryProblem, recover_fe
 from inverse.forms import RecoveryForms, Trace
-from inverse.gnn import GNNResult, recover_gnn
+from inverse.gnn import BasisNetwork, GNNResult, recover_gnn, train_basis
 from inverse.quadrature import tensor_gauss_legendre
 
 torch.set_num_threads(1)
@@ -113,6 +113,44 @@ def test_without_least_squares_output_layer_it_still_converges():
                       lsq_output=False)
     assert res.errors[2] < res.errors[1] < res.errors[0]
     assert all(r["estimate"] <= r["error_before"] * (1 + ROUND_OFF) for r in res.report["bases"])
+
+
+def test_first_layer_scale_does_not_shrink_with_width():
+    """The first layer sets the features' frequencies; Glorot's sqrt(2 / (2 + width)) would make a
+    width-1280 basis nearly linear in (y, gamma) (the cause of the old 4e-7 error floor)."""
+    for width in (20, 1280):
+        net = BasisNetwork(width, 1, (5.0, 35.0, 20.0, 200.0)).initialise(torch.Generator().manual_seed(3))
+        w0 = net.hidden[0].weight.detach()
+        assert abs(float(w0.std()) - 1.0) < (0.25 if width == 20 else 0.05), (width, float(w0.std()))
+        w1 = net.hidden[1].weight.detach()
+        assert abs(float(w1.std()) * math.sqrt(width) - 1.0) < 0.1  # Glorot: sqrt(2 / (2 width))
+        assert float(net.out.weight.detach().abs().max()) == 0.0
+
+
+def test_qr_and_cholesky_output_layers_agree_when_well_conditioned():
+    problem = manufactured_problem("coupled")
+    forms = RecoveryForms(problem, tensor_gauss_legendre(problem.window, (32, 16)))
+    q = {}
+    for solver in ("qr", "cholesky"):
+        _, q[solver], _ = train_basis(forms, None, 8, 2, problem.window, epochs=3, seed=5,
+                                      output_solver=solver)
+    assert q["qr"] == pytest.approx(q["cholesky"], rel=1e-9)
+    with pytest.raises(ValueError, match="output_solver"):
+        recover_gnn(problem, n_bases=1, epochs=1, output_solver="svd")
+
+
+def test_wide_bases_stay_sharp_below_the_normal_equations_floor():
+    """Six bases (widths up to 640): the estimate stays within a factor 2 of the energy error on
+    every basis and the error goes below 1.5e-8 of the initial one. With the Glorot first layer
+    the error stalled at 4e-7 and the wide bases' ratios fell to 0.15; with the Cholesky output
+    layer (normal equations, error resolved only to about sqrt(machine eps)) at 4e-8 with ratios
+    0.5-0.7 (docs/gnn.md)."""
+    res = recover_gnn(manufactured_problem("mono"), n_bases=6, quadrature=(64, 32),
+                      epochs=[200, 200, 200, 150, 100, 60], validation=None)
+    ratios = [r["ratio"] for r in res.report["bases"]]
+    assert min(ratios) >= 0.5, ratios
+    assert all(r["estimate"] <= r["error_before"] * (1 + ROUND_OFF) for r in res.report["bases"])
+    assert res.errors[-1] <= 1.5e-8 * res.errors[0], np.asarray(res.errors) / res.errors[0]
 
 
 def test_cuda_asked_without_cuda_is_an_error():

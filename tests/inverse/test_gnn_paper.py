@@ -3,15 +3,14 @@
 The paper gives no epoch budget. On CUDA every basis gets the default 400 epochs; on CPU
 the wide bases get fewer (the least-squares output layer makes a basis useful after few
 Adam steps): 300, 300, 300, 200, 100, 60, 30, which is what benchmarks/bench_gnn_paper.py
-records (benchmarks/results/gnn_paper_*.md; about an hour per problem on one core).
+records (benchmarks/results/gnn_paper_*.md; 31-37 min per problem on one core).
 ``pytest -m slow tests/inverse/test_gnn_paper.py``.
 
-Measured there (CPU, 1 thread): relative L2 9.5e-6 (mono) and 7.6e-6 (coupled); the energy
-error reaches a floor of 3-5e-7 of the initial error after four bases, and below it the
-estimate collapses (ratios 0.27, 0.013, 0.002 mono on bases 5-7): the wider bases find
-almost nothing left that they can resolve. The factor-2 estimator requirement is
-therefore asserted for the bases that start above 1e-6 of the initial error; the lower
-bound for all of them.
+Measured there (CPU, 1 thread, 31 and 37 min): relative L2 1.6e-8 (mono) and 1.7e-8
+(coupled); relative energy error 1.9e-9 / 1.4e-9 after 7 bases, the same on the validation
+rule; estimator ratios 0.86-1.00 (mono) and 0.79-1.00 (coupled) on every basis. (Before the
+first-layer initialisation stopped shrinking with the width and the output layer was solved
+by QR, the error stalled at 3-5e-7 after four bases and the ratios fell to 0.002; docs/gnn.md.)
 """
 
 import numpy as np
@@ -34,7 +33,8 @@ def test_paper_settings_accuracy_and_estimator(kind, target):
     assert all(b < a for a, b in zip(res.errors[:-1], res.errors[1:])), res.errors
     assert bases[-1]["rel_l2"] <= target
     for r in bases:
-        assert r["estimate"] <= r["error_before"] * (1 + 1e-10)
-        if r["error_before"] > 1e-6 * res.errors[0]:
-            assert r["ratio"] >= 0.5
-    assert np.all(np.isfinite(res.report["errors_validation"]))
+        assert r["estimate"] <= r["error_before"] * (1 + 1e-10), r
+        assert r["ratio"] >= 0.5, r  # within a factor 2 on every basis
+    assert res.errors[-1] <= 1e-8 * res.errors[0], res.errors
+    ev = res.report["errors_validation"]
+    assert ev[-1] <= 2 * res.errors[-1] * ev[0] / res.errors[0]  # no overfitting between the nodes
