@@ -62,14 +62,16 @@ def main():
         total = time.perf_counter() - t0
         bases = res.report["bases"]
         norm = res.errors[0]
+        vnorm = res.report["errors_validation"][0]
         lines += [f"## {kind} (target relative L2 <= {TARGETS[kind]:g})", "",
                   "| basis | width | epochs | seconds | estimate eta_i | error of sigma_{i-1} | ratio | "
-                  "rel. energy error after | rel. L2 after |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "rel. energy error after | same, validation rule | rel. L2 after |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for b in bases:
             lines.append(f"| {b['basis']} | {b['width']} | {b['epochs']} | {b['seconds']:.0f} | "
                          f"{b['estimate']:.3e} | {b['error_before']:.3e} | {b['ratio']:.3f} | "
-                         f"{b['error_after'] / norm:.2e} | {b['rel_l2']:.2e} |")
+                         f"{b['error_after'] / norm:.2e} | {b['error_after_validation'] / vnorm:.2e} | "
+                         f"{b['rel_l2']:.2e} |")
         final = bases[-1]["rel_l2"]
         falls = all(b < a for a, b in zip(res.errors[:-1], res.errors[1:]))
         lower = all(b["estimate"] <= b["error_before"] * (1 + 1e-10) for b in bases)
