@@ -5,7 +5,8 @@
 On the manufactured problems (mono, coupled) it measures, in one run and on one machine:
 energy error (on a 96 x 48 validation rule, never the training rule) against training time
 for the number of bases, the width of the first basis and the training quadrature; the
-least-squares output layer on and off; the estimator quality eta_i / ||sigma - sigma_{i-1}||_a;
+least-squares output layer on and off, solved by QR (default) or by Cholesky of the normal
+equations; a small first-layer scale; the estimator quality eta_i / ||sigma - sigma_{i-1}||_a;
 and the time FE (Q2, scikit-fem) needs to reach the GNN's final error, as a ratio.
 CPU, float64, torch threads = 2 unless --threads says otherwise.
 """
@@ -59,6 +60,11 @@ def main(argv=None):
         forms_v = RecoveryForms(problem, tensor_gauss_legendre(problem.window, VALID))
         zero = float(forms_v.energy_error(None))
         configs = [
+            ("bases 1-6, width0 20, 64x32", dict(n_bases=6, quadrature=(64, 32), epochs=ep)),
+            ("bases 1-6, 64x32, Cholesky output layer", dict(n_bases=6, quadrature=(64, 32), epochs=ep,
+                                                              output_solver="cholesky")),
+            ("bases 1-6, 64x32, first-layer std 0.15", dict(n_bases=6, quadrature=(64, 32), epochs=ep,
+                                                             first_layer_std=0.15)),
             ("bases 1-4, width0 20, 64x32", dict(n_bases=4, quadrature=(64, 32), epochs=ep)),
             ("bases 1-3, width0 10, 64x32", dict(n_bases=3, width0=10, quadrature=(64, 32), epochs=ep)),
             ("bases 1-3, width0 40, 64x32", dict(n_bases=3, width0=40, quadrature=(64, 32), epochs=ep)),
@@ -67,37 +73,44 @@ def main(argv=None):
             ("bases 1-3, width0 20, 64x32, no LSQ output", dict(n_bases=3, quadrature=(64, 32), epochs=ep,
                                                                  lsq_output=False)),
         ]
-        main_res = None
+        results = {}
         for label, kw in configs:
             res, total, secs, errs = gnn_curve(problem, forms_v, **kw)
+            results[label] = (res, total)
             curves[(kind, label)] = (secs, np.asarray(errs) / zero)
             rel = l2_error(problem, lambda y, g: res.evaluate(y, g))[0]
             rows.append((kind, label, " ".join(f"{e / zero:.2e}" for e in errs),
                          " ".join(f"{s:.1f}" for s in secs), f"{rel:.2e}"))
             print(kind, label, rows[-1][2:], flush=True)
-            if main_res is None:
-                main_res, main_time = res, total
-            if label.startswith("bases 1-4") or "no LSQ" in label:
+            if label.startswith("bases 1-6") or "no LSQ" in label:
+                variant = ("off" if "no LSQ" in label else "Cholesky" if "Cholesky" in label
+                           else "std 0.15" if "std" in label else "default")
                 for r in res.report["bases"]:
-                    est_rows.append((kind, "off" if "no LSQ" in label else "on", r["basis"], r["width"],
+                    est_rows.append((kind, variant, r["basis"], r["width"],
                                      r["estimate"], r["error_before"], r["error_before_validation"],
                                      r["estimate"] / r["error_before"]))
-        target = main_res.report["errors_validation"][-1]
-        fe_time, fe_shape, fe_err = None, None, None
-        for shape in [(4, 2), (8, 4), (16, 8), (32, 16), (64, 32), (128, 64)]:
+        fe_runs = []
+        for shape in [(4, 2), (8, 4), (16, 8), (32, 16), (64, 32), (128, 64), (256, 128), (512, 256)]:
             t0 = time.perf_counter()
             fe = recover_fe(problem, shape=shape, order=2)
             t = time.perf_counter() - t0
             err = fe_energy_error(problem, fe, forms_v)
             fe_rows.append((kind, f"{shape[0]}x{shape[1]}", fe.ndofs, err / zero, t))
+            fe_runs.append((shape, err, t))
             print(kind, "FE", shape, err / zero, t, flush=True)
-            if err <= target:
-                fe_time, fe_shape, fe_err = t, shape, err
-                break
-        rows.append((kind, "FE-vs-GNN", f"GNN {target / zero:.2e} in {main_time:.1f} s",
-                     (f"FE Q2 {fe_shape[0]}x{fe_shape[1]}: {fe_err / zero:.2e} in {fe_time:.2f} s"
-                      if fe_time else "FE did not reach it"),
-                     f"time ratio GNN/FE = {main_time / fe_time:.0f}" if fe_time else "-"))
+        for label in ("bases 1-4, width0 20, 64x32", "bases 1-6, width0 20, 64x32"):
+            res, gnn_time = results[label]
+            target = res.report["errors_validation"][-1]
+            hit = next(((sh, e, t) for sh, e, t in fe_runs if e <= target), None)
+            if hit:
+                (ny, ng), e, t = hit
+                fe_txt, ratio = f"FE Q2 {ny}x{ng}: {e / zero:.2e} in {t:.2f} s", f"time ratio GNN/FE = {gnn_time / t:.0f}"
+            else:
+                (ny, ng), e, t = fe_runs[-1]
+                fe_txt = f"FE Q2 does not reach it by {ny}x{ng} ({e / zero:.2e} in {t:.2f} s)"
+                ratio = f"GNN/FE time at the FE's best = {gnn_time / t:.1f}"
+            rows.append((kind, f"FE-vs-GNN ({label.split(',')[0]})",
+                         f"GNN {target / zero:.2e} in {gnn_time:.1f} s", fe_txt, ratio))
     write(rows, est_rows, fe_rows, curves, args)
 
 
@@ -116,7 +129,7 @@ def write(rows, est_rows, fe_rows, curves, args):
     lines += ["", "## Estimator quality", "",
               "eta_i = max quotient for basis i; e_{i-1} = ||sigma - sigma_{i-1}||_a on the training "
               "rule (the Cauchy-Schwarz bound) and on the validation rule.", "",
-              "| problem | LSQ output | basis | width | eta_i | e_{i-1} (train) | e_{i-1} (valid) | eta_i / e_{i-1} |",
+              "| problem | output layer / init | basis | width | eta_i | e_{i-1} (train) | e_{i-1} (valid) | eta_i / e_{i-1} |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {k} | {o} | {b} | {w} | {e:.3e} | {t:.3e} | {v:.3e} | {r:.4f} |"
               for k, o, b, w, e, t, v, r in est_rows]
