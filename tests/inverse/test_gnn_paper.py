@@ -21,6 +21,7 @@ from continuum.manufactured import manufactured_problem
 from inverse.gnn import recover_gnn
 
 DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+torch.set_num_threads(1)  # as the benchmark; two such runs at once on 2 cores must not oversubscribe
 EPOCHS = 400 if DEVICE == "cuda" else [300, 300, 300, 200, 100, 60, 30]
 
 
