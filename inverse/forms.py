@@ -173,24 +173,6 @@ class RecoveryForms(_LeastSquaresForms):
                 G[a * m:(a + 1) * m, b * m:(b + 1) * m] = blk
         return G
 
-    def design(self, features: Trace):
-        """Weighted observation matrix A (rows, ns m) of the features: A^T A = gram, A^T b = load
-        with b = weighted(defect). Rows: species c at the interior nodes, then species a on Gamma.
-        """
-        D, P = features.interior, features.boundary
-        m = D.shape[1]
-        sw = torch.sqrt(self.w)
-        blocks = []
-        for c in range(self.ns):
-            Dc = D * (sw * self.k[c])[:, None]
-            blocks.append(torch.cat([self.E[c, b] * Dc for b in range(self.ns)], dim=1))
-        if self.C > 0:
-            Pw = P * (math.sqrt(self.C) * torch.sqrt(self.wb))[:, None]
-            for a in range(self.ns):
-                row = [Pw if b == a else torch.zeros_like(Pw) for b in range(self.ns)]
-                blocks.append(torch.cat(row, dim=1))
-        return torch.cat(blocks, dim=0) if m else D.new_zeros((0, 0))
-
     def reduced(self, features: Trace, defect: Trace):
         """(A_r, b_r) with A_r^T A_r = gram and A_r^T b_r = load(features, defect), A_r of
         ns m + ns nb rows: each species' interior block sqrt(w) k_c D reduced to its triangular
@@ -243,11 +225,6 @@ class L2Forms(_LeastSquaresForms):
         V = features.interior
         M = V.T @ (V * self.w[:, None])
         return torch.block_diag(*([M] * self.ns))
-
-    def design(self, features: Trace):
-        """Weighted observation matrix (ns nq, ns m), block diagonal: A^T A = gram."""
-        V = features.interior * torch.sqrt(self.w)[:, None]
-        return torch.block_diag(*([V] * self.ns))
 
     def reduced(self, features: Trace, defect: Trace):
         """(A_r, b_r) with A_r^T A_r = gram, A_r^T b_r = load: per-species triangular factors."""

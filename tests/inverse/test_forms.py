@@ -115,34 +115,9 @@ def test_l2_forms_gram_is_mass_matrix():
 
 
 @pytest.mark.parametrize("kind", ["mono", "bi", "coupled"])
-def test_weighted_design_matrix_reproduces_gram_load_and_inner(kind):
-    """A^T A = gram, A^T weighted(defect) = load, weighted(u) . weighted(v) = <u, v>_W (QR output layer)."""
-    problem = manufactured_problem(kind)
-    forms = RecoveryForms(problem, tensor_gauss_legendre(problem.window, (12, 6)))
-    gen = torch.Generator().manual_seed(1)
-    feats = Trace(torch.randn(forms.w.numel(), 4, generator=gen, dtype=torch.float64),
-                  torch.randn(forms.wb.numel(), 4, generator=gen, dtype=torch.float64))
-    A = forms.design(feats)
-    G = forms.gram(feats)
-    d = forms.defect(forms.combine(torch.randn(problem.ns, 4, generator=gen, dtype=torch.float64), feats))
-    assert torch.allclose(A.T @ A, G, rtol=1e-13, atol=1e-13 * float(G.abs().max()))
-    assert torch.allclose(A.T @ forms.weighted(d), forms.load(feats, d), rtol=1e-13, atol=1e-13)
-    assert torch.isclose(forms.weighted(d) @ forms.weighted(forms.data), forms.inner(d, forms.data), rtol=1e-13)
-
-
-def test_l2_design_matrix_reproduces_gram():
-    q = tensor_gauss_legendre((0.0, 1.0, 0.0, 2.0), (6, 5))
-    forms = L2Forms(q, np.vstack([np.sin(q.y), np.cos(q.gamma)]))
-    feats = Trace(torch.randn(q.size, 3, dtype=torch.float64), None)
-    A = forms.design(feats)
-    assert torch.allclose(A.T @ A, forms.gram(feats), rtol=1e-13, atol=1e-14)
-    d = forms.defect(None)
-    assert torch.allclose(A.T @ forms.weighted(d), forms.load(feats, d), rtol=1e-13, atol=1e-14)
-
-
-@pytest.mark.parametrize("kind", ["mono", "coupled"])
 def test_reduced_least_squares_has_the_same_normal_equations(kind):
-    """forms.reduced (per-species triangular factors) gives the output layer's normal equations."""
+    """forms.reduced (per-species triangular factors) gives the output layer's normal equations,
+    and weighted(u) . weighted(v) = <u, v>_W (the QR output layer and Galerkin solve)."""
     problem = manufactured_problem(kind)
     forms = RecoveryForms(problem, tensor_gauss_legendre(problem.window, (16, 8)))
     gen = torch.Generator().manual_seed(2)
@@ -154,6 +129,7 @@ def test_reduced_least_squares_has_the_same_normal_equations(kind):
     G = forms.gram(feats)
     assert torch.allclose(A.T @ A, G, rtol=1e-12, atol=1e-12 * float(G.abs().max()))
     assert torch.allclose(A.T @ b, forms.load(feats, d), rtol=1e-12, atol=1e-12)
+    assert torch.isclose(forms.weighted(d) @ forms.weighted(forms.data), forms.inner(d, forms.data), rtol=1e-13)
     lf = L2Forms(forms.quadrature, np.ones((2, forms.w.numel())))
     A2, b2 = lf.reduced(Trace(feats.interior, None), lf.defect(None))
     assert torch.allclose(A2.T @ A2, lf.gram(Trace(feats.interior, None)), rtol=1e-12, atol=1e-12)
