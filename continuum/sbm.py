@@ -12,19 +12,25 @@ with U_z = int phi u_z / int phi the bulk particle velocity, so that d gamma = U
 
 Discretisation (docs/sbm.md gives the reasons):
 
-- y: continuous Lagrange elements P1/P2 (scikit-fem) in the weak form
-  M dPhi/dgamma = (h/U_z) int j dv/dy dy, which has the no-flux walls as its natural
-  condition.  Sigma_22,i is represented by its nodal interpolant in the same space (a
-  group-finite-element formulation), so j needs only the closures, not their
-  derivatives.  The test function v = 1 lies in the space and its gradient is zero,
-  hence d/dgamma int phi_a = 0 exactly for every iterate: species volume is conserved
-  to round-off by construction.
-- gamma: stiffly accurate, L-stable ESDIRK (Kennedy-Carpenter ESDIRK3(2)4L[2]SA, or
-  TR-BDF2 with its 3rd-order companion) with an embedded max-norm error estimate on
-  phi and a step controller; each stage is a Newton solve (Jacobian of the local
-  terms, the gdot_NL dependence on U_max as an exact rank-one Sherman-Morrison update,
-  the 1/U_z factor lagged), one LU per step.  Output strains are reached by cubic
-  Hermite dense output, which preserves the conserved volumes.
+- y: continuous Lagrange elements P1/P2/P3 (scikit-fem; P3 with equispaced nodes, defined
+  here) in the weak form M dPhi/dgamma = (h/U_z) int j dv/dy dy, which has the no-flux
+  walls as its natural condition.  Sigma_22,i is represented by its nodal interpolant in the
+  same space (a group-finite-element formulation), so j needs only the closures, not their
+  derivatives.  The test function v = 1 lies in the space and its gradient is zero, hence
+  d/dgamma int phi_a = 0 exactly for every iterate: species volume is conserved to round-off
+  by construction.
+- gamma: stiffly accurate, L-stable ESDIRK (Kennedy-Carpenter ESDIRK3(2)4L[2]SA, the default,
+  or ESDIRK4(3)6L[2]SA, or TR-BDF2 with its 3rd-order companion) with an embedded max-norm
+  error estimate on phi and a step controller.  Each stage is a simplified Newton solve: the
+  Jacobian of the local terms (analytic closure derivatives for the monodisperse
+  Morris-Boulay closure, central differences otherwise) is assembled into LAPACK band storage,
+  the dependences on U_max (through gdot_NL) and on 1/U_z enter as exact rank-one terms
+  (Woodbury); it is evaluated at the first stage's starting guess and kept for the next step
+  while Newton contracts fast, with one band LU per step.  Starting guesses extrapolate the
+  previous step and the earlier stages; stage derivatives come from the stage equations.
+  Output strains are reached by cubic Hermite dense output, which preserves the conserved
+  volumes.  ``integrate(..., steps=...)`` replays a step sequence (finite-difference
+  sensitivities).
 """
 
 from __future__ import annotations
@@ -32,10 +38,11 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+from scipy.linalg import lapack
 
 from . import closures
 
@@ -43,7 +50,7 @@ SPECIES_MONO = ("all",)
 SPECIES_BI = ("large", "small")
 KINDS = ("monodisperse", "bidisperse")
 DOMAINS = ("half", "full")
-METHODS = ("esdirk3", "trbdf2")
+METHODS = ("esdirk3", "trbdf2", "esdirk4")
 
 
 class SBMError(ValueError):
@@ -234,18 +241,27 @@ class SBMParams:
 # =========================================================================== numerics
 @dataclass(frozen=True)
 class SBMNumerics:
-    """Discretisation: n_y elements per half gap, Lagrange order, domain, time tolerance.
+    """Discretisation: n_y elements per half gap, Lagrange order (1, 2, 3), domain, time method and tolerance.
 
-    tol is the local error tolerance on phi (max norm, absolute) per step.
+    tol is the local error tolerance on phi (max norm, absolute) per step. newton_tol is
+    the tolerance on the (estimated) error of each stage's Newton iterate in phi; None
+    means max(1e-3 tol, 1e-13). Replayed runs (``integrate(..., steps=...)``) for finite
+    differences want it tight (1e-12 ... 1e-13). The defaults (P3, 64 elements, ESDIRK3,
+    tol 5e-5) reach 7e-5 in phi on the paper channel (benchmarks/results/sbm.md).
     """
 
-    n_y: int = 128
-    order: int = 2
+    n_y: int = 64
+    order: int = 3
     domain: str = "half"
-    tol: float = 1e-4
+    tol: float = 5e-5
     method: str = "esdirk3"
     dt0: float = 1e-3
     max_steps: int = 100000
+    newton_tol: float | None = None
+
+    @property
+    def newton_tolerance(self):
+        return self.newton_tol if self.newton_tol is not None else max(1e-3 * self.tol, 1e-13)
 
     def validate(self):
         if not (isinstance(self.n_y, (int, np.integer)) and self.n_y >= 2):
@@ -258,6 +274,8 @@ class SBMNumerics:
             raise SBMError(f"sbm: method = {self.method!r}; allowed: {' | '.join(METHODS)}")
         if not (1e-12 <= self.tol <= 1e-1):
             raise SBMError(f"sbm: tol = {self.tol!r}; allowed: [1e-12, 0.1]")
+        if self.newton_tol is not None and not (1e-15 <= self.newton_tol <= 1e-1):
+            raise SBMError(f"sbm: newton_tol = {self.newton_tol!r}; allowed: None or [1e-15, 0.1]")
         return self
 
 
@@ -269,6 +287,12 @@ class Tableau:
     A: np.ndarray
     bhat: np.ndarray
     order: int
+    embedded: int  # order of bhat
+
+    @property
+    def error_order(self):
+        """The local error estimate (b - bhat) scales as dt^error_order."""
+        return min(self.order, self.embedded) + 1
 
     @property
     def c(self):
@@ -277,6 +301,16 @@ class Tableau:
     @property
     def gamma(self):
         return self.A[-1, -1]
+
+    def predictor(self, i):
+        """Weights (w_x, w_xdot, w_Y) of the stage-i starting guess w_x x + w_xdot dt xdot + sum_j w_Y[j-1] Y_j:
+        the polynomial in tau = (gamma - gamma_n) / dt through x and its slope at tau = 0 and through
+        the earlier stage values Y_j (j = 1 ... i - 1) at tau = c_j, evaluated at c_i."""
+        c = self.c
+        k = np.arange(i + 1)
+        V = np.vstack([k == 0, k == 1] + [c[j] ** k for j in range(1, i)]).astype(float)
+        w = np.linalg.solve(V.T, c[i] ** k)
+        return w[0], w[1], w[2:]
 
 
 def _esdirk3():
@@ -289,7 +323,7 @@ def _esdirk3():
     ])
     bhat = np.array([2756255671327 / 12835298489170, -10771552573575 / 22201958757719,
                      9247589265047 / 10645013368117, 2193209047091 / 5459859503100])
-    return Tableau("esdirk3", A, bhat, 3)
+    return Tableau("esdirk3", A, bhat, 3, 2)
 
 
 def _trbdf2():
@@ -297,10 +331,23 @@ def _trbdf2():
     w = math.sqrt(2.0) / 4.0
     A = np.array([[0.0, 0.0, 0.0], [d, d, 0.0], [w, w, d]])
     bhat = np.array([(1.0 - w) / 3.0, (3.0 * w + 1.0) / 3.0, d / 3.0])
-    return Tableau("trbdf2", A, bhat, 2)
+    return Tableau("trbdf2", A, bhat, 2, 3)
 
 
-TABLEAUX = {"esdirk3": _esdirk3(), "trbdf2": _trbdf2()}
+def _esdirk4():
+    """Kennedy-Carpenter ESDIRK4(3)6L[2]SA (the implicit part of ARK4(3)6L[2]SA), gamma = 1/4."""
+    A = np.zeros((6, 6))
+    A[1, :2] = [1 / 4, 1 / 4]
+    A[2, :3] = [8611 / 62500, -1743 / 31250, 1 / 4]
+    A[3, :4] = [5012029 / 34652500, -654441 / 2922500, 174375 / 388108, 1 / 4]
+    A[4, :5] = [15267082809 / 155376265600, -71443401 / 120774400, 730878875 / 902184768, 2285395 / 8070912, 1 / 4]
+    A[5, :] = [82889 / 524892, 0.0, 15625 / 83664, 69875 / 102672, -2260 / 8211, 1 / 4]
+    bhat = np.array([4586570599 / 29645900160, 0.0, 178811875 / 945068544, 814220225 / 1159782912,
+                     -3700637 / 11593932, 61727 / 225920])
+    return Tableau("esdirk4", A, bhat, 4, 3)
+
+
+TABLEAUX = {"esdirk3": _esdirk3(), "trbdf2": _trbdf2(), "esdirk4": _esdirk4()}
 
 
 def _fd_step(phis, pmax):
@@ -314,230 +361,570 @@ class SolveStats:
     rejected: int = 0
     newton: int = 0
     lu: int = 0
+    jacobians: int = 0
     rhs: int = 0
     wall: float = 0.0
 
 
+_LAGRANGE = {}
+
+
+def lagrange_line_element(p):
+    """scikit-fem Lagrange element of order p on a line: nodes at both ends, then p - 1 equispaced interior nodes.
+
+    (scikit-fem's own ElementLinePp is hierarchical; the group-FE stress needs nodal values.)
+    """
+    if p not in _LAGRANGE:
+        from skfem.element import ElementH1
+        from skfem.refdom import RefLine
+
+        class ElementLineLagrange(ElementH1):
+            nodal_dofs = 1
+            interior_dofs = p - 1
+            maxdeg = p
+            dofnames = ["u"] * p
+            doflocs = np.array([[0.0], [1.0]] + [[k / p] for k in range(1, p)])
+            refdom = RefLine
+
+            def lbasis(self, X, i):
+                x = X[0]
+                t = self.doflocs[:, 0]
+                phi, dphi = np.ones_like(x), np.zeros_like(x)
+                for m in range(t.size):
+                    if m != i:
+                        dphi = dphi * (x - t[m]) / (t[i] - t[m]) + phi / (t[i] - t[m])
+                        phi = phi * (x - t[m]) / (t[i] - t[m])
+                return phi, np.array([dphi])
+
+        ElementLineLagrange.__name__ = f"ElementLineLagrange{p}"
+        _LAGRANGE[p] = ElementLineLagrange
+    return _LAGRANGE[p]()
+
+
+try:  # scipy.sparse's per-call dispatch costs more than the products themselves at these sizes
+    from scipy.sparse import _sparsetools
+except ImportError:  # pragma: no cover
+    _sparsetools = None
+
+
+class _MatVec:
+    """x -> A x (x of shape (n,) or (n, k)) for a fixed CSR matrix A, straight to scipy's kernel."""
+
+    def __init__(self, A):
+        A = sp.csr_matrix(A)
+        A.sort_indices()
+        self.A = A
+        self.m, self.n = A.shape
+        self.args = (A.indptr, A.indices, A.data)
+        self.fast = True
+        try:  # fall back to the public product if the private kernels ever change
+            x = np.linspace(1.0, 2.0, self.n)
+            X = np.stack([x, -x], axis=1)
+            self.fast = bool(np.allclose(self(x), A @ x, rtol=1e-13, atol=0) and
+                             np.allclose(self(X), A @ X, rtol=1e-13, atol=0))
+        except Exception:  # noqa: BLE001
+            self.fast = False
+
+    def __call__(self, x):
+        if not self.fast:
+            return self.A @ x
+        x = np.ascontiguousarray(x, dtype=float)
+        if x.ndim == 1:
+            y = np.zeros(self.m)
+            _sparsetools.csr_matvec(self.m, self.n, *self.args, x, y)
+        else:
+            y = np.zeros((self.m, x.shape[1]))
+            _sparsetools.csr_matvecs(self.m, self.n, x.shape[1], *self.args, x.ravel(), y.ravel())
+        return y
+
+
+# Newton: iterations per stage; convergence rate above which the Jacobian is not kept for the next step
+NEWTON_MAXIT = 20
+REUSE_RATE = 0.03
+
+
+@lru_cache(maxsize=16)
+def _discretisation(order, nel, length, ns):
+    """Mesh, shape functions at the Gauss points and the fixed operators of one (order, mesh, species count),
+    shared by every solver on it (nothing here is modified after construction)."""
+    from types import SimpleNamespace
+
+    from skfem import Basis, ElementLineP1, ElementLineP2, MeshLine
+
+    d = SimpleNamespace(order=order, length=length, ns=ns)
+    d.vertices = np.linspace(0.0, length, nel + 1)
+    element = {1: ElementLineP1(), 2: ElementLineP2()}.get(order) or lagrange_line_element(order)
+    d.element = element
+    basis = Basis(MeshLine(d.vertices), element, intorder=2 * order + 3)
+    d.basis = basis
+    d.ndof = basis.N
+    # natural numbering: dofs sorted along y; element e holds dofs e p ... e p + p
+    perm = np.argsort(basis.doflocs[0], kind="stable")
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(perm.size)
+    edofs = inv[basis.element_dofs]  # (nloc, ne)
+    local = np.argsort(edofs[:, 0])
+    edofs = edofs[local].T  # (ne, nloc)
+    nloc = order + 1
+    ne = nel
+    if not np.array_equal(edofs, order * np.arange(ne)[:, None] + np.arange(nloc)[None]):
+        raise AssertionError("sbm: unexpected dof layout")
+    d._edofs = edofs
+    d._local = local
+    d.ydof = basis.doflocs[0][perm]
+    Xq = basis.X[0]
+    nq = Xq.size
+    he = np.diff(d.vertices)
+    d._he = he
+    d._inv_he = 1.0 / he
+    lb = [element.lbasis(Xq[None], l) for l in local]
+    d._Bv = np.stack([v for v, _ in lb], axis=1)        # (nq, nloc) values
+    d._Bd = np.stack([g[0] for _, g in lb], axis=1)     # (nq, nloc) d/dX
+    d._wq = basis.dx[0] / he[0]                         # reference weights
+    d._Wq = he[:, None] * d._wq[None]                   # (ne, nq)
+    d._yq = d.vertices[:-1, None] + he[:, None] * Xq[None]
+    d.W = d._Wq.ravel()
+    d.yq = d._yq.ravel()
+    d.nq, d.ne, d.nloc = nq, ne, nloc
+    # sparse value / derivative matrices (quadrature points x dofs), natural numbering
+    rows = np.arange(ne * nq).reshape(ne, nq)
+    R = np.broadcast_to(rows[:, :, None], (ne, nq, nloc))
+    C = np.broadcast_to(edofs[:, None, :], (ne, nq, nloc))
+    shape = (ne * nq, d.ndof)
+    d.B = sp.csr_matrix((np.broadcast_to(d._Bv, (ne, nq, nloc)).ravel(), (R.ravel(), C.ravel())), shape=shape)
+    d.D = sp.csr_matrix(((d._Bd[None] * d._inv_he[:, None, None]).ravel(), (R.ravel(), C.ravel())), shape=shape)
+    # mass: element matrices, sparse (block diagonal over species) and banded LU of one block
+    d._Mref = (d._Bv.T * d._wq) @ d._Bv
+    Rm = np.broadcast_to(edofs[:, :, None], (ne, nloc, nloc))
+    Cm = np.broadcast_to(edofs[:, None, :], (ne, nloc, nloc))
+    Mloc = he[:, None, None] * d._Mref[None]
+    d.M = sp.csc_matrix((Mloc.ravel(), (Rm.ravel(), Cm.ravel())), shape=(d.ndof, d.ndof))
+    d.Mblk = sp.block_diag([d.M] * d.ns, format="csc")
+    kb = order
+    abm = np.zeros((3 * kb + 1, d.ndof))
+    np.add.at(abm, (2 * kb + Rm - Cm, Cm), Mloc)
+    d._Mlu = lapack.dgbtrf(abm, kb, kb)[:2]
+    # band storage of the Newton matrix, species interleaved: row/col index = dof * ns + species
+    ns = d.ns
+    d._kl = ns * (order + 1) - 1
+    N = ns * d.ndof
+    d._band_shape = (3 * d._kl + 1, N)
+    a_ = np.arange(ns)
+    I = edofs[None, None, :, :, None] * ns + a_[:, None, None, None, None]   # (a, 1, e, l, 1)
+    J = edofs[None, None, :, None, :] * ns + a_[None, :, None, None, None]   # (1, k, e, 1, m)
+    I, J = np.broadcast_arrays(I, J)
+    d._band_idx = ((2 * d._kl + I - J) * N + J).ravel()
+    diag = np.zeros((ns, ns, 1, 1, 1))
+    diag[a_, a_] = 1.0
+    d._band_M = np.bincount(d._band_idx, weights=(diag * Mloc[None, None]).ravel(), minlength=N * d._band_shape[0])
+    # local antiderivative int_{X_q}^{1} of each shape function, for the bulk velocity
+    gx, gw = np.polynomial.legendre.leggauss(8)
+    Cloc = np.zeros((nq, nloc))
+    for q, xq in enumerate(Xq):
+        pts = xq + (1.0 - xq) * (gx + 1.0) / 2.0
+        Cloc[q] = (1.0 - xq) / 2.0 * gw @ np.stack([element.lbasis(pts[None], l)[0] for l in local], axis=1)
+    d._Cloc = Cloc
+    d._DtW = (d.D.T @ sp.diags(d.W)).tocsr()
+    Re = np.broadcast_to(np.arange(ne)[:, None], (ne, nloc))
+    d._Ie = sp.csr_matrix(((he[:, None] * (d._wq @ d._Bv)[None]).ravel(), (Re.ravel(), edofs.ravel())),
+                          shape=(ne, d.ndof))
+    d._Ploc = sp.csr_matrix(((he[:, None, None] * Cloc[None]).ravel(), (R.ravel(), C.ravel())), shape=shape)
+    d._BPI = _MatVec(sp.vstack([d.B, d._Ploc, d._Ie]))  # values, local antiderivatives, element integrals
+    d._Bop, d._Dop, d._DtWop = _MatVec(d.B), _MatVec(d.D), _MatVec(d._DtW)
+    d._Mop = _MatVec(d.Mblk)
+    # products of shape functions at the Gauss points for the element Jacobians: (nq, nloc * nloc)
+    d._DV = (d._Bd[:, :, None] * d._Bv[:, None, :]).reshape(nq, -1)
+    d._DD = (d._Bd[:, :, None] * d._Bd[:, None, :]).reshape(nq, -1)
+    return vars(d)
+
+
 class ChannelSBM:
-    """The discretised forward problem and its integrator (one instance per run)."""
+    """The discretised forward problem and its integrator (one instance per run).
+
+    Unknowns: nodal values of each species' phi, numbered along y (natural order), species
+    one after the other: x = [phi_0(y_0 ... y_N), phi_1(...)]. The element operators are
+    small dense arrays (values and derivatives of the shape functions at the Gauss points),
+    the Newton matrix is assembled straight into LAPACK band storage (species interleaved
+    node by node, bandwidth ns (p + 1) - 1) and factorised by dgbtrf.
+    """
 
     def __init__(self, params: SBMParams, numerics: SBMNumerics = SBMNumerics()):
-        from skfem import Basis, BilinearForm, ElementLineP1, ElementLineP2, MeshLine, asm
-        from skfem.element import ElementLinePp
-
         self.params = params.validate()
         self.num = numerics.validate()
         self.tableau = TABLEAUX[self.num.method]
         p = self.params
-        h = p.h
-        n = self.num.n_y
-        length = h if self.num.domain == "half" else 2.0 * h
-        self.length = length
-        nel = n if self.num.domain == "half" else 2 * n
-        self.vertices = np.linspace(0.0, length, nel + 1)
-        mesh = MeshLine(self.vertices)
-        element = {1: ElementLineP1(), 2: ElementLineP2()}.get(self.num.order) or ElementLinePp(self.num.order)
-        self.element = element
-        basis = Basis(mesh, element, intorder=2 * self.num.order + 3)
-        self.basis = basis
-        self.ndof = basis.N
-        self.ns = len(p.species)
-        dofs = basis.element_dofs  # (nloc, nel)
-        nloc, ne = dofs.shape
-        nq = basis.X.shape[1]
-        rows = np.arange(ne * nq).reshape(ne, nq)
-        R = np.broadcast_to(rows[None], (nloc, ne, nq))
-        C = np.broadcast_to(dofs[:, :, None], (nloc, ne, nq))
-        val = np.stack([np.asarray(basis.basis[l][0]) for l in range(nloc)])
-        grd = np.stack([basis.basis[l][0].grad[0] for l in range(nloc)])
-        shape = (ne * nq, self.ndof)
-        self.B = sp.csr_matrix((val.ravel(), (R.ravel(), C.ravel())), shape=shape)
-        self.D = sp.csr_matrix((grd.ravel(), (R.ravel(), C.ravel())), shape=shape)
-        self.W = basis.dx.ravel()
-        self.yq = np.asarray(basis.global_coordinates())[0].ravel()
-        self.ydof = basis.doflocs[0]
-        self.nq, self.ne = nq, ne
-        self.Bt, self.Dt = self.B.T.tocsr(), self.D.T.tocsr()
-
-        @BilinearForm
-        def mass(u, v, _):
-            return u * v
-
-        M = asm(mass, basis).tocsc()
-        self.M = M
-        self.Mblk = sp.block_diag([M] * self.ns, format="csc")
-        self._Mlu = spla.splu(self.Mblk)
-        # local antiderivative int_{y_q}^{y_R} phi_h dy for the bulk velocity
-        X = basis.X[0]
-        gx, gw = np.polynomial.legendre.leggauss(8)
-        Cloc = np.zeros((nq, nloc))
-        for q, xq in enumerate(X):
-            pts = xq + (1.0 - xq) * (gx + 1.0) / 2.0
-            wts = (1.0 - xq) / 2.0 * gw
-            for l in range(nloc):
-                Cloc[q, l] = wts @ element.lbasis(pts[None], l)[0]
-        he = np.diff(self.vertices)
-        Pv = he[None, :, None] * np.broadcast_to(Cloc.T[:, None, :], (nloc, ne, nq))
-        self.Ploc = sp.csr_matrix((Pv.ravel(), (R.ravel(), C.ravel())), shape=shape)
-        self.qelem = np.repeat(np.arange(ne), nq)
+        length = p.h if self.num.domain == "half" else 2.0 * p.h
+        nel = self.num.n_y if self.num.domain == "half" else 2 * self.num.n_y
+        self.__dict__.update(_discretisation(self.num.order, nel, float(length), len(p.species)))
         self.U_weight = 1.0 if self.num.domain == "half" else 0.5
+        self._m = np.asarray(p.mobility, dtype=float)
+        self._E = p.coupling
+        self._fy = p.f_D * (p.h - self._yq)                      # f_D (h - y) at the Gauss points
+        self._Wfy = (self._Wq * self._fy).ravel()
+        self._afy_nodes = np.abs(p.f_D * (p.h - self.ydof))
+        self._analytic = (not p.bidisperse and p.closure == "morris-boulay"
+                          and p.hindrance in ("richardson-zaki", "miller-morris"))
         self.stats = SolveStats()
+        self.step_history = np.empty(0)
 
-    # ------------------------------------------------------------------ state helpers
+    # ------------------------------------------------------------------ element operations
     def split(self, x):
         return x.reshape(self.ns, self.ndof)
+
+    def _gather(self, Phi):
+        """(ns, ndof) nodal values -> (ns, ne, nloc) element values."""
+        return Phi[:, self._edofs]
+
+    def _grads(self, S):
+        """(ns, ndof) -> d/dy at the Gauss points (ns, ne, nq)."""
+        return (self._gather(S) @ self._Bd.T) * self._inv_he[:, None]
+
+    def _scatter(self, Fe):
+        """Sum element contributions (ns, ne, nloc) into nodes (ns, ndof)."""
+        p = self.order
+        out = np.empty((Fe.shape[0], self.ndof))
+        out[:, :-1] = Fe[:, :, :p].reshape(Fe.shape[0], -1)
+        out[:, -1] = 0.0
+        out[:, p::p] += Fe[:, :, p]
+        return out
+
+    def _mass(self, x):
+        return self._Mop(x)
+
+    def _mass_solve(self, F):
+        lu, piv = self._Mlu
+        return lapack.dgbtrs(lu, self.order, self.order, self.split(F).T, piv)[0].T.ravel()
 
     def initial_state(self):
         return np.repeat(self.params.bulk, self.ndof).astype(float)
 
     def volumes(self, x):
         """int phi_a dy for each species (exact for the FE field)."""
-        return np.array([self.W @ (self.B @ ph) for ph in self.split(x)])
+        return self._at_q(self.split(x)) @ self.W
 
-    def admissible(self, x):
-        Phi = self.split(x)
-        Pq = np.stack([self.B @ ph for ph in Phi])
+    def _at_q(self, Phi):
+        """(ns, ndof) nodal values -> (ns, ne * nq) values at the Gauss points."""
+        return self._Bop(Phi[0])[None] if self.ns == 1 else self._Bop(Phi.T).T
+
+    def _admissible(self, Phi, Pq):
+        p = self.params
+        if self.ns == 1:  # comparisons with NaN are False: a non-finite state is not admissible
+            return bool(Phi.min() >= 0.0 and Pq.min() >= 0.0 and Phi.max() < p.phi_m and Pq.max() < p.phi_m)
         for P in (Phi, Pq):
-            if not np.all(np.isfinite(P)) or P.min() < 0.0:
+            if not (P.min() >= 0.0) or not np.all(np.isfinite(P)):
                 return False
-            if np.any(np.sum(P, axis=0) >= self.params.max_packing(P)):
+            if np.any(P.sum(axis=0) >= p.max_packing(P)):
                 return False
         return True
 
-    def _scales(self, Phi):
+    def admissible(self, x):
+        Phi = self.split(x)
+        return self._admissible(Phi, self._at_q(Phi))
+
+    def _eta_s(self, phis):
+        """eta_s of the total volume fraction (closure of physics.md section 4), phis (ns, ...)."""
         p = self.params
-        Pq = np.stack([self.B @ ph for ph in Phi])
-        gdot = p.shear_rate(Pq, self.yq)
-        U_max = self.U_weight * (self.W @ np.abs(gdot))
-        phi_tot_nodal = Phi.sum(axis=0)
-        phi_q = Pq.sum(axis=0)
-        Ie = (self.W * phi_q).reshape(self.ne, self.nq).sum(axis=1)
-        tail = np.concatenate([np.cumsum(Ie[::-1])[::-1][1:], [0.0]])
-        upper = self.Ploc @ phi_tot_nodal + tail[self.qelem]
-        U_z = (self.W @ (gdot * upper)) / Ie.sum()
+        if p.bidisperse:
+            return p.viscosities(phis)[0]
+        if p.closure == "boyer":
+            return closures.eta_s_boyer(phis[0], p.phi_m, p.mu_1, p.mu_2, p.I_0)
+        return closures.eta_s_morris_boulay(phis[0], p.phi_m, p.K_s)
+
+    def _eta_n(self, phis):
+        p = self.params
+        if p.bidisperse:
+            return p.viscosities(phis)[1]
+        if p.closure == "boyer":
+            return closures.eta_n_boyer(phis[0], p.phi_m, p.K_n)
+        return closures.eta_n_morris_boulay(phis[0], p.phi_m, p.K_n)
+
+    def _bulk(self, eta_q, local, Ie, full=False):
+        """(U_max, U_z) from eta_s at the Gauss points, the local antiderivatives (int of the total phi
+        from each Gauss point to the right end of its element) and the element integrals Ie.
+
+        U_max = int |gdot| dy (half of it over the full gap), U_z = int gdot upper dy / V with
+        upper(y) = int_y^L phi dy' and V = int phi dy. ``full`` adds (gdot, upper, V).
+        """
+        g = self._Wfy / eta_q                        # W gdot at the Gauss points
+        U_max = self.U_weight * (g.sum() if self.num.domain == "half" else np.abs(g).sum())
+        cum = np.cumsum(Ie)
+        V = cum[-1]
+        tail = V - cum                               # int phi over the elements to the right
+        G = g.reshape(self.ne, self.nq).sum(axis=1)
+        U_z = (local @ g + G @ tail) / V
+        if full:
+            upper = local.reshape(self.ne, self.nq) + tail[:, None]
+            return U_max, U_z, self._fy / eta_q.reshape(self.ne, self.nq), upper, V
+        return U_max, U_z
+
+    def _project(self, Phi):
+        """(values at the Gauss points (ns, nQ), local antiderivatives (nQ,), element integrals (ne,)) of phi."""
+        nQ = self.B.shape[0]
+        if self.ns == 1:
+            r = self._BPI(Phi[0])
+            return r[None, :nQ], r[nQ:2 * nQ], r[2 * nQ:]
+        r = self._BPI(Phi.T)
+        return r[:nQ].T, r[nQ:2 * nQ].sum(axis=1), r[2 * nQ:].sum(axis=1)
+
+    def _scales(self, Phi):
+        Pq, local, Ie = self._project(Phi)
+        U_max, U_z = self._bulk(self._eta_s(Pq), local, Ie)
         return Pq, U_max, U_z
 
-    def rhs(self, x):
-        """F(Phi) with M dPhi/dgamma = F; returns (F, U_z)."""
+    def _stress(self, Phi, gnl):
+        """Sigma_22,i at the nodes (physics.md section 4), (ns, ndof)."""
+        p = self.params
+        if p.bidisperse:
+            return p.normal_stress(Phi, self.ydof, gnl)
+        return (-p.lambda_2 * self._eta_n(Phi) * (self._afy_nodes / self._eta_s(Phi) + gnl))[None]
+
+    def _flux_divergence(self, c, f, G):
+        """c * int j_a dv/dy dy for every test function (ns * ndof,), j_a = m_a f_a (E G)_a at the Gauss points."""
+        if self.ns == 1:
+            return (c * self._m[0]) * self._DtWop(f[0] * G[0])
+        j = (self._m[:, None] * f) * (self._E @ G)
+        return c * self._DtWop(j.T).T.ravel()
+
+    def _evaluate(self, x, check=False):
+        """(F, U_z) with M dPhi/dgamma = F; None if ``check`` and phi leaves [0, phi_max)."""
         p = self.params
         self.stats.rhs += 1
         Phi = self.split(x)
-        Pq, U_max, U_z = self._scales(Phi)
-        gnl = p.nonlocal_rate(U_max)
+        Pq, local, Ie = self._project(Phi)
+        if check and not self._admissible(Phi, Pq):
+            return None
+        U_max, U_z = self._bulk(self._eta_s(Pq), local, Ie)
+        S = self._stress(Phi, p.nonlocal_rate(U_max))
+        G = self._Dop(S[0])[None] if self.ns == 1 else self._Dop(S.T).T
+        return self._flux_divergence(p.h / U_z, p.hindrances(Pq), G), U_z
+
+    def rhs(self, x):
+        """F(Phi) with M dPhi/dgamma = F; returns (F, U_z)."""
+        return self._evaluate(x)
+
+    # ------------------------------------------------------------------ Jacobian
+    def _closure_derivatives(self, Phi, Pq, gnl):
+        """Pointwise derivatives with gdot_NL fixed: S, dS[k, i] = dSigma_22,i/dphi_k (nodes),
+        f, df[k, a] = df_a/dphi_k and dinv[k] = d(1/eta_s)/dphi_k (Gauss points), dS_dg = dSigma/dgdot_NL.
+
+        Analytic for the monodisperse Morris-Boulay closure with Richardson-Zaki or Miller-Morris
+        hindrance, central differences otherwise.
+        """
+        p = self.params
+        if self._analytic:
+            pm, Ks, Kn = p.phi_m, p.K_s, p.K_n
+
+            def visc(phi):
+                r = phi / pm
+                s = 1.0 - r
+                eta_s = 1.0 + 2.5 * phi / s + Ks * r**2 / s**2
+                d_eta_s = 2.5 / s + 2.5 * r / s**2 + 2.0 * Ks * r / (pm * s**3)
+                return eta_s, d_eta_s, Kn * r**2 / s**2, 2.0 * Kn * r / (pm * s**3)
+
+            phi = Phi[0]
+            eta_s, d_eta_s, eta_n, d_eta_n = visc(phi)
+            ag = self._afy_nodes / eta_s
+            S = -p.lambda_2 * eta_n * (ag + gnl)
+            dS = (-p.lambda_2 * (d_eta_n * (ag + gnl) - eta_n * ag * d_eta_s / eta_s))[None, None]
+            dS_dg = (-p.lambda_2 * eta_n)[None]
+            phq = Pq[0]
+            eq, deq, _, _ = visc(phq)
+            dinv = (-deq / eq**2)[None]
+            one = 1.0 - phq
+            if p.hindrance == "richardson-zaki":
+                f = one**p.alpha
+                df = -p.alpha * one ** (p.alpha - 1.0)
+            else:
+                f = (1.0 - phq / pm) * one ** (p.alpha - 1.0)
+                df = -one ** (p.alpha - 1.0) / pm - (p.alpha - 1.0) * (1.0 - phq / pm) * one ** (p.alpha - 2.0)
+            return S[None], dS, f[None], df[None, None], dinv, dS_dg
+        ns = self.ns
+        eye = np.eye(ns)[:, :, None]
+
+        def stacked(P, d):  # (ns, 2 ns, ...): component i of perturbation k (+d for k < ns, -d after)
+            shift = eye.reshape(ns, ns, *([1] * (P.ndim - 1))) * d
+            return np.concatenate([P[:, None] + shift, P[:, None] - shift], axis=1)
+
+        dn = _fd_step(Phi, p.max_packing(Phi))
+        dq = _fd_step(Pq, p.max_packing(Pq))
+        St = p.normal_stress(stacked(Phi, dn), self.ydof, gnl)            # (i, 2 ns, ndof)
+        dS = ((St[:, :ns] - St[:, ns:]) / (2 * dn)).transpose(1, 0, 2)    # (k, i, ndof)
+        Pst = stacked(Pq, dq)
+        ft = p.hindrances(Pst)                                            # (a, 2 ns, ne, nq)
+        df = ((ft[:, :ns] - ft[:, ns:]) / (2 * dq)).transpose(1, 0, 2, 3)
+        it = 1.0 / self._eta_s(Pst)                                       # (2 ns, ne, nq)
+        dinv = (it[:ns] - it[ns:]) / (2 * dq)
         S = p.normal_stress(Phi, self.ydof, gnl)
-        G = np.stack([self.D @ s for s in S])
-        f = p.hindrances(Pq)
-        j = (p.mobility[:, None] * f) * (p.coupling @ G)
+        dS_dg = p.normal_stress(Phi, self.ydof, 1.0) - p.normal_stress(Phi, self.ydof, 0.0)
+        return S, dS, p.hindrances(Pq), df, dinv, dS_dg
+
+    def _local_jacobian(self, x, bulk=True):
+        """Element matrices K[a, k, e, l, m] of dF_a/dphi_k and low-rank terms [(u, v), ...]:
+        dF/dPhi = J_local + sum u v^T, the first from gdot_NL(U_max), the second (``bulk``)
+        from the factor 1/U_z (without it 1/U_z is frozen)."""
+        p = self.params
+        self.stats.jacobians += 1
+        Phi = self.split(x)
+        Pq, local, Ie = self._project(Phi)
+        U_max, U_z, gdot, upper, V = self._bulk(self._eta_s(Pq), local, Ie, full=True)
+        gnl = p.nonlocal_rate(U_max)
         c = p.h / U_z
-        F = np.concatenate([c * (self.Dt @ (self.W * ja)) for ja in j])
-        return F, U_z
+        S, dS, f, df, dinv, dS_dg = self._closure_derivatives(Phi, Pq.reshape(self.ns, self.ne, self.nq), gnl)
+        E, m, wq = self._E, self._m, self._wq
+        G = self._grads(S)
+        EG = G if self.ns == 1 else np.einsum("ai,ieq->aeq", E, G)
+        flat = (self.ns, -1)
+        ns, ne, nl = self.ns, self.ne, self.nloc
+        A1 = (c * wq) * (m[:, None, None, None] * df.transpose(1, 0, 2, 3) * EG[:, None])   # (a, k, e, q)
+        K = (A1 @ self._DV).reshape(ns, ns, ne, nl, nl)
+        A2 = (c * wq) * (m[:, None, None, None] * f[:, None] * E[:, :, None, None]) * self._inv_he[:, None]
+        T = (A2 @ self._DD).reshape(ns, ns, ne, nl, nl)                                    # (a, i, e, l, m)
+        dSe = dS[:, :, self._edofs]                                                        # (k, i, e, m)
+        if ns == 1:
+            K += T * dSe[:, :, :, None, :]
+        else:
+            K += np.einsum("aielm,kiem->akelm", T, dSe)
+        low = []
+        if p.xi != 0.0:
+            u = self._flux_divergence(c, f.reshape(flat), self._grads(dS_dg).reshape(flat))
+            scale = p.xi / p.h**2 * self.U_weight
+            v = scale * self._scatter((self._Wq * np.abs(self._fy) * dinv) @ self._Bv).ravel()
+            low.append((u, v))
+        if bulk:
+            # U_z = N / V, N = int gdot upper dy: F = c Ft with c = h / U_z gives dF = ... - F dU_z / U_z
+            he, W = self._he, self._Wq
+            g = W * gdot
+            Gs = g.sum(axis=1)
+            before = np.cumsum(Gs) - Gs
+            wl = self._wq @ self._Bv
+            common = he[:, None] * (g @ self._Cloc) + ((before - U_z) * he)[:, None] * wl[None]
+            dN = (W * upper * self._fy * dinv) @ self._Bv + common[None]
+            dU = self._scatter(dN / V).ravel()
+            F = self._flux_divergence(c, f.reshape(flat), G.reshape(flat))
+            low.append((F, -dU / U_z))
+        return K, low
 
     def jacobian(self, x):
-        """(J_local, u, v): dF/dPhi = J_local + u v^T with the 1/U_z factor frozen."""
-        p = self.params
-        Phi = self.split(x)
-        Pq, U_max, U_z = self._scales(Phi)
-        gnl = p.nonlocal_rate(U_max)
-        c = p.h / U_z
-        S = p.normal_stress(Phi, self.ydof, gnl)
-        G = np.stack([self.D @ s for s in S])
-        f = p.hindrances(Pq)
-        m = p.mobility
-        E = p.coupling
-        EG = E @ G
-        pm_n = p.max_packing(Phi)
-        pm_q = p.max_packing(Pq)
-        dn = _fd_step(Phi, pm_n)
-        dq = _fd_step(Pq, pm_q)
-        ns = self.ns
-        blocks = [[None] * ns for _ in range(ns)]
-        dS = []
-        dfq = []
-        dinv_eta = []
-        for k in range(ns):
-            e = np.zeros((ns, 1))
-            e[k] = 1.0
-            dS.append((p.normal_stress(Phi + e * dn, self.ydof, gnl)
-                       - p.normal_stress(Phi - e * dn, self.ydof, gnl)) / (2 * dn))
-            dfq.append((p.hindrances(Pq + e * dq) - p.hindrances(Pq - e * dq)) / (2 * dq))
-            dinv_eta.append((1.0 / p.viscosities(Pq + e * dq)[0] - 1.0 / p.viscosities(Pq - e * dq)[0]) / (2 * dq))
-        for a in range(ns):
-            for k in range(ns):
-                Jak = self.Dt @ sp.diags(c * self.W * m[a] * dfq[k][a] * EG[a]) @ self.B
-                for i in range(ns):
-                    if E[a, i] != 0.0:
-                        Jak = Jak + self.Dt @ sp.diags(c * self.W * m[a] * f[a] * E[a, i]) @ self.D @ sp.diags(dS[k][i])
-                blocks[a][k] = Jak
-        J = sp.bmat(blocks, format="csc")
-        if p.xi == 0.0:
-            return J, None, None
-        dS_dg = p.normal_stress(Phi, self.ydof, 1.0) - p.normal_stress(Phi, self.ydof, 0.0)
-        dG = np.stack([self.D @ s for s in dS_dg])
-        u = np.concatenate([c * (self.Dt @ (self.W * m[a] * f[a] * (E @ dG)[a])) for a in range(ns)])
-        scale = p.xi / p.h**2 * self.U_weight
-        absfy = np.abs(p.f_D * (p.h - self.yq))
-        v = np.concatenate([scale * (self.Bt @ (self.W * absfy * dinv_eta[k])) for k in range(ns)])
+        """(J_local, u, v): dF/dPhi = J_local + u v^T with the 1/U_z factor frozen (J_local sparse)."""
+        K, low = self._local_jacobian(x, bulk=False)
+        u, v = low[0] if low else (None, None)
+        ns, nd = self.ns, self.ndof
+        a_ = np.arange(ns)
+        e = self._edofs
+        R = np.broadcast_to(a_[:, None, None, None, None] * nd + e[None, None, :, :, None], K.shape)
+        C = np.broadcast_to(a_[None, :, None, None, None] * nd + e[None, None, :, None, :], K.shape)
+        J = sp.csc_matrix((K.ravel(), (R.ravel(), C.ravel())), shape=(ns * nd, ns * nd))
         return J, u, v
 
-    # ------------------------------------------------------------------ integrator
-    def _newton_matrix(self, x, theta):
-        J, u, v = self.jacobian(x)
-        lu = spla.splu((self.Mblk - theta * J).tocsc())
+    def _newton_solver(self, jac, theta):
+        """Factorise M - theta (J_local + u v^T); returns solve(b) or None if singular."""
+        K, low = jac
+        ab = (self._band_M - theta * np.bincount(self._band_idx, weights=K.ravel(),
+                                                 minlength=self._band_M.size)).reshape(self._band_shape)
+        kl = self._kl
+        lu, piv, info = lapack.dgbtrf(ab, kl, kl, overwrite_ab=1)
         self.stats.lu += 1
-        if u is None:
-            return lambda b: lu.solve(b)
-        z = lu.solve(theta * u)
-        denom = 1.0 - v @ z
+        if info != 0:
+            return None
+        ns, nd = self.ns, self.ndof
+
+        def band_solve(b):
+            r = b.reshape(ns, nd).T.reshape(-1, 1) if ns > 1 else b.reshape(-1, 1)
+            y = lapack.dgbtrs(lu, kl, kl, r, piv)[0]
+            return y.reshape(nd, ns).T.ravel() if ns > 1 else y.ravel()
+
+        if not low:
+            return band_solve
+        # Woodbury: (A0 - theta U V^T)^-1 b = y0 + Z (I - V^T Z)^-1 V^T y0, y0 = A0^-1 b, Z = A0^-1 theta U
+        Vt = np.array([v for _, v in low])
+        Z = np.array([band_solve(theta * u) for u, _ in low]).T
+        C = np.linalg.inv(np.eye(len(low)) - Vt @ Z)
+        ZC = Z @ C
 
         def solve(b):
-            y0 = lu.solve(b)
-            return y0 + z * (v @ y0) / denom
+            y0 = band_solve(b)
+            return y0 + ZC @ (Vt @ y0)
         return solve
 
-    def _stage(self, base, theta, guess, solve, xtol):
-        """Solve M Y - theta F(Y) = base by (simplified) Newton; returns (Y, F, U_z) or None."""
-        Y = guess.copy()
-        prev = np.inf
-        for it in range(12):
-            F, U_z = self.rhs(Y)
-            R = self.M_apply(Y) - theta * F - base
-            dY = -solve(R)
+    # ------------------------------------------------------------------ integrator
+    def _stage(self, base, theta, guess, solve, ntol, full=False):
+        """Solve M Y - theta F(Y) = base by simplified Newton from the first admissible of the ``guess`` states
+        (``full``: Newton, with the Jacobian of every iterate; the fallback of replayed steps).
+
+        Returns (Y, F, U_z, iterations, rate) with F = (M Y - base) / theta from the stage
+        equation, U_z of the last evaluated iterate; None if Newton fails or diverges.
+        Converged when the update, or its contraction estimate rate / (1 - rate) |dY|, is <= ntol.
+        """
+        for Y in guess:  # candidates, best first
+            ev = self._evaluate(Y, check=True)
+            if ev is not None:
+                break
+        else:
+            return None
+        F, U_z = ev
+        prev, rate = None, 0.0
+        for it in range(NEWTON_MAXIT):
+            if full:
+                solve = self._newton_solver(self._local_jacobian(Y), theta)
+                if solve is None:
+                    return None
+            dY = solve(base + theta * F - self._mass(Y))
             self.stats.newton += 1
+            nrm = np.max(np.abs(dY))
+            if not np.isfinite(nrm):
+                return None
+            if prev is not None:
+                rate = nrm / prev
+            if nrm <= ntol or (prev is not None and rate < 1.0 and rate / (1.0 - rate) * nrm <= ntol):
+                Yn = Y + dY
+                if self.admissible(Yn):
+                    return Yn, (self._mass(Yn) - base) / theta, U_z, it + 1, rate
+            if prev is not None and (rate > 0.9 or rate ** (NEWTON_MAXIT - 1 - it) / (1.0 - rate) * nrm > ntol):
+                return None
             for _ in range(8):  # damp the update until phi stays in [0, phi_max)
-                if self.admissible(Y + dY):
+                ev = self._evaluate(Y + dY, check=True)
+                if ev is not None:
                     break
                 dY = 0.5 * dY
             else:
                 return None
             Y = Y + dY
-            nrm = np.max(np.abs(dY))
-            if nrm <= xtol:
-                F, U_z = self.rhs(Y)
-                return Y, F, U_z
-            if it >= 2 and nrm > 0.9 * prev:
-                return None
+            F, U_z = ev
             prev = nrm
         return None
 
-    def M_apply(self, x):
-        return self.Mblk @ x
-
-    def integrate(self, gamma_out, progress=False, callback=None):
+    def integrate(self, gamma_out, progress=False, callback=None, steps=None):
         """Integrate from the uniform state at gamma = 0 to max(gamma_out).
 
-        Returns (states (ngo, ns*ndof), times t(gamma_out), U_z(gamma_out)).
+        Returns (states (ngo, ns*ndof), times t(gamma_out), U_z(gamma_out)). The accepted
+        strain steps are left in ``self.step_history``. With ``steps`` (e.g. another run's
+        step_history, summing to max(gamma_out)) exactly those steps are taken, in order,
+        with no error control and no rejection: for perturbed parameters the discrete map is
+        then smooth, so finite differences of the outputs are derivatives of the discrete
+        model (use a tight ``newton_tol``). A stage whose Newton solve fails is then an
+        SBMSolveError.
         """
         gamma_out = np.asarray(gamma_out, dtype=float)
         if gamma_out.ndim != 1 or gamma_out.size == 0 or gamma_out.min() < 0 or np.any(np.diff(gamma_out) < 0):
             raise SBMError("sbm: output strains must be a non-empty increasing list of values >= 0")
+        g_end = float(gamma_out[-1])
+        replay = steps is not None
+        if replay:
+            steps = np.asarray(steps, dtype=float)
+            if steps.ndim != 1 or not np.all(np.isfinite(steps)) or np.any(steps <= 0):
+                raise SBMError("sbm: steps must be a 1-D list of positive strain steps")
+            total = float(np.cumsum(steps)[-1]) if steps.size else 0.0
+            if abs(total - g_end) > 1e-10 * max(g_end, 1.0):
+                raise SBMError(f"sbm: the steps sum to {total:.12g}, not to the last output strain {g_end:.12g}")
         tab = self.tableau
         tol = self.num.tol
-        xtol = max(1e-3 * tol, 1e-13)
-        g_end = float(gamma_out[-1])
+        ntol = self.num.newton_tolerance
         t0 = _time.perf_counter()
+        history = []
+        self.step_history = np.empty(0)
         x = self.initial_state()
-        F0, U0 = self.rhs(x)
-        xdot = self._Mlu.solve(F0)
+        F0, U0 = self._evaluate(x)
+        xdot = self._mass_solve(F0)
         gam, tim = 0.0, 0.0
         out = np.empty((gamma_out.size, x.size))
         out_t = np.empty(gamma_out.size)
@@ -553,32 +940,74 @@ class ChannelSBM:
             bar = tqdm(total=g_end, unit="strain", desc="sbm", leave=False,
                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} [{elapsed}<{remaining}, {rate_fmt}]")
         s = tab.A.shape[0]
+        A, c, b = tab.A, tab.c, tab.A[-1]
         Fs = [None] * s
         Us = [None] * s
-        while gam < g_end * (1 - 1e-14) and k_out < gamma_out.size:
-            if self.stats.steps + self.stats.rejected >= self.num.max_steps:
-                raise SBMSolveError(f"sbm: more than {self.num.max_steps} steps before gamma = {g_end:g}")
-            dt = min(dt, g_end - gam)
-            theta = dt * tab.gamma
-            solve = self._newton_matrix(x, theta)
-            Fs[0], Us[0] = F0, U0
-            ok = True
-            fresh = False
-            for i in range(1, s):
-                base = self.Mblk @ x + dt * sum(tab.A[i, jj] * Fs[jj] for jj in range(i))
-                guess = x + dt * tab.c[i] * xdot
-                if not self.admissible(guess):
-                    guess = x.copy()
-                res = self._stage(base, theta, guess, solve, xtol)
-                if res is None and not fresh:
-                    solve = self._newton_matrix(x if i == 1 else Ys, theta)
-                    fresh = True
-                    res = self._stage(base, theta, guess, solve, xtol)
-                if res is None:
-                    ok = False
+        Yst = [None] * s
+        preds = [None] + [tab.predictor(i) for i in range(1, s)]
+        jac, keep = None, False
+        solve, solve_key = None, None
+        k_step = 0
+        prev = None
+        while k_out < gamma_out.size and (gam < g_end * (1 - 1e-14) or (replay and k_step < steps.size)):
+            if replay:
+                if k_step >= steps.size:
                     break
-                Ys, Fs[i], Us[i] = res
+                dt = float(steps[k_step])
+            else:
+                if self.stats.steps + self.stats.rejected >= self.num.max_steps:
+                    raise SBMSolveError(f"sbm: more than {self.num.max_steps} steps before gamma = {g_end:g}")
+                dt = min(dt, g_end - gam)
+            theta = dt * tab.gamma
+
+            def predict(i):
+                """Stage-i starting guesses, best first (the caller takes the first admissible one)."""
+                if i == 1 and prev is not None:  # the previous step's cubic Hermite, extrapolated
+                    xp, xdp, dtp = prev
+                    tau = c[1] * dt / dtp + 1.0
+                    h00, h10 = 2 * tau**3 - 3 * tau**2 + 1, tau**3 - 2 * tau**2 + tau
+                    h01, h11 = -2 * tau**3 + 3 * tau**2, tau**3 - tau**2
+                    guess = h00 * xp + h10 * dtp * xdp + h01 * x + h11 * dtp * xdot
+                else:  # the polynomial through x, dt xdot and this step's earlier stages
+                    wx, wd, wY = preds[i]
+                    guess = wx * x + (wd * dt) * xdot
+                    for jj in range(1, i):
+                        guess = guess + wY[jj - 1] * Yst[jj]
+                return guess, x + dt * c[i] * xdot, x
+
+            guesses1 = predict(1)
+            fresh = False
+            if jac is None or not keep:  # at the first admissible guess of the first implicit stage
+                at = next((g for g in guesses1 if self.admissible(g)), x)
+                jac, fresh = self._local_jacobian(at), True
+            if solve_key != (id(jac), theta):
+                solve, solve_key = self._newton_solver(jac, theta), (id(jac), theta)
+            Fs[0], Us[0] = F0, U0
+            Mx = self._mass(x)
+            ok, rate_max, Ys = solve is not None, 0.0, x
+            fail_stage = 1
+            for i in range(1, s):
+                base = Mx + dt * sum(A[i, jj] * Fs[jj] for jj in range(i))
+                guess = guesses1 if i == 1 else predict(i)
+                res = self._stage(base, theta, guess, solve, ntol) if solve is not None else None
+                if res is None and not fresh:
+                    jac, fresh = self._local_jacobian(Ys), True
+                    solve, solve_key = self._newton_solver(jac, theta), (id(jac), theta)
+                    res = self._stage(base, theta, guess, solve, ntol) if solve is not None else None
+                if res is None and replay:  # a replayed step cannot be shortened: Newton proper
+                    res = self._stage(base, theta, guess, None, ntol, full=True)
+                if res is None:
+                    ok, fail_stage = False, i
+                    break
+                Ys, Fs[i], Us[i], _, rate = res
+                Yst[i] = Ys
+                rate_max = max(rate_max, rate)
             if not ok:
+                keep = False
+                if replay:
+                    raise SBMSolveError(
+                        f"sbm: replayed step {k_step} (gamma = {gam:.6g}, dt = {dt:.6g}): the Newton solve of "
+                        f"stage {fail_stage} did not converge to newton_tol = {ntol:g}")
                 self.stats.rejected += 1
                 dt *= 0.25
                 if dt < 1e-12 * max(1.0, gam):
@@ -586,19 +1015,22 @@ class ChannelSBM:
                         f"sbm: step size underflow at gamma = {gam:.6g}: the state left [0, phi_max) "
                         f"(max phi = {self.split(x).sum(axis=0).max():.6g}); the local model jams without xi > 0")
                 continue
-            b = tab.A[-1]
-            errv = self._Mlu.solve(dt * sum((b[jj] - tab.bhat[jj]) * Fs[jj] for jj in range(s)))
-            err = np.max(np.abs(errv)) / tol
-            if err > 1.0:
-                self.stats.rejected += 1
-                dt *= max(0.2, 0.9 * err ** (-1.0 / 3.0))
-                continue
+            err = 0.0
+            if not replay:
+                errv = self._mass_solve(dt * sum((b[jj] - tab.bhat[jj]) * Fs[jj] for jj in range(s)))
+                err = np.max(np.abs(errv)) / tol
+                if err > 1.0:
+                    self.stats.rejected += 1
+                    keep = rate_max <= REUSE_RATE
+                    dt *= max(0.2, 0.9 * err ** (-1.0 / tab.error_order))
+                    continue
             x_new = Ys
-            xdot_new = self._Mlu.solve(Fs[-1])
+            xdot_new = self._mass_solve(Fs[-1])
             t_new = tim + dt * sum(b[jj] * self.params.h / Us[jj] for jj in range(s))
             g_new = gam + dt
-            while k_out < gamma_out.size and gamma_out[k_out] <= g_new * (1 + 1e-14):
-                th = (gamma_out[k_out] - gam) / dt
+            last = replay and k_step == steps.size - 1
+            while k_out < gamma_out.size and (last or gamma_out[k_out] <= g_new * (1 + 1e-14)):
+                th = min((gamma_out[k_out] - gam) / dt, 1.0)
                 h00, h10 = 2 * th**3 - 3 * th**2 + 1, th**3 - 2 * th**2 + th
                 h01, h11 = -2 * th**3 + 3 * th**2, th**3 - th**2
                 out[k_out] = h00 * x + h10 * dt * xdot + h01 * x_new + h11 * dt * xdot_new
@@ -609,13 +1041,19 @@ class ChannelSBM:
                 k_out += 1
             if bar is not None:
                 bar.update(min(g_new, g_end) - bar.n)
+            prev = (x, xdot, dt)
             x, xdot, F0, U0, gam, tim = x_new, xdot_new, Fs[-1], Us[-1], g_new, t_new
+            history.append(dt)
+            k_step += 1
             self.stats.steps += 1
+            keep = rate_max <= REUSE_RATE
             if callback is not None:
                 callback(gam, x)
-            dt *= min(5.0, max(0.2, 0.9 * max(err, 1e-10) ** (-1.0 / 3.0)))
+            if not replay:
+                dt *= min(5.0, max(0.2, 0.9 * max(err, 1e-10) ** (-1.0 / tab.error_order)))
         if bar is not None:
             bar.close()
+        self.step_history = np.array(history)
         self.stats.wall += _time.perf_counter() - t0
         return out, out_t, out_U
 
@@ -629,18 +1067,16 @@ class ChannelSBM:
         v = self.vertices
         if y.min() < v[0] - 1e-12 or y.max() > v[-1] + 1e-12:
             raise SBMError(f"sbm: probe points leave the domain [0, {v[-1]:g}]")
-        dofs = self.basis.element_dofs
-        nloc = dofs.shape[0]
         rows, cols, vals, ders = [], [], [], []
         for side in (0, 1):
             e = np.searchsorted(v, y, side="right" if side == 0 else "left") - 1
             e = np.clip(e, 0, self.ne - 1)
             he = v[e + 1] - v[e]
             X = np.clip((y - v[e]) / he, 0.0, 1.0)
-            for l in range(nloc):
+            for ll, l in enumerate(self._local):
                 phi, dphi = self.element.lbasis(X[None], l)
                 rows.append(np.arange(y.size))
-                cols.append(dofs[l, e])
+                cols.append(self._edofs[e, ll])
                 vals.append(0.5 * phi)
                 ders.append(0.5 * dphi[0] / he)
         r, c = np.concatenate(rows), np.concatenate(cols)
@@ -711,17 +1147,21 @@ class ChannelSBM:
         return out, dict(U_max=float(U_max), U_z=float(U_z), gdot_nl=float(gnl))
 
 
+
+
 # =========================================================================== library entry
 def default_y(H_y, n=201):
     return np.linspace(0.0, H_y, n)
 
 
 def solve_forward(params: SBMParams | None = None, numerics: SBMNumerics | None = None, *,
-                  y=None, gamma=None, progress=False, **overrides):
+                  y=None, gamma=None, progress=False, steps=None, **overrides):
     """Integrate the forward SBM from the uniform state and return Profiles on the (y, gamma) grid.
 
     ``overrides`` are SBMParams or SBMNumerics fields (e.g. ``phi_B=0.45, n_y=128``).
     y defaults to 201 points across [0, H_y]; gamma to 0, 1, ..., 400 (41 values).
+    ``steps`` replays a step sequence (``ChannelSBM.integrate``); the steps taken are in
+    ``attrs["step_history"]``.
     """
     from .profiles import Profiles
 
@@ -739,7 +1179,7 @@ def solve_forward(params: SBMParams | None = None, numerics: SBMNumerics | None 
     y = default_y(params.H_y) if y is None else np.asarray(y, dtype=float)
     gamma = np.linspace(0.0, 400.0, 41) if gamma is None else np.asarray(gamma, dtype=float)
     solver = ChannelSBM(params, numerics)
-    states, times, _ = solver.integrate(gamma, progress=progress)
+    states, times, _ = solver.integrate(gamma, progress=progress, steps=steps)
     return to_profiles(solver, states, times, y, gamma)
 
 
@@ -754,11 +1194,12 @@ def to_profiles(solver: ChannelSBM, states, times, y, gamma):
               for sp_name in names}
     attrs = {k: v for k, v in asdict(p).items() if v is not None}
     attrs.update({f"num_{k}": v for k, v in asdict(solver.num).items()})
+    attrs["num_newton_tol"] = solver.num.newton_tolerance
     attrs.update(source="sbm", sigma_w=p.f_D * p.h, radius_large=1.0, phi_B=p.phi_B, H_y=p.H_y, f_D=p.f_D,
                  bulk_velocity=[pp[1]["U_z"] for pp in per], centreline_velocity=[pp[1]["U_max"] for pp in per],
                  gdot_nl=[pp[1]["gdot_nl"] for pp in per], time=[float(t) for t in times],
                  volumes=[solver.volumes(x).tolist() for x in states],
-                 stats=asdict(solver.stats))
+                 stats=asdict(solver.stats), step_history=[float(d) for d in solver.step_history])
     if p.bidisperse:
         attrs["radius_small"] = p.lam
         attrs["lambda"] = attrs.pop("lam")

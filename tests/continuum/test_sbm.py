@@ -1,5 +1,8 @@
 """Forward suspension balance model: closures, conservation, steady state, convergence, stability, twin experiment."""
 
+import math
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -47,6 +50,9 @@ def test_tableau_order_conditions(name):
     assert np.isclose(t.bhat.sum(), 1) and np.isclose(t.bhat @ c, 0.5)
     third = (t.bhat if t.order == 2 else b)
     assert np.isclose(third @ c**2, 1 / 3) and np.isclose(third @ A @ c, 1 / 6)
+    if t.order >= 4:  # the four fourth-order conditions, and a third-order embedded estimate
+        assert np.allclose([b @ c**3, b @ (c * (A @ c)), b @ A @ c**2, b @ A @ A @ c], [1 / 4, 1 / 8, 1 / 12, 1 / 24])
+        assert t.embedded == 3 and np.isclose(t.bhat @ c**2, 1 / 3) and np.isclose(t.bhat @ A @ c, 1 / 6)
     # L-stability: R(z) -> 0 as z -> -inf (stiffly accurate with an invertible implicit part)
     z = -1e8
     R = 1 + z * b @ np.linalg.solve(np.eye(len(b)) - z * A, np.ones(len(b)))
@@ -66,6 +72,32 @@ def test_jacobian_matches_finite_differences(kw):
     lin = J @ d + u * (v @ d)
     # the 1/U_z factor is frozen in the Jacobian: compare at equal U_z
     assert np.max(np.abs(F1 * U1 / U0 - F0 - lin)) < 1e-4 * np.max(np.abs(F1 - F0))
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(hindrance="miller-morris"), dict(closure="boyer", phi_B=0.35),
+                                dict(BI, eps_ab=0.3, eps_ba=0.6)])
+def test_rhs_is_the_weak_form(kw):
+    """F = (h/U_z) int j dv/dy, j_a = m_a f_a (E dSigma/dy)_a, with U_z, U_max from u_z(y) = int_0^y gdot."""
+    p = SBMParams(**kw)
+    s = ChannelSBM(p, SBMNumerics(n_y=16))
+    x = s.initial_state() * (1 + 0.05 * np.sin(0.3 * np.arange(s.initial_state().size)))
+    F, U = s.rhs(x)
+    Phi = s.split(x)
+    gx, gw = np.polynomial.legendre.leggauss(8)
+    a, b = np.linspace(0, p.h, 65)[:-1], np.linspace(0, p.h, 65)[1:]
+    yy = (a[:, None] + (b - a)[:, None] * (gx + 1) / 2).ravel()
+    ww = ((b - a)[:, None] * gw / 2).ravel()
+    phi_tot = s.probes(yy)[0] @ Phi.sum(axis=0)
+    u = s.velocity(x, yy)
+    U_z = ww @ (phi_tot * u) / (ww @ phi_tot)
+    U_max = s.velocity(x, np.array([p.h]))[0]
+    S = p.normal_stress(Phi, s.ydof, p.nonlocal_rate(U_max))
+    Pq = np.stack([s.B @ ph for ph in Phi])
+    G = np.stack([s.D @ si for si in S])
+    j = p.mobility[:, None] * p.hindrances(Pq) * (p.coupling @ G)
+    F_ref = np.concatenate([(p.h / U_z) * (s.D.T @ (s.W * ja)) for ja in j])
+    assert U == pytest.approx(U_z, rel=1e-7)
+    assert np.max(np.abs(F - F_ref)) < 1e-6 * np.max(np.abs(F_ref))
 
 
 def test_initial_bulk_velocity_is_the_mean_of_the_parabola():
@@ -144,10 +176,16 @@ def reference():
     return _phi_run(256, 2, 1e-8)
 
 
-@pytest.mark.parametrize("order, expected", [(1, 1.8), (2, 2.6)])
-def test_convergence_in_y(reference, order, expected):
-    ns = [32, 64, 128]
-    err = [np.max(np.abs(_phi_run(n, order, 1e-8) - reference)[2:]) for n in ns]
+@pytest.fixture(scope="module")
+def reference_p3():
+    return _phi_run(256, 3, 1e-8)
+
+
+@pytest.mark.parametrize("order, expected", [(1, 1.8), (2, 2.6), (3, 2.8)])
+def test_convergence_in_y(reference, reference_p3, order, expected):
+    ns = [16, 32, 64] if order == 3 else [32, 64, 128]
+    ref = reference_p3 if order == 3 else reference
+    err = [np.max(np.abs(_phi_run(n, order, 1e-8) - ref)[2:]) for n in ns]
     rate = -np.polyfit(np.log(ns), np.log(err), 1)[0]
     assert rate > expected, (err, rate)
 
@@ -160,6 +198,101 @@ def test_convergence_in_tolerance_and_default_accuracy(reference):
     d = SBMNumerics()
     default = np.max(np.abs(_phi_run(d.n_y, d.order, d.tol) - reference), axis=1)
     assert np.all(default < 1e-3), default
+
+
+# ----------------------------------------------------------------------------- step replay, sensitivities
+FD_STRAINS = np.array([1.0, 10.0, 50.0, 200.0])
+FD_Y = np.linspace(0.0, 20.0, 41)
+FD_NUM = SBMNumerics(n_y=32, newton_tol=1e-13)
+
+
+def _fd_run(params, steps=None):
+    s = ChannelSBM(params, FD_NUM)
+    out, _, _ = s.integrate(FD_STRAINS, steps=steps)
+    P = s.probes(FD_Y)[0]
+    return np.array([P @ x for x in out]), s
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(BI, eps_ab=0.3, eps_ba=0.5), dict(closure="boyer", phi_B=0.45)])
+def test_replay_of_the_step_history_reproduces_the_run(kw):
+    g = np.array([0.0, 0.5, 10.0, 100.0, 400.0])
+    s = ChannelSBM(SBMParams(**kw), SBMNumerics(n_y=32))
+    out, t, U = s.integrate(g)
+    steps = s.step_history
+    assert steps.shape == (s.stats.steps,) and np.all(steps > 0) and steps.sum() == pytest.approx(400.0, rel=1e-12)
+    r = ChannelSBM(SBMParams(**kw), SBMNumerics(n_y=32))
+    out2, t2, U2 = r.integrate(g, steps=steps)
+    assert np.array_equal(r.step_history, steps) and r.stats.rejected == 0
+    assert np.max(np.abs(out2 - out)) < 1e-12
+    assert np.allclose(t2, t, rtol=1e-12, atol=0) and np.allclose(U2, U, rtol=1e-12, atol=0)
+
+
+@pytest.fixture(scope="module")
+def fd_base():
+    return _fd_run(SBMParams())
+
+
+@pytest.mark.parametrize("key", ["K_n", "alpha", "xi", "phi_m"])
+def test_replayed_finite_differences_are_derivatives(fd_base, key):
+    """Central differences of phi(y, gamma) with the unperturbed run's steps: relative steps 1e-4 and 1e-6 agree."""
+    _, s0 = fd_base
+    p0 = SBMParams()
+    v = getattr(p0, key)
+    d = {}
+    for rel in (1e-4, 1e-6):
+        h = rel * v
+        plus, sp_ = _fd_run(replace(p0, **{key: v + h}), s0.step_history)
+        minus, _ = _fd_run(replace(p0, **{key: v - h}), s0.step_history)
+        assert np.array_equal(sp_.step_history, s0.step_history)
+        d[rel] = (plus - minus) / (2 * h)
+    scale = np.max(np.abs(d[1e-4]))
+    assert scale > 1e-3
+    assert np.max(np.abs(d[1e-4] - d[1e-6])) < 1e-4 * scale, np.max(np.abs(d[1e-4] - d[1e-6])) / scale
+
+
+def test_free_adaptive_differences_break_at_a_rejection_and_replayed_ones_do_not():
+    """At a tolerance where one step's error estimate sits exactly at 1, K_n +- h falls on either side
+    of the rejection: adaptive runs then differ by a jump, replayed runs stay smooth."""
+    p0 = SBMParams()
+
+    def run(tol, p=p0, steps=None):
+        s = ChannelSBM(p, SBMNumerics(n_y=32, tol=tol, newton_tol=1e-13))
+        out, _, _ = s.integrate(FD_STRAINS, steps=steps)
+        return np.array([s.probes(FD_Y)[0] @ x for x in out]), s
+
+    def events(tol):
+        return run(tol)[1].stats.rejected
+
+    a, b = 1e-3, 3e-3
+    ea = events(a)
+    assert events(b) != ea
+    for _ in range(48):  # bisect to the tolerance at which a step starts to be rejected
+        m = math.sqrt(a * b)
+        a, b = (m, b) if events(m) == ea else (a, m)
+    _, s0 = run(a)
+    d = {}
+    for replay in (True, False):
+        for rel in (1e-4, 1e-6):
+            h = rel * p0.K_n
+            plus = run(a, replace(p0, K_n=p0.K_n + h), s0.step_history if replay else None)[0]
+            minus = run(a, replace(p0, K_n=p0.K_n - h), s0.step_history if replay else None)[0]
+            d[(replay, rel)] = (plus - minus) / (2 * h)
+    scale = np.max(np.abs(d[(True, 1e-4)]))
+    assert np.max(np.abs(d[(True, 1e-4)] - d[(True, 1e-6)])) < 1e-4 * scale
+    assert np.max(np.abs(d[(False, 1e-4)] - d[(False, 1e-6)])) > 1e-2 * scale
+
+
+def test_replay_errors_are_one_line():
+    s = ChannelSBM(SBMParams(), SBMNumerics(n_y=16))
+    with pytest.raises(SBMError, match="sum"):
+        s.integrate(np.array([10.0]), steps=[1.0, 2.0])
+    with pytest.raises(SBMError, match="positive"):
+        s.integrate(np.array([10.0]), steps=[11.0, -1.0])
+    with pytest.raises(SBMSolveError) as exc:
+        s.integrate(np.array([400.0]), steps=[400.0])
+    assert "replayed step 0" in str(exc.value) and "\n" not in str(exc.value)
+    with pytest.raises(SBMError, match="newton_tol"):
+        SBMNumerics(newton_tol=0.0).validate()
 
 
 # ----------------------------------------------------------------------------- 4. hard cases
