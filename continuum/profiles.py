@@ -49,6 +49,9 @@ EXTRA_FIELDS = {
     "sigma22_recovered": ("mu/time", "sigma22 recovered by least squares"),
     "flux_recovered": ("a/time", "flux implied by the recovered sigma22"),
     "sigma22_exact": ("mu/time", "exact sigma22 of a manufactured problem"),
+    "phi_smoothed": ("1", "volume fraction smoothed for the flux from volume fraction (Eq. 22)"),
+    "sigma22_reference": ("mu/time", "sigma22 of a reference (truth) file, for comparison"),
+    "flux_reference": ("a/time", "flux of a reference (truth) file, for comparison"),
     "shear_rate": ("1/time", "shear rate du_z/dy"),
 }
 SPECIES = ("all", "large", "small")

@@ -132,20 +132,27 @@ class RecoveryProblem:
     @classmethod
     def from_profiles(cls, profiles, species=None, window=None, hindrance=None, alpha=closures.ALPHA,
                       phi_m=closures.PHI_M, coupling=(0.0, 0.0), C=DEFAULT_C, boundary_stress=None,
-                      mu=1.0):
+                      mu=1.0, phi_field="auto"):
         """Build the problem from Profiles data (phi and flux per species).
 
         species: None picks ("all",) for monodisperse data and ("large", "small")
         for bidisperse data. window: (y0, y1, gamma0, gamma1); None gives the
         data's y-range clipped to [5a, H_y - 5a] when H_y is known, and its whole
-        strain range. boundary_stress: g at y = y0 (a number); None takes it from
-        the data's sigma22 at y0.
+        strain range. A window may reach up to one grid step beyond the data (a
+        Gauss-Legendre grid on (a, b) holds neither a nor b). boundary_stress: g at
+        y = y0, a number, or values on the data's strains (ng,) or (ns, ng); None
+        takes it from the data's sigma22 at y0. phi_field: the volume fraction that
+        sets k ("phi", "phi_smoothed", or "auto": the smoothed one when present).
         """
         if species is None:
             species = ("large", "small") if profiles.bidisperse() else ("all",)
         species = tuple(species)
+        if phi_field == "auto":
+            phi_field = "phi_smoothed" if all(profiles.has("phi_smoothed", s) for s in species) else "phi"
+        if phi_field not in ("phi", "phi_smoothed"):
+            raise RecoveryError(f"phi_field {phi_field!r}; allowed: auto, phi, phi_smoothed")
         for sp_ in species:
-            for name in ("phi", "flux"):
+            for name in (phi_field, "flux"):
                 profiles.field(name, sp_)
         if hindrance is None:
             hindrance = "shauly" if len(species) == 2 else "richardson-zaki"
@@ -155,25 +162,23 @@ class RecoveryProblem:
             raise RecoveryError("the Shauly hindrance needs bidisperse data (species large and small)")
         y, gm = profiles.y, profiles.gamma
         if window is None:
-            lo, hi = y[0], y[-1]
-            if "H_y" in profiles.attrs:
-                H = float(profiles.attrs["H_y"])
-                lo, hi = max(lo, WALL_OFFSET), min(hi, H - WALL_OFFSET)
-            window = (lo, hi, gm[0], gm[-1])
+            window = default_window(profiles)
         y0, y1, g0, g1 = map(float, window)
         if not (y1 > y0 and g1 > g0):
             raise RecoveryError(f"empty recovery window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}]")
         tol = 1e-9 * max(1.0, abs(y[-1]), abs(gm[-1]))
-        if y0 < y[0] - tol or y1 > y[-1] + tol or g0 < gm[0] - tol or g1 > gm[-1] + tol:
+        ty0, ty1 = y[1] - y[0] + tol, y[-1] - y[-2] + tol
+        tg0, tg1 = gm[1] - gm[0] + tol, gm[-1] - gm[-2] + tol
+        if y0 < y[0] - ty0 or y1 > y[-1] + ty1 or g0 < gm[0] - tg0 or g1 > gm[-1] + tg1:
             raise RecoveryError(
                 f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] leaves the data range "
-                f"y in [{y[0]:g}, {y[-1]:g}], gamma in [{gm[0]:g}, {gm[-1]:g}]")
-        phi_i = {s: GridInterpolant(y, gm, profiles.field("phi", s)) for s in species}
+                f"y in [{y[0]:g}, {y[-1]:g}], gamma in [{gm[0]:g}, {gm[-1]:g}] (by more than one grid step)")
+        phi_i = {s: GridInterpolant(y, gm, profiles.field(phi_field, s)) for s in species}
         flux_i = {s: GridInterpolant(y, gm, profiles.field("flux", s)) for s in species}
         radii = {s: profiles.radius(s) for s in species}
         lam = radii.get("small", 1.0) / radii.get("large", 1.0)
         if len(species) == 1:
-            pmax_data = float(profiles.field("phi", species[0]).max())
+            pmax_data = float(profiles.field(phi_field, species[0]).max())
             if pmax_data >= phi_m:
                 raise RecoveryError(f"volume fraction reaches {pmax_data:.4g} >= phi_m = {phi_m:g}; "
                                     "allowed: phi < phi_m")
@@ -201,17 +206,47 @@ class RecoveryProblem:
             def g(gq):
                 gq = np.asarray(gq, dtype=float)
                 return np.stack([sig_i[s](np.full_like(gq, y0), gq) for s in species])
-        else:
+        elif np.ndim(boundary_stress) == 0 or np.size(boundary_stress) == len(species):
             gval = np.broadcast_to(np.asarray(boundary_stress, dtype=float), (len(species),)).copy()
+            if not np.all(np.isfinite(gval)):
+                raise RecoveryError("boundary stress is not finite")
 
             def g(gq):
                 gq = np.asarray(gq, dtype=float)
                 return np.stack([np.full_like(gq, v) for v in gval])
+        else:
+            gser = np.asarray(boundary_stress, dtype=float)
+            if gser.ndim == 1:
+                gser = np.broadcast_to(gser, (len(species), gser.size))
+            if gser.shape != (len(species), gm.size):
+                raise RecoveryError(f"boundary stress series has shape {gser.shape}; allowed: one value per strain "
+                                    f"of the data ({gm.size}) for each of {len(species)} species")
+            if not np.all(np.isfinite(gser)):
+                raise RecoveryError("boundary stress series has NaN or inf values")
+            from scipy.interpolate import CubicSpline
+
+            gspl = CubicSpline(gm, gser, axis=1) if gm.size >= 4 else None
+
+            def g(gq):
+                gq = np.clip(np.asarray(gq, dtype=float), gm[0], gm[-1])
+                if gspl is None:
+                    return np.stack([np.interp(gq, gm, row) for row in gser])
+                return gspl(gq)
 
         E = coupling_matrix(species, *coupling)
         return cls(species, (y0, y1, g0, g1), k, j, g, E, C,
                    meta={"hindrance": hindrance, "alpha": alpha, "phi_m": phi_m, "radii": radii,
-                         "eps_ab": coupling[0], "eps_ba": coupling[1]})
+                         "eps_ab": coupling[0], "eps_ba": coupling[1], "phi_field": phi_field})
+
+
+def default_window(profiles):
+    """The data's range, y clipped to [5a, H_y - 5a] when H_y is known."""
+    y, gm = profiles.y, profiles.gamma
+    lo, hi = y[0], y[-1]
+    if "H_y" in profiles.attrs:
+        H = float(profiles.attrs["H_y"])
+        lo, hi = max(lo, WALL_OFFSET), min(hi, H - WALL_OFFSET)
+    return (float(lo), float(hi), float(gm[0]), float(gm[-1]))
 
 
 class GridInterpolant:
