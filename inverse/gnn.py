@@ -429,7 +429,7 @@ def _plain(obj):
 def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, widths=None,
                             epochs=DEFAULT_EPOCHS, lr=DEFAULT_LR, lr_final=0.1, lsq_output=True,
                             first_layer_std=DEFAULT_FIRST_LAYER_STD, output_solver=DEFAULT_OUTPUT_SOLVER,
-                            seed=0, init=None, progress=None,
+                            seed=0, init=None, progress=None, stop=None,
                             species=("all",), kind="recovery", validation=None, exact=None):
     """Basis-by-basis GNN on any least-squares forms (RecoveryForms, L2Forms).
 
@@ -438,6 +438,8 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
     finer quadrature on which the energy error of each sigma_i is also measured; ``exact``
     optional exact-solution callable (y, gamma) -> (ns, *shape) for relative L2 errors on the
     validation nodes. ``progress(info)`` is called after each basis with a dict.
+    ``stop(record)`` (optional) is asked after each basis and ends the training early when it
+    returns True (e.g. once the error meets a tolerance or the noise level of the data).
     ``output_solver``: "qr" (least squares on the weighted feature matrix, default) or
     "cholesky" (normal equations with a 1e-12 ridge) for the output layer with ``lsq_output``.
     """
@@ -508,6 +510,8 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
         records.append(rec)
         if progress is not None:
             progress(dict(rec, n_bases=n_bases))
+        if stop is not None and stop(rec):
+            break
     report = dict(bases=records, settings=dict(
         n_bases=n_bases, widths=widths, epochs=epochs, lr=lr, lr_final=lr_final,
         lsq_output=lsq_output, first_layer_std=first_layer_std, output_solver=output_solver, seed=seed,

@@ -1,0 +1,113 @@
+"""Calibration of the balance model from phi, and the model-regularised route built on it."""
+
+import numpy as np
+import pytest
+
+from continuum.conservation import flux_from_phi
+from continuum.momentum import closure_flow, closure_stress
+from continuum.profiles import Profiles
+from continuum.recovery import RecoveryProblem, recover_fe
+from continuum.sbm import ChannelSBM, SBMNumerics, SBMParams, to_profiles
+from continuum.smoothing import NoiseModel
+from continuum.synthetic import sampling_noise
+from inverse.calibration import CalibrationError, calibrate
+
+TRUE = dict(alpha=4.5, K_n=0.9, xi=0.6, phi_m=0.66)
+WINDOW = (5.0, 35.0, 20.0, 200.0)
+
+
+def noisy(prof, rms, seed, ell=0.0):
+    out = Profiles(prof.y, prof.gamma, {"all": {"phi": prof.field("phi") + sampling_noise(
+        prof.shape, prof.gamma, rms, ell, seed)}}, dict(prof.attrs))
+    return out
+
+
+def test_noise_free_data_give_back_four_parameters(sbm_truth_off):
+    """Item 3: alpha, K_n, xi, phi_m from the defaults (5, 0.75, 1, 0.68) back to within 2%."""
+    res = calibrate(sbm_truth_off, list(TRUE), SBMParams(), noise=NoiseModel(0.009))
+    for name, value in zip(res.names, res.values):
+        assert abs(value / TRUE[name] - 1) < 0.02, (name, value)
+    assert res.rmse["all/phi"] < 1e-4
+    assert not any("not told apart" in w for w in res.warnings)
+
+
+def test_exactly_degenerate_pair_is_flagged(sbm_truth):
+    """Sigma_22 = -lambda_2 K_n ...: only the product is determined, and the report says so in one line."""
+    res = calibrate(sbm_truth, ["K_n", "lambda_2"], SBMParams(), window=(5, 35, 20, 200), max_nfev=8,
+                    noise=NoiseModel(0.009))
+    flagged = [w for w in res.warnings if "K_n and lambda_2 are not told apart" in w]
+    assert len(flagged) == 1 and "\n" not in flagged[0]
+    assert abs(res.correlation[0, 1]) > 0.999
+    assert abs(res.values[0] * res.values[1] / (0.75 * 0.8) - 1) < 1e-3  # the product is determined
+
+
+@pytest.mark.parametrize("seed", [21, 22])
+def test_noisy_fit_within_two_standard_errors(sbm_truth, seed):
+    """White noise rms 0.009: each fitted value within its reported 2 sigma (ten seeds: slow test)."""
+    res = calibrate(noisy(sbm_truth, 0.009, seed), ["K_n", "xi", "phi_m"], SBMParams(K_n=0.6, xi=1.4, phi_m=0.7))
+    truth = dict(K_n=0.75, xi=1.0, phi_m=0.68)
+    for name, value, err in zip(res.names, res.values, res.std_errors):
+        assert abs(value - truth[name]) < 2 * err, (name, value, err)
+    assert abs(res.chi2_reduced - 1) < 0.05
+    assert any("K_n and phi_m are not told apart" in w for w in res.warnings)  # correlation ~0.998
+
+
+def test_fit_of_a_parameter_the_model_lacks_is_a_one_line_error(sbm_truth):
+    for fit, needle in ((["eps_ab"], "no parameter 'eps_ab'"), (["mu_1"], "no parameter 'mu_1'"),
+                        (["phi_mono_c"], "no parameter 'phi_mono_c'"), ([], "nothing to fit")):
+        with pytest.raises(CalibrationError, match=needle) as exc:
+            calibrate(sbm_truth, fit, SBMParams())
+        assert "\n" not in str(exc.value)
+    with pytest.raises(CalibrationError, match="no all/flux"):
+        calibrate(noisy(sbm_truth, 0.009, 1), ["K_n"], SBMParams(), fields=("flux",))
+
+
+def model_on_grid(params, prof):
+    solver = ChannelSBM(params, SBMNumerics())
+    states, times, _ = solver.integrate(prof.gamma)
+    return to_profiles(solver, states, times, prof.y, prof.gamma)
+
+
+def recovered_error(truth, phi_s, flux):
+    """Relative L2 error of the FE recovery (truth's hindrance; g from the default closure on phi_s)."""
+    p = SBMParams()
+    flow = closure_flow(p, truth.y, phi_s[None])
+    g0 = closure_stress(p, truth.y[:1], phi_s[None, :1], flow["gdot_nl"])[0, 0]
+    prof = Profiles(truth.y, truth.gamma, {"all": {"phi": phi_s, "flux": flux}}, dict(truth.attrs))
+    sol = recover_fe(RecoveryProblem.from_profiles(prof, window=WINDOW, hindrance="richardson-zaki",
+                                                   boundary_stress=g0), (64, 32), 2)
+    m = (truth.gamma >= WINDOW[2]) & (truth.gamma <= WINDOW[3])
+    Y, G = np.meshgrid(truth.y, truth.gamma[m], indexing="ij")
+    S, T = sol.evaluate(Y, G)[0], truth.field("sigma22")[:, m]
+    return float(np.linalg.norm(S - T) / np.linalg.norm(T)), S, T
+
+
+@pytest.mark.parametrize("seed", [31, 32, 33, 34, 35])
+def test_model_regularised_route_within_five_percent(sbm_truth, seed):
+    """Item 2: the calibrated model as prior for phi and its strain derivative; only the residual is smoothed."""
+    data = noisy(sbm_truth, 0.009, seed)
+    fit = calibrate(data, ["K_n", "xi", "phi_m"], SBMParams())
+    model = model_on_grid(fit.params, sbm_truth)
+    U = np.asarray(sbm_truth.attrs["bulk_velocity"])
+    r = flux_from_phi(data.y, data.gamma, data.field("phi"), H_y=40.0, bulk_velocity=U,
+                      prior=(model.field("phi"), model.field("flux")))
+    assert r.info["route"].startswith("model-regularised")
+    e, S, T = recovered_error(sbm_truth, r.phi, r.flux)
+    assert e < 0.05, e
+    sw = sbm_truth.attrs["sigma_w"]
+    assert not np.any((S >= 0) & (T < -0.05 * sw))
+
+
+@pytest.mark.slow
+def test_noisy_fit_coverage_over_ten_seeds(sbm_truth):
+    """Item 3 with noise: 3 parameters x 10 seeds; each fitted value within its reported 2 sigma."""
+    truth = dict(K_n=0.75, xi=1.0, phi_m=0.68)
+    misses, z = [], []
+    for seed in range(100, 110):
+        res = calibrate(noisy(sbm_truth, 0.009, seed), list(truth), SBMParams(K_n=0.6, xi=1.4, phi_m=0.7))
+        for name, value, err in zip(res.names, res.values, res.std_errors):
+            z.append((value - truth[name]) / err)
+            if abs(z[-1]) >= 2:
+                misses.append((seed, name, value, err))
+    assert not misses, misses
+    assert 0.5 < np.std(z) < 1.5
