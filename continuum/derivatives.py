@@ -1,4 +1,4 @@
-"""Fluxes from profiles: the paper's forward check (Eq. 11) and flux from volume fraction (Eq. 22).
+"""Flux from measured stress: the paper's forward check (Eq. 11).
 
 Eq. 11:  j = (2 a^2 / (9 mu)) f(phi) d sigma_22/dy, which needs the derivative of a
 noisy measured stress. Two derivative methods, per strain column:
@@ -13,8 +13,7 @@ noisy measured stress. Two derivative methods, per strain column:
   so the mean derivative, unbiased; an H1 penalty shrinks every derivative
   toward zero.
 
-Eq. 22:  d phi/dt + dj/dy = 0 in a unidirectional channel, so with
-d gamma/dt = U_z / h,  j(y) = -(U_z / h) int_{wall}^{y} d phi/d gamma dy'.
+The flux from volume fraction alone (Eq. 22) is ``continuum.conservation``.
 """
 
 from __future__ import annotations
@@ -120,35 +119,3 @@ def flux_from_stress(y, sigma22, k, method="fe", degree=20, alpha=None):
         _, d, _ = derivative_fe(y, sigma22, alpha)
         return k * d
     raise DerivativeError(f"unknown derivative method {method!r}; allowed: {', '.join(METHODS)}")
-
-
-def flux_from_phi(y, gamma, phi, bulk_velocity, h, side="nearest"):
-    """Eq. 22: j(y, gamma) = -(U_z/h) int_{wall}^{y} d phi/d gamma dy'.
-
-    y must start at the lower wall side (``side="lower"``), end at the upper wall
-    side (``"upper"``), or both (``"nearest"``: each point integrates from the
-    closer end, which halves the accumulated error; mass conservation makes the
-    two agree for exact data). d phi/d gamma is second-order finite differences
-    on the (possibly non-uniform) strain grid; the y-integral is the cumulative
-    trapezoid rule. bulk_velocity: a number or an array over gamma.
-    """
-    from scipy.integrate import cumulative_trapezoid
-
-    y = np.asarray(y, dtype=float)
-    gamma = np.asarray(gamma, dtype=float)
-    phi = np.asarray(phi, dtype=float)
-    if gamma.size < 3:
-        raise DerivativeError("flux from volume fraction needs at least 3 strain values")
-    U = np.broadcast_to(np.asarray(bulk_velocity, dtype=float), gamma.shape)
-    dphi = np.gradient(phi, gamma, axis=1, edge_order=2)
-    rate = dphi * (U / h)[None, :]  # d phi / dt
-    from_lower = -cumulative_trapezoid(rate, y, axis=0, initial=0.0)
-    from_upper = -cumulative_trapezoid(rate[::-1], y[::-1], axis=0, initial=0.0)[::-1]
-    if side == "lower":
-        return from_lower
-    if side == "upper":
-        return from_upper
-    if side == "nearest":
-        mid = 0.5 * (y[0] + y[-1])
-        return np.where((y <= mid)[:, None], from_lower, from_upper)
-    raise DerivativeError(f"unknown side {side!r}; allowed: lower, upper, nearest")

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-COMMANDS = ("run", "check", "forward", "simulate", "recover", "flux", "import", "export", "plot")
+COMMANDS = ("run", "check", "forward", "simulate", "recover", "flux", "calibrate", "import", "export", "plot")
 
 
 class UsageError(Exception):
@@ -41,6 +41,26 @@ def _shape(text, name):
     if a < 1 or b < 1:
         raise UsageError(f"{name} {text!r}: allowed: positive integers")
     return [a, b]
+
+
+def _series(text, name, words=("data", "closure")):
+    """A number, one of ``words``, or the path of an existing (gamma, value) table."""
+    if text is None:
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        if text in words:
+            return text
+        if Path(text).is_file():
+            return text
+        raise UsageError(f"{name} {text!r}: allowed: a number, {', '.join(words)} or an existing (gamma, value) "
+                         "table file") from None
+    import math
+
+    if not math.isfinite(v):
+        raise UsageError(f"{name} {text!r}: allowed: a finite number")
+    return v
 
 
 def _out_path(path, suffixes, name="-o"):
@@ -112,7 +132,7 @@ def cmd_recover(args):
     prof = Profiles.load(args.input)
     opts = {"method": args.method, "order": args.order, "mesh": _shape(args.mesh, "--mesh"), "C": args.C,
             "hindrance": args.hindrance, "alpha": args.alpha, "phi_m": args.phi_m,
-            "eps_ab": args.eps_ab, "eps_ba": args.eps_ba, "boundary_stress": args.boundary_stress,
+            "eps_ab": args.eps_ab, "eps_ba": args.eps_ba, "boundary_stress": None,
             "n_bases": args.bases, "width0": args.width, "quadrature": _shape(args.quadrature, "--quadrature"),
             "epochs": args.epochs, "seed": args.seed, "device": args.device, "threads": args.threads}
     if args.threads < 1:
@@ -128,7 +148,16 @@ def cmd_recover(args):
 
         if not torch.cuda.is_available():
             raise UsageError("--device cuda: no CUDA device is available here; allowed: cpu")
-    res, report, sol = recover_profiles(prof, opts, progress=not args.quiet)
+    if args.boundary_stress is not None:
+        opts["boundary_stress"] = _series(args.boundary_stress, "--boundary-stress")
+    opts["model"] = args.model or ""
+    opts["phi_field"] = args.phi_field
+    if args.model and not Path(args.model).is_file():
+        raise UsageError(f"--model {args.model}: no such scene file")
+    reference = None
+    if args.reference:
+        reference = Profiles.load(args.reference)
+    res, report, sol = recover_profiles(prof, opts, progress=not args.quiet, reference=reference)
     res.save(out)
     if args.method == "gnn" and hasattr(sol, "save"):
         bases = out.with_suffix(".gnn.pt")
@@ -141,43 +170,86 @@ def cmd_recover(args):
 
 
 def cmd_flux(args):
-    from continuum import closures
-    from continuum.derivatives import flux_from_phi, flux_from_stress
     from continuum.profiles import Profiles
+
+    from .stages.flux import flux_profiles
 
     out = _out_path(args.output, (".h5", ".hdf5"))
     prof = Profiles.load(args.input)
-    species = [s.strip() for s in args.species.split(",")] if args.species else (
-        ["large", "small"] if prof.bidisperse() else ["all"])
-    new = {}
+    if args.H_y is not None:
+        if not args.H_y > 0:
+            raise UsageError(f"--H-y {args.H_y}: allowed: a positive number")
+        prof.attrs["H_y"] = args.H_y
+    for flag, val in (("--model", args.model), ("--prior", args.prior)):
+        if val and val not in ("none",) and not Path(val).is_file():
+            raise UsageError(f"{flag} {val}: no such scene file")
+    opts = {"source": args.source, "smoother": args.smoother, "anchor": args.anchor,
+            "symmetric": not args.asymmetric, "symmetrize": args.symmetrize, "selection": args.selection,
+            "lam": args.lam, "strain_variable": args.strain_variable, "strain_scale": args.strain_scale,
+            "noise": args.noise, "noise_correlation": args.noise_correlation,
+            "bulk_velocity": _series(args.bulk_velocity, "--bulk-velocity", ("auto", "data", "closure")),
+            "flow_rate": _series(args.flow_rate, "--flow-rate", ("data",)), "fill": args.fill,
+            "model": args.model or "", "prior": args.prior or "none", "max_bases": args.max_bases,
+            "epochs": args.epochs, "seed": args.seed, "method": args.method, "degree": args.degree,
+            "hindrance": args.hindrance, "alpha": args.alpha}
+    for name, val, ok in (("--lam", args.lam, lambda v: v > 0), ("--strain-scale", args.strain_scale, lambda v: v > 0),
+                          ("--noise", args.noise, lambda v: v > 0),
+                          ("--noise-correlation", args.noise_correlation, lambda v: v >= 0),
+                          ("--degree", args.degree, lambda v: 1 <= v <= 60),
+                          ("--alpha", args.alpha, lambda v: v > 0), ("--max-bases", args.max_bases, lambda v: 1 <= v <= 10),
+                          ("--epochs", args.epochs, lambda v: v >= 1)):
+        if val is not None and not ok(val):
+            raise UsageError(f"{name} {val}: out of range")
+    if args.species:
+        opts["species"] = [s.strip() for s in args.species.split(",")]
+    species = opts.get("species") or (["large", "small"] if prof.bidisperse() else ["all"])
     for sp in species:
-        if args.source == "phi":
-            U = args.bulk_velocity if args.bulk_velocity is not None else prof.attrs.get("bulk_velocity")
-            if U is None:
-                raise UsageError("flux from phi needs the bulk velocity U_z: give --bulk-velocity "
-                                 "(the data has no attribute bulk_velocity)")
-            H = args.H_y if args.H_y is not None else prof.attrs.get("H_y")
-            if H is None:
-                raise UsageError("flux from phi needs the channel height: give --H-y")
-            new[sp] = {"flux": flux_from_phi(prof.y, prof.gamma, prof.field("phi", sp), U, float(H) / 2)}
-        else:
-            phi = prof.field("phi", sp)
-            if prof.bidisperse() and sp in ("large", "small"):
-                lam = prof.radius("small") / prof.radius("large")
-                f = closures.hindrance("shauly", phi, phi_L=prof.field("phi", "large"),
-                                       phi_S=prof.field("phi", "small"), lam=lam)
-            else:
-                f = closures.hindrance(args.hindrance, phi, alpha=args.alpha)
-            k = closures.mobility_prefactor(prof.radius(sp)) * f
-            new[sp] = {"flux": flux_from_stress(prof.y, prof.field("sigma22", sp), k, method=args.method,
-                                                degree=args.degree)}
-    for sp, fs in new.items():
         if prof.has("flux", sp) and not args.replace:
             raise UsageError(f"{args.input}: already has {sp}/flux; pass --replace to overwrite it")
-        prof = prof.with_fields(sp, fs)
-    prof.attrs["flux_source"] = f"{args.source} ({args.method if args.source == 'sigma22' else 'Eq. 22'})"
-    prof.save(out)
-    print(f"flux from {args.source} for species {', '.join(species)}; wrote {out}")
+    res, lines = flux_profiles(prof, opts, progress=not args.quiet)
+    res.save(out)
+    for line in lines:
+        print(line)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_calibrate(args):
+    from continuum.profiles import Profiles
+
+    from . import phi_route
+    from .stages.calibrate import calibrate_profiles, fitted_scene_text, write_text
+
+    out = _out_path(args.output, (".toml",))
+    prof = Profiles.load(args.input)
+    if args.scene:
+        if not Path(args.scene).is_file():
+            raise UsageError(f"--scene {args.scene}: no such scene file")
+        params = phi_route.params_from_scene(args.scene)
+    else:
+        over = {}
+        if args.phi_B is not None:
+            over["phi_B"] = args.phi_B
+        params = phi_route.params_from_profiles(prof, **over)
+    fit = [f.strip() for f in args.fit.split(",") if f.strip()]
+    opts = {"model": args.model, "fields": [f.strip() for f in args.fields.split(",")], "tol": args.tol,
+            "n_y": args.n_y, "max_runs": args.max_runs, "degenerate": args.degenerate, "noise": args.noise,
+            "noise_correlation": args.noise_correlation}
+    if args.window:
+        opts["window"] = _floats(args.window, 4, "--window")
+    for name, val, ok in (("--tol", args.tol, lambda v: 1e-10 <= v <= 1e-2), ("--n-y", args.n_y, lambda v: 8 <= v <= 4096),
+                          ("--max-runs", args.max_runs, lambda v: v >= 2),
+                          ("--degenerate", args.degenerate, lambda v: 0 < v < 1),
+                          ("--noise", args.noise, lambda v: v > 0),
+                          ("--noise-correlation", args.noise_correlation, lambda v: v >= 0)):
+        if val is not None and not ok(val):
+            raise UsageError(f"{name} {val}: out of range")
+    res = calibrate_profiles(prof, fit, params, opts, progress=not args.quiet)
+    write_text(out, fitted_scene_text(res, args.input, " ".join(["suspflow calibrate"] + sys.argv[2:]),
+                                      float(prof.gamma[-1])))
+    for line in res.lines():
+        print(line)
+    print(f"wrote {out} (a scene with the fitted [sbm] parameters: suspflow forward {out} -o MODEL.h5)")
     return 0
 
 
@@ -229,13 +301,24 @@ def cmd_plot(args):
             raise UsageError(f"--species {sp}: allowed: {', '.join(prof.species)}")
     if not any(prof.has(f, sp) for f in fields for sp in (species or prof.species)):
         raise UsageError(f"--fields {args.fields}: none present in {args.input}")
-    plot_profiles(prof, fields, out, species=species, strains=args.strains)
+    reference = Profiles.load(args.reference) if args.reference else None
+    if reference is not None:
+        if not any(prof.has(f, sp) and reference.has(f, sp) for f in fields for sp in (species or prof.species)):
+            raise UsageError(f"--reference {args.reference}: none of the fields {args.fields} is in both files")
+        from .plots import plot_comparison
+
+        plot_comparison(prof, reference, fields, out, species=species, strains=args.strains,
+                        labels=(Path(args.input).name, Path(args.reference).name))
+    else:
+        plot_profiles(prof, fields, out, species=species, strains=args.strains)
     print(f"wrote {out}")
     return 0
 
 
 # ---------------------------------------------------------------------- parser
 def build_parser():
+    from continuum.sbm import SBMNumerics
+
     p = _Parser(prog="suspflow", description="Particle stress development in suspension Poiseuille flows.")
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
 
@@ -278,7 +361,12 @@ def build_parser():
     s.add_argument("--eps-ab", type=float, default=0.0)
     s.add_argument("--eps-ba", type=float, default=0.0)
     s.add_argument("--species", help="species to recover, comma-separated (default: all or large,small)")
-    s.add_argument("--boundary-stress", type=float, help="sigma22 at y0 when the data has none")
+    s.add_argument("--boundary-stress", help="g(gamma) at y0: a number, a (gamma, g) table, 'data' (the data's "
+                   "sigma22, default) or 'closure' (the model's stress on the data's phi)")
+    s.add_argument("--model", help="balance model scene for --boundary-stress closure (default: closure defaults)")
+    s.add_argument("--reference", help="profiles (.h5) to judge the recovered stress against (e.g. a truth file)")
+    s.add_argument("--phi-field", default="auto", choices=("auto", "phi", "phi_smoothed"),
+                   help="volume fraction in k f(phi) (auto: phi_smoothed when present)")
     s.add_argument("--bases", type=int, default=7, help="GNN: number of basis functions")
     s.add_argument("--width", type=int, default=20, help="GNN: width of the first basis network")
     s.add_argument("--quadrature", default="256x128", help="GNN: Gauss-Legendre points NYxNG")
@@ -289,19 +377,69 @@ def build_parser():
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(func=cmd_recover)
 
-    s = sub.add_parser("flux", help="flux from sigma22 (Eq. 11) or from phi alone (Eq. 22)")
+    s = sub.add_parser("flux", help="flux from phi alone (Eq. 22) or from sigma22 (Eq. 11)")
     s.add_argument("input")
     s.add_argument("-o", "--output", required=True)
     s.add_argument("--from", dest="source", choices=("phi", "sigma22"), required=True)
+    s.add_argument("--smoother", default="fe", choices=("fe", "rows", "none", "gnn"),
+                   help="Eq. 22 strain derivative: fe (y-integral first, penalised spline in ln(1 + gamma), "
+                        "noise-aware GCV; default), rows (plain per-row smoothing spline, baseline), none (exact "
+                        "data), gnn (the paper's phi^GNN)")
+    s.add_argument("--anchor", default="auto", choices=("auto", "symmetry", "lower-wall", "upper-wall", "walls"),
+                   help="point of known zero flux (auto: the walls the data reach, else the centreplane)")
+    s.add_argument("--asymmetric", action="store_true", help="the flow is not symmetric: no centreplane anchor")
+    s.add_argument("--symmetrize", default=None, action=argparse.BooleanOptionalAction,
+                   help="average phi with its mirror image first (default: when anchored at the centreplane)")
+    s.add_argument("--selection", default="gcv", choices=("gcv", "reml", "discrepancy"),
+                   help="smoothing parameter choice (default gcv: generalised cross-validation, trace weight 1.4)")
+    s.add_argument("--lam", type=float, help="fixed smoothing parameter (instead of --selection)")
+    s.add_argument("--strain-variable", default="log", choices=("log", "linear"),
+                   help="smooth in ln(1 + gamma/scale) (default) or in gamma")
+    s.add_argument("--strain-scale", type=float, default=5.0, help="gamma scale of the log strain variable (default 5)")
+    s.add_argument("--noise", type=float, help="noise rms of phi (default: estimated from the data)")
+    s.add_argument("--noise-correlation", type=float, help="noise correlation length along gamma (with --noise)")
+    s.add_argument("--bulk-velocity", default="auto",
+                   help="U_z(gamma): a number, a (gamma, U_z) table, 'data' (the data's series), 'closure', or "
+                        "'auto' (data if present, else closure)")
+    s.add_argument("--flow-rate", help="measured flow rate int u_z dy (number, table or 'data') for the closure U_z")
+    s.add_argument("--fill", default="conserve", choices=("conserve", "edge"),
+                   help="phi in the strips outside the data, for the closure U_z")
+    s.add_argument("--model", help="balance model scene for 'closure' inputs (default: closure defaults)")
+    s.add_argument("--prior", help="model scene used as prior for phi and d phi/d gamma (model-regularised route)")
+    s.add_argument("--max-bases", type=int, default=6, help="gnn smoother: most bases")
+    s.add_argument("--epochs", type=int, default=300, help="gnn smoother: epochs per basis")
+    s.add_argument("--seed", type=int, default=0, help="gnn smoother: seed")
     s.add_argument("--method", choices=("fe", "polyfit"), default="fe", help="derivative of sigma22 (Eq. 11)")
     s.add_argument("--degree", type=int, default=20, help="polyfit degree (paper: 20)")
-    s.add_argument("--hindrance", choices=("richardson-zaki", "miller-morris"), default="richardson-zaki")
-    s.add_argument("--alpha", type=float, default=5.0)
-    s.add_argument("--bulk-velocity", type=float, help="U_z for Eq. 22 (default: the data's attribute)")
+    s.add_argument("--hindrance", choices=("richardson-zaki", "miller-morris"), default="richardson-zaki",
+                   help="Eq. 11 hindrance (monodisperse)")
+    s.add_argument("--alpha", type=float, default=5.0, help="Eq. 11 hindrance exponent")
     s.add_argument("--H-y", dest="H_y", type=float, help="channel gap (default: the data's attribute)")
-    s.add_argument("--species")
+    s.add_argument("--species", help="species, comma-separated (default: all or large,small)")
     s.add_argument("--replace", action="store_true", help="overwrite an existing flux field")
+    s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(func=cmd_flux)
+
+    s = sub.add_parser("calibrate", help="fit the balance model's closure parameters to profiles")
+    s.add_argument("input", help="profiles (.h5) with phi (and flux or sigma22 where present)")
+    s.add_argument("-o", "--output", required=True, help="fitted scene (.toml)")
+    s.add_argument("--fit", required=True, help="parameters, comma-separated, e.g. alpha,K_n,xi,phi_m")
+    s.add_argument("--model", default="auto", choices=("auto", "morris-boulay", "boyer", "howard"),
+                   help="closure model (auto: Morris-Boulay, or Howard for bidisperse data)")
+    s.add_argument("--scene", help="scene whose [sbm] gives start values and fixed parameters")
+    s.add_argument("--phi-B", dest="phi_B", type=float, help="bulk volume fraction (default: the data's attribute)")
+    s.add_argument("--fields", default="phi", help="fields fitted, comma-separated: phi, flux, sigma22")
+    s.add_argument("--window", help="y0,y1,gamma0,gamma1 of the data used (default: all)")
+    s.add_argument("--tol", type=float, default=SBMNumerics.tol,
+                   help=f"time tolerance of the model runs (default {SBMNumerics.tol:g})")
+    s.add_argument("--n-y", dest="n_y", type=int, default=SBMNumerics.n_y,
+                   help=f"elements per half gap of the model runs (default {SBMNumerics.n_y})")
+    s.add_argument("--max-runs", type=int, default=60, help="most model evaluations")
+    s.add_argument("--degenerate", type=float, default=0.99, help="|correlation| flagged as not told apart")
+    s.add_argument("--noise", type=float, help="noise rms of phi (default: estimated from the data)")
+    s.add_argument("--noise-correlation", type=float, help="noise correlation length along gamma (with --noise)")
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("import", help="read a plain table (y, gamma, fields) into profiles")
     s.add_argument("table")
@@ -323,6 +461,7 @@ def build_parser():
     s.add_argument("--fields", default="phi,sigma22")
     s.add_argument("--species")
     s.add_argument("--strains", type=int, default=5)
+    s.add_argument("--reference", help="second profiles file drawn dashed, with an error panel per field")
     s.set_defaults(func=cmd_plot)
     return p
 
@@ -334,7 +473,21 @@ def _known_errors():
 
     from .schema import SceneError
 
-    errs = [UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError]
+    from continuum.conservation import FluxError
+    from continuum.momentum import ClosureError
+    from continuum.series import SeriesError
+    from continuum.smoothing import SmoothingError
+
+    from .phi_route import RouteError
+
+    errs = [UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError, FluxError, ClosureError,
+            SeriesError, SmoothingError, RouteError]
+    try:
+        from inverse.calibration import CalibrationError
+
+        errs.append(CalibrationError)
+    except ImportError:
+        pass
     try:
         from continuum.sbm import SBMError  # noqa: F401
 

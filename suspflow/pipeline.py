@@ -11,11 +11,14 @@ from pathlib import Path
 
 from .scenes import stage_module
 
-# Where each stage writes, relative to the run's output folder, and the profiles it leaves.
+# Where each stage writes, relative to the run's output folder, and the profiles it leaves
+# for the stages after it (None: it leaves none; [calibrate] writes a fitted scene).
 OUTPUTS = {
     "data": ("data.h5", "data.h5"),
     "particles": ("particles", "particles/profiles.h5"),
     "sbm": ("sbm.h5", "sbm.h5"),
+    "calibrate": ("calibrate.toml", None),
+    "flux": ("flux.h5", "flux.h5"),
     "recover": ("recover.h5", "recover.h5"),
 }
 
@@ -33,17 +36,24 @@ def run_scene(scene, outdir, progress=True):
     outdir = Path(outdir)
     written = []
     last_profiles = None
+    calibrated = truth = None
     for name in scene.stages:
         target, profiles = OUTPUTS[name]
-        kw = {}
-        if name == "recover" and not scene["recover"]["input"]:
+        kw = {"calibrated": calibrated, "truth": truth}
+        if name in ("calibrate", "flux", "recover") and not scene[name]["input"]:
             kw["input_path"] = last_profiles
         print(f"[{name}]")
         for line in run_stage(scene, name, outdir / target, progress=progress, **kw):
             print(f"  {line}")
-        produced = outdir / profiles
-        if produced.exists():
-            last_profiles = produced
+        if profiles is not None and (outdir / profiles).exists():
+            last_profiles = outdir / profiles
+        if name == "calibrate":
+            calibrated = outdir / target
+        if name == "data" and scene["data"]["source"] == "sbm":
+            from .stages.data import truth_path
+
+            truth = truth_path(outdir / target)
+            written.append(truth)
         written.append(outdir / target)
         png = (outdir / target).with_suffix(".png")
         if png.exists():

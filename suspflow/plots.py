@@ -70,3 +70,62 @@ def plot_profiles(profiles, fields, path, species=None, strains=5, overlays=None
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_comparison(profiles, reference, fields, path, species=None, strains=5, labels=("file", "reference")):
+    """Each field of ``profiles`` (solid) against the same field of ``reference`` (dashed), plus the error.
+
+    Two rows per species: the fields at several strains, and their difference
+    profiles - reference (interpolated to the first file's grid when the grids differ).
+    """
+    from continuum.recovery import GridInterpolant
+
+    plt = _pyplot()
+    species = species or [s for s in profiles.species if any(profiles.has(f, s) and reference.has(f, s)
+                                                             for f in fields)]
+    pairs = [(sp, f) for sp in species for f in fields if profiles.has(f, sp) and reference.has(f, sp)]
+    if not pairs:
+        raise ValueError("no field is present in both files")
+    idx = pick_strains(profiles.gamma, strains) if np.isscalar(strains) else np.asarray(strains)
+    fig, axes = plt.subplots(2, len(pairs), figsize=(4.4 * len(pairs), 6.2), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    Y, G = np.meshgrid(profiles.y, profiles.gamma, indexing="ij")
+    for c, (sp, name) in enumerate(pairs):
+        a = profiles.field(name, sp)
+        b = reference.field(name, sp)
+        if b.shape != a.shape or not (np.allclose(reference.y, profiles.y) and np.allclose(reference.gamma, profiles.gamma)):
+            b = GridInterpolant(reference.y, reference.gamma, b)(Y, G)
+        da, label = _scaled(profiles, name, a)
+        db, _ = _scaled(profiles, name, b)
+        ax, ex = axes[0][c], axes[1][c]
+        for n, k in enumerate(idx):
+            color = cmap(n / max(len(idx) - 1, 1))
+            ax.plot(profiles.y, da[:, k], color=color, lw=1.4, label=f"gamma = {_strain_label(profiles.gamma, k)}")
+            ax.plot(profiles.y, db[:, k], color=color, lw=1.2, ls="--")
+            ex.plot(profiles.y, da[:, k] - db[:, k], color=color, lw=1.2)
+        rel = np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300)
+        ax.set_title(f"{sp}: {name} ({labels[0]} solid, {labels[1]} dashed)", fontsize=8)
+        ax.set_ylabel(label)
+        ex.set_title(f"difference (relative L2 {rel:.3g})", fontsize=8)
+        ex.set_ylabel(f"{label} difference")
+        for axx in (ax, ex):
+            axx.set_xlabel("y / a")
+            axx.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _strain_label(gamma, k):
+    """A strain as printed in a legend, with the digits that tell it from its neighbours."""
+    g = float(gamma[k])
+    for digits in range(0, 6):
+        txt = f"{g:.{digits}f}"
+        neighbours = [float(gamma[j]) for j in (k - 1, k + 1) if 0 <= j < len(gamma)]
+        if all(f"{n:.{digits}f}" != txt for n in neighbours):
+            return txt
+    return f"{g:.6g}"

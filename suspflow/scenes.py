@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .schema import BadValue, Key, SceneError, fmt
 
-STAGE_ORDER = ("data", "particles", "sbm", "recover")
+STAGE_ORDER = ("data", "particles", "sbm", "calibrate", "flux", "recover")
 
 COMMON = {
     "channel": {

@@ -41,12 +41,20 @@ class Key:
     item: type | None = None
     length: int | None = None
     doc: str = ""
+    words: tuple | None = None  # strings a number key also takes (e.g. "data", "closure")
+    path: bool = False          # ... and any other string, as the path of a table file
 
     @property
     def required(self):
         return self.default is REQUIRED
 
     def allowed(self) -> str:
+        if self.words or self.path:
+            alts = [fmt(w) for w in (self.words or ())] + (["a (gamma, value) table file"] if self.path else [])
+            return self._plain_allowed() + ", " + ", ".join(alts[:-1]) + (" or " if len(alts) > 1 else "") + alts[-1]
+        return self._plain_allowed()
+
+    def _plain_allowed(self) -> str:
         if self.choices is not None:
             prefix = "a list of " if self.type is list else "one of "
             return prefix + ", ".join(fmt(c) for c in self.choices)
@@ -96,6 +104,10 @@ class Key:
             if self.choices is not None and any(v not in self.choices for v in out):
                 raise BadValue(self.allowed())
             return out
+        if isinstance(value, str) and self.type is not str and (self.words or self.path):
+            if value in (self.words or ()) or (self.path and value.strip()):
+                return value
+            raise BadValue(self.allowed())
         value = self._scalar(value, self.type)
         if self.choices is not None and value not in self.choices:
             raise BadValue(self.allowed())

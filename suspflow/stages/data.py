@@ -1,8 +1,15 @@
-"""[data] stage: the profiles a scene starts from, manufactured (closed form) or read from a file.
+"""[data] stage: the profiles a scene starts from: manufactured, read from a file, or a synthetic measurement.
 
-Manufactured data (continuum.manufactured) lives in the paper's channel,
-H_y = 40a, with the recovery window y in [5, 35], gamma in [20, 200]: a twin
-experiment whose exact sigma22 is known.
+- ``manufactured`` (continuum.manufactured): closed-form profiles in the paper's channel,
+  H_y = 40a, recovery window y in [5, 35], gamma in [20, 200]; a twin experiment whose
+  exact sigma22 is known.
+- ``file``: profiles (.h5) or a plain table.
+- ``sbm``: a synthetic measurement of the forward balance model (the model of the scene
+  ``truth``, or the closure defaults for this scene's system) sampled on a uniform or
+  Gauss-Legendre grid of ``window``, with sampling noise of rms ``phi_noise`` on phi
+  (white in y, correlated along gamma over ``noise_correlation`` strain units), keeping
+  only ``fields``. The noise-free model output on the same grid is written beside it
+  (``<out>_truth.h5``), so later stages can be judged against it.
 """
 
 from __future__ import annotations
@@ -10,18 +17,30 @@ from __future__ import annotations
 from pathlib import Path
 
 from continuum.manufactured import H_Y, KINDS, manufactured_profiles
-from continuum.profiles import Profiles
+from continuum.profiles import FIELDS, Profiles
+from continuum.synthetic import GRIDS, noisy_measurement, sbm_measurement
 
 from ..schema import Key
 
 SCHEMA = {
-    "source": Key(str, default="manufactured", choices=("manufactured", "file")),
+    "source": Key(str, default="manufactured", choices=("manufactured", "file", "sbm")),
     "kind": Key(str, default="mono", choices=KINDS, doc="manufactured problem"),
     "ny": Key(int, default=201, lo=4, hi=20001),
     "ngamma": Key(int, default=91, lo=4, hi=20001),
-    "noise": Key(float, default=0.0, lo=0, doc="relative Gaussian noise on the flux"),
+    "noise": Key(float, default=0.0, lo=0, doc="manufactured: relative Gaussian noise on the flux"),
     "seed": Key(int, default=0, lo=0),
     "path": Key(str, default="", doc="profiles (.h5) or table (.csv/.txt/.dat) when source = \"file\""),
+    "truth": Key(str, default="", doc="sbm: scene whose [sbm] section is the true model (default: closure "
+                                      "defaults for this scene's [channel] and [suspension])"),
+    "grid": Key(str, default="gauss-legendre", choices=GRIDS, doc="sbm: measurement points"),
+    "window": Key(list, default=None, item=float, length=4,
+                  doc="sbm: [y0, y1, gamma0, gamma1] of the measurement (default [5, H_y - 5, 1, 200])"),
+    "phi_noise": Key(float, default=0.0, lo=0, hi=0.2, doc="sbm: noise rms on phi (absolute)"),
+    "noise_correlation": Key(float, default=0.0, lo=0, doc="sbm: correlation length of the noise along gamma"),
+    "fields": Key(list, default=["phi"], item=str, choices=tuple(FIELDS),
+                  doc="sbm: fields the measurement keeps (the truth file has all)"),
+    "truth_tol": Key(float, default=1e-7, lo=1e-12, hi=1e-2, doc="sbm: time tolerance of the true model"),
+    "truth_n_y": Key(int, default=256, lo=8, hi=4096, doc="sbm: elements per half gap of the true model"),
 }
 
 
@@ -34,11 +53,32 @@ def validate(scene):
         if scene.suspension["kind"] != want:
             raise scene.error("data", "kind", d["kind"], f"a {scene.suspension['kind']} kind "
                               + ("(\"mono\")" if scene.suspension["kind"] == "monodisperse" else "(\"bi\" or \"coupled\")"))
-    else:
+    elif d["source"] == "file":
         if not d["path"]:
             raise scene.error("data", "path", d["path"], "a profiles or table file when source = \"file\"")
         if not _resolve(scene, d["path"]).is_file():
             raise scene.error("data", "path", d["path"], "an existing file")
+    else:
+        if not scene.channel["walls"]:
+            raise scene.error("channel", "walls", False, "true for [data] source = \"sbm\"")
+        H = scene.channel["H_y"]
+        y0, y1, g0, g1 = _window(scene)
+        if not (0 <= y0 < y1 <= H and 0 <= g0 < g1):
+            raise scene.error("data", "window", d["window"], f"[y0, y1, gamma0, gamma1] with 0 <= y0 < y1 <= {H:g} "
+                              "and 0 <= gamma0 < gamma1")
+        if d["truth"] and not _resolve(scene, d["truth"]).is_file():
+            raise scene.error("data", "truth", d["truth"], "an existing scene file with an [sbm] section")
+        if d["ny"] * d["ngamma"] > 4_000_000:
+            raise scene.error("data", "ny", d["ny"], f"ny x ngamma <= 4e6 (here {d['ny'] * d['ngamma']:.3g})")
+        if "phi" not in d["fields"]:
+            raise scene.error("data", "fields", d["fields"], "a list that includes \"phi\"")
+        _truth_params(scene)
+
+
+def _window(scene):
+    d = scene["data"]
+    H = scene.channel["H_y"]
+    return tuple(d["window"]) if d["window"] is not None else (5.0, H - 5.0, 1.0, 200.0)
 
 
 def _resolve(scene, path):
@@ -46,10 +86,51 @@ def _resolve(scene, path):
     return p if p.is_absolute() or p.is_file() else scene.path.parent / p
 
 
+def _truth_params(scene):
+    from continuum.sbm import SBMError, SBMParams
+
+    from ..phi_route import RouteError, params_from_scene
+    from ..schema import SceneError
+
+    d, ch, su = scene["data"], scene.channel, scene.suspension
+    if d["truth"]:
+        try:
+            p = params_from_scene(_resolve(scene, d["truth"]))
+        except (RouteError, SceneError) as exc:
+            raise scene.error("data", "truth", d["truth"], f"a usable model scene ({exc})") from None
+        if p.kind != su["kind"] or abs(p.H_y - ch["H_y"]) > 1e-12:
+            raise scene.error("data", "truth", d["truth"], f"a model of this scene's system ({su['kind']}, "
+                              f"H_y = {ch['H_y']:g})")
+        return p
+    kw = dict(kind=su["kind"], H_y=ch["H_y"], f_D=ch["f_D"], phi_B=su["phi_B"])
+    if su["kind"] == "bidisperse":
+        kw.update(lam=su["lambda"], beta=su["beta"])
+    try:
+        return SBMParams(**kw).validate()
+    except SBMError as exc:
+        raise scene.error("suspension", exc.key or "phi_B", exc.value, exc.allowed or str(exc)) from None
+
+
+def truth_path(out):
+    out = Path(out)
+    return out.with_name(out.stem + "_truth" + out.suffix)
+
+
+def synthetic(scene, progress=False):
+    """(measurement, truth) Profiles of a [data] source = "sbm" scene."""
+    d = scene["data"]
+    truth = sbm_measurement(_truth_params(scene), (d["ny"], d["ngamma"]), _window(scene), d["grid"],
+                            d["truth_tol"], d["truth_n_y"], progress)
+    meas = noisy_measurement(truth, d["fields"], d["phi_noise"], d["noise_correlation"], d["seed"])
+    return meas, truth
+
+
 def load(scene):
     d = scene["data"]
     if d["source"] == "manufactured":
         return manufactured_profiles(d["kind"], ny=d["ny"], ng=d["ngamma"], noise=d["noise"], seed=d["seed"])
+    if d["source"] == "sbm":
+        return synthetic(scene)[0]
     path = _resolve(scene, d["path"])
     if path.suffix in (".h5", ".hdf5"):
         return Profiles.load(path)
@@ -57,8 +138,21 @@ def load(scene):
 
 
 def run(scene, out, progress=True):
-    prof = load(scene)
+    d = scene["data"]
+    out = Path(out)
+    lines = []
+    if d["source"] == "sbm":
+        prof, truth = synthetic(scene, progress)
+        truth.attrs["scene"] = scene.text
+        truth.save(truth_path(out))
+        lines.append(f"truth: the forward model, noise free, on the same grid: {truth_path(out)}")
+        lines.insert(0, f"data: synthetic measurement of {', '.join(d['fields'])} on a {d['grid']} grid, "
+                        f"phi noise rms {d['phi_noise']:g}"
+                     + (f" correlated over {d['noise_correlation']:g} strain units" if d["noise_correlation"] else "")
+                     + f" (seed {d['seed']})")
+    else:
+        prof = load(scene)
     prof.attrs["scene"] = scene.text
     prof.save(out)
-    return [f"data: {prof.attrs.get('source', scene['data']['source'])} on a {prof.shape[0]} x {prof.shape[1]} "
-            f"(y, gamma) grid, species {', '.join(prof.species)}", f"wrote {out}"]
+    return [f"data: {prof.attrs.get('source', d['source'])} on a {prof.shape[0]} x {prof.shape[1]} "
+            f"(y, gamma) grid, species {', '.join(prof.species)}"] + lines + [f"wrote {out}"]

@@ -14,8 +14,9 @@ import numpy as np
 
 from continuum import closures
 from continuum.profiles import Profiles
-from continuum.recovery import RecoveryProblem, recover_fe, rmse
+from continuum.recovery import RecoveryProblem, default_window, recover_fe, rmse
 
+from .. import phi_route
 from ..schema import Key
 
 SCHEMA = {
@@ -30,7 +31,15 @@ SCHEMA = {
     "phi_m": Key(float, default=closures.PHI_M, lo=0, hi=1, lo_open=True, hi_open=True),
     "eps_ab": Key(float, default=0.0),
     "eps_ba": Key(float, default=0.0),
-    "boundary_stress": Key(float, default=None),
+    "boundary_stress": Key(float, default=None, words=("data", "closure"), path=True,
+                           doc="g(gamma) at y0: default the data's sigma22 ('data'); 'closure': the model's "
+                               "Sigma_22 at y0 on the data's phi; a number; or a (gamma, g) table"),
+    "model": Key(str, default="", doc="balance model scene for boundary_stress = 'closure'; 'calibrated': the "
+                                      "[calibrate] stage's; empty: the data's system with closure defaults"),
+    "reference": Key(str, default="", doc="profiles to judge the recovery against ('truth': the [data] stage's "
+                                          "noise-free truth; empty: the data's own sigma22 when present)"),
+    "phi_field": Key(str, default="auto", choices=("auto", "phi", "phi_smoothed"),
+                     doc="volume fraction in k f(phi): auto takes phi_smoothed when present"),
     "n_bases": Key(int, default=7, lo=1, hi=12),
     "width0": Key(int, default=20, lo=1),
     "quadrature": Key(list, default=[256, 128], item=int, length=2),
@@ -58,24 +67,54 @@ def validate(scene):
             raise scene.error("recover", key, r[key], "positive integers")
     if r["input"] and not Path(r["input"]).is_file() and not (scene.path.parent / r["input"]).is_file():
         raise scene.error("recover", "input", r["input"], "an existing profiles file")
+    bs = r["boundary_stress"]
+    if isinstance(bs, str) and bs not in ("data", "closure") and not phi_route.resolve_path(scene.path, bs).is_file():
+        raise scene.error("recover", "boundary_stress", bs, "a number, 'data', 'closure' or an existing (gamma, g) table")
+    if r["model"] and r["model"] != "calibrated" and not phi_route.resolve_path(scene.path, r["model"]).is_file():
+        raise scene.error("recover", "model", r["model"], "'calibrated' or an existing model scene file")
+    if r["model"] == "calibrated" and "calibrate" not in scene.stages:
+        raise scene.error("recover", "model", r["model"], "'calibrated' only with a [calibrate] stage in the scene")
+    ref = r["reference"]
+    if ref == "truth" and not ("data" in scene.stages and scene["data"]["source"] == "sbm"):
+        raise scene.error("recover", "reference", ref, "'truth' only after a [data] stage with source = \"sbm\"")
+    if ref and ref != "truth" and not phi_route.resolve_path(scene.path, ref).is_file():
+        raise scene.error("recover", "reference", ref, "'truth' or an existing profiles file")
     if not r["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("recover", "input", r["input"], "a profiles file, or a [data], [sbm] or [particles] stage before it")
 
 
-def recover_profiles(profiles, opts, progress=False):
+def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=None, base_path="."):
     """Recover sigma22 on ``profiles``; returns (output Profiles, report dict, solution).
 
-    opts: the [recover] keys (SCHEMA) plus optional "species".
+    opts: the [recover] keys (SCHEMA) plus optional "species". calibrated: the path of a
+    calibrated model scene (for model = "calibrated"); reference: Profiles to judge the
+    recovered stress against (else the data's own sigma22).
     """
     species = opts.get("species")
     hindrance = None if opts.get("hindrance", "auto") == "auto" else opts["hindrance"]
+    window = opts.get("window")
+    sp_list = tuple(species or (("large", "small") if profiles.bidisperse() else ("all",)))
+    bs = opts.get("boundary_stress")
+    bs_note = "the data's sigma22 at y0" if bs is None else None
+    if isinstance(bs, str):
+        y0 = (window or default_window(profiles))[0]
+        model = None
+        if bs == "closure":
+            m = opts.get("model") or ""
+            model = (phi_route.params_from_scene(calibrated) if m == "calibrated"
+                     else phi_route.model_params(profiles, str(phi_route.resolve_path(base_path, m)) if m else None))
+        spec = bs if bs in ("data", "closure") else str(phi_route.resolve_path(base_path, bs))
+        bs, bs_note = phi_route.boundary_stress(profiles, spec, y0, sp_list, params=model)
+    elif bs is not None:
+        bs_note = f"g = {bs:g}"
     problem = RecoveryProblem.from_profiles(
-        profiles, species=species, window=opts.get("window"), hindrance=hindrance,
+        profiles, species=species, window=window, hindrance=hindrance,
         alpha=opts.get("alpha", closures.ALPHA), phi_m=opts.get("phi_m", closures.PHI_M),
         coupling=(opts.get("eps_ab", 0.0), opts.get("eps_ba", 0.0)), C=opts.get("C", 0.1),
-        boundary_stress=opts.get("boundary_stress"))
+        boundary_stress=bs, phi_field=opts.get("phi_field", "auto"))
     report = {"method": opts.get("method", "fe"), "species": list(problem.species),
-              "window": list(problem.window), "hindrance": problem.meta["hindrance"]}
+              "window": list(problem.window), "hindrance": problem.meta["hindrance"],
+              "boundary_stress": bs_note, "phi_field": problem.meta["phi_field"]}
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -103,22 +142,52 @@ def recover_profiles(profiles, opts, progress=False):
     S = sol.evaluate(Y, G)
     J = sol.implied_flux(Y, G) if hasattr(sol, "implied_flux") else sol.flux(problem, Y, G)
     fields = {sp: {n: a[np.ix_(ym, gm)] for n, a in fs.items()} for sp, fs in profiles.fields.items()}
-    sw = profiles.attrs.get("sigma_w")
+    sw = profiles.attrs.get("sigma_w") or (reference.attrs.get("sigma_w") if reference is not None else None)
     for i, sp in enumerate(problem.species):
         fields[sp]["sigma22_recovered"] = S[i]
         fields[sp]["flux_recovered"] = J[i]
-        if "sigma22" in fields[sp]:
-            e = rmse(S[i], fields[sp]["sigma22"])
+        true_s, true_j, against = fields[sp].get("sigma22"), fields[sp]["flux"], "data"
+        if reference is not None:
+            true_s = _on(reference, "sigma22", sp, y, gamma)
+            true_j = _on(reference, "flux", sp, y, gamma)
+            fields[sp]["sigma22_reference"] = true_s
+            fields[sp]["flux_reference"] = true_j
+            against = "reference"
+        if true_s is not None:
+            e = rmse(S[i], true_s)
             report[f"rmse_sigma22_{sp}"] = e
             if sw:
                 report[f"rmse_sigma22_scaled_{sp}"] = e / float(sw)
-            ref = np.sqrt(np.mean(fields[sp]["sigma22"] ** 2))
+                wrong = (S[i] >= 0) & (true_s < -0.05 * float(sw))
+                report[f"sign_errors_{sp}"] = int(wrong.sum())
+            ref = np.sqrt(np.mean(true_s ** 2))
             report[f"rel_rms_sigma22_{sp}"] = e / ref if ref > 0 else float("nan")
-        report[f"rmse_flux_{sp}"] = rmse(J[i], fields[sp]["flux"])
-    attrs = dict(profiles.attrs)
+        report[f"rmse_flux_{sp}"] = rmse(J[i], true_j)
+        report["judged_against"] = against
+    attrs = phi_route.slice_strain_attrs(profiles.attrs, profiles.gamma.size, gm)
     attrs["recovery"] = {k: v for k, v in report.items() if not isinstance(v, float) or np.isfinite(v)}
     out = Profiles(y, gamma, fields, attrs)
     return out, report, sol
+
+
+def _on(prof, name, sp, y, gamma):
+    """Field ``name`` of species ``sp`` of ``prof`` at the grid (y, gamma) (interpolated unless the grids agree)."""
+    from continuum.recovery import GridInterpolant, RecoveryError
+
+    if not prof.has(name, sp):
+        raise RecoveryError(f"the reference has no {sp}/{name}")
+    arr = prof.field(name, sp)
+    iy = np.searchsorted(prof.y, y)
+    ig = np.searchsorted(prof.gamma, gamma)
+    if (np.all(iy < prof.y.size) and np.all(ig < prof.gamma.size)
+            and np.allclose(prof.y[np.minimum(iy, prof.y.size - 1)], y, rtol=0, atol=1e-9)
+            and np.allclose(prof.gamma[np.minimum(ig, prof.gamma.size - 1)], gamma, rtol=0, atol=1e-9)):
+        return arr[np.ix_(iy, ig)]
+    if y[0] < prof.y[0] - 1e-9 or y[-1] > prof.y[-1] + 1e-9 or gamma[0] < prof.gamma[0] - 1e-9 \
+            or gamma[-1] > prof.gamma[-1] + 1e-9:
+        raise RecoveryError("the reference does not cover the recovery window")
+    Y, G = np.meshgrid(y, gamma, indexing="ij")
+    return GridInterpolant(prof.y, prof.gamma, arr)(Y, G)
 
 
 def _recover_gnn(problem, opts, progress):
@@ -156,9 +225,15 @@ def report_lines(report):
     lines = [f"method: {report['method']}  species: {', '.join(report['species'])}  "
              f"window: y in [{report['window'][0]:g}, {report['window'][1]:g}], "
              f"gamma in [{report['window'][2]:g}, {report['window'][3]:g}]  hindrance: {report['hindrance']}"]
+    if report.get("boundary_stress"):
+        lines.append(f"boundary stress: {report['boundary_stress']}; k from {report.get('phi_field', 'phi')}")
+    if report.get("judged_against") == "reference":
+        lines.append("errors against the reference (truth) file")
     for key, val in report.items():
         if key.startswith(("rmse_", "rel_rms_")):
             lines.append(f"{key}: {val:.4g}")
+        if key.startswith("sign_errors_"):
+            lines.append(f"{key}: {val} points recovered >= 0 where the truth is below -0.05 sigma_w")
     if "timings" in report:
         t = report["timings"]
         lines.append(f"dofs: {report['dofs']}  assemble: {t['assemble']:.3f} s  solve: {t['solve']:.3f} s")
@@ -188,26 +263,37 @@ def compare_lines(res, report, sol, o_report, o_sol):
     return lines
 
 
-def run(scene, out, progress=True, input_path=None):
+def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None):
     """Run the [recover] stage; ``out`` is the output .h5 path. Returns summary lines."""
     r = dict(scene["recover"])
     src = r["input"] or input_path
     if r["input"] and not Path(src).is_file():
         src = scene.path.parent / r["input"]
     profiles = Profiles.load(src)
-    res, report, sol = recover_profiles(profiles, r, progress)
+    reference = None
+    if r["reference"] == "truth":
+        reference = Profiles.load(truth)
+    elif r["reference"]:
+        reference = Profiles.load(phi_route.resolve_path(scene.path, r["reference"]))
+    kw = dict(calibrated=calibrated, reference=reference, base_path=scene.path)
+    res, report, sol = recover_profiles(profiles, r, progress, **kw)
     out = Path(out)
     res.save(out)
     png = out.with_suffix(".png")
     from ..plots import plot_profiles
 
-    plot_profiles(res, ["sigma22", "flux"], png, species=list(report["species"]),
-                  overlays={"sigma22": "sigma22_recovered", "flux": "flux_recovered"},
-                  title=f"stress recovery ({report['method']}): data solid, recovered dashed")
+    if reference is not None:
+        plot_profiles(res, ["sigma22_reference", "flux_reference"], png, species=list(report["species"]),
+                      overlays={"sigma22_reference": "sigma22_recovered", "flux_reference": "flux_recovered"},
+                      title=f"stress recovery ({report['method']}): truth solid, recovered dashed")
+    else:
+        plot_profiles(res, ["sigma22", "flux"], png, species=list(report["species"]),
+                      overlays={"sigma22": "sigma22_recovered", "flux": "flux_recovered"},
+                      title=f"stress recovery ({report['method']}): data solid, recovered dashed")
     lines = report_lines(report)
     if r["compare"]:
         other = "fe" if r["method"] == "gnn" else "gnn"
-        _, o_report, o_sol = recover_profiles(profiles, {**r, "method": other}, progress)
+        _, o_report, o_sol = recover_profiles(profiles, {**r, "method": other}, progress, **kw)
         lines += compare_lines(res, report, sol, o_report, o_sol)
     lines.append(f"wrote {out} and {png}")
     return lines

@@ -61,11 +61,16 @@ def test_flux_from_phi_then_recover(tmp_path, capsys):
     A, H, U = 1e-3, 40.0, 1.3
     phi = 0.4 + (20 / U) * A * 2 * np.pi / H * np.cos(2 * np.pi * Y / H) * 50 * (np.exp(-G / 50) - 1)
     Profiles(y, g, {"all": {"phi": phi}}, {"H_y": H, "bulk_velocity": U}).save(tmp_path / "phi.h5")
+    exact = A * np.sin(2 * np.pi * Y / H) * np.exp(-G / 50)
+    code, out, err = run_cli(["flux", tmp_path / "phi.h5", "--from", "phi", "-o", tmp_path / "j0.h5",
+                              "--smoother", "none"], capsys)
+    assert code == 0, err
+    assert np.abs(Profiles.load(tmp_path / "j0.h5").field("flux") - exact).max() < 1e-5 * np.abs(exact).max()
     code, out, err = run_cli(["flux", tmp_path / "phi.h5", "--from", "phi", "-o", tmp_path / "j.h5"], capsys)
     assert code == 0, err
-    j = Profiles.load(tmp_path / "j.h5").field("flux")
-    exact = A * np.sin(2 * np.pi * Y / H) * np.exp(-G / 50)
-    assert np.abs(j - exact).max() < 2e-3 * np.abs(exact).max()
+    j = Profiles.load(tmp_path / "j.h5").field("flux")  # the default smoother: a small bias on exact data
+    assert np.sqrt(np.mean((j - exact) ** 2)) < 1e-3 * np.sqrt(np.mean(exact**2))
+    assert np.abs(j - exact).max() < 5e-3 * np.abs(exact).max()
     code, out, err = run_cli(["recover", tmp_path / "j.h5", "-o", tmp_path / "r.h5", "--boundary-stress", -0.4],
                              capsys)
     assert code == 0, err
@@ -118,7 +123,8 @@ def test_bad_scene_is_one_line_error_and_writes_nothing(tmp_path, capsys, text, 
     (["recover", "{data}", "-o", "x.h5", "--window", "20,20,20,200"], "empty recovery window"),
     (["recover", "{data}", "-o", "x.h5", "-C", "-1"], "-C"),
     (["recover", "{data}", "-o", "x.h5", "--method", "svd"], "invalid choice"),
-    (["flux", "{data}", "--from", "phi", "-o", "x.h5"], "--bulk-velocity"),
+    (["flux", "{data}", "--from", "phi", "--bulk-velocity", "nope", "-o", "x.h5"], "--bulk-velocity"),
+    (["flux", "{data}", "--from", "phi", "-o", "x.h5"], "--replace"),
     (["import", "{data}", "-o", "x.h5"], "unknown column"),
     (["frobnicate"], "invalid choice"),
     ([], "a command is needed"),

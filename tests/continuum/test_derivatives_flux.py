@@ -1,9 +1,9 @@
-"""Fluxes from stress (Eq. 11: polyfit and FE smoothing derivatives) and from volume fraction (Eq. 22)."""
+"""Fluxes from stress (Eq. 11: polyfit and FE smoothing derivatives)."""
 
 import numpy as np
 import pytest
 
-from continuum.derivatives import DerivativeError, derivative_fe, derivative_polyfit, flux_from_phi, flux_from_stress
+from continuum.derivatives import DerivativeError, derivative_fe, derivative_polyfit, flux_from_stress
 
 
 def test_polyfit_degree20_exact_for_polynomials():
@@ -46,27 +46,3 @@ def test_flux_from_stress_uses_hindrance():
     np.testing.assert_allclose(flux_from_stress(y, sig, k, method="fe"), 0.005, rtol=1e-6)
     with pytest.raises(DerivativeError, match="allowed: polyfit, fe"):
         flux_from_stress(y, sig, k, method="spline")
-
-
-def test_flux_from_phi_eq22_analytic_and_conservative():
-    """j = A sin(2 pi y/H) e^(-gamma/50) and the phi that conservation implies; both wall sides agree."""
-    H, h, U, A = 40.0, 20.0, 1.3, 1e-3
-    y = np.linspace(0, H, 201)
-    g = np.linspace(0, 100, 101)
-    Y, G = np.meshgrid(y, g, indexing="ij")
-    phi = 0.4 + (h / U) * A * 2 * np.pi / H * np.cos(2 * np.pi * Y / H) * 50 * (np.exp(-G / 50) - 1)
-    exact = A * np.sin(2 * np.pi * Y / H) * np.exp(-G / 50)
-    for side in ("lower", "upper", "nearest"):
-        j = flux_from_phi(y, g, phi, U, h, side=side)
-        assert np.abs(j - exact).max() < 1e-3 * np.abs(exact).max(), side
-    # second order in the strain spacing
-    errs = []
-    y = np.linspace(0, H, 2001)
-    for n in (26, 51, 101):
-        gg = np.linspace(0, 100, n)
-        YY, GG = np.meshgrid(y, gg, indexing="ij")
-        ph = 0.4 + (h / U) * A * 2 * np.pi / H * np.cos(2 * np.pi * YY / H) * 50 * (np.exp(-GG / 50) - 1)
-        ex = A * np.sin(2 * np.pi * YY / H) * np.exp(-GG / 50)
-        errs.append(np.abs(flux_from_phi(y, gg, ph, U, h) - ex).max())
-    rate = -np.polyfit(np.log([26, 51, 101]), np.log(errs), 1)[0]
-    assert rate > 1.8

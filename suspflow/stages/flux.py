@@ -1,0 +1,238 @@
+"""[flux] stage: the wall-normal particle flux from measured volume fraction (Eq. 22) or stress (Eq. 11).
+
+Used by ``suspflow run`` and ``suspflow flux``. From phi the flux is anchored where it is
+known (a wall the data reach, or the centreplane of a symmetric channel; never the
+window edge), the strain derivative taken by a data-regularised smoother
+(continuum.conservation, or the paper's phi^GNN), and U_z(gamma) is a number, a table,
+the data's series or the closure's. Writes profiles with ``flux`` and ``phi_smoothed``
+per species; the provenance attribute ``flux_source`` says how they were made.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from continuum import closures
+from continuum.conservation import ANCHORS, SMOOTHERS, STRAIN_SCALE, STRAIN_VARIABLES, FluxError, flux_from_phi
+from continuum.momentum import FILLS
+from continuum.profiles import Profiles
+from continuum.smoothing import CRITERIA, NoiseModel
+
+from .. import phi_route
+from ..schema import Key
+
+SCHEMA = {
+    "source": Key(str, default="phi", choices=("phi", "sigma22"), doc="Eq. 22 (volume fraction) or Eq. 11 (stress)"),
+    "input": Key(str, default="", doc="profiles file; empty: the profiles of the scene's previous stage"),
+    "species": Key(list, default=None, item=str, choices=("all", "large", "small"),
+                   doc="default: all (monodisperse) or large, small"),
+    "smoother": Key(str, default="fe", choices=SMOOTHERS + ("gnn",),
+                    doc="fe: y-integral first, penalised spline in ln(1 + gamma), noise-aware GCV; rows: plain "
+                        "per-row smoothing spline (baseline); none: exact data; gnn: the paper's phi^GNN"),
+    "anchor": Key(str, default="auto", choices=ANCHORS, doc="point of known zero flux (never the window edge)"),
+    "symmetric": Key(bool, default=True, doc="the flow is symmetric about the centreplane"),
+    "symmetrize": Key(bool, default=None, doc="average phi with its mirror image first (default: when anchored "
+                                              "at the centreplane and the window allows it)"),
+    "selection": Key(str, default="gcv", choices=CRITERIA, doc="how the smoother's lam is chosen"),
+    "lam": Key(float, default=None, lo=0, lo_open=True, doc="fixed smoothing parameter instead of the selection"),
+    "strain_variable": Key(str, default="log", choices=STRAIN_VARIABLES, doc="smooth in s = ln(1 + gamma/scale) or gamma"),
+    "strain_scale": Key(float, default=STRAIN_SCALE, lo=0, lo_open=True, doc="gamma scale of the log strain variable"),
+    "noise": Key(float, default=None, lo=0, lo_open=True, doc="noise rms of phi (default: estimated from the data)"),
+    "noise_correlation": Key(float, default=None, lo=0, doc="noise correlation length along gamma, strain units "
+                                                           "(default: estimated; 0 white)"),
+    "bulk_velocity": Key(float, default="auto", lo=0, lo_open=True, words=("auto",) + phi_route.SERIES_WORDS,
+                         path=True, doc="U_z(gamma): auto = the data's series if present, else closure"),
+    "flow_rate": Key(float, default=None, lo=0, lo_open=True, words=("data",), path=True,
+                     doc="measured flow rate int u_z dy for the closure U_z (default: pressure-driven, f_D)"),
+    "fill": Key(str, default="conserve", choices=FILLS, doc="phi in strips the data miss, for the closure U_z"),
+    "model": Key(str, default="", doc="balance model scene for 'closure' inputs; 'calibrated': the [calibrate] "
+                                      "stage's; empty: the data's system with closure defaults"),
+    "prior": Key(str, default="none", doc="model-regularised route: 'calibrated' or a model scene as prior "
+                                          "for phi and its strain derivative; 'none' (data-driven)"),
+    "max_bases": Key(int, default=6, lo=1, hi=10, doc="gnn: most bases of phi^GNN (stops at the noise level)"),
+    "width0": Key(int, default=20, lo=1, hi=2000, doc="gnn: width of the first basis"),
+    "epochs": Key(int, default=300, lo=1, hi=100000, doc="gnn: epochs per basis"),
+    "seed": Key(int, default=0, lo=0, doc="gnn: seed"),
+    "method": Key(str, default="fe", choices=("fe", "polyfit"), doc="Eq. 11: derivative of sigma22"),
+    "degree": Key(int, default=20, lo=1, hi=60, doc="Eq. 11 polyfit degree (paper: 20)"),
+    "hindrance": Key(str, default="richardson-zaki", choices=("richardson-zaki", "miller-morris"),
+                     doc="Eq. 11 hindrance (monodisperse)"),
+    "alpha": Key(float, default=closures.ALPHA, lo=0, lo_open=True, doc="Eq. 11 hindrance exponent"),
+}
+
+
+def validate(scene):
+    f = scene["flux"]
+    base = scene.path
+    for key in ("bulk_velocity", "flow_rate"):
+        v = f[key]
+        if isinstance(v, str) and v not in ("auto", "data", "closure") and not phi_route.resolve_path(base, v).is_file():
+            raise scene.error("flux", key, v, "a number, 'data', 'closure' or an existing (gamma, value) table")
+    for key in ("model", "prior"):
+        v = f[key]
+        if v and v not in ("calibrated", "none") and not phi_route.resolve_path(base, v).is_file():
+            raise scene.error("flux", key, v, "'calibrated', " + ("'none', " if key == "prior" else "")
+                              + "or an existing model scene file")
+        if v == "calibrated" and "calibrate" not in scene.stages:
+            raise scene.error("flux", key, v, "'calibrated' only with a [calibrate] stage in the scene")
+    if f["model"] == "none":
+        raise scene.error("flux", "model", "none", "'calibrated', a model scene or empty")
+    if f["input"] and not phi_route.resolve_path(base, f["input"]).is_file():
+        raise scene.error("flux", "input", f["input"], "an existing profiles file")
+    if not f["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
+        raise scene.error("flux", "input", f["input"], "a profiles file, or a [data], [sbm] or [particles] stage before it")
+    if f["source"] == "sigma22" and f["smoother"] != "fe":
+        raise scene.error("flux", "smoother", f["smoother"], "the default (Eq. 11 uses 'method')")
+
+
+def _model(opts, prof, calibrated=None, key="model"):
+    v = opts.get(key) or ""
+    if v in ("", "none"):
+        return None
+    if v == "calibrated":
+        return phi_route.params_from_scene(calibrated)
+    return phi_route.model_params(prof, v)
+
+
+def model_prediction(params, prof, species):
+    """phi and flux of the balance model ``params`` on the data's grid, per species."""
+    from continuum.sbm import ChannelSBM, SBMNumerics, to_profiles
+
+    solver = ChannelSBM(params, SBMNumerics())
+    states, times, _ = solver.integrate(prof.gamma)
+    pred = to_profiles(solver, states, times, prof.y, prof.gamma)
+    return {s: (pred.field("phi", s), pred.field("flux", s)) for s in species}, pred
+
+
+def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
+    """Flux for every species of ``prof`` by the [flux] options; returns (Profiles, summary lines)."""
+    species = list(opts.get("species") or (["large", "small"] if prof.bidisperse() else ["all"]))
+    for sp in species:
+        if sp not in prof.species:
+            raise FluxError(f"species {sp}: allowed: {', '.join(prof.species)}")
+    H = prof.attrs.get("H_y")
+    if H is None:
+        raise FluxError("the data do not record H_y; give --H-y (or import with --H-y)")
+    t0 = time.perf_counter()
+    lines = []
+    if opts.get("source", "phi") == "sigma22":
+        return _from_stress(prof, opts, species, float(H))
+    model = _model(opts, prof, calibrated)
+    phis = None
+    spec = opts.get("bulk_velocity", "auto")
+    if spec == "auto":
+        spec = "data" if "bulk_velocity" in prof.attrs else "closure"
+    if isinstance(spec, str) and spec not in ("data", "closure"):
+        spec = str(phi_route.resolve_path(base_path, spec))
+    flow = opts.get("flow_rate")
+    if isinstance(flow, str) and flow != "data":
+        flow = str(phi_route.resolve_path(base_path, flow))
+    prior_fields = None
+    prior_params = _model(opts, prof, calibrated, key="prior")
+    if prior_params is not None:
+        prior_fields, _ = model_prediction(prior_params, prof, species)
+    noise = None
+    if opts.get("noise") is not None:
+        noise = NoiseModel(float(opts["noise"]), float(opts.get("noise_correlation") or 0.0), "given")
+    selection = opts.get("lam") if opts.get("lam") is not None else opts.get("selection", "gcv")
+    common = dict(H_y=float(H), anchor=opts.get("anchor", "auto"), symmetric=opts.get("symmetric", True),
+                  symmetrize=opts.get("symmetrize"), strain_variable=opts.get("strain_variable", "log"),
+                  strain_scale=opts.get("strain_scale", STRAIN_SCALE))
+    # Eq. 22 is linear in U_z: solve with U_z = 1, then scale by the resolved U_z(gamma)
+    unit = {sp: _one(prof, sp, 1.0, opts, common, noise, selection, prior_fields, progress) for sp in species}
+    msp = (model or phi_route.params_from_profiles(prof)).species if spec == "closure" else species
+    if spec == "closure":
+        if not all(s in unit for s in msp):
+            raise FluxError(f"bulk velocity 'closure' needs phi of species {', '.join(msp)} (flux species "
+                            f"{', '.join(species)})")
+        phis = np.stack([unit[s].phi for s in msp])
+    U, note = phi_route.bulk_velocity(prof, spec, model, flow_rate=flow, fill=opts.get("fill", "conserve"),
+                                      symmetric=opts.get("symmetric", True), phis=phis)
+    lines.append(f"bulk velocity U_z: {note}; {U[0]:.4g} at gamma = {prof.gamma[0]:g} ... "
+                 f"{U[-1]:.4g} at {prof.gamma[-1]:g}")
+    results = {}
+    for sp, r in unit.items():
+        base_flux = 0.0 if prior_fields is None else prior_fields[sp][1]
+        r.flux = U[None, :] * (r.flux - base_flux) + base_flux
+        results[sp] = r
+    out = prof
+    for sp, r in results.items():
+        out = out.with_fields(sp, {"flux": r.flux, "phi_smoothed": r.phi})
+    info = {sp: r.info for sp, r in results.items()}
+    out.attrs["flux_source"] = json.dumps({"equation": "Eq. 22 (phi only)", "species": info}, default=float)
+    out.attrs["bulk_velocity"] = [float(u) for u in U]
+    for sp, r in results.items():
+        i = r.info
+        desc = [f"{sp}: {i['route']}, smoother {i['smoother']}", i["anchor_note"] if "anchor_note" in i
+                else f"anchor {i['anchor']}", "symmetrized" if i["symmetrized"] else "not symmetrized"]
+        if "noise" in i:
+            desc.append(i["noise"])
+        if "lam" in i:
+            desc.append(f"lam {i['lam']:.3g} ({i.get('selection', '')}, {i.get('dof', 0):.1f} dof)")
+        if "n_bases" in i:
+            desc.append(f"phi^GNN {i['n_bases']} bases ({i['stopped']})")
+        lines.append("; ".join(desc))
+    lines.append(f"flux from phi in {time.perf_counter() - t0:.1f} s")
+    return out, lines
+
+
+def _one(prof, sp, U, opts, common, noise, selection, prior_fields, progress):
+    prior = None if prior_fields is None else prior_fields[sp]
+    phi = prof.field("phi", sp)
+    if opts.get("smoother", "fe") == "gnn":
+        from inverse.phi_fit import flux_from_phi_gnn
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return flux_from_phi_gnn(prof.y, prof.gamma, phi, bulk_velocity=U, noise=noise, prior=prior,
+                                     max_bases=opts.get("max_bases", 6), width0=opts.get("width0", 20),
+                                     epochs=opts.get("epochs", 300), seed=opts.get("seed", 0), **common)
+        finally:
+            torch.set_num_threads(threads)
+    return flux_from_phi(prof.y, prof.gamma, phi, bulk_velocity=U, smoother=opts.get("smoother", "fe"),
+                         selection=selection, noise=noise, prior=prior, **common)
+
+
+def _from_stress(prof, opts, species, H):
+    from continuum.derivatives import flux_from_stress
+
+    new = {}
+    for sp in species:
+        phi = prof.field("phi", sp)
+        if prof.bidisperse() and sp in ("large", "small"):
+            lam = prof.radius("small") / prof.radius("large")
+            f = closures.hindrance("shauly", phi, phi_L=prof.field("phi", "large"),
+                                   phi_S=prof.field("phi", "small"), lam=lam)
+        else:
+            f = closures.hindrance(opts.get("hindrance", "richardson-zaki"), phi, alpha=opts.get("alpha", closures.ALPHA))
+        k = closures.mobility_prefactor(prof.radius(sp)) * f
+        new[sp] = flux_from_stress(prof.y, prof.field("sigma22", sp), k, method=opts.get("method", "fe"),
+                                   degree=opts.get("degree", 20))
+    out = prof
+    for sp, j in new.items():
+        out = out.with_fields(sp, {"flux": j})
+    out.attrs["flux_source"] = f"sigma22 ({opts.get('method', 'fe')}, Eq. 11)"
+    return out, [f"flux from sigma22 (Eq. 11, {opts.get('method', 'fe')}) for species {', '.join(species)}"]
+
+
+def run(scene, out, progress=True, input_path=None, calibrated=None):
+    f = dict(scene["flux"])
+    src = phi_route.resolve_path(scene.path, f["input"]) if f["input"] else input_path
+    prof = Profiles.load(src)
+    res, lines = flux_profiles(prof, f, progress, calibrated=calibrated, base_path=scene.path)
+    res.attrs["scene"] = scene.text
+    out = Path(out)
+    res.save(out)
+    png = out.with_suffix(".png")
+    from ..plots import plot_profiles
+
+    sp = list(f["species"] or (["large", "small"] if prof.bidisperse() else ["all"]))
+    plot_profiles(res, ["phi", "flux"], png, species=sp, overlays={"phi": "phi_smoothed"},
+                  title="flux from volume fraction (Eq. 22): phi data solid, smoothed dashed")
+    return lines + [f"wrote {out} and {png}"]
