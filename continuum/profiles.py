@@ -21,6 +21,7 @@ same folder, then ``os.replace``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -147,10 +148,7 @@ class Profiles:
         import h5py
 
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
+        with atomic_path(path) as tmp:
             with h5py.File(tmp, "w") as f:
                 f.attrs["format"] = FORMAT
                 f.attrs["version"] = VERSION
@@ -187,11 +185,6 @@ class Profiles:
                         d.dims[1].attach_scale(dg)
                         d.dims[0].label = "y"
                         d.dims[1].label = "gamma"
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
         return path
 
     @classmethod
@@ -339,7 +332,7 @@ class Profiles:
                     vals = [repr(float(Y[i, k])), repr(float(G[i, k]))]
                     vals += ["" if np.isnan(c[i, k]) else repr(float(c[i, k])) for c in cols]
                     lines.append(",".join([sp, *vals]))
-        _atomic_write_text(path, "\n".join(lines) + "\n")
+        atomic_write_text(path, "\n".join(lines) + "\n")
         return path
 
     def to_xdmf(self, path):
@@ -374,10 +367,24 @@ def _provenance():
             "argv": list(sys.argv), "python": platform.python_version(), "platform": platform.platform()}
 
 
-def _atomic_write_text(path, text):
+@contextlib.contextmanager
+def atomic_path(path):
+    """A temporary file beside ``path`` to write; renamed onto ``path`` on success, removed on failure."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path, text):
+    """Write text atomically (``atomic_path``)."""
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+    return Path(path)

@@ -218,7 +218,9 @@ def cmd_calibrate(args):
     from continuum.profiles import Profiles
 
     from . import phi_route
-    from .stages.calibrate import calibrate_profiles, fitted_scene_text, write_text
+    from continuum.profiles import atomic_write_text
+
+    from .stages.calibrate import calibrate_profiles, fitted_scene_text
 
     out = _out_path(args.output, (".toml",))
     prof = Profiles.load(args.input)
@@ -245,7 +247,7 @@ def cmd_calibrate(args):
         if val is not None and not ok(val):
             raise UsageError(f"{name} {val}: out of range")
     res = calibrate_profiles(prof, fit, params, opts, progress=not args.quiet)
-    write_text(out, fitted_scene_text(res, args.input, " ".join(["suspflow calibrate"] + sys.argv[2:]),
+    atomic_write_text(out, fitted_scene_text(res, args.input, " ".join(["suspflow calibrate"] + sys.argv[2:]),
                                       float(prof.gamma[-1])))
     for line in res.lines():
         print(line)

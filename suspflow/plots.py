@@ -64,6 +64,10 @@ def plot_profiles(profiles, fields, path, species=None, strains=5, overlays=None
     axes[0][0].legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
+    return _save(plt, fig, path)
+
+
+def _save(plt, fig, path):
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -112,12 +116,7 @@ def plot_comparison(profiles, reference, fields, path, species=None, strains=5, 
             axx.set_xlabel("y / a")
             axx.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def _strain_label(gamma, k):

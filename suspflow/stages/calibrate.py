@@ -9,11 +9,10 @@ a text report beside it.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 
+from continuum.profiles import atomic_write_text
 from continuum.sbm import SBMNumerics
 
 from .. import phi_route
@@ -134,21 +133,6 @@ def fitted_scene_text(result, data_name, command, strain):
     return "\n".join(lines) + "\n"
 
 
-def write_text(path, text):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def run(scene, out, progress=True, input_path=None):
     from continuum.profiles import Profiles
 
@@ -158,5 +142,5 @@ def run(scene, out, progress=True, input_path=None):
     params = base_params(scene, prof)
     res = calibrate_profiles(prof, c["fit"], params, c, progress)
     out = Path(out)
-    write_text(out, fitted_scene_text(res, str(src), f"[calibrate] of {scene.path}", float(prof.gamma[-1])))
+    atomic_write_text(out, fitted_scene_text(res, str(src), f"[calibrate] of {scene.path}", float(prof.gamma[-1])))
     return res.lines() + [f"wrote {out} (a scene with the fitted [sbm] parameters)"]
