@@ -20,6 +20,19 @@ contact scheme (explicit AB2 with the stiffness rule, IMEX SBDF2) continues from
 that same state for 0.5 strain units; reported are solves per strain, seconds per
 strain and their ratio, the Newton and CG work of the IMEX step and the closest
 approaches. Writes benchmarks/results/fcm_dynamics.md.
+
+    python benchmarks/bench_fcm_dynamics.py --planners 95 300 1000 3000 6875 --planners-only
+
+compares the FFTW planners of the [particles] key ``planner`` in one run
+(``compare_planners``): for each N (95: the small_mono_fcm box, 10a x 10a x 10a) and
+with and without stresslets, one mobility with FFTW_ESTIMATE plans (planner
+"estimate", deterministic without a wisdom file) and one with FFTW_MEASURE plans
+(planners "measure" and "wisdom": the same plans, measured once, or imported from the
+machine's wisdom file), the two steppers stepping from the same random start, timed in
+alternating rounds (best round per planner); also the planning times (ESTIMATE,
+MEASURE from scratch, MEASURE from imported wisdom) and the bare FFTs of one Stokes
+solve. It replaces the section "## FFTW planners" of the results file and keeps the
+rest; the full benchmark keeps that section too.
 """
 
 from __future__ import annotations
@@ -34,8 +47,10 @@ import numpy as np
 
 from particles.dynamics import SimConfig, State, Stepper, default_mobility
 from particles.initial import composition, random_start
+from particles.planning import isolated_wisdom, roundoff_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
+PLANNER_SECTION = "## FFTW planners"
 PHASES = {"spreading": ("weights", "spread"), "transforms": ("fft",),
           "y-solve": ("green", "wall_correction"), "interpolation": ("interpolate",)}
 
@@ -43,6 +58,8 @@ PHASES = {"spreading": ("weights", "spread"), "transforms": ("fft",),
 def geometry(n):
     if n == 6875:
         return 30.0, 40.0, 60.0
+    if n == 95:                       # cases/small_mono_fcm.toml
+        return 10.0, 10.0, 10.0
     ly = 20.0
     side = math.sqrt(n * 4.0 / 3.0 * math.pi / (0.4 * ly))
     return side, ly, side
@@ -112,11 +129,147 @@ def compare_schemes(n, develop=2.0, span=0.5):
     return comp.n, out
 
 
+def compare_planners(n, stresslets, steps, rounds=9, fft_reps=5):
+    """FFTW_ESTIMATE against FFTW_MEASURE plans on the same state, in alternating rounds."""
+    lx, ly, lz = geometry(n)
+    eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
+    cfg = SimConfig(lx=lx, ly=ly, lz=lz, f_d=0.0288, dt=4e-3, effects=eff)
+    comp = composition(lx, ly, lz, 0.4)
+    pos = random_start(comp, cfg.lengths, True, seed=0)
+    mobs, plan_time = {}, {}
+    mobs["estimate"] = default_mobility(cfg, comp.radii, "FFTW_ESTIMATE")
+    plan_time["estimate"] = mobs["estimate"].stokes.planning_time
+    with isolated_wisdom(None) as w:
+        mobs["measure"] = default_mobility(cfg, comp.radii, "FFTW_MEASURE")
+    plan_time["measure"] = mobs["measure"].stokes.planning_time
+    with isolated_wisdom(w["wisdom"]):
+        reused = default_mobility(cfg, comp.radii, "FFTW_MEASURE")
+    plan_time["wisdom"] = reused.stokes.planning_time
+    del reused
+    runs = {}
+    for name, mob in mobs.items():
+        stepper = Stepper(cfg, comp.radii, mob)
+        state = State(positions=pos.copy(), images=np.zeros(pos.shape, np.int64))
+        ev = stepper.evaluate(state.positions)
+        for _ in range(2):                     # warm-up: Numba loaded, first steps taken
+            ev = stepper.advance(state, ev)
+        runs[name] = [stepper, state, ev]
+    samples = {name: [] for name in mobs}
+    fft = {name: math.inf for name in mobs}
+    for r in range(rounds):
+        for name in (("estimate", "measure") if r % 2 == 0 else ("measure", "estimate")):
+            stepper, state, ev = runs[name]
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                ev = stepper.advance(state, ev)
+            samples[name].append((time.perf_counter() - t0) / steps)
+            runs[name][2] = ev
+        for _ in range(fft_reps):             # bare transforms, alternating single calls
+            for name in mobs:
+                t0 = time.perf_counter()
+                mobs[name].stokes.transforms_only()
+                fft[name] = min(fft[name], time.perf_counter() - t0)
+    best = {name: min(v) for name, v in samples.items()}
+    paired = float(np.median(np.array(samples["estimate"]) / np.array(samples["measure"])))
+    g = mobs["estimate"].grid
+    return dict(n=comp.n, stresslets=stresslets, grid=(g.nx, g.nyp, g.nz), plan=plan_time, step=best,
+                paired=paired, fft=fft, steps=steps, rounds=rounds,
+                threads=roundoff_provenance(mobs["measure"])["threads"])
+
+
+def planner_section(rows, command):
+    import datetime
+    import platform
+
+    from particles.planning import _cpu_model
+
+    t = rows[0]["threads"] if rows else {}
+    lines = [PLANNER_SECTION, "",
+             f"Command: `{command}` ({datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}, "
+             f"{platform.node()}, {_cpu_model()}, {os.cpu_count()} cores shared with other jobs, "
+             f"Numba threads {t.get('numba')}, FFTW threads {t.get('fftw')}).", "",
+             "Both planners step from the same random start in one process, in alternating rounds "
+             "(9 rounds; phi_B = 0.4, walls, contact, IMEX, dt = 4e-3, grid a/3); the FFTs of the two are "
+             "timed alternately, best of 45 calls each. "
+             "ESTIMATE = planner \"estimate\" (deterministic without a wisdom file); MEASURE = planners "
+             "\"measure\" and \"wisdom\" (the same plans; \"wisdom\" measures a transform once per "
+             "machine and imports it after). Plan times: ESTIMATE / MEASURE from scratch / MEASURE from "
+             "imported wisdom. FFTs: the bare transforms of one Stokes solve. With other jobs on the machine the "
+             "best-round step ratio is noisy; the median of the paired rounds (E and M timed one after the "
+             "other) is the better estimate, the FFT ratio the steadiest.", "",
+             "| N | stresslets | grid (nx x nyp x nz) | plan E / M / wisdom [s] | FFTs E / M [ms] | FFT ratio E/M "
+             "| s/step E / M (best) | step ratio E/M: best, median of paired rounds |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        p, f, s = r["plan"], r["fft"], r["step"]
+        lines.append(f"| {r['n']} | {'yes' if r['stresslets'] else 'no'} | {'x'.join(map(str, r['grid']))} | "
+                     f"{p['estimate']:.2f} / {p['measure']:.2f} / {p['wisdom']:.3f} | "
+                     f"{f['estimate'] * 1e3:.2f} / {f['measure'] * 1e3:.2f} | {f['estimate'] / f['measure']:.2f} | "
+                     f"{s['estimate']:.4f} / {s['measure']:.4f} | {s['estimate'] / s['measure']:.2f}, "
+                     f"{r['paired']:.2f} |")
+    return lines
+
+
+def replace_section(text, heading, block):
+    """``text`` with the section starting at ``heading`` (to the next '## ' or the end)
+    replaced by ``block`` (appended if absent)."""
+    lines = text.rstrip("\n").split("\n") if text else []
+    if heading in lines:
+        a = lines.index(heading)
+        b = next((i for i in range(a + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+        lines = lines[:a] + block + ([""] + lines[b:] if b < len(lines) else [])
+    else:
+        lines = lines + [""] + block
+    return "\n".join(lines) + "\n"
+
+
+def existing_section(path, heading):
+    if not path.exists():
+        return None
+    lines = path.read_text().rstrip("\n").split("\n")
+    if heading not in lines:
+        return None
+    a = lines.index(heading)
+    b = next((i for i in range(a + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+    return lines[a:b]
+
+
+def run_planners(sizes, argv):
+    rows = []
+    for n in sizes:
+        for st in (False, True):
+            steps = 5 if n <= 1000 else (2 if n <= 3000 else 1)
+            r = compare_planners(n, st, steps)
+            rows.append(r)
+            print(f"N={r['n']:5d} stresslets={st!s:5} grid {r['grid']} plan {r['plan']} "
+                  f"fft E/M {r['fft']['estimate'] / r['fft']['measure']:.2f} "
+                  f"step E/M {r['step']['estimate']:.4f}/{r['step']['measure']:.4f} "
+                  f"= {r['step']['estimate'] / r['step']['measure']:.2f} (paired median {r['paired']:.2f})",
+                  flush=True)
+    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
+    command = f"NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}"
+    return planner_section(rows, command)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000, 6875])
     ap.add_argument("--compare-n", type=int, default=300)
+    ap.add_argument("--planners", type=int, nargs="*", default=[],
+                    help="also compare the FFTW planners at these N (95: the small_mono_fcm box)")
+    ap.add_argument("--planners-only", action="store_true",
+                    help="only the planner comparison: replace its section of the results file")
     args = ap.parse_args()
+    import sys
+
+    out = RESULTS / "fcm_dynamics.md"
+    planners = run_planners(args.planners, sys.argv[1:]) if args.planners else existing_section(out, PLANNER_SECTION)
+    if args.planners_only:
+        RESULTS.mkdir(exist_ok=True)
+        text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
+        out.write_text(replace_section(text, PLANNER_SECTION, planners or []))
+        print("\n".join(planners or []))
+        return
     n_cmp, cmp = compare_schemes(args.compare_n)
     for k, v in cmp.items():
         print(k, v, flush=True)
@@ -168,8 +321,10 @@ def main():
             t = 600 * 20 / 1.28 / 4e-3 * factor * r["per_solve"]
             lines.append(f"- stresslets {'yes' if r['stresslets'] else 'no'}: {r['per_solve']:.2f} s/solve -> "
                          f"{t:.3g} s = {t / 86400:.0f} days on this machine")
+    if planners:
+        lines += [""] + planners
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "fcm_dynamics.md").write_text("\n".join(lines) + "\n")
+    out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -53,6 +53,7 @@ EXTRA_FIELDS = {
     "phi_smoothed": ("1", "volume fraction smoothed for the flux from volume fraction (Eq. 22)"),
     "sigma22_reference": ("mu/time", "sigma22 of a reference (truth) file, for comparison"),
     "flux_reference": ("a/time", "flux of a reference (truth) file, for comparison"),
+    "sigma22_predicted": ("mu/time", "sigma22 predicted by a learned operator (MOR-Physics)"),
     "shear_rate": ("1/time", "shear rate du_z/dy"),
 }
 SPECIES = ("all", "large", "small")
@@ -353,18 +354,38 @@ class Profiles:
 
 
 def _provenance():
-    """Who wrote the file: package version, time, command line, Python and platform."""
+    """Who wrote the file: package version, time, command line, Python and platform, and
+    what determines the round-off of the numbers: versions of the numerical libraries
+    (importlib.metadata: nothing is imported), thread settings (environment, and the
+    thread counts of numba / torch where the process has already imported them). The
+    FFTW planner and backend of particle data are in the trajectory's entry of ``history``."""
+    import os
     import platform
     import sys
     from datetime import datetime, timezone
     from importlib import metadata
 
-    try:
-        version = metadata.version("suspflow")
-    except metadata.PackageNotFoundError:
-        version = "unknown"
-    return {"suspflow": version, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "argv": list(sys.argv), "python": platform.python_version(), "platform": platform.platform()}
+    def version(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return None
+
+    threads = {key.lower(): os.environ.get(key)
+               for key in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    threads["cpu_count"] = os.cpu_count()
+    numba = sys.modules.get("numba")
+    if numba is not None and hasattr(numba, "get_num_threads"):
+        threads["numba"] = int(numba.get_num_threads())
+    torch = sys.modules.get("torch")
+    if torch is not None and hasattr(torch, "get_num_threads"):
+        threads["torch"] = int(torch.get_num_threads())
+    versions = {name: version(name) for name in
+                ("numpy", "scipy", "pyfftw", "numba", "llvmlite", "torch", "scikit-fem", "h5py")}
+    return {"suspflow": version("suspflow") or "unknown",
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "argv": list(sys.argv), "python": platform.python_version(), "platform": platform.platform(),
+            "machine": platform.machine(), "versions": versions, "threads": threads}
 
 
 @contextlib.contextmanager

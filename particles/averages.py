@@ -81,7 +81,9 @@ def trajectory_profiles(path, dy=0.25, species_radius=None, frames=None):
     attrs = {"sigma_w": f_d * ly / 2.0, "H_y": ly, "L_x": float(t["edges"][0]),
              "L_z": float(t["edges"][2]), "radius_large": 1.0,
              "provenance": {"source": "particles FCM trajectory", "trajectory": str(path),
-                            "config": cfg}}
+                            "config": cfg,
+                            # what determined the trajectory's round-off, per run segment
+                            "roundoff": t["parameters"].get("provenance")}}
     if "small" in groups:
         attrs["radius_small"] = float(radii[species == 1][0])
     return Profiles(y, gamma, fields, attrs)

@@ -60,7 +60,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import pathlib
 import time as _time
 from dataclasses import dataclass, field
@@ -68,7 +67,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from . import h5md
+from . import h5md, planning
 from .cells import NeighbourList, min_image
 from .contact import (F_REF, R_REF_FACTOR, contact_force_stiffness, pair_contact_forces,
                       wall_contact_forces)
@@ -111,6 +110,7 @@ class SimConfig:
     max_subdivisions: int = 8
     skin: float = 0.2
     contact_scheme: str = "imex"
+    planner: str = "wisdom"
 
     def to_dict(self):
         d = dataclasses.asdict(self)
@@ -171,13 +171,24 @@ def build_force_effects(config, radii, nlist):
     return effects
 
 
-def default_mobility(config, radii):
-    """particles.Mobility in particles.Box, as the scene's effects ask."""
+def default_mobility(config, radii, fftw_flag=None):
+    """particles.Mobility in particles.Box, as the scene's effects ask; ``fftw_flag``
+    defaults to the flag of ``config.planner`` (the plans are then those of the process's
+    wisdom: :func:`simulate` plans through ``planning.plan``)."""
     import particles
 
     box = particles.Box(config.lx, config.ly, config.lz, walls=config.walls)
+    flag = fftw_flag or planning.FFTW_FLAGS[config.planner]
     return particles.Mobility(box, radii, grid_spacing=config.grid_spacing,
-                              stresslets="stresslets" in config.effects, tol=config.tol)
+                              stresslets="stresslets" in config.effects, tol=config.tol, planner=flag)
+
+
+def mobility_plan_key(config, radii):
+    """Name of the FFTW problems of :func:`default_mobility` (grid, walls, FFTW threads)."""
+    import particles
+
+    box = particles.Box(config.lx, config.ly, config.lz, walls=config.walls)
+    return particles.Mobility.plan_key(box, radii, grid_spacing=config.grid_spacing)
 
 
 # --------------------------------------------------------------------------- state and step
@@ -578,23 +589,11 @@ CHECKPOINT = "checkpoint.h5"
 TRAJECTORY = "trajectory.h5"
 WISDOM = "fftw_wisdom.pkl"
 RESUME_FREE_KEYS = ("strain",)
-
-
-def _with_wisdom(path, build):
-    """Build the mobility with the run's FFTW wisdom: a resumed run plans the same
-    transforms as the first one, which keeps a restart bitwise identical."""
-    import pickle
-
-    import pyfftw
-
-    if path.exists():
-        pyfftw.import_wisdom(pickle.loads(path.read_bytes()))
-    mobility = build()
-    if not path.exists():
-        tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(pickle.dumps(pyfftw.export_wisdom()))
-        os.replace(tmp, path)
-    return mobility
+#: Values of keys added after a run could have started: a checkpoint without the key
+#: was written with this value (runs before the planner key measured their own plans).
+LEGACY_DEFAULTS = {"planner": "measure"}
+#: Planners that resume identically: both import the run's own measured plans.
+_RESUME_PLANS = {"wisdom": "measured", "measure": "measured", "estimate": "estimate"}
 
 
 def _checkpoint(path, state, stepper, comp, config):
@@ -616,9 +615,18 @@ def _checkpoint(path, state, stepper, comp, config):
     h5md.write_checkpoint(path, arrays, scalars, config.to_dict())
 
 
-def _same_run(a, b):
-    return {k: v for k, v in a.items() if k not in RESUME_FREE_KEYS} == \
-           {k: v for k, v in b.items() if k not in RESUME_FREE_KEYS}
+def _resume_view(params):
+    d = {**LEGACY_DEFAULTS, **params}
+    d = {k: v for k, v in d.items() if k not in RESUME_FREE_KEYS}
+    d["planner"] = _RESUME_PLANS.get(d["planner"], d["planner"])
+    return d
+
+
+def _same_run(saved, params):
+    """Whether a checkpoint's configuration and ``params`` are the same run (all keys
+    equal except ``strain``; planners "wisdom" and "measure" both resume from the
+    run's own plans)."""
+    return _resume_view(saved) == _resume_view(params)
 
 
 def simulate(config, out, steps=None, strain=None, progress=True, mobility_factory=None):
@@ -644,7 +652,8 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     if resumed:
         arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
         if not _same_run(saved, params):
-            diff = sorted(k for k in params if saved.get(k) != params[k] and k not in RESUME_FREE_KEYS)
+            a, b = _resume_view(saved), _resume_view(params)
+            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
             raise ValueError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)})")
         state = State(positions=arrays["positions"], images=arrays["images"],
                       v_prev=arrays.get("v_prev"), disp_prev=arrays.get("disp_prev"), **{k: scalars[k] for k in (
@@ -657,9 +666,12 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
         init_seconds = _time.perf_counter() - t_start
     if mobility_factory is None:
-        mobility = _with_wisdom(out / WISDOM, lambda: default_mobility(config, comp.radii))
+        mobility, plan_info = planning.plan(config.planner,
+                                            lambda flag: default_mobility(config, comp.radii, flag),
+                                            run_wisdom=out / WISDOM, key=mobility_plan_key(config, comp.radii))
     else:
-        mobility = mobility_factory(config, comp.radii)
+        mobility, plan_info = mobility_factory(config, comp.radii), {"planner": None}
+    provenance = planning.roundoff_provenance(mobility, plan_info)
     stepper = Stepper(config, comp.radii, mobility)
     if resumed and "nlist_reference" in arrays:
         stepper.nlist.build(arrays["nlist_reference"])
@@ -669,7 +681,8 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
                       n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
     writer = h5md.TrajectoryWriter(traj_path, comp.radii, comp.species, config.lengths,
                                    config.walls, parameters,
-                                   resume_frames=state.frames if resumed else None)
+                                   resume_frames=state.frames if resumed else None,
+                                   provenance=dict(provenance, step=state.step))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -726,5 +739,9 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         f"particle-steps/s: {rate:.1f}",
         f"wrote: {traj_path} ({writer.frames} frames), {ckpt_path}",
     ]
+    if writer.roundoff_changes:
+        lines.append(f"note: this run's {', '.join(writer.roundoff_changes)} differ from the previous "
+                     "segment's (trajectory provenance): the continuation need not be bitwise that of "
+                     "an uninterrupted run")
     return lines
 

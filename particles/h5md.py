@@ -16,7 +16,12 @@ Trajectory layout (``trajectory.h5``, readable by standard H5MD readers)::
     observables/
         strain/{step,time,value}        gamma = (1/h) int U_z dt
         bulk_velocity/{step,time,value} U_z, mean particle streamwise velocity
-    parameters/                attrs: the run's configuration (JSON) and composition
+    parameters/                attrs: the run's configuration (JSON) and composition;
+                               provenance: JSON list, one entry per run segment (the
+                               first run and each resume, with its first step): library
+                               versions, FFTW version, thread counts, planner and the
+                               digest of the FFTW plans, backend, machine
+                               (particles.planning.roundoff_provenance)
 
 ``step`` and ``time`` are stored once (under position) and hard-linked into every
 other element of the same cadence. Each frame is followed by a flush, so a process
@@ -50,9 +55,11 @@ class TrajectoryWriter:
     """Append frames to an H5MD 1.1 file; ``frames`` is the count written so far."""
 
     def __init__(self, path, radii, species, lengths, walls, parameters, version="0.1.0",
-                 resume_frames=None):
+                 resume_frames=None, provenance=None):
         self.path = os.fspath(path)
         n = len(radii)
+        #: round-off determinants in which this segment differs from the previous one
+        self.roundoff_changes = []
         if resume_frames is None:
             self.f = h5py.File(self.path, "w")
             self._create(n, radii, species, lengths, walls, parameters, version)
@@ -61,7 +68,22 @@ class TrajectoryWriter:
             self.f = h5py.File(self.path, "r+")
             self.frames = int(resume_frames)
             self._truncate(self.frames)
+        if provenance is not None:
+            self._add_provenance(provenance)
         self.f.flush()
+
+    def _add_provenance(self, entry):
+        """Append this segment's provenance; segments that started at or after its first
+        step (cut back by the resume) are dropped."""
+        from .planning import roundoff_differences
+
+        par = self.f["parameters"]
+        old = json.loads(par.attrs["provenance"]) if "provenance" in par.attrs else []
+        step = entry.get("step", 0)
+        kept = [e for e in old if e.get("step", 0) < step]
+        if kept:
+            self.roundoff_changes = roundoff_differences(kept[-1], entry)
+        par.attrs["provenance"] = json.dumps(kept + [entry])
 
     def _create(self, n, radii, species, lengths, walls, parameters, version):
         f = self.f

@@ -16,6 +16,7 @@ accumulated, so the final answer needs no extra solve.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from . import fcm_kernels as K
 from .box import Box
-from .stokes import StokesSolver
+from .stokes import StokesGrid, StokesSolver, fft_threads
 
 __all__ = ["Mobility", "MobilityResult", "FluidField", "STRESSLET_BASIS"]
 
@@ -38,6 +39,14 @@ STRESSLET_BASIS = np.array([
     [[0, 0, _R2], [0, 0, 0], [_R2, 0, 0]],
     [[0, 0, 0], [0, 0, _R2], [0, _R2, 0]],
 ])
+
+
+def _dot(a, b):
+    """Sum of a * b in numpy's pairwise summation: the same for any thread count (np.vdot and
+    np.linalg.norm go to BLAS, whose threaded dot products sum partial results per thread on
+    long vectors: with OpenBLAS, 1 and 2 threads differed in the last bits from 2e4 entries)."""
+    return float(np.multiply(a, b).sum())
+
 
 _EPS = np.zeros((3, 3, 3))
 _EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
@@ -95,7 +104,9 @@ class Mobility:
     support : truncation radius of the envelopes in units of the monopole width s = a/sqrt(pi).
     max_iter : cap on CG iterations.
     threads : threads for FFTW and the Numba kernels (default: Numba's).
-    planner : FFTW planner flag ("FFTW_MEASURE", "FFTW_ESTIMATE", ...).
+    planner : FFTW planner flag ("FFTW_MEASURE", "FFTW_ESTIMATE", ...); ESTIMATE plans are
+        the same in every process, MEASURE plans are chosen by timing unless taken from
+        imported wisdom (``particles.planning``; the dynamics does this per run).
     """
 
     def __init__(self, box: Box, radii, grid_spacing: float | None = None, stresslets: bool = True,
@@ -116,13 +127,11 @@ class Mobility:
         self.max_iter = int(max_iter)
         self.stresslets = bool(stresslets)
         self.support = float(support)
-        if grid_spacing is None:
-            grid_spacing = radii.min() / 3.0 if radii.size else 1.0 / 3.0
+        grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         self.threads = int(threads or nb.config.NUMBA_NUM_THREADS)
         self.sigma_m = radii * K.MONOPOLE_WIDTH
         self.sigma_d = radii * K.DIPOLE_WIDTH
         self.trunc = self.support * self.sigma_m
-        rmax = float(self.trunc.max()) if radii.size else 0.0
         self.stokes = StokesSolver(box, grid_spacing, mu=mu, pad=rmax, threads=self.threads, planner=planner)
         g = self.stokes.grid
         self.grid = g
@@ -139,6 +148,25 @@ class Mobility:
         self._precond = (20.0 / 3.0) * np.pi * self.mu * radii ** 3
         self._nograd = np.zeros((self.n, 3, 3))
         self._timings = {}
+
+    @staticmethod
+    def _grid_setup(radii, grid_spacing, support):
+        """(grid spacing, padding = largest envelope truncation radius) of the Stokes grid."""
+        if grid_spacing is None:
+            grid_spacing = radii.min() / 3.0 if radii.size else 1.0 / 3.0
+        rmax = float(support * (radii * K.MONOPOLE_WIDTH).max()) if radii.size else 0.0
+        return grid_spacing, rmax
+
+    @classmethod
+    def plan_key(cls, box: Box, radii, grid_spacing: float | None = None, support: float = 4.0,
+                 threads: int | None = None) -> str:
+        """Name of the FFTW problems a mobility with these arguments plans (grid, walls, FFTW
+        threads), without planning: e.g. ``"30x40x30-walls-fftw1"``."""
+        radii = np.atleast_1d(np.asarray(radii, dtype=np.float64))
+        spacing, rmax = cls._grid_setup(radii, grid_spacing, float(support))
+        g = StokesGrid(box, spacing, rmax)
+        fft = fft_threads(g, int(threads or nb.config.NUMBA_NUM_THREADS))
+        return f"{g.nx}x{g.nyp}x{g.nz}-{'walls' if box.walls else 'periodic'}-fftw{fft}"
 
     # ------------------------------------------------------------------ pieces
     def _tick(self, key, t0):
@@ -269,7 +297,7 @@ class Mobility:
         dv = np.zeros((n, 3))
         dgrad = np.zeros((n, 3, 3))
         dwall = np.zeros((2, 3))
-        bnorm = np.linalg.norm(e0)
+        bnorm = math.sqrt(_dot(e0, e0))
         if bnorm == 0.0:
             return x, dv, dgrad, dwall, 0, 0.0
         r = e0.copy()
@@ -280,23 +308,23 @@ class Mobility:
         precond = self._precond[:, None]
         z = precond * r
         p = z.copy()
-        rz = np.vdot(r, z)
-        resid = np.linalg.norm(r) / bnorm
+        rz = _dot(r, z)
+        resid = math.sqrt(_dot(r, r)) / bnorm
         it = 0
         self._tick("cg", t)
         while resid > self.tol and it < self.max_iter:
             ap, vp, gp, wp = self._apply(p)
             t = time.perf_counter()
-            alpha = rz / np.vdot(p, ap)
+            alpha = rz / _dot(p, ap)
             x += alpha * p
             dv += alpha * vp
             dgrad += alpha * gp
             dwall += alpha * wp
             r -= alpha * ap
             it += 1
-            resid = np.linalg.norm(r) / bnorm
+            resid = math.sqrt(_dot(r, r)) / bnorm
             z = precond * r
-            rz_new = np.vdot(r, z)
+            rz_new = _dot(r, z)
             p = z + (rz_new / rz) * p
             rz = rz_new
             self._tick("cg", t)

@@ -23,6 +23,7 @@ smooth (spectral accuracy is kept).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 
@@ -31,12 +32,19 @@ import numpy as np
 import pyfftw
 
 from .box import Box
+from .planning import isolated_wisdom
 
 __all__ = ["StokesGrid", "StokesSolver", "smooth_size"]
 
 
 #: Grids with fewer nodes than this run their FFTs on one thread.
 SMALL_GRID = 1 << 17
+
+
+def fft_threads(grid, threads: int) -> int:
+    """FFTW threads of a solver on ``grid`` with ``threads`` threads: FFTW threads only pay
+    on large grids (thread start-up dominates small transforms)."""
+    return int(threads) if grid.points >= SMALL_GRID else 1
 
 
 def smooth_size(n: int) -> int:
@@ -287,6 +295,11 @@ class StokesSolver:
     (the mean pressure gradient): with walls it adds the exact Poiseuille profile
     f y (H - y) / (2 mu); in a periodic box it is balanced by the mean pressure gradient,
     and the mean fluid velocity is zero.
+
+    ``planner``: FFTW planner flag. ``"FFTW_ESTIMATE"`` plans are made on an empty
+    process wisdom, so they are the same in every process; ``"FFTW_MEASURE"`` plans
+    use the process's wisdom (import a wisdom file first to reproduce a plan; see
+    ``particles.planning``).
     """
 
     def __init__(self, box: Box, grid_spacing: float, mu: float = 1.0, pad: float = 0.0,
@@ -295,25 +308,19 @@ class StokesSolver:
         self.mu = float(mu)
         self.grid = g = StokesGrid(box, grid_spacing, pad)
         self.threads = int(threads or nb.config.NUMBA_NUM_THREADS or os.cpu_count() or 1)
-        # FFTW threads only pay on large grids (thread start-up dominates small transforms)
-        self.fft_threads = self.threads if g.points >= SMALL_GRID else 1
+        self.fft_threads = fft_threads(g, self.threads)
         nzr = g.nz // 2 + 1
         self.force = pyfftw.zeros_aligned((3, g.nx, g.nyp, g.nz), dtype=np.float64)
         self.velocity = pyfftw.zeros_aligned((3, g.nx, g.nyp, g.nz), dtype=np.float64)
         self._fk = pyfftw.zeros_aligned((3, g.nx, g.nyp, nzr), dtype=np.complex128)
         self._gk = pyfftw.zeros_aligned((3, g.nx, g.nyp, nzr), dtype=np.complex128)
         flags = (planner, "FFTW_DESTROY_INPUT")
+        self.planner = planner
         t0 = time.perf_counter()
-        self._fft_forward = pyfftw.FFTW(self.force, self._fk, axes=(1, 2, 3), direction="FFTW_FORWARD",
-                                        flags=flags, threads=self.fft_threads)
-        if box.walls:
-            self._fft_y = pyfftw.FFTW(self._fk, self._gk, axes=(2,), direction="FFTW_BACKWARD",
-                                      flags=flags, threads=self.fft_threads)
-            self._fft_xz = pyfftw.FFTW(self._gk, self.velocity, axes=(1, 3), direction="FFTW_BACKWARD",
-                                       flags=flags, threads=self.fft_threads)
-        else:
-            self._fft_back = pyfftw.FFTW(self._fk, self.velocity, axes=(1, 2, 3), direction="FFTW_BACKWARD",
-                                         flags=flags, threads=self.fft_threads)
+        # FFTW_ESTIMATE plans are deterministic only if planned without the process's
+        # wisdom: FFTW would otherwise reuse an earlier FFTW_MEASURE plan of the same problem
+        with isolated_wisdom() if planner == "FFTW_ESTIMATE" else contextlib.nullcontext():
+            self._plan(box, flags)
         self.planning_time = time.perf_counter() - t0
         self.force[...] = 0.0
         self.velocity[...] = 0.0
@@ -332,6 +339,18 @@ class StokesSolver:
         self.wall_gradient = np.zeros((2, 3, g.nx, g.nz))
         self.wall_stress = np.zeros((2, 3))
         self.timings = {}
+
+    def _plan(self, box, flags):
+        self._fft_forward = pyfftw.FFTW(self.force, self._fk, axes=(1, 2, 3), direction="FFTW_FORWARD",
+                                        flags=flags, threads=self.fft_threads)
+        if box.walls:
+            self._fft_y = pyfftw.FFTW(self._fk, self._gk, axes=(2,), direction="FFTW_BACKWARD",
+                                      flags=flags, threads=self.fft_threads)
+            self._fft_xz = pyfftw.FFTW(self._gk, self.velocity, axes=(1, 3), direction="FFTW_BACKWARD",
+                                       flags=flags, threads=self.fft_threads)
+        else:
+            self._fft_back = pyfftw.FFTW(self._fk, self.velocity, axes=(1, 2, 3), direction="FFTW_BACKWARD",
+                                         flags=flags, threads=self.fft_threads)
 
     # -- the pieces, timed separately so that the cost split can be reported --------
     def _tick(self, key, t0):

@@ -2,8 +2,9 @@
 
 Used by ``suspflow run`` (a scene's [particles] section) and ``suspflow simulate``.
 Writes, in the output directory: trajectory.h5 (H5MD 1.1), checkpoint.h5 (the
-run resumes from it), fftw_wisdom.pkl (so a resumed run plans the same
-transforms) and profiles.h5 (phasic averages, continuum.profiles layout).
+run resumes from it), fftw_wisdom.pkl (the run's FFTW plans, so a resumed run plans
+the same transforms; not with planner = "estimate") and profiles.h5 (phasic
+averages, continuum.profiles layout).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 
 from particles.dynamics import (CONTACT_SCHEMES, EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, max_dt,
                                 simulate)
+from particles.planning import PLANNERS
 
 from ..schema import Key, SceneError
 
@@ -40,6 +42,11 @@ SCHEMA = {
     "max_subdivisions": Key(int, default=8, lo=0, hi=20, doc="a step may be halved this many times"),
     "skin": Key(float, default=0.2, lo=0, lo_open=True, doc="neighbour-list skin / a_L"),
     "profile_dy": Key(float, default=0.25, lo=0, lo_open=True, doc="y spacing of the averaged profiles"),
+    "planner": Key(str, default="wisdom", choices=PLANNERS,
+                   doc="FFTW plans: 'wisdom' (FFTW_MEASURE plans shared through this machine's wisdom files: "
+                       "separate runs bitwise identical), 'estimate' (FFTW_ESTIMATE: identical without any "
+                       "file, slower transforms) or 'measure' (FFTW_MEASURE planned by each run: separate "
+                       "runs differ in round-off)"),
 }
 
 
@@ -56,7 +63,7 @@ def config_from_scene(scene):
         checkpoint_every=p["checkpoint_every"], inflation_steps=p["inflation_steps"],
         f_ref=p["f_ref"], guard_fraction=p["guard_fraction"],
         contact_mobility=p["contact_mobility"], max_subdivisions=p["max_subdivisions"],
-        skin=p["skin"], contact_scheme=p["contact_scheme"])
+        skin=p["skin"], contact_scheme=p["contact_scheme"], planner=p["planner"])
 
 
 def validate(scene):

@@ -31,3 +31,8 @@ class FreeDrainingMobility:
 
 def free_draining(config, radii):
     return FreeDrainingMobility(config, radii)
+
+
+#: A small walled channel for runs with the free-draining double (SimConfig keywords).
+FD_CONFIG = dict(lx=10.0, ly=10.0, lz=10.0, f_d=0.1152, dt=4e-3, strain=5.0, output_every=0.02,
+                 checkpoint_every=0.1, contact_mobility=1.0, seed=2)

@@ -1,38 +1,20 @@
 """Checkpoint/resume (bitwise) and SIGKILL safety of the FCM dynamics output."""
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
-from dyn_doubles import free_draining
+from dyn_doubles import FD_CONFIG, free_draining
+from dyn_runs import assert_same_trajectory, frames_on_disk, kill_when
 from particles.dynamics import SimConfig, simulate
 from particles.h5md import read_checkpoint, read_trajectory
 
 HERE = Path(__file__).parent
-ARRAYS = ("position", "image", "velocity", "stresslet", "contact_stress", "step", "time",
-          "strain", "bulk_velocity")
-
-FD_CONFIG = dict(lx=10.0, ly=10.0, lz=10.0, f_d=0.1152, dt=4e-3, strain=5.0, output_every=0.02,
-                 checkpoint_every=0.1, contact_mobility=1.0, seed=2)
-
-
-def assert_same_trajectory(a, b):
-    ta, tb = read_trajectory(Path(a) / "trajectory.h5"), read_trajectory(Path(b) / "trajectory.h5")
-    assert len(ta["step"]) == len(tb["step"]) > 2
-    for key in ARRAYS:
-        assert np.array_equal(ta[key], tb[key]), key
-    ca, cb = read_checkpoint(Path(a) / "checkpoint.h5"), read_checkpoint(Path(b) / "checkpoint.h5")
-    for key in ca[0]:
-        assert np.array_equal(ca[0][key], cb[0][key]), key
-    assert ca[1] == cb[1]
 
 
 def test_resume_is_bitwise_free_draining(tmp_path):
@@ -90,13 +72,6 @@ simulate(SimConfig(**json.loads(sys.argv[1])), sys.argv[2], steps=int(sys.argv[3
 """
 
 
-def frames_on_disk(path):
-    try:
-        return len(read_trajectory(path)["step"])
-    except Exception:
-        return 0
-
-
 @pytest.mark.parametrize("kill_after_frames", [6, 17])
 def test_sigkill_leaves_readable_files_and_resume_matches(tmp_path, kill_after_frames):
     steps = 2500
@@ -105,18 +80,8 @@ def test_sigkill_leaves_readable_files_and_resume_matches(tmp_path, kill_after_f
     script.write_text(KILL_SCRIPT.format(here=str(HERE)))
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, str(script), json.dumps(cfg), str(out), str(steps)])
-    try:
-        deadline = time.time() + 240
-        while frames_on_disk(out / "trajectory.h5") < kill_after_frames:
-            assert proc.poll() is None, "run ended before it could be killed"
-            assert time.time() < deadline
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    assert kill_when(proc, lambda: frames_on_disk(out / "trajectory.h5") >= kill_after_frames), \
+        "run ended before it could be killed"
     traj = read_trajectory(out / "trajectory.h5")
     arrays, scalars, _ = read_checkpoint(out / "checkpoint.h5")
     lost = traj["strain"][-1] - scalars["strain"]

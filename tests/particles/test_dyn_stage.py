@@ -40,6 +40,7 @@ def scene(tmp_path, suspension=MONO, particles='effects = ["walls", "contact"]',
     (dict(particles='effects = ["contact", "friction"]'), r"\[particles\] effects"),
     (dict(particles='stepz = 3'), r"unknown key 'stepz'"),
     (dict(particles='contact_scheme = "implicit"'), r"\[particles\] contact_scheme = .implicit.: allowed .*imex"),
+    (dict(particles='planner = "fast"'), r"\[particles\] planner = .fast.: allowed .*wisdom.*estimate.*measure"),
 ])
 def test_bad_scenes_are_one_line_errors(tmp_path, kw, match):
     with pytest.raises(SceneError, match=match) as exc:

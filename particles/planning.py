@@ -1,0 +1,282 @@
+"""FFTW planning of the Stokes solver (deterministic plans, wisdom files) and the
+round-off provenance of a run.
+
+Why this module exists (docs/fcm_dynamics.md, "Reproducibility"): ``FFTW_MEASURE``
+chooses among algorithms by timing them, so two processes planning the same
+transform may pick different algorithms, whose results differ in the last bits
+(measured: 1.6e-13 in the positions after 0.6 strain of the small channel, growing
+chaotically in a dense suspension). Everything else in a step is a fixed sequence of
+floating-point operations for a given machine, library versions and thread count
+(the Numba kernels have no cross-thread reductions: 1 and 2 threads give bitwise
+equal trajectories), so fixing the plans fixes the trajectory.
+
+Planners of the [particles] stage (``SimConfig.planner``):
+
+- ``"wisdom"`` (default): ``FFTW_MEASURE`` plans shared through the machine's wisdom
+  files, one per Stokes grid and FFTW thread count (:func:`machine_wisdom_path`). The
+  first run on a machine that needs a grid measures its plans and stores them; every
+  later run imports them, so separate runs plan and round identically. Planning holds a
+  lock on the file, so runs started together do not measure concurrently. One file per
+  grid keeps the grids independent (FFTW would otherwise reuse sub-plans measured for
+  another grid) and makes the digest of a run's plans a property of its grid.
+- ``"estimate"``: ``FFTW_ESTIMATE``: no timing, no file; the same plans in every
+  process (also across machines with the same FFTW build and CPU features), but the
+  transforms are slower (benchmarks/results/fcm_dynamics.md).
+- ``"measure"``: ``FFTW_MEASURE`` planned afresh by the run (the behaviour before the
+  planner key existed): separate runs differ in round-off.
+
+With either measured planner the run keeps its plans in ``DIR/fftw_wisdom.pkl`` and a
+resumed run imports them, whatever the machine file says by then. Planning always
+happens on a process wisdom that holds only the intended wisdom
+(:func:`isolated_wisdom`): FFTW otherwise reuses any plan of the same transform made
+earlier in the process (an ``FFTW_ESTIMATE`` request is answered with an earlier
+``FFTW_MEASURE`` plan).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import pickle
+import platform
+import sys
+import tempfile
+from importlib import metadata
+from pathlib import Path
+
+PLANNERS = ("wisdom", "estimate", "measure")
+#: FFTW planner flag of each planner.
+FFTW_FLAGS = {"wisdom": "FFTW_MEASURE", "estimate": "FFTW_ESTIMATE", "measure": "FFTW_MEASURE"}
+#: Environment variable naming the machine wisdom directory (overrides the cache location).
+WISDOM_ENV = "SUSPFLOW_FFTW_WISDOM"
+#: Packages whose versions determine the round-off of a trajectory.
+VERSIONED = ("numpy", "scipy", "pyfftw", "numba", "llvmlite", "h5py", "torch")
+THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+# --------------------------------------------------------------------------- wisdom
+
+@contextlib.contextmanager
+def isolated_wisdom(initial=None):
+    """Plan inside this context on a process wisdom holding only ``initial``.
+
+    ``initial``: wisdom as returned by ``pyfftw.export_wisdom()`` (or None: empty). On
+    exit the yielded dict's ``"wisdom"`` is the wisdom the plans left (``initial`` plus
+    what was planned), and the process wisdom from before is restored.
+    """
+    import pyfftw
+
+    saved = pyfftw.export_wisdom()
+    out = {"wisdom": None}
+    pyfftw.forget_wisdom()
+    try:
+        if initial is not None:
+            pyfftw.import_wisdom(initial)
+        yield out
+        out["wisdom"] = pyfftw.export_wisdom()
+    finally:
+        pyfftw.forget_wisdom()
+        pyfftw.import_wisdom(saved)
+
+
+def _safe(text):
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(text))
+
+
+def machine_wisdom_dir() -> Path:
+    """Directory of the wisdom files that planner "wisdom" shares between runs on this
+    machine: ``$SUSPFLOW_FFTW_WISDOM`` if set, else
+    ``$XDG_CACHE_HOME/suspflow/fftw-wisdom-<host>-fftw<version>`` (``~/.cache`` by default)."""
+    env = os.environ.get(WISDOM_ENV)
+    if env:
+        return Path(env).expanduser()
+    import pyfftw
+
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return cache / "suspflow" / f"fftw-wisdom-{_safe(platform.node() or 'host')}-fftw{pyfftw.fftw_version}"
+
+
+def machine_wisdom_path(key) -> Path:
+    """The machine wisdom file of the FFTW problems named ``key`` (``Mobility.plan_key``)."""
+    return machine_wisdom_dir() / f"{_safe(key)}.pkl"
+
+
+def read_wisdom(path):
+    """Wisdom stored in ``path`` (a pickled ``pyfftw.export_wisdom()``), None if absent."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        wisdom = tuple(pickle.loads(path.read_bytes()))
+    except Exception as exc:
+        raise ValueError(f"{path}: not an FFTW wisdom file ({exc})") from None
+    if not all(isinstance(w, bytes) for w in wisdom):
+        raise ValueError(f"{path}: not an FFTW wisdom file")
+    return wisdom
+
+
+def write_wisdom(path, wisdom):
+    """Store wisdom atomically (temporary file beside ``path``, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(pickle.dumps(tuple(wisdom)))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def wisdom_digest(wisdom) -> str | None:
+    """sha256 of the wisdom's entries (identifies the plans a run used). FFTW exports
+    the same entries in an order that varies between processes, so they are sorted."""
+    if wisdom is None:
+        return None
+    return hashlib.sha256(b"\0".join(b"\n".join(sorted(bytes(w).splitlines())) for w in wisdom)).hexdigest()
+
+
+@contextlib.contextmanager
+def file_lock(path):
+    """Exclusive lock on ``path + '.lock'`` (POSIX flock; no lock where unavailable)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(str(path) + ".lock", "a+b") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def plan(planner, build, run_wisdom=None, key="default"):
+    """Build the mobility with the plans ``planner`` asks for; returns (mobility, info).
+
+    ``build(flag)`` constructs the mobility with FFTW planner flag ``flag``; ``key`` names
+    its FFTW problems (``Mobility.plan_key``: the machine wisdom file of planner "wisdom").
+    ``run_wisdom``: the run's own wisdom file (``DIR/fftw_wisdom.pkl``); if it exists
+    (a resumed run) the measured planners import it and nothing else; otherwise it is
+    written with the plans used. ``info`` (for the provenance): planner, flag, the
+    wisdom source and the digest of the plans.
+    """
+    if planner not in PLANNERS:
+        raise ValueError(f"planner {planner!r}: allowed {', '.join(PLANNERS)}")
+    flag = FFTW_FLAGS[planner]
+    info = {"planner": planner, "fftw_flag": flag}
+    if planner == "estimate":
+        mobility = build(flag)          # StokesSolver isolates ESTIMATE plans itself
+        info["wisdom_source"] = None
+        return mobility, info
+    run_wisdom = None if run_wisdom is None else Path(run_wisdom)
+    if run_wisdom is not None and run_wisdom.exists():
+        own = read_wisdom(run_wisdom)
+        with isolated_wisdom(own) as w:
+            mobility = build(flag)
+        info["wisdom_source"] = str(run_wisdom)
+        info["wisdom_source_had_plans"] = wisdom_digest(w["wisdom"]) == wisdom_digest(own)
+        if not info["wisdom_source_had_plans"]:
+            # e.g. resumed with another FFTW thread count: keep the new plans for later resumes
+            write_wisdom(run_wisdom, w["wisdom"])
+    elif planner == "wisdom":
+        shared = machine_wisdom_path(key)
+        with file_lock(shared):
+            try:
+                before = read_wisdom(shared)
+            except ValueError:            # unreadable: measure anew and replace it
+                before = None
+            with isolated_wisdom(before) as w:
+                mobility = build(flag)
+            had_plans = wisdom_digest(w["wisdom"]) == wisdom_digest(before)
+            if not had_plans:
+                write_wisdom(shared, w["wisdom"])
+        info["wisdom_source"] = str(shared)
+        info["wisdom_source_had_plans"] = had_plans
+    else:
+        with isolated_wisdom(None) as w:
+            mobility = build(flag)
+        info["wisdom_source"] = None
+    if run_wisdom is not None and not run_wisdom.exists():
+        write_wisdom(run_wisdom, w["wisdom"])
+    info["wisdom_sha256"] = wisdom_digest(w["wisdom"])
+    return mobility, info
+
+
+# --------------------------------------------------------------------------- provenance
+
+def package_versions(names=VERSIONED):
+    """Installed versions (importlib.metadata; nothing is imported), None if absent."""
+    out = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _cpu_model():
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def roundoff_provenance(mobility=None, plan_info=None):
+    """What determines the round-off of a trajectory: library versions, FFTW build,
+    thread counts, planner and plans, backend, machine (JSON-serialisable dict)."""
+    prov = {"versions": package_versions(), "python": platform.python_version()}
+    try:
+        import pyfftw
+
+        prov["fftw"] = pyfftw.fftw_version
+        prov["fftw_simd_alignment"] = int(pyfftw.simd_alignment)
+    except ImportError:  # pragma: no cover
+        prov["fftw"] = None
+    threads = {key.lower(): os.environ.get(key) for key in THREAD_ENV}
+    threads["cpu_count"] = os.cpu_count()
+    stokes = getattr(mobility, "stokes", None)
+    if "numba" in sys.modules:
+        import numba
+
+        threads["numba_config"] = int(numba.config.NUMBA_NUM_THREADS)
+        # the kernels' thread count: the mobility sets min(its threads, configured) per solve
+        own = getattr(mobility, "threads", None) if stokes is not None else None
+        threads["numba"] = int(min(own, numba.config.NUMBA_NUM_THREADS) if own else numba.get_num_threads())
+    if stokes is not None:
+        threads["mobility"] = int(getattr(mobility, "threads", 0) or 0)
+        threads["fftw"] = int(stokes.fft_threads)
+    prov["threads"] = threads
+    if stokes is not None:
+        g = stokes.grid
+        prov["backend"] = "cpu: numba kernels + pyfftw (FFTW)"
+        prov["grid"] = [int(g.nx), int(g.nyp), int(g.nz)]
+    elif mobility is not None:
+        prov["backend"] = f"{type(mobility).__module__}.{type(mobility).__qualname__}"
+    prov.update(plan_info or {})
+    prov["machine"] = {"node": platform.node(), "machine": platform.machine(), "cpu": _cpu_model(),
+                       "platform": platform.platform()}
+    return prov
+
+
+#: Provenance entries that must agree for a resumed run to continue bitwise.
+ROUNDOFF_KEYS = ("versions", "fftw", "threads", "backend", "planner", "grid", "wisdom_sha256")
+
+
+def roundoff_differences(a, b):
+    """Keys of ROUNDOFF_KEYS (and machine cpu) in which two provenance dicts differ."""
+    diff = [k for k in ROUNDOFF_KEYS if a.get(k) != b.get(k)]
+    if (a.get("machine") or {}).get("cpu") != (b.get("machine") or {}).get("cpu"):
+        diff.append("cpu")
+    return diff
