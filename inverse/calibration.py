@@ -20,10 +20,12 @@ make the outputs jump by the tolerance). Positive parameters are fitted in log s
 fractions (phi_m, phi_B, eps) linearly with bounds.
 
 Report: the fitted values with standard errors from the Gauss-Newton covariance
-s^2 (J^T J)^-1 (s^2 the reduced chi^2), the parameter correlation matrix, and a
+s^2 (J^T J)^-1 of the whitened residuals, s^2 = max(1, reduced chi^2) (the noise model's
+variance, inflated when the model fits worse than the noise; so noise-free data report
+what the declared noise level would leave undetermined), the parameter correlation matrix, and a
 warning for every pair whose correlation exceeds ``degenerate`` in magnitude (the data
 determine only a combination: phi alone pins the migration rate, ~ K_n f(phi), but not
-alpha and K_n apart) and for every parameter whose relative standard error exceeds 1.
+alpha and K_n apart) and for every parameter whose standard error exceeds half its value.
 """
 
 from __future__ import annotations
@@ -303,7 +305,7 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
     chi2 = float(r @ r) / dof
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
     inv = np.where(sv > sv[0] * 1e-13, 1.0 / np.where(sv > 0, sv, 1.0) ** 2, 0.0)
-    cov_x = (Vt.T * inv) @ Vt * chi2
+    cov_x = (Vt.T * inv) @ Vt * max(chi2, 1.0)  # the noise model's variance; inflated if the fit is worse
     dtheta = np.array([t if k == "log" else 1.0 for t, (k, _) in zip(theta, scale)])
     cov = cov_x * np.outer(dtheta, dtheta)
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
@@ -318,9 +320,9 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
                     f"{names[i]} and {names[j]} are not told apart by these data (correlation {corr[i, j]:+.4f}): "
                     "only a combination of them is determined; fix one and fit the other")
     for i, n in enumerate(names):
-        if std[i] > abs(theta[i]):
-            warnings_.append(f"{n} is not determined by these data (standard error {std[i]:.3g} > |value| "
-                             f"{abs(theta[i]):.3g})")
+        if std[i] > 0.5 * abs(theta[i]):
+            warnings_.append(f"{n} is not determined by these data (standard error {std[i]:.3g}, "
+                             f"{100 * std[i] / max(abs(theta[i]), 1e-300):.0f}% of its value {theta[i]:.3g})")
     out, _ = model.value(theta)
     rmse = {f"{k[1]}/{k[0]}": float(np.sqrt(np.mean((out[k] - obs[k]) ** 2))) for k in obs}
     return CalibrationResult(

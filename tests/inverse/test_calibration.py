@@ -111,3 +111,39 @@ def test_noisy_fit_coverage_over_ten_seeds(sbm_truth):
                 misses.append((seed, name, value, err))
     assert not misses, misses
     assert 0.5 < np.std(z) < 1.5
+
+
+def small_truth(params):
+    from continuum.synthetic import sbm_measurement
+
+    return sbm_measurement(params, shape=(64, 48))
+
+
+def test_boyer_and_coupled_howard_models_calibrate():
+    """Boyer (K_n, phi_m) and Howard bidisperse with the Eq. 21 coupling (eps_ab) back from noise-free phi;
+    Boyer's mu_1 barely moves phi (0.28 -> 0.25: 2e-5 rms) and is reported as not determined."""
+    from inverse.calibration import model_of
+
+    truth = small_truth(SBMParams(closure="boyer", K_n=0.8, phi_m=0.6))
+    start = model_of("boyer", SBMParams())
+    res = calibrate(truth, ["K_n", "phi_m"], start, noise=NoiseModel(0.009))
+    assert abs(res.values[0] / 0.8 - 1) < 0.02 and abs(res.values[1] / 0.6 - 1) < 0.02, res.values
+    res = calibrate(small_truth(SBMParams(closure="boyer", phi_m=0.6)), ["mu_1", "phi_m"],
+                    model_of("boyer", SBMParams(mu_1=0.25)), noise=NoiseModel(0.009))
+    assert any("mu_1 is not determined" in w for w in res.warnings), res.warnings
+    assert abs(res.values[1] / 0.6 - 1) < 0.02
+    bi = SBMParams(kind="bidisperse", lam=0.6, beta=0.5)
+    truth = small_truth(SBMParams(kind="bidisperse", lam=0.6, beta=0.5, eps_ab=0.3))
+    res = calibrate(truth, ["eps_ab"], bi, noise=NoiseModel(0.009))
+    assert abs(res.values[0] / 0.3 - 1) < 0.02, res.values
+
+
+def test_stress_data_enter_the_fit_where_present(sbm_truth):
+    """With sigma22 in the data K_n and lambda_2 stay a product, but the stress pins K_n once lambda_2 is fixed."""
+    data = Profiles(sbm_truth.y, sbm_truth.gamma, {"all": {"phi": sbm_truth.field("phi"),
+                                                           "sigma22": sbm_truth.field("sigma22")}},
+                    dict(sbm_truth.attrs))
+    noise = {("phi", "all"): NoiseModel(0.009), ("sigma22", "all"): NoiseModel(0.002)}
+    res = calibrate(data, ["K_n"], SBMParams(K_n=0.6), fields=("phi", "sigma22"), noise=noise, window=WINDOW)
+    assert abs(res.values[0] / 0.75 - 1) < 0.01
+    assert set(res.rmse) == {"all/phi", "all/sigma22"}
