@@ -11,7 +11,10 @@ import sys
 import time
 from pathlib import Path
 
-COMMANDS = ("run", "check", "forward", "simulate", "recover", "flux", "calibrate", "import", "export", "plot")
+import numpy as np
+
+COMMANDS = ("run", "check", "forward", "simulate", "recover", "flux", "calibrate", "learn", "predict", "import",
+            "export", "plot")
 
 
 class UsageError(Exception):
@@ -255,6 +258,67 @@ def cmd_calibrate(args):
     return 0
 
 
+def cmd_learn(args):
+    from .stages.learn import learn
+
+    out = _out_path(args.output, (".pt",))
+    for p in list(args.data) + list(args.test or []):
+        if not Path(p).is_file():
+            raise UsageError(f"{p}: no such file")
+        if Path(p).resolve() == out.resolve():
+            raise UsageError(f"-o {out}: is one of the input files; allowed: a new path")
+    opts = {k: getattr(args, k) for k in ("width", "depth", "steps", "lr", "batch", "validate_every", "seed", "n_y",
+                                          "dtype", "device", "threads")}
+    opts["residual"] = not args.plain
+    opts["inputs"] = [v.strip() for v in args.inputs.split(",") if v.strip()]
+    if args.split:
+        opts["split"] = _floats(args.split, 3, "--split")
+    if args.window:
+        opts["window"] = _floats(args.window, 4, "--window")
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: no CUDA device is available here; allowed: cpu")
+    if args.threads < 1:
+        raise UsageError(f"--threads {args.threads}: allowed: a positive integer")
+    _, lines = learn(args.data, opts, args.test or (), progress=not args.quiet, out=out)
+    for line in lines:
+        print(line)
+    return 0
+
+
+def cmd_predict(args):
+    from continuum.profiles import Profiles
+    from inverse.mor import MORModel
+
+    out = _out_path(args.output, (".h5", ".hdf5"))
+    if not Path(args.model).is_file():
+        raise UsageError(f"{args.model}: no such model file")
+    if Path(args.input).resolve() == out.resolve():
+        raise UsageError(f"-o {out}: is the input file; allowed: a new path")
+    model = MORModel.load(args.model)
+    prof = Profiles.load(args.input)
+    y, gamma, iy, pred = model.predict_profiles(prof, name=args.input)
+    ig = np.isin(prof.gamma, gamma)
+    fields = {sp: {n: a[np.ix_(iy, ig)] for n, a in fs.items()} for sp, fs in prof.fields.items()}
+    lines = []
+    for sp, arr in pred.items():
+        fields.setdefault(sp, {})["sigma22_predicted"] = arr
+        if "sigma22" in fields[sp]:
+            e = float(np.sqrt(np.mean((arr - fields[sp]["sigma22"]) ** 2)) / model.sigma_w)
+            lines.append(f"{sp}: RMSE against the data's sigma22 {e:.4f} sigma_w")
+    from .phi_route import slice_strain_attrs
+
+    attrs = slice_strain_attrs(prof.attrs, prof.gamma.size, ig)
+    attrs["prediction"] = {"model": str(args.model), "method": "mor", "species": list(model.species)}
+    Profiles(y, gamma, fields, attrs).save(out)
+    for line in lines:
+        print(line)
+    print(f"sigma22_predicted for {', '.join(model.species)} on {y.size} y x {gamma.size} strains; wrote {out}")
+    return 0
+
+
 def cmd_import(args):
     from continuum.profiles import Profiles
 
@@ -443,6 +507,36 @@ def build_parser():
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(func=cmd_calibrate)
 
+    s = sub.add_parser("learn", help="learn the particle stress operator u_z -> sigma22 (MOR-Physics)")
+    s.add_argument("method", choices=("mor",), help="operator learning method")
+    s.add_argument("data", nargs="+", help="training profiles (.h5) with u_z and sigma22")
+    s.add_argument("-o", "--output", required=True, help="model file (.pt)")
+    s.add_argument("--test", nargs="+", help="profiles held out entirely (generalisation)")
+    from inverse.mor_settings import DTYPE_NAMES, MORSettings
+
+    d = MORSettings()
+    for name, typ in (("width", int), ("depth", int), ("steps", int), ("lr", float), ("batch", int),
+                      ("validate_every", int), ("seed", int), ("n_y", int)):
+        md = MORSettings.__dataclass_fields__[name].metadata
+        s.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=getattr(d, name),
+                       help=f"{md['doc']} (default {getattr(d, name)})")
+    s.add_argument("--plain", action="store_true", help="a plain ELU stack instead of the residual form")
+    s.add_argument("--split", help="train,validation,test shares (default 0.6,0.2,0.2)")
+    s.add_argument("--window", help="y0,y1,gamma0,gamma1 (default 5,35,20,200)")
+    s.add_argument("--dtype", default=d.dtype, choices=DTYPE_NAMES, help=f"network floats (default {d.dtype})")
+    s.add_argument("--inputs", default=",".join(d.inputs),
+                   help=f"pointwise input channels of h, comma-separated from u, phi, shear, y (default {','.join(d.inputs)})")
+    s.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    s.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(func=cmd_learn)
+
+    s = sub.add_parser("predict", help="apply a learned operator to profiles (writes sigma22_predicted)")
+    s.add_argument("model", help="model file (.pt) from `suspflow learn`")
+    s.add_argument("input", help="profiles (.h5) with u_z")
+    s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
+    s.set_defaults(func=cmd_predict)
+
     s = sub.add_parser("import", help="read a plain table (y, gamma, fields) into profiles")
     s.add_argument("table")
     s.add_argument("-o", "--output", required=True)
@@ -482,7 +576,13 @@ def _known_errors():
 
     from .phi_route import RouteError
 
-    errs = [UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError, FluxError, ClosureError,
+    try:
+        from inverse.mor_settings import MORError
+
+        errs_mor = [MORError]
+    except ImportError:
+        errs_mor = []
+    errs = errs_mor + [UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError, FluxError, ClosureError,
             SeriesError, SmoothingError, RouteError]
     try:
         from inverse.calibration import CalibrationError

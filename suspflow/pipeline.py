@@ -20,6 +20,7 @@ OUTPUTS = {
     "calibrate": ("calibrate.toml", None),
     "flux": ("flux.h5", "flux.h5"),
     "recover": ("recover.h5", "recover.h5"),
+    "learn": ("learn.pt", None),
 }
 
 
@@ -40,7 +41,7 @@ def run_scene(scene, outdir, progress=True):
     for name in scene.stages:
         target, profiles = OUTPUTS[name]
         kw = {"calibrated": calibrated, "truth": truth}
-        if name in ("calibrate", "flux", "recover") and not scene[name]["input"]:
+        if name in ("calibrate", "flux", "recover", "learn") and not scene[name]["input"]:
             kw["input_path"] = last_profiles
         print(f"[{name}]")
         for line in run_stage(scene, name, outdir / target, progress=progress, **kw):

@@ -128,3 +128,41 @@ def _strain_label(gamma, k):
         if all(f"{n:.{digits}f}" != txt for n in neighbours):
             return txt
     return f"{g:.6g}"
+
+
+def plot_operator(model, snaps, idx, path, title="test snapshots"):
+    """Learned against true sigma22 (paper Figs. 22-27): profiles at four strains, and a scatter coloured by y."""
+    plt = _pyplot()
+    idx = np.asarray(idx, dtype=int)
+    pred = model.predict_snapshots(snaps.x[idx], snaps.gamma[idx])
+    true = snaps.sigma[idx]
+    sw = snaps.sigma_w
+    ns = len(model.species)
+    order = np.argsort(snaps.gamma[idx])
+    pick = order[np.unique(np.linspace(0, len(order) - 1, min(4, len(order))).round().astype(int))]
+    fig, axes = plt.subplots(ns, 2, figsize=(9.5, 3.6 * ns), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    y = model.y
+    for a, sp in enumerate(model.species):
+        ax, sc = axes[a]
+        for n, k in enumerate(pick):
+            c = cmap(n / max(len(pick) - 1, 1))
+            g = snaps.gamma[idx][k]
+            ax.plot(y, true[k, :, a] / sw, color=c, lw=1.4, label=f"gamma = {g:.0f}")
+            ax.plot(y, pred[k, :, a] / sw, color=c, lw=1.2, ls="--")
+        ax.set_xlabel("y / a")
+        ax.set_ylabel("sigma22 / sigma_w")
+        ax.set_title(f"{sp}: data solid, MOR-Physics dashed ({title})", fontsize=8)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        Y = np.broadcast_to(y, true[:, :, a].shape)
+        s = sc.scatter(true[:, :, a].ravel() / sw, pred[:, :, a].ravel() / sw, c=Y.ravel(), s=4, cmap="viridis")
+        lo = min(true[:, :, a].min(), pred[:, :, a].min()) / sw
+        hi = max(true[:, :, a].max(), pred[:, :, a].max()) / sw
+        sc.plot([lo, hi], [lo, hi], "k-", lw=0.8)
+        rm = float(np.sqrt(np.mean((pred[:, :, a] - true[:, :, a]) ** 2)) / sw)
+        sc.set_xlabel("sigma22 / sigma_w (data)")
+        sc.set_ylabel("sigma22 / sigma_w (learned)")
+        sc.set_title(f"{sp}: RMSE {rm:.4f} sigma_w, colour: y / a", fontsize=8)
+        fig.colorbar(s, ax=sc)
+    return _save(plt, fig, path)

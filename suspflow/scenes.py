@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .schema import BadValue, Key, SceneError, fmt
 
-STAGE_ORDER = ("data", "particles", "sbm", "calibrate", "flux", "recover")
+STAGE_ORDER = ("data", "particles", "sbm", "calibrate", "flux", "recover", "learn")
 
 COMMON = {
     "channel": {

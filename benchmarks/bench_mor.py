@@ -1,0 +1,184 @@
+"""MOR-Physics operator learning: accuracy over seeds, generalisation, accuracy against cost, FCM data.
+
+    python benchmarks/bench_mor.py                          # seeds, generalise, cost (~2 h on 2 cores)
+    python benchmarks/bench_mor.py --parts fcm --fcm out/medium_bi/particles/profiles.h5
+
+Data: the forward balance model (continuum.sbm, closure defaults) of the paper's channel
+(h = 20a, phi_B = 0.4) on 201 points across the gap and 181 strains in [20, 200]: monodisperse,
+and Howard bidisperse (lambda = 0.6) with beta = 0.25, 0.5, 0.75; for generalisation also
+phi_B = 0.35, 0.45 (mono). The operator sees y in [5a, 35a], gamma in [20, 200] (the paper's
+window). RMSE: root mean square of sigma22 over all points of a set, divided by sigma_w.
+
+Parts:
+  seeds       item 1: the default settings (A.3: width 64, depth 32, ELU, Adam 1e-3, 10000 steps;
+              inputs u_z and phi, batch 4, 32 points), five seeds per data set (the seed draws the
+              60/20/20 split, the initialisation and the batches); mean +- std of the test RMSE.
+  generalise  item 2: trained on beta = 0.25 and 0.75, tested on 0.5 (all of it held out); trained on
+              phi_B = 0.35 and 0.45, tested on 0.4; three seeds; and with inputs u_z only (Eq. 19 as
+              printed) for contrast.
+  cost        item 4 (monodisperse): test RMSE and training time against width, depth, steps and the
+              number of strain snapshots, residual against plain stacks.
+  fcm         item 3: the project's own FCM profiles (a [particles] run's profiles.h5), default settings.
+Runs go two at a time in separate processes (one torch thread each) on this 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path(__file__).parent / "results"
+PAPER = {"mono": "0.0221 +- 0.005", "bi025": "L 0.027 +- 0.005, S 0.017 +- 0.002",
+         "bi050": "L 0.022 +- 0.004, S 0.024 +- 0.003", "bi075": "L 0.015 +- 0.002, S 0.024 +- 0.003"}
+
+
+def dataset(name, n_strains=181):
+    from continuum.sbm import SBMParams, solve_forward
+
+    params = {"mono": SBMParams(), "bi025": SBMParams(kind="bidisperse", lam=0.6, beta=0.25),
+              "bi050": SBMParams(kind="bidisperse", lam=0.6, beta=0.5),
+              "bi075": SBMParams(kind="bidisperse", lam=0.6, beta=0.75),
+              "phi035": SBMParams(phi_B=0.35), "phi040": SBMParams(phi_B=0.4),
+              "phi045": SBMParams(phi_B=0.45)}[name]
+    return solve_forward(params, y=np.linspace(0, 40, 201), gamma=np.linspace(20, 200, n_strains))
+
+
+def job(spec):
+    """One training: spec = (label, train names, held-out names or (), settings dict, n_strains, fcm path)."""
+    import torch
+
+    from inverse.mor import MORSettings, concatenate, snapshots_for, train
+
+    torch.set_num_threads(1)
+    label, names, held, kw, n_strains, fcm = spec
+    st = MORSettings(**kw)
+    if fcm:
+        from continuum.profiles import Profiles
+
+        profs = [Profiles.load(fcm)]
+    else:
+        profs = [dataset(n, n_strains) for n in names]
+    snaps = concatenate([snapshots_for(p, st, name=n) for p, n in zip(profs, names or ["fcm"])])
+    test = concatenate([snapshots_for(dataset(n, n_strains), st, name=n) for n in held]) if held else None
+    t0 = time.perf_counter()
+    m = train(snaps, st, test=test)
+    r = m.report
+    return dict(label=label, names=names, held=held, kw=kw, n_strains=n_strains, train=r["train_rmse"],
+                validation=r["validation_rmse"], test=r["test_rmse"], heldout=r.get("heldout_rmse"),
+                best=r["best_step"], seconds=time.perf_counter() - t0, n_train=r["n_train"], species=r["species"])
+
+
+def fmt(v):
+    return "-" if v is None else " / ".join(f"{x:.4f}" for x in v)
+
+
+def run_jobs(specs, workers):
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        for res in ex.map(job, specs):
+            print(f"{res['label']}: test {fmt(res['test'])} held out {fmt(res['heldout'])} "
+                  f"({res['seconds']:.0f} s)", flush=True)
+            yield res
+
+
+def part_seeds(lines, workers):
+    specs = [(f"{d} seed {s}", [d], (), dict(seed=s), 181, None) for d in ("mono", "bi025", "bi050", "bi075")
+             for s in range(5)]
+    rows = list(run_jobs(specs, workers))
+    lines += ["## Item 1: default settings, five seeds per data set (forward-SBM data)", "",
+              "| data | seed | species | train RMSE | validation RMSE | test RMSE | best step | training [s] |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['names'][0]} | {r['kw']['seed']} | {', '.join(r['species'])} | {fmt(r['train'])} | "
+                     f"{fmt(r['validation'])} | {fmt(r['test'])} | {r['best']} | {r['seconds']:.0f} |")
+    lines += ["", "| data | test RMSE / sigma_w, mean +- std over 5 seeds (per species) | max | paper (FCM data) |",
+              "|---|---|---|---|"]
+    for d in ("mono", "bi025", "bi050", "bi075"):
+        t = np.array([r["test"] for r in rows if r["names"][0] == d])
+        lines.append(f"| {d} | " + ", ".join(f"{m:.4f} +- {s:.4f}" for m, s in zip(t.mean(0), t.std(0)))
+                     + f" | {t.max():.4f} | {PAPER[d]} |")
+    lines.append("")
+
+
+def part_generalise(lines, workers):
+    specs = []
+    for s in range(3):
+        specs.append((f"beta seed {s}", ["bi025", "bi075"], ["bi050"], dict(seed=s), 181, None))
+        specs.append((f"phi_B seed {s}", ["phi035", "phi045"], ["phi040"], dict(seed=s), 181, None))
+    specs.append(("beta, inputs u", ["bi025", "bi075"], ["bi050"], dict(seed=0, inputs=("u",)), 181, None))
+    specs.append(("phi_B, inputs u", ["phi035", "phi045"], ["phi040"], dict(seed=0, inputs=("u",)), 181, None))
+    rows = list(run_jobs(specs, workers))
+    lines += ["## Item 2: generalisation to an unseen suspension (default settings)", "",
+              "| case | trained on | tested on (held out) | inputs | seed | test RMSE (split) | held-out RMSE | "
+              "training [s] |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['label'].split(' ')[0]} | {', '.join(r['names'])} | {', '.join(r['held'])} | "
+                     f"{', '.join(r['kw'].get('inputs', ('u', 'phi')))} | {r['kw']['seed']} | {fmt(r['test'])} | "
+                     f"{fmt(r['heldout'])} | {r['seconds']:.0f} |")
+    lines.append("")
+
+
+def part_cost(lines, workers):
+    base = dict(seed=0, steps=3000)
+    specs = [(f"width {w}", ["mono"], (), dict(base, width=w), 181, None) for w in (16, 32, 64, 128)]
+    specs += [(f"depth {d}", ["mono"], (), dict(base, depth=d), 181, None) for d in (2, 8, 16)]
+    specs += [(f"steps {n}", ["mono"], (), dict(seed=0, steps=n), 181, None) for n in (300, 1000, 10000)]
+    specs += [(f"strains {n}", ["mono"], (), dict(base), n, None) for n in (16, 46, 91)]
+    specs += [("plain depth 32", ["mono"], (), dict(base, residual=False), 181, None),
+              ("batch 16", ["mono"], (), dict(base, batch=16), 181, None),
+              ("float64", ["mono"], (), dict(base, dtype="float64"), 181, None)]
+    rows = list(run_jobs(specs, workers))
+    lines += ["## Item 4: accuracy against cost (monodisperse; width 64, depth 32, 3000 steps unless the row "
+              "says otherwise)", "",
+              "| variant | training snapshots | test RMSE / sigma_w | best step | training [s] |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['label']} | {r['n_train']} | {fmt(r['test'])} | {r['best']} | {r['seconds']:.0f} |")
+    lines.append("")
+
+
+def part_fcm(lines, workers, path):
+    if not path or not Path(path).is_file():
+        lines += ["## Item 3: FCM profiles", "", f"not run: no FCM profiles file given ({path!r})", ""]
+        return
+    specs = [(f"fcm seed {s}", [], (), dict(seed=s), 0, path) for s in range(3)]
+    rows = list(run_jobs(specs, workers))
+    lines += [f"## Item 3: the project's FCM profiles ({path}), default settings", "",
+              "| seed | species | train RMSE | validation RMSE | test RMSE | training [s] |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['kw']['seed']} | {', '.join(r['species'])} | {fmt(r['train'])} | {fmt(r['validation'])} | "
+                     f"{fmt(r['test'])} | {r['seconds']:.0f} |")
+    lines += ["", "Paper (its FCM runs, h = 20a): " + "; ".join(f"{k} {v}" for k, v in PAPER.items()), ""]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", default="seeds,generalise,cost")
+    ap.add_argument("--fcm", default="", help="FCM profiles file for the fcm part")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    OUT.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    parts = [p.strip() for p in args.parts.split(",")]
+    lines = ["# MOR-Physics operator learning: accuracy, generalisation, cost", "",
+             f"Command: `python benchmarks/bench_mor.py --parts {args.parts}"
+             + (f" --fcm {args.fcm}" if args.fcm else "") + f"`; machine: {platform.machine()} CPU, "
+             f"{os.cpu_count()} cores (shared container), {args.workers} runs at a time, one torch thread each; "
+             "no GPU was available.", "", " ".join(__doc__.split("\n\n")[1].split()), ""]
+    for p in parts:
+        {"seeds": part_seeds, "generalise": part_generalise, "cost": part_cost}.get(
+            p, lambda ls, w: part_fcm(ls, w, args.fcm))(lines, args.workers)
+    lines.append(f"Total {time.perf_counter() - t0:.0f} s.")
+    name = "mor" if parts == ["seeds", "generalise", "cost"] else "mor_" + "_".join(parts)
+    (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {OUT / (name + '.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""[learn] stage: MOR-Physics operator learning of sigma22 from u_z (inverse.mor, paper Sec. 6).
+
+Used by ``suspflow run`` and ``suspflow learn mor``. The keys are the fields of
+``inverse.mor.MORSettings`` (defaults, bounds and docs are taken from it) plus the data:
+``input`` (profiles files; empty: the profiles of the scene's previous stage) and
+``test`` (files held out entirely, e.g. another scene, for generalisation). Writes the
+model (``.pt``, reloadable without training), a figure like the paper's Figs. 22-27 (test
+profiles at four strains, learned against true coloured by y) and returns the RMSEs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .. import phi_route
+from ..schema import Key
+
+
+def _settings_keys():
+    from inverse.mor_settings import MORSettings
+
+    keys = {}
+    for f in dataclasses.fields(MORSettings):
+        md = f.metadata
+        d = f.default
+        if isinstance(d, bool):
+            keys[f.name] = Key(bool, default=d, doc=md["doc"])
+        elif isinstance(d, int):
+            keys[f.name] = Key(int, default=d, lo=md["lo"], hi=md["hi"], doc=md["doc"])
+        elif isinstance(d, float):
+            keys[f.name] = Key(float, default=d, lo=md["lo"], hi=md["hi"], lo_open=True, doc=md["doc"])
+        elif f.name == "inputs":
+            from inverse.mor_settings import INPUTS
+
+            keys[f.name] = Key(list, default=list(d), item=str, choices=INPUTS, doc=md["doc"])
+        elif isinstance(d, tuple):
+            keys[f.name] = Key(list, default=list(d), item=float, length=len(d), doc=md["doc"])
+        elif f.name == "dtype":
+            from inverse.mor_settings import DTYPE_NAMES
+
+            keys[f.name] = Key(str, default=d, choices=DTYPE_NAMES, doc=md["doc"])
+    return keys
+
+
+SCHEMA = {
+    "method": Key(str, default="mor", choices=("mor",), doc="operator learning method"),
+    "input": Key(list, default=[], item=str, doc="training profiles files (empty: the previous stage's profiles)"),
+    "test": Key(list, default=[], item=str, doc="profiles files held out entirely (generalisation)"),
+    "device": Key(str, default="cpu", choices=("cpu", "cuda")),
+    "threads": Key(int, default=1, lo=1, hi=256, doc="torch CPU threads"),
+    **_settings_keys(),
+}
+
+
+def settings_from(opts):
+    from inverse.mor_settings import MORSettings
+
+    kw = {f.name: opts[f.name] for f in dataclasses.fields(MORSettings) if f.name in opts and opts[f.name] is not None}
+    for key in ("split", "window", "inputs"):
+        if key in kw:
+            kw[key] = tuple(kw[key])
+    return MORSettings(**kw)
+
+
+def validate(scene):
+    from inverse.mor_settings import MORError
+
+    l = scene["learn"]
+    for key in ("input", "test"):
+        for path in l[key]:
+            if not phi_route.resolve_path(scene.path, path).is_file():
+                raise scene.error("learn", key, l[key], "a list of existing profiles files")
+    if not l["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
+        raise scene.error("learn", "input", l["input"], "profiles files, or a [data], [sbm] or [particles] stage before it")
+    try:
+        settings_from(l).validate()
+    except MORError as exc:
+        key = str(exc).split(" = ")[0].replace("mor: ", "")
+        raise scene.error("learn", key, l.get(key), str(exc).split("allowed: ")[-1]) from None
+
+
+def load_snapshots(paths, settings, species=None):
+    from continuum.profiles import Profiles
+    from inverse.mor import concatenate, snapshots_for
+
+    parts = []
+    for p in paths:
+        prof = Profiles.load(p)
+        parts.append(snapshots_for(prof, settings, species, name=str(p)))
+    return concatenate(parts)
+
+
+def learn(paths, opts, test_paths=(), progress=False, out=None):
+    """Train on the files ``paths``; returns (MORModel, summary lines). Writes ``out`` (.pt) and its figure."""
+    import time
+
+    import torch
+
+    from inverse.mor import train
+
+    settings = settings_from(opts).validate()
+    snaps = load_snapshots(paths, settings)
+    test = load_snapshots(test_paths, settings, snaps.species) if test_paths else None
+    threads = torch.get_num_threads()
+    torch.set_num_threads(int(opts.get("threads") or 1))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=settings.steps, desc="MOR-Physics", unit="step", leave=False, file=sys.stderr)
+
+    def step(info):
+        if bar is not None:
+            bar.update(info["step"] - bar.n)
+            bar.set_postfix(loss=f"{info['loss']:.2e}", validation=f"{info['validation']:.2e}")
+    t0 = time.perf_counter()
+    try:
+        model = train(snaps, settings, test=test, device=opts.get("device", "cpu"), progress=step)
+    finally:
+        torch.set_num_threads(threads)
+        if bar is not None:
+            bar.close()
+    r = model.report
+    sp = ", ".join(model.species)
+
+    def fmt(v):
+        return "/".join(f"{x:.4f}" for x in v) if v is not None else "-"
+    lines = [f"MOR-Physics ({sp}): {r['n_train']} train / {r['n_validation']} validation / {r['n_test']} test snapshots "
+             f"from {len(paths)} file(s); width {settings.width}, depth {settings.depth}, "
+             f"{'residual' if settings.residual else 'plain'} ELU, {settings.steps} steps, {settings.dtype}",
+             f"RMSE / sigma_w ({sp}): train {fmt(r['train_rmse'])}, validation {fmt(r['validation_rmse'])}, "
+             f"test {fmt(r['test_rmse'])}" + (f", held out {fmt(r['heldout_rmse'])}" if "heldout_rmse" in r else ""),
+             f"best validation at step {r['best_step']}; training {r['seconds']:.1f} s "
+             f"({time.perf_counter() - t0:.1f} s in all, {r['threads']} thread(s), {r['device']})"]
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        model.save(out)
+        png = out.with_suffix(".png")
+        from ..plots import plot_operator
+
+        held = test if test is not None else None
+        figsnaps = held if held is not None else snaps
+        idx = np.arange(figsnaps.x.shape[0]) if held is not None else np.asarray(
+            [i for i, g in enumerate(snaps.gamma) if g in set(r["test_gamma"])])
+        plot_operator(model, figsnaps, idx, png, title="held-out data" if held is not None else "test snapshots")
+        lines.append(f"wrote {out} and {png}")
+    return model, lines
+
+
+def run(scene, out, progress=True, input_path=None, **_):
+    l = dict(scene["learn"])
+    paths = [phi_route.resolve_path(scene.path, p) for p in l["input"]] or [input_path]
+    tests = [phi_route.resolve_path(scene.path, p) for p in l["test"]]
+    _, lines = learn(paths, l, tests, progress, out)
+    return lines
