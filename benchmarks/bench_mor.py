@@ -1,7 +1,8 @@
 """MOR-Physics operator learning: accuracy over seeds, generalisation, accuracy against cost, FCM data.
 
-    python benchmarks/bench_mor.py                          # seeds, generalise, cost (~2 h on 2 cores)
-    python benchmarks/bench_mor.py --parts fcm --fcm out/medium_bi/particles/profiles.h5
+    python benchmarks/bench_mor.py                          # seeds, generalise, cost (~4 h on 2 cores)
+    python benchmarks/bench_mor.py --parts seeds --seeds 2 --workers 1    # fewer seeds, one process
+    python benchmarks/bench_mor.py --parts fcm --fcm out/medium_bi/profiles.h5 --fcm-window 1,9,10,80
 
 Data: the forward balance model (continuum.sbm, closure defaults) of the paper's channel
 (h = 20a, phi_B = 0.4) on 201 points across the gap and 181 strains in [20, 200]: monodisperse,
@@ -18,8 +19,10 @@ Parts:
               printed) for contrast.
   cost        item 4 (monodisperse): test RMSE and training time against width, depth, steps and the
               number of strain snapshots, residual against plain stacks.
-  fcm         item 3: the project's own FCM profiles (a [particles] run's profiles.h5), default settings.
-Runs go two at a time in separate processes (one torch thread each) on this 2-core machine.
+  fcm         item 3: the project's own FCM profiles (a [particles] run's profiles.h5), default settings
+              (the window of that channel with --fcm-window).
+Runs go --workers at a time in separate processes (one torch thread each). A default training
+(10000 steps) takes 6-9 min on one core of this machine; the file is rewritten after each part.
 """
 
 from __future__ import annotations
@@ -87,17 +90,17 @@ def run_jobs(specs, workers):
             yield res
 
 
-def part_seeds(lines, workers):
-    specs = [(f"{d} seed {s}", [d], (), dict(seed=s), 181, None) for d in ("mono", "bi025", "bi050", "bi075")
-             for s in range(5)]
+def part_seeds(lines, workers, seeds=5):
+    specs = [(f"{d} seed {s}", [d], (), dict(seed=s), 181, None) for s in range(seeds)
+             for d in ("mono", "bi025", "bi050", "bi075")]
     rows = list(run_jobs(specs, workers))
-    lines += ["## Item 1: default settings, five seeds per data set (forward-SBM data)", "",
+    lines += [f"## Item 1: default settings, {seeds} seed(s) per data set (forward-SBM data)", "",
               "| data | seed | species | train RMSE | validation RMSE | test RMSE | best step | training [s] |",
               "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['names'][0]} | {r['kw']['seed']} | {', '.join(r['species'])} | {fmt(r['train'])} | "
                      f"{fmt(r['validation'])} | {fmt(r['test'])} | {r['best']} | {r['seconds']:.0f} |")
-    lines += ["", "| data | test RMSE / sigma_w, mean +- std over 5 seeds (per species) | max | paper (FCM data) |",
+    lines += ["", f"| data | test RMSE / sigma_w, mean +- std over {seeds} seed(s) (per species) | max | paper (FCM data) |",
               "|---|---|---|---|"]
     for d in ("mono", "bi025", "bi050", "bi075"):
         t = np.array([r["test"] for r in rows if r["names"][0] == d])
@@ -106,13 +109,14 @@ def part_seeds(lines, workers):
     lines.append("")
 
 
-def part_generalise(lines, workers):
+def part_generalise(lines, workers, seeds=3, contrast=True):
     specs = []
-    for s in range(3):
+    for s in range(seeds):
         specs.append((f"beta seed {s}", ["bi025", "bi075"], ["bi050"], dict(seed=s), 181, None))
         specs.append((f"phi_B seed {s}", ["phi035", "phi045"], ["phi040"], dict(seed=s), 181, None))
-    specs.append(("beta, inputs u", ["bi025", "bi075"], ["bi050"], dict(seed=0, inputs=("u",)), 181, None))
-    specs.append(("phi_B, inputs u", ["phi035", "phi045"], ["phi040"], dict(seed=0, inputs=("u",)), 181, None))
+    if contrast:
+        specs.append(("beta, inputs u", ["bi025", "bi075"], ["bi050"], dict(seed=0, inputs=("u",)), 181, None))
+        specs.append(("phi_B, inputs u", ["phi035", "phi045"], ["phi040"], dict(seed=0, inputs=("u",)), 181, None))
     rows = list(run_jobs(specs, workers))
     lines += ["## Item 2: generalisation to an unseen suspension (default settings)", "",
               "| case | trained on | tested on (held out) | inputs | seed | test RMSE (split) | held-out RMSE | "
@@ -124,31 +128,33 @@ def part_generalise(lines, workers):
     lines.append("")
 
 
-def part_cost(lines, workers):
-    base = dict(seed=0, steps=3000)
+def part_cost(lines, workers, steps=2000):
+    base = dict(seed=0, steps=steps)
     specs = [(f"width {w}", ["mono"], (), dict(base, width=w), 181, None) for w in (16, 32, 64, 128)]
     specs += [(f"depth {d}", ["mono"], (), dict(base, depth=d), 181, None) for d in (2, 8, 16)]
-    specs += [(f"steps {n}", ["mono"], (), dict(seed=0, steps=n), 181, None) for n in (300, 1000, 10000)]
+    specs += [(f"steps {n}", ["mono"], (), dict(seed=0, steps=n), 181, None) for n in (300, 1000, 5000)]
     specs += [(f"strains {n}", ["mono"], (), dict(base), n, None) for n in (16, 46, 91)]
     specs += [("plain depth 32", ["mono"], (), dict(base, residual=False), 181, None),
               ("batch 16", ["mono"], (), dict(base, batch=16), 181, None),
               ("float64", ["mono"], (), dict(base, dtype="float64"), 181, None)]
     rows = list(run_jobs(specs, workers))
-    lines += ["## Item 4: accuracy against cost (monodisperse; width 64, depth 32, 3000 steps unless the row "
-              "says otherwise)", "",
+    lines += [f"## Item 4: accuracy against cost (monodisperse; width 64, depth 32, {steps} steps unless the row "
+              "says otherwise; the 10000-step default is in item 1)", "",
               "| variant | training snapshots | test RMSE / sigma_w | best step | training [s] |", "|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['label']} | {r['n_train']} | {fmt(r['test'])} | {r['best']} | {r['seconds']:.0f} |")
     lines.append("")
 
 
-def part_fcm(lines, workers, path):
+def part_fcm(lines, workers, path, seeds=3, window=None):
     if not path or not Path(path).is_file():
         lines += ["## Item 3: FCM profiles", "", f"not run: no FCM profiles file given ({path!r})", ""]
         return
-    specs = [(f"fcm seed {s}", [], (), dict(seed=s), 0, path) for s in range(3)]
+    kw = dict(window=tuple(window)) if window else {}
+    specs = [(f"fcm seed {s}", [], (), dict(kw, seed=s), 0, path) for s in range(seeds)]
     rows = list(run_jobs(specs, workers))
-    lines += [f"## Item 3: the project's FCM profiles ({path}), default settings", "",
+    lines += [f"## Item 3: the project's FCM profiles ({path}), default settings"
+              + (f" but window y, gamma = {list(window)}" if window else ""), "",
               "| seed | species | train RMSE | validation RMSE | test RMSE | training [s] |", "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['kw']['seed']} | {', '.join(r['species'])} | {fmt(r['train'])} | {fmt(r['validation'])} | "
@@ -161,6 +167,10 @@ def main(argv=None):
     ap.add_argument("--parts", default="seeds,generalise,cost")
     ap.add_argument("--fcm", default="", help="FCM profiles file for the fcm part")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=0, help="seeds per case (default: 5 seeds, 3 generalise, 3 fcm)")
+    ap.add_argument("--fcm-window", default="", help="y0,y1,gamma0,gamma1 for the fcm part (its channel's own)")
+    ap.add_argument("--cost-steps", type=int, default=2000, help="training steps of the cost variants")
+    ap.add_argument("--no-contrast", action="store_true", help="generalise: skip the u-only contrast runs")
     args = ap.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -170,11 +180,21 @@ def main(argv=None):
              + (f" --fcm {args.fcm}" if args.fcm else "") + f"`; machine: {platform.machine()} CPU, "
              f"{os.cpu_count()} cores (shared container), {args.workers} runs at a time, one torch thread each; "
              "no GPU was available.", "", " ".join(__doc__.split("\n\n")[1].split()), ""]
-    for p in parts:
-        {"seeds": part_seeds, "generalise": part_generalise, "cost": part_cost}.get(
-            p, lambda ls, w: part_fcm(ls, w, args.fcm))(lines, args.workers)
-    lines.append(f"Total {time.perf_counter() - t0:.0f} s.")
     name = "mor" if parts == ["seeds", "generalise", "cost"] else "mor_" + "_".join(parts)
+    n = {"seeds": 5, "generalise": 3, "fcm": 3}
+    for p in parts:
+        k = dict(seeds=args.seeds or n[p]) if p in n else {}
+        if p == "generalise":
+            k["contrast"] = not args.no_contrast
+        if p == "cost":
+            k["steps"] = args.cost_steps
+        if p == "fcm":
+            win = [float(v) for v in args.fcm_window.split(",")] if args.fcm_window else None
+            part_fcm(lines, args.workers, args.fcm, window=win, **k)
+        else:
+            {"seeds": part_seeds, "generalise": part_generalise, "cost": part_cost}[p](lines, args.workers, **k)
+        (OUT / f"{name}.md").write_text("\n".join(lines + [f"(after part {p}, {time.perf_counter() - t0:.0f} s)"]) + "\n")
+    lines.append(f"Total {time.perf_counter() - t0:.0f} s.")
     (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT / (name + '.md')}")
     return 0
