@@ -68,14 +68,24 @@ def model_on_grid(params, prof):
     return to_profiles(solver, states, times, prof.y, prof.gamma)
 
 
-def recovered_error(truth, phi_s, flux):
-    """Relative L2 error of the FE recovery (truth's hindrance; g from the default closure on phi_s)."""
+def recovered_error(truth, phi_s, flux, method="fe"):
+    """Relative L2 error of the recovery (truth's hindrance; g from the default closure on phi_s):
+    FE (Q2, 64 x 32) or GNN (3 bases, 64 x 32 points, 200 epochs per basis: the benchmark's budget)."""
     p = SBMParams()
     flow = closure_flow(p, truth.y, phi_s[None])
     g0 = closure_stress(p, truth.y[:1], phi_s[None, :1], flow["gdot_nl"])[0, 0]
     prof = Profiles(truth.y, truth.gamma, {"all": {"phi": phi_s, "flux": flux}}, dict(truth.attrs))
-    sol = recover_fe(RecoveryProblem.from_profiles(prof, window=WINDOW, hindrance="richardson-zaki",
-                                                   boundary_stress=g0), (64, 32), 2)
+    prob = RecoveryProblem.from_profiles(prof, window=WINDOW, hindrance="richardson-zaki", boundary_stress=g0)
+    if method == "fe":
+        sol = recover_fe(prob, (64, 32), 2)
+    else:
+        import torch
+
+        from inverse.gnn import recover_gnn
+
+        torch.set_num_threads(1)
+        torch.manual_seed(0)
+        sol = recover_gnn(prob, n_bases=3, quadrature=(64, 32), epochs=200, validation=None)
     m = (truth.gamma >= WINDOW[2]) & (truth.gamma <= WINDOW[3])
     Y, G = np.meshgrid(truth.y, truth.gamma[m], indexing="ij")
     S, T = sol.evaluate(Y, G)[0], truth.field("sigma22")[:, m]
@@ -96,6 +106,26 @@ def test_model_regularised_route_within_five_percent(sbm_truth, seed):
     assert e < 0.05, e
     sw = sbm_truth.attrs["sigma_w"]
     assert not np.any((S >= 0) & (T < -0.05 * sw))
+
+
+def test_gnn_recovery_of_noisy_phi_agrees_with_fe(sbm_truth):
+    """Item 2 for the GNN: the data-driven route (white noise rms 0.009, no fitted model) and the
+    model-regularised route recovered by the Galerkin network: within 15% and 5% of the truth,
+    negative where the truth is below -0.05 sigma_w, and within 1% of the FE recovery."""
+    sw = sbm_truth.attrs["sigma_w"]
+    U = np.asarray(sbm_truth.attrs["bulk_velocity"])
+    data = noisy(sbm_truth, 0.009, 13)  # the white-noise seed with the largest FE error of the benchmark but one
+    free = flux_from_phi(data.y, data.gamma, data.field("phi"), H_y=40.0, bulk_velocity=U)
+    fit = calibrate(data, ["K_n", "xi", "phi_m"], SBMParams())
+    model = model_on_grid(fit.params, sbm_truth)
+    prior = flux_from_phi(data.y, data.gamma, data.field("phi"), H_y=40.0, bulk_velocity=U,
+                          prior=(model.field("phi"), model.field("flux")))
+    for r, bound in ((free, 0.15), (prior, 0.05)):
+        e_fe, S_fe, _ = recovered_error(sbm_truth, r.phi, r.flux)
+        e_gnn, S_gnn, T = recovered_error(sbm_truth, r.phi, r.flux, method="gnn")
+        assert e_gnn < bound, (r.info["route"], e_gnn)
+        assert not np.any((S_gnn >= 0) & (T < -0.05 * sw))
+        assert np.linalg.norm(S_gnn - S_fe) < 0.01 * np.linalg.norm(S_fe), (e_fe, e_gnn)
 
 
 @pytest.mark.slow
