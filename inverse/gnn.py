@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .checkpoint import plain
 from .forms import L2Forms, RecoveryForms, Trace
 from .quadrature import TRAINING_SHAPE, VALIDATION_SHAPE, parse_shape, tensor_gauss_legendre
 
@@ -387,7 +388,7 @@ class GNNResult:
                       for net in self.networks],
             coefficients=self.coefficients, estimates=self.estimates, errors=self.errors,
             init=None if self.init is None else self.init.state(),
-            report=_plain(self.report))
+            report=plain(self.report))
         tmp = f"{path}.tmp"
         torch.save(state, tmp)
         import os
@@ -410,19 +411,6 @@ class GNNResult:
         return cls(nets, state["coefficients"], species=state["species"], window=state["window"],
                    init=init, estimates=state["estimates"], errors=state["errors"],
                    report=state["report"], kind=state["kind"])
-
-
-def _plain(obj):
-    """Report data as python scalars/lists/dicts only (weights_only-safe)."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, torch.Tensor):
-        return obj.tolist()
-    return obj
 
 
 # --------------------------------------------------------------------------- the solver

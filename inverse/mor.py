@@ -56,6 +56,7 @@ SPECIES = {1: ("all",), 2: ("large", "small")}
 DTYPES = {"float32": torch.float32, "float64": torch.float64}  # DTYPE_NAMES
 
 
+from .checkpoint import plain  # noqa: E402
 from .mor_settings import DTYPE_NAMES, INPUTS, MORError, MORSettings  # noqa: E402,F401
 
 
@@ -301,9 +302,9 @@ class MORModel:
     def save(self, path):
         import os
 
-        state = dict(format=FORMAT, version=VERSION, settings=_plain(asdict(self.settings)), species=list(self.species),
+        state = dict(format=FORMAT, version=VERSION, settings=plain(asdict(self.settings)), species=list(self.species),
                      sigma_w=self.sigma_w, scaling=asdict(self.scaling), state=self.operator.state_dict(),
-                     report=_plain(self.report))
+                     report=plain(self.report))
         tmp = f"{path}.tmp"
         try:
             torch.save(state, tmp)
@@ -335,18 +336,6 @@ class MORModel:
         op.load_state_dict(state["state"])
         return cls(settings, tuple(state["species"]), float(state["sigma_w"]), Scaling(**state["scaling"]), op,
                    state.get("report", {}))
-
-
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return obj
 
 
 def rmse(a, b, sigma_w):

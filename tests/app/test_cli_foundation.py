@@ -10,15 +10,7 @@ import pytest
 
 from continuum.manufactured import manufactured_problem, manufactured_profiles
 from continuum.profiles import Profiles
-from suspflow.cli import main
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def run_cli(args, capsys):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
+from app_cli import ROOT, run_cli
 
 
 def test_table_through_command_line_recovers_manufactured_solution(tmp_path, capsys):

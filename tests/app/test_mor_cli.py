@@ -1,22 +1,13 @@
 """MOR-Physics through the command line and scenes: learn -> predict, the [learn] stage, one-line errors."""
 
 import hashlib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from continuum.profiles import Profiles
 from continuum.sbm import SBMParams, solve_forward
-from suspflow.cli import main
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def run_cli(args, capsys):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
+from app_cli import ROOT, run_cli
 
 
 @pytest.fixture(scope="module")

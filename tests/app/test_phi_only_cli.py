@@ -10,15 +10,7 @@ import pytest
 
 from continuum.profiles import Profiles
 from continuum.synthetic import noisy_measurement, sbm_measurement
-from suspflow.cli import main
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def run_cli(args, capsys):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
+from app_cli import ROOT, run_cli
 
 
 @pytest.fixture(scope="module")
