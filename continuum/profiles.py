@@ -337,7 +337,12 @@ class Profiles:
         return path
 
     def to_xdmf(self, path):
-        """Export every field to XDMF (meshio) as point data on a quad mesh in (y, gamma)."""
+        """Export every field to XDMF (meshio) as point data on a quad mesh in (y, gamma).
+
+        The heavy data go to ``xdmf_heavy_path(path)`` (OUT.xdmf.h5), a name made from the
+        output's own, so that writing OUT.xdmf never touches OUT.h5 (meshio's own choice,
+        which would replace a profiles file of that name); both files are written atomically.
+        """
         import meshio
 
         path = Path(path)
@@ -348,9 +353,29 @@ class Profiles:
         quads = np.column_stack([idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(),
                                  idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()])
         data = {f"{sp}_{n}": a.ravel() for sp, fs in self.fields.items() for n, a in fs.items()}
+        heavy = xdmf_heavy_path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        meshio.write(path, meshio.Mesh(points, [("quad", quads)], point_data=data))
+        with tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=path.parent) as tmp:
+            light = Path(tmp) / (path.name + ".xdmf")      # meshio names the heavy file light.with_suffix(".h5")
+            meshio.write(light, meshio.Mesh(points, [("quad", quads)], point_data=data), file_format="xdmf")
+            for f in (light, light.with_suffix(".h5")):
+                _honour_umask(f)
+            os.replace(light.with_suffix(".h5"), heavy)
+            os.replace(light, path)
         return path
+
+
+def xdmf_heavy_path(path):
+    """Where ``Profiles.to_xdmf(path)`` puts the heavy data: OUT.xdmf -> OUT.xdmf.h5."""
+    path = Path(path)
+    return path.with_name(path.name + ".h5")
+
+
+def _honour_umask(path):
+    """Give a file made by mkstemp (mode 0600) the mode a plain open() would: 0666 less the umask."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
 
 
 def _provenance():
@@ -397,6 +422,8 @@ def atomic_path(path):
     os.close(fd)
     try:
         yield tmp
+        if os.path.exists(tmp):
+            _honour_umask(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

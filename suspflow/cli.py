@@ -7,6 +7,7 @@ Every error that bad input can cause is printed as one line,
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -66,10 +67,27 @@ def _series(text, name, words=("data", "closure")):
     return v
 
 
-def _out_path(path, suffixes, name="-o"):
+def _same_file(a, b):
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _out_path(path, suffixes, name="-o", inputs=(), companions=()):
+    """The output path, checked: an allowed file type, and neither it nor a file written beside it
+    (``companions``: e.g. the heavy data of an XDMF file) is one of the command's inputs."""
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise UsageError(f"{name} {path}: allowed file types: {', '.join(suffixes)}")
+    for written in (p, *companions):
+        for src in inputs:
+            if src and _same_file(written, src):
+                what = "" if written == p else f" (it writes {written} beside it)"
+                raise UsageError(f"{name} {path}: would overwrite the input {src}{what}; allowed: a new path")
     return p
 
 
@@ -100,7 +118,7 @@ def cmd_forward(args):
     from .pipeline import run_stage
     from .scenes import load_scene
 
-    out = _out_path(args.output, (".h5", ".hdf5"))
+    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.scene,))
     scene = load_scene(args.scene)
     if "sbm" not in scene.stages:
         raise UsageError(f"{scene.path}: has no [sbm] section; `suspflow forward` runs the suspension balance model")
@@ -131,7 +149,7 @@ def cmd_recover(args):
 
     from .stages.recover import recover_profiles, report_lines
 
-    out = _out_path(args.output, (".h5", ".hdf5"))
+    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.reference, args.model))
     prof = Profiles.load(args.input)
     opts = {"method": args.method, "order": args.order, "mesh": _shape(args.mesh, "--mesh"), "C": args.C,
             "hindrance": args.hindrance, "alpha": args.alpha, "phi_m": args.phi_m,
@@ -177,7 +195,8 @@ def cmd_flux(args):
 
     from .stages.flux import flux_profiles
 
-    out = _out_path(args.output, (".h5", ".hdf5"))
+    out = _out_path(args.output, (".h5", ".hdf5"),
+                    inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None)))
     prof = Profiles.load(args.input)
     if args.H_y is not None:
         if not args.H_y > 0:
@@ -225,7 +244,7 @@ def cmd_calibrate(args):
 
     from .stages.calibrate import calibrate_profiles, fitted_scene_text
 
-    out = _out_path(args.output, (".toml",))
+    out = _out_path(args.output, (".toml",), inputs=(args.input, args.scene))
     prof = Profiles.load(args.input)
     if args.scene:
         if not Path(args.scene).is_file():
@@ -261,12 +280,11 @@ def cmd_calibrate(args):
 def cmd_learn(args):
     from .stages.learn import learn
 
-    out = _out_path(args.output, (".pt",))
+    out = _out_path(args.output, (".pt",), inputs=list(args.data) + list(args.test or []),
+                    companions=(Path(args.output).with_suffix(".png"),))
     for p in list(args.data) + list(args.test or []):
         if not Path(p).is_file():
             raise UsageError(f"{p}: no such file")
-        if Path(p).resolve() == out.resolve():
-            raise UsageError(f"-o {out}: is one of the input files; allowed: a new path")
     opts = {k: getattr(args, k) for k in ("width", "depth", "steps", "lr", "batch", "validate_every", "seed", "n_y",
                                           "dtype", "device", "threads")}
     opts["residual"] = not args.plain
@@ -292,11 +310,9 @@ def cmd_predict(args):
     from continuum.profiles import Profiles
     from inverse.mor import MORModel
 
-    out = _out_path(args.output, (".h5", ".hdf5"))
+    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.model))
     if not Path(args.model).is_file():
         raise UsageError(f"{args.model}: no such model file")
-    if Path(args.input).resolve() == out.resolve():
-        raise UsageError(f"-o {out}: is the input file; allowed: a new path")
     model = MORModel.load(args.model)
     prof = Profiles.load(args.input)
     y, gamma, iy, pred = model.predict_profiles(prof, name=args.input)
@@ -322,7 +338,7 @@ def cmd_predict(args):
 def cmd_import(args):
     from continuum.profiles import Profiles
 
-    out = _out_path(args.output, (".h5", ".hdf5"))
+    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.table,))
     attrs = {}
     if args.H_y is not None:
         attrs["H_y"] = args.H_y
@@ -343,7 +359,10 @@ def cmd_import(args):
 def cmd_export(args):
     from continuum.profiles import Profiles
 
-    out = _out_path(args.output, (".csv", ".xdmf"))
+    from continuum.profiles import xdmf_heavy_path
+
+    out = _out_path(args.output, (".csv", ".xdmf"), inputs=(args.input,),
+                    companions=(xdmf_heavy_path(args.output),) if args.output.lower().endswith(".xdmf") else ())
     prof = Profiles.load(args.input)
     if out.suffix.lower() == ".csv":
         prof.to_csv(out)
@@ -358,7 +377,7 @@ def cmd_plot(args):
 
     from .plots import plot_profiles
 
-    out = _out_path(args.output, (".png",))
+    out = _out_path(args.output, (".png",), inputs=(args.input, args.reference))
     prof = Profiles.load(args.input)
     fields = [f.strip() for f in args.fields.split(",")]
     species = [s.strip() for s in args.species.split(",")] if args.species else None

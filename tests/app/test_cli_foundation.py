@@ -168,3 +168,50 @@ def test_twin_scene_sbm_then_recovery(tmp_path, capsys):
     r = Profiles.load(tmp_path / "t" / "recover.h5")
     assert r.attrs["source"] == "sbm"
     assert r.attrs["recovery"]["rel_rms_sigma22_all"] < 1e-4
+
+
+def test_no_command_overwrites_its_input(tmp_path, capsys):
+    """Outputs that are (or would write beside them) an input are refused, and the input is untouched;
+    XDMF heavy data go to OUT.xdmf.h5, never OUT.h5; written files honour the umask."""
+    import hashlib
+    import stat
+
+    prof = manufactured_profiles("mono", ny=21, ng=11)
+    src = tmp_path / "a.h5"
+    prof.save(src)
+    digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    table = prof.to_csv(tmp_path / "a.csv")
+    cases = [(False, ["export", src, "-o", tmp_path / "a.h5.csv"]),  # a new name: allowed
+             (True, ["recover", src, "--method", "fe", "-o", src]),
+             (True, ["flux", src, "--from", "sigma22", "-o", src]),
+             (True, ["plot", src, "-o", tmp_path / "p.png", "--reference", tmp_path / "p.png"]),
+             (False, ["import", table, "-o", tmp_path / "a.csv.h5"])]
+    for refused, args in cases:
+        code, out, err = run_cli(args, capsys)
+        assert (code == 2) == refused, (args, err)
+        if refused:
+            assert err.count("\n") == 1 and "would overwrite the input" in err, err
+    # XDMF: a.xdmf beside a.h5 must not replace a.h5 (meshio would write a.h5)
+    code, out, err = run_cli(["export", src, "-o", tmp_path / "a.xdmf"], capsys)
+    assert code == 0, err
+    assert hashlib.sha256(src.read_bytes()).hexdigest() == digest
+    assert (tmp_path / "a.xdmf.h5").is_file() and "a.xdmf.h5:/" in (tmp_path / "a.xdmf").read_text()
+    import meshio
+
+    mesh = meshio.read(tmp_path / "a.xdmf")
+    np.testing.assert_allclose(mesh.point_data["all_phi"], prof.field("phi").ravel())
+    # heavy data that would be the input itself: refused
+    heavy_in = tmp_path / "b.xdmf.h5"
+    prof.save(heavy_in)
+    code, out, err = run_cli(["export", heavy_in, "-o", tmp_path / "b.xdmf"], capsys)
+    assert code == 2 and "writes" in err and not (tmp_path / "b.xdmf").exists(), err
+    mask = os.umask(0o022)
+    try:
+        os.umask(0o022)
+        run_cli(["export", src, "-o", tmp_path / "c.xdmf"], capsys)
+        prof.save(tmp_path / "c.h5")
+    finally:
+        os.umask(mask)
+    for f in ("c.xdmf", "c.xdmf.h5", "c.h5"):
+        assert stat.S_IMODE((tmp_path / f).stat().st_mode) == 0o644, f
+    assert hashlib.sha256(src.read_bytes()).hexdigest() == digest
