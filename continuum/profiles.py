@@ -246,7 +246,11 @@ class Profiles:
         path = Path(path)
         if not path.is_file():
             raise ProfilesError(f"{path}: no such file")
-        text = path.read_text()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise ProfilesError(f"{path}: not UTF-8 text (byte {exc.start}); allowed: a CSV or whitespace table "
+                                "with a header line") from None
         lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
         if len(lines) < 2:
             raise ProfilesError(f"{path}: needs a header line and at least one data row")

@@ -91,6 +91,22 @@ def _out_path(path, suffixes, name="-o", inputs=(), companions=()):
     return p
 
 
+def _check_flags(opts, schema, flags=None):
+    """Check command-line values against the stage's scene schema (one set of bounds for both):
+    a value out of range is ``--flag value: allowed ...``. ``None`` values mean the default."""
+    from .schema import BadValue, fmt
+
+    for key, value in opts.items():
+        if value is None or key not in schema:
+            continue
+        try:
+            schema[key].check(value)
+        except BadValue as exc:
+            flag = (flags or {}).get(key, "--" + key.replace("_", "-"))
+            shown = "x".join(str(v) for v in value) if isinstance(value, list) else fmt(value)
+            raise UsageError(f"{flag} {shown}: allowed: {exc}") from None
+
+
 # ---------------------------------------------------------------------- commands
 def cmd_check(args):
     from .scenes import load_scene
@@ -156,10 +172,9 @@ def cmd_recover(args):
             "eps_ab": args.eps_ab, "eps_ba": args.eps_ba, "boundary_stress": None,
             "n_bases": args.bases, "width0": args.width, "quadrature": _shape(args.quadrature, "--quadrature"),
             "epochs": args.epochs, "seed": args.seed, "device": args.device, "threads": args.threads}
-    if args.threads < 1:
-        raise UsageError(f"--threads {args.threads}: allowed: a positive integer")
-    if not args.C > 0:
-        raise UsageError(f"-C {args.C}: allowed: a positive number")
+    from .stages.recover import SCHEMA
+
+    _check_flags(opts, SCHEMA, {"n_bases": "--bases", "width0": "--width", "C": "-C"})
     if args.window:
         opts["window"] = _floats(args.window, 4, "--window")
     if args.species:
@@ -338,7 +353,12 @@ def cmd_predict(args):
 def cmd_import(args):
     from continuum.profiles import Profiles
 
+    from .scenes import COMMON
+
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.table,))
+    _check_flags({"H_y": args.H_y, "f_D": args.f_D}, COMMON["channel"], {"H_y": "--H-y", "f_D": "--f-D"})
+    if args.radius_small is not None and not 0 < args.radius_small <= 1:
+        raise UsageError(f"--radius-small {args.radius_small}: allowed: a number > 0 and <= 1 (units of a)")
     attrs = {}
     if args.H_y is not None:
         attrs["H_y"] = args.H_y
@@ -378,6 +398,8 @@ def cmd_plot(args):
     from .plots import plot_profiles
 
     out = _out_path(args.output, (".png",), inputs=(args.input, args.reference))
+    if not 1 <= args.strains <= 50:
+        raise UsageError(f"--strains {args.strains}: allowed: an integer from 1 to 50")
     prof = Profiles.load(args.input)
     fields = [f.strip() for f in args.fields.split(",")]
     species = [s.strip() for s in args.species.split(",")] if args.species else None

@@ -99,7 +99,10 @@ def load_scene(path):
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"{path}: no such scene file")
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"{path}: not UTF-8 text (byte {exc.start}); allowed: a TOML scene in UTF-8") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

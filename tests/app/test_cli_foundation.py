@@ -120,6 +120,23 @@ def test_bad_scene_is_one_line_error_and_writes_nothing(tmp_path, capsys, text, 
     (["import", "{data}", "-o", "x.h5"], "unknown column"),
     (["frobnicate"], "invalid choice"),
     ([], "a command is needed"),
+    # flags are checked against the stage's scene bounds (one set of bounds)
+    (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--epochs", "0"], "--epochs 0: allowed: an integer >= 1"),
+    (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--epochs", "-3"], "--epochs -3"),
+    (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--bases", "0"], "--bases 0: allowed: an integer >= 1"),
+    (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--bases", "100"], "<= 12"),
+    (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--width", "0"], "--width 0"),
+    (["recover", "{data}", "-o", "x.h5", "--alpha", "-5"], "--alpha -5"),
+    (["recover", "{data}", "-o", "x.h5", "--phi-m", "1.5"], "--phi-m 1.5: allowed: a number > 0 and < 1"),
+    (["recover", "{data}", "-o", "x.h5", "--mesh", "100000x100000"], "<= 2048"),
+    (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--quadrature", "100000x100000"], "--quadrature"),
+    (["plot", "{data}", "-o", "x.png", "--strains", "0"], "--strains 0"),
+    (["plot", "{data}", "-o", "x.png", "--strains", "-1"], "--strains -1"),
+    (["import", "{data}", "-o", "x.h5", "--H-y", "-40"], "--H-y -40"),
+    (["import", "{data}", "-o", "x.h5", "--H-y", "40", "--f-D", "nan"], "--f-D nan"),
+    (["import", "{binary}", "-o", "x.h5"], "not UTF-8 text"),
+    (["check", "{binary}"], "not UTF-8 text"),
+    (["check", "{latin}"], "not UTF-8 text (byte 23)"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, needle):
     data = tmp_path / "d.h5"
@@ -127,7 +144,10 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, needle):
     if args[:1] == ["import"]:
         data = tmp_path / "t.csv"
         data.write_text("y,gamma,colour\n0,0,1\n")
-    args = [a.replace("{data}", str(data)) for a in args]
+    (tmp_path / "b.bin").write_bytes(b"\xff\xfe\x00y,gamma\n")
+    (tmp_path / "l.toml").write_bytes("[channel]\nH_y = 4 # caf\u00e9\n".encode("latin-1"))
+    args = [a.replace("{data}", str(data)).replace("{binary}", str(tmp_path / "b.bin"))
+            .replace("{latin}", str(tmp_path / "l.toml")) for a in args]
     before = sorted(p.name for p in tmp_path.iterdir())
     cwd = os.getcwd()
     os.chdir(tmp_path)
