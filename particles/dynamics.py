@@ -65,6 +65,7 @@ import time as _time
 from dataclasses import dataclass, field
 
 import numba
+import h5py
 import numpy as np
 
 from . import h5md, planning
@@ -76,6 +77,9 @@ from .initial import composition, random_start
 EFFECTS = ("walls", "contact", "stresslets", "lubrication")
 CONTACT_SCHEMES = ("imex", "explicit")
 IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets")
+
+
+from .errors import RunError  # noqa: E402
 
 
 class GuardError(RuntimeError):
@@ -650,11 +654,16 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     t_start = _time.perf_counter()
     resumed = ckpt_path.exists()
     if resumed:
-        arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
+        try:
+            arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise RunError(f"{ckpt_path}: not a readable checkpoint ({type(exc).__name__}: {exc}); allowed: the "
+                           "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)") from None
         if not _same_run(saved, params):
             a, b = _resume_view(saved), _resume_view(params)
             diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-            raise ValueError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)})")
+            raise RunError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)}); allowed: the "
+                           "same scene, or a new output folder")
         state = State(positions=arrays["positions"], images=arrays["images"],
                       v_prev=arrays.get("v_prev"), disp_prev=arrays.get("disp_prev"), **{k: scalars[k] for k in (
                           "step", "time", "strain", "dt_prev", "next_output",
@@ -679,10 +688,17 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         stepper.guess = arrays["stresslet_guess"]
     parameters = dict(config=params, composition=comp.report(),
                       n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
-    writer = h5md.TrajectoryWriter(traj_path, comp.radii, comp.species, config.lengths,
-                                   config.walls, parameters,
-                                   resume_frames=state.frames if resumed else None,
-                                   provenance=dict(provenance, step=state.step))
+    if resumed and not (traj_path.is_file() and h5py.is_hdf5(traj_path)):
+        raise RunError(f"{traj_path}: missing or not HDF5, but {ckpt_path.name} expects its frames; allowed: the "
+                       "trajectory the run wrote here (or remove the checkpoint to start afresh)")
+    try:
+        writer = h5md.TrajectoryWriter(traj_path, comp.radii, comp.species, config.lengths,
+                                       config.walls, parameters,
+                                       resume_frames=state.frames if resumed else None,
+                                       provenance=dict(provenance, step=state.step))
+    except (OSError, KeyError) as exc:
+        raise RunError(f"{traj_path}: cannot {'resume' if resumed else 'write'} the trajectory "
+                       f"({type(exc).__name__}: {exc})") from None
     bar = None
     if progress:
         from tqdm import tqdm

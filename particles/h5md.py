@@ -41,6 +41,8 @@ import os
 import h5py
 import numpy as np
 
+from .errors import RunError
+
 TIME_ELEMENTS = {
     "position": ((3,), np.float64),
     "image": ((3,), np.int64),
@@ -138,7 +140,8 @@ class TrajectoryWriter:
     def _truncate(self, frames):
         for ds in self._datasets():
             if ds.shape[0] < frames:
-                raise RuntimeError(f"{self.path} holds {ds.shape[0]} frames, checkpoint expects {frames}")
+                raise RunError(f"{self.path} holds {ds.shape[0]} frames, the checkpoint expects {frames}: "
+                               "the trajectory is not this checkpoint's")
             ds.resize(frames, axis=0)
 
     def write(self, step, time, positions, images, velocities, stresslets, contact_stress,

@@ -632,9 +632,16 @@ def _known_errors():
     except ImportError:
         pass
     try:
-        from continuum.sbm import SBMError  # noqa: F401
+        from continuum.sbm import SBMError, SBMSolveError
 
-        errs.append(SBMError)
+        errs += [SBMError, SBMSolveError]
+    except ImportError:
+        pass
+    try:
+        from particles.dynamics import GuardError
+        from particles.errors import RunError
+
+        errs += [GuardError, RunError]
     except ImportError:
         pass
     return tuple(errs)

@@ -235,3 +235,33 @@ def test_no_command_overwrites_its_input(tmp_path, capsys):
     for f in ("c.xdmf", "c.xdmf.h5", "c.h5"):
         assert stat.S_IMODE((tmp_path / f).stat().st_mode) == 0o644, f
     assert hashlib.sha256(src.read_bytes()).hexdigest() == digest
+
+
+def test_bad_resumes_are_one_line_errors(tmp_path, capsys):
+    """A resume with another dt, a truncated checkpoint, an emptied trajectory: one line, files untouched."""
+    import hashlib
+
+    scene = ROOT / "cases" / "small_mono_fcm.toml"
+    run = tmp_path / "run"
+    code, out, err = run_cli(["simulate", scene, "-o", run, "--steps", "2", "-q"], capsys)
+    assert code == 0, err
+    ckpt, traj = run / "checkpoint.h5", run / "trajectory.h5"
+
+    def digest():
+        return [hashlib.sha256(p.read_bytes()).hexdigest() for p in (ckpt, traj)]
+
+    other = tmp_path / "dt.toml"
+    other.write_text(scene.read_text().replace("dt = 4e-3", "dt = 2e-3"))
+    good, before = ckpt.read_bytes(), digest()
+    for damage, needle in ((None, "differs in dt"), ("ckpt", "not a readable checkpoint"),
+                           ("traj", "not HDF5")):
+        if damage == "ckpt":
+            ckpt.write_bytes(good[:1000])
+        elif damage == "traj":
+            ckpt.write_bytes(good)
+            traj.write_bytes(b"")
+        before = digest()
+        code, out, err = run_cli(["simulate", other if damage is None else scene, "-o", run, "--steps", "4", "-q"],
+                                 capsys)
+        assert code == 2 and err.count("\n") == 1 and needle in err, err
+        assert digest() == before
