@@ -204,14 +204,28 @@ class Profiles:
                 raise ProfilesError(f"{path}: not a suspflow profiles file (root attribute format != {FORMAT!r})")
             if int(f.attrs.get("version", -1)) != VERSION:
                 raise ProfilesError(f"{path}: profiles version {f.attrs.get('version')} not supported (allowed: {VERSION})")
-            try:
-                y = f["grid/y"][()]
-                gamma = f["grid/gamma"][()]
-            except KeyError:
-                raise ProfilesError(f"{path}: missing grid/y or grid/gamma") from None
+            for name in ("grid/y", "grid/gamma"):
+                obj = f.get(name)
+                if obj is None:
+                    raise ProfilesError(f"{path}: missing grid/y or grid/gamma")
+                if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                    raise ProfilesError(f"{path}: {name} is not a numeric dataset")
+            y = f["grid/y"][()]
+            gamma = f["grid/gamma"][()]
             fields = {}
-            for sp in f.get("species", {}):
-                fields[sp] = {name: f[f"species/{sp}/{name}"][()] for name in f[f"species/{sp}"]}
+            species = f.get("species", {})
+            if not isinstance(species, (h5py.Group, dict)):
+                raise ProfilesError(f"{path}: /species is not a group")
+            for sp in species:
+                if not isinstance(species[sp], h5py.Group):
+                    raise ProfilesError(f"{path}: /species/{sp} is not a group of fields")
+                fields[sp] = {}
+                for name, obj in species[sp].items():
+                    if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                        what = "a group" if isinstance(obj, h5py.Group) else f"of type {getattr(obj, 'dtype', '?')}"
+                        raise ProfilesError(f"{path}: field {sp}/{name} is {what}; allowed: a numeric (ny, ngamma) "
+                                            "dataset")
+                    fields[sp][name] = obj[()]
             attrs = {}
             for key, val in f.attrs.items():
                 if key in ("format", "version"):

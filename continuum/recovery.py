@@ -173,6 +173,12 @@ class RecoveryProblem:
             raise RecoveryError(
                 f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] leaves the data range "
                 f"y in [{y[0]:g}, {y[-1]:g}], gamma in [{gm[0]:g}, {gm[-1]:g}] (by more than one grid step)")
+        ny_in = int(np.sum((y >= y0 - tol) & (y <= y1 + tol)))
+        ng_in = int(np.sum((gm >= g0 - tol) & (gm <= g1 + tol)))
+        if ny_in < 2 or ng_in < 2:
+            raise RecoveryError(
+                f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] holds {ny_in} x {ng_in} data points; "
+                "allowed: a window with at least 2 data points in y and in gamma")
         phi_i = {s: GridInterpolant(y, gm, profiles.field(phi_field, s)) for s in species}
         flux_i = {s: GridInterpolant(y, gm, profiles.field("flux", s)) for s in species}
         radii = {s: profiles.radius(s) for s in species}

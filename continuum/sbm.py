@@ -36,6 +36,7 @@ Discretisation (docs/sbm.md gives the reasons):
 from __future__ import annotations
 
 import math
+import sys
 import time as _time
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
@@ -937,7 +938,7 @@ class ChannelSBM:
         bar = None
         if progress and g_end > 0:
             from tqdm import tqdm
-            bar = tqdm(total=g_end, unit="strain", desc="sbm", leave=False,
+            bar = tqdm(total=g_end, unit="strain", desc="sbm", leave=not sys.stderr.isatty(), file=sys.stderr,
                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} [{elapsed}<{remaining}, {rate_fmt}]")
         s = tab.A.shape[0]
         A, c, b = tab.A, tab.c, tab.A[-1]

@@ -61,11 +61,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
+import sys
 import time as _time
 from dataclasses import dataclass, field
 
-import numba
 import h5py
+import numba
 import numpy as np
 
 from . import h5md, planning
@@ -702,8 +703,9 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     bar = None
     if progress:
         from tqdm import tqdm
+        tty = sys.stderr.isatty()  # in a log file: a line every 30 s, ended by a newline
         bar = tqdm(total=round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
-                   mininterval=0.5,
+                   mininterval=0.5 if tty else 30.0, file=sys.stderr,
                    bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
     step0, sub0 = state.step, state.substeps
     t_dyn = _time.perf_counter()

@@ -84,6 +84,16 @@ def _out_path(path, suffixes, name="-o", inputs=(), companions=()):
     if p.suffix.lower() not in suffixes:
         raise UsageError(f"{name} {path}: allowed file types: {', '.join(suffixes)}")
     for written in (p, *companions):
+        if written.is_dir():
+            raise UsageError(f"{name} {path}: {written} is a directory; allowed: a file path")
+    anc = p.parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise UsageError(f"{name} {path}: {anc} is a file, not a folder; allowed: a path in a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise UsageError(f"{name} {path}: the folder {anc} is not writable")
+    for written in (p, *companions):
         for src in inputs:
             if src and _same_file(written, src):
                 what = "" if written == p else f" (it writes {written} beside it)"

@@ -111,7 +111,9 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=settings.steps, desc="MOR-Physics", unit="step", leave=False, file=sys.stderr)
+        tty = sys.stderr.isatty()  # in a log file: an update every 30 s, ended by a newline
+        bar = tqdm(total=settings.steps, desc="MOR-Physics", unit="step", leave=not tty, file=sys.stderr,
+                   mininterval=0.1 if tty else 30.0)
 
     def step(info):
         if bar is not None:

@@ -203,7 +203,8 @@ def _recover_gnn(problem, opts, progress):
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=kw["n_bases"], desc="GNN bases", unit="basis", leave=False, file=sys.stderr)
+        bar = tqdm(total=kw["n_bases"], desc="GNN bases", unit="basis", file=sys.stderr,
+                   leave=not sys.stderr.isatty())  # in a log file the bar ends with a newline
 
     def step(info):
         if bar is not None:

@@ -265,3 +265,32 @@ def test_bad_resumes_are_one_line_errors(tmp_path, capsys):
                                  capsys)
         assert code == 2 and err.count("\n") == 1 and needle in err, err
         assert digest() == before
+
+
+def test_bad_files_and_output_paths_are_one_line_errors(tmp_path, capsys):
+    """Profiles whose field is a group or strings, a window with too few data points, an output that is
+    a directory or lies below a file: one line each, exit 2, nothing written."""
+    import h5py
+
+    prof = manufactured_profiles("mono", ny=21, ng=11)
+    good = tmp_path / "good.h5"
+    prof.save(good)
+    group, strings = tmp_path / "group.h5", tmp_path / "strings.h5"
+    for path, make in ((group, lambda g: g.create_group("phi")),
+                       (strings, lambda g: g.create_dataset("phi", data=np.full((21, 11), b"x")))):
+        prof.save(path)
+        with h5py.File(path, "r+") as f:
+            del f["species/all/phi"]
+            make(f["species/all"])
+    (tmp_path / "adir.h5").mkdir()
+    (tmp_path / "afile").write_text("x")
+    cases = [([group], "field all/phi is a group"), ([strings], "field all/phi is of type"),
+             ([good, "--window", "5,5.1,20,20.1"], "at least 2 data points"),
+             ([good, "-o", tmp_path / "adir.h5"], "is a directory"),
+             ([good, "-o", tmp_path / "afile" / "x.h5"], "is a file, not a folder")]
+    for args, needle in cases:
+        before = sorted(p.name for p in tmp_path.iterdir())
+        out = [] if "-o" in args else ["-o", tmp_path / "r.h5"]
+        code, _, err = run_cli(["recover", *args, *out, "--method", "fe"], capsys)
+        assert code == 2 and err.count("\n") == 1 and needle in err, err
+        assert sorted(p.name for p in tmp_path.iterdir()) == before
