@@ -265,6 +265,10 @@ class Profiles:
         except UnicodeDecodeError as exc:
             raise ProfilesError(f"{path}: not UTF-8 text (byte {exc.start}); allowed: a CSV or whitespace table "
                                 "with a header line") from None
+        table_attrs = {}
+        for ln in text.splitlines():
+            if ln.startswith(ATTRS_COMMENT):
+                table_attrs.update(_table_attrs(path, ln[len(ATTRS_COMMENT):]))
         lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
         if len(lines) < 2:
             raise ProfilesError(f"{path}: needs a header line and at least one data row")
@@ -333,8 +337,11 @@ class Profiles:
                 grid = np.empty(ys.size * gs.size)
                 grid[flat] = arr[:, c]
                 fields[sp][name] = grid.reshape(ys.size, gs.size)
-        meta = {"source": f"table {path.name}"}
+        meta = {"source": f"table {path.name}", **table_attrs}
         meta.update(attrs or {})
+        bv = meta.get("bulk_velocity")
+        if isinstance(bv, list) and len(bv) != g_ref.size:
+            raise ProfilesError(f"{path}: bulk_velocity has {len(bv)} values for {g_ref.size} strains")
         return cls(y_ref, g_ref, fields, meta)
 
     def to_csv(self, path):
@@ -343,7 +350,9 @@ class Profiles:
         order = list(FIELDS) + list(EXTRA_FIELDS)
         names = sorted({n for fs in self.fields.values() for n in fs}, key=order.index)
         Y, G = np.meshgrid(self.y, self.gamma, indexing="ij")
-        lines = [",".join(["species", "y", "gamma", *names])]
+        keep = {k: _plain_attr(self.attrs[k]) for k in TABLE_ATTRS if self.attrs.get(k) is not None}
+        lines = [ATTRS_COMMENT + " " + json.dumps(keep)] if keep else []
+        lines.append(",".join(["species", "y", "gamma", *names]))
         for sp, fs in self.fields.items():
             cols = [fs.get(n, np.full(self.shape, np.nan)) for n in names]
             for i in range(self.y.size):
@@ -381,6 +390,38 @@ class Profiles:
             os.replace(light.with_suffix(".h5"), heavy)
             os.replace(light, path)
         return path
+
+
+#: The channel data a table keeps in its first line (``to_csv``) and ``from_table`` reads back.
+TABLE_ATTRS = ("H_y", "f_D", "sigma_w", "radius_large", "radius_small", "bulk_velocity", "flow_rate")
+ATTRS_COMMENT = "# suspflow-attrs:"
+
+
+def _plain_attr(value):
+    return np.asarray(value).tolist() if isinstance(value, (np.ndarray, np.generic)) else value
+
+
+def _table_attrs(path, text):
+    """The JSON object of a ``# suspflow-attrs:`` line: numbers (or lists of numbers) for TABLE_ATTRS."""
+    try:
+        obj = json.loads(text)
+    except ValueError:
+        raise ProfilesError(f"{path}: the {ATTRS_COMMENT} line is not a JSON object") from None
+    if not isinstance(obj, dict):
+        raise ProfilesError(f"{path}: the {ATTRS_COMMENT} line is not a JSON object")
+    out = {}
+    for key, val in obj.items():
+        if key not in TABLE_ATTRS:
+            raise ProfilesError(f"{path}: {ATTRS_COMMENT} key {key!r}; allowed: {', '.join(TABLE_ATTRS)}")
+        arr = np.asarray(val, dtype=object)
+        try:
+            num = np.asarray(val, dtype=float)
+        except (TypeError, ValueError):
+            raise ProfilesError(f"{path}: {ATTRS_COMMENT} {key} is not a number or a list of numbers") from None
+        if arr.ndim > 1 or not np.all(np.isfinite(num)):
+            raise ProfilesError(f"{path}: {ATTRS_COMMENT} {key} is not a finite number or list of numbers")
+        out[key] = num.tolist()
+    return out
 
 
 def xdmf_heavy_path(path):

@@ -131,3 +131,24 @@ def test_xdmf_export(tmp_path):
     m = meshio.read(path)
     assert m.points.shape == (12, 3)
     np.testing.assert_allclose(m.point_data["all_phi"], p.field("phi").ravel())
+
+
+def test_csv_round_trip_keeps_the_channel_data(tmp_path):
+    """H_y, f_D, sigma_w, radii and the strain-dependent bulk velocity survive to_csv -> from_table
+    (the phi-only route needs them); a malformed attributes line is a one-line error."""
+    prof = manufactured_profiles("mono", ny=11, ng=7)
+    prof.attrs.update(H_y=40.0, f_D=0.0288, sigma_w=0.576, bulk_velocity=np.linspace(1.06, 1.34, 7))
+    back = Profiles.from_table(prof.to_csv(tmp_path / "t.csv"))
+    for key in ("H_y", "f_D", "sigma_w"):
+        assert back.attrs[key] == prof.attrs[key]
+    np.testing.assert_array_equal(back.attrs["bulk_velocity"], prof.attrs["bulk_velocity"])
+    assert Profiles.from_table(tmp_path / "t.csv", attrs={"H_y": 20.0}).attrs["H_y"] == 20.0  # flags win
+    text = (tmp_path / "t.csv").read_text().split("\n", 1)[1]
+    for line, msg in (('# suspflow-attrs: {"H_y": "wide"}', "not a number"),
+                      ('# suspflow-attrs: {"colour": 1}', "allowed: H_y"),
+                      ("# suspflow-attrs: [1, 2]", "not a JSON object"),
+                      ('# suspflow-attrs: {"bulk_velocity": [1, 2]}', "2 values for 7 strains")):
+        (tmp_path / "b.csv").write_text(line + "\n" + text)
+        with pytest.raises(ProfilesError, match=msg) as exc:
+            Profiles.from_table(tmp_path / "b.csv")
+        assert "\n" not in str(exc.value)
