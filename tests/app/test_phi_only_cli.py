@@ -22,6 +22,8 @@ def measured(tmp_path_factory):
     meas = noisy_measurement(truth, ("phi",), 0.009, 0.0, seed=5)
     meas.save(d / "phi.h5")
     meas.to_csv(d / "phi.csv")
+    # a user's own table: the same numbers without the channel-data line that export writes
+    (d / "phi_bare.csv").write_text((d / "phi.csv").read_text().split("\n", 1)[1])
     return d, truth
 
 
@@ -32,11 +34,17 @@ def digest(folder):
 def test_table_import_flux_recover_against_the_truth(measured, tmp_path, capsys):
     """A user's CSV of phi on Gauss-Legendre points: flux from phi alone, recovery with the closure's g."""
     d, truth = measured
-    code, out, err = run_cli(["import", d / "phi.csv", "-o", tmp_path / "m.h5", "--H-y", 40, "--f-D", 0.0288], capsys)
+    code, out, err = run_cli(["import", d / "phi_bare.csv", "-o", tmp_path / "m.h5", "--H-y", 40, "--f-D", 0.0288],
+                             capsys)
     assert code == 0, err
     code, out, err = run_cli(["flux", tmp_path / "m.h5", "--from", "phi", "-o", tmp_path / "j.h5", "-q"], capsys)
     assert code == 0, err
-    assert "centreplane" in out and "closure" in out  # the CSV carries no U_z series: closure U_z
+    assert "centreplane" in out and "closure" in out  # the bare table carries no U_z series: closure U_z
+    # the exported table keeps the measured U_z series (and H_y, f_D): no flags needed
+    code, out2, err = run_cli(["import", d / "phi.csv", "-o", tmp_path / "m2.h5"], capsys)
+    assert code == 0, err
+    code, out2, err = run_cli(["flux", tmp_path / "m2.h5", "--from", "phi", "-o", tmp_path / "j2.h5", "-q"], capsys)
+    assert code == 0 and "the data's series" in out2, err
     j = Profiles.load(tmp_path / "j.h5")
     assert j.has("phi_smoothed") and j.attrs["flux_source"]["species"]["all"]["anchor"] == "symmetry"
     code, out, err = run_cli(["recover", tmp_path / "j.h5", "-o", tmp_path / "r.h5", "--window", "5,35,20,200",
