@@ -15,6 +15,7 @@ from particles.dynamics import (CONTACT_SCHEMES, EFFECTS, IMPLEMENTED_EFFECTS, S
                                 simulate)
 from particles.planning import PLANNERS
 
+from ..resources import check_memory
 from ..schema import Key, SceneError
 
 PROFILES = "profiles.h5"
@@ -66,6 +67,28 @@ def config_from_scene(scene):
         skin=p["skin"], contact_scheme=p["contact_scheme"], planner=p["planner"])
 
 
+#: Rough upper bounds of the memory per Stokes grid point (velocity, force and spectra, FFTW work
+#: arrays, the wall solver) and per particle (kernel weights of the spreading and neighbour lists).
+BYTES_PER_GRID_POINT = 512
+BYTES_PER_PARTICLE = 64 * 1024
+
+
+def memory_estimate(cfg):
+    """(bytes, particles, grid points) a run of ``cfg`` needs, from the box alone (before allocating)."""
+    import math
+
+    vol = cfg.lx * cfg.ly * cfg.lz
+    unit = 4.0 / 3.0 * math.pi
+    if cfg.kind == "bidisperse":
+        lam, beta = cfg.lam, cfg.beta
+        n = cfg.phi_b * vol / unit * ((1 - beta) + beta / lam**3)
+    else:
+        n = cfg.phi_b * vol / unit
+    h = cfg.grid_spacing
+    n_grid = (cfg.lx / h) * (cfg.ly / h + 8) * (cfg.lz / h)
+    return n_grid * BYTES_PER_GRID_POINT + n * BYTES_PER_PARTICLE, n, n_grid
+
+
 def validate(scene):
     ch, sus, p = scene.channel, scene.suspension, scene["particles"]
     for key in ("L_x", "L_z"):
@@ -95,6 +118,10 @@ def validate(scene):
         raise scene.error("particles", "dt", cfg.dt,
                           f"<= {bound:.4g} (contact law: neighbours in the wall shear rate f_D h may "
                           f"approach by at most guard_fraction x 0.01 a per step)")
+    need, n_est, n_grid = memory_estimate(cfg)
+    check_memory(scene, "particles", need,
+                 f"{n_est:.3g} particles, {n_grid:.3g} grid points at grid_spacing {cfg.grid_spacing:g}",
+                 "a smaller box ([channel] L_x, L_z, H_y), a larger grid_spacing or lambda")
     from particles.initial import composition
 
     comp = composition(cfg.lx, cfg.ly, cfg.lz, cfg.phi_b, cfg.kind, cfg.lam, cfg.beta)

@@ -16,6 +16,7 @@ import numpy as np
 from continuum import closures
 from continuum.sbm import DOMAINS, METHODS, SBMError, SBMNumerics, SBMParams, ChannelSBM, to_profiles
 
+from ..resources import check_memory
 from ..schema import Key
 
 SCHEMA = {
@@ -89,6 +90,12 @@ def validate(scene):
         raise scene.error("sbm", key, s[key], "0 for a monodisperse suspension")
     if not scene.bidisperse and s["hindrance"].startswith("shauly"):
         raise scene.error("sbm", "hindrance", s["hindrance"], "richardson-zaki or miller-morris for a monodisperse suspension")
+    n_out = (len(s["strains"]) if s["strains"] is not None else s["n_strains"])
+    n_sp = 2 if scene.bidisperse else 1
+    # output fields (phi, flux, u_z, six stresses, pressure, shear rate, ...) per species, and the states
+    need = 8 * n_out * (16 * n_sp * s["ny_out"] + 2 * n_sp * (s["order"] * s["n_y"] + 1) * 2)
+    check_memory(scene, "sbm", need, f"{n_out} strains x {s['ny_out']} points out, {s['n_y']} elements",
+                 "fewer n_strains, ny_out or n_y")
     try:
         params, numerics, _, _ = build(scene)
         params.validate()

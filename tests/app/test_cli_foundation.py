@@ -79,6 +79,13 @@ def test_quickstart_scene_runs(tmp_path, capsys):
 
 
 BAD_SCENES = [
+    # sizes inside every key's range whose product would not fit in memory: refused before allocating
+    ("[channel]\nH_y = 10.0\nL_x = 1e6\nL_z = 1e6\n[suspension]\nphi_B = 0.4\n[particles]\nstrain = 1.0\n",
+     "would need about"),
+    ("[channel]\nH_y = 10.0\nL_x = 14.0\nL_z = 14.0\n[suspension]\nkind = 'bidisperse'\nphi_B = 0.4\n"
+     "lambda = 1e-4\nbeta = 0.5\n[particles]\nstrain = 1.0\n", "would need about"),
+    ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[sbm]\nn_strains = 100001\nny_out = 100001\n",
+     "[sbm] would need about"),
     ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[recover]\nmethod = 'xx'\n", "method"),
     ("[channel]\nH_y = -1.0\n[suspension]\nphi_B = 0.4\n[data]\n", "H_y"),
     ("[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[data]\ncolour = 1\n", "unknown key 'colour'"),
