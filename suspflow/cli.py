@@ -101,6 +101,28 @@ def _out_path(path, suffixes, name="-o", inputs=(), companions=()):
     return p
 
 
+def _strains_flag(text, gamma):
+    """--strains: a count (1 to 50, spread evenly) or comma-separated strain values inside the data's range."""
+    text = str(text).strip()
+    if "," not in text:
+        try:
+            n = int(text)
+        except ValueError:
+            n = None
+        if n is not None:
+            if not 1 <= n <= 50:
+                raise UsageError(f"--strains {text}: allowed: a count from 1 to 50 or strain values g1,g2,...")
+            return n
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    lo, hi = float(np.min(gamma)), float(np.max(gamma))
+    if not values or len(values) > 50 or not all(np.isfinite(v) and lo <= v <= hi for v in values):
+        raise UsageError(f"--strains {text}: allowed: a count from 1 to 50 or strain values in [{lo:g}, {hi:g}]")
+    return values
+
+
 def _check_flags(opts, schema, flags=None):
     """Check command-line values against the stage's scene schema (one set of bounds for both):
     a value out of range is ``--flag value: allowed ...``. ``None`` values mean the default."""
@@ -408,9 +430,8 @@ def cmd_plot(args):
     from .plots import plot_profiles
 
     out = _out_path(args.output, (".png",), inputs=(args.input, args.reference))
-    if not 1 <= args.strains <= 50:
-        raise UsageError(f"--strains {args.strains}: allowed: an integer from 1 to 50")
     prof = Profiles.load(args.input)
+    strains = _strains_flag(args.strains, prof.gamma)
     fields = [f.strip() for f in args.fields.split(",")]
     species = [s.strip() for s in args.species.split(",")] if args.species else None
     for sp in species or prof.species:
@@ -424,10 +445,10 @@ def cmd_plot(args):
             raise UsageError(f"--reference {args.reference}: none of the fields {args.fields} is in both files")
         from .plots import plot_comparison
 
-        plot_comparison(prof, reference, fields, out, species=species, strains=args.strains,
+        plot_comparison(prof, reference, fields, out, species=species, strains=strains,
                         labels=(Path(args.input).name, Path(args.reference).name))
     else:
-        plot_profiles(prof, fields, out, species=species, strains=args.strains)
+        plot_profiles(prof, fields, out, species=species, strains=strains)
     print(f"wrote {out}")
     return 0
 
@@ -608,7 +629,7 @@ def build_parser():
     s.add_argument("-o", "--output", required=True, help="figure (.png)")
     s.add_argument("--fields", default="phi,sigma22", help="fields, comma-separated (default phi,sigma22)")
     s.add_argument("--species", help="species, comma-separated (default: all present)")
-    s.add_argument("--strains", type=int, default=5, help="number of strains shown, 1 to 50 (default 5)")
+    s.add_argument("--strains", default="5", help="strains shown: a count, 1 to 50 (default 5), or values g1,g2,...")
     s.add_argument("--reference", help="second profiles file drawn dashed, with an error panel per field")
     s.set_defaults(func=cmd_plot)
     return p

@@ -22,6 +22,15 @@ def pick_strains(gamma, count=5):
     return idx
 
 
+def strain_indices(gamma, strains):
+    """Indices of the strains to draw: ``strains`` a count (spread evenly) or a list of strain values
+    (the nearest grid strain to each)."""
+    if np.isscalar(strains):
+        return pick_strains(gamma, int(strains))
+    g = np.asarray(gamma)
+    return np.unique([int(np.argmin(np.abs(g - float(v)))) for v in strains])
+
+
 def _scaled(profiles, name, arr):
     sw = profiles.attrs.get("sigma_w")
     if name.startswith("sigma") or name == "pressure":
@@ -38,7 +47,7 @@ def plot_profiles(profiles, fields, path, species=None, strains=5, overlays=None
     """
     plt = _pyplot()
     species = species or [s for s in profiles.species if any(profiles.has(f, s) for f in fields)]
-    idx = pick_strains(profiles.gamma, strains) if np.isscalar(strains) else np.asarray(strains)
+    idx = strain_indices(profiles.gamma, strains)
     ncol = len(fields)
     nrow = len(species)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
@@ -53,7 +62,7 @@ def plot_profiles(profiles, fields, path, species=None, strains=5, overlays=None
             other = (overlays or {}).get(name)
             for n, k in enumerate(idx):
                 color = cmap(n / max(len(idx) - 1, 1))
-                ax.plot(profiles.y, data[:, k], color=color, lw=1.4, label=f"gamma = {profiles.gamma[k]:.0f}")
+                ax.plot(profiles.y, data[:, k], color=color, lw=1.4, label=f"gamma = {_strain_label(profiles.gamma, k)}")
                 if other and profiles.has(other, sp):
                     od, _ = _scaled(profiles, other, profiles.field(other, sp))
                     ax.plot(profiles.y, od[:, k], color=color, lw=1.2, ls="--")
@@ -90,7 +99,7 @@ def plot_comparison(profiles, reference, fields, path, species=None, strains=5, 
     pairs = [(sp, f) for sp in species for f in fields if profiles.has(f, sp) and reference.has(f, sp)]
     if not pairs:
         raise ValueError("no field is present in both files")
-    idx = pick_strains(profiles.gamma, strains) if np.isscalar(strains) else np.asarray(strains)
+    idx = strain_indices(profiles.gamma, strains)
     fig, axes = plt.subplots(2, len(pairs), figsize=(4.4 * len(pairs), 6.2), squeeze=False)
     cmap = plt.get_cmap("viridis")
     Y, G = np.meshgrid(profiles.y, profiles.gamma, indexing="ij")
@@ -148,7 +157,7 @@ def plot_operator(model, snaps, idx, path, title="test snapshots"):
         for n, k in enumerate(pick):
             c = cmap(n / max(len(pick) - 1, 1))
             g = snaps.gamma[idx][k]
-            ax.plot(y, true[k, :, a] / sw, color=c, lw=1.4, label=f"gamma = {g:.0f}")
+            ax.plot(y, true[k, :, a] / sw, color=c, lw=1.4, label=f"gamma = {g:.4g}")
             ax.plot(y, pred[k, :, a] / sw, color=c, lw=1.2, ls="--")
         ax.set_xlabel("y / a")
         ax.set_ylabel("sigma22 / sigma_w")

@@ -141,6 +141,7 @@ def test_bad_scene_is_one_line_error_and_writes_nothing(tmp_path, capsys, text, 
     (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--quadrature", "100000x100000"], "--quadrature"),
     (["plot", "{data}", "-o", "x.png", "--strains", "0"], "--strains 0"),
     (["plot", "{data}", "-o", "x.png", "--strains", "-1"], "--strains -1"),
+    (["plot", "{data}", "-o", "x.png", "--strains", "20,1e9"], "strain values in [20, 200]"),
     (["import", "{data}", "-o", "x.h5", "--H-y", "-40"], "--H-y -40"),
     (["import", "{data}", "-o", "x.h5", "--H-y", "40", "--f-D", "nan"], "--f-D nan"),
     (["import", "{binary}", "-o", "x.h5"], "not UTF-8 text"),
@@ -303,3 +304,15 @@ def test_bad_files_and_output_paths_are_one_line_errors(tmp_path, capsys):
         code, _, err = run_cli(["recover", *args, *out, "--method", "fe"], capsys)
         assert code == 2 and err.count("\n") == 1 and needle in err, err
         assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_plot_takes_a_count_or_strain_values(tmp_path, capsys):
+    prof = manufactured_profiles("mono", ny=21, ng=11)
+    prof.save(tmp_path / "d.h5")
+    for strains in ("3", "20.5,100,199.9"):
+        code, out, err = run_cli(["plot", tmp_path / "d.h5", "-o", tmp_path / "p.png", "--strains", strains], capsys)
+        assert code == 0 and (tmp_path / "p.png").stat().st_size > 10_000, err
+    from suspflow.plots import strain_indices
+
+    g = prof.gamma
+    assert list(strain_indices(g, [g[2] + 1e-3, g[7]])) == [2, 7] and len(strain_indices(g, 3)) == 3
