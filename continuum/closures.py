@@ -2,9 +2,9 @@
 
 Every function takes volume fractions (scalars or numpy arrays) and returns the
 dimensionless closure; viscosities are relative to the fluid viscosity mu.
-Equation numbers refer to the paper (see ``../shared/spec/physics.md``).
+Equation numbers refer to the paper (see ``docs/physics.md``).
 
-Defaults are the values of physics.md section 4: phi_m = 0.68, K_s = 0.1,
+Defaults are the values of docs/physics.md section 4: phi_m = 0.68, K_s = 0.1,
 K_n = 0.75, Q = diag(1, 0.8, 0.5), alpha = 5, phi_mono^c = 0.59, c = 1.5.
 """
 
@@ -173,7 +173,7 @@ CLOSURES = ("morris-boulay", "boyer")
 
 # --------------------------------------------------------------------------- non-local shear rate
 def shear_rate_nonlocal(U_max, h, a=1.0, xi=1.0):
-    """Non-local shear rate gdot_NL = xi a U_max / h^2 (physics.md section 4); xi = 0 switches it off.
+    """Non-local shear rate gdot_NL = xi a U_max / h^2 (docs/physics.md section 4); xi = 0 switches it off.
 
     U_max is the centreline velocity, h the half height, a the particle (large) radius.
     It keeps the normal stress finite where the local shear rate vanishes (the centreline).

@@ -3,7 +3,7 @@
 Choose smooth phi_a(y, gamma) and sigma_a(y, gamma) in closed form, then set the
 flux to what the model implies, j_a = k_a(phi) sum_b E_ab d sigma_b/dy, and the
 boundary stress g_a = sigma_a(y0, gamma).  The exact least-squares minimiser is
-then sigma itself (physics.md section 5), so every error is measurable.
+then sigma itself (docs/physics.md section 5), so every error is measurable.
 
 The channel is the paper's: H_y = 40a, window y in [5, 35], gamma in [20, 200].
 """

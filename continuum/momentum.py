@@ -1,6 +1,6 @@
 """The balance model's closures applied to measured volume fraction: velocity, U_z and the stress at y0.
 
-Mixture momentum (physics.md section 4): eta_s(phi) du_z/dy = f_D (h - y), u_z = 0 at the
+Mixture momentum (docs/physics.md section 4): eta_s(phi) du_z/dy = f_D (h - y), u_z = 0 at the
 walls; normal stress Sigma_22 = -lambda_2 eta_n(phi) (|gdot| + gdot_NL), gdot_NL =
 xi a U_max / h^2. Given phi on a data window, these give the bulk particle velocity
 U_z(gamma) = int phi u_z / int phi (for Eq. 22) and the boundary stress g(gamma) =

@@ -1,6 +1,6 @@
 """Least-squares variational stress recovery: flux and volume fraction -> sigma_22.
 
-The problem (paper Eqs. 13, 15, 21 and Appendix A.2; physics.md section 5), on
+The problem (paper Eqs. 13, 15, 21 and Appendix A.2; docs/physics.md section 5), on
 Omega = (y0, y1) x (gamma0, gamma1) with species a, b, ...:
 
     (B s)_a = k_a sum_b E_ab ds_b/dy,     k_a = 2 a_a^2 / (9 mu) f_a(phi)

@@ -1,4 +1,4 @@
-"""Forward suspension balance model of the channel (physics.md section 4).
+"""Forward suspension balance model of the channel (docs/physics.md section 4).
 
 Half channel (symmetry at y = h) or the full gap, y from the lower wall, a = 1, mu = 1:
 
@@ -72,7 +72,7 @@ class SBMSolveError(RuntimeError):
 # =========================================================================== model
 @dataclass(frozen=True)
 class SBMParams:
-    """Physical system and closures of the forward model (defaults: physics.md section 4).
+    """Physical system and closures of the forward model (defaults: docs/physics.md section 4).
 
     phi_m and K_n default to the chosen closure's values (0.68 / 0.75 Morris-Boulay,
     0.585 / 1 Boyer). For bidisperse suspensions the maximum packing in eta_s, eta_n
@@ -623,7 +623,7 @@ class ChannelSBM:
         return self._admissible(Phi, self._at_q(Phi))
 
     def _eta_s(self, phis):
-        """eta_s of the total volume fraction (closure of physics.md section 4), phis (ns, ...)."""
+        """eta_s of the total volume fraction (closure of docs/physics.md section 4), phis (ns, ...)."""
         p = self.params
         if p.bidisperse:
             return p.viscosities(phis)[0]
@@ -673,7 +673,7 @@ class ChannelSBM:
         return Pq, U_max, U_z
 
     def _stress(self, Phi, gnl):
-        """Sigma_22,i at the nodes (physics.md section 4), (ns, ndof)."""
+        """Sigma_22,i at the nodes (docs/physics.md section 4), (ns, ndof)."""
         p = self.params
         if p.bidisperse:
             return p.normal_stress(Phi, self.ydof, gnl)

@@ -1,6 +1,6 @@
 """Steady state of the channel suspension balance model, solved directly (no time stepping).
 
-At steady state every flux vanishes, so (physics.md section 4)
+At steady state every flux vanishes, so (docs/physics.md section 4)
 
     Sigma_22 = -lambda_2 eta_n(phi) (|gdot| + gdot_NL) = -lambda_2 Pi   uniform,
     gdot = f_D (h - y) / eta_s(phi),   gdot_NL = xi a U_max / h^2,   U_max = int_0^h gdot dy,

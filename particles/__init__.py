@@ -1,4 +1,4 @@
-"""particles: Force Coupling Method simulator (physics.md section 2).
+"""particles: Force Coupling Method simulator (docs/physics.md section 2).
 
 Core API::
 

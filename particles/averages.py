@@ -1,4 +1,4 @@
-"""Phasic averages (paper Eqs. 2-3, physics.md section 3) of an FCM trajectory.
+"""Phasic averages (paper Eqs. 2-3, docs/physics.md section 3) of an FCM trajectory.
 
 For particle i at height Y_i with radius a_i, A_i(y) = pi (a_i^2 - (y - Y_i)^2)
 for |y - Y_i| < a_i (else 0) is its cross-section in the plane y, and with

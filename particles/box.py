@@ -1,6 +1,6 @@
 """Simulation box: a channel with no-slip walls at y = 0 and y = ly, or a triply periodic box.
 
-Axes follow physics.md section 1: x spanwise (periodic, length lx), y wall-normal
+Axes follow docs/physics.md section 1: x spanwise (periodic, length lx), y wall-normal
 (walls at 0 and ly, or periodic), z streamwise (periodic, length lz). Lengths are
 in units of the particle radius a.
 """

@@ -4,7 +4,7 @@ For two spheres of radii a_i, a_j with centre distance r and abar = (a_i + a_j)/
 
     |F| = 6 pi mu abar F_ref ((R_ref^2 - r^2) / (R_ref^2 - 4 abar^2))^6,   r <= R_ref = 2.01 abar,
 
-zero beyond R_ref, directed along the line of centres and repulsive (physics.md
+zero beyond R_ref, directed along the line of centres and repulsive (docs/physics.md
 section 2 reads the printed sign as the force on i). A wall acts as the particle's
 mirror image: r = 2 d with d the centre-wall distance, abar = a_i, along the wall
 normal. Units: mu = 1, lengths in a_L, forces in mu a_L^2 gdot units of the run.

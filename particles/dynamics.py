@@ -53,7 +53,7 @@ step and subdivided). Without contacts it is AB2 as above.
 
 Strain: gamma += (1/h) mean_n(dY_n,z) per (sub)step, the same quadrature as the
 positions, i.e. gamma = (1/h) int U_z dt with U_z the bulk particle velocity and
-h = H_y / 2 (physics.md section 1).
+h = H_y / 2 (docs/physics.md section 1).
 """
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ class SimConfig:
 
 
 def max_dt(config):
-    """Largest time step the contact law allows (physics.md section 8).
+    """Largest time step the contact law allows (docs/physics.md section 8).
 
     Neighbours at contact (centres 2 a apart) in the particle-free wall shear rate
     gdot_w = f^D h / mu separate or approach at 2 a gdot_w; one step may move them by

@@ -1,6 +1,6 @@
 """FCM grid operators (Numba): Gaussian envelopes, spreading and interpolation.
 
-Envelopes (physics.md section 2), separable Gaussians truncated at |x_d - Y_d| <= R
+Envelopes (docs/physics.md section 2), separable Gaussians truncated at |x_d - Y_d| <= R
 in each direction (a cube of half-width R = support * s):
 
     Delta(r)  = (2 pi s^2)^(-3/2)  exp(-r^2 / (2 s^2)),    s  = a / sqrt(pi)

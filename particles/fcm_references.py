@@ -1,10 +1,10 @@
-"""Reference mobilities for verifying the FCM core (physics.md section 7).
+"""Reference mobilities for verifying the FCM core (docs/physics.md section 7).
 
 Mobilities are normalised by 1/(6 pi mu a) (``m = 6 pi mu a V / F``).
 
 - :func:`hasimoto`: simple cubic array (Hasimoto 1959).
 - :func:`brenner_perpendicular`, :func:`faxen_parallel`: one plane wall.
-- :func:`two_wall_superposition`: 1/m = 1/m_1 + 1/m_2 - 1 (physics.md section 7).
+- :func:`two_wall_superposition`: 1/m = 1/m_1 + 1/m_2 - 1 (docs/physics.md section 7).
 - :func:`channel_interaction`: the leading-order (point-force) part of the two-wall
   interaction that the superposition misses (the reflections of one wall's image off the
   other wall). Superposition adds the two single-wall corrections; in a channel of height
@@ -206,7 +206,7 @@ def channel_reference(h: float, height: float, direction: str, lx: float | None 
                       lz: float | None = None) -> dict:
     """Reference mobilities at distance h from the wall y = 0 of a channel of height H.
 
-    Returns a dict with ``superposition`` (physics.md section 7), ``channel`` (plus the
+    Returns a dict with ``superposition`` (docs/physics.md section 7), ``channel`` (plus the
     multiple-reflection term) and, when lx and lz are given, ``periodic`` (plus the
     periodic images of a box lx x H x lz with fixed mean pressure gradient).
     """

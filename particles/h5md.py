@@ -5,7 +5,8 @@ Trajectory layout (``trajectory.h5``, readable by standard H5MD readers)::
     h5md/                      version = [1, 1]; author/name, creator/name, version
     particles/all/
         box/                   dimension = 3, boundary = [periodic, none|periodic, periodic]
-            edges              (3,)  L_x, H_y, L_z in a_L
+            edges/{step,time,value}     value (T, 3)  L_x, H_y, L_z in a_L (fixed; stored per
+                               frame as MDAnalysis's H5MD reader expects)
         species                (N,)  0 = large (or monodisperse), 1 = small
         radius                 (N,)  a_i / a_L
         position/{step,time,value}      value (T, N, 3)  wrapped into the box
@@ -24,7 +25,10 @@ Trajectory layout (``trajectory.h5``, readable by standard H5MD readers)::
                                (particles.planning.roundoff_provenance)
 
 ``step`` and ``time`` are stored once (under position) and hard-linked into every
-other element of the same cadence. Each frame is followed by a flush, so a process
+other element of the same cadence. Units are the simulation's (a_L = 1, mu = 1; time in
+a_L mu / f_D-scaled forces as given) and recorded in ``parameters.attrs["units"]``; no
+element carries an H5MD ``unit`` attribute, since readers that convert units (MDAnalysis)
+know only physical ones. Each frame is followed by a flush, so a process
 killed between frames leaves a readable file; a resumed run truncates the file to
 the frames its checkpoint has counted.
 
@@ -43,6 +47,11 @@ import numpy as np
 
 from .errors import RunError
 
+#: The units of every stored quantity (the simulation's own; H5MD ``unit`` attributes are not used).
+UNITS = {"length": "a_L (radius of the large spheres)", "viscosity": "mu = 1",
+         "time": "simulation units (a_L = 1, mu = 1, forces as given)", "velocity": "a_L / time",
+         "stresslet": "force x a_L", "strain": "1"}
+
 TIME_ELEMENTS = {
     "position": ((3,), np.float64),
     "image": ((3,), np.int64),
@@ -59,6 +68,7 @@ class TrajectoryWriter:
     def __init__(self, path, radii, species, lengths, walls, parameters, version="0.1.0",
                  resume_frames=None, provenance=None):
         self.path = os.fspath(path)
+        self.lengths = np.asarray(lengths, dtype=np.float64)
         n = len(radii)
         #: round-off determinants in which this segment differs from the previous one
         self.roundoff_changes = []
@@ -101,7 +111,7 @@ class TrajectoryWriter:
         box.attrs["boundary"] = np.array(
             [b.encode() for b in ("periodic", "none" if walls else "periodic", "periodic")],
             dtype="S8")
-        box.create_dataset("edges", data=np.asarray(lengths, dtype=np.float64))
+        edges = box.create_group("edges")
         g.create_dataset("species", data=np.asarray(species, dtype=np.int64))
         g.create_dataset("radius", data=np.asarray(radii, dtype=np.float64))
         pos = g.create_group("position")
@@ -109,7 +119,9 @@ class TrajectoryWriter:
                                   chunks=(256,))
         time = pos.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64,
                                   chunks=(256,))
-        time.attrs["unit"] = "simulation units (a_L = 1, mu = 1, forces as given)"
+        edges["step"] = step
+        edges["time"] = time
+        edges.create_dataset("value", shape=(0, 3), maxshape=(None, 3), dtype=np.float64, chunks=(256, 3))
         for name, (shape, dtype) in TIME_ELEMENTS.items():
             grp = pos if name == "position" else g.create_group(name)
             if name != "position":
@@ -127,6 +139,7 @@ class TrajectoryWriter:
         par = f.create_group("parameters")
         for key, value in parameters.items():
             par.attrs[key] = json.dumps(value)
+        par.attrs["units"] = json.dumps(UNITS)
 
     def _datasets(self):
         g = self.f["particles/all"]
@@ -136,6 +149,8 @@ class TrajectoryWriter:
             yield g[name]["value"]
         for name in OBSERVABLES:
             yield self.f["observables"][name]["value"]
+        if isinstance(g["box/edges"], h5py.Group):
+            yield g["box/edges/value"]
 
     def _truncate(self, frames):
         for ds in self._datasets():
@@ -159,6 +174,10 @@ class TrajectoryWriter:
             ds = self.f["observables"][name]["value"]
             ds.resize(k + 1, axis=0)
             ds[k] = value
+        if isinstance(g["box/edges"], h5py.Group):
+            ds = g["box/edges/value"]
+            ds.resize(k + 1, axis=0)
+            ds[k] = self.lengths
         for name, value in (("step", step), ("time", time)):
             ds = g["position"][name]
             ds.resize(k + 1, axis=0)
@@ -185,7 +204,8 @@ def read_trajectory(path):
             out[name] = f["observables"][name]["value"][:n]
         out["radius"] = g["radius"][()]
         out["species"] = g["species"][()]
-        out["edges"] = g["box/edges"][()]
+        edges = g["box/edges"]
+        out["edges"] = edges["value"][0] if isinstance(edges, h5py.Group) else edges[()]  # (older files: fixed)
         out["walls"] = g["box"].attrs["boundary"][1] == b"none"
         out["parameters"] = {k: json.loads(v) for k, v in f["parameters"].attrs.items()}
     return out

@@ -1,7 +1,7 @@
 """FCM mobility problem: particle velocities, rotation rates and rigidity stresslets.
 
 Given positions Y_n, radii a_n, forces F_n, torques T_n and a uniform driving force
-f^D, solve (physics.md section 2)
+f^D, solve (docs/physics.md section 2)
 
     grad p - mu lap u = f^D + sum_n [ F_n Delta_n + G_n . grad Delta'_n ],   G_n = S_n + (1/2) eps . T_n
     V_n = int u Delta_n,   W_n = (1/2) int omega Delta'_n,   E_n = int e Delta'_n,

@@ -8,7 +8,7 @@ treated as periodic with period Lyp = nyp dy > H + (envelope support). Step 1 is
 triply periodic Stokes solution u_p (FFT, exact Green's function (I - k k / k^2)/(mu k^2)).
 Step 2 adds, for every wavevector (kx, kz) of the walls, the homogeneous Stokes solution
 that cancels u_p on y = 0 and y = H, written in closed form with the v-eta variables of
-Kim, Moin & Moser (physics.md section 8):
+Kim, Moin & Moser (docs/physics.md section 8):
 
     v   = (A + B y) e^{-k y} + (C + D (H - y)) e^{-k (H - y)},     eta = P e^{-k y} + Q e^{-k (H - y)}
     u_x = (i kx Dv - i kz eta) / k^2,   u_z = (i kz Dv + i kx eta) / k^2,   u_y = v.

@@ -3,7 +3,7 @@
 Used by ``suspflow forward SCENE -o OUT.h5`` and ``suspflow run SCENE``. The
 physical system comes from [channel] (H_y, f_D) and [suspension] (kind, phi_B,
 lambda, beta); every closure parameter can be overridden here. Empty defaults
-(phi_m, K_n, hindrance = "auto") take the closure's own values (physics.md section 4).
+(phi_m, K_n, hindrance = "auto") take the closure's own values (docs/physics.md section 4).
 """
 
 from __future__ import annotations

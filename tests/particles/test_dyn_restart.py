@@ -52,7 +52,11 @@ def test_h5md_layout(tmp_path):
         box = f["particles/all/box"]
         assert box.attrs["dimension"] == 3
         assert [b.decode() for b in box.attrs["boundary"]] == ["periodic", "none", "periodic"]
-        np.testing.assert_array_equal(box["edges"][()], [10.0, 10.0, 10.0])
+        edges = box["edges"]  # a time series, as MDAnalysis's H5MD reader expects
+        assert edges["value"].shape == (f["particles/all/position/value"].shape[0], 3)
+        np.testing.assert_array_equal(edges["value"][()], 10.0)
+        assert edges["step"].id == f["particles/all/position/step"].id
+        assert not any("unit" in f[p].attrs for p in ("particles/all/position/time", "particles/all/position/value"))
         for name in ("position", "image", "velocity", "stresslet", "contact_stress"):
             g = f["particles/all"][name]
             assert set(g) == {"step", "time", "value"}
@@ -91,3 +95,20 @@ def test_sigkill_leaves_readable_files_and_resume_matches(tmp_path, kill_after_f
     simulate(SimConfig(**cfg), tmp_path / "straight", steps=steps, progress=False,
              mobility_factory=free_draining)
     assert_same_trajectory(out, tmp_path / "straight")
+
+
+def test_mdanalysis_reads_the_trajectory(tmp_path):
+    """MDAnalysis's H5MD reader: the same positions, velocities, box and times that suspflow wrote."""
+    pytest.importorskip("MDAnalysis")
+    from MDAnalysis.coordinates.H5MD import H5MDReader
+
+    simulate(SimConfig(**FD_CONFIG), tmp_path, steps=150, progress=False, mobility_factory=free_draining)
+    ours = read_trajectory(tmp_path / "trajectory.h5")
+    r = H5MDReader(str(tmp_path / "trajectory.h5"), convert_units=False)
+    assert r.n_frames == ours["position"].shape[0] >= 2
+    for k, ts in enumerate(r):
+        np.testing.assert_allclose(ts.positions, ours["position"][k], rtol=1e-6)  # MDAnalysis keeps float32
+        np.testing.assert_allclose(ts.velocities, ours["velocity"][k], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(ts.dimensions, [*ours["edges"], 90, 90, 90])
+        assert ts.time == pytest.approx(ours["time"][k])
+    r.close()

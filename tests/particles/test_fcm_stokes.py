@@ -19,7 +19,7 @@ def channel_mode_chebyshev(kx, kz, amp, bump, dbump, height, y_out, n=72, mu=1.0
     """Independent solution of one Fourier mode of channel Stokes flow by Chebyshev collocation.
 
     Force f = amp * bump(y) exp(i kx x + i kz z) on [0, H]; no slip. The v-eta system of
-    physics.md section 8:  mu L^2 v = D(i kx fx + i kz fz) + k^2 fy,  mu L eta = -(i kz fx - i kx fz).
+    docs/physics.md section 8:  mu L^2 v = D(i kx fx + i kz fz) + k^2 fy,  mu L eta = -(i kz fx - i kx fz).
     """
     x, d = cheb(n)
     y = height * (1 - x) / 2
