@@ -79,7 +79,7 @@ def job(spec):
 
 
 def fmt(v):
-    return "-" if v is None else " / ".join(f"{x:.4f}" for x in v)
+    return "-" if v is None else " / ".join(f"{x:.2e}" for x in v)
 
 
 def run_jobs(specs, workers):
@@ -104,8 +104,8 @@ def part_seeds(lines, workers, seeds=5):
               "|---|---|---|---|"]
     for d in ("mono", "bi025", "bi050", "bi075"):
         t = np.array([r["test"] for r in rows if r["names"][0] == d])
-        lines.append(f"| {d} | " + ", ".join(f"{m:.4f} +- {s:.4f}" for m, s in zip(t.mean(0), t.std(0)))
-                     + f" | {t.max():.4f} | {PAPER[d]} |")
+        lines.append(f"| {d} | " + ", ".join(f"{m:.2e} +- {s:.1e}" for m, s in zip(t.mean(0), t.std(0)))
+                     + f" | {t.max():.2e} | {PAPER[d]} |")
     lines.append("")
 
 

@@ -454,6 +454,13 @@ def cmd_plot(args):
 
 
 # ---------------------------------------------------------------------- parser
+def _torch_flags(s, what=""):
+    """--device, --threads and -q of the commands that train torch networks."""
+    s.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help=f"{what}torch device")
+    s.add_argument("--threads", type=int, default=1, help=f"{what}torch CPU threads (default 1)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+
+
 def build_parser():
     from continuum.sbm import SBMNumerics
 
@@ -511,9 +518,7 @@ def build_parser():
     s.add_argument("--quadrature", default="256x128", help="GNN: Gauss-Legendre points NYxNG")
     s.add_argument("--epochs", type=int, help="GNN: training epochs per basis")
     s.add_argument("--seed", type=int, default=0, help="GNN: seed of the initialisation")
-    s.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="GNN: torch device")
-    s.add_argument("--threads", type=int, default=1, help="GNN: torch CPU threads (default 1)")
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    _torch_flags(s, "GNN: ")
     s.set_defaults(func=cmd_recover)
 
     s = sub.add_parser("flux", help="flux from phi alone (Eq. 22) or from sigma22 (Eq. 11)")
@@ -599,9 +604,7 @@ def build_parser():
     s.add_argument("--dtype", default=d.dtype, choices=DTYPE_NAMES, help=f"network floats (default {d.dtype})")
     s.add_argument("--inputs", default=",".join(d.inputs),
                    help=f"pointwise input channels of h, comma-separated from u, phi, shear, y (default {','.join(d.inputs)})")
-    s.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="torch device")
-    s.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    _torch_flags(s)
     s.set_defaults(func=cmd_learn)
 
     s = sub.add_parser("predict", help="apply a learned operator to profiles (writes sigma22_predicted)")
