@@ -176,10 +176,10 @@ def main(argv=None):
     t0 = time.perf_counter()
     parts = [p.strip() for p in args.parts.split(",")]
     lines = ["# MOR-Physics operator learning: accuracy, generalisation, cost", "",
-             f"Command: `python benchmarks/bench_mor.py --parts {args.parts}"
-             + (f" --fcm {args.fcm}" if args.fcm else "") + f"`; machine: {platform.machine()} CPU, "
-             f"{os.cpu_count()} cores (shared container), {args.workers} runs at a time, one torch thread each; "
-             "no GPU was available.", "", " ".join(__doc__.split("\n\n")[1].split()), ""]
+             f"Command: `python benchmarks/bench_mor.py {' '.join(argv if argv is not None else sys.argv[1:])}`; "
+             f"machine: {platform.machine()} CPU, {os.cpu_count()} cores (shared container), {args.workers} "
+             "run(s) at a time, one torch thread each; no GPU was available.", "",
+             " ".join(next(p for p in __doc__.split("\n\n") if p.startswith("Data:")).split()), ""]
     name = "mor" if parts == ["seeds", "generalise", "cost"] else "mor_" + "_".join(parts)
     n = {"seeds": 5, "generalise": 3, "fcm": 3}
     for p in parts:

@@ -31,13 +31,14 @@ zero-initialised residual gains (ReZero: h_{l+1} = h_l + a_l ELU(W_l h_l + b_l),
 the start, so the untrained network is the linear map of its input and output layers and
 depth is added as training finds it useful); inputs and outputs are standardised with the
 training set's statistics (u_z and sigma22 per species, t and kappa mapped to [0, 1]). The
-measurements behind these choices are in docs/mor.md and benchmarks/results/mor.md.
+measurements behind these choices are in docs/mor.md and benchmarks/results/mor_*.md.
 
 The networks run in float32 by default (``dtype``; float64 available): the training is
 compute bound (a width-64, depth-32 pair on 32 points x 4 snapshots, the defaults, is ~0.2
-GFLOP a step, 10000 steps ~5 min on one core), and float32 halves it at no cost in the
-accuracy that matters here (1e-7 relative against stress errors of 1e-3). A fixed seed on one machine and thread count gives the same model
-bitwise.
+GFLOP a step; 10000 steps took 12-17 min on one core of a busy 2-core machine); float32
+steps were 10% faster than float64 there (91 against 100 ms, three processes on two cores),
+and its round-off (1e-7 relative) is far below the stress errors (1e-4 and more). A fixed
+seed on one machine and thread count gives the same model bitwise.
 """
 
 from __future__ import annotations
