@@ -35,7 +35,7 @@ measurements behind these choices are in docs/mor.md and benchmarks/results/mor_
 
 The networks run in float32 by default (``dtype``; float64 available): the training is
 compute bound (a width-64, depth-32 pair on 32 points x 4 snapshots, the defaults, is ~0.2
-GFLOP a step; 10000 steps took 12-17 min on one core of a busy 2-core machine); float32
+GFLOP a step; 10000 steps took 9-10 min on one core, 12-17 min with the cores oversubscribed); float32
 steps were 10% faster than float64 there (91 against 100 ms, three processes on two cores),
 and its round-off (1e-7 relative) is far below the stress errors (1e-4 and more). A fixed
 seed on one machine and thread count gives the same model bitwise.
