@@ -33,12 +33,11 @@ depth is added as training finds it useful); inputs and outputs are standardised
 training set's statistics (u_z and sigma22 per species, t and kappa mapped to [0, 1]). The
 measurements behind these choices are in docs/mor.md and benchmarks/results/mor_*.md.
 
-The networks run in float32 by default (``dtype``; float64 available): the training is
-compute bound (a width-64, depth-32 pair on 32 points x 4 snapshots, the defaults, is ~0.2
-GFLOP a step; 10000 steps took 9-10 min on one core, 12-17 min with the cores oversubscribed); float32
-steps were 10% faster than float64 there (91 against 100 ms, three processes on two cores),
-and its round-off (1e-7 relative) is far below the stress errors (1e-4 and more). A fixed
-seed on one machine and thread count gives the same model bitwise.
+The networks run in float32 by default (``dtype``; float64 available). At the default sizes
+the training time is set by the number of layers (a fixed overhead per operation on 128
+points), not by the arithmetic: float64 trains as fast, width 16 costs 0.8x width 64
+(benchmarks/results/mor_cost.md); 10000 steps take 9-10 min on one core. A fixed seed on
+one machine and thread count gives the same model bitwise.
 """
 
 from __future__ import annotations
