@@ -413,12 +413,11 @@ def _table_attrs(path, text):
     for key, val in obj.items():
         if key not in TABLE_ATTRS:
             raise ProfilesError(f"{path}: {ATTRS_COMMENT} key {key!r}; allowed: {', '.join(TABLE_ATTRS)}")
-        arr = np.asarray(val, dtype=object)
         try:
             num = np.asarray(val, dtype=float)
         except (TypeError, ValueError):
             raise ProfilesError(f"{path}: {ATTRS_COMMENT} {key} is not a number or a list of numbers") from None
-        if arr.ndim > 1 or not np.all(np.isfinite(num)):
+        if num.ndim > 1 or not np.all(np.isfinite(num)):
             raise ProfilesError(f"{path}: {ATTRS_COMMENT} {key} is not a finite number or list of numbers")
         out[key] = num.tolist()
     return out
