@@ -2,6 +2,7 @@
 
     python benchmarks/bench_mor.py                          # seeds, generalise, cost (~4 h on 2 cores)
     python benchmarks/bench_mor.py --parts seeds --seeds 2 --workers 1    # fewer seeds, one process
+    python benchmarks/bench_mor.py --parts seeds --first-seed 2 --seeds 3   # seeds 2, 3, 4 only
     python benchmarks/bench_mor.py --parts fcm --fcm out/medium_bi/profiles.h5 --fcm-window 1,9,10,80
 
 Data: the forward balance model (continuum.sbm, closure defaults) of the paper's channel
@@ -22,12 +23,15 @@ Parts:
   fcm         item 3: the project's own FCM profiles (a [particles] run's profiles.h5), default settings
               (the window of that channel with --fcm-window).
 Runs go --workers at a time in separate processes (one torch thread each). A default training
-(10000 steps) takes 6-9 min on one core of this machine; the file is rewritten after each part.
+(10000 steps) takes 6-9 min on one core of this machine; the file is rewritten after each part, and
+each finished training is appended to results/<name>.jsonl, from which a rerun of the same command
+takes it instead of training again (delete the .jsonl to start afresh).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -82,16 +86,33 @@ def fmt(v):
     return "-" if v is None else " / ".join(f"{x:.2e}" for x in v)
 
 
+JOURNAL = None  # set by main: one JSON line per finished training, so a killed run resumes where it stopped
+
+
 def run_jobs(specs, workers):
+    done = {}
+    if JOURNAL is not None and JOURNAL.is_file():
+        for line in JOURNAL.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                done[r["label"]] = r
+    todo = [s for s in specs if s[0] not in done]
+    if done:
+        print(f"{len(specs) - len(todo)} of {len(specs)} trainings already in {JOURNAL}", flush=True)
     with ProcessPoolExecutor(max_workers=workers) as ex:
-        for res in ex.map(job, specs):
+        for res in ex.map(job, todo):
             print(f"{res['label']}: test {fmt(res['test'])} held out {fmt(res['heldout'])} "
                   f"({res['seconds']:.0f} s)", flush=True)
-            yield res
+            if JOURNAL is not None:
+                with JOURNAL.open("a") as f:
+                    f.write(json.dumps(res, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)) + "\n")
+            done[res["label"]] = res
+    for s in specs:
+        yield done[s[0]]
 
 
-def part_seeds(lines, workers, seeds=5):
-    specs = [(f"{d} seed {s}", [d], (), dict(seed=s), 181, None) for s in range(seeds)
+def part_seeds(lines, workers, seeds=5, first=0):
+    specs = [(f"{d} seed {s}", [d], (), dict(seed=s), 181, None) for s in range(first, first + seeds)
              for d in ("mono", "bi025", "bi050", "bi075")]
     rows = list(run_jobs(specs, workers))
     lines += [f"## Item 1: default settings, {seeds} seed(s) per data set (forward-SBM data)", "",
@@ -168,6 +189,7 @@ def main(argv=None):
     ap.add_argument("--fcm", default="", help="FCM profiles file for the fcm part")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seeds", type=int, default=0, help="seeds per case (default: 5 seeds, 3 generalise, 3 fcm)")
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds part: first seed (seeds first .. first+n-1)")
     ap.add_argument("--fcm-window", default="", help="y0,y1,gamma0,gamma1 for the fcm part (its channel's own)")
     ap.add_argument("--cost-steps", type=int, default=2000, help="training steps of the cost variants")
     ap.add_argument("--no-contrast", action="store_true", help="generalise: skip the u-only contrast runs")
@@ -181,9 +203,13 @@ def main(argv=None):
              "run(s) at a time, one torch thread each; no GPU was available.", "",
              " ".join(next(p for p in __doc__.split("\n\n") if p.startswith("Data:")).split()), ""]
     name = "mor" if parts == ["seeds", "generalise", "cost"] else "mor_" + "_".join(parts)
+    global JOURNAL
+    JOURNAL = OUT / f"{name}.jsonl"
     n = {"seeds": 5, "generalise": 3, "fcm": 3}
     for p in parts:
         k = dict(seeds=args.seeds or n[p]) if p in n else {}
+        if p == "seeds":
+            k["first"] = args.first_seed
         if p == "generalise":
             k["contrast"] = not args.no_contrast
         if p == "cost":
