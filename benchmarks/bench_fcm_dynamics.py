@@ -68,7 +68,7 @@ def geometry(n):
 def measure(n, stresslets, steps, scheme="imex"):
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
-    cfg = SimConfig(lx=lx, ly=ly, lz=lz, f_d=0.0288, dt=4e-3, effects=eff, contact_scheme=scheme)
+    cfg = SimConfig(L_x=lx, H_y=ly, L_z=lz, f_D=0.0288, dt=4e-3, effects=eff, contact_scheme=scheme)
     comp = composition(lx, ly, lz, 0.4)
     pos = random_start(comp, cfg.lengths, True, seed=0)
     stepper = Stepper(cfg, comp.radii, default_mobility(cfg, comp.radii))
@@ -100,7 +100,7 @@ def compare_schemes(n, develop=2.0, span=0.5):
     import dataclasses
 
     lx, ly, lz = geometry(n)
-    cfg = SimConfig(lx=lx, ly=ly, lz=lz, f_d=0.0288, dt=4e-3, effects=("walls", "contact"))
+    cfg = SimConfig(L_x=lx, H_y=ly, L_z=lz, f_D=0.0288, dt=4e-3, effects=("walls", "contact"))
     comp = composition(lx, ly, lz, 0.4)
     mob = default_mobility(cfg, comp.radii)
     stepper = Stepper(cfg, comp.radii, mob)
@@ -133,7 +133,7 @@ def compare_planners(n, stresslets, steps, rounds=9, fft_reps=5):
     """FFTW_ESTIMATE against FFTW_MEASURE plans on the same state, in alternating rounds."""
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
-    cfg = SimConfig(lx=lx, ly=ly, lz=lz, f_d=0.0288, dt=4e-3, effects=eff)
+    cfg = SimConfig(L_x=lx, H_y=ly, L_z=lz, f_D=0.0288, dt=4e-3, effects=eff)
     comp = composition(lx, ly, lz, 0.4)
     pos = random_start(comp, cfg.lengths, True, seed=0)
     mobs, plan_time = {}, {}

@@ -41,7 +41,7 @@ def fe_energy_error(problem, fe, forms):
 def gnn_curve(problem, forms_v, **kw):
     """Cumulative time and validation energy error after each basis."""
     t0 = time.perf_counter()
-    res = recover_gnn(problem, validation=VALID, **kw)
+    res = recover_gnn(problem, validation=VALID, **{"tol": 0.0, **kw})
     total = time.perf_counter() - t0
     secs = np.cumsum([r["seconds"] for r in res.report["bases"]])
     return res, total, secs, res.report["errors_validation"][1:]

@@ -57,7 +57,7 @@ def main():
                   f"{info['error_before']:.3e}, ratio {info['ratio']:.3f}, rel L2 {info['rel_l2']:.2e}",
                   flush=True)
 
-        res = recover_gnn(problem, n_bases=7, quadrature=(256, 128), epochs=epochs,
+        res = recover_gnn(problem, tol=0.0, n_bases=7, quadrature=(256, 128), epochs=epochs,
                           seed=args.seed, device=args.device, progress=show)
         total = time.perf_counter() - t0
         bases = res.report["bases"]

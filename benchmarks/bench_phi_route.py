@@ -77,7 +77,7 @@ def recover(truth, phis, fluxes, params, method="fe"):
         from inverse.gnn import recover_gnn
 
         torch.set_num_threads(1)
-        sol = recover_gnn(prob, n_bases=3, quadrature=(64, 32), epochs=200, validation=None)
+        sol = recover_gnn(prob, tol=0.0, n_bases=3, quadrature=(64, 32), epochs=200, validation=None)
     sec = time.perf_counter() - t0
     m = (truth.gamma >= WINDOW[2]) & (truth.gamma <= WINDOW[3])
     Y, G = np.meshgrid(truth.y, truth.gamma[m], indexing="ij")

@@ -35,6 +35,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import closures
+from .settings import setting
 
 DEFAULT_C = 0.1
 WALL_OFFSET = 5.0  # eps_w in units of a: the recovery window starts 5a from each wall
@@ -71,6 +72,32 @@ def coupling_matrix(species, eps_ab=0.0, eps_ba=0.0):
                       f"(condition number of E ~ {np.linalg.cond([[1, eps_ab], [eps_ba, 1]]):.3g})",
                       ConditioningWarning, stacklevel=2)
     return np.array([[1.0, eps_ab], [eps_ba, 1.0]])
+
+
+@dataclass(frozen=True)
+class RecoverySettings:
+    """Settings of the least-squares recovery (the problem's closures and the FE solve); the
+    [recover] scene keys and the ``recover`` flags are made from these fields."""
+
+    window: tuple | None = setting(None, "[y0, y1, gamma0, gamma1] of the data recovered", kind=list, item=float,
+                                   length=4, none="the data's range, y clipped to [5a, H_y - 5a]")
+    C: float = setting(DEFAULT_C, "weight C of the boundary term at y0", lo=0, lo_open=True)
+    hindrance: str | None = setting(None, "hindrance function f(phi) of the flux", kind=str,
+                                    choices=closures.HINDRANCES, none="richardson-zaki (mono), shauly (bi)")
+    alpha: float = setting(closures.ALPHA, "Richardson-Zaki exponent of the hindrance", lo=0, lo_open=True)
+    phi_m: float = setting(closures.PHI_M, "maximum packing of the hindrance", lo=0, hi=1, lo_open=True,
+                           hi_open=True)
+    eps_ab: float = setting(0.0, "Eq. 21 coupling of the small-phase stress into the large flux (bidisperse)",
+                            lo=0, hi=1)
+    eps_ba: float = setting(0.0, "Eq. 21 coupling of the large-phase stress into the small flux (bidisperse)",
+                            lo=0, hi=1)
+    phi_field: str = setting("auto", "volume fraction in k f(phi): auto takes phi_smoothed when present",
+                             choices=("auto", "phi", "phi_smoothed"))
+    order: int = setting(2, "FE element order (Q1 or Q2)", choices=(1, 2))
+    mesh: tuple = setting((64, 32), "FE cells in y and gamma", item=int, length=2, lo=1, hi=2048)
+
+
+_REC = RecoverySettings()
 
 
 @dataclass
@@ -130,9 +157,9 @@ class RecoveryProblem:
 
     # ------------------------------------------------------------------ data
     @classmethod
-    def from_profiles(cls, profiles, species=None, window=None, hindrance=None, alpha=closures.ALPHA,
-                      phi_m=closures.PHI_M, coupling=(0.0, 0.0), C=DEFAULT_C, boundary_stress=None,
-                      mu=1.0, phi_field="auto"):
+    def from_profiles(cls, profiles, species=None, window=None, hindrance=None, alpha=_REC.alpha,
+                      phi_m=_REC.phi_m, coupling=(_REC.eps_ab, _REC.eps_ba), C=_REC.C, boundary_stress=None,
+                      mu=1.0, phi_field=_REC.phi_field):
         """Build the problem from Profiles data (phi and flux per species).
 
         species: None picks ("all",) for monodisperse data and ("large", "small")
@@ -511,7 +538,7 @@ def solve_system(A, b, basis, ns, solver="auto", rtol=1e-12):
     return x, {"solver": "pcg", "iterations": it[0]}
 
 
-def recover_fe(problem, shape=(64, 32), order=2, grading=None, intorder=None, solver="auto"):
+def recover_fe(problem, shape=_REC.mesh, order=_REC.order, grading=None, intorder=None, solver="auto"):
     """Solve the least-squares recovery with Q``order`` elements on a ``shape`` mesh.
 
     solver: "direct" (SuperLU, symmetric minimum-degree ordering), "pcg"

@@ -46,6 +46,7 @@ import scipy.sparse as sp
 from scipy.linalg import lapack
 
 from . import closures
+from .settings import first_bad, setting, system_setting
 
 SPECIES_MONO = ("all",)
 SPECIES_BI = ("large", "small")
@@ -80,28 +81,34 @@ class SBMParams:
     Richardson-Zaki (monodisperse) and Shauly (bidisperse).
     """
 
-    kind: str = "monodisperse"
-    H_y: float = 40.0
-    f_D: float = 0.0288
-    phi_B: float = 0.4
-    lam: float = 0.6
-    beta: float = 0.5
-    closure: str = "morris-boulay"
-    phi_m: float | None = None
-    K_s: float = closures.K_S
-    K_n: float | None = None
-    lambda_2: float = closures.LAMBDA_2
-    lambda_3: float = closures.LAMBDA_3
-    mu_1: float = closures.MU_1_BOYER
-    mu_2: float = closures.MU_2_BOYER
-    I_0: float = closures.I_0_BOYER
-    phi_mono_c: float = closures.PHI_MONO_C
-    packing_c: float = closures.PACKING_C
-    hindrance: str | None = None
-    alpha: float = closures.ALPHA
-    xi: float = 1.0
-    eps_ab: float = 0.0
-    eps_ba: float = 0.0
+    kind: str = system_setting("kind")
+    H_y: float = system_setting("H_y")
+    f_D: float = system_setting("f_D", lo_open=True)
+    phi_B: float = system_setting("phi_B", lo_open=True)
+    lam: float = system_setting("lam")
+    beta: float = system_setting("beta")
+    closure: str = setting("morris-boulay", "closure of the particle stress (docs/physics.md section 4)",
+                           choices=closures.CLOSURES)
+    phi_m: float | None = setting(None, "maximum packing (monodisperse)", kind=float, lo=0, hi=1, lo_open=True,
+                                  hi_open=True, none="0.68 Morris-Boulay, 0.585 Boyer")
+    K_s: float = setting(closures.K_S, "coefficient K_s of the particle shear viscosity eta_s", lo=0)
+    K_n: float | None = setting(None, "normal viscosity coefficient K_n", kind=float, lo=0, lo_open=True,
+                                none="0.75 Morris-Boulay, 1 Boyer")
+    lambda_2: float = setting(closures.LAMBDA_2, "Q = diag(1, lambda_2, lambda_3): gradient-direction normal stress ratio", lo=0,
+                              lo_open=True)
+    lambda_3: float = setting(closures.LAMBDA_3, "Q = diag(1, lambda_2, lambda_3): vorticity-direction normal stress ratio", lo=0, lo_open=True)
+    mu_1: float = setting(closures.MU_1_BOYER, "Boyer mu(J): mu_1", lo=0)
+    mu_2: float = setting(closures.MU_2_BOYER, "Boyer mu(J): mu_2", lo=0)
+    I_0: float = setting(closures.I_0_BOYER, "Boyer mu(J): I_0", lo=0)
+    phi_mono_c: float = setting(closures.PHI_MONO_C, "Eq. 18 monodisperse packing (bidisperse)", lo=0, hi=1,
+                                lo_open=True, hi_open=True)
+    packing_c: float = setting(closures.PACKING_C, "Eq. 18 coefficient c (bidisperse)", lo=0)
+    hindrance: str | None = setting(None, "hindrance function of the flux", kind=str, choices=closures.HINDRANCES,
+                                    none="richardson-zaki (mono), shauly (bi)")
+    alpha: float = setting(closures.ALPHA, "Richardson-Zaki exponent of the hindrance", lo=0, lo_open=True)
+    xi: float = setting(1.0, "non-local shear rate coefficient (0: off)", lo=0)
+    eps_ab: float = setting(0.0, "Eq. 21 coupling of the small-phase stress into the large flux", lo=0, hi=1)
+    eps_ba: float = setting(0.0, "Eq. 21 coupling of the large-phase stress into the small flux", lo=0, hi=1)
 
     def __post_init__(self):
         if self.phi_m is None:
@@ -146,6 +153,9 @@ class SBMParams:
         def bad(key, value, allowed):
             raise SBMError(f"sbm: {key} = {value!r}; allowed: {allowed}", key, value, allowed)
 
+        first = first_bad(self)
+        if first is not None:
+            bad(*first)
         if self.kind not in KINDS:
             bad("kind", self.kind, " | ".join(KINDS))
         if self.closure not in closures.CLOSURES:
@@ -251,20 +261,25 @@ class SBMNumerics:
     tol 5e-5) reach 7e-5 in phi on the paper channel (benchmarks/results/sbm.md).
     """
 
-    n_y: int = 64
-    order: int = 3
-    domain: str = "half"
-    tol: float = 5e-5
-    method: str = "esdirk3"
-    dt0: float = 1e-3
-    max_steps: int = 100000
-    newton_tol: float | None = None
+    n_y: int = setting(64, "elements per half gap (per gap with domain = \"full\": 2 n_y)", lo=2, hi=200000)
+    order: int = setting(3, "Lagrange element order in y", choices=(1, 2, 3))
+    domain: str = setting("half", "half gap with symmetry, or the full gap", choices=DOMAINS)
+    tol: float = setting(5e-5, "local error tolerance on phi per strain step (max norm)", lo=1e-12, hi=0.1)
+    method: str = setting("esdirk3", "time integrator in strain (L-stable ESDIRK3, TR-BDF2 or ESDIRK4)",
+                          choices=METHODS)
+    dt0: float = setting(1e-3, "first strain step", lo=0, lo_open=True)
+    max_steps: int = setting(100000, "most accepted strain steps", lo=1)
+    newton_tol: float | None = setting(None, "tolerance on each stage's Newton iterate in phi", kind=float,
+                                       lo=1e-15, hi=0.1, none="max(1e-3 tol, 1e-13)")
 
     @property
     def newton_tolerance(self):
         return self.newton_tol if self.newton_tol is not None else max(1e-3 * self.tol, 1e-13)
 
     def validate(self):
+        first = first_bad(self)
+        if first is not None:
+            raise SBMError(f"sbm: {first[0]} = {first[1]!r}; allowed: {first[2]}")
         if not (isinstance(self.n_y, (int, np.integer)) and self.n_y >= 2):
             raise SBMError(f"sbm: n_y = {self.n_y!r}; allowed: integer >= 2")
         if self.order not in (1, 2, 3):

@@ -39,12 +39,12 @@ from torch import nn
 
 from .checkpoint import plain
 from .forms import L2Forms, RecoveryForms, Trace
+from .gnn_settings import DEFAULT_EPOCHS, GNNSettings
 from .quadrature import TRAINING_SHAPE, VALIDATION_SHAPE, parse_shape, tensor_gauss_legendre
 
 FORMAT = "suspflow-gnn"
 VERSION = 1
 
-DEFAULT_EPOCHS = 400
 DEFAULT_LR = 1e-2
 DEFAULT_FIRST_LAYER_STD = 1.0
 DEFAULT_OUTPUT_SOLVER = "qr"
@@ -471,6 +471,7 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
     errors = [measure(traces, coeffs, forms)]
     verrors = [measure(vtraces, coeffs, validation)]
     t_start = time.perf_counter()
+    stopped = None
     for i, width in enumerate(widths):
         t0 = time.perf_counter()
         net, eta, hist = train_basis(forms, current, width, n_out, window, epochs=epochs[i], lr=lr,
@@ -494,13 +495,17 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
                    error_before=errors[i], error_after=errors[i + 1],
                    error_before_validation=verrors[i], error_after_validation=verrors[i + 1],
                    ratio=eta / errors[i] if errors[i] > 0 else float("nan"),
+                   rel_energy_error=errors[i + 1] / errors[0] if errors[0] > 0 else float("nan"),
                    rel_l2=rel_l2(partial), seconds=seconds, history=hist)
         records.append(rec)
         if progress is not None:
             progress(dict(rec, n_bases=n_bases))
         if stop is not None and stop(rec):
+            stopped = i + 1
             break
-    report = dict(bases=records, settings=dict(
+    report = dict(bases=records, stopped=dict(
+        bases=len(records), of=n_bases, early=stopped is not None and stopped < n_bases,
+        rel_energy_error=records[-1]["rel_energy_error"] if records else float("nan")), settings=dict(
         n_bases=n_bases, widths=widths, epochs=epochs, lr=lr, lr_final=lr_final,
         lsq_output=lsq_output, first_layer_std=first_layer_std, output_solver=output_solver, seed=seed,
         device=str(forms.device), quadrature=list(forms.quadrature.shape or ()),
@@ -517,8 +522,19 @@ def _device(device):
     return torch.device(device)
 
 
-def recover_gnn(problem, n_bases=7, width0=20, quadrature=TRAINING_SHAPE, epochs=DEFAULT_EPOCHS,
-                seed=0, device="cpu", init=None, progress=None, *, widths=None, lr=DEFAULT_LR,
+_GNN = GNNSettings()
+
+
+def relative_energy_stop(tol):
+    """``stop`` callback of galerkin_neural_network: True once the relative energy error meets ``tol``."""
+    def stop(rec):
+        return tol > 0 and np.isfinite(rec["rel_energy_error"]) and rec["rel_energy_error"] <= tol
+    return stop
+
+
+def recover_gnn(problem, n_bases=_GNN.n_bases, width0=_GNN.width0, quadrature=_GNN.quadrature,
+                epochs=_GNN.epochs, seed=_GNN.seed, device=_GNN.device, init=None, progress=None, *,
+                tol=_GNN.tol, widths=None, lr=DEFAULT_LR,
                 lr_final=0.1, lsq_output=True, first_layer_std=DEFAULT_FIRST_LAYER_STD,
                 output_solver=DEFAULT_OUTPUT_SOLVER,
                 validation=VALIDATION_SHAPE):
@@ -527,7 +543,9 @@ def recover_gnn(problem, n_bases=7, width0=20, quadrature=TRAINING_SHAPE, epochs
     quadrature: (ny, ngamma) Gauss-Legendre training rule or 'NYxNG'; validation: the finer
     rule (or None) on which energy and exact errors are measured; init: None (sigma_0 = 0)
     or any object with ``evaluate(y, gamma)`` / callable (y, gamma) -> (ns, *shape), e.g. a
-    coarse FE solution, sampled into bicubic splines. Returns a GNNResult.
+    coarse FE solution, sampled into bicubic splines. tol: stop adding bases once the relative
+    energy error of the current sum meets it (0: all n_bases). Returns a GNNResult whose report
+    says where it stopped (``report["stopped"]``).
     """
     dev = _device(device)
     torch.manual_seed(int(seed))
@@ -544,7 +562,7 @@ def recover_gnn(problem, n_bases=7, width0=20, quadrature=TRAINING_SHAPE, epochs
         lr_final=lr_final, lsq_output=lsq_output, first_layer_std=first_layer_std,
         output_solver=output_solver, seed=seed,
         init=spline, progress=progress, species=problem.species, kind="recovery",
-        validation=vforms, exact=exact if callable(exact) else None)
+        validation=vforms, exact=exact if callable(exact) else None, stop=relative_energy_stop(tol))
 
 
 def _as_spline(init, window, ns):

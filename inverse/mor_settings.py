@@ -4,9 +4,11 @@ and the ``learn`` flags are made from these fields' defaults, bounds and docs.""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+
+from continuum.settings import setting
 
 DTYPE_NAMES = ("float32", "float64")
 INPUTS = ("u", "phi", "shear", "y")
@@ -16,28 +18,28 @@ class MORError(ValueError):
     """A MOR-Physics request that cannot be met; one-line message."""
 
 
-def _setting(default, doc, lo=None, hi=None):
-    return field(default=default, metadata={"doc": doc, "lo": lo, "hi": hi})
-
-
 @dataclass(frozen=True)
 class MORSettings:
     """Architecture and training (defaults: the paper's Appendix A.3); each field's doc and bounds
     are in its metadata, from which the [learn] scene keys and the ``learn`` flags are made."""
 
-    width: int = _setting(64, "hidden width of h and g", 1, 4096)
-    depth: int = _setting(32, "hidden layers of h and g", 0, 512)
-    residual: bool = _setting(True, "ReZero residual form (false: a plain ELU stack)")
-    steps: int = _setting(10000, "Adam steps", 1, 10_000_000)
-    lr: float = _setting(1e-3, "Adam learning rate", 0.0, 1.0)
-    batch: int = _setting(4, "strain snapshots per step (0: all training snapshots)", 0, 1_000_000)
-    split: tuple = _setting((0.6, 0.2, 0.2), "train, validation, test shares of the strain snapshots")
-    validate_every: int = _setting(50, "steps between validation losses (the best is kept)", 1, 10_000_000)
-    seed: int = _setting(0, "seed of the split, the initialisation and the batches", 0, 2**31 - 1)
-    n_y: int = _setting(32, "points of the operator's uniform y grid over the window", 4, 4096)
-    window: tuple = _setting((5.0, 35.0, 20.0, 200.0), "[y0, y1, gamma0, gamma1] of the data used")
-    dtype: str = _setting("float32", "floating point of the networks (float32 or float64)")
-    inputs: tuple = _setting(("u", "phi"), "pointwise input channels of h: u (u_z), phi, shear (du_z/dy), y")
+    width: int = setting(64, "hidden width of h and g", lo=1, hi=4096)
+    depth: int = setting(32, "hidden layers of h and g", lo=0, hi=512)
+    residual: bool = setting(True, "ReZero residual form (false: a plain ELU stack)")
+    steps: int = setting(10000, "Adam steps", lo=1, hi=10_000_000)
+    lr: float = setting(1e-3, "Adam learning rate", lo=0.0, hi=1.0, lo_open=True)
+    batch: int = setting(4, "strain snapshots per step (0: all training snapshots)", lo=0, hi=1_000_000)
+    split: tuple = setting((0.6, 0.2, 0.2), "train, validation, test shares of the strain snapshots", item=float,
+                           length=3, lo=0, hi=1)
+    validate_every: int = setting(50, "steps between validation losses (the best is kept)", lo=1,
+                                 hi=10_000_000)
+    seed: int = setting(0, "seed of the split, the initialisation and the batches", lo=0, hi=2**31 - 1)
+    n_y: int = setting(32, "points of the operator's uniform y grid over the window", lo=4, hi=4096)
+    window: tuple = setting((5.0, 35.0, 20.0, 200.0), "[y0, y1, gamma0, gamma1] of the data used", item=float,
+                            length=4)
+    dtype: str = setting("float32", "floating point of the networks", choices=DTYPE_NAMES)
+    inputs: tuple = setting(("u", "phi"), "pointwise input channels of h: u (u_z), phi, shear (du_z/dy), y", item=str,
+                            choices=INPUTS)
 
     def validate(self):
         def bad(key, value, allowed):

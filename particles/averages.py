@@ -77,7 +77,7 @@ def trajectory_profiles(path, dy=0.25, species_radius=None, frames=None):
             pc = frame_profiles(y, pos[sel, 1], radii[sel], area, vel[sel], contact[sel])
             fields[sp]["pressure"][:, col] = -(pc["sigma11"] + pc["sigma22"] + pc["sigma33"]) / 3.0
     cfg = t["parameters"].get("config", {})
-    f_d = float(cfg.get("f_d", 0.0))
+    f_d = float(cfg.get("f_D", cfg.get("f_d", 0.0)))  # f_d: trajectories written before the paper's spelling
     attrs = {"sigma_w": f_d * ly / 2.0, "H_y": ly, "L_x": float(t["edges"][0]),
              "L_z": float(t["edges"][2]), "radius_large": 1.0,
              "provenance": {"source": "particles FCM trajectory", "trajectory": str(path),

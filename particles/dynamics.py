@@ -81,6 +81,7 @@ IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets")
 
 
 from .errors import RunError  # noqa: E402
+from continuum.settings import REQUIRED, setting, system_setting  # noqa: E402
 
 
 class GuardError(RuntimeError):
@@ -89,33 +90,46 @@ class GuardError(RuntimeError):
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything that defines a run (lengths in a_L, mu = 1)."""
+    """Everything that defines a run (lengths in a_L, mu = 1). Each field carries its default,
+    bounds, units and doc (continuum.settings); the [particles] scene keys are made from them.
+    Names are the paper's: L_x, H_y, L_z, f_D, phi_B (checkpoints of earlier versions, which
+    spelled them lx, ly, lz, f_d, phi_b, resume unchanged)."""
 
-    lx: float
-    ly: float
-    lz: float
-    walls: bool = True
-    f_d: float = 0.0288
-    kind: str = "monodisperse"
-    phi_b: float = 0.4
-    lam: float = 1.0
-    beta: float = 0.0
-    effects: tuple = ("walls", "contact", "stresslets")
-    dt: float = 2e-3
-    strain: float = 10.0
-    grid_spacing: float = 1.0 / 3.0
-    tol: float = 1e-2
-    seed: int = 0
-    output_every: float = 0.5
-    checkpoint_every: float = 5.0
-    inflation_steps: int = 1000
-    f_ref: float = F_REF
-    guard_fraction: float = 1.0
-    contact_mobility: float = 0.35
-    max_subdivisions: int = 8
-    skin: float = 0.2
-    contact_scheme: str = "imex"
-    planner: str = "wisdom"
+    L_x: float = system_setting("L_x")
+    H_y: float = system_setting("H_y", default=REQUIRED, kind=float)
+    L_z: float = system_setting("L_z")
+    walls: bool = system_setting("walls")
+    f_D: float = system_setting("f_D")
+    kind: str = system_setting("kind")
+    phi_B: float = system_setting("phi_B")
+    lam: float = system_setting("lam", default=1.0)
+    beta: float = system_setting("beta", default=0.0)
+    effects: tuple = setting(("walls", "contact", "stresslets"),
+                             "effects composed into the step; 'walls' must match [channel] walls",
+                             item=str, choices=EFFECTS)
+    dt: float = setting(2e-3, "time step", lo=0, lo_open=True, units="mu = a_L = 1")
+    strain: float = setting(10.0, "accumulated strain to reach", lo=0, lo_open=True)
+    grid_spacing: float = setting(1.0 / 3.0, "FCM grid spacing", lo=0, lo_open=True, hi=1.0, units="a_L")
+    tol: float = setting(1e-2, "stresslet CG relative tolerance", lo=0, lo_open=True, hi=1.0)
+    seed: int = setting(0, "seed of the random initial placement", lo=0)
+    output_every: float = setting(0.5, "trajectory cadence in strain", lo=0, lo_open=True)
+    checkpoint_every: float = setting(5.0, "checkpoint cadence in strain", lo=0, lo_open=True)
+    inflation_steps: int = setting(1000, "steps over which radii grow from 0.85 a_i to a_i", lo=1)
+    f_ref: float = setting(F_REF, "contact force scale F_ref of Eq. 1", lo=0, lo_open=True)
+    guard_fraction: float = setting(1.0, "largest approach per step, as a fraction of the contact range 0.01 abar",
+                                    lo=0, hi=1, lo_open=True)
+    contact_mobility: float = setting(0.35, "relative mobility of touching spheres / free draining "
+                                            "(stability bound)", lo=0, hi=1, lo_open=True)
+    max_subdivisions: int = setting(8, "a step may be halved this many times", lo=0, hi=20)
+    skin: float = setting(0.2, "neighbour-list skin", lo=0, lo_open=True, units="a_L")
+    contact_scheme: str = setting("imex", "stiff contacts: 'imex' (second-order IMEX, contacts implicit, no "
+                                          "stiffness cap on the step) or 'explicit' (AB2 with the stiffness rule "
+                                          "h k m < 1)", choices=CONTACT_SCHEMES)
+    planner: str = setting("wisdom", "FFTW plans: 'wisdom' (FFTW_MEASURE plans shared through this machine's "
+                                     "wisdom files: separate runs bitwise identical), 'estimate' (FFTW_ESTIMATE: "
+                                     "identical without any file, slower transforms) or 'measure' (FFTW_MEASURE "
+                                     "planned by each run: separate runs differ in round-off)",
+                           choices=planning.PLANNERS)
 
     def to_dict(self):
         d = dataclasses.asdict(self)
@@ -124,11 +138,11 @@ class SimConfig:
 
     @property
     def lengths(self):
-        return np.array([self.lx, self.ly, self.lz], dtype=np.float64)
+        return np.array([self.L_x, self.H_y, self.L_z], dtype=np.float64)
 
     @property
     def half_height(self):
-        return 0.5 * self.ly
+        return 0.5 * self.H_y
 
 
 def max_dt(config):
@@ -140,7 +154,7 @@ def max_dt(config):
     dt <= guard_fraction 0.01 / (2 gdot_w), with a the smallest radius cancelling.
     A triply periodic box without driving has no such bound (inf).
     """
-    gdot_w = config.f_d * config.half_height if config.walls else 0.0
+    gdot_w = config.f_D * config.half_height if config.walls else 0.0
     if gdot_w <= 0.0:
         return math.inf
     return config.guard_fraction * (R_REF_FACTOR - 2.0) / (2.0 * gdot_w)
@@ -172,7 +186,7 @@ def build_force_effects(config, radii, nlist):
         periodic = np.array([True, not config.walls, True])
         effects.append(pair_contact_effect(radii, config.lengths, periodic, nlist, config.f_ref))
         if config.walls:
-            effects.append(wall_contact_effect(radii, config.ly, config.f_ref))
+            effects.append(wall_contact_effect(radii, config.H_y, config.f_ref))
     return effects
 
 
@@ -182,7 +196,7 @@ def default_mobility(config, radii, fftw_flag=None):
     wisdom: :func:`simulate` plans through ``planning.plan``)."""
     import particles
 
-    box = particles.Box(config.lx, config.ly, config.lz, walls=config.walls)
+    box = particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls)
     flag = fftw_flag or planning.FFTW_FLAGS[config.planner]
     return particles.Mobility(box, radii, grid_spacing=config.grid_spacing,
                               stresslets="stresslets" in config.effects, tol=config.tol, planner=flag)
@@ -192,7 +206,7 @@ def mobility_plan_key(config, radii):
     """Name of the FFTW problems of :func:`default_mobility` (grid, walls, FFTW threads)."""
     import particles
 
-    box = particles.Box(config.lx, config.ly, config.lz, walls=config.walls)
+    box = particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls)
     return particles.Mobility.plan_key(box, radii, grid_spacing=config.grid_spacing)
 
 
@@ -449,7 +463,7 @@ class Stepper:
                                    R_REF_FACTOR * self.radii.max(), config.skin,
                                    capacity=4 * len(radii) + 16)
         self.force_effects = build_force_effects(config, self.radii, self.nlist)
-        self.body_force = (0.0, 0.0, config.f_d) if config.walls else (0.0, 0.0, 0.0)
+        self.body_force = (0.0, 0.0, config.f_D) if config.walls else (0.0, 0.0, 0.0)
         self.timers = {"contacts": 0.0, "mobility": 0.0, "guard": 0.0}
         self.mobility_timings = {}
         self.cg_iterations = 0
@@ -597,6 +611,8 @@ RESUME_FREE_KEYS = ("strain",)
 #: Values of keys added after a run could have started: a checkpoint without the key
 #: was written with this value (runs before the planner key measured their own plans).
 LEGACY_DEFAULTS = {"planner": "measure"}
+#: Field names of checkpoints written before the paper's spelling (lx, ly, lz, f_d, phi_b).
+LEGACY_NAMES = {"lx": "L_x", "ly": "H_y", "lz": "L_z", "f_d": "f_D", "phi_b": "phi_B"}
 #: Planners that resume identically: both import the run's own measured plans.
 _RESUME_PLANS = {"wisdom": "measured", "measure": "measured", "estimate": "estimate"}
 
@@ -621,7 +637,7 @@ def _checkpoint(path, state, stepper, comp, config):
 
 
 def _resume_view(params):
-    d = {**LEGACY_DEFAULTS, **params}
+    d = {**LEGACY_DEFAULTS, **{LEGACY_NAMES.get(k, k): v for k, v in params.items()}}
     d = {k: v for k, v in d.items() if k not in RESUME_FREE_KEYS}
     d["planner"] = _RESUME_PLANS.get(d["planner"], d["planner"])
     return d
@@ -649,7 +665,7 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     ckpt_path, traj_path = out / CHECKPOINT, out / TRAJECTORY
     strain_target = config.strain if strain is None else float(strain)
     steps_target = math.inf if steps is None else int(steps)
-    comp = composition(config.lx, config.ly, config.lz, config.phi_b, config.kind,
+    comp = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind,
                        config.lam, config.beta)
     params = config.to_dict()
     t_start = _time.perf_counter()

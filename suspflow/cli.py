@@ -13,6 +13,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from continuum.settings import spec
+
+from .params import add_flags
 
 COMMANDS = ("run", "check", "forward", "simulate", "recover", "flux", "calibrate", "learn", "predict", "import",
             "export", "plot")
@@ -199,16 +202,11 @@ def cmd_recover(args):
 
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.reference, args.model))
     prof = Profiles.load(args.input)
-    opts = {"method": args.method, "order": args.order, "mesh": _shape(args.mesh, "--mesh"), "C": args.C,
-            "hindrance": args.hindrance, "alpha": args.alpha, "phi_m": args.phi_m,
-            "eps_ab": args.eps_ab, "eps_ba": args.eps_ba, "boundary_stress": None,
-            "n_bases": args.bases, "width0": args.width, "quadrature": _shape(args.quadrature, "--quadrature"),
-            "epochs": args.epochs, "seed": args.seed, "device": args.device, "threads": args.threads}
-    from .stages.recover import SCHEMA
+    from .stages.recover import FE_FIELDS, FLAGS, GNN_FIELDS, SCHEMA
 
-    _check_flags(opts, SCHEMA, {"n_bases": "--bases", "width0": "--width", "C": "-C"})
-    if args.window:
-        opts["window"] = _floats(args.window, 4, "--window")
+    opts = {k: getattr(args, k) for k in FE_FIELDS + GNN_FIELDS}
+    opts.update(method=args.method, boundary_stress=None)
+    _check_flags(opts, SCHEMA, FLAGS)
     if args.species:
         opts["species"] = [s.strip() for s in args.species.split(",")]
     if args.device == "cuda":
@@ -219,7 +217,6 @@ def cmd_recover(args):
     if args.boundary_stress is not None:
         opts["boundary_stress"] = _series(args.boundary_stress, "--boundary-stress")
     opts["model"] = args.model or ""
-    opts["phi_field"] = args.phi_field
     if args.model and not Path(args.model).is_file():
         raise UsageError(f"--model {args.model}: no such scene file")
     reference = None
@@ -335,11 +332,7 @@ def cmd_learn(args):
     opts = {k: getattr(args, k) for k in ("width", "depth", "steps", "lr", "batch", "validate_every", "seed", "n_y",
                                           "dtype", "device", "threads")}
     opts["residual"] = not args.plain
-    opts["inputs"] = [v.strip() for v in args.inputs.split(",") if v.strip()]
-    if args.split:
-        opts["split"] = _floats(args.split, 3, "--split")
-    if args.window:
-        opts["window"] = _floats(args.window, 4, "--window")
+    opts.update(inputs=args.inputs, split=args.split, window=args.window)
     if args.device == "cuda":
         import torch
 
@@ -495,30 +488,20 @@ def build_parser():
     s.add_argument("input", help="profiles (.h5) with phi and flux")
     s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
     s.add_argument("--method", choices=("fe", "gnn"), default="fe", help="least-squares solver: finite elements or Galerkin neural network")
-    s.add_argument("--window", help="y0,y1,gamma0,gamma1 (default: data range, y clipped to [5, H_y - 5])")
-    s.add_argument("--order", type=int, choices=(1, 2), default=2, help="FE element order (Q1 or Q2)")
-    s.add_argument("--mesh", default="64x32", help="FE cells NYxNG (default 64x32)")
-    s.add_argument("-C", type=float, default=0.1, help="boundary weight C (default 0.1)")
-    s.add_argument("--hindrance", default="auto",
-                   choices=("auto", "richardson-zaki", "miller-morris", "shauly", "shauly-total"),
-                   help="hindrance function f(phi) of Eq. 11 (auto: Richardson-Zaki, Shauly for two species)")
-    s.add_argument("--alpha", type=float, default=5.0, help="Richardson-Zaki exponent (default 5)")
-    s.add_argument("--phi-m", type=float, default=0.68, help="maximum packing fraction of the hindrance (default 0.68)")
-    s.add_argument("--eps-ab", type=float, default=0.0, help="Eq. 21 coupling of species a to b (bidisperse)")
-    s.add_argument("--eps-ba", type=float, default=0.0, help="Eq. 21 coupling of species b to a (bidisperse)")
+    from continuum.recovery import RecoverySettings
+    from inverse.gnn_settings import GNNSettings
+
+    from .stages.recover import FLAGS, HINDRANCE_AUTO
+
+    add_flags(s, RecoverySettings, spec(RecoverySettings), FLAGS, sep={"mesh": "x"},
+              overrides={"hindrance": HINDRANCE_AUTO})
     s.add_argument("--species", help="species to recover, comma-separated (default: all or large,small)")
     s.add_argument("--boundary-stress", help="g(gamma) at y0: a number, a (gamma, g) table, 'data' (the data's "
                    "sigma22, default) or 'closure' (the model's stress on the data's phi)")
     s.add_argument("--model", help="balance model scene for --boundary-stress closure (default: closure defaults)")
     s.add_argument("--reference", help="profiles (.h5) to judge the recovered stress against (e.g. a truth file)")
-    s.add_argument("--phi-field", default="auto", choices=("auto", "phi", "phi_smoothed"),
-                   help="volume fraction in k f(phi) (auto: phi_smoothed when present)")
-    s.add_argument("--bases", type=int, default=7, help="GNN: number of basis functions")
-    s.add_argument("--width", type=int, default=20, help="GNN: width of the first basis network")
-    s.add_argument("--quadrature", default="256x128", help="GNN: Gauss-Legendre points NYxNG")
-    s.add_argument("--epochs", type=int, help="GNN: training epochs per basis")
-    s.add_argument("--seed", type=int, default=0, help="GNN: seed of the initialisation")
-    _torch_flags(s, "GNN: ")
+    add_flags(s, GNNSettings, spec(GNNSettings), FLAGS, sep={"quadrature": "x"})
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_recover)
 
     s = sub.add_parser("flux", help="flux from phi alone (Eq. 22) or from sigma22 (Eq. 11)")
@@ -590,20 +573,10 @@ def build_parser():
     s.add_argument("data", nargs="+", help="training profiles (.h5) with u_z and sigma22")
     s.add_argument("-o", "--output", required=True, help="model file (.pt)")
     s.add_argument("--test", nargs="+", help="profiles held out entirely (generalisation)")
-    from inverse.mor_settings import DTYPE_NAMES, MORSettings
+    from inverse.mor_settings import MORSettings
 
-    d = MORSettings()
-    for name, typ in (("width", int), ("depth", int), ("steps", int), ("lr", float), ("batch", int),
-                      ("validate_every", int), ("seed", int), ("n_y", int)):
-        md = MORSettings.__dataclass_fields__[name].metadata
-        s.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=getattr(d, name),
-                       help=f"{md['doc']} (default {getattr(d, name)})")
+    add_flags(s, MORSettings, [n for n in spec(MORSettings) if n != "residual"])
     s.add_argument("--plain", action="store_true", help="a plain ELU stack instead of the residual form")
-    s.add_argument("--split", help="train,validation,test shares (default 0.6,0.2,0.2)")
-    s.add_argument("--window", help="y0,y1,gamma0,gamma1 (default 5,35,20,200)")
-    s.add_argument("--dtype", default=d.dtype, choices=DTYPE_NAMES, help=f"network floats (default {d.dtype})")
-    s.add_argument("--inputs", default=",".join(d.inputs),
-                   help=f"pointwise input channels of h, comma-separated from u, phi, shear, y (default {','.join(d.inputs)})")
     _torch_flags(s)
     s.set_defaults(func=cmd_learn)
 

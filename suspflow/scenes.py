@@ -13,25 +13,44 @@ import importlib
 import tomllib
 from pathlib import Path
 
-from .schema import BadValue, Key, SceneError, fmt
+from continuum.settings import SYSTEM
+
+from .schema import REQUIRED, BadValue, SceneError, fmt
 
 STAGE_ORDER = ("data", "particles", "sbm", "calibrate", "flux", "recover", "learn")
 
+def _system(name, **override):
+    from .params import key_of
+
+    md = dict(SYSTEM[name])
+    md = dict(md, kind=md.get("kind", type(md["default"])), lo=md.get("lo"), hi=md.get("hi"),
+              lo_open=md.get("lo_open", False), hi_open=md.get("hi_open", False), units=md.get("units", ""),
+              choices=md.get("choices"), item=None, length=None, none="")
+    return key_of(md, **override)
+
+
+#: [channel] and [suspension]: the system quantities of continuum.settings.SYSTEM (one source for
+#: their bounds and docs); in a scene the gap and the bulk fraction must be given.
 COMMON = {
     "channel": {
-        "H_y": Key(float, lo=0, lo_open=True, doc="gap between the walls, in units of the (large) radius a"),
-        "L_x": Key(float, default=None, lo=0, lo_open=True, doc="spanwise period (particles only)"),
-        "L_z": Key(float, default=None, lo=0, lo_open=True, doc="streamwise period (particles only)"),
-        "f_D": Key(float, default=0.0288, lo=0, lo_open=True, doc="driving pressure gradient (body force on the fluid)"),
-        "walls": Key(bool, default=True, doc="no-slip walls at y = 0 and y = H_y (false: periodic in y)"),
+        "H_y": _system("H_y", default=REQUIRED),
+        "L_x": _system("L_x", default=None, doc="spanwise period [a_L] (particles only)"),
+        "L_z": _system("L_z", default=None, doc="streamwise period [a_L] (particles only)"),
+        "f_D": _system("f_D", lo_open=True),
+        "walls": _system("walls"),
     },
     "suspension": {
-        "kind": Key(str, default="monodisperse", choices=("monodisperse", "bidisperse")),
-        "phi_B": Key(float, lo=0, hi=1, lo_open=True, hi_open=True, doc="bulk volume fraction"),
-        "lambda": Key(float, default=None, lo=0, hi=1, lo_open=True, doc="size ratio a_S / a_L (bidisperse)"),
-        "beta": Key(float, default=None, lo=0, hi=1, doc="small-particle fraction phi_S / phi_B (bidisperse)"),
+        "kind": _system("kind"),
+        "phi_B": _system("phi_B", default=REQUIRED, lo_open=True),
+        "lambda": _system("lam", default=None),
+        "beta": _system("beta", default=None),
     },
 }
+
+
+def section_schemas():
+    """{section: schema} of every section a scene may have, in order."""
+    return {**COMMON, **{st: stage_module(st).SCHEMA for st in STAGE_ORDER}}
 
 
 class Scene:

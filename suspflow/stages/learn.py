@@ -17,33 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import phi_route
+from inverse.mor_settings import MORSettings
+
+from ..params import keys
 from ..schema import Key
-
-
-def _settings_keys():
-    from inverse.mor_settings import MORSettings
-
-    keys = {}
-    for f in dataclasses.fields(MORSettings):
-        md = f.metadata
-        d = f.default
-        if isinstance(d, bool):
-            keys[f.name] = Key(bool, default=d, doc=md["doc"])
-        elif isinstance(d, int):
-            keys[f.name] = Key(int, default=d, lo=md["lo"], hi=md["hi"], doc=md["doc"])
-        elif isinstance(d, float):
-            keys[f.name] = Key(float, default=d, lo=md["lo"], hi=md["hi"], lo_open=True, doc=md["doc"])
-        elif f.name == "inputs":
-            from inverse.mor_settings import INPUTS
-
-            keys[f.name] = Key(list, default=list(d), item=str, choices=INPUTS, doc=md["doc"])
-        elif isinstance(d, tuple):
-            keys[f.name] = Key(list, default=list(d), item=float, length=len(d), doc=md["doc"])
-        elif f.name == "dtype":
-            from inverse.mor_settings import DTYPE_NAMES
-
-            keys[f.name] = Key(str, default=d, choices=DTYPE_NAMES, doc=md["doc"])
-    return keys
 
 
 SCHEMA = {
@@ -52,7 +29,7 @@ SCHEMA = {
     "test": Key(list, default=[], item=str, doc="profiles files held out entirely (generalisation)"),
     "device": Key(str, default="cpu", choices=("cpu", "cuda")),
     "threads": Key(int, default=1, lo=1, hi=256, doc="torch CPU threads"),
-    **_settings_keys(),
+    **keys(MORSettings),
 }
 
 

@@ -11,43 +11,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from particles.dynamics import (CONTACT_SCHEMES, EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, max_dt,
-                                simulate)
-from particles.planning import PLANNERS
+from continuum.settings import spec
+from particles.dynamics import IMPLEMENTED_EFFECTS, SimConfig, max_dt, simulate
 
 from ..resources import check_memory
+from ..params import keys
 from ..schema import Key, SceneError
 
 PROFILES = "profiles.h5"
 PACKING_LIMIT = 0.55
 
+#: Keys of SimConfig that come from [channel] and [suspension], not from [particles].
+SYSTEM_FIELDS = ("L_x", "H_y", "L_z", "walls", "f_D", "kind", "phi_B", "lam", "beta")
+RUN_FIELDS = tuple(f for f in spec(SimConfig) if f not in SYSTEM_FIELDS)
+
 SCHEMA = {
-    "effects": Key(list, default=["walls", "contact", "stresslets"], item=str, choices=EFFECTS,
-                   doc="effects composed into the step; 'walls' must match [channel] walls"),
-    "dt": Key(float, default=2e-3, lo=0, lo_open=True, doc="time step (units a / (f^D a) with mu = 1)"),
-    "strain": Key(float, default=10.0, lo=0, lo_open=True, doc="accumulated strain to reach"),
-    "grid_spacing": Key(float, default=1.0 / 3.0, lo=0, lo_open=True, hi=1.0, doc="FCM grid spacing / a_L"),
-    "tol": Key(float, default=1e-2, lo=0, lo_open=True, hi=1.0, doc="stresslet CG relative tolerance"),
-    "seed": Key(int, default=0, lo=0, doc="random initial placement"),
-    "output_every": Key(float, default=0.5, lo=0, lo_open=True, doc="trajectory cadence in strain"),
-    "checkpoint_every": Key(float, default=5.0, lo=0, lo_open=True, doc="checkpoint cadence in strain"),
-    "inflation_steps": Key(int, default=1000, lo=1, doc="steps over which radii grow from 0.85 a_i to a_i"),
-    "f_ref": Key(float, default=100.0, lo=0, lo_open=True, doc="contact force scale F_ref of Eq. 1"),
-    "guard_fraction": Key(float, default=1.0, lo=0, hi=1, lo_open=True,
-                          doc="largest approach per step, as a fraction of the contact range 0.01 abar"),
-    "contact_mobility": Key(float, default=0.35, lo=0, hi=1, lo_open=True,
-                            doc="relative mobility of touching spheres / free draining (stability bound)"),
-    "contact_scheme": Key(str, default="imex", choices=CONTACT_SCHEMES,
-                          doc="stiff contacts: 'imex' (second-order IMEX, contacts implicit, no stiffness "
-                              "cap on the step) or 'explicit' (AB2 with the stiffness rule h k m < 1)"),
-    "max_subdivisions": Key(int, default=8, lo=0, hi=20, doc="a step may be halved this many times"),
-    "skin": Key(float, default=0.2, lo=0, lo_open=True, doc="neighbour-list skin / a_L"),
-    "profile_dy": Key(float, default=0.25, lo=0, lo_open=True, doc="y spacing of the averaged profiles"),
-    "planner": Key(str, default="wisdom", choices=PLANNERS,
-                   doc="FFTW plans: 'wisdom' (FFTW_MEASURE plans shared through this machine's wisdom files: "
-                       "separate runs bitwise identical), 'estimate' (FFTW_ESTIMATE: identical without any "
-                       "file, slower transforms) or 'measure' (FFTW_MEASURE planned by each run: separate "
-                       "runs differ in round-off)"),
+    **keys(SimConfig, RUN_FIELDS),
+    "profile_dy": Key(float, default=0.25, lo=0, lo_open=True, doc="y spacing of the averaged profiles [a_L]"),
 }
 
 
@@ -56,15 +36,10 @@ def config_from_scene(scene):
     ch, sus, p = scene.channel, scene.suspension, scene["particles"]
     bi = sus["kind"] == "bidisperse"
     return SimConfig(
-        lx=float(ch["L_x"]), ly=float(ch["H_y"]), lz=float(ch["L_z"]), walls=bool(ch["walls"]),
-        f_d=float(ch["f_D"]), kind=sus["kind"], phi_b=float(sus["phi_B"]),
+        L_x=float(ch["L_x"]), H_y=float(ch["H_y"]), L_z=float(ch["L_z"]), walls=bool(ch["walls"]),
+        f_D=float(ch["f_D"]), kind=sus["kind"], phi_B=float(sus["phi_B"]),
         lam=float(sus["lambda"]) if bi else 1.0, beta=float(sus["beta"]) if bi else 0.0,
-        effects=tuple(p["effects"]), dt=p["dt"], strain=p["strain"], grid_spacing=p["grid_spacing"],
-        tol=p["tol"], seed=p["seed"], output_every=p["output_every"],
-        checkpoint_every=p["checkpoint_every"], inflation_steps=p["inflation_steps"],
-        f_ref=p["f_ref"], guard_fraction=p["guard_fraction"],
-        contact_mobility=p["contact_mobility"], max_subdivisions=p["max_subdivisions"],
-        skin=p["skin"], contact_scheme=p["contact_scheme"], planner=p["planner"])
+        **{k: (tuple(p[k]) if k == "effects" else p[k]) for k in RUN_FIELDS})
 
 
 #: Rough upper bounds of the memory per Stokes grid point (velocity, force and spectra, FFTW work
@@ -77,15 +52,15 @@ def memory_estimate(cfg):
     """(bytes, particles, grid points) a run of ``cfg`` needs, from the box alone (before allocating)."""
     import math
 
-    vol = cfg.lx * cfg.ly * cfg.lz
+    vol = cfg.L_x * cfg.H_y * cfg.L_z
     unit = 4.0 / 3.0 * math.pi
     if cfg.kind == "bidisperse":
         lam, beta = cfg.lam, cfg.beta
-        n = cfg.phi_b * vol / unit * ((1 - beta) + beta / lam**3)
+        n = cfg.phi_B * vol / unit * ((1 - beta) + beta / lam**3)
     else:
-        n = cfg.phi_b * vol / unit
+        n = cfg.phi_B * vol / unit
     h = cfg.grid_spacing
-    n_grid = (cfg.lx / h) * (cfg.ly / h + 8) * (cfg.lz / h)
+    n_grid = (cfg.L_x / h) * (cfg.H_y / h + 8) * (cfg.L_z / h)
     return n_grid * BYTES_PER_GRID_POINT + n * BYTES_PER_PARTICLE, n, n_grid
 
 
@@ -124,7 +99,7 @@ def validate(scene):
                  "a smaller box ([channel] L_x, L_z, H_y), a larger grid_spacing or lambda")
     from particles.initial import composition
 
-    comp = composition(cfg.lx, cfg.ly, cfg.lz, cfg.phi_b, cfg.kind, cfg.lam, cfg.beta)
+    comp = composition(cfg.L_x, cfg.H_y, cfg.L_z, cfg.phi_B, cfg.kind, cfg.lam, cfg.beta)
     if comp.n == 0:
         raise scene.error("suspension", "phi_B", sus["phi_B"], "a volume fraction that gives at least one particle")
     packed = comp.phi * 1.005**3

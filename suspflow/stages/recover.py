@@ -14,23 +14,26 @@ import numpy as np
 
 from continuum import closures
 from continuum.profiles import Profiles
-from continuum.recovery import RecoveryProblem, default_window, recover_fe, rmse
+from continuum.recovery import RecoverySettings, RecoveryProblem, default_window, recover_fe, rmse
+from continuum.settings import spec
+from inverse.gnn_settings import GNNSettings
 
 from .. import phi_route
+from ..params import keys
 from ..schema import Key
 
+#: Keys that are fields of continuum.recovery.RecoverySettings and inverse.gnn_settings.GNNSettings.
+FE_FIELDS = tuple(spec(RecoverySettings))
+GNN_FIELDS = tuple(spec(GNNSettings))
+#: Scene spellings of settings fields that differ in the command line (flags) only.
+FLAGS = {"n_bases": "--bases", "width0": "--width", "C": "-C"}
+HINDRANCE_AUTO = dict(default="auto", choices=("auto",) + closures.HINDRANCES,
+                      doc="hindrance function f(phi) of the flux; auto: richardson-zaki (mono), shauly (bi)")
+
 SCHEMA = {
-    "method": Key(str, default="fe", choices=("fe", "gnn")),
+    "method": Key(str, default="fe", choices=("fe", "gnn"), doc="least-squares solver: finite elements or GNN"),
     "input": Key(str, default="", doc="profiles file; empty: the profiles of the scene's previous stage"),
-    "window": Key(list, default=None, item=float, length=4, doc="[y0, y1, gamma0, gamma1]"),
-    "order": Key(int, default=2, choices=(1, 2)),
-    "mesh": Key(list, default=[64, 32], item=int, length=2, lo=1, hi=2048, doc="cells in y and gamma"),
-    "C": Key(float, default=0.1, lo=0, lo_open=True),
-    "hindrance": Key(str, default="auto", choices=("auto",) + closures.HINDRANCES),
-    "alpha": Key(float, default=closures.ALPHA, lo=0),
-    "phi_m": Key(float, default=closures.PHI_M, lo=0, hi=1, lo_open=True, hi_open=True),
-    "eps_ab": Key(float, default=0.0),
-    "eps_ba": Key(float, default=0.0),
+    **keys(RecoverySettings, hindrance=HINDRANCE_AUTO),
     "boundary_stress": Key(float, default=None, words=("data", "closure"), path=True,
                            doc="g(gamma) at y0: default the data's sigma22 ('data'); 'closure': the model's "
                                "Sigma_22 at y0 on the data's phi; a number; or a (gamma, g) table"),
@@ -38,19 +41,12 @@ SCHEMA = {
                                       "[calibrate] stage's; empty: the data's system with closure defaults"),
     "reference": Key(str, default="", doc="profiles to judge the recovery against ('truth': the [data] stage's "
                                           "noise-free truth; empty: the data's own sigma22 when present)"),
-    "phi_field": Key(str, default="auto", choices=("auto", "phi", "phi_smoothed"),
-                     doc="volume fraction in k f(phi): auto takes phi_smoothed when present"),
-    "n_bases": Key(int, default=7, lo=1, hi=12),
-    "width0": Key(int, default=20, lo=1),
-    "quadrature": Key(list, default=[256, 128], item=int, length=2, lo=2, hi=2048,
-                      doc="GNN Gauss-Legendre training points in y and gamma"),
-    "epochs": Key(int, default=None, lo=1),
-    "seed": Key(int, default=0, lo=0),
-    "device": Key(str, default="cpu", choices=("cpu", "cuda")),
-    "threads": Key(int, default=1, lo=1, doc="torch CPU threads for the GNN (1: small networks gain nothing from more, "
-                   "and a busy machine makes more threads much slower)"),
+    **keys(GNNSettings),
     "compare": Key(bool, default=False, doc="also solve with the other method (fe <-> gnn) and report the difference"),
 }
+
+
+_D = RecoverySettings()
 
 
 def validate(scene):
@@ -63,9 +59,6 @@ def validate(scene):
         y0, y1, g0, g1 = r["window"]
         if not (y1 > y0 and g1 > g0):
             raise scene.error("recover", "window", r["window"], "[y0, y1, gamma0, gamma1] with y1 > y0, gamma1 > gamma0")
-    for key in ("mesh", "quadrature"):
-        if any(v < 1 for v in r[key]):
-            raise scene.error("recover", key, r[key], "positive integers")
     if r["input"] and not Path(r["input"]).is_file() and not (scene.path.parent / r["input"]).is_file():
         raise scene.error("recover", "input", r["input"], "an existing profiles file")
     bs = r["boundary_stress"]
@@ -110,9 +103,9 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
         bs_note = f"g = {bs:g}"
     problem = RecoveryProblem.from_profiles(
         profiles, species=species, window=window, hindrance=hindrance,
-        alpha=opts.get("alpha", closures.ALPHA), phi_m=opts.get("phi_m", closures.PHI_M),
-        coupling=(opts.get("eps_ab", 0.0), opts.get("eps_ba", 0.0)), C=opts.get("C", 0.1),
-        boundary_stress=bs, phi_field=opts.get("phi_field", "auto"))
+        alpha=opts.get("alpha", _D.alpha), phi_m=opts.get("phi_m", _D.phi_m),
+        coupling=(opts.get("eps_ab", _D.eps_ab), opts.get("eps_ba", _D.eps_ba)), C=opts.get("C", _D.C),
+        boundary_stress=bs, phi_field=opts.get("phi_field", _D.phi_field))
     report = {"method": opts.get("method", "fe"), "species": list(problem.species),
               "window": list(problem.window), "hindrance": problem.meta["hindrance"],
               "boundary_stress": bs_note, "phi_field": problem.meta["phi_field"]}
@@ -123,8 +116,10 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
             sol = _recover_gnn(problem, opts, progress)
             report["estimates"] = [float(e) for e in sol.estimates]
             report["n_bases"] = len(sol.estimates)
+            report["gnn_stopped"] = sol.report.get("stopped")
         else:
-            sol = recover_fe(problem, shape=tuple(opts.get("mesh", (64, 32))), order=opts.get("order", 2))
+            d = RecoverySettings()
+            sol = recover_fe(problem, shape=tuple(opts.get("mesh", d.mesh)), order=opts.get("order", d.order))
             report["timings"] = sol.timings
             report["dofs"] = int(sol.ndofs)
     report["warnings"] = [str(w.message) for w in caught]
@@ -194,11 +189,11 @@ def _on(prof, name, sp, y, gamma):
 def _recover_gnn(problem, opts, progress):
     from inverse.gnn import recover_gnn
 
-    kw = dict(n_bases=opts.get("n_bases", 7), width0=opts.get("width0", 20),
-              quadrature=tuple(opts.get("quadrature", (256, 128))), seed=opts.get("seed", 0),
-              device=opts.get("device", "cpu"))
-    if opts.get("epochs"):
-        kw["epochs"] = opts["epochs"]
+    d = GNNSettings()
+    kw = {k: opts.get(k, getattr(d, k)) for k in ("n_bases", "width0", "epochs", "tol", "seed", "device")}
+    kw["quadrature"] = tuple(opts.get("quadrature", d.quadrature))
+    if kw["epochs"] is None:
+        kw["epochs"] = d.epochs
     bar = None
     if progress:
         from tqdm import tqdm
@@ -241,6 +236,11 @@ def report_lines(report):
         lines.append(f"dofs: {report['dofs']}  assemble: {t['assemble']:.3f} s  solve: {t['solve']:.3f} s")
     if "estimates" in report:
         lines.append("per-basis error estimates: " + ", ".join(f"{e:.3g}" for e in report["estimates"]))
+        st = report.get("gnn_stopped")
+        if st:
+            why = "met tol" if st["early"] else "the full schedule"
+            lines.append(f"GNN: {st['bases']} of {st['of']} bases ({why}), relative energy error "
+                         f"{st['rel_energy_error']:.3g}")
     for w in report.get("warnings", []):
         lines.append(f"warning: {w}")
     return lines

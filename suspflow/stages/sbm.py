@@ -14,41 +14,27 @@ from pathlib import Path
 import numpy as np
 
 from continuum import closures
-from continuum.sbm import DOMAINS, METHODS, SBMError, SBMNumerics, SBMParams, ChannelSBM, to_profiles
+from continuum.sbm import SBMError, SBMNumerics, SBMParams, ChannelSBM, to_profiles
 
 from ..resources import check_memory
+from ..params import keys
 from ..schema import Key
 
+#: The closure keys (SBMParams fields; the system's come from [channel] and [suspension]).
+CLOSURE_FIELDS = ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_1", "mu_2", "I_0",
+                  "phi_mono_c", "packing_c", "hindrance", "alpha", "xi", "eps_ab", "eps_ba")
+NUMERICS_FIELDS = ("n_y", "order", "domain", "tol", "method")
+
 SCHEMA = {
-    "closure": Key(str, default="morris-boulay", choices=closures.CLOSURES),
-    "phi_m": Key(float, default=None, lo=0, hi=1, lo_open=True, hi_open=True,
-                 doc="maximum packing (monodisperse); default 0.68 Morris-Boulay, 0.585 Boyer"),
-    "K_s": Key(float, default=closures.K_S, lo=0),
-    "K_n": Key(float, default=None, lo=0, lo_open=True, doc="default 0.75 Morris-Boulay, 1 Boyer"),
-    "lambda_2": Key(float, default=closures.LAMBDA_2, lo=0, lo_open=True),
-    "lambda_3": Key(float, default=closures.LAMBDA_3, lo=0, lo_open=True),
-    "mu_1": Key(float, default=closures.MU_1_BOYER, lo=0, doc="Boyer mu(J)"),
-    "mu_2": Key(float, default=closures.MU_2_BOYER, lo=0, doc="Boyer mu(J)"),
-    "I_0": Key(float, default=closures.I_0_BOYER, lo=0, doc="Boyer mu(J)"),
-    "phi_mono_c": Key(float, default=closures.PHI_MONO_C, lo=0, hi=1, lo_open=True, hi_open=True,
-                      doc="Eq. 18 monodisperse packing (bidisperse)"),
-    "packing_c": Key(float, default=closures.PACKING_C, lo=0, doc="Eq. 18 coefficient c (bidisperse)"),
-    "hindrance": Key(str, default="auto", choices=("auto",) + closures.HINDRANCES,
-                     doc="auto: richardson-zaki (mono), shauly (bi)"),
-    "alpha": Key(float, default=closures.ALPHA, lo=0, lo_open=True),
-    "xi": Key(float, default=1.0, lo=0, doc="non-local shear rate coefficient (0: off)"),
-    "eps_ab": Key(float, default=0.0, lo=0, hi=1, doc="coupling of the small-phase stress into the large flux"),
-    "eps_ba": Key(float, default=0.0, lo=0, hi=1, doc="coupling of the large-phase stress into the small flux"),
+    **keys(SBMParams, CLOSURE_FIELDS, hindrance=dict(default="auto", choices=("auto",) + closures.HINDRANCES,
+                                                      doc="hindrance function of the flux; auto: richardson-zaki "
+                                                          "(mono), shauly (bi)")),
     "strain": Key(float, default=400.0, lo=0, lo_open=True, doc="final accumulated strain"),
     "strains": Key(list, default=None, item=float, doc="output strains (default: n_strains evenly to strain)"),
-    "n_strains": Key(int, default=81, lo=2, hi=100001),
+    "n_strains": Key(int, default=81, lo=2, hi=100001, doc="output strains from 0 to strain"),
     "ny_out": Key(int, default=201, lo=2, hi=100001, doc="output points across the whole gap"),
     "plot_strains": Key(list, default=None, item=float, doc="strains drawn in the PNG (nearest output strains)"),
-    "n_y": Key(int, default=SBMNumerics.n_y, lo=2, hi=200000, doc="elements per half gap"),
-    "order": Key(int, default=SBMNumerics.order, choices=(1, 2, 3), doc="Lagrange element order in y"),
-    "domain": Key(str, default=SBMNumerics.domain, choices=DOMAINS, doc="half gap with symmetry, or the full gap"),
-    "tol": Key(float, default=SBMNumerics.tol, lo=1e-12, hi=0.1, doc="local error tolerance on phi per strain step"),
-    "method": Key(str, default=SBMNumerics.method, choices=METHODS),
+    **keys(SBMNumerics, NUMERICS_FIELDS),
 }
 
 _SECTION = {"phi_B": "suspension", "lambda": "suspension", "lam": "suspension", "beta": "suspension",
@@ -61,9 +47,8 @@ def build(scene):
     kw = dict(kind=su["kind"], H_y=ch["H_y"], f_D=ch["f_D"], phi_B=su["phi_B"])
     if su["kind"] == "bidisperse":
         kw.update(lam=su["lambda"], beta=su["beta"])
-    for key in ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_1", "mu_2", "I_0",
-                "phi_mono_c", "packing_c", "alpha", "xi", "eps_ab", "eps_ba"):
-        if s[key] is not None:
+    for key in CLOSURE_FIELDS:
+        if key != "hindrance" and s[key] is not None:
             kw[key] = s[key]
     if s["hindrance"] != "auto":
         kw["hindrance"] = s["hindrance"]

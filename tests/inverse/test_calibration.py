@@ -85,7 +85,7 @@ def recovered_error(truth, phi_s, flux, method="fe"):
 
         torch.set_num_threads(1)
         torch.manual_seed(0)
-        sol = recover_gnn(prob, n_bases=3, quadrature=(64, 32), epochs=200, validation=None)
+        sol = recover_gnn(prob, tol=0.0, n_bases=3, quadrature=(64, 32), epochs=200, validation=None)
     m = (truth.gamma >= WINDOW[2]) & (truth.gamma <= WINDOW[3])
     Y, G = np.meshgrid(truth.y, truth.gamma[m], indexing="ij")
     S, T = sol.evaluate(Y, G)[0], truth.field("sigma22")[:, m]

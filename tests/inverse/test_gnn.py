@@ -17,7 +17,7 @@ from inverse.gnn import BasisNetwork, GNNResult, recover_gnn, train_basis
 from inverse.quadrature import tensor_gauss_legendre
 
 torch.set_num_threads(1)
-FAST = dict(n_bases=3, quadrature=(64, 32), epochs=200, validation=(96, 48))
+FAST = dict(tol=0.0, n_bases=3, quadrature=(64, 32), epochs=200, validation=(96, 48))
 ROUND_OFF = 1e-10
 
 
@@ -59,7 +59,7 @@ def test_estimate_is_a_lower_bound_within_factor_two(runs, kind):
 @pytest.mark.parametrize("kind", ["mono", "bi"])
 def test_gnn_and_converged_fe_differ_by_less_than_the_estimate(kind):
     problem = manufactured_problem(kind)
-    res = recover_gnn(problem, n_bases=2, quadrature=(48, 24), epochs=150, validation=None)
+    res = recover_gnn(problem, tol=0.0, n_bases=2, quadrature=(48, 24), epochs=150, validation=None)
     fe = recover_fe(problem, shape=(48, 24), order=2)
     gnn_fns = (res.evaluate, lambda y, g: res.evaluate(y, g, dy=True)[1])
     fe_fns = (fe.evaluate, fe.derivative)
@@ -98,7 +98,7 @@ def test_save_load_evaluates_without_retraining(tmp_path, runs):
 def test_fe_initial_approximation_is_improved():
     problem = manufactured_problem("mono")
     coarse = recover_fe(problem, shape=(4, 4), order=1)
-    res = recover_gnn(problem, n_bases=2, quadrature=(64, 32), epochs=150, validation=None,
+    res = recover_gnn(problem, tol=0.0, n_bases=2, quadrature=(64, 32), epochs=150, validation=None,
                       init=coarse)
     zero_error = float(RecoveryForms(problem, tensor_gauss_legendre(problem.window, (64, 32)))
                        .energy_error(None))
@@ -109,7 +109,7 @@ def test_fe_initial_approximation_is_improved():
 
 def test_without_least_squares_output_layer_it_still_converges():
     problem = manufactured_problem("mono")
-    res = recover_gnn(problem, n_bases=2, quadrature=(32, 16), epochs=200, validation=None,
+    res = recover_gnn(problem, tol=0.0, n_bases=2, quadrature=(32, 16), epochs=200, validation=None,
                       lsq_output=False)
     assert res.errors[2] < res.errors[1] < res.errors[0]
     assert all(r["estimate"] <= r["error_before"] * (1 + ROUND_OFF) for r in res.report["bases"])
@@ -145,7 +145,7 @@ def test_wide_bases_stay_sharp_below_the_normal_equations_floor():
     the error stalled at 4e-7 and the wide bases' ratios fell to 0.15; with the Cholesky output
     layer (normal equations, error resolved only to about sqrt(machine eps)) at 4e-8 with ratios
     0.5-0.7 (docs/gnn.md)."""
-    res = recover_gnn(manufactured_problem("mono"), n_bases=6, quadrature=(64, 32),
+    res = recover_gnn(manufactured_problem("mono"), tol=0.0, n_bases=6, quadrature=(64, 32),
                       epochs=[200, 200, 200, 150, 100, 60], validation=None)
     ratios = [r["ratio"] for r in res.report["bases"]]
     assert min(ratios) >= 0.5, ratios
@@ -161,7 +161,7 @@ def test_cuda_asked_without_cuda_is_an_error():
 
 
 # ------------------------------------------------------------------------ hard cases
-HARD = dict(n_bases=2, quadrature=(32, 16), epochs=100, validation=None)
+HARD = dict(tol=0.0, n_bases=2, quadrature=(32, 16), epochs=100, validation=None)
 
 
 def check_finite_and_bounded(res):
@@ -188,3 +188,18 @@ def test_phi_near_packing_does_not_diverge():
 def test_tiny_C_does_not_diverge():
     res = recover_gnn(manufactured_problem("coupled", C=1e-8), **HARD)
     check_finite_and_bounded(res)
+
+
+def test_tol_stops_adding_bases_at_the_relative_energy_error():
+    """The GNN stops once its own relative energy error (computable for least squares) meets tol,
+    and that error is the true one: ||sigma - sigma_i||_a / ||sigma||_a against the exact solution."""
+    problem = manufactured_problem("mono")
+    res = recover_gnn(problem, tol=1e-5, n_bases=4, quadrature=(48, 24), epochs=150, validation=None)
+    st = res.report["stopped"]
+    assert st["early"] and st["bases"] == 2 < st["of"] == 4, st
+    assert st["rel_energy_error"] <= 1e-5 < res.report["bases"][0]["rel_energy_error"]
+    ex = (problem.exact, problem.sigma_derivative)
+    zero = (lambda y, g: 0 * problem.exact(y, g), lambda y, g: 0 * problem.sigma_derivative(y, g))
+    fns = (res.evaluate, lambda y, g: res.evaluate(y, g, dy=True)[1])
+    true = energy_difference(problem, fns, ex) / energy_difference(problem, ex, zero)
+    assert abs(true / st["rel_energy_error"] - 1) < 0.05, (true, st)

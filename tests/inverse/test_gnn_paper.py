@@ -28,7 +28,7 @@ EPOCHS = 400 if DEVICE == "cuda" else [300, 300, 300, 200, 100, 60, 30]
 @pytest.mark.slow
 @pytest.mark.parametrize("kind,target", [("mono", 1e-3), ("coupled", 3e-3)])
 def test_paper_settings_accuracy_and_estimator(kind, target):
-    res = recover_gnn(manufactured_problem(kind), quadrature=(256, 128), epochs=EPOCHS, device=DEVICE)
+    res = recover_gnn(manufactured_problem(kind), tol=0.0, quadrature=(256, 128), epochs=EPOCHS, device=DEVICE)
     bases = res.report["bases"]
     assert len(bases) == 7 and [b["width"] for b in bases] == [20 * 2**i for i in range(7)]
     assert all(b < a for a, b in zip(res.errors[:-1], res.errors[1:])), res.errors

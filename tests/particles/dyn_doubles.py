@@ -16,7 +16,7 @@ import numpy as np
 class FreeDrainingMobility:
     def __init__(self, config, radii):
         self.radii = np.asarray(radii, dtype=float)
-        self.ly = config.ly
+        self.ly = config.H_y
         self.walls = config.walls
 
     def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None):
@@ -34,5 +34,5 @@ def free_draining(config, radii):
 
 
 #: A small walled channel for runs with the free-draining double (SimConfig keywords).
-FD_CONFIG = dict(lx=10.0, ly=10.0, lz=10.0, f_d=0.1152, dt=4e-3, strain=5.0, output_every=0.02,
+FD_CONFIG = dict(L_x=10.0, H_y=10.0, L_z=10.0, f_D=0.1152, dt=4e-3, strain=5.0, output_every=0.02,
                  checkpoint_every=0.1, contact_mobility=1.0, seed=2)

@@ -32,7 +32,7 @@ def test_frame_profiles_weights():
 
 
 def test_trajectory_profiles_conserve_particle_volume(tmp_path):
-    cfg = SimConfig(lx=10, ly=10, lz=10, f_d=0.1152, dt=4e-3, strain=0.1, output_every=0.02,
+    cfg = SimConfig(L_x=10, H_y=10, L_z=10, f_D=0.1152, dt=4e-3, strain=0.1, output_every=0.02,
                     checkpoint_every=1.0, contact_mobility=1.0, kind="bidisperse", lam=0.6, beta=0.5)
     simulate(cfg, tmp_path, progress=False, mobility_factory=free_draining)
     prof = trajectory_profiles(tmp_path / "trajectory.h5", dy=0.01)

@@ -11,7 +11,7 @@ from particles.dynamics import SimConfig, State, Stepper, default_mobility, max_
 from particles.initial import composition, random_start
 
 # phi_B = 0.4 with walls: 73 spheres in an 8a cube, dense contact network after a few steps
-BASE = SimConfig(lx=8.0, ly=8.0, lz=8.0, f_d=0.144, effects=("walls", "contact"), dt=4e-3)
+BASE = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, effects=("walls", "contact"), dt=4e-3)
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_resume_is_bitwise_for_each_scheme(tmp_path, scheme):
 
     from dyn_doubles import free_draining
 
-    cfg = SimConfig(lx=10.0, ly=10.0, lz=10.0, f_d=0.1152, dt=4e-3, strain=5.0, output_every=0.02,
+    cfg = SimConfig(L_x=10.0, H_y=10.0, L_z=10.0, f_D=0.1152, dt=4e-3, strain=5.0, output_every=0.02,
                     checkpoint_every=0.1, contact_mobility=1.0, seed=2, contact_scheme=scheme)
     simulate(cfg, tmp_path / "a", steps=200, progress=False, mobility_factory=free_draining)
     simulate(cfg, tmp_path / "b", steps=90, progress=False, mobility_factory=free_draining)

@@ -30,7 +30,7 @@ def wave_exact(z0, t, k, c):
 
 
 def run_wave(dt, t_end=2.0):
-    cfg = SimConfig(lx=10, ly=10, lz=10, walls=False, f_d=0.0, effects=(), dt=dt)
+    cfg = SimConfig(L_x=10, H_y=10, L_z=10, walls=False, f_D=0.0, effects=(), dt=dt)
     mob = WaveMobility(10.0)
     st = Stepper(cfg, np.ones(3), mob)
     z0 = np.array([0.5, 1.0, 2.0])
@@ -67,7 +67,7 @@ def head_on(dt, max_sub):
             v[0, 2] += 1.0
             v[1, 2] -= 1.0
             return SimpleNamespace(velocities=v, stresslets=np.zeros((2, 3, 3)), cg_iterations=0)
-    cfg = SimConfig(10, 10, 10, walls=False, f_d=0.0, effects=("contact",), dt=dt,
+    cfg = SimConfig(10, 10, 10, walls=False, f_D=0.0, effects=("contact",), dt=dt,
                     max_subdivisions=max_sub, contact_mobility=1.0)
     st = Stepper(cfg, np.ones(2), Approach())
     s = State(positions=np.array([[5.0, 5.0, 2.0], [5.0, 5.0, 4.3]]), images=np.zeros((2, 3), np.int64))
@@ -90,7 +90,7 @@ def test_guard_refuses_when_subdivision_is_not_allowed():
 
 
 def test_no_overlap_free_draining_phi04(tmp_path):
-    cfg = SimConfig(lx=10, ly=10, lz=10, f_d=0.1152, dt=4e-3, strain=1.0, output_every=0.25,
+    cfg = SimConfig(L_x=10, H_y=10, L_z=10, f_D=0.1152, dt=4e-3, strain=1.0, output_every=0.25,
                     checkpoint_every=1.0, contact_mobility=1.0)
     lines = simulate(cfg, tmp_path, progress=False, mobility_factory=free_draining)
     pair = float(lines[3].split("abar: ")[1].split(",")[0])
@@ -108,7 +108,7 @@ def test_no_overlap_fcm_phi04(tmp_path):
     """Real FCM mobility (monopoles), phi_B = 0.4 with walls: the contact force keeps
     every pair above 2 abar (1 - 0.005) and every particle above a_i (1 - 0.005) from a wall."""
     pytest.importorskip("particles.mobility")
-    cfg = SimConfig(lx=8, ly=8, lz=8, f_d=0.144, dt=4e-3, strain=0.6, output_every=0.3,
+    cfg = SimConfig(L_x=8, H_y=8, L_z=8, f_D=0.144, dt=4e-3, strain=0.6, output_every=0.3,
                     checkpoint_every=1.0, effects=("walls", "contact"))
     lines = simulate(cfg, tmp_path, steps=400, progress=False)
     pair = float(lines[3].split("abar: ")[1].split(",")[0])
@@ -119,7 +119,7 @@ def test_no_overlap_fcm_phi04(tmp_path):
 
 
 def test_bidisperse_no_overlap_free_draining(tmp_path):
-    cfg = SimConfig(lx=8, ly=8, lz=8, f_d=0.144, kind="bidisperse", lam=0.6, beta=0.5, dt=4e-3,
+    cfg = SimConfig(L_x=8, H_y=8, L_z=8, f_D=0.144, kind="bidisperse", lam=0.6, beta=0.5, dt=4e-3,
                     strain=0.3, output_every=0.1, checkpoint_every=1.0, contact_mobility=1.0)
     lines = simulate(cfg, tmp_path, progress=False, mobility_factory=free_draining)
     pair = float(lines[3].split("abar: ")[1].split(",")[0])
@@ -130,7 +130,7 @@ def test_bidisperse_no_overlap_free_draining(tmp_path):
 
 def test_max_dt_scales_with_wall_shear_rate():
     a = SimConfig(30, 40, 60)
-    b = SimConfig(30, 40, 60, f_d=2 * 0.0288)
+    b = SimConfig(30, 40, 60, f_D=2 * 0.0288)
     assert max_dt(a) == pytest.approx(0.01 / (2 * 0.0288 * 20))
     assert max_dt(b) == pytest.approx(max_dt(a) / 2)
     assert max_dt(SimConfig(10, 10, 10, walls=False)) == math.inf

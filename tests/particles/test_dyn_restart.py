@@ -28,7 +28,7 @@ def test_resume_is_bitwise_free_draining(tmp_path):
 
 def test_resume_is_bitwise_fcm_with_stresslets(tmp_path):
     """Real FCM mobility with stresslets (warm-started CG) and FFTW wisdom."""
-    cfg = SimConfig(lx=8.0, ly=8.0, lz=8.0, f_d=0.144, dt=4e-3, strain=5.0, output_every=0.004,
+    cfg = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, dt=4e-3, strain=5.0, output_every=0.004,
                     checkpoint_every=0.02, effects=("walls", "contact", "stresslets"))
     simulate(cfg, tmp_path / "a", steps=40, progress=False)
     simulate(cfg, tmp_path / "b", steps=17, progress=False)
