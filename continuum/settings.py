@@ -142,7 +142,7 @@ SYSTEM = {
     "L_z": dict(default=REQUIRED, kind=float, doc="streamwise period", lo=0, lo_open=True, units="a_L"),
     "walls": dict(default=True, doc="no-slip walls at y = 0 and y = H_y (false: periodic in y)"),
     "f_D": dict(default=0.0288, doc="driving pressure gradient (body force on the fluid; sigma_w = f_D H_y / 2)",
-                lo=0, units="mu = a_L = 1"),
+                lo=0),
     "kind": dict(default="monodisperse", doc="monodisperse or bidisperse", choices=("monodisperse", "bidisperse")),
     "phi_B": dict(default=0.4, doc="bulk volume fraction", lo=0, hi=1, hi_open=True),
     "lam": dict(default=0.6, doc="size ratio lambda = a_S / a_L (bidisperse)", lo=0, hi=1, lo_open=True),

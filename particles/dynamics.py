@@ -81,7 +81,7 @@ IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets")
 
 
 from .errors import RunError  # noqa: E402
-from continuum.settings import REQUIRED, setting, system_setting  # noqa: E402
+from continuum.settings import REQUIRED, check_settings, setting, system_setting  # noqa: E402
 
 
 class GuardError(RuntimeError):
@@ -107,7 +107,7 @@ class SimConfig:
     effects: tuple = setting(("walls", "contact", "stresslets"),
                              "effects composed into the step; 'walls' must match [channel] walls",
                              item=str, choices=EFFECTS)
-    dt: float = setting(2e-3, "time step", lo=0, lo_open=True, units="mu = a_L = 1")
+    dt: float = setting(2e-3, "time step (code units: mu = a_L = 1)", lo=0, lo_open=True)
     strain: float = setting(10.0, "accumulated strain to reach", lo=0, lo_open=True)
     grid_spacing: float = setting(1.0 / 3.0, "FCM grid spacing", lo=0, lo_open=True, hi=1.0, units="a_L")
     tol: float = setting(1e-2, "stresslet CG relative tolerance", lo=0, lo_open=True, hi=1.0)
@@ -658,6 +658,7 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     ``strain`` defaults to ``config.strain``. Writes ``trajectory.h5`` (H5MD 1.1)
     and ``checkpoint.h5``; an existing checkpoint in ``out`` is resumed.
     """
+    check_settings(config, RunError, "SimConfig: ")
     if "lubrication" in config.effects:
         raise ValueError("effect 'lubrication' is not implemented yet")
     out = pathlib.Path(out)
