@@ -199,53 +199,60 @@ class Profiles:
             f = h5py.File(path, "r")
         except OSError:
             raise ProfilesError(f"{path}: not an HDF5 file") from None
-        with f:
-            if f.attrs.get("format") != FORMAT:
-                raise ProfilesError(f"{path}: not a suspflow profiles file (root attribute format != {FORMAT!r})")
-            if int(f.attrs.get("version", -1)) != VERSION:
-                raise ProfilesError(f"{path}: profiles version {f.attrs.get('version')} not supported (allowed: {VERSION})")
-            for name in ("grid/y", "grid/gamma"):
-                obj = f.get(name)
-                if obj is None:
-                    raise ProfilesError(f"{path}: missing grid/y or grid/gamma")
-                if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
-                    raise ProfilesError(f"{path}: {name} is not a numeric dataset")
-            y = f["grid/y"][()]
-            gamma = f["grid/gamma"][()]
-            fields = {}
-            species = f.get("species", {})
-            if not isinstance(species, (h5py.Group, dict)):
-                raise ProfilesError(f"{path}: /species is not a group")
-            for sp in species:
-                if not isinstance(species[sp], h5py.Group):
-                    raise ProfilesError(f"{path}: /species/{sp} is not a group of fields")
-                fields[sp] = {}
-                for name, obj in species[sp].items():
-                    if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
-                        what = "a group" if isinstance(obj, h5py.Group) else f"of type {getattr(obj, 'dtype', '?')}"
-                        raise ProfilesError(f"{path}: field {sp}/{name} is {what}; allowed: a numeric (ny, ngamma) "
-                                            "dataset")
-                    fields[sp][name] = obj[()]
-            attrs = {}
-            for key, val in f.attrs.items():
-                if key in ("format", "version"):
-                    continue
-                if isinstance(val, bytes):
-                    val = val.decode()
-                if isinstance(val, np.generic):
-                    val = val.item()
-                if isinstance(val, str) and val[:1] in "[{":
-                    try:
-                        val = json.loads(val)
-                    except ValueError:
-                        pass
-                attrs[key] = val
         try:
-            return cls(y, gamma, fields, attrs)
-        except ProfilesError as exc:
-            raise ProfilesError(f"{path}: {exc}") from None
+            with f:
+                if f.attrs.get("format") != FORMAT:
+                    raise ProfilesError(f"{path}: not a suspflow profiles file (root attribute format != {FORMAT!r})")
+                if int(f.attrs.get("version", -1)) != VERSION:
+                    raise ProfilesError(f"{path}: profiles version {f.attrs.get('version')} not supported (allowed: {VERSION})")
+                for name in ("grid/y", "grid/gamma"):
+                    obj = f.get(name)
+                    if obj is None:
+                        raise ProfilesError(f"{path}: missing grid/y or grid/gamma")
+                    if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                        raise ProfilesError(f"{path}: {name} is not a numeric dataset")
+                y = f["grid/y"][()]
+                gamma = f["grid/gamma"][()]
+                fields = {}
+                species = f.get("species", {})
+                if not isinstance(species, (h5py.Group, dict)):
+                    raise ProfilesError(f"{path}: /species is not a group")
+                for sp in species:
+                    if not isinstance(species[sp], h5py.Group):
+                        raise ProfilesError(f"{path}: /species/{sp} is not a group of fields")
+                    fields[sp] = {}
+                    for name, obj in species[sp].items():
+                        if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                            what = "a group" if isinstance(obj, h5py.Group) else f"of type {getattr(obj, 'dtype', '?')}"
+                            raise ProfilesError(f"{path}: field {sp}/{name} is {what}; allowed: a numeric (ny, ngamma) "
+                                                "dataset")
+                        fields[sp][name] = obj[()]
+                attrs = {}
+                for key, val in f.attrs.items():
+                    if key in ("format", "version"):
+                        continue
+                    if isinstance(val, bytes):
+                        val = val.decode()
+                    if isinstance(val, np.generic):
+                        val = val.item()
+                    if isinstance(val, str) and val[:1] in "[{":
+                        try:
+                            val = json.loads(val)
+                        except ValueError:
+                            pass
+                    attrs[key] = val
+            try:
+                return cls(y, gamma, fields, attrs)
+            except ProfilesError as exc:
+                raise ProfilesError(f"{path}: {exc}") from None
 
-    # ------------------------------------------------------------------ tables
+        # ------------------------------------------------------------------ tables
+        except ProfilesError:
+            raise
+        except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+            msg = str(exc).splitlines()[0] if str(exc) else ""
+            raise ProfilesError(f"{path}: damaged or unreadable HDF5 ({type(exc).__name__}: {msg}); allowed: a "
+                                "profiles file as suspflow writes it") from None
     @classmethod
     def from_table(cls, path, species="all", attrs=None):
         """Read a whitespace- or comma-separated table with a header naming its columns.

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from continuum.settings import setting
+from continuum.settings import first_bad, setting
 
 DTYPE_NAMES = ("float32", "float64")
 INPUTS = ("u", "phi", "shear", "y")
@@ -44,6 +44,10 @@ class MORSettings:
     def validate(self):
         def bad(key, value, allowed):
             raise MORError(f"mor: {key} = {value!r}; allowed: {allowed}")
+
+        first = first_bad(self)
+        if first is not None:
+            bad(*first)
 
         for key in ("width", "depth", "steps", "validate_every", "n_y", "batch", "seed"):
             lo, hi = (MORSettings.__dataclass_fields__[key].metadata[k] for k in ("lo", "hi"))

@@ -662,7 +662,12 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     if "lubrication" in config.effects:
         raise ValueError("effect 'lubrication' is not implemented yet")
     out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise RunError(f"{out}: exists and is not a folder; allowed: a new or existing run folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"{out}: cannot make the run folder ({exc.strerror}); allowed: a writable place") from None
     ckpt_path, traj_path = out / CHECKPOINT, out / TRAJECTORY
     strain_target = config.strain if strain is None else float(strain)
     steps_target = math.inf if steps is None else int(steps)

@@ -666,6 +666,11 @@ def main(argv=None):
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"suspflow: error: {msg}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a path the system refuses (missing folder, a file in the way, permissions, disk full)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"suspflow: error: {where}{exc.strerror or exc}; allowed: a writable path whose folders exist or "
+              "can be made", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("suspflow: interrupted", file=sys.stderr)
         return 130
