@@ -534,7 +534,10 @@ def solve_system(A, b, basis, ns, solver="auto", rtol=1e-12):
 
     x, info = spla.cg(A.tocsr(), b, M=M, rtol=rtol, atol=0.0, maxiter=2000, callback=count)
     if info != 0:
-        raise RecoveryError(f"preconditioned CG did not reach rtol {rtol:g} in {it[0]} iterations")
+        res = float(np.linalg.norm(b - A @ x) / max(np.linalg.norm(b), 1e-300))
+        warnings.warn(f"preconditioned CG stopped after {it[0]} iterations at relative residual {res:.3g}, "
+                      f"above rtol {rtol:g}", RuntimeWarning, stacklevel=2)
+        return x, {"solver": "pcg", "iterations": it[0], "residual": res, "converged": False}
     return x, {"solver": "pcg", "iterations": it[0]}
 
 

@@ -4,3 +4,8 @@
 class RunError(ValueError):
     """A run that cannot start or resume as asked (a checkpoint or trajectory that is not this run's,
     unreadable, truncated or foreign files in the output folder)."""
+
+
+class ConvergenceWarning(UserWarning):
+    """An iterative solve (the stresslet conjugate gradients) stopped before its tolerance; the
+    message names the iterations and the residual it reached."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numba as nb
@@ -25,6 +26,7 @@ import numpy as np
 
 from . import fcm_kernels as K
 from .box import Box
+from .errors import ConvergenceWarning
 from .stokes import StokesGrid, StokesSolver, fft_threads
 
 __all__ = ["Mobility", "MobilityResult", "FluidField", "STRESSLET_BASIS"]
@@ -328,4 +330,8 @@ class Mobility:
             p = z + (rz_new / rz) * p
             rz = rz_new
             self._tick("cg", t)
+        if resid > self.tol:
+            warnings.warn(ConvergenceWarning(
+                f"stresslet CG stopped after {it} iterations (max_iter) at relative residual {resid:.3g}, "
+                f"above tol {self.tol:g}"), stacklevel=3)
         return x, dv, dgrad, dwall, it, float(resid)

@@ -143,3 +143,18 @@ def test_stresslets_optional_and_cg_controls():
     again = mob.solve(pos, forces, body_force=(0, 0, 1.0), stresslet_guess=res.stresslets)
     assert again.cg_iterations <= 1
     np.testing.assert_allclose(again.velocities, res.velocities, atol=1e-5 * np.abs(res.velocities).max())
+
+
+def test_stresslet_cg_that_stops_early_warns_with_its_residual():
+    """Non-convergence is a warning naming the iterations and the residual reached, not an error;
+    the residual it reports is the one in the result."""
+    from particles.errors import ConvergenceWarning
+
+    rng = np.random.default_rng(3)
+    box = Box(10.0, 12.0, 11.0, walls=True)
+    pos = _random_positions(rng, box, 12, 1.0)
+    mob = Mobility(box, np.ones(12), grid_spacing=1 / 3, stresslets=True, tol=1e-12, max_iter=2, planner=ESTIMATE)
+    with pytest.warns(ConvergenceWarning, match=r"after 2 iterations \(max_iter\) at relative residual") as rec:
+        res = mob.solve(pos, rng.normal(size=(12, 3)))
+    assert res.cg_iterations == 2 and res.cg_residual > 1e-12
+    assert f"{res.cg_residual:.3g}" in str(rec[0].message)
