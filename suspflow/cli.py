@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from continuum.settings import spec
 
-from .params import add_flags
+from .params import add_flags, add_key_flags
 
 COMMANDS = ("run", "check", "forward", "simulate", "recover", "flux", "calibrate", "learn", "predict", "import",
             "export", "plot")
@@ -249,23 +249,14 @@ def cmd_flux(args):
     for flag, val in (("--model", args.model), ("--prior", args.prior)):
         if val and val not in ("none",) and not Path(val).is_file():
             raise UsageError(f"{flag} {val}: no such scene file")
-    opts = {"source": args.source, "smoother": args.smoother, "anchor": args.anchor,
-            "symmetric": not args.asymmetric, "symmetrize": args.symmetrize, "selection": args.selection,
-            "lam": args.lam, "strain_variable": args.strain_variable, "strain_scale": args.strain_scale,
-            "noise": args.noise, "noise_correlation": args.noise_correlation,
-            "bulk_velocity": _series(args.bulk_velocity, "--bulk-velocity", ("auto", "data", "closure")),
-            "flow_rate": _series(args.flow_rate, "--flow-rate", ("data",)), "fill": args.fill,
-            "model": args.model or "", "prior": args.prior or "none", "max_bases": args.max_bases,
-            "epochs": args.epochs, "seed": args.seed, "method": args.method, "degree": args.degree,
-            "hindrance": args.hindrance, "alpha": args.alpha}
-    for name, val, ok in (("--lam", args.lam, lambda v: v > 0), ("--strain-scale", args.strain_scale, lambda v: v > 0),
-                          ("--noise", args.noise, lambda v: v > 0),
-                          ("--noise-correlation", args.noise_correlation, lambda v: v >= 0),
-                          ("--degree", args.degree, lambda v: 1 <= v <= 60),
-                          ("--alpha", args.alpha, lambda v: v > 0), ("--max-bases", args.max_bases, lambda v: 1 <= v <= 10),
-                          ("--epochs", args.epochs, lambda v: v >= 1)):
-        if val is not None and not ok(val):
-            raise UsageError(f"{name} {val}: out of range")
+    from .stages.flux import FLAG_KEYS, SCHEMA
+
+    opts = {k: getattr(args, k) for k in FLAG_KEYS}
+    opts.update(source=args.source, symmetric=not args.asymmetric,
+                bulk_velocity=_series(args.bulk_velocity, "--bulk-velocity", ("auto", "data", "closure")),
+                flow_rate=_series(args.flow_rate, "--flow-rate", ("data",)),
+                model=args.model or "", prior=args.prior or "none")
+    _check_flags({k: opts[k] for k in FLAG_KEYS}, SCHEMA)
     if args.species:
         opts["species"] = [s.strip() for s in args.species.split(",")]
     species = opts.get("species") or (["large", "small"] if prof.bidisperse() else ["all"])
@@ -300,18 +291,10 @@ def cmd_calibrate(args):
             over["phi_B"] = args.phi_B
         params = phi_route.params_from_profiles(prof, **over)
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
-    opts = {"model": args.model, "fields": [f.strip() for f in args.fields.split(",")], "tol": args.tol,
-            "n_y": args.n_y, "max_runs": args.max_runs, "degenerate": args.degenerate, "noise": args.noise,
-            "noise_correlation": args.noise_correlation}
-    if args.window:
-        opts["window"] = _floats(args.window, 4, "--window")
-    for name, val, ok in (("--tol", args.tol, lambda v: 1e-10 <= v <= 1e-2), ("--n-y", args.n_y, lambda v: 8 <= v <= 4096),
-                          ("--max-runs", args.max_runs, lambda v: v >= 2),
-                          ("--degenerate", args.degenerate, lambda v: 0 < v < 1),
-                          ("--noise", args.noise, lambda v: v > 0),
-                          ("--noise-correlation", args.noise_correlation, lambda v: v >= 0)):
-        if val is not None and not ok(val):
-            raise UsageError(f"{name} {val}: out of range")
+    from .stages.calibrate import FLAG_KEYS, SCHEMA
+
+    opts = {k: getattr(args, k) for k in FLAG_KEYS}
+    _check_flags(opts, SCHEMA)
     res = calibrate_profiles(prof, fit, params, opts, progress=not args.quiet)
     atomic_write_text(out, fitted_scene_text(res, args.input, " ".join(["suspflow calibrate"] + sys.argv[2:]),
                                       float(prof.gamma[-1])))
@@ -508,39 +491,16 @@ def build_parser():
     s.add_argument("input", help="profiles (.h5)")
     s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
     s.add_argument("--from", dest="source", choices=("phi", "sigma22"), required=True, help="Eq. 22 from phi, or Eq. 11 from sigma22")
-    s.add_argument("--smoother", default="fe", choices=("fe", "rows", "none", "gnn"),
-                   help="Eq. 22 strain derivative: fe (y-integral first, penalised spline in ln(1 + gamma), "
-                        "noise-aware GCV; default), rows (plain per-row smoothing spline, baseline), none (exact "
-                        "data), gnn (the paper's phi^GNN)")
-    s.add_argument("--anchor", default="auto", choices=("auto", "symmetry", "lower-wall", "upper-wall", "walls"),
-                   help="point of known zero flux (auto: the walls the data reach, else the centreplane)")
+    from .stages import flux as flux_stage
+
+    add_key_flags(s, flux_stage.SCHEMA, flux_stage.FLAG_KEYS)
     s.add_argument("--asymmetric", action="store_true", help="the flow is not symmetric: no centreplane anchor")
-    s.add_argument("--symmetrize", default=None, action=argparse.BooleanOptionalAction,
-                   help="average phi with its mirror image first (default: when anchored at the centreplane)")
-    s.add_argument("--selection", default="gcv", choices=("gcv", "reml", "discrepancy"),
-                   help="smoothing parameter choice (default gcv: generalised cross-validation, trace weight 1.4)")
-    s.add_argument("--lam", type=float, help="fixed smoothing parameter (instead of --selection)")
-    s.add_argument("--strain-variable", default="log", choices=("log", "linear"),
-                   help="smooth in ln(1 + gamma/scale) (default) or in gamma")
-    s.add_argument("--strain-scale", type=float, default=5.0, help="gamma scale of the log strain variable (default 5)")
-    s.add_argument("--noise", type=float, help="noise rms of phi (default: estimated from the data)")
-    s.add_argument("--noise-correlation", type=float, help="noise correlation length along gamma (with --noise)")
     s.add_argument("--bulk-velocity", default="auto",
                    help="U_z(gamma): a number, a (gamma, U_z) table, 'data' (the data's series), 'closure', or "
                         "'auto' (data if present, else closure)")
     s.add_argument("--flow-rate", help="measured flow rate int u_z dy (number, table or 'data') for the closure U_z")
-    s.add_argument("--fill", default="conserve", choices=("conserve", "edge"),
-                   help="phi in the strips outside the data, for the closure U_z")
     s.add_argument("--model", help="balance model scene for 'closure' inputs (default: closure defaults)")
     s.add_argument("--prior", help="model scene used as prior for phi and d phi/d gamma (model-regularised route)")
-    s.add_argument("--max-bases", type=int, default=6, help="gnn smoother: most bases")
-    s.add_argument("--epochs", type=int, default=300, help="gnn smoother: epochs per basis")
-    s.add_argument("--seed", type=int, default=0, help="gnn smoother: seed")
-    s.add_argument("--method", choices=("fe", "polyfit"), default="fe", help="derivative of sigma22 (Eq. 11)")
-    s.add_argument("--degree", type=int, default=20, help="polyfit degree (paper: 20)")
-    s.add_argument("--hindrance", choices=("richardson-zaki", "miller-morris"), default="richardson-zaki",
-                   help="Eq. 11 hindrance (monodisperse)")
-    s.add_argument("--alpha", type=float, default=5.0, help="Eq. 11 hindrance exponent")
     s.add_argument("--H-y", dest="H_y", type=float, help="channel gap (default: the data's attribute)")
     s.add_argument("--species", help="species, comma-separated (default: all or large,small)")
     s.add_argument("--replace", action="store_true", help="overwrite an existing flux field")
@@ -551,20 +511,11 @@ def build_parser():
     s.add_argument("input", help="profiles (.h5) with phi (and flux or sigma22 where present)")
     s.add_argument("-o", "--output", required=True, help="fitted scene (.toml)")
     s.add_argument("--fit", required=True, help="parameters, comma-separated, e.g. alpha,K_n,xi,phi_m")
-    s.add_argument("--model", default="auto", choices=("auto", "morris-boulay", "boyer", "howard"),
-                   help="closure model (auto: Morris-Boulay, or Howard for bidisperse data)")
+    from .stages import calibrate as calibrate_stage
+
     s.add_argument("--scene", help="scene whose [sbm] gives start values and fixed parameters")
     s.add_argument("--phi-B", dest="phi_B", type=float, help="bulk volume fraction (default: the data's attribute)")
-    s.add_argument("--fields", default="phi", help="fields fitted, comma-separated: phi, flux, sigma22")
-    s.add_argument("--window", help="y0,y1,gamma0,gamma1 of the data used (default: all)")
-    s.add_argument("--tol", type=float, default=SBMNumerics.tol,
-                   help=f"time tolerance of the model runs (default {SBMNumerics.tol:g})")
-    s.add_argument("--n-y", dest="n_y", type=int, default=SBMNumerics.n_y,
-                   help=f"elements per half gap of the model runs (default {SBMNumerics.n_y})")
-    s.add_argument("--max-runs", type=int, default=60, help="most model evaluations")
-    s.add_argument("--degenerate", type=float, default=0.99, help="|correlation| flagged as not told apart")
-    s.add_argument("--noise", type=float, help="noise rms of phi (default: estimated from the data)")
-    s.add_argument("--noise-correlation", type=float, help="noise correlation length along gamma (with --noise)")
+    add_key_flags(s, calibrate_stage.SCHEMA, calibrate_stage.FLAG_KEYS)
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_calibrate)
 

@@ -106,6 +106,33 @@ def add_flags(parser, cls, names, flags=None, sep=None, overrides=None):
     return made
 
 
+def add_key_flags(parser, schema, names, flags=None, sep=None):
+    """Flags made from a stage's scene keys (stages whose keys are their own, not an engine's
+    dataclass): same default, choices and doc. Returns {key: flag}."""
+    made = {}
+    for name in names:
+        k = schema[name]
+        md = dict(kind=k.type, default=None if k.default is REQUIRED else k.default, lo=k.lo, hi=k.hi,
+                  lo_open=k.lo_open, hi_open=k.hi_open, choices=k.choices, item=k.item, length=k.length,
+                  doc=k.doc, units="", none="")
+        flag = (flags or {}).get(name, flag_name(name))
+        d = md["default"]
+        joiner = (sep or {}).get(name, ",")
+        shown = "none" if d is None else joiner.join(str(v) for v in d) if isinstance(d, (list, tuple)) \
+            else fmt(d).strip('"')
+        help_text = k.doc if (d is None and "default" in k.doc) else f"{k.doc} (default {shown})".strip()
+        if k.type is bool:
+            parser.add_argument(flag, dest=name, default=d, action=argparse.BooleanOptionalAction, help=help_text)
+        elif k.type is list:
+            parser.add_argument(flag, dest=name, default=None if d is None else list(d),
+                                type=_list_type(md, joiner), help=help_text)
+        else:
+            parser.add_argument(flag, dest=name, default=d, type=k.type, help=help_text,
+                                **({"choices": k.choices} if k.choices else {}))
+        made[name] = flag
+    return made
+
+
 # ----------------------------------------------------------------------------- tables
 def key_table(schema):
     """Markdown table of a stage's keys: key, default, allowed, meaning."""

@@ -35,6 +35,9 @@ SCHEMA = {
     "noise_correlation": Key(float, default=None, lo=0, doc="noise correlation along gamma (default: estimated)"),
 }
 
+#: Keys that are also ``suspflow calibrate`` flags (generated from these keys); --fit is the fit key.
+FLAG_KEYS = ("model", "fields", "window", "tol", "n_y", "max_runs", "degenerate", "noise", "noise_correlation")
+
 
 def validate(scene):
     c = scene["calibrate"]

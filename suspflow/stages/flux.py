@@ -64,6 +64,11 @@ SCHEMA = {
     "alpha": Key(float, default=closures.ALPHA, lo=0, lo_open=True, doc="Eq. 11 hindrance exponent"),
 }
 
+#: Keys that are also ``suspflow flux`` flags (generated from these keys: one default, one bound).
+FLAG_KEYS = ("smoother", "anchor", "symmetrize", "selection", "lam", "strain_variable", "strain_scale", "noise",
+             "noise_correlation", "fill", "max_bases", "width0", "epochs", "seed", "method", "degree", "hindrance",
+             "alpha")
+
 
 def validate(scene):
     f = scene["flux"]

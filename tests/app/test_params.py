@@ -116,3 +116,15 @@ def test_readme_key_tables_are_generated_from_the_schemas():
     for section, schema in scenes.section_schemas().items():
         for key in schema:
             assert f"| `{key}` |" in text, (section, key)
+
+
+def test_flux_and_calibrate_flags_are_their_stage_keys():
+    """Stages whose keys are their own (no engine dataclass): the flags are made from the keys."""
+    from suspflow.stages import calibrate, flux
+
+    got = _flag_defaults(["flux", "in.h5", "-o", "out.h5", "--from", "phi"])
+    for k in flux.FLAG_KEYS:
+        assert _same(got[k], flux.SCHEMA[k].default), k
+    got = _flag_defaults(["calibrate", "in.h5", "-o", "out.toml", "--fit", "alpha"])
+    for k in calibrate.FLAG_KEYS:
+        assert _same(got[k], calibrate.SCHEMA[k].default), k
