@@ -186,6 +186,20 @@ def _on(prof, name, sp, y, gamma):
     return GridInterpolant(prof.y, prof.gamma, arr)(Y, G)
 
 
+def projected_seconds(done, widths):
+    """Seconds the bases after ``done`` [(width, seconds), ...] are projected to take: the time per
+    basis grows as width^p, p from the last two finished bases (clamped to [1, 2]); the first basis
+    carries warm-up, so a projection needs two. None when fewer than two are done or none remain."""
+    import math
+
+    if len(done) < 2 or len(done) >= len(widths):
+        return None
+    (w0, t0), (w1, t1) = done[-2], done[-1]
+    p = math.log(t1 / t0) / math.log(w1 / w0) if len(done) >= 3 and t0 > 0 and t1 > 0 and w1 != w0 else 1.5
+    p = min(max(p, 1.0), 2.0)
+    return sum(t1 * (w / w1) ** p for w in widths[len(done):])
+
+
 def _recover_gnn(problem, opts, progress):
     from inverse.gnn import recover_gnn
 
@@ -201,10 +215,23 @@ def _recover_gnn(problem, opts, progress):
         bar = tqdm(total=kw["n_bases"], desc="GNN bases", unit="basis", file=sys.stderr,
                    leave=not sys.stderr.isatty())  # in a log file the bar ends with a newline
 
+    widths = [kw["width0"] * 2 ** i for i in range(kw["n_bases"])]
+    done = []
+    if progress:
+        print(f"GNN: up to {kw['n_bases']} bases (widths {', '.join(map(str, widths))}), {kw['epochs']} epochs each "
+              f"on {kw['quadrature'][0]} x {kw['quadrature'][1]} points; stops when the relative energy error "
+              f"meets tol = {kw['tol']:g}" + ("" if kw["tol"] > 0 else " (0: the full schedule)"), file=sys.stderr)
+
     def step(info):
+        done.append((info["width"], info["seconds"]))
         if bar is not None:
             bar.set_postfix(width=info["width"], estimate=f"{info['estimate']:.2e}")
             bar.update(1)
+        rest = projected_seconds(done, widths)
+        if progress and rest is not None and len(done) == 2:
+            line = (f"GNN: bases 3-{len(widths)} projected at about {rest / 60:.1f} min on this machine "
+                    "(less if tol is met first)")
+            (bar.write(line, file=sys.stderr) if bar is not None else print(line, file=sys.stderr))
 
     import torch
 

@@ -128,3 +128,15 @@ def test_flux_and_calibrate_flags_are_their_stage_keys():
     got = _flag_defaults(["calibrate", "in.h5", "-o", "out.toml", "--fit", "alpha"])
     for k in calibrate.FLAG_KEYS:
         assert _same(got[k], calibrate.SCHEMA[k].default), k
+
+
+def test_gnn_projection_of_the_remaining_bases():
+    from suspflow.stages.recover import projected_seconds
+
+    widths = [20, 40, 80, 160]
+    assert projected_seconds([(20, 9.0)], widths) is None          # the first basis carries warm-up
+    # two done: width^1.5 from the second
+    assert projected_seconds([(20, 9.0), (40, 2.0)], widths) == pytest.approx(2.0 * (2 ** 1.5 + 4 ** 1.5))
+    # three done: the exponent of the last two (here 2: 4x per doubling)
+    assert projected_seconds([(20, 9.0), (40, 2.0), (80, 8.0)], widths) == pytest.approx(32.0)
+    assert projected_seconds([(20, 1.0)] * 4, widths) is None
