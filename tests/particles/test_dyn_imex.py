@@ -16,7 +16,7 @@ BASE = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, effects=("walls", "contac
 
 @pytest.fixture(scope="module")
 def setup():
-    comp = composition(BASE.lx, BASE.ly, BASE.lz, BASE.phi_b, BASE.kind, BASE.lam, BASE.beta)
+    comp = composition(BASE.L_x, BASE.H_y, BASE.L_z, BASE.phi_B, BASE.kind, BASE.lam, BASE.beta)
     pos = random_start(comp, BASE.lengths, True, seed=3)
     mob = default_mobility(BASE, comp.radii)
     # develop a contact network first (explicit AB2 at a small step): the tests start dense
