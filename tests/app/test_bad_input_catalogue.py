@@ -126,6 +126,10 @@ HAND_SCENES = [
     (SYSTEM + "[sbm]\nn_strains = 100001\nny_out = 100001\n", "would need about"),
     ("[channel]\nH_y = 10.0\nL_x = 1e6\nL_z = 1e6\n[suspension]\nphi_B = 0.4\n[particles]\n", "would need about"),
     (FCM_SYSTEM + "[particles]\ngrid_spacing = 1e-4\n", "would need about"),
+    ("[channel]\nH_y = 10.0\nL_x = 14.0\nL_z = 14.0\n[suspension]\nkind = 'bidisperse'\nphi_B = 0.4\n"
+     "lambda = 1e-4\nbeta = 0.5\n[particles]\n", "would need about"),
+    (SYSTEM + "[data]\n[recover]\nmesh = [100000, 100000]\n", "mesh"),
+    (SYSTEM + "[data]\n[recover]\nmethod = 'gnn'\nquadrature = [100000, 100000]\n", "quadrature"),
     (SYSTEM + "[particles]\n", "L_x"),
     (FCM_SYSTEM + "[particles]\neffects = ['lubrication']\n", "not implemented"),
     (SYSTEM + "[data]\n[recover]\nwindow = [30.0, 10.0, 20.0, 200.0]\n", "window"),
@@ -252,6 +256,15 @@ def test_bad_scene(tmp_path, capsys, text, needle):
     scene = tmp_path / "bad.toml"
     scene.write_text(text)
     expect_refused(["run", scene, "-o", tmp_path / "out"], capsys, tmp_path, needle)
+
+
+@pytest.mark.parametrize("text", [
+    "[channel]\nH_y = 10.0\nL_x = 1e6\nL_z = 1e6\n[suspension]\nphi_B = 0.4\n[particles]\n",
+    SYSTEM + "[sbm]\nn_strains = 100001\nny_out = 100001\n"])
+def test_sizes_that_do_not_fit_are_refused_by_check_too(tmp_path, capsys, text):
+    scene = tmp_path / "big.toml"
+    scene.write_text(text)
+    expect_refused(["check", scene], capsys, tmp_path, "would need about")
 
 
 def test_the_base_scenes_are_valid(tmp_path, capsys):
@@ -382,11 +395,19 @@ def test_bad_files_flags_outputs_and_resumes(files, capsys, args, needle):
     expect_refused(args, capsys, files, needle and needle.replace("{d}", str(files)), cwd=files)
 
 
-def test_a_resume_with_another_step_is_refused(tmp_path, capsys):
+def test_a_resume_with_another_step_or_a_broken_trajectory_is_refused(tmp_path, capsys):
+    text = (FCM_SYSTEM + "[particles]\nstrain = 0.01\noutput_every = 0.01\ncheckpoint_every = 0.01\n"
+            "inflation_steps = 2\neffects = ['walls', 'contact']\n")
     scene = tmp_path / "fcm.toml"
-    scene.write_text(FCM_SYSTEM + "[particles]\nstrain = 0.01\noutput_every = 0.01\ncheckpoint_every = 0.01\ninflation_steps = 2\neffects = ['walls', 'contact']\n")
+    scene.write_text(text)
     code, out, err = run_cli(["simulate", scene, "-o", tmp_path / "run", "--steps", "2", "-q"], capsys)
     assert code == 0, err
-    scene.write_text(FCM_SYSTEM + "[particles]\nstrain = 0.01\noutput_every = 0.01\ncheckpoint_every = 0.01\ninflation_steps = 2\neffects = ['walls', 'contact']\n"
-                     "dt = 1e-3\n")
+    scene.write_text(text + "dt = 1e-3\n")
     expect_refused(["simulate", scene, "-o", tmp_path / "run", "-q"], capsys, tmp_path, "differs in dt")
+    # the same scene again, but its trajectory truncated or gone
+    scene.write_text(text)
+    traj = tmp_path / "run" / "trajectory.h5"
+    traj.write_bytes(traj.read_bytes()[:300])
+    expect_refused(["simulate", scene, "-o", tmp_path / "run", "-q"], capsys, tmp_path, "trajectory")
+    traj.unlink()
+    expect_refused(["simulate", scene, "-o", tmp_path / "run", "-q"], capsys, tmp_path, "trajectory")
