@@ -56,6 +56,9 @@ EXTRA_FIELDS = {
     "sigma22_predicted": ("mu/time", "sigma22 predicted by a learned operator (MOR-Physics)"),
     "shear_rate": ("1/time", "shear rate du_z/dy"),
 }
+# Standard errors of ensemble means (suspflow ensemble): "<field>_stderr" for every field above.
+EXTRA_FIELDS.update({f"{name}_stderr": (units, f"standard error of the ensemble mean of {name}")
+                     for name, (units, _) in list(FIELDS.items()) + list(EXTRA_FIELDS.items())})
 SPECIES = ("all", "large", "small")
 STRESS_FIELDS = ("sigma11", "sigma22", "sigma33", "sigma12", "sigma13", "sigma23", "pressure")
 

@@ -17,7 +17,7 @@ from continuum.settings import spec
 
 from .params import add_flags, add_key_flags
 
-COMMANDS = ("run", "check", "forward", "simulate", "recover", "flux", "calibrate", "learn", "predict", "import",
+COMMANDS = ("run", "check", "forward", "simulate", "ensemble", "recover", "flux", "calibrate", "learn", "predict", "import",
             "export", "plot")
 
 
@@ -189,9 +189,37 @@ def cmd_simulate(args):
         raise UsageError(f"--steps {args.steps}: allowed: a positive integer")
     if args.strain is not None and not args.strain > 0:
         raise UsageError(f"--strain {args.strain}: allowed: a positive number")
+    if args.seed is not None:
+        from .stages.particles import SCHEMA
+
+        _check_flags({"seed": args.seed}, SCHEMA)
+        scene["particles"]["seed"] = args.seed
     for line in run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
                           steps=args.steps, strain=args.strain):
         print(line)
+    return 0
+
+
+def cmd_ensemble(args):
+    from .ensemble import run_ensemble
+    from .scenes import load_scene
+
+    scene = load_scene(args.scene)
+    if "particles" not in scene.stages:
+        raise UsageError(f"{scene.path}: has no [particles] section; `suspflow ensemble` runs FCM members")
+    for flag, val, ok, allowed in (("--members", args.members, lambda v: 2 <= v <= 10000, "an integer from 2 to 10000"),
+                                   ("--threads", args.threads, lambda v: 1 <= v <= 256, "an integer from 1 to 256"),
+                                   ("--workers", args.workers, lambda v: 1 <= v <= 4096, "an integer from 1 to 4096"),
+                                   ("--steps", args.steps, lambda v: v >= 1, "a positive integer"),
+                                   ("--strain", args.strain, lambda v: v > 0, "a positive number")):
+        if val is not None and not ok(val):
+            raise UsageError(f"{flag} {val}: allowed: {allowed}")
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o {out}: exists and is not a folder; allowed: a new or existing ensemble folder")
+    path = run_ensemble(scene, out, args.members, scheduler=args.scheduler, workers=args.workers,
+                        threads=args.threads, steps=args.steps, strain=args.strain, sequential=args.sequential)
+    print(f"wrote {path} (mean and standard error over {args.members} members)")
     return 0
 
 
@@ -464,8 +492,21 @@ def build_parser():
     s.add_argument("-o", "--output", required=True, help="output folder (trajectory, checkpoints)")
     s.add_argument("--steps", type=int, help="stop after this many steps")
     s.add_argument("--strain", type=float, help="stop at this accumulated strain")
+    s.add_argument("--seed", type=int, help="seed of the random start (default: the scene's [particles] seed)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("ensemble", help="members of a scene's [particles] stage on Dask, and their averaged profiles")
+    s.add_argument("scene", help="scene file (TOML) with [particles]")
+    s.add_argument("-o", "--output", required=True, help="output folder (member_k/ and the averaged profiles.h5)")
+    s.add_argument("--members", type=int, default=4, help="members, seeds seed .. seed + members - 1 (default 4)")
+    s.add_argument("--scheduler", help="Dask scheduler address (default: a LocalCluster on this machine)")
+    s.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core, at most members)")
+    s.add_argument("--threads", type=int, default=1, help="threads per member (numba, FFTW; default 1)")
+    s.add_argument("--sequential", action="store_true", help="no Dask: the members one after another (same result)")
+    s.add_argument("--steps", type=int, help="stop every member after this many steps")
+    s.add_argument("--strain", type=float, help="stop every member at this accumulated strain")
+    s.set_defaults(func=cmd_ensemble)
 
     s = sub.add_parser("recover", help="recover sigma22 from flux and volume fraction (least squares)")
     s.add_argument("input", help="profiles (.h5) with phi and flux")
@@ -582,7 +623,9 @@ def _known_errors():
         errs_mor = [MORError]
     except ImportError:
         errs_mor = []
-    errs = errs_mor + [UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError, FluxError, ClosureError,
+    from .ensemble import EnsembleError
+
+    errs = errs_mor + [EnsembleError, UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError, FluxError, ClosureError,
             SeriesError, SmoothingError, RouteError]
     try:
         from inverse.calibration import CalibrationError

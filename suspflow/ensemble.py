@@ -1,0 +1,161 @@
+"""Ensembles of particle runs on dask.distributed: members, resumes and the averaged profiles.
+
+``suspflow ensemble SCENE -o DIR --members M`` runs M members of a scene's [particles] stage,
+member k with seed ``seed + k`` (independent random starts; the paper's reseeding from a common
+snapshot is not built yet), each in ``DIR/member_k`` as its own ``suspflow simulate`` process.
+The members are Dask tasks: on a LocalCluster by default (one single-threaded worker per
+core, at most one per member) or on any cluster given by ``--scheduler ADDRESS``. A member is a
+process of its own so that its round-off depends only on its scene, seed and thread count
+(``threads``, exported as NUMBA_NUM_THREADS etc.), not on the worker that runs it: the same
+members run one after another (``--sequential``) give bitwise the same profiles. A member
+killed (SIGKILL, a lost worker) is retried by Dask and resumes from its checkpoint; rerunning
+the command resumes every member that had not finished.
+
+The averaged profiles (``DIR/profiles.h5``) hold, per species and field, the mean over members
+and ``<field>_stderr``, the standard error of that mean (sample standard deviation, ddof = 1,
+over sqrt(M)); attribute ``ensemble`` records members, seeds, threads and where they ran.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+MEMBER = "member_{k}"
+PROFILES = "profiles.h5"
+THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+class EnsembleError(RuntimeError):
+    """An ensemble that cannot run or be averaged; one-line message."""
+
+
+def member_command(scene, out, seed, steps=None, strain=None):
+    cmd = [sys.executable, "-m", "suspflow.cli", "simulate", str(scene), "-o", str(out), "--seed", str(seed), "-q"]
+    if steps is not None:
+        cmd += ["--steps", str(int(steps))]
+    if strain is not None:
+        cmd += ["--strain", repr(float(strain))]
+    return cmd
+
+
+def run_member(scene, out, seed, threads, steps=None, strain=None):
+    """Run (or resume) one member in a process of its own; returns its profiles path.
+
+    Raises EnsembleError naming the member and the last line it printed when it fails (Dask
+    then retries it; the retry resumes from the member's checkpoint)."""
+    env = dict(os.environ, **{k: str(int(threads)) for k in THREAD_ENV})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.run(member_command(scene, out, seed, steps, strain), env=env, capture_output=True, text=True)
+    (out / "member.log").write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or proc.stdout.strip().splitlines() or [""])[-1]
+        raise EnsembleError(f"member {out.name} (seed {seed}) ended with status {proc.returncode}: {last}")
+    prof = out / PROFILES
+    if not prof.is_file():
+        raise EnsembleError(f"member {out.name} (seed {seed}) wrote no profiles (too short a run?)")
+    return str(prof)
+
+
+def average(paths, info):
+    """Profiles of the mean over members and the standard error per point; all members on one grid."""
+    from continuum.profiles import Profiles
+
+    profs = [Profiles.load(p) for p in paths]
+    first = profs[0]
+    for p, path in zip(profs, paths):
+        if p.y.size != first.y.size or not np.array_equal(p.y, first.y):
+            raise EnsembleError(f"{path}: on another y grid than {paths[0]}; allowed: members of one scene")
+    gamma = common_strains(profs, info.get("output_every"))
+    m = len(profs)
+    fields = {}
+    for sp, fs in first.fields.items():
+        fields[sp] = {}
+        for name in fs:
+            stack = np.stack([_at_strains(p, name, sp, gamma) for p in profs])
+            fields[sp][name] = stack.mean(axis=0)
+            fields[sp][name + "_stderr"] = stack.std(axis=0, ddof=1) / np.sqrt(m)
+    attrs = dict(first.attrs)
+    attrs["ensemble"] = dict(info, members=m, stderr="sample standard deviation (ddof = 1) / sqrt(members)")
+    attrs["ensemble"]["strains"] = ("each member's frames linearly interpolated to the nominal output strains "
+                                    "k output_every (a frame is written at the first step past each)")
+    return Profiles(first.y.copy(), gamma, fields, attrs)
+
+
+def common_strains(profs, every=None):
+    """The nominal output strains k * every that every member covers (frames are written at the first
+    step past each, so members' strains differ in round-off and step size); without ``every``, the
+    first member's strains inside the common range."""
+    hi = min(float(p.gamma[-1]) for p in profs)
+    lo = max(float(p.gamma[0]) for p in profs)
+    if every:
+        k = np.arange(int(np.ceil(lo / every - 1e-9)), int(np.floor(hi / every + 1e-9)) + 1)
+        g = k * float(every)
+        g[-1] = min(g[-1], hi)
+    else:
+        g0 = profs[0].gamma
+        g = g0[(g0 >= lo) & (g0 <= hi)]
+    if g.size < 1:
+        raise EnsembleError("the members share no strain; allowed: members of one scene run to the same strain")
+    return g
+
+
+def _at_strains(prof, name, sp, gamma):
+    arr = prof.field(name, sp)
+    if prof.gamma.size == gamma.size and np.array_equal(prof.gamma, gamma):
+        return arr
+    return np.stack([np.interp(gamma, prof.gamma, row) for row in arr])
+
+
+def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, steps=None, strain=None,
+                 sequential=False, retries=3, progress=print):
+    """Run ``members`` members of ``scene`` (validated, with [particles]) into ``out``; returns the
+    averaged profiles' path. ``scheduler``: a Dask scheduler address (default: a LocalCluster of
+    ``workers`` processes, by default one per core up to ``members``); ``sequential``: no Dask,
+    the members one after another (the reference the cluster run equals bitwise)."""
+    out = Path(out)
+    seed0 = int(scene["particles"]["seed"])
+    seeds = [seed0 + k for k in range(members)]
+    dirs = [out / MEMBER.format(k=k) for k in range(members)]
+    args = [(str(scene.path), str(d), s, threads, steps, strain) for d, s in zip(dirs, seeds)]
+    where = "sequential"
+    if sequential:
+        paths = []
+        for a in args:
+            paths.append(run_member(*a))
+            progress(f"member {Path(a[1]).name} (seed {a[2]}) done")
+    else:
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler:
+            client = Client(scheduler, timeout="30s")
+            where = f"scheduler {scheduler}"
+        else:
+            n = workers or max(1, min(members, os.cpu_count() or 1))
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=40)
+            client = Client(cluster)
+            where = f"LocalCluster({n} workers)"
+        try:
+            futures = [client.submit(run_member, *a, key=f"{out.name}-{Path(a[1]).name}", retries=retries, pure=False)
+                       for a in args]
+            for fut in as_completed(futures):
+                fut.result()
+                progress(f"{fut.key} done")
+            paths = [f.result() for f in futures]
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    info = dict(kind="independent seeds", seeds=seeds, threads=int(threads), ran_on=where,
+                member_dirs=[d.name for d in dirs], output_every=float(scene["particles"]["output_every"]))
+    avg = average(paths, info)
+    path = out / PROFILES
+    avg.save(path)
+    return path

@@ -1,0 +1,115 @@
+"""Ensembles on dask.distributed: members on a LocalCluster equal the same members run one after
+another (bitwise), a member killed with SIGKILL resumes to the same result, and the standard error
+of the mean falls as 1/sqrt(members)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from app_cli import run_cli
+
+from continuum.profiles import Profiles
+from suspflow.ensemble import average
+
+SCENE = ("[channel]\nH_y = 8.0\nL_x = 8.0\nL_z = 8.0\n[suspension]\nphi_B = 0.3\n[particles]\n"
+         "strain = {strain}\noutput_every = 0.01\ncheckpoint_every = 0.01\ninflation_steps = 2\n"
+         "effects = [\"walls\", \"contact\"]\n")
+
+
+def _positions(path):
+    with h5py.File(path, "r") as f:
+        return f["particles/all/position/value"][()]
+
+
+def _same_profiles(a, b):
+    pa, pb = Profiles.load(a), Profiles.load(b)
+    assert np.array_equal(pa.gamma, pb.gamma) and np.array_equal(pa.y, pb.y)
+    for sp, fs in pa.fields.items():
+        for name in fs:
+            assert np.array_equal(pa.field(name, sp), pb.field(name, sp), equal_nan=True), (sp, name)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ensemble")
+    scene = d / "tiny.toml"
+    scene.write_text(SCENE.format(strain=0.03))
+    for mode in ("sequential", "cluster"):
+        args = ["ensemble", scene, "-o", d / mode, "--members", "4"] + (["--sequential"] if mode == "sequential" else [])
+        code = __import__("suspflow.cli", fromlist=["main"]).main([str(a) for a in args])
+        assert code == 0
+    return d
+
+
+def test_cluster_members_equal_sequential_members_bitwise(runs):
+    _same_profiles(runs / "sequential" / "profiles.h5", runs / "cluster" / "profiles.h5")
+    for k in range(4):
+        a = _positions(runs / "sequential" / f"member_{k}" / "trajectory.h5")
+        b = _positions(runs / "cluster" / f"member_{k}" / "trajectory.h5")
+        assert np.array_equal(a, b), k
+    # members differ from each other (independent seeds), and the file says what it is
+    assert not np.array_equal(_positions(runs / "cluster" / "member_0" / "trajectory.h5"),
+                              _positions(runs / "cluster" / "member_1" / "trajectory.h5"))
+    ens = Profiles.load(runs / "cluster" / "profiles.h5").attrs["ensemble"]
+    assert ens["members"] == 4 and ens["seeds"] == [0, 1, 2, 3] and ens["ran_on"].startswith("LocalCluster")
+
+
+def test_mean_and_standard_error_are_the_members_statistics(runs):
+    paths = [runs / "cluster" / f"member_{k}" / "profiles.h5" for k in range(4)]
+    avg = Profiles.load(runs / "cluster" / "profiles.h5")
+    members = [Profiles.load(p) for p in paths]
+    # the first frame (gamma = 0) is written at the start: no interpolation there
+    stack = np.stack([m.field("phi")[:, 0] for m in members])
+    assert np.allclose(avg.field("phi")[:, 0], stack.mean(0), rtol=0, atol=1e-15)
+    assert np.allclose(avg.field("phi_stderr")[:, 0], stack.std(0, ddof=1) / 2, rtol=0, atol=1e-15)
+    # standard error falls as 1/sqrt(members): variance of the mean of 2 against 4 members, ratio 2
+    two = average([str(p) for p in paths[:2]], {"output_every": 0.01})
+    var2 = np.mean(two.field("phi_stderr") ** 2)
+    var4 = np.mean(avg.field("phi_stderr") ** 2)
+    assert 2 / 1.6 < var2 / var4 < 2 * 1.6, var2 / var4
+
+
+def _member_pid(member_dir):
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"simulate" in cmd and str(member_dir).encode() in cmd:
+            return int(pid)
+    return None
+
+
+def test_a_member_killed_with_sigkill_resumes_to_the_same_result(tmp_path):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(SCENE.format(strain=0.08))
+    code = __import__("suspflow.cli", fromlist=["main"]).main(
+        [str(a) for a in ["ensemble", scene, "-o", tmp_path / "ref", "--members", "2", "--sequential"]])
+    assert code == 0
+    proc = subprocess.Popen([sys.executable, "-m", "suspflow.cli", "ensemble", str(scene), "-o", str(tmp_path / "run"),
+                             "--members", "2", "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    target = tmp_path / "run" / "member_1"
+    killed = False
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None and not killed:
+        pid = _member_pid(target)
+        if pid and (target / "checkpoint.h5").exists():
+            os.kill(pid, signal.SIGKILL)
+            killed = True
+        time.sleep(0.05)
+    out, _ = proc.communicate(timeout=600)
+    assert killed, "the member ended before it could be killed"
+    assert proc.returncode == 0, out.decode()
+    _same_profiles(tmp_path / "ref" / "profiles.h5", tmp_path / "run" / "profiles.h5")
+    for k in range(2):
+        assert np.array_equal(_positions(tmp_path / "ref" / f"member_{k}" / "trajectory.h5"),
+                              _positions(tmp_path / "run" / f"member_{k}" / "trajectory.h5")), k
+    assert "resumed" in (target / "member.log").read_text()
