@@ -76,34 +76,35 @@ def _list_type(md, sep):
     return parse
 
 
+def _add_flag(parser, name, md, flag, joiner):
+    d = md["default"]
+    if d is None:
+        shown = md["none"] or "none"
+    elif isinstance(d, (list, tuple)):
+        shown = joiner.join(str(v) for v in d)
+    else:
+        shown = fmt(d).strip('"')
+    doc = _doc(dict(md, none=""))
+    help_text = doc if (d is None and not md["none"] and "default" in doc) else f"{doc} (default {shown})".strip()
+    if md["kind"] is bool:
+        parser.add_argument(flag, dest=name, default=d, action=argparse.BooleanOptionalAction, help=help_text)
+    elif md["kind"] is list:
+        parser.add_argument(flag, dest=name, default=None if d is None else list(d), type=_list_type(md, joiner),
+                            help=help_text)
+    else:
+        parser.add_argument(flag, dest=name, default=d, type=md["kind"], help=help_text,
+                            **({"choices": md["choices"]} if md["choices"] else {}))
+    return flag
+
+
 def add_flags(parser, cls, names, flags=None, sep=None, overrides=None):
     """Add one flag per settings field: ``--name`` (or ``flags[name]``), typed, with the field's
     default and doc as help. Lists take comma-separated values (or ``sep[name]``, e.g. "x" for
     a mesh 64x32). Booleans are --name / --no-name. Returns {field: flag}."""
     sp = spec(cls)
-    made = {}
-    for name in names:
-        md = dict(sp[name], **(overrides or {}).get(name, {}))
-        flag = (flags or {}).get(name, flag_name(name))
-        d = md["default"]
-        joiner = (sep or {}).get(name, ",")
-        if d is None:
-            shown = md["none"] or "none"
-        elif isinstance(d, (list, tuple)):
-            shown = joiner.join(str(v) for v in d)
-        else:
-            shown = fmt(d).strip('"')
-        help_text = f"{_doc(dict(md, none=''))} (default {shown})"
-        if md["kind"] is bool:
-            parser.add_argument(flag, dest=name, default=d, action=argparse.BooleanOptionalAction, help=help_text)
-        elif md["kind"] is list:
-            parser.add_argument(flag, dest=name, default=None if d is None else list(d),
-                                type=_list_type(md, (sep or {}).get(name, ",")), help=help_text)
-        else:
-            parser.add_argument(flag, dest=name, default=d, type=md["kind"], help=help_text,
-                                **({"choices": md["choices"]} if md["choices"] else {}))
-        made[name] = flag
-    return made
+    return {name: _add_flag(parser, name, dict(sp[name], **(overrides or {}).get(name, {})),
+                            (flags or {}).get(name, flag_name(name)), (sep or {}).get(name, ","))
+            for name in names}
 
 
 def add_key_flags(parser, schema, names, flags=None, sep=None):
@@ -115,21 +116,7 @@ def add_key_flags(parser, schema, names, flags=None, sep=None):
         md = dict(kind=k.type, default=None if k.default is REQUIRED else k.default, lo=k.lo, hi=k.hi,
                   lo_open=k.lo_open, hi_open=k.hi_open, choices=k.choices, item=k.item, length=k.length,
                   doc=k.doc, units="", none="")
-        flag = (flags or {}).get(name, flag_name(name))
-        d = md["default"]
-        joiner = (sep or {}).get(name, ",")
-        shown = "none" if d is None else joiner.join(str(v) for v in d) if isinstance(d, (list, tuple)) \
-            else fmt(d).strip('"')
-        help_text = k.doc if (d is None and "default" in k.doc) else f"{k.doc} (default {shown})".strip()
-        if k.type is bool:
-            parser.add_argument(flag, dest=name, default=d, action=argparse.BooleanOptionalAction, help=help_text)
-        elif k.type is list:
-            parser.add_argument(flag, dest=name, default=None if d is None else list(d),
-                                type=_list_type(md, joiner), help=help_text)
-        else:
-            parser.add_argument(flag, dest=name, default=d, type=k.type, help=help_text,
-                                **({"choices": k.choices} if k.choices else {}))
-        made[name] = flag
+        made[name] = _add_flag(parser, name, md, (flags or {}).get(name, flag_name(name)), (sep or {}).get(name, ","))
     return made
 
 
