@@ -211,14 +211,23 @@ def cmd_ensemble(args):
                                    ("--threads", args.threads, lambda v: 1 <= v <= 256, "an integer from 1 to 256"),
                                    ("--workers", args.workers, lambda v: 1 <= v <= 4096, "an integer from 1 to 4096"),
                                    ("--steps", args.steps, lambda v: v >= 1, "a positive integer"),
-                                   ("--strain", args.strain, lambda v: v > 0, "a positive number")):
+                                   ("--strain", args.strain, lambda v: v > 0, "a positive number"),
+                                   ("--reseed-at", args.reseed_at, lambda v: v > 0, "a positive strain"),
+                                   ("--reseed-length", args.reseed_length, lambda v: v > 0, "a positive strain"),
+                                   ("--jiggle", args.jiggle, lambda v: 0 < v < 1, "a displacement in (0, 1) a")):
         if val is not None and not ok(val):
             raise UsageError(f"{flag} {val}: allowed: {allowed}")
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o {out}: exists and is not a folder; allowed: a new or existing ensemble folder")
+    if args.reseed_from and not (Path(args.reseed_from) / "trajectory.h5").is_file():
+        raise UsageError(f"--reseed-from {args.reseed_from}: no trajectory.h5 there; allowed: a run folder")
+    if (args.reseed_from or args.jiggle) and args.reseed_at is None:
+        raise UsageError("--reseed-from and --jiggle need --reseed-at")
     path = run_ensemble(scene, out, args.members, scheduler=args.scheduler, workers=args.workers,
-                        threads=args.threads, steps=args.steps, strain=args.strain, sequential=args.sequential)
+                        threads=args.threads, steps=args.steps, strain=args.strain, sequential=args.sequential,
+                        reseed_at=args.reseed_at, reseed_from=args.reseed_from, reseed_length=args.reseed_length,
+                        jiggle_rms=args.jiggle)
     print(f"wrote {path} (mean and standard error over {args.members} members)")
     return 0
 
@@ -506,6 +515,11 @@ def build_parser():
     s.add_argument("--sequential", action="store_true", help="no Dask: the members one after another (same result)")
     s.add_argument("--steps", type=int, help="stop every member after this many steps")
     s.add_argument("--strain", type=float, help="stop every member at this accumulated strain")
+    s.add_argument("--reseed-at", type=float, help="reseeded members (paper Sec. 2.1): averages at this strain "
+                   "G0, each member restarted from the original's snapshot at G0 - --reseed-length after a jiggle")
+    s.add_argument("--reseed-from", help="run folder of the original (default: run here into DIR/original)")
+    s.add_argument("--reseed-length", type=float, default=10.0, help="strain units each reseeded member runs (default 10)")
+    s.add_argument("--jiggle", type=float, help="rms x-y displacement of the jiggle, in a (default 0.0077, the paper's S(0))")
     s.set_defaults(func=cmd_ensemble)
 
     s = sub.add_parser("recover", help="recover sigma22 from flux and volume fraction (least squares)")

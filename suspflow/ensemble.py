@@ -1,8 +1,9 @@
 """Ensembles of particle runs on dask.distributed: members, resumes and the averaged profiles.
 
 ``suspflow ensemble SCENE -o DIR --members M`` runs M members of a scene's [particles] stage,
-member k with seed ``seed + k`` (independent random starts; the paper's reseeding from a common
-snapshot is not built yet), each in ``DIR/member_k`` as its own ``suspflow simulate`` process.
+member k with seed ``seed + k`` (independent random starts) or, with ``--reseed-at G0``, restarted
+from the jiggled snapshot of an original run at G0 - 10 (particles.reseed, paper Sec. 2.1), each in
+``DIR/member_k`` as its own ``suspflow simulate`` process.
 The members are Dask tasks: on a LocalCluster by default (one single-threaded worker per
 core, at most one per member) or on any cluster given by ``--scheduler ADDRESS``. A member is a
 process of its own so that its round-off depends only on its scene, seed and thread count
@@ -83,7 +84,8 @@ def average(paths, info):
     attrs = dict(first.attrs)
     attrs["ensemble"] = dict(info, members=m, stderr="sample standard deviation (ddof = 1) / sqrt(members)")
     attrs["ensemble"]["strains"] = ("each member's frames linearly interpolated to the nominal output strains "
-                                    "k output_every (a frame is written at the first step past each)")
+                                    "k output_every (a frame is written at the first step past each; at the "
+                                    "ends the nearest frame)")
     return Profiles(first.y.copy(), gamma, fields, attrs)
 
 
@@ -94,9 +96,9 @@ def common_strains(profs, every=None):
     hi = min(float(p.gamma[-1]) for p in profs)
     lo = max(float(p.gamma[0]) for p in profs)
     if every:
-        k = np.arange(int(np.ceil(lo / every - 1e-9)), int(np.floor(hi / every + 1e-9)) + 1)
+        # a frame stands for the nominal strain it was written for (within one step past it)
+        k = np.arange(int(np.rint(lo / every)), int(np.floor(hi / every + 1e-9)) + 1)
         g = k * float(every)
-        g[-1] = min(g[-1], hi)
     else:
         g0 = profs[0].gamma
         g = g0[(g0 >= lo) & (g0 <= hi)]
@@ -112,16 +114,65 @@ def _at_strains(prof, name, sp, gamma):
     return np.stack([np.interp(gamma, prof.gamma, row) for row in arr])
 
 
+def _prepare_reseeded(scene, out, dirs, seed0, threads, end, original, length, rms, progress):
+    """The original run (given, or run here to ``end``) and each member's folder started from its
+    jiggled snapshot at ``end - length`` (members that already started are left to resume)."""
+    from particles.reseed import PAPER_RMS, write_reseeded_run
+
+    from .stages.particles import config_from_scene
+
+    rms = PAPER_RMS if rms is None else float(rms)
+    if original is None:
+        original = out / "original"
+        if not (original / "profiles.h5").is_file() or _final_strain(original) < end - 1e-9:
+            progress(f"original run to strain {end:g} in {original}")
+            run_member(str(scene.path), str(original), seed0, threads, None, end)
+    original = Path(original)
+    cfg = config_from_scene(scene)
+    start = end - length
+    if start < 0:
+        raise EnsembleError(f"reseeding at strain {end:g} - {length:g} < 0; allowed: a strain past the length")
+    info = {"original": original, "rms": rms, "jiggle_seeds": [], "S0": []}
+    for k, d in enumerate(dirs):
+        js = seed0 + 1000 + k
+        info["jiggle_seeds"].append(js)
+        if (d / "checkpoint.h5").exists():
+            continue
+        r = write_reseeded_run(original, d, cfg, start, rms, js)
+        info["strain"] = r["strain"]
+        info["S0"].append(r["S0"])
+    info.setdefault("strain", start)
+    return info
+
+
+def _final_strain(run):
+    from particles.h5md import read_trajectory
+
+    try:
+        s = read_trajectory(Path(run) / "trajectory.h5")["strain"]
+    except (OSError, KeyError):
+        return -1.0
+    return float(s[-1]) if s.size else -1.0
+
+
 def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, steps=None, strain=None,
-                 sequential=False, retries=3, progress=print):
+                 sequential=False, retries=3, progress=print, reseed_at=None, reseed_from=None, reseed_length=10.0,
+                 jiggle_rms=None):
     """Run ``members`` members of ``scene`` (validated, with [particles]) into ``out``; returns the
     averaged profiles' path. ``scheduler``: a Dask scheduler address (default: a LocalCluster of
     ``workers`` processes, by default one per core up to ``members``); ``sequential``: no Dask,
     the members one after another (the reference the cluster run equals bitwise)."""
     out = Path(out)
     seed0 = int(scene["particles"]["seed"])
-    seeds = [seed0 + k for k in range(members)]
     dirs = [out / MEMBER.format(k=k) for k in range(members)]
+    reseed = None
+    if reseed_at is not None:
+        reseed = _prepare_reseeded(scene, out, dirs, seed0, threads, float(reseed_at), reseed_from,
+                                   float(reseed_length), jiggle_rms, progress)
+        seeds = [seed0] * members                     # the original's scene; the jiggle differs per member
+        strain, steps = float(reseed_at), None
+    else:
+        seeds = [seed0 + k for k in range(members)]
     args = [(str(scene.path), str(d), s, threads, steps, strain) for d, s in zip(dirs, seeds)]
     where = "sequential"
     if sequential:
@@ -153,8 +204,20 @@ def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, s
             client.close()
             if cluster is not None:
                 cluster.close()
+    every = float(scene["particles"]["output_every"])
     info = dict(kind="independent seeds", seeds=seeds, threads=int(threads), ran_on=where,
-                member_dirs=[d.name for d in dirs], output_every=float(scene["particles"]["output_every"]))
+                member_dirs=[d.name for d in dirs], output_every=every)
+    if reseed is not None:
+        from particles.reseed import separation
+
+        curves = [separation(reseed["original"] / "trajectory.h5", d / "trajectory.h5", every) for d in dirs]
+        n = min(c[0].size for c in curves)
+        info.update(kind="reseeded", jiggle_seeds=reseed["jiggle_seeds"], reseeded_at=reseed["strain"],
+                    rms=reseed["rms"], S0=reseed["S0"], original=str(reseed["original"]),
+                    separation={"strain": curves[0][0][:n].tolist(), "S": [c[1][:n].tolist() for c in curves]})
+        rows = ["strain," + ",".join(d.name for d in dirs)]
+        rows += [f"{curves[0][0][j]:.6g}," + ",".join(f"{c[1][j]:.6g}" for c in curves) for j in range(n)]
+        (out / "separation.csv").write_text("\n".join(rows) + "\n")
     avg = average(paths, info)
     path = out / PROFILES
     avg.save(path)

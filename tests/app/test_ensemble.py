@@ -113,3 +113,30 @@ def test_a_member_killed_with_sigkill_resumes_to_the_same_result(tmp_path):
         assert np.array_equal(_positions(tmp_path / "ref" / f"member_{k}" / "trajectory.h5"),
                               _positions(tmp_path / "run" / f"member_{k}" / "trajectory.h5")), k
     assert "resumed" in (target / "member.log").read_text()
+
+
+def test_reseeded_members_start_from_the_jiggled_snapshot(tmp_path):
+    """Paper Sec. 2.1: members restart from the original's frame at G0 - length after a jiggle of
+    rms ~0.0077 a, run to G0, and their separation S(gamma) from the original is recorded; on a
+    cluster (from the same original) they equal the sequential members bitwise."""
+    from suspflow.cli import main
+
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(SCENE.format(strain=0.06))
+    base = ["ensemble", scene, "--members", "2", "--reseed-at", "0.06", "--reseed-length", "0.03"]
+    assert main([str(a) for a in base + ["-o", tmp_path / "seq", "--sequential"]]) == 0
+    assert main([str(a) for a in base + ["-o", tmp_path / "dsk", "--reseed-from", tmp_path / "seq" / "original"]]) == 0
+    _same_profiles(tmp_path / "seq" / "profiles.h5", tmp_path / "dsk" / "profiles.h5")
+    avg = Profiles.load(tmp_path / "seq" / "profiles.h5")
+    ens = avg.attrs["ensemble"]
+    assert ens["kind"] == "reseeded" and abs(ens["reseeded_at"] - 0.03) < 0.005
+    assert np.allclose(avg.gamma, [0.03, 0.04, 0.05, 0.06])
+    assert all(0.5 * 0.0077 < s < 1.2 * 0.0077 for s in ens["S0"]), ens["S0"]
+    sep = np.array(ens["separation"]["S"])
+    assert sep.shape == (2, 4) and np.all(sep > 0)
+    # the members' first frames are the reseeding strain's: their own trajectories start there
+    for k in range(2):
+        t = h5py.File(tmp_path / "seq" / f"member_{k}" / "trajectory.h5", "r")
+        assert abs(t["observables/strain/value"][0] - 0.03) < 0.005
+        t.close()
+    assert (tmp_path / "seq" / "separation.csv").read_text().startswith("strain,member_0,member_1")

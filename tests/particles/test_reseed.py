@@ -1,0 +1,46 @@
+"""Reseeding (paper Sec. 2.1): the jiggle makes no new overlaps and has the asked size."""
+
+import numpy as np
+
+from particles.initial import composition, random_start
+from particles.reseed import PAPER_RMS, jiggle
+
+
+def _dense():
+    comp = composition(10.0, 10.0, 10.0, 0.4, "monodisperse", 1.0, 0.0)
+    pos = random_start(comp, np.array([10.0, 10.0, 10.0]), True, seed=2, inflation_steps=50)
+    return comp.radii, pos
+
+
+def _pairs(pos, L):
+    d = pos[:, None, :] - pos[None, :, :]
+    for k in (0, 2):
+        d[..., k] -= L * np.rint(d[..., k] / L)
+    r = np.sqrt((d ** 2).sum(-1))
+    np.fill_diagonal(r, np.inf)
+    return r
+
+
+def test_jiggle_makes_no_new_overlaps_even_when_large():
+    radii, pos = _dense()
+    new = jiggle(pos, radii, [10.0, 10.0, 10.0], True, 0.2, np.random.default_rng(0))
+    before, after = _pairs(pos, 10.0), _pairs(new, 10.0)
+    allowed = np.minimum(radii[:, None] + radii[None, :], before)
+    assert np.all(after >= allowed - 1e-12)
+    wall_before = np.minimum(pos[:, 1], 10.0 - pos[:, 1])
+    wall_after = np.minimum(new[:, 1], 10.0 - new[:, 1])
+    assert np.all(wall_after >= np.minimum(radii, wall_before) - 1e-12)
+    assert np.all((new[:, [0, 2]] >= 0) & (new[:, [0, 2]] < 10.0))
+    assert not np.array_equal(new, pos)
+
+
+def test_jiggle_has_the_papers_size_and_is_seeded():
+    radii, pos = _dense()
+    a = jiggle(pos, radii, [10.0, 10.0, 10.0], True, PAPER_RMS, np.random.default_rng(5))
+    b = jiggle(pos, radii, [10.0, 10.0, 10.0], True, PAPER_RMS, np.random.default_rng(5))
+    assert np.array_equal(a, b)
+    d = a - pos
+    d[:, [0, 2]] -= 10.0 * np.rint(d[:, [0, 2]] / 10.0)
+    s0 = np.sqrt(np.mean(d[:, 0] ** 2 + d[:, 1] ** 2))
+    # rms x-y displacement 0.0077 a (sampling: N = 190 particles), a few draws shrunk near contacts
+    assert 0.8 * PAPER_RMS < s0 < 1.15 * PAPER_RMS, s0
