@@ -89,8 +89,10 @@ def _member_pid(member_dir):
 
 
 def test_a_member_killed_with_sigkill_resumes_to_the_same_result(tmp_path):
+    """With stresslets on: the killed member is retried by Dask, resumes from its checkpoint and ends
+    bitwise where the uninterrupted (sequential) member ends."""
     scene = tmp_path / "tiny.toml"
-    scene.write_text(SCENE.format(strain=0.08))
+    scene.write_text(SCENE.format(strain=0.08).replace('"walls", "contact"', '"walls", "contact", "stresslets"'))
     code = __import__("suspflow.cli", fromlist=["main"]).main(
         [str(a) for a in ["ensemble", scene, "-o", tmp_path / "ref", "--members", "2", "--sequential"]])
     assert code == 0
