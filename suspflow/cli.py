@@ -244,6 +244,11 @@ def cmd_recover(args):
     opts = {k: getattr(args, k) for k in FE_FIELDS + GNN_FIELDS}
     opts.update(method=args.method, boundary_stress=None)
     _check_flags(opts, SCHEMA, FLAGS)
+    from .stages.recover import check_recovery_memory
+
+    def too_big(msg):
+        raise UsageError(f"recover: {msg}")
+    check_recovery_memory(opts, 2 if prof.bidisperse() else 1, too_big)
     if args.species:
         opts["species"] = [s.strip() for s in args.species.split(",")]
     if args.device == "cuda":

@@ -17,6 +17,7 @@ from continuum.profiles import Profiles
 from continuum.recovery import RecoverySettings, RecoveryProblem, default_window, recover_fe, rmse
 from continuum.settings import spec
 from inverse.gnn_settings import GNNSettings
+from inverse.quadrature import VALIDATION_SHAPE
 
 from .. import phi_route
 from ..params import keys
@@ -47,6 +48,38 @@ SCHEMA = {
 
 
 _D = RecoverySettings()
+_G = GNNSettings()
+
+#: Rough upper bounds of the memory of a recovery: FE bytes per (dof x matrix entries of its row)
+#: (CSR matrix, assembly temporaries, the direct solver's fill); GNN bytes per (quadrature point x
+#: width of the widest basis) (two hidden layers, their gradients and the least-squares features).
+BYTES_FE = 40
+BYTES_GNN = 32
+
+
+def memory_estimate(opts, ns=1):
+    """(bytes, what) a recovery with these [recover] options would need at least."""
+    method = opts.get("method", "fe")
+    if method == "gnn":
+        qy, qg = opts.get("quadrature") or _G.quadrature
+        w = int(opts.get("width0") or _G.width0) * 2 ** (int(opts.get("n_bases") or _G.n_bases) - 1)
+        pts = qy * qg + VALIDATION_SHAPE[0] * VALIDATION_SHAPE[1]
+        return pts * w * BYTES_GNN * ns, f"{qy} x {qg} quadrature points, widest basis {w}"
+    my, mg = opts.get("mesh") or _D.mesh
+    k = int(opts.get("order") or _D.order)
+    dofs = ns * (k * my + 1) * (k * mg + 1)
+    return dofs * (2 * k + 1) ** 2 * ns * BYTES_FE, f"{dofs:.3g} unknowns (Q{k} on {my} x {mg})"
+
+
+def check_recovery_memory(opts, ns, fail):
+    """Call ``fail(message)`` when the recovery would not fit in this machine's memory."""
+    from ..resources import machine_memory
+
+    need, what = memory_estimate(opts, ns)
+    have = machine_memory()
+    if need > have:
+        fail(f"would need about {need / 2**30:.3g} GiB ({what}), more than this machine's {have / 2**30:.3g} GiB; "
+             "allowed: a coarser mesh or quadrature, fewer bases or a narrower first basis")
 
 
 def validate(scene):
@@ -75,6 +108,11 @@ def validate(scene):
         raise scene.error("recover", "reference", ref, "'truth' or an existing profiles file")
     if not r["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("recover", "input", r["input"], "a profiles file, or a [data], [sbm] or [particles] stage before it")
+    from ..schema import SceneError
+
+    def fail(msg):
+        raise SceneError(f"{scene.path}: [recover] {msg}")
+    check_recovery_memory(r, 2 if scene.bidisperse else 1, fail)
 
 
 def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=None, base_path="."):
