@@ -1,6 +1,7 @@
 """Ensembles on dask.distributed: members on a LocalCluster equal the same members run one after
 another (bitwise), a member killed with SIGKILL resumes to the same result, and the standard error
-of the mean falls as 1/sqrt(members)."""
+of the mean falls as 1/sqrt(members). The kill and the reseeding tests take about a minute each on
+2 cores and are marked slow (`pytest -m slow tests/app/test_ensemble.py`)."""
 
 import os
 import signal
@@ -88,6 +89,7 @@ def _member_pid(member_dir):
     return None
 
 
+@pytest.mark.slow
 def test_a_member_killed_with_sigkill_resumes_to_the_same_result(tmp_path):
     """With stresslets on: the killed member is retried by Dask, resumes from its checkpoint and ends
     bitwise where the uninterrupted (sequential) member ends."""
@@ -117,6 +119,7 @@ def test_a_member_killed_with_sigkill_resumes_to_the_same_result(tmp_path):
     assert "resumed" in (target / "member.log").read_text()
 
 
+@pytest.mark.slow
 def test_reseeded_members_start_from_the_jiggled_snapshot(tmp_path):
     """Paper Sec. 2.1: members restart from the original's frame at G0 - length after a jiggle of
     rms ~0.0077 a, run to G0, and their separation S(gamma) from the original is recorded; on a
