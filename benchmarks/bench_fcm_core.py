@@ -101,8 +101,8 @@ def bench_grid(spacings, repeats, rng, lines, threads):
     n = 1000
     box, pos = paper_density_scene(n, rng)
     forces = rng.normal(size=(n, 3))
-    lines += [f"## Mobility solve against grid spacing (N = {n}, box {box.lx:.1f} x {box.ly:.1f} x "
-              f"{box.lz:.1f} a, no stresslets)", "",
+    lines += [f"## Mobility solve against grid spacing (N = {n}, box {box.L_x:.1f} x {box.H_y:.1f} x "
+              f"{box.L_z:.1f} a, no stresslets)", "",
               "| dx/a | grid | points | t solve [s] | bare FFTs [s] | ratio |", "|---|---|---|---|---|---|"]
     for dx in spacings:
         mob = Mobility(box, np.ones(n), grid_spacing=dx, stresslets=False, threads=threads)

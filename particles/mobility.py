@@ -183,7 +183,7 @@ class Mobility:
         if not np.all(np.isfinite(pos)):
             raise ValueError("positions must be finite")
         pos = self.box.wrap(pos)
-        if self.box.walls and self.n and (pos[:, 1].min() < 0.0 or pos[:, 1].max() > self.box.ly):
+        if self.box.walls and self.n and (pos[:, 1].min() < 0.0 or pos[:, 1].max() > self.box.H_y):
             raise ValueError("particle centres must lie between the walls, 0 <= y <= ly")
         t = time.perf_counter()
         K.envelope_weights(pos, self.sigma_m, self.sigma_d, self.trunc, self.grid.spacing, self._nodes,
@@ -272,7 +272,7 @@ class Mobility:
                              strain_rates=strain, cg_iterations=iters, cg_residual=resid)
         if self.box.walls:
             res.wall_stress = wall
-            res.force_on_fluid = (wall[0] + wall[1]) * self.box.lx * self.box.lz
+            res.force_on_fluid = (wall[0] + wall[1]) * self.box.L_x * self.box.L_z
         else:
             res.force_on_fluid = body * self.box.volume + forces.sum(axis=0)
         if fluid:

@@ -74,20 +74,20 @@ class StokesGrid:
         if grid_spacing <= 0:
             raise ValueError("grid_spacing must be positive")
         self.box = box
-        self.nx = smooth_size(int(np.ceil(box.lx / grid_spacing - 1e-9)))
-        self.nz = smooth_size(int(np.ceil(box.lz / grid_spacing - 1e-9)))
-        self.dx = box.lx / self.nx
-        self.dz = box.lz / self.nz
+        self.nx = smooth_size(int(np.ceil(box.L_x / grid_spacing - 1e-9)))
+        self.nz = smooth_size(int(np.ceil(box.L_z / grid_spacing - 1e-9)))
+        self.dx = box.L_x / self.nx
+        self.dz = box.L_z / self.nz
         if box.walls:
-            n = int(np.ceil(box.ly / grid_spacing - 1e-9))
-            self.dy = box.ly / n
+            n = int(np.ceil(box.H_y / grid_spacing - 1e-9))
+            self.dy = box.H_y / n
             self.ny = n + 1
             pad_points = int(np.ceil(pad / self.dy - 1e-9))
             self.nyp = smooth_size(self.ny + pad_points)
             q = (np.arange(self.nyp) < self.ny).astype(np.float64)
         else:
-            self.nyp = self.ny = smooth_size(int(np.ceil(box.ly / grid_spacing - 1e-9)))
-            self.dy = box.ly / self.ny
+            self.nyp = self.ny = smooth_size(int(np.ceil(box.H_y / grid_spacing - 1e-9)))
+            self.dy = box.H_y / self.ny
             q = np.ones(self.nyp)
         self.quad_y = q
         self.spacing = np.array([self.dx, self.dy, self.dz])
@@ -325,15 +325,15 @@ class StokesSolver:
         self.force[...] = 0.0
         self.velocity[...] = 0.0
         lyp = g.nyp * g.dy
-        self._kx = _wavenumbers(g.nx, box.lx)
+        self._kx = _wavenumbers(g.nx, box.L_x)
         self._ky = _wavenumbers(g.nyp, lyp)
-        self._kz = _wavenumbers(g.nz, box.lz, real=True)
+        self._kz = _wavenumbers(g.nz, box.L_z, real=True)
         self._scale = 1.0 / (g.nx * g.nyp * g.nz)
         if box.walls:
-            self._minv = _wall_system_inverse(self._kx, self._kz, box.ly)
+            self._minv = _wall_system_inverse(self._kx, self._kz, box.H_y)
             self._yw = np.arange(g.ny) * g.dy
             self._iky = 1j * np.nan_to_num(self._ky)
-            self._phase_top = np.exp(self._iky * box.ly)
+            self._phase_top = np.exp(self._iky * box.H_y)
             self._dwall = np.zeros((2, 3, g.nx, nzr), dtype=np.complex128)
         #: d u / d y on the wall nodes, shape (2, 3, nx, nz): [y = 0 | y = ly, component, x, z]
         self.wall_gradient = np.zeros((2, 3, g.nx, g.nz))
@@ -378,7 +378,7 @@ class StokesSolver:
         t = self._tick("green", t)
         self._fft_y.execute()
         t = self._tick("fft", t)
-        _add_wall_correction(self._gk, self._kx, self._kz, self._minv, g.ny, g.dy, self.box.ly, self._dwall)
+        _add_wall_correction(self._gk, self._kx, self._kz, self._minv, g.ny, g.dy, self.box.H_y, self._dwall)
         self._mean_mode(mean_force, np.asarray(body_force, dtype=np.float64), dp0, dph)
         self.wall_gradient[...] = np.fft.irfft2(self._dwall, s=(g.nx, g.nz), axes=(2, 3)) * (g.nx * g.nz)
         t = self._tick("wall_correction", t)
@@ -388,7 +388,7 @@ class StokesSolver:
 
     def _mean_mode(self, fbar, body, dp0, dph):
         """Exact kx = kz = 0 profile: periodic part + quadratic (grid mean) + Poiseuille + linear."""
-        h, mu, y = self.box.ly, self.mu, self._yw
+        h, mu, y = self.box.H_y, self.mu, self._yw
         col = self._gk[:, 0, : self.grid.ny, 0]
         for c in (0, 2):
             p = col[c].real

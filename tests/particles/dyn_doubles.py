@@ -16,14 +16,14 @@ import numpy as np
 class FreeDrainingMobility:
     def __init__(self, config, radii):
         self.radii = np.asarray(radii, dtype=float)
-        self.ly = config.H_y
+        self.H_y = config.H_y
         self.walls = config.walls
 
     def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None):
         v = forces / (6.0 * np.pi * self.radii[:, None])
         if body_force is not None and self.walls:
             y = positions[:, 1]
-            v[:, 2] += body_force[2] * y * (self.ly - y) / 2.0
+            v[:, 2] += body_force[2] * y * (self.H_y - y) / 2.0
         n = len(self.radii)
         return SimpleNamespace(velocities=v, rotations=np.zeros((n, 3)),
                                stresslets=np.zeros((n, 3, 3)), iterations=0, timings={})

@@ -45,7 +45,7 @@ def test_single_sphere_in_channel_flow():
 
 def _random_positions(rng, box, n, margin):
     pos = rng.uniform(0, 1, (n, 3)) * box.lengths
-    pos[:, 1] = rng.uniform(margin, box.ly - margin, n)
+    pos[:, 1] = rng.uniform(margin, box.H_y - margin, n)
     return pos
 
 
@@ -103,7 +103,7 @@ def test_force_on_fluid_balances_wall_shear():
     # 0 < y < H, and the dipole G . grad Delta' gains a net force G_iy [g'(H - Y) - g'(Y)]
     s, sd = K.MONOPOLE_WIDTH, K.DIPOLE_WIDTH
     y = pos[:, 1]
-    inside = 0.5 * (erf(y / (np.sqrt(2) * s)) + erf((box.ly - y) / (np.sqrt(2) * s)))
+    inside = 0.5 * (erf(y / (np.sqrt(2) * s)) + erf((box.H_y - y) / (np.sqrt(2) * s)))
 
     def gauss(r):
         return np.exp(-0.5 * r * r / sd ** 2) / np.sqrt(2 * np.pi * sd ** 2)
@@ -112,9 +112,9 @@ def test_force_on_fluid_balances_wall_shear():
     eps[0, 1, 2] = eps[1, 2, 0] = eps[2, 0, 1] = 1
     eps[0, 2, 1] = eps[2, 1, 0] = eps[1, 0, 2] = -1
     dipoles = res.stresslets + 0.5 * np.einsum("ijk,nk->nij", eps, torques)
-    dipole_force = (dipoles[:, :, 1] * (gauss(box.ly - y) - gauss(y))[:, None]).sum(axis=0)
+    dipole_force = (dipoles[:, :, 1] * (gauss(box.H_y - y) - gauss(y))[:, None]).sum(axis=0)
     expected = body * box.volume + (inside[:, None] * forces).sum(axis=0) + dipole_force
-    wall_force = (res.wall_stress[0] + res.wall_stress[1]) * box.lx * box.lz
+    wall_force = (res.wall_stress[0] + res.wall_stress[1]) * box.L_x * box.L_z
     scale = np.abs(forces).sum() + np.abs(body).max() * box.volume
     assert np.abs(wall_force[[0, 2]] - expected[[0, 2]]).max() < 1e-4 * scale
     np.testing.assert_allclose(res.force_on_fluid, wall_force)

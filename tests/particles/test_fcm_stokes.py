@@ -80,7 +80,7 @@ def _mode_field(solver, kx, kz, amp, bump):
     z = np.arange(g.nz) * g.dz
     lyp = g.nyp * g.dy
     y = np.arange(g.nyp) * g.dy
-    y = np.where(y < g.box.ly + 0.5 * (lyp - g.box.ly), y, y - lyp)  # padding nodes below the wall
+    y = np.where(y < g.box.H_y + 0.5 * (lyp - g.box.H_y), y, y - lyp)  # padding nodes below the wall
     phase = np.exp(1j * (kx * x[:, None, None] + kz * z[None, None, :]))
     for c in range(3):
         solver.force[c] = (amp[c] * bump(y)[None, :, None] * phase).real
@@ -104,7 +104,7 @@ def test_channel_mode_matches_chebyshev(y0, width):
     """
     box = Box(8.0, 6.0, 10.0, walls=True)
     solver = StokesSolver(box, 0.2, mu=1.0, pad=3.0, threads=1)
-    kx, kz = 2 * np.pi / box.lx, 2 * 2 * np.pi / box.lz
+    kx, kz = 2 * np.pi / box.L_x, 2 * 2 * np.pi / box.L_z
     amp = np.array([0.7, -1.1, 0.4 + 0.3j])
 
     def bump(y):
@@ -117,7 +117,7 @@ def test_channel_mode_matches_chebyshev(y0, width):
     solver.solve()
     got = _mode_amplitude(solver, kx, kz)
     y = np.arange(solver.grid.ny) * solver.grid.dy
-    ref, ref_walls = channel_mode_chebyshev(kx, kz, amp, bump, dbump, box.ly, y)
+    ref, ref_walls = channel_mode_chebyshev(kx, kz, amp, bump, dbump, box.H_y, y)
     err = np.abs(got - ref).max() / np.abs(ref).max()
     assert err < 1e-9, err
     # wall-normal derivative on both walls (used by the interpolation's end correction)
@@ -135,7 +135,7 @@ def test_periodic_mode_exact():
     mu = 0.8
     solver = StokesSolver(box, 0.5, mu=mu, threads=1)
     g = solver.grid
-    k = np.array([2 * np.pi / box.lx, 2 * 2 * np.pi / box.ly, -2 * np.pi / box.lz])
+    k = np.array([2 * np.pi / box.L_x, 2 * 2 * np.pi / box.H_y, -2 * np.pi / box.L_z])
     f = np.array([1.0, 0.5, -2.0])
     x = np.arange(g.nx)[:, None, None] * g.dx
     y = np.arange(g.ny)[None, :, None] * g.dy
