@@ -71,6 +71,9 @@ def test_system_quantities_have_one_spelling_everywhere():
     assert set(keys) == {"H_y", "L_x", "L_z", "f_D", "walls", "kind", "phi_B", "lambda", "beta"}
     for old in ("lx", "ly", "lz", "f_d", "phi_b"):
         assert old not in spec(SimConfig) and old not in spec(SBMParams)
+    from particles import Box
+
+    assert [f.name for f in dataclasses.fields(Box)][:3] == ["L_x", "H_y", "L_z"]
 
 
 def test_engine_checks_the_same_bounds():
