@@ -285,8 +285,9 @@ def cmd_flux(args):
                     inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None)))
     prof = Profiles.load(args.input)
     if args.H_y is not None:
-        if not args.H_y > 0:
-            raise UsageError(f"--H-y {args.H_y}: allowed: a positive number")
+        from .scenes import COMMON
+
+        _check_flags({"H_y": args.H_y}, COMMON["channel"], {"H_y": "--H-y"})
         prof.attrs["H_y"] = args.H_y
     for flag, val in (("--model", args.model), ("--prior", args.prior)):
         if val and val not in ("none",) and not Path(val).is_file():
@@ -330,6 +331,9 @@ def cmd_calibrate(args):
     else:
         over = {}
         if args.phi_B is not None:
+            from .scenes import COMMON
+
+            _check_flags({"phi_B": args.phi_B}, COMMON["suspension"], {"phi_B": "--phi-B"})
             over["phi_B"] = args.phi_B
         params = phi_route.params_from_profiles(prof, **over)
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
@@ -407,8 +411,7 @@ def cmd_import(args):
 
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.table,))
     _check_flags({"H_y": args.H_y, "f_D": args.f_D}, COMMON["channel"], {"H_y": "--H-y", "f_D": "--f-D"})
-    if args.radius_small is not None and not 0 < args.radius_small <= 1:
-        raise UsageError(f"--radius-small {args.radius_small}: allowed: a number > 0 and <= 1 (units of a)")
+    _check_flags({"lambda": args.radius_small}, COMMON["suspension"], {"lambda": "--radius-small"})
     attrs = {}
     if args.H_y is not None:
         attrs["H_y"] = args.H_y

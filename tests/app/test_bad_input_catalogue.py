@@ -301,6 +301,11 @@ FILE_CASES = [
     (["import", "{d}/good.csv", "-o", "{d}/o.h5", "--H-y", "-40"], "--H-y -40"),
     (["import", "{d}/good.csv", "-o", "{d}/o.h5", "--H-y", "40", "--f-D", "nan"], "--f-D nan"),
     (["import", "{d}/good.csv", "-o", "{d}/good.csv"], None),
+    (["import", "{d}/good.csv", "-o", "{d}/o.h5", "--radius-small", "1.5"], "--radius-small 1.5"),
+    (["flux", "{d}/good.h5", "--from", "sigma22", "-o", "{d}/o.h5", "--H-y", "0"], "--H-y 0"),
+    (["calibrate", "{d}/good.h5", "-o", "{d}/fit.toml", "--fit", "alpha", "--phi-B", "1.2"], "--phi-B 1.2"),
+    (["calibrate", "{d}/good.h5", "-o", "{d}/fit.toml", "--fit", "alpha", "--tol", "1"], "--tol 1"),
+    (["calibrate", "{d}/good.h5", "-o", "{d}/fit.toml", "--fit", "alpha", "--fields", "colour"], "--fields"),
     # profiles files, for every command that reads them
     *[([cmd, "{d}/" + bad, *rest], None)
       for bad in ("empty.h5", "text.h5", "truncated.h5", "zeroed2048.h5", "zeroed10240.h5", "foreign.h5",
