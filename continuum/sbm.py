@@ -952,9 +952,10 @@ class ChannelSBM:
         dt = min(self.num.dt0, g_end) if g_end > 0 else 0.0
         bar = None
         if progress and g_end > 0:
-            from tqdm import tqdm
-            bar = tqdm(total=g_end, unit="strain", desc="sbm", leave=not sys.stderr.isatty(), file=sys.stderr,
-                       bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} [{elapsed}<{remaining}, {rate_fmt}]")
+            from .progress import progress_bar
+
+            bar = progress_bar(g_end, unit="strain", desc="sbm", leave=not sys.stderr.isatty(),
+                               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} [{elapsed}<{remaining}, {rate_fmt}]")
         s = tab.A.shape[0]
         A, c, b = tab.A, tab.c, tab.A[-1]
         Fs = [None] * s

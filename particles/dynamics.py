@@ -724,11 +724,10 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
                        f"({type(exc).__name__}: {exc})") from None
     bar = None
     if progress:
-        from tqdm import tqdm
-        tty = sys.stderr.isatty()  # in a log file: a line every 30 s, ended by a newline
-        bar = tqdm(total=round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
-                   mininterval=0.5 if tty else 30.0, file=sys.stderr,
-                   bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
+        from continuum.progress import progress_bar
+
+        bar = progress_bar(round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
+                           bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
     step0, sub0 = state.step, state.substeps
     t_dyn = _time.perf_counter()
     strain0 = state.strain

@@ -86,11 +86,10 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
     torch.set_num_threads(int(opts.get("threads") or 1))
     bar = None
     if progress:
-        from tqdm import tqdm
+        from continuum.progress import progress_bar
 
-        tty = sys.stderr.isatty()  # in a log file: an update every 30 s, ended by a newline
-        bar = tqdm(total=settings.steps, desc="MOR-Physics", unit="step", leave=not tty, file=sys.stderr,
-                   mininterval=0.1 if tty else 30.0)
+        bar = progress_bar(settings.steps, tty_interval=0.1, desc="MOR-Physics", unit="step",
+                           leave=not sys.stderr.isatty())
 
     def step(info):
         if bar is not None:

@@ -246,19 +246,19 @@ def _recover_gnn(problem, opts, progress):
     kw["quadrature"] = tuple(opts.get("quadrature", d.quadrature))
     if kw["epochs"] is None:
         kw["epochs"] = d.epochs
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=kw["n_bases"], desc="GNN bases", unit="basis", file=sys.stderr,
-                   leave=not sys.stderr.isatty())  # in a log file the bar ends with a newline
-
     widths = [kw["width0"] * 2 ** i for i in range(kw["n_bases"])]
     done = []
     if progress:
         print(f"GNN: up to {kw['n_bases']} bases (widths {', '.join(map(str, widths))}), {kw['epochs']} epochs each "
               f"on {kw['quadrature'][0]} x {kw['quadrature'][1]} points; stops when the relative energy error "
               f"meets tol = {kw['tol']:g}" + ("" if kw["tol"] > 0 else " (0: the full schedule)"), file=sys.stderr)
+
+    bar = None
+    if progress:
+        from continuum.progress import progress_bar
+
+        bar = progress_bar(kw["n_bases"], log_interval=0.0, desc="GNN bases", unit="basis",
+                           leave=not sys.stderr.isatty())  # off a terminal: one line per basis
 
     def step(info):
         done.append((info["width"], info["seconds"]))
@@ -267,7 +267,8 @@ def _recover_gnn(problem, opts, progress):
             bar.update(1)
         rest = projected_seconds(done, widths)
         if progress and rest is not None and len(done) == 2:
-            line = (f"GNN: bases 3-{len(widths)} projected at about {rest / 60:.1f} min on this machine "
+            when = f"{rest:.0f} s" if rest < 120 else f"{rest / 60:.1f} min"
+            line = (f"GNN: bases 3-{len(widths)} projected at about {when} on this machine "
                     "(less if tol is met first)")
             (bar.write(line, file=sys.stderr) if bar is not None else print(line, file=sys.stderr))
 
