@@ -86,6 +86,7 @@ def fmt(v):
     return "-" if v is None else " / ".join(f"{x:.2e}" for x in v)
 
 
+REUSED = 0  # trainings taken from the journal instead of run
 JOURNAL = None  # set by main: one JSON line per finished training, so a killed run resumes where it stopped
 
 
@@ -97,6 +98,8 @@ def run_jobs(specs, workers):
                 r = json.loads(line)
                 done[r["label"]] = r
     todo = [s for s in specs if s[0] not in done]
+    global REUSED
+    REUSED += len(specs) - len(todo)
     if done:
         print(f"{len(specs) - len(todo)} of {len(specs)} trainings already in {JOURNAL}", flush=True)
     with ProcessPoolExecutor(max_workers=workers) as ex:
@@ -221,6 +224,10 @@ def main(argv=None):
             {"seeds": part_seeds, "generalise": part_generalise, "cost": part_cost}[p](lines, args.workers, **k)
         (OUT / f"{name}.md").write_text("\n".join(lines + [f"(after part {p}, {time.perf_counter() - t0:.0f} s)"]) + "\n")
     lines.append(f"Total {time.perf_counter() - t0:.0f} s.")
+    if REUSED:
+        lines.append(f"{REUSED} training(s) were taken from the journal {JOURNAL.relative_to(OUT.parent.parent)} "
+                     "(written by earlier runs of this script, e.g. with --first-seed; a default training is "
+                     "deterministic on one machine and thread count); their times are those of the runs that made them.")
     (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT / (name + '.md')}")
     return 0
