@@ -2,7 +2,7 @@
 
 Core API::
 
-    box = Box(lx, ly, lz, walls=True)                  # walls at y = 0 and y = ly
+    box = Box(L_x, H_y, L_z, walls=True)               # walls at y = 0 and y = H_y
     mob = Mobility(box, radii, grid_spacing=1/3, stresslets=True, tol=1e-2)
     res = mob.solve(positions, forces, torques=None, body_force=(0, 0, f))
     res.velocities, res.rotations, res.stresslets      # (N, 3), (N, 3), (N, 3, 3)

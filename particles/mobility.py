@@ -76,7 +76,7 @@ class MobilityResult:
     the walls y = 0 (row 0) and y = ly (row 1), x and z components (y entry zero);
     force_on_fluid (3,): the driving force plus the particles' forces on the fluid inside
     the channel; solves: number of Stokes solves; timings: seconds per phase; fluid: the
-    velocity field when asked for.
+    velocity field when asked for; lubrication_*: see the fields.
     """
 
     velocities: np.ndarray
@@ -90,6 +90,11 @@ class MobilityResult:
     solves: int = 0
     timings: dict = field(default_factory=dict)
     fluid: FluidField | None = None
+    #: with ``lubrication=True``: forces (N, 3) and stress (N, 3, 3) of the lubrication
+    #: correction at the solved velocities, and the GMRES iterations of the coupled solve
+    lubrication_forces: np.ndarray | None = None
+    lubrication_stress: np.ndarray | None = None
+    lubrication_iterations: int = 0
 
 
 class Mobility:
@@ -109,11 +114,15 @@ class Mobility:
     planner : FFTW planner flag ("FFTW_MEASURE", "FFTW_ESTIMATE", ...); ESTIMATE plans are
         the same in every process, MEASURE plans are chosen by timing unless taken from
         imported wisdom (``particles.planning``; the dynamics does this per run).
+    lubrication : add the near-field squeeze resistance FCM does not resolve (particles.lubrication):
+        ``solve`` then returns the velocities with F = applied + lubrication forces, solved together
+        (GMRES on (I - M L) U = M F, each iteration one mobility solve, to ``lubrication_tol``).
     """
 
     def __init__(self, box: Box, radii, grid_spacing: float | None = None, stresslets: bool = True,
                  tol: float = 1e-2, mu: float = 1.0, support: float = 4.0, max_iter: int = 200,
-                 threads: int | None = None, planner: str = "FFTW_MEASURE"):
+                 threads: int | None = None, planner: str = "FFTW_MEASURE", lubrication: bool = False,
+                 lubrication_tol: float = 1e-8):
         radii = np.atleast_1d(np.asarray(radii, dtype=np.float64))
         if radii.ndim != 1 or np.any(~np.isfinite(radii)) or np.any(radii <= 0):
             raise ValueError("radii must be a 1-D array of positive radii")
@@ -129,6 +138,16 @@ class Mobility:
         self.max_iter = int(max_iter)
         self.stresslets = bool(stresslets)
         self.support = float(support)
+        self.lubrication = bool(lubrication)
+        self.lubrication_tol = float(lubrication_tol)
+        self._lub_correction = None
+        if self.lubrication:
+            from .lubrication import Correction
+
+            if np.ptp(radii) > 1e-12:
+                raise ValueError("lubrication: unequal radii are not supported yet (the FCM table is for equal "
+                                 "spheres); allowed: monodisperse suspensions")
+            self._lub_correction = Correction()
         grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         self.threads = int(threads or nb.config.NUMBA_NUM_THREADS)
         self.sigma_m = radii * K.MONOPOLE_WIDTH
@@ -239,6 +258,52 @@ class Mobility:
     # ------------------------------------------------------------------ public
     def solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
               stresslet_guess=None) -> MobilityResult:
+        """Velocities, rotation rates and stresslets of the particles (with the lubrication
+        correction when the mobility was made with ``lubrication=True``); see :meth:`_solve`."""
+        if not self.lubrication:
+            return self._solve(positions, forces, torques, body_force, fluid, stresslet_guess)
+        return self._solve_lubricated(positions, forces, torques, body_force, fluid, stresslet_guess)
+
+    def _solve_lubricated(self, positions, forces, torques, body_force, fluid, stresslet_guess):
+        from scipy.sparse.linalg import LinearOperator, gmres
+
+        from .lubrication import LubricationOperator
+
+        op = LubricationOperator(positions, self.radii, self.box.lengths, self.box.walls, self.mu,
+                                 self._lub_correction)
+        forces = np.asarray(forces, dtype=np.float64).reshape(self.n, 3)
+        if not op.active:
+            res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess)
+            res.lubrication_forces = np.zeros((self.n, 3))
+            res.lubrication_stress = np.zeros((self.n, 3, 3))
+            return res
+        u0 = self._solve(positions, forces, torques, body_force, False, stresslet_guess).velocities.ravel()
+        count = [0]
+
+        def matvec(u):
+            count[0] += 1
+            return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0)).velocities.ravel()
+
+        a = LinearOperator((3 * self.n, 3 * self.n), matvec=matvec, dtype=np.float64)
+        u, info = gmres(a, u0, x0=u0, rtol=self.lubrication_tol, atol=0.0, restart=min(3 * self.n, 60),
+                        maxiter=20)
+        if info != 0:
+            import warnings
+
+            from .errors import ConvergenceWarning
+
+            r = np.linalg.norm(u0 - matvec(u)) / max(np.linalg.norm(u0), 1e-300)
+            warnings.warn(ConvergenceWarning(f"lubrication GMRES stopped after {count[0]} iterations at relative "
+                                             f"residual {r:.3g}, above {self.lubrication_tol:g}"), stacklevel=3)
+        f_lub = op.forces(u)
+        res = self._solve(positions, forces + f_lub, torques, body_force, fluid, stresslet_guess)
+        res.lubrication_forces = f_lub
+        res.lubrication_stress = op.stresslets(res.velocities)
+        res.lubrication_iterations = count[0]
+        return res
+
+    def _solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
+               stresslet_guess=None) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles.
 
         positions, forces, torques: (N, 3); body_force: uniform force density on the fluid

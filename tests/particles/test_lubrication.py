@@ -1,0 +1,91 @@
+"""Lubrication (issue 12, item 1 for the normal modes): exact resistances, the FCM table, and
+FCM + lubrication against the exact squeeze resistances of two spheres and of a sphere at a wall."""
+
+import numpy as np
+import pytest
+
+from particles import Box, Mobility
+from particles.lubrication import (GAP_CUT, TABLE, Correction, LubricationOperator, fcm_resistances,
+                                   pair_squeeze_exact, wall_normal_exact)
+
+GAPS = [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
+#: resistance / (6 pi mu a U), the issue's exact values (Brenner 1961; Jeffrey-Onishi X11A - X12A)
+WALL = [101.896, 51.761, 21.586, 11.459, 6.341, 3.205, 2.126]
+PAIR = [53.422, 28.114, 12.711, 7.413, 4.626, 2.772, 2.039]
+L = 16.0
+C = np.full(3, L / 2)
+
+
+def test_exact_series_give_the_published_values():
+    assert np.allclose(wall_normal_exact(GAPS), WALL, rtol=0, atol=6e-4)
+    assert np.allclose(pair_squeeze_exact(GAPS), PAIR, rtol=0, atol=6e-4)
+    # lubrication limits: a/gap at a wall, a/(2 gap) between spheres, and 1 far away
+    assert wall_normal_exact(1e-4) * 1e-4 == pytest.approx(1.0, rel=2e-3)
+    assert pair_squeeze_exact(1e-4) * 2e-4 == pytest.approx(1.0, rel=3e-3)
+    assert wall_normal_exact(200.0) == pytest.approx(1 + 9 / 8 / 201, rel=2e-4)
+
+
+def test_committed_table_is_this_fcm():
+    t = np.load(TABLE)
+    pair, wall = fcm_resistances(t["gaps"][[3, 20]])
+    assert np.allclose(pair, t["pair_fcm"][[3, 20]], rtol=1e-9) and np.allclose(wall, t["wall_fcm"][[3, 20]], rtol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def mobilities():
+    kw = dict(grid_spacing=1 / 3, stresslets=True, tol=1e-8, planner="FFTW_ESTIMATE", lubrication=True)
+    return (Mobility(Box(L, L, L, walls=False), [1.0, 1.0], **kw),
+            Mobility(Box(L, 24.0, L, walls=True), [1.0], **kw))
+
+
+@pytest.mark.parametrize("gap", GAPS + [0.03, 0.3, 0.8])
+def test_two_spheres_squeeze_within_five_percent(mobilities, gap):
+    pair, _ = mobilities
+    n = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])      # off the grid axes
+    d = (1 + gap / 2) * n
+    res = pair.solve(np.array([C - d, C + d]), np.array([n, -n]))
+    u = 0.5 * (res.velocities[0] - res.velocities[1]) @ n
+    assert 1 / (6 * np.pi * u) == pytest.approx(pair_squeeze_exact(gap), rel=0.05)
+    assert (res.lubrication_iterations >= 1) == (gap < GAP_CUT)
+    # the lubrication force is along the line of centres, equal and opposite
+    f = res.lubrication_forces
+    assert np.allclose(f[0], -f[1]) and np.allclose(np.cross(f[0], n), 0, atol=1e-12 * abs(f).max() + 1e-300)
+
+
+@pytest.mark.parametrize("gap", GAPS + [0.03, 0.3])
+@pytest.mark.parametrize("side", ["bottom", "top"])
+def test_sphere_approaching_a_wall_within_five_percent(mobilities, gap, side):
+    _, wall = mobilities
+    y, f = (1 + gap, -1.0) if side == "bottom" else (24.0 - 1 - gap, 1.0)
+    res = wall.solve(np.array([[L / 2 + 0.3, y, L / 2 - 0.2]]), np.array([[0.0, f, 0.0]]))
+    assert 1 / (6 * np.pi * res.velocities[0, 1] / f) == pytest.approx(wall_normal_exact(gap), rel=0.05)
+
+
+def test_rigid_motion_and_far_pairs_feel_no_lubrication(mobilities):
+    pair, _ = mobilities
+    plain = Mobility(Box(L, L, L, walls=False), [1.0, 1.0], grid_spacing=1 / 3, stresslets=True, tol=1e-8,
+                     planner="FFTW_ESTIMATE")
+    x = np.array([C - [1.02, 0, 0], C + [1.02, 0, 0]])
+    f = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])          # both along z: no normal relative motion
+    a, b = pair.solve(x, f), plain.solve(x, f)
+    assert np.allclose(a.velocities, b.velocities, rtol=1e-7, atol=1e-12)
+    far = np.array([C - [1.0 + GAP_CUT, 0, 0], C + [1.0 + GAP_CUT, 0, 0]])
+    g = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    assert np.array_equal(pair.solve(far, g).velocities, plain.solve(far, g).velocities)
+
+
+def test_lubrication_stress_follows_the_contact_convention():
+    x = np.array([C - [1.01, 0, 0], C + [1.01, 0, 0]])
+    op = LubricationOperator(x, [1.0, 1.0], [L, L, L], False)
+    u = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    f = op.forces(u)
+    s = op.stresslets(u)
+    d = x[0] - x[1]
+    assert f[0, 0] < 0 and f[0, 0] == pytest.approx(-6 * np.pi * Correction().pair(0.02) * 2 / 2)
+    assert np.allclose(s[0], -0.5 * np.outer(d, f[0])) and np.allclose(s[0], s[1])
+    assert s[0, 0, 0] < 0    # a squeeze pair resists approach: compressive along the line
+
+
+def test_unequal_radii_are_refused_in_one_line():
+    with pytest.raises(ValueError, match="unequal radii are not supported yet"):
+        Mobility(Box(L, L, L, walls=False), [1.0, 0.6], lubrication=True, planner="FFTW_ESTIMATE")
