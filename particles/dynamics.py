@@ -77,7 +77,7 @@ from .initial import composition, random_start
 
 EFFECTS = ("walls", "contact", "stresslets", "lubrication")
 CONTACT_SCHEMES = ("imex", "explicit")
-IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets")
+IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets", "lubrication")
 
 
 from .errors import RunError  # noqa: E402
@@ -199,7 +199,8 @@ def default_mobility(config, radii, fftw_flag=None):
     box = particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls)
     flag = fftw_flag or planning.FFTW_FLAGS[config.planner]
     return particles.Mobility(box, radii, grid_spacing=config.grid_spacing,
-                              stresslets="stresslets" in config.effects, tol=config.tol, planner=flag)
+                              stresslets="stresslets" in config.effects, tol=config.tol, planner=flag,
+                              lubrication="lubrication" in config.effects)
 
 
 def mobility_plan_key(config, radii):
@@ -467,6 +468,7 @@ class Stepper:
         self.timers = {"contacts": 0.0, "mobility": 0.0, "guard": 0.0}
         self.mobility_timings = {}
         self.cg_iterations = 0
+        self.lubrication_iterations = 0
         self.solves = 0
         self.min_pair = math.inf
         self.min_wall = math.inf
@@ -509,6 +511,12 @@ class Stepper:
         stresslets = getattr(res, "stresslets", None)
         if stresslets is None:
             stresslets = np.zeros((n, 3, 3))
+        lub = getattr(res, "lubrication_stress", None)
+        if lub is not None:
+            # the hydrodynamic stresslet written with the frames: FCM's plus the lubrication's
+            # (the warm start of the stresslet CG keeps FCM's own)
+            stresslets = np.asarray(stresslets) + lub
+            self.lubrication_iterations += int(res.lubrication_iterations)
         return Evaluation(np.asarray(res.velocities, dtype=np.float64), np.asarray(stresslets),
                           stress, forces, contacts, res)
 
@@ -659,8 +667,9 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     and ``checkpoint.h5``; an existing checkpoint in ``out`` is resumed.
     """
     check_settings(config, RunError, "SimConfig: ")
-    if "lubrication" in config.effects:
-        raise ValueError("effect 'lubrication' is not implemented yet")
+    if "lubrication" in config.effects and config.kind != "monodisperse":
+        raise RunError("effect 'lubrication': unequal radii are not supported yet; allowed: a monodisperse "
+                       "suspension, or effects without 'lubrication'")
     out = pathlib.Path(out)
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: exists and is not a folder; allowed: a new or existing run folder")
@@ -774,7 +783,9 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         f"time {state.time:.4f}, strain {state.strain:.4f}, U_z {u_z:.4f}",
         f"min pair distance / 2 abar: {stepper.min_pair:.5f}, "
         f"min wall distance / a_i: {stepper.min_wall:.5f} (this run)",
-        f"CG iterations per solve: {stepper.cg_iterations / max(stepper.solves, 1):.2f}",
+        f"CG iterations per solve: {stepper.cg_iterations / max(stepper.solves, 1):.2f}"
+        + (f", lubrication GMRES iterations per step: {stepper.lubrication_iterations / max(stepper.solves, 1):.2f}"
+           if "lubrication" in config.effects else ""),
         f"particle-steps/s: {rate:.1f}",
         f"wrote: {traj_path} ({writer.frames} frames), {ckpt_path}",
     ]

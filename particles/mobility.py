@@ -285,8 +285,9 @@ class Mobility:
             return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0)).velocities.ravel()
 
         a = LinearOperator((3 * self.n, 3 * self.n), matvec=matvec, dtype=np.float64)
-        u, info = gmres(a, u0, x0=u0, rtol=self.lubrication_tol, atol=0.0, restart=min(3 * self.n, 60),
-                        maxiter=20)
+        # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
+        rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
+        u, info = gmres(a, u0, x0=u0, rtol=rtol, atol=0.0, restart=min(3 * self.n, 40), maxiter=3)
         if info != 0:
             import warnings
 
@@ -294,7 +295,7 @@ class Mobility:
 
             r = np.linalg.norm(u0 - matvec(u)) / max(np.linalg.norm(u0), 1e-300)
             warnings.warn(ConvergenceWarning(f"lubrication GMRES stopped after {count[0]} iterations at relative "
-                                             f"residual {r:.3g}, above {self.lubrication_tol:g}"), stacklevel=3)
+                                             f"residual {r:.3g}, above {rtol:g}"), stacklevel=3)
         f_lub = op.forces(u)
         res = self._solve(positions, forces + f_lub, torques, body_force, fluid, stresslet_guess)
         res.lubrication_forces = f_lub

@@ -89,3 +89,30 @@ def test_lubrication_stress_follows_the_contact_convention():
 def test_unequal_radii_are_refused_in_one_line():
     with pytest.raises(ValueError, match="unequal radii are not supported yet"):
         Mobility(Box(L, L, L, walls=False), [1.0, 0.6], lubrication=True, planner="FFTW_ESTIMATE")
+
+
+def test_lubrication_effect_in_the_dynamics_is_deterministic_and_adds_stress(tmp_path):
+    """The scene effect: the mobility of the step solves with lubrication, the written stresslet
+    is FCM's plus the lubrication's, and two runs of one scene are bitwise identical."""
+    import h5py
+
+    from particles.dynamics import SimConfig, simulate
+
+    base = dict(L_x=8.0, H_y=8.0, L_z=8.0, phi_B=0.3, dt=2e-3, strain=1.0, output_every=0.004,
+                checkpoint_every=1.0, inflation_steps=2, planner="estimate")
+    lub = SimConfig(**base, effects=("walls", "contact", "stresslets", "lubrication"))
+    plain = SimConfig(**base, effects=("walls", "contact", "stresslets"))
+    lines = simulate(lub, tmp_path / "a", steps=6, progress=False)
+    simulate(lub, tmp_path / "b", steps=6, progress=False)
+    simulate(plain, tmp_path / "c", steps=6, progress=False)
+    gm = [l for l in lines if "lubrication GMRES iterations per step" in l]
+    assert gm and float(gm[0].rsplit(":", 1)[1]) > 0
+
+    def read(d, name):
+        with h5py.File(tmp_path / d / "trajectory.h5", "r") as f:
+            return f[f"particles/all/{name}/value"][()]
+    assert np.array_equal(read("a", "position"), read("b", "position"))
+    assert np.array_equal(read("a", "stresslet"), read("b", "stresslet"))
+    # same start (same seed): the first frame's stress is larger with the lubrication stresslet in it
+    assert np.array_equal(read("a", "position")[0], read("c", "position")[0])
+    assert np.abs(read("a", "stresslet")[0]).mean() > 1.2 * np.abs(read("c", "stresslet")[0]).mean()
