@@ -19,12 +19,15 @@ force acts below 0.01 a anyway).
 
 Forces: a pair i, j with unit vector n from j to i and gap h gets F_i = -(6 pi mu abar /
 2) Delta R(h) n n . (U_i - U_j) and F_j = -F_i; a sphere at gap h from a wall gets
-F_i = -6 pi mu a Delta R_w(h) (U_i . e_y) e_y. Their stresslet uses the contact stress's
+F_i = -6 pi mu a Delta R_w(h) (U_i . e_y) e_y, and, for its motion parallel to the wall,
+-6 pi mu a Delta R_t(h) (U_x, 0, U_z) with Delta R_t = Goldman-Cox-Brenner's (8/15) ln(a/h) + 0.9588
+minus this FCM's translational resistance (from its force and torque solves), where positive
+(below h ~ 0.19 a, where the two cross; the rotation coupling is not corrected). Their stresslet uses the contact stress's
 convention (-1/2 d (x) F on both spheres of a pair; -d (x) F for a wall).
 
-Not yet: the tangential (shear) modes (Goldman-Cox-Brenner at a wall, Jeffrey-Onishi Y
-functions between spheres) and unequal radii (the table is for equal spheres); both are refused
-with a one-line error instead of being left out silently.
+Not yet: the tangential (shear) mode between two spheres (Jeffrey-Onishi Y functions), the
+rotation modes at a wall, and unequal radii (the table is for equal spheres; refused with a
+one-line error instead of being left out silently).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
 GAP_MIN = 1e-3
 GAP_CUT = 1.0
 GAP_TAPER = 0.75
+TANGENTIAL_CUT = 0.3
 TABLE_GAPS = np.geomspace(1e-3, 1.5, 33)
 
 
@@ -70,6 +74,12 @@ def _pair_term(n, x, a):
     return num / den - 1.0
 
 
+def wall_parallel_gcb(gap):
+    """Goldman, Cox & Brenner (1967): resistance / (6 pi mu a U) of a sphere translating (without
+    rotating) parallel to a plane wall at small gap: (8/15) ln(a / gap) + 0.9588 (gap << a)."""
+    return 8.0 / 15.0 * np.log(1.0 / np.asarray(gap, dtype=float)) + 0.9588
+
+
 def wall_normal_exact(gap):
     """Brenner (1961): resistance / (6 pi mu a U) of a sphere moving normal to a plane wall at gap
     ``gap`` (units of a) from it."""
@@ -96,21 +106,32 @@ def fcm_resistances(gaps, grid_spacing=1.0 / 3.0, box=16.0, height=24.0):
     wall = Mobility(Box(box, height, box, walls=True), [1.0], grid_spacing=grid_spacing, stresslets=True,
                     tol=1e-8, planner="FFTW_ESTIMATE")
     c = np.full(3, 0.5 * box)
-    rp, rw = [], []
+    rp, rw, rt = [], [], []
     for g in np.atleast_1d(gaps):
         d = 1.0 + 0.5 * g
         res = pair.solve(np.array([c - [d, 0, 0], c + [d, 0, 0]]), np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
         rp.append(1.0 / (6 * np.pi * 0.5 * (res.velocities[0, 0] - res.velocities[1, 0])))
-        res = wall.solve(np.array([[0.5 * box, 1.0 + g, 0.5 * box]]), np.array([[0.0, -1.0, 0.0]]))
+        x = np.array([[0.5 * box, 1.0 + g, 0.5 * box]])
+        res = wall.solve(x, np.array([[0.0, -1.0, 0.0]]))
         rw.append(1.0 / (6 * np.pi * -res.velocities[0, 1]))
-    return np.array(rp), np.array(rw)
+        rt.append(wall_parallel_resistance(wall, x) / (6 * np.pi))
+    return np.array(rp), np.array(rw), np.array(rt)
+
+
+def wall_parallel_resistance(mobility, x):
+    """Force / U to translate the sphere at ``x`` along x parallel to the wall without rotating: the
+    (U_x, Omega_z) block of the mobility from a force and a torque solve, inverted."""
+    a = mobility.solve(x, np.array([[1.0, 0.0, 0.0]]))
+    b = mobility.solve(x, np.zeros((1, 3)), torques=np.array([[0.0, 0.0, 1.0]]))
+    m = np.array([[a.velocities[0, 0], b.velocities[0, 0]], [a.rotations[0, 2], b.rotations[0, 2]]])
+    return float(np.linalg.inv(m)[0, 0])
 
 
 def make_table(path=TABLE):
     gaps = TABLE_GAPS
-    pair, wall = fcm_resistances(gaps)
+    pair, wall, tang = fcm_resistances(gaps)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, gaps=gaps, pair_fcm=pair, wall_fcm=wall, pair_exact=pair_squeeze_exact(gaps),
+    np.savez(path, gaps=gaps, pair_fcm=pair, wall_fcm=wall, wall_parallel_fcm=tang, pair_exact=pair_squeeze_exact(gaps),
              wall_exact=wall_normal_exact(gaps), grid_spacing=1.0 / 3.0, support=4.0)
     return path
 
@@ -128,6 +149,7 @@ class Correction:
         x = np.log(t["gaps"])
         self._pair = CubicSpline(x, t["pair_exact"] - t["pair_fcm"])
         self._wall = CubicSpline(x, t["wall_exact"] - t["wall_fcm"])
+        self._tang_fcm = CubicSpline(x, t["wall_parallel_fcm"])
         self.grid_spacing = float(t["grid_spacing"])
 
     @staticmethod
@@ -142,6 +164,13 @@ class Correction:
     def wall(self, gap):
         g = np.maximum(np.asarray(gap, dtype=float), GAP_MIN)
         return np.where(g < GAP_CUT, self._wall(np.log(np.minimum(g, GAP_CUT))) * self._taper(g), 0.0)
+
+    def wall_tangential(self, gap):
+        """Goldman-Cox-Brenner minus FCM for translation parallel to a wall: positive below the gap
+        (~0.19 a) where the two cross, zero above (FCM is the better of the two there)."""
+        g = np.maximum(np.asarray(gap, dtype=float), GAP_MIN)
+        gl = np.minimum(g, TANGENTIAL_CUT)
+        return np.where(g < TANGENTIAL_CUT, np.maximum(wall_parallel_gcb(gl) - self._tang_fcm(np.log(gl)), 0.0), 0.0)
 
 
 # ------------------------------------------------------------------------- the resistance operator
@@ -180,14 +209,17 @@ class LubricationOperator:
             lo, hi = pos[:, 1] - 1.0, lengths[1] - pos[:, 1] - 1.0
             self.cwall_lo = 6 * np.pi * self.mu * self.a * corr.wall(lo)
             self.cwall_hi = 6 * np.pi * self.mu * self.a * corr.wall(hi)
+            self.ctan_lo = 6 * np.pi * self.mu * self.a * corr.wall_tangential(lo)
+            self.ctan_hi = 6 * np.pi * self.mu * self.a * corr.wall_tangential(hi)
             self.dwall_lo, self.dwall_hi = pos[:, 1] * self.a, (lengths[1] - pos[:, 1]) * self.a
         else:
-            self.cwall_lo = self.cwall_hi = np.zeros(self.n)
+            self.cwall_lo = self.cwall_hi = self.ctan_lo = self.ctan_hi = np.zeros(self.n)
             self.dwall_lo = self.dwall_hi = np.zeros(self.n)
 
     @property
     def active(self):
-        return bool(self.pairs.shape[0] or np.any(self.cwall_lo > 0) or np.any(self.cwall_hi > 0))
+        return bool(self.pairs.shape[0] or np.any(self.cwall_lo > 0) or np.any(self.cwall_hi > 0)
+                    or np.any(self.ctan_lo > 0) or np.any(self.ctan_hi > 0))
 
     def forces(self, velocities):
         """F_lub (N, 3) for particle velocities (N, 3)."""
@@ -200,6 +232,8 @@ class LubricationOperator:
             np.add.at(f, i, fp)
             np.add.at(f, j, -fp)
         f[:, 1] -= (self.cwall_lo + self.cwall_hi) * u[:, 1]
+        for k in (0, 2):
+            f[:, k] -= (self.ctan_lo + self.ctan_hi) * u[:, k]
         return f
 
     def stresslets(self, velocities):
@@ -215,6 +249,8 @@ class LubricationOperator:
             np.add.at(s, j, sp)
         # wall: the force on i is -c u_y e_y; d is the distance to that wall, signed like the contact's
         s[:, 1, 1] -= self.dwall_lo * (-self.cwall_lo * u[:, 1]) - self.dwall_hi * (-self.cwall_hi * u[:, 1])
+        for k in (0, 2):
+            s[:, 1, k] -= self.dwall_lo * (-self.ctan_lo * u[:, k]) - self.dwall_hi * (-self.ctan_hi * u[:, k])
         return s
 
 
@@ -227,8 +263,10 @@ def main(argv=None):
     if args.make_table:
         path = make_table()
         t = np.load(path)
-        for g, p, pe, w, we in zip(t["gaps"], t["pair_fcm"], t["pair_exact"], t["wall_fcm"], t["wall_exact"]):
-            print(f"gap {g:.4g}: pair FCM {p:.4f} exact {pe:.4f}   wall FCM {w:.4f} exact {we:.4f}")
+        for g, p, pe, w, we, wt in zip(t["gaps"], t["pair_fcm"], t["pair_exact"], t["wall_fcm"], t["wall_exact"],
+                                       t["wall_parallel_fcm"]):
+            print(f"gap {g:.4g}: pair FCM {p:.4f} exact {pe:.4f}   wall FCM {w:.4f} exact {we:.4f}   "
+                  f"parallel FCM {wt:.4f} GCB {wall_parallel_gcb(g):.4f}")
         print(f"wrote {path}")
     return 0
 

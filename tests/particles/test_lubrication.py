@@ -6,7 +6,8 @@ import pytest
 
 from particles import Box, Mobility
 from particles.lubrication import (GAP_CUT, TABLE, Correction, LubricationOperator, fcm_resistances,
-                                   pair_squeeze_exact, wall_normal_exact)
+                                   pair_squeeze_exact, wall_normal_exact, wall_parallel_gcb,
+                                   wall_parallel_resistance)
 
 GAPS = [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
 #: resistance / (6 pi mu a U), the issue's exact values (Brenner 1961; Jeffrey-Onishi X11A - X12A)
@@ -27,8 +28,9 @@ def test_exact_series_give_the_published_values():
 
 def test_committed_table_is_this_fcm():
     t = np.load(TABLE)
-    pair, wall = fcm_resistances(t["gaps"][[3, 20]])
+    pair, wall, tang = fcm_resistances(t["gaps"][[3, 20]])
     assert np.allclose(pair, t["pair_fcm"][[3, 20]], rtol=1e-9) and np.allclose(wall, t["wall_fcm"][[3, 20]], rtol=1e-9)
+    assert np.allclose(tang, t["wall_parallel_fcm"][[3, 20]], rtol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +61,17 @@ def test_sphere_approaching_a_wall_within_five_percent(mobilities, gap, side):
     y, f = (1 + gap, -1.0) if side == "bottom" else (24.0 - 1 - gap, 1.0)
     res = wall.solve(np.array([[L / 2 + 0.3, y, L / 2 - 0.2]]), np.array([[0.0, f, 0.0]]))
     assert 1 / (6 * np.pi * res.velocities[0, 1] / f) == pytest.approx(wall_normal_exact(gap), rel=0.05)
+
+
+@pytest.mark.parametrize("gap", [0.01, 0.02, 0.05, 0.1])
+@pytest.mark.parametrize("side", ["bottom", "top"])
+def test_sphere_translating_parallel_to_a_wall_within_ten_percent_of_gcb(mobilities, gap, side):
+    """Translation without rotation (the force-torque mobility inverted): Goldman-Cox-Brenner's
+    (8/15) ln(a/gap) + 0.9588; FCM alone is 10-36 % low at these gaps."""
+    _, wall = mobilities
+    y = 1 + gap if side == "bottom" else 24.0 - 1 - gap
+    r = wall_parallel_resistance(wall, np.array([[L / 2, y, L / 2]])) / (6 * np.pi)
+    assert r == pytest.approx(float(wall_parallel_gcb(gap)), rel=0.10)
 
 
 def test_rigid_motion_and_far_pairs_feel_no_lubrication(mobilities):
