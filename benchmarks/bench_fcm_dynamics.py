@@ -21,6 +21,11 @@ that same state for 0.5 strain units; reported are solves per strain, seconds pe
 strain and their ratio, the Newton and CG work of the IMEX step and the closest
 approaches. Writes benchmarks/results/fcm_dynamics.md.
 
+    python benchmarks/bench_fcm_dynamics.py --lubrication 95 300 1000
+
+measures particle-steps/s with and without the "lubrication" effect (stresslets on) from the
+same start, and the GMRES iterations per step; it replaces the section "## Lubrication".
+
     python benchmarks/bench_fcm_dynamics.py --planners 95 300 1000 3000 6875 --planners-only
 
 compares the FFTW planners of the [particles] key ``planner`` in one run
@@ -65,9 +70,11 @@ def geometry(n):
     return side, ly, side
 
 
-def measure(n, stresslets, steps, scheme="imex"):
+def measure(n, stresslets, steps, scheme="imex", lubrication=False):
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
+    if lubrication:
+        eff = eff + ("lubrication",)
     cfg = SimConfig(L_x=lx, H_y=ly, L_z=lz, f_D=0.0288, dt=4e-3, effects=eff, contact_scheme=scheme)
     comp = composition(lx, ly, lz, 0.4)
     pos = random_start(comp, cfg.lengths, True, seed=0)
@@ -80,6 +87,7 @@ def measure(n, stresslets, steps, scheme="imex"):
     for key in stepper.timers:
         stepper.timers[key] = 0.0
     solves0, cg0, sub0 = stepper.solves, stepper.cg_iterations, state.substeps
+    lub0 = stepper.lubrication_iterations
     t0 = time.perf_counter()
     for _ in range(steps):
         ev = stepper.advance(state, ev)
@@ -92,7 +100,7 @@ def measure(n, stresslets, steps, scheme="imex"):
                 rate=comp.n * steps / wall, per_solve=wall / solves,
                 cg=(stepper.cg_iterations - cg0) / solves, split=split,
                 grid=(stepper.mobility.grid.nx, stepper.mobility.grid.ny, stepper.mobility.grid.nz),
-                substeps=state.substeps - sub0)
+                substeps=state.substeps - sub0, gmres=(stepper.lubrication_iterations - lub0) / solves)
 
 
 def compare_schemes(n, develop=2.0, span=0.5):
@@ -234,6 +242,33 @@ def existing_section(path, heading):
     return lines[a:b]
 
 
+LUBRICATION_SECTION = "## Lubrication"
+
+
+def run_lubrication(sizes, argv):
+    """Particle-steps/s with and without the lubrication effect (stresslets on), same start."""
+    rows = []
+    for n in sizes:
+        steps = 5 if n <= 1000 else 1
+        a, b = measure(n, True, steps), measure(n, True, steps, lubrication=True)
+        rows.append((a, b))
+        print(f"N={a['n']:5d} without {a['rate']:9.1f} with {b['rate']:9.1f} particle-steps/s "
+              f"(GMRES {b['gmres']:.1f} per step)", flush=True)
+    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
+    lines = [LUBRICATION_SECTION, "",
+             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}`. "
+             "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), dt = 4e-3, IMEX; both from the same random "
+             "start (after inflation, so many pairs are inside the lubrication range 1 a), steps timed after two "
+             "warm-up steps. With lubrication every mobility solve is a GMRES on (I - M L) U = M F whose "
+             "iterations are FCM solves (asked to the stresslet CG's tolerance).", "",
+             "| N | grid | particle-steps/s without | with lubrication | ratio | GMRES iterations per step |",
+             "|---|---|---|---|---|---|"]
+    for a, b in rows:
+        lines.append(f"| {a['n']} | {'x'.join(map(str, a['grid']))} | {a['rate']:.1f} | {b['rate']:.1f} | "
+                     f"{a['rate'] / b['rate']:.1f} | {b['gmres']:.1f} |")
+    return lines
+
+
 def run_planners(sizes, argv):
     rows = []
     for n in sizes:
@@ -259,10 +294,18 @@ def main():
                     help="also compare the FFTW planners at these N (95: the small_mono_fcm box)")
     ap.add_argument("--planners-only", action="store_true",
                     help="only the planner comparison: replace its section of the results file")
+    ap.add_argument("--lubrication", type=int, nargs="*", default=None,
+                    help="only the cost of the lubrication effect at these N: replace its section")
     args = ap.parse_args()
     import sys
 
     out = RESULTS / "fcm_dynamics.md"
+    if args.lubrication is not None:
+        block = run_lubrication(args.lubrication or [95, 300], sys.argv[1:])
+        text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
+        out.write_text(replace_section(text, LUBRICATION_SECTION, block))
+        print("\n".join(block))
+        return
     planners = run_planners(args.planners, sys.argv[1:]) if args.planners else existing_section(out, PLANNER_SECTION)
     if args.planners_only:
         RESULTS.mkdir(exist_ok=True)
