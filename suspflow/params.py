@@ -68,7 +68,7 @@ def _list_type(md, sep):
     item = md["item"] or str
 
     def parse(text):
-        parts = [p.strip() for p in str(text).replace("x" if sep == "x" else ",", ",").split(",")]
+        parts = [p.strip() for p in str(text).replace(sep, ",").split(",")]
         try:
             return [item(p) for p in parts if p != ""]
         except ValueError:

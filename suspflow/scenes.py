@@ -13,20 +13,18 @@ import importlib
 import tomllib
 from pathlib import Path
 
-from continuum.settings import SYSTEM
+from continuum.settings import system_setting
 
 from .schema import REQUIRED, BadValue, SceneError, fmt
 
 STAGE_ORDER = ("data", "particles", "sbm", "calibrate", "flux", "recover", "learn")
 
 def _system(name, **override):
+    """The scene Key of a system quantity: the metadata of its settings field, with scene changes."""
     from .params import key_of
 
-    md = dict(SYSTEM[name])
-    md = dict(md, kind=md.get("kind", type(md["default"])), lo=md.get("lo"), hi=md.get("hi"),
-              lo_open=md.get("lo_open", False), hi_open=md.get("hi_open", False), units=md.get("units", ""),
-              choices=md.get("choices"), item=None, length=None, none="")
-    return key_of(md, **override)
+    f = system_setting(name)
+    return key_of(dict(f.metadata, default=f.default), **override)
 
 
 #: [channel] and [suspension]: the system quantities of continuum.settings.SYSTEM (one source for

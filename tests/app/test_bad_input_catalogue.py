@@ -168,7 +168,8 @@ def _alarm(signum, frame):
 
 
 def expect_refused(args, capsys, root, needle=None, cwd=None):
-    """Run ``suspflow ARGS``: exit 2, one stderr line containing needle, nothing written or changed."""
+    """Run ``suspflow ARGS``: exit 2, one stderr line containing needle, nothing written or changed;
+    returns the error line."""
     before = _snapshot(root)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     old = signal.signal(signal.SIGALRM, _alarm)
@@ -258,7 +259,8 @@ def files(tmp_path):
 def test_bad_scene(tmp_path, capsys, text, needle):
     scene = tmp_path / "bad.toml"
     scene.write_text(text)
-    expect_refused(["run", scene, "-o", tmp_path / "out"], capsys, tmp_path, needle)
+    err = expect_refused(["run", scene, "-o", tmp_path / "out"], capsys, tmp_path, needle)
+    assert err.startswith("suspflow: error: ") and str(scene) in err and needle in err
 
 
 @pytest.mark.parametrize("text", [
@@ -403,7 +405,10 @@ FILE_CASES = [
 @pytest.mark.parametrize("args,needle", FILE_CASES, ids=[f"f{i}:{' '.join(a[:2])}" for i, (a, _) in enumerate(FILE_CASES)])
 def test_bad_files_flags_outputs_and_resumes(files, capsys, args, needle):
     args = [str(a).replace("{d}", str(files)) for a in args]
-    expect_refused(args, capsys, files, needle and needle.replace("{d}", str(files)), cwd=files)
+    err = expect_refused(args, capsys, files, needle and needle.replace("{d}", str(files)), cwd=files)
+    assert err.startswith("suspflow") and err.count("\n") == 1 and "Traceback" not in err
+    if needle:
+        assert needle in err
 
 
 def test_a_resume_with_another_step_or_a_broken_trajectory_is_refused(tmp_path, capsys):
