@@ -194,8 +194,9 @@ def cmd_simulate(args):
 
         _check_flags({"seed": args.seed}, SCHEMA)
         scene["particles"]["seed"] = args.seed
+    # one run, whatever the scene's members: an ensemble's members are simulate processes
     for line in run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
-                          steps=args.steps, strain=args.strain):
+                          steps=args.steps, strain=args.strain, single=True):
         print(line)
     return 0
 
@@ -207,7 +208,10 @@ def cmd_ensemble(args):
     scene = load_scene(args.scene)
     if "particles" not in scene.stages:
         raise UsageError(f"{scene.path}: has no [particles] section; `suspflow ensemble` runs FCM members")
-    for flag, val, ok, allowed in (("--members", args.members, lambda v: 2 <= v <= 10000, "an integer from 2 to 10000"),
+    from .stages.particles import MAX_MEMBERS
+
+    for flag, val, ok, allowed in (("--members", args.members, lambda v: 2 <= v <= MAX_MEMBERS,
+                                    f"an integer from 2 to {MAX_MEMBERS}"),
                                    ("--threads", args.threads, lambda v: 1 <= v <= 256, "an integer from 1 to 256"),
                                    ("--workers", args.workers, lambda v: 1 <= v <= 4096, "an integer from 1 to 4096"),
                                    ("--steps", args.steps, lambda v: v >= 1, "a positive integer"),

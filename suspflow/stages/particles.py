@@ -20,6 +20,8 @@ from ..schema import Key, SceneError
 
 PROFILES = "profiles.h5"
 PACKING_LIMIT = 0.55
+#: Most members of an ensemble (the scene key and `suspflow ensemble --members`).
+MAX_MEMBERS = 10000
 
 #: Keys of SimConfig that come from [channel] and [suspension], not from [particles].
 SYSTEM_FIELDS = ("L_x", "H_y", "L_z", "walls", "f_D", "kind", "phi_B", "lam", "beta")
@@ -28,6 +30,10 @@ RUN_FIELDS = tuple(f for f in spec(SimConfig) if f not in SYSTEM_FIELDS)
 SCHEMA = {
     **keys(SimConfig, RUN_FIELDS),
     "profile_dy": Key(float, default=0.25, lo=0, lo_open=True, doc="y spacing of the averaged profiles [a_L]"),
+    "members": Key(int, default=1, lo=1, hi=MAX_MEMBERS, doc="ensemble members (seeds seed .. seed + members - 1, run on "
+                   "dask.distributed as `suspflow ensemble` does); 1: a single run"),
+    "scheduler": Key(str, default="", doc="Dask scheduler address of the members (default: a LocalCluster on this "
+                     "machine)"),
 }
 
 
@@ -113,12 +119,25 @@ def validate(scene):
         raise scene.error("particles", "output_every", cfg.output_every, f"<= strain ({cfg.strain:g})")
 
 
-def run(scene, out, progress=True, steps=None, strain=None):
-    """Run (or resume) the dynamics into directory ``out``; returns summary lines."""
+def run(scene, out, progress=True, steps=None, strain=None, single=False):
+    """Run (or resume) the dynamics into directory ``out``; returns summary lines. With
+    ``members`` > 1 (and not ``single``: `suspflow simulate`, which every member runs) the members
+    run as an ensemble (suspflow.ensemble) into ``out``/member_k and ``out``/profiles.h5 holds their
+    average (mean and standard error per point)."""
     from particles.averages import trajectory_profiles
 
     cfg = config_from_scene(scene)
     out = Path(out)
+    members = int(scene["particles"]["members"])
+    if members > 1 and not single:
+        from ..ensemble import run_ensemble
+
+        lines = []
+        path = run_ensemble(scene, out, members, scheduler=scene["particles"]["scheduler"] or None, steps=steps,
+                            strain=strain, progress=(lambda m: print(m, flush=True)) if progress else (lambda m: None))
+        lines.append(f"ensemble of {members} members: {out}/member_0 .. member_{members - 1}")
+        lines.append(f"wrote: {path} (ensemble average: mean and <field>_stderr)")
+        return lines
     lines = simulate(cfg, out, steps=steps, strain=strain, progress=progress)
     traj = out / "trajectory.h5"
     try:

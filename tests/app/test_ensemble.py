@@ -76,6 +76,29 @@ def test_mean_and_standard_error_are_the_members_statistics(runs):
     assert 2 / 1.6 < var2 / var4 < 2 * 1.6, var2 / var4
 
 
+def test_a_scene_chain_runs_the_ensemble_and_recovers_from_its_average(runs, capsys):
+    """[particles] members = 2 -> the averaged profiles -> [recover]: the stage's profiles are the
+    average of the same members run by `suspflow ensemble` (seeds 0 and 1), and the recovery is
+    judged against their measured sigma22."""
+    d = runs / "chain"
+    d.mkdir()
+    scene = d / "chain.toml"
+    scene.write_text(SCENE.format(strain=0.03) + "members = 2\n[recover]\nwindow = [1.0, 7.0, 0.01, 0.03]\n"
+                     "mesh = [8, 2]\norder = 1\n")
+    code, out, err = run_cli(["run", scene, "-o", d / "out", "-q"], capsys)
+    assert code == 0, err
+    avg = Profiles.load(d / "out" / "particles" / "profiles.h5")
+    two = average([str(runs / "sequential" / f"member_{k}" / "profiles.h5") for k in range(2)],
+                  {"output_every": 0.01})
+    assert np.array_equal(avg.field("phi"), two.field("phi"))
+    assert np.array_equal(avg.field("sigma22"), two.field("sigma22"))
+    assert avg.attrs["ensemble"]["kind"] == "independent seeds"
+    rec = Profiles.load(d / "out" / "recover.h5")
+    report = rec.attrs["recovery"]
+    assert report["judged_against"] == "data" and np.isfinite(report["rmse_sigma22_all"])
+    assert "rmse_sigma22_all" in out
+
+
 def _member_pid(member_dir):
     for pid in os.listdir("/proc"):
         if not pid.isdigit():

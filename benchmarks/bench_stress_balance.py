@@ -1,0 +1,248 @@
+"""Stress bookkeeping of the FCM truth (issue 12 item 2): total shear stress, dilute viscosity,
+normal stresses.
+
+    python benchmarks/bench_stress_balance.py [--out out/stress_balance] [--parts shear,dilute,normal]
+        [--develop 20] [--measure 8] [--seeds 6] [--extra RUN ...]
+
+shear:  cases/small_mono_fcm.toml (h = 5 a, phi_B = 0.4) developed with monopoles to strain
+        --develop, then reseeded (jiggle of the paper's rms, particles.reseed) into the same
+        channel with stresslets and run --measure strain units; frames after the first strain
+        unit of the stresslet part are averaged. Total shear stress mu dU/dy (the solver's fluid
+        field, solved again at each frame) + Sigma^p_yz (the written stresslet + contact stress)
+        against sigma_w (1 - y/h). The monopole part is judged the same way (its particle stress
+        is the contact stress alone).
+dilute: phi_B = 0.05, h = 10 a, 20 a x 20 a periodic, stresslets, --seeds random starts, 0.5
+        strain each: relative viscosity Q_0 / Q against 1 + 2.5 phi + 5.2 phi^2, and against the
+        same law applied to the measured phi(y) (its particle-free wall layers).
+normal: bulk (more than 2 a from the walls) particle stresses of the stresslet part: Pi, sigma22,
+        N1, N2; and of each --extra run folder (e.g. the medium bidisperse ensemble members).
+Writes benchmarks/results/stress_balance.md and stress_balance.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def machine():
+    import os
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.machine()}, {cpu}, {os.cpu_count()} cores"
+
+
+def shear_runs(out, develop, measure):
+    from particles.dynamics import simulate
+    from particles.reseed import PAPER_RMS, write_reseeded_run
+    from suspflow.scenes import load_scene
+    from suspflow.stages.particles import config_from_scene
+
+    scene = load_scene("cases/small_mono_fcm.toml")
+    mono = config_from_scene(scene)
+    dev = out / "develop"
+    t0 = time.perf_counter()
+    simulate(mono, dev, strain=develop, progress=False)
+    t_dev = time.perf_counter() - t0
+    import dataclasses
+
+    cfg = dataclasses.replace(mono, effects=tuple(mono.effects) + ("stresslets",))
+    meas = out / "stresslets"
+    if not (meas / "checkpoint.h5").exists():
+        write_reseeded_run(dev, meas, cfg, develop, PAPER_RMS, 1000)
+    t0 = time.perf_counter()
+    simulate(cfg, meas, strain=develop + measure, progress=False)
+    return dev, meas, t_dev, time.perf_counter() - t0
+
+
+def frames_between(traj, lo, hi):
+    from particles.h5md import read_trajectory
+
+    g = read_trajectory(traj)["strain"]
+    return np.flatnonzero((g >= lo - 1e-9) & (g <= hi + 1e-9))
+
+
+def shear_part(out, develop, measure, lines, figs):
+    from particles import stress_balance as sb
+
+    dev, meas, t_dev, t_meas = shear_runs(out, develop, measure)
+    lines += ["## Total shear stress in a developed channel", "",
+              f"cases/small_mono_fcm.toml (N = 95, h = 5 a, phi_B = 0.4, 10 a x 10 a): monopoles to strain "
+              f"{develop:g} ({t_dev:.0f} s this invocation), then reseeded with stresslets to strain "
+              f"{develop + measure:g} ({t_meas:.0f} s). tau_f = mu dU/dy of the plane-averaged fluid velocity "
+              "(the solver's field, solved again at each frame's positions), Sigma^p_yz = the written stresslet "
+              "+ contact stress (phasic average, cross sections). Error = max |total - sigma_w (1 - y/h)| / "
+              "sigma_w over the points more than 1 a from both walls: 'odd part' of the total about the "
+              "centreline, and the raw total (whose finite average keeps a constant offset, the channel mean "
+              "of Sigma^p_yz, which moves the wall stress by the same amount).", "",
+              "| run | strain window | frames | error (odd part) | error (raw total) | offset / sigma_w | "
+              "wall stress / sigma_w | particle share of the stress at y = 2.5 a |",
+              "|---|---|---|---|---|---|---|---|"]
+    cases = [("monopoles (contact stress only)", dev / "trajectory.h5", develop / 2, develop),
+             ("stresslets", meas / "trajectory.h5", develop + 1.0, develop + measure)]
+    result = {}
+    for name, traj, lo, hi in cases:
+        fr = frames_between(traj, lo, hi)
+        bal = sb.shear_balance(traj, frames=fr)
+        e_odd, e_raw = sb.balance_error(bal), sb.balance_error(bal, part="total")
+        k = int(np.argmin(np.abs(bal["y"] - 2.5)))
+        share = bal["particle"][k] / bal["total"][k]
+        lines.append(f"| {name} | {lo:g}-{hi:g} | {fr.size} | {e_odd:.4f} | {e_raw:.4f} | "
+                     f"{bal['offset'] / bal['sigma_w']:+.4f} | {bal['wall_stress'] / bal['sigma_w']:.4f} | {share:.3f} |")
+        result[name] = (bal, fr)
+    lines += ["", "Profiles (stresslet run, lower half; stresses / sigma_w):", "",
+              "| y / a | phi | tau_f | Sigma^p_yz | total | odd part | 1 - y/h |", "|---|---|---|---|---|---|---|"]
+    bal = result["stresslets"][0]
+    sw = bal["sigma_w"]
+    for i in range(0, bal["y"].size // 2, 2):
+        lines.append(f"| {bal['y'][i]:.3f} | {bal['phi'][i]:.3f} | {bal['fluid'][i] / sw:.4f} | "
+                     f"{bal['particle'][i] / sw:.4f} | {bal['total'][i] / sw:.4f} | "
+                     f"{bal['antisymmetric'][i] / sw:.4f} | {bal['expected'][i] / sw:.4f} |")
+    lines.append("")
+    figs["shear"] = result
+    return meas, result["stresslets"][1], develop + 1.0, develop + measure
+
+
+def dilute_part(out, seeds, lines):
+    from particles import stress_balance as sb
+    from particles.dynamics import SimConfig, simulate
+    from particles.h5md import read_trajectory
+
+    lines += ["## Relative viscosity of a dilute channel", "",
+              "phi_B = 0.05, H_y = 20 a (h = 10 a), 20 a x 20 a periodic (N = 95), f_D h = 0.576, walls, contact, "
+              "stresslets (CG tol 1e-2), dt = 4e-3, 0.5 strain units from each random start, frames every 0.05. "
+              "mu_r = Q_0 / Q, Q the flow rate of the solver's plane-averaged velocity, Q_0 = f_D H^3 / 12 mu. "
+              "'profile law': 1 + 2.5 phi + 5.2 phi^2 applied to the run's own phi(y) (time-averaged, "
+              "symmetrised), which has particle-free layers at the walls where the shear stress is largest.", "",
+              "| seed | N | phi | mu_r (mean of frames) | 1 + 2.5 phi + 5.2 phi^2 | difference | profile law | "
+              "difference | seconds |", "|---|---|---|---|---|---|---|---|---|"]
+    mus, preds, phis = [], [], []
+    for seed in range(seeds):
+        cfg = SimConfig(L_x=20.0, H_y=20.0, L_z=20.0, f_D=0.0576, kind="monodisperse", phi_B=0.05,
+                        effects=("walls", "contact", "stresslets"), dt=4e-3, strain=0.5, output_every=0.05,
+                        checkpoint_every=1.0, inflation_steps=200, seed=seed, planner="estimate")
+        run = out / f"dilute_{seed}"
+        t0 = time.perf_counter()
+        simulate(cfg, run, progress=False)
+        fl = sb.fluid_profiles(run / "trajectory.h5")
+        m, _, _ = sb.relative_viscosity(fl)
+        t = read_trajectory(run / "trajectory.h5")
+        n = t["radius"].size
+        phi = n * 4.0 / 3.0 * np.pi / (20.0 ** 3)
+        bal = sb.shear_balance(run / "trajectory.h5", fluid=fl)
+        pred = sb.viscosity_from_profile(bal["y"], bal["phi"], cfg.f_D, cfg.H_y)
+        eb = sb.einstein_batchelor(phi)
+        lines.append(f"| {seed} | {n} | {phi:.4f} | {m:.4f} | {eb:.4f} | {m / eb - 1:+.2%} | {pred:.4f} | "
+                     f"{m / pred - 1:+.2%} | {time.perf_counter() - t0:.0f} |")
+        mus.append(m)
+        preds.append(pred)
+        phis.append(phi)
+    mus, preds = np.array(mus), np.array(preds)
+    eb = sb.einstein_batchelor(float(np.mean(phis)))
+    se = float(np.std(mus, ddof=1) / np.sqrt(mus.size)) if mus.size > 1 else float("nan")
+    lines += ["", f"Mean over {mus.size} starts: mu_r = {mus.mean():.4f} +- {se:.4f} (standard error); "
+              f"1 + 2.5 phi + 5.2 phi^2 = {eb:.4f}: difference {mus.mean() / eb - 1:+.2%}; profile law "
+              f"{preds.mean():.4f}: difference {mus.mean() / preds.mean() - 1:+.2%}. Without stresslets "
+              "(monopoles, force- and torque-free spheres) FCM leaves the flow rate unchanged (mu_r = 1 up to "
+              "the rare contact forces): the viscosity is the stresslets'.", ""]
+
+
+def normal_part(runs, lines):
+    from particles import stress_balance as sb
+
+    lines += ["## Normal stresses in the bulk (phi_B = 0.4)", "",
+              "Time-averaged particle stresses (all species) more than 2 a from the walls, in units of sigma_w; "
+              "indices 1 = vorticity (x), 2 = gradient (y), 3 = flow (z) as in the paper; N1 = sigma33 - sigma22, "
+              "N2 = sigma22 - sigma11; Pi = contact pressure (Eq. 4); p = -tr(Sigma^p)/3.", "",
+              "| run | strain window | frames | Pi | p | sigma11 | sigma22 | sigma33 | N1 | N2 | Pi > 0, sigma22 < 0, N2 < 0 |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, traj, fr, lo, hi in runs:
+        r = sb.normal_stresses(traj, frames=fr)
+        sw = r["sigma_w"]
+        ok = r["pressure"] > 0 and r["sigma22"] < 0 and r["N2"] < 0
+        lines.append(f"| {name} | {lo:g}-{hi:g} | {len(fr)} | {r['pressure'] / sw:.4f} | "
+                     f"{r['particle_pressure'] / sw:.4f} | {r['sigma11'] / sw:.4f} | {r['sigma22'] / sw:.4f} | "
+                     f"{r['sigma33'] / sw:.4f} | {r['N1'] / sw:+.4f} | {r['N2'] / sw:+.4f} | {'yes' if ok else 'NO'} |")
+    lines.append("")
+
+
+def plot(figs, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res = figs.get("shear")
+    if not res:
+        return
+    fig, axes = plt.subplots(1, len(res), figsize=(5.5 * len(res), 4), squeeze=False)
+    for ax, (name, (bal, _)) in zip(axes[0], res.items()):
+        sw, y = bal["sigma_w"], bal["y"]
+        ax.plot(y, bal["fluid"] / sw, label=r"fluid $\mu\,dU/dy$")
+        ax.plot(y, bal["particle"] / sw, label=r"particle $\Sigma^p_{yz}$")
+        ax.plot(y, bal["total"] / sw, "k", label="total")
+        ax.plot(y, bal["expected"] / sw, "r--", label=r"$\sigma_w(1-y/h)$")
+        ax.set_xlabel("y / a")
+        ax.set_ylabel(r"stress / $\sigma_w$")
+        ax.set_title(name)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="out/stress_balance")
+    ap.add_argument("--parts", default="shear,dilute,normal")
+    ap.add_argument("--develop", type=float, default=20.0)
+    ap.add_argument("--measure", type=float, default=8.0)
+    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--extra", nargs="*", default=[], help="run folders whose bulk normal stresses to add")
+    ap.add_argument("--extra-from", type=float, default=10.0, help="first strain of the --extra frames")
+    args = ap.parse_args()
+    parts = set(args.parts.split(","))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = "python benchmarks/bench_stress_balance.py " + " ".join(
+        a for a in __import__("sys").argv[1:])
+    lines = ["# Stress bookkeeping of the FCM truth", "",
+             f"Command: `{cmd.strip()}`; machine: {machine()} (shared container), "
+             f"{time.strftime('%Y-%m-%d %H:%M')}.", ""]
+    figs = {}
+    normal_runs = []
+    if "shear" in parts or "normal" in parts:
+        meas, fr, lo, hi = shear_part(out, args.develop, args.measure, lines, figs)
+        normal_runs.append(("small mono, stresslets", meas / "trajectory.h5", fr, lo, hi))
+    if "dilute" in parts:
+        dilute_part(out, args.seeds, lines)
+    if "normal" in parts:
+        for run in args.extra:
+            traj = Path(run) / "trajectory.h5"
+            fr = frames_between(traj, args.extra_from, 1e9)
+            from particles.h5md import read_trajectory
+
+            g = read_trajectory(traj)["strain"]
+            normal_runs.append((f"{run} (monopoles: contact stress)", traj, fr, args.extra_from, float(g[-1])))
+        normal_part(normal_runs, lines)
+    text = "\n".join(lines) + "\n"
+    print(text)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "stress_balance.md").write_text(text)
+    plot(figs, RESULTS / "stress_balance.png")
+
+
+if __name__ == "__main__":
+    main()
