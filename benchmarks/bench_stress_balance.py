@@ -88,9 +88,10 @@ def shear_part(out, develop, measure, lines, figs):
               "sigma_w over the points more than 1 a from both walls: 'odd part' of the total about the "
               "centreline, and the raw total (whose finite average keeps a constant offset, the channel mean "
               "of Sigma^p_yz, which moves the wall stress by the same amount).", "",
-              "| run | strain window | frames | error (odd part) | error (raw total) | offset / sigma_w | "
+              "| run | strain window | frames | error (odd part), > 1 a from the walls | at y / a | "
+              "error (odd part), > 2.5 a | error (raw total), > 1 a | offset / sigma_w | "
               "wall stress / sigma_w | particle share of the stress at y = 2.5 a |",
-              "|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|"]
     cases = [("monopoles (contact stress only)", dev / "trajectory.h5", develop / 2, develop),
              ("stresslets", meas / "trajectory.h5", develop + 1.0, develop + measure)]
     result = {}
@@ -98,12 +99,21 @@ def shear_part(out, develop, measure, lines, figs):
         fr = frames_between(traj, lo, hi)
         bal = sb.shear_balance(traj, frames=fr)
         e_odd, e_raw = sb.balance_error(bal), sb.balance_error(bal, part="total")
+        e_far = sb.balance_error(bal, margin=2.5)
+        y, h = bal["y"], bal["h"]
+        sel = (y > 1.0) & (y < 2 * h - 1.0)
+        worst = y[sel][int(np.argmax(np.abs(bal["antisymmetric"][sel] - bal["expected"][sel])))]
+        worst = min(worst, 2 * h - worst)
         k = int(np.argmin(np.abs(bal["y"] - 2.5)))
         share = bal["particle"][k] / bal["total"][k]
-        lines.append(f"| {name} | {lo:g}-{hi:g} | {fr.size} | {e_odd:.4f} | {e_raw:.4f} | "
+        lines.append(f"| {name} | {lo:g}-{hi:g} | {fr.size} | {e_odd:.4f} | {worst:.2f} | {e_far:.4f} | {e_raw:.4f} | "
                      f"{bal['offset'] / bal['sigma_w']:+.4f} | {bal['wall_stress'] / bal['sigma_w']:.4f} | {share:.3f} |")
         result[name] = (bal, fr)
-    lines += ["", "Profiles (stresslet run, lower half; stresses / sigma_w):", "",
+    lines += ["", "The particle stress is spread over y by the spheres' cross sections (the phasic average of "
+              "Eqs. 2-3); FCM spreads it by its narrower Gaussian envelopes. Where the wall layering makes phi "
+              "change by a factor 2 within a radius (y < 2.5 a here: the layers at 1.1 a and 2.6 a, the gap "
+              "between them at 2.1 a) the two spreadings differ, and the sum misses the line there by more "
+              "than in the bulk.", "", "Profiles (stresslet run, lower half; stresses / sigma_w):", "",
               "| y / a | phi | tau_f | Sigma^p_yz | total | odd part | 1 - y/h |", "|---|---|---|---|---|---|---|"]
     bal = result["stresslets"][0]
     sw = bal["sigma_w"]

@@ -84,6 +84,9 @@ def trajectory_profiles(path, dy=0.25, species_radius=None, frames=None):
                             "config": cfg,
                             # what determined the trajectory's round-off, per run segment
                             "roundoff": t["parameters"].get("provenance")}}
+    # U_z(gamma): the particles' mean streamwise velocity, the rate at which the run's strain (the
+    # particles' mean displacement / h) accumulates: the bulk velocity of Eq. 22 for these data
+    attrs["bulk_velocity"] = [float(v) for v in np.asarray(t["bulk_velocity"])[idx]]
     if "small" in groups:
         attrs["radius_small"] = float(radii[species == 1][0])
     return Profiles(y, gamma, fields, attrs)

@@ -104,10 +104,17 @@ def write_reseeded_run(original, out, config, strain, rms, seed):
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(traj, out / TRAJECTORY)
     with h5py.File(out / TRAJECTORY, "r+") as f:
-        f["parameters"].attrs["reseeded"] = json.dumps(dict(original=str(original), strain=g, frame=i,
-                                                            rms=float(rms), seed=int(seed), S0=s0))
+        par = f["parameters"].attrs
+        before = json.loads(par["config"]) if "config" in par else None
+        par["reseeded"] = json.dumps(dict(original=str(original), strain=g, frame=i, rms=float(rms), seed=int(seed),
+                                          S0=s0, original_config=before))
+        # the frames from here on are the member's: its configuration (its effects may differ)
+        par["config"] = json.dumps(config.to_dict())
     arrays = dict(positions=new, images=img, radii=np.asarray(t["radius"]), species=np.asarray(t["species"]))
-    scalars = dict(step=step, time=time, strain=g, dt_prev=0.0, next_output=g, next_checkpoint=g + config.checkpoint_every,
+    # frames stay on the nominal strains k output_every of the original (written at the first step past each)
+    nominal = round(g / config.output_every) * config.output_every
+    scalars = dict(step=step, time=time, strain=g, dt_prev=0.0, next_output=nominal,
+                   next_checkpoint=g + config.checkpoint_every,
                    frames=0, substeps=0, level=0)
     h5md.write_checkpoint(out / CHECKPOINT, arrays, scalars, config.to_dict())
     return dict(strain=g, S0=s0, frame=i)

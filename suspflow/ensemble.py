@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .phi_route import STRAIN_SERIES_ATTRS
+
 MEMBER = "member_{k}"
 PROFILES = "profiles.h5"
 THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -82,6 +84,12 @@ def average(paths, info):
             fields[sp][name] = stack.mean(axis=0)
             fields[sp][name + "_stderr"] = stack.std(axis=0, ddof=1) / np.sqrt(m)
     attrs = dict(first.attrs)
+    for key in STRAIN_SERIES_ATTRS:  # series along gamma (e.g. U_z): the members' mean at the same strains
+        if all(key in p.attrs and np.size(p.attrs[key]) == p.gamma.size for p in profs):
+            attrs[key] = [float(v) for v in np.mean([np.interp(gamma, p.gamma, np.asarray(p.attrs[key], float))
+                                                     for p in profs], axis=0)]
+        else:
+            attrs.pop(key, None)
     attrs["ensemble"] = dict(info, members=m, stderr="sample standard deviation (ddof = 1) / sqrt(members)")
     attrs["ensemble"]["strains"] = ("each member's frames linearly interpolated to the nominal output strains "
                                     "k output_every (a frame is written at the first step past each; at the "

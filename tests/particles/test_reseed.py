@@ -44,3 +44,26 @@ def test_jiggle_has_the_papers_size_and_is_seeded():
     s0 = np.sqrt(np.mean(d[:, 0] ** 2 + d[:, 1] ** 2))
     # rms x-y displacement 0.0077 a (sampling: N = 190 particles), a few draws shrunk near contacts
     assert 0.8 * PAPER_RMS < s0 < 1.15 * PAPER_RMS, s0
+
+
+def test_a_reseeded_run_with_other_effects_records_its_own_configuration(tmp_path):
+    """Developed with monopoles, continued with stresslets: the continued trajectory says stresslets
+    (what made its new frames) and keeps the original's configuration in its reseeding record."""
+    import dataclasses
+
+    from particles.dynamics import SimConfig, simulate
+    from particles.h5md import read_trajectory
+    from particles.reseed import write_reseeded_run
+    from particles.stress_balance import run_config
+
+    mono = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, kind="monodisperse", phi_B=0.2, effects=("walls", "contact"),
+                     dt=4e-3, strain=0.04, output_every=0.01, checkpoint_every=0.02, inflation_steps=5,
+                     planner="estimate")
+    simulate(mono, tmp_path / "dev", progress=False)
+    cfg = dataclasses.replace(mono, effects=("walls", "contact", "stresslets"))
+    write_reseeded_run(tmp_path / "dev", tmp_path / "more", cfg, 0.04, PAPER_RMS, 7)
+    simulate(cfg, tmp_path / "more", strain=0.06, progress=False)
+    t = read_trajectory(tmp_path / "more" / "trajectory.h5")
+    assert run_config(t).effects == ("walls", "contact", "stresslets")
+    assert t["parameters"]["reseeded"]["original_config"]["effects"] == ["walls", "contact"]
+    assert t["strain"][-1] >= 0.06 - 1e-9
