@@ -176,7 +176,8 @@ def normal_part(runs, lines):
     lines += ["## Normal stresses in the bulk (phi_B = 0.4)", "",
               "Time-averaged particle stresses (all species) more than 2 a from the walls, in units of sigma_w; "
               "indices 1 = vorticity (x), 2 = gradient (y), 3 = flow (z) as in the paper; N1 = sigma33 - sigma22, "
-              "N2 = sigma22 - sigma11; Pi = contact pressure (Eq. 4); p = -tr(Sigma^p)/3.", "",
+              "N2 = sigma22 - sigma11; Pi = contact pressure (Eq. 4); p = -tr(Sigma^p)/3; +- the standard error of "
+              "the frames' bulk values (frames are correlated, so a lower bound).", "",
               "| run | strain window | frames | Pi | p | sigma11 | sigma22 | sigma33 | N1 | N2 | Pi > 0, sigma22 < 0, N2 < 0 |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, traj, fr, lo, hi in runs:
@@ -185,7 +186,8 @@ def normal_part(runs, lines):
         ok = r["pressure"] > 0 and r["sigma22"] < 0 and r["N2"] < 0
         lines.append(f"| {name} | {lo:g}-{hi:g} | {len(fr)} | {r['pressure'] / sw:.4f} | "
                      f"{r['particle_pressure'] / sw:.4f} | {r['sigma11'] / sw:.4f} | {r['sigma22'] / sw:.4f} | "
-                     f"{r['sigma33'] / sw:.4f} | {r['N1'] / sw:+.4f} | {r['N2'] / sw:+.4f} | {'yes' if ok else 'NO'} |")
+                     f"{r['sigma33'] / sw:.4f} | {r['N1'] / sw:+.4f} +- {r['N1_stderr'] / sw:.4f} | "
+                     f"{r['N2'] / sw:+.4f} +- {r['N2_stderr'] / sw:.4f} | {'yes' if ok else 'NO'} |")
     lines.append("")
 
 

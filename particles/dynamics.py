@@ -10,9 +10,11 @@ effects. Only the effects a scene names are built:
 - ``contact``    Eq. 1 pair forces on a Verlet list (``cells``);
 - ``stresslets`` the rigid-particle stresslets of the mobility solve.
 
-Each force effect is one callable ``effect(positions, forces, stress) -> active``
-adding into the force and contact-stress arrays; the velocity function sums the
-effects it was given and calls ``mobility.solve`` once.
+Each force effect is one object (``particles.effects``) that supplies its forces and
+contact stress (``effect(positions, forces, stress) -> active``), its linearised
+stiffness for the IMEX Newton step (``linearise``) and its term of the step guard
+(``guard``); the velocity function sums the effects it was given and calls
+``mobility.solve`` once, and the guard and the Newton step sum the same effects.
 
 Integrator: variable-step second-order Adams-Bashforth,
 
@@ -71,8 +73,7 @@ import numpy as np
 
 from . import h5md, planning
 from .cells import NeighbourList, min_image
-from .contact import (F_REF, R_REF_FACTOR, contact_force_stiffness, pair_contact_forces,
-                      wall_contact_forces)
+from .contact import F_REF, R_REF_FACTOR
 from .initial import composition, random_start
 
 EFFECTS = ("walls", "contact", "stresslets", "lubrication")
@@ -162,32 +163,7 @@ def max_dt(config):
 
 # --------------------------------------------------------------------------- effects
 
-def pair_contact_effect(radii, lengths, periodic, nlist, f_ref):
-    """Eq. 1 between all pairs of the neighbour list."""
-    def contact(pos, forces, stress):
-        return pair_contact_forces(pos, radii, lengths, periodic, nlist.pairs, nlist.npairs,
-                                   f_ref, R_REF_FACTOR, forces, stress)
-    contact.name = "contact"
-    return contact
-
-
-def wall_contact_effect(radii, ly, f_ref):
-    """Eq. 1 with the mirror image in the walls y = 0 and y = H_y."""
-    def wall_contact(pos, forces, stress):
-        return wall_contact_forces(pos, radii, ly, f_ref, R_REF_FACTOR, forces, stress)
-    wall_contact.name = "wall_contact"
-    return wall_contact
-
-
-def build_force_effects(config, radii, nlist):
-    """The force effects a scene names, in a fixed order."""
-    effects = []
-    if "contact" in config.effects:
-        periodic = np.array([True, not config.walls, True])
-        effects.append(pair_contact_effect(radii, config.lengths, periodic, nlist, config.f_ref))
-        if config.walls:
-            effects.append(wall_contact_effect(radii, config.H_y, config.f_ref))
-    return effects
+from .effects import PairContact, Stiffness, WallContact, build_force_effects  # noqa: E402,F401
 
 
 def default_mobility(config, radii, fftw_flag=None):
@@ -241,53 +217,6 @@ class Evaluation:
 
 
 @numba.njit(cache=True)
-def _guard_ratio(pos, disp, radii, lengths, periodic, pairs, npairs, walls, width_pair,
-                 frac, h, f_ref, mobility):
-    """Largest of (approach / allowed) over pairs and walls that end inside the force
-    range, and of h k m (AB2 is stable for h k m < 1) over active contacts, with k
-    the free-draining relative stiffness of Eq. 1 and m the hydrodynamic reduction."""
-    worst = 0.0
-    width_wall = 0.5 * width_pair
-    r_ref_factor = 2.0 + width_pair
-    for p in range(npairs):
-        i = pairs[p, 0]
-        j = pairs[p, 1]
-        r2 = 0.0
-        rn2 = 0.0
-        for k in range(3):
-            dk = pos[i, k] - pos[j, k]
-            if periodic[k]:
-                dk -= lengths[k] * np.rint(dk / lengths[k])
-            dn = dk + disp[i, k] - disp[j, k]
-            r2 += dk * dk
-            rn2 += dn * dn
-        abar = 0.5 * (radii[i] + radii[j])
-        r_ref = r_ref_factor * abar
-        if rn2 < r_ref * r_ref:
-            approach = math.sqrt(r2) - math.sqrt(rn2)
-            worst = max(worst, approach / (frac * width_pair * abar))
-        r2 = min(r2, rn2)
-        if r2 < r_ref * r_ref:
-            dfdr = contact_force_stiffness(math.sqrt(r2), abar, f_ref, r_ref_factor)[1]
-            k_rel = dfdr * (1.0 / radii[i] + 1.0 / radii[j]) / (6.0 * math.pi)
-            worst = max(worst, h * k_rel * mobility)
-    if walls:
-        for i in range(pos.shape[0]):
-            a = radii[i]
-            zone = (1.0 + width_wall) * a
-            y_new = pos[i, 1] + disp[i, 1]
-            if y_new < zone and disp[i, 1] < 0.0:
-                worst = max(worst, -disp[i, 1] / (frac * width_wall * a))
-            if lengths[1] - y_new < zone and disp[i, 1] > 0.0:
-                worst = max(worst, disp[i, 1] / (frac * width_wall * a))
-            d = min(pos[i, 1], lengths[1] - pos[i, 1], y_new, lengths[1] - y_new)
-            if d < zone:
-                dfdd = _wall_force_stiffness(d, a, f_ref, r_ref_factor)[1]
-                worst = max(worst, h * dfdd / (6.0 * math.pi * a) * mobility)
-    return worst
-
-
-@numba.njit(cache=True)
 def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
     """(min r_ij / (2 abar_ij) over the listed pairs, min wall distance / a_i)."""
     best_pair = np.inf
@@ -302,44 +231,6 @@ def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
         for i in range(pos.shape[0]):
             best_wall = min(best_wall, min(pos[i, 1], lengths[1] - pos[i, 1]) / radii[i])
     return best_pair, best_wall
-
-
-@numba.njit(cache=True)
-def _wall_force_stiffness(d, a, f_ref, r_ref_factor):
-    """Mirror-image wall law at centre-wall distance d: (|F| = f(2 d), |d f(2 d) / dd|)."""
-    f, k = contact_force_stiffness(2.0 * d, a, f_ref, r_ref_factor)
-    return f, 2.0 * k
-
-
-@numba.njit(cache=True)
-def _linearise(y, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_factor,
-               forces, unit, kn, kw):
-    """Contact forces at ``y`` and the normal stiffness of every listed pair (kn, unit
-    vector unit) and of the walls (kw): B = -dF/dY, tangential part f/r dropped."""
-    forces[:] = 0.0
-    d = np.empty(3)
-    for p in range(npairs):
-        i = pairs[p, 0]
-        j = pairs[p, 1]
-        r2 = min_image(y, i, y, j, lengths, periodic, d)
-        abar = 0.5 * (radii[i] + radii[j])
-        kn[p] = 0.0
-        if r2 >= (r_ref_factor * abar) ** 2:
-            continue
-        r = math.sqrt(r2)
-        f, kn[p] = contact_force_stiffness(r, abar, f_ref, r_ref_factor)
-        for k in range(3):
-            unit[p, k] = d[k] / r
-            forces[i, k] += f * d[k] / r
-            forces[j, k] -= f * d[k] / r
-    for i in range(y.shape[0]):
-        kw[i] = 0.0
-        if walls:
-            a = radii[i]
-            f_lo, k_lo = _wall_force_stiffness(y[i, 1], a, f_ref, r_ref_factor)
-            f_hi, k_hi = _wall_force_stiffness(lengths[1] - y[i, 1], a, f_ref, r_ref_factor)
-            forces[i, 1] += f_lo - f_hi
-            kw[i] = k_lo + k_hi
 
 
 @numba.njit(cache=True)
@@ -365,24 +256,12 @@ def _apply(x, diag, h, pairs, npairs, unit, kn, kw, out):
 
 
 @numba.njit(cache=True)
-def _imex_newton(pos, rhs, alpha, h, radii, lengths, periodic, pairs, npairs, walls, f_ref,
-                 r_ref_factor, tol, newton_max, cg_max):
-    """Newton for  alpha d - h M0 F_c(pos + d) = rhs  (M0 = 1 / (6 pi a_i)), each Newton
-    correction by Jacobi-preconditioned CG on the SPD system (alpha M0^-1 + h B).
-    Returns (d, Newton iterations, CG iterations, converged)."""
-    n = pos.shape[0]
-    drag = 6.0 * math.pi * radii
+def _newton_correction(d, rhs, alpha, h, drag, forces, pairs, npairs, unit, kn, kw, tol, cg_max):
+    """One Newton correction of  alpha d - h M0 F_c(pos + d) = rhs  (M0 = 1 / (6 pi a_i)) with the
+    effects' forces and stiffness at pos + d, by Jacobi-preconditioned CG on the SPD system
+    (alpha M0^-1 + h B); adds it to d. Returns (largest |correction|, CG iterations)."""
+    n = d.shape[0]
     diag_m = alpha * drag
-    forces = np.zeros((n, 3))
-    unit = np.zeros((max(npairs, 1), 3))
-    kn = np.zeros(max(npairs, 1))
-    kw = np.zeros(n)
-    _linearise(pos, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_factor,
-               forces, unit, kn, kw)
-    d = np.empty((n, 3))
-    for i in range(n):
-        for k in range(3):
-            d[i, k] = (rhs[i, k] + h * forces[i, k] / drag[i]) / alpha
     g = np.empty((n, 3))
     x = np.empty((n, 3))
     r = np.empty((n, 3))
@@ -391,54 +270,81 @@ def _imex_newton(pos, rhs, alpha, h, radii, lengths, periodic, pairs, npairs, wa
     ap = np.empty((n, 3))
     pre = np.empty((n, 3))
     cg_total = 0
+    for i in range(n):
+        for k in range(3):
+            g[i, k] = drag[i] * (alpha * d[i, k] - rhs[i, k]) - h * forces[i, k]
+            pre[i, k] = diag_m[i]
+        pre[i, 1] += h * kw[i]
+    for p in range(npairs):
+        if kn[p] > 0.0:
+            for k in range(3):
+                c = h * kn[p] * unit[p, k] * unit[p, k]
+                pre[pairs[p, 0], k] += c
+                pre[pairs[p, 1], k] += c
+    # CG for (diag + h B) x = -g
+    rr0 = 0.0
+    for i in range(n):
+        for k in range(3):
+            x[i, k] = 0.0
+            r[i, k] = -g[i, k]
+            z[i, k] = r[i, k] / pre[i, k]
+            q[i, k] = z[i, k]
+            rr0 += r[i, k] * r[i, k]
+    rz = np.sum(r * z)
+    target = (1e-3 * tol * alpha * drag.min()) ** 2
+    for cg in range(cg_max):
+        if np.sum(r * r) <= target:
+            break
+        _apply(q, diag_m, h, pairs, npairs, unit, kn, kw, ap)
+        step = rz / np.sum(q * ap)
+        for i in range(n):
+            for k in range(3):
+                x[i, k] += step * q[i, k]
+                r[i, k] -= step * ap[i, k]
+                z[i, k] = r[i, k] / pre[i, k]
+        rz_new = np.sum(r * z)
+        beta = rz_new / rz
+        rz = rz_new
+        for i in range(n):
+            for k in range(3):
+                q[i, k] = z[i, k] + beta * q[i, k]
+        cg_total += 1
+    worst = 0.0
+    for i in range(n):
+        for k in range(3):
+            d[i, k] += x[i, k]
+            worst = max(worst, abs(x[i, k]))
+    return worst, cg_total
+
+
+@numba.njit(cache=True)
+def _initial_displacement(rhs, alpha, h, drag, forces):
+    """d = (rhs + h M0 F_c(pos)) / alpha: the explicit predictor of the Newton iteration."""
+    n = rhs.shape[0]
+    d = np.empty((n, 3))
+    for i in range(n):
+        for k in range(3):
+            d[i, k] = (rhs[i, k] + h * forces[i, k] / drag[i]) / alpha
+    return d
+
+
+def imex_newton(effects, pos, rhs, alpha, h, radii, pairs, npairs, tol, newton_max, cg_max):
+    """Newton for  alpha d - h M0 F_c(pos + d) = rhs, F_c and its stiffness from the effects'
+    ``linearise``. Returns (d, Newton iterations, CG iterations, converged)."""
+    drag = 6.0 * math.pi * radii
+    stiff = Stiffness(pos.shape[0], npairs)
+    for e in effects:
+        e.linearise(pos, stiff)
+    d = _initial_displacement(rhs, alpha, h, drag, stiff.forces)
+    cg_total = 0
     for it in range(newton_max):
         y = pos + d
-        _linearise(y, radii, lengths, periodic, pairs, npairs, walls, f_ref, r_ref_factor,
-                   forces, unit, kn, kw)
-        for i in range(n):
-            for k in range(3):
-                g[i, k] = drag[i] * (alpha * d[i, k] - rhs[i, k]) - h * forces[i, k]
-                pre[i, k] = diag_m[i]
-            pre[i, 1] += h * kw[i]
-        for p in range(npairs):
-            if kn[p] > 0.0:
-                for k in range(3):
-                    c = h * kn[p] * unit[p, k] * unit[p, k]
-                    pre[pairs[p, 0], k] += c
-                    pre[pairs[p, 1], k] += c
-        # CG for (diag + h B) x = -g
-        rr0 = 0.0
-        for i in range(n):
-            for k in range(3):
-                x[i, k] = 0.0
-                r[i, k] = -g[i, k]
-                z[i, k] = r[i, k] / pre[i, k]
-                q[i, k] = z[i, k]
-                rr0 += r[i, k] * r[i, k]
-        rz = np.sum(r * z)
-        target = (1e-3 * tol * alpha * drag.min()) ** 2
-        for cg in range(cg_max):
-            if np.sum(r * r) <= target:
-                break
-            _apply(q, diag_m, h, pairs, npairs, unit, kn, kw, ap)
-            step = rz / np.sum(q * ap)
-            for i in range(n):
-                for k in range(3):
-                    x[i, k] += step * q[i, k]
-                    r[i, k] -= step * ap[i, k]
-                    z[i, k] = r[i, k] / pre[i, k]
-            rz_new = np.sum(r * z)
-            beta = rz_new / rz
-            rz = rz_new
-            for i in range(n):
-                for k in range(3):
-                    q[i, k] = z[i, k] + beta * q[i, k]
-            cg_total += 1
-        worst = 0.0
-        for i in range(n):
-            for k in range(3):
-                d[i, k] += x[i, k]
-                worst = max(worst, abs(x[i, k]))
+        stiff.reset()
+        for e in effects:
+            e.linearise(y, stiff)
+        worst, cgs = _newton_correction(d, rhs, alpha, h, drag, stiff.forces, pairs, npairs, stiff.unit,
+                                        stiff.kn, stiff.kw, tol, cg_max)
+        cg_total += cgs
         if not np.isfinite(worst):
             return d, it + 1, cg_total, False
         if worst <= tol:
@@ -528,14 +434,10 @@ class Stepper:
                 self.nlist.build(pos)
 
     def _guard(self, pos, disp, h):
+        """Largest guard term of the effects for displacement ``disp`` (> 1 refuses the step)."""
         self._refresh(pos, disp)
-        pairs = self.nlist.pairs if self.force_effects else np.zeros((0, 2), np.int64)
-        npairs = self.nlist.npairs if self.force_effects else 0
-        walls = self.config.walls and "contact" in self.config.effects
         m = 0.0 if self.imex else self.config.contact_mobility
-        return _guard_ratio(pos, disp, self.radii, self.lengths, self.periodic, pairs, npairs,
-                            walls, R_REF_FACTOR - 2.0, self.config.guard_fraction, h,
-                            self.config.f_ref, m)
+        return max((e.guard(pos, disp, h, m) for e in self.force_effects), default=0.0)
 
     def explicit_part(self, ev):
         """E = V - M0 F_c: the FCM velocity less the free-draining response to the
@@ -546,12 +448,9 @@ class Stepper:
         """Newton for  alpha d - h M0 F_c(pos + d) = rhs;  None if it does not converge."""
         nl = self.nlist
         self._refresh(pos, rhs / alpha)
-        walls = self.config.walls and "contact" in self.config.effects
-        d, its, cgs, ok = _imex_newton(pos, np.ascontiguousarray(rhs), alpha, h, self.radii,
-                                       self.lengths, self.periodic, nl.pairs, nl.npairs, walls,
-                                       self.config.f_ref, R_REF_FACTOR,
-                                       self.NEWTON_TOL * self.radii.min(), self.NEWTON_MAX,
-                                       self.CG_MAX)
+        d, its, cgs, ok = imex_newton(self.force_effects, pos, np.ascontiguousarray(rhs), alpha, h, self.radii,
+                                      nl.pairs, nl.npairs, self.NEWTON_TOL * self.radii.min(), self.NEWTON_MAX,
+                                      self.CG_MAX)
         self.newton_iterations += its
         self.newton_cg_iterations += cgs
         if not ok:

@@ -161,6 +161,13 @@ def normal_stresses(path, frames=None, dy=0.25, wall_margin=2.0):
     mean["N2"] = mean["sigma22"] - mean["sigma11"]
     mean["particle_pressure"] = -(mean["sigma11"] + mean["sigma22"] + mean["sigma33"]) / 3.0
     out = {n: float(np.mean(v[sel])) for n, v in mean.items()}
+    # frame-to-frame scatter of the bulk values (frames are correlated: a lower bound of the error)
+    per = {n: prof.field(n, "all")[sel].mean(axis=0) for n in ("sigma11", "sigma22", "sigma33", "pressure")}
+    per["N1"] = per["sigma33"] - per["sigma22"]
+    per["N2"] = per["sigma22"] - per["sigma11"]
+    nf = prof.gamma.size
+    for n, v in per.items():
+        out[n + "_stderr"] = float(np.std(v, ddof=1) / np.sqrt(nf)) if nf > 1 else float("nan")
     out["sigma_w"] = float(prof.attrs.get("sigma_w", float("nan")))
     out["profiles"] = dict(mean, y=y)
     return out
