@@ -20,8 +20,6 @@ reference (P3, 1024 elements, tol 1e-10) and reported.
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -32,6 +30,8 @@ from scipy.integrate import solve_ivp
 
 from continuum import closures
 from continuum.sbm import ChannelSBM, SBMNumerics, SBMParams
+
+from machine import machine  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 STRAINS = np.array([0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 300.0, 400.0])
@@ -120,18 +120,6 @@ def run_fv(n, rtol, repeat=1):
     phi = np.array([np.interp(Y, yc, np.concatenate([[1.5 * s[0] - 0.5 * s[1]], s, [1.5 * s[-1] - 0.5 * s[-2]]]))
                     for s in sol.y.T])
     return phi, best, sol.nfev
-
-
-def machine():
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()}-core CPU container ({cpu}), shared with other work; Python {platform.python_version()}"
 
 
 def main():

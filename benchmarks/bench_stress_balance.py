@@ -2,7 +2,7 @@
 normal stresses.
 
     python benchmarks/bench_stress_balance.py [--out out/stress_balance] [--parts shear,dilute,normal]
-        [--develop 20] [--measure 8] [--seeds 6] [--extra RUN ...]
+        [--develop 20] [--measure 16] [--seeds 6] [--extra RUN ...]
 
 shear:  cases/small_mono_fcm.toml (h = 5 a, phi_B = 0.4) developed with monopoles to strain
         --develop, then reseeded (jiggle of the paper's rms, particles.reseed) into the same
@@ -22,27 +22,15 @@ Writes benchmarks/results/stress_balance.md and stress_balance.png.
 from __future__ import annotations
 
 import argparse
-import platform
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from machine import machine  # noqa: E402  (benchmarks/machine.py)
+
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def machine():
-    import os
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.machine()}, {cpu}, {os.cpu_count()} cores"
 
 
 def shear_runs(out, develop, measure):
@@ -220,7 +208,7 @@ def main():
     ap.add_argument("--out", default="out/stress_balance")
     ap.add_argument("--parts", default="shear,dilute,normal")
     ap.add_argument("--develop", type=float, default=20.0)
-    ap.add_argument("--measure", type=float, default=8.0)
+    ap.add_argument("--measure", type=float, default=16.0)
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--extra", nargs="*", default=[], help="run folders whose bulk normal stresses to add")
     ap.add_argument("--extra-from", type=float, default=10.0, help="first strain of the --extra frames")
@@ -229,9 +217,9 @@ def main():
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cmd = "python benchmarks/bench_stress_balance.py " + " ".join(
-        a for a in __import__("sys").argv[1:])
+        a for a in sys.argv[1:])
     lines = ["# Stress bookkeeping of the FCM truth", "",
-             f"Command: `{cmd.strip()}`; machine: {machine()} (shared container), "
+             f"Command: `{cmd.strip()}`; machine: {machine()}, "
              f"{time.strftime('%Y-%m-%d %H:%M')}.", ""]
     figs = {}
     normal_runs = []
