@@ -193,7 +193,12 @@ def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, s
 
         cluster = None
         if scheduler:
-            client = Client(scheduler, timeout="30s")
+            try:
+                client = Client(scheduler, timeout="30s")
+            except (OSError, ValueError, TypeError) as exc:
+                raise EnsembleError(f"cannot reach the Dask scheduler {scheduler!r} ({type(exc).__name__}: "
+                                    f"{str(exc).splitlines()[0] if str(exc) else 'no answer'}); allowed: the address "
+                                    "of a running scheduler (e.g. tcp://host:8786), or none for a LocalCluster") from None
             where = f"scheduler {scheduler}"
         else:
             n = workers or max(1, min(members, os.cpu_count() or 1))

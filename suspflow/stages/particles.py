@@ -115,6 +115,12 @@ def validate(scene):
     if packed > PACKING_LIMIT:
         raise scene.error("suspension", "phi_B", sus["phi_B"],
                           f"<= {PACKING_LIMIT / 1.005**3:.4f} (random start with inflation cannot pack more)")
+    sched = p["scheduler"]
+    if sched and ":" not in sched:
+        raise scene.error("particles", "scheduler", sched, "a Dask scheduler address such as tcp://host:8786 or "
+                          "host:8786, or empty for a LocalCluster")
+    if sched and p["members"] < 2:
+        raise scene.error("particles", "scheduler", sched, "empty unless members >= 2 (one run needs no cluster)")
     if cfg.output_every > cfg.strain:
         raise scene.error("particles", "output_every", cfg.output_every, f"<= strain ({cfg.strain:g})")
 

@@ -126,6 +126,8 @@ HAND_SCENES = [
     (SYSTEM + "[sbm]\nn_strains = 100001\nny_out = 100001\n", "would need about"),
     ("[channel]\nH_y = 10.0\nL_x = 1e6\nL_z = 1e6\n[suspension]\nphi_B = 0.4\n[particles]\n", "would need about"),
     (FCM_SYSTEM + "[particles]\ngrid_spacing = 1e-4\n", "would need about"),
+    (FCM_SYSTEM + "[particles]\nmembers = 2\nscheduler = 'nonsense'\n", "scheduler address"),
+    (FCM_SYSTEM + "[particles]\nscheduler = 'tcp://host:8786'\n", "unless members >= 2"),
     ("[channel]\nH_y = 10.0\nL_x = 14.0\nL_z = 14.0\n[suspension]\nkind = 'bidisperse'\nphi_B = 0.4\n"
      "lambda = 1e-4\nbeta = 0.5\n[particles]\n", "would need about"),
     (SYSTEM + "[data]\n[recover]\nmesh = [100000, 100000]\n", "mesh"),

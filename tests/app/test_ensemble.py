@@ -168,3 +168,15 @@ def test_reseeded_members_start_from_the_jiggled_snapshot(tmp_path):
         assert abs(t["observables/strain/value"][0] - 0.03) < 0.005
         t.close()
     assert (tmp_path / "seq" / "separation.csv").read_text().startswith("strain,member_0,member_1")
+
+
+@pytest.mark.slow
+def test_an_unreachable_scheduler_is_one_line_and_writes_nothing(tmp_path, capsys):
+    """Dask gives up after its 30 s connect timeout; the command says which address and what is allowed."""
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(SCENE.format(strain=0.02))
+    code, out, err = run_cli(["ensemble", scene, "-o", tmp_path / "ens", "--members", "2",
+                              "--scheduler", "tcp://127.0.0.1:1"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "cannot reach the Dask scheduler 'tcp://127.0.0.1:1'" in err and "allowed:" in err
+    assert not (tmp_path / "ens").exists()
