@@ -2,7 +2,7 @@
 normal stresses.
 
     python benchmarks/bench_stress_balance.py [--out out/stress_balance] [--parts shear,dilute,normal]
-        [--develop 20] [--measure 16] [--seeds 6] [--extra RUN ...]
+        [--develop 20] [--measure 32] [--seeds 6] [--extra RUN ...]
 
 shear:  cases/small_mono_fcm.toml (h = 5 a, phi_B = 0.4) developed with monopoles to strain
         --develop, then reseeded (jiggle of the paper's rms, particles.reseed) into the same
@@ -208,7 +208,7 @@ def main():
     ap.add_argument("--out", default="out/stress_balance")
     ap.add_argument("--parts", default="shear,dilute,normal")
     ap.add_argument("--develop", type=float, default=20.0)
-    ap.add_argument("--measure", type=float, default=16.0)
+    ap.add_argument("--measure", type=float, default=32.0)
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--extra", nargs="*", default=[], help="run folders whose bulk normal stresses to add")
     ap.add_argument("--extra-from", type=float, default=10.0, help="first strain of the --extra frames")
