@@ -1,7 +1,7 @@
 """Stress bookkeeping of the FCM truth (issue 12 item 2): total shear stress, dilute viscosity,
 normal stresses.
 
-    python benchmarks/bench_stress_balance.py [--out out/stress_balance] [--parts shear,dilute,normal]
+    python benchmarks/bench_stress_balance.py [--out out/stress_balance] [--parts shear,dilute,lubrication,normal]
         [--develop 20] [--measure 32] [--seeds 6] [--extra RUN ...]
 
 shear:  cases/small_mono_fcm.toml (h = 5 a, phi_B = 0.4) developed with monopoles to strain
@@ -14,6 +14,7 @@ shear:  cases/small_mono_fcm.toml (h = 5 a, phi_B = 0.4) developed with monopole
 dilute: phi_B = 0.05, h = 10 a, 20 a x 20 a periodic, stresslets, --seeds random starts, 0.5
         strain each: relative viscosity Q_0 / Q against 1 + 2.5 phi + 5.2 phi^2, and against the
         same law applied to the measured phi(y) (its particle-free wall layers).
+lubrication: the total shear stress of a short run with and without the lubrication effect.
 normal: bulk (more than 2 a from the walls) particle stresses of the stresslet part: Pi, sigma22,
         N1, N2; and of each --extra run folder (e.g. the medium bidisperse ensemble members).
 Writes benchmarks/results/stress_balance.md and stress_balance.png.
@@ -158,6 +159,36 @@ def dilute_part(out, seeds, lines):
               "the rare contact forces): the viscosity is the stresslets'.", ""]
 
 
+def lubrication_part(out, lines):
+    """The same balance with the lubrication effect: a short run from a random start (its cost is
+    40-66 times a step without), with and without lubrication."""
+    from particles import stress_balance as sb
+    from particles.dynamics import SimConfig, simulate
+
+    lines += ["## Total shear stress with lubrication", "",
+              "phi_B = 0.3, H_y = 10 a, 10 a x 10 a, walls, contact, stresslets, with and without the lubrication "
+              "effect, 0.06 strain units from the same random start (frames every 0.01). With lubrication the "
+              "written stress includes the lubrication stress (pair and wall forces' virials, docs/lubrication.md) "
+              "and the fluid is solved with the lubrication forces. Errors as above (odd part, / sigma_w).", "",
+              "| effects | frames | error > 1 a | error > 2.5 a | resolved wall stress / sigma_w | seconds |",
+              "|---|---|---|---|---|---|"]
+    for eff in (("walls", "contact", "stresslets"), ("walls", "contact", "stresslets", "lubrication")):
+        cfg = SimConfig(L_x=10.0, H_y=10.0, L_z=10.0, f_D=0.1152, kind="monodisperse", phi_B=0.3, effects=eff,
+                        dt=4e-3, strain=0.06, output_every=0.01, checkpoint_every=1.0, inflation_steps=50,
+                        planner="estimate")
+        run = out / ("lubrication" if "lubrication" in eff else "no_lubrication")
+        t0 = time.perf_counter()
+        simulate(cfg, run, progress=False)
+        bal = sb.shear_balance(run / "trajectory.h5")
+        lines.append(f"| {', '.join(eff)} | {bal['frames'].size} | {sb.balance_error(bal):.4f} | "
+                     f"{sb.balance_error(bal, margin=2.5):.4f} | {bal['wall_stress'] / bal['sigma_w']:.4f} | "
+                     f"{time.perf_counter() - t0:.0f} |")
+    lines += ["", "With lubrication the fluid's resolved wall stress is well below sigma_w: the wall-particle "
+              "lubrication forces carry the rest (the stress of the unresolved gap). Their virial is spread over "
+              "the sphere by the phasic average, not over the gap between wall and sphere, so the balance misses "
+              "within the first 2.5 a and holds beyond.", ""]
+
+
 def normal_part(runs, lines):
     from particles import stress_balance as sb
 
@@ -206,7 +237,7 @@ def plot(figs, path):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/stress_balance")
-    ap.add_argument("--parts", default="shear,dilute,normal")
+    ap.add_argument("--parts", default="shear,dilute,lubrication,normal")
     ap.add_argument("--develop", type=float, default=20.0)
     ap.add_argument("--measure", type=float, default=32.0)
     ap.add_argument("--seeds", type=int, default=6)
@@ -228,6 +259,8 @@ def main():
         normal_runs.append(("small mono, stresslets", meas / "trajectory.h5", fr, lo, hi))
     if "dilute" in parts:
         dilute_part(out, args.seeds, lines)
+    if "lubrication" in parts:
+        lubrication_part(out, lines)
     if "normal" in parts:
         for run in args.extra:
             traj = Path(run) / "trajectory.h5"

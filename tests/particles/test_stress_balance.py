@@ -91,3 +91,16 @@ def test_a_periodic_run_has_no_channel_profile(tmp_path):
     simulate(cfg, tmp_path / "p", steps=3, progress=False)
     with pytest.raises(RunError, match="triply periodic"):
         sb.fluid_profiles(tmp_path / "p" / "trajectory.h5")
+
+
+@pytest.mark.slow
+def test_the_lubrication_stress_balances_beyond_the_wall_layers(tmp_path):
+    """With the lubrication effect (about 2 min: every step is a GMRES of FCM solves) the written stress,
+    which then includes the lubrication forces' virials, closes the balance beyond 2.5 a (measured
+    2 %), and the fluid's resolved wall stress falls well below sigma_w (the gap stress is the
+    lubrication's)."""
+    traj = _run(tmp_path, "lub", strain=0.06, output_every=0.01,
+                effects=("walls", "contact", "stresslets", "lubrication"))
+    bal = sb.shear_balance(traj)
+    assert sb.balance_error(bal, margin=2.5) < 0.05
+    assert bal["wall_stress"] < 0.8 * bal["sigma_w"]
