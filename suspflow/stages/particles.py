@@ -103,9 +103,15 @@ def validate(scene):
                           f"<= {bound:.4g} (contact law: neighbours in the wall shear rate f_D h may "
                           f"approach by at most guard_fraction x 0.01 a per step)")
     need, n_est, n_grid = memory_estimate(cfg)
-    check_memory(scene, "particles", need,
-                 f"{n_est:.3g} particles, {n_grid:.3g} grid points at grid_spacing {cfg.grid_spacing:g}",
-                 "a smaller box ([channel] L_x, L_z, H_y), a larger grid_spacing or lambda")
+    import os
+
+    # an ensemble on this machine's LocalCluster runs one member per core at once
+    together = min(int(p["members"]), os.cpu_count() or 1) if not p["scheduler"] else 1
+    check_memory(scene, "particles", need * together,
+                 f"{n_est:.3g} particles, {n_grid:.3g} grid points at grid_spacing {cfg.grid_spacing:g}"
+                 + (f", {together} members at once" if together > 1 else ""),
+                 "a smaller box ([channel] L_x, L_z, H_y), a larger grid_spacing or lambda"
+                 + (", or fewer members" if together > 1 else ""))
     from particles.initial import composition
 
     comp = composition(cfg.L_x, cfg.H_y, cfg.L_z, cfg.phi_B, cfg.kind, cfg.lam, cfg.beta)
