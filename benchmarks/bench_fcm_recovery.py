@@ -50,6 +50,9 @@ ODD = ("flux", "sigma12", "sigma23")
 def symmetrised(prof):
     """The profiles averaged with their mirror image about y = h (flux and shear stresses odd), which
     halves the noise variance of a symmetric channel; the _stderr fields are dropped."""
+    from continuum.conservation import mirror_operator
+
+    mirror = mirror_operator(prof.y, float(prof.attrs["H_y"]))  # P a = (a + its mirror image) / 2
     out = prof
     for sp in prof.species:
         new = {}
@@ -57,7 +60,7 @@ def symmetrised(prof):
             if n.endswith("_stderr"):
                 continue
             a = prof.field(n, sp)
-            new[n] = 0.5 * (a - a[::-1]) if n in ODD else 0.5 * (a + a[::-1])
+            new[n] = a - mirror @ a if n in ODD else mirror @ a
         out = out.with_fields(sp, new)
     return out
 

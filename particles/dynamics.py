@@ -385,10 +385,9 @@ class Stepper:
         self.newton_iterations = 0
         self.newton_cg_iterations = 0
 
-    def evaluate(self, pos):
-        """Velocities, stresslets and contact stresses at ``pos``."""
+    def effect_forces(self, pos):
+        """(forces (N, 3), their stress (N, 3, 3), active contacts) of the force effects at ``pos``."""
         n = pos.shape[0]
-        t0 = _time.perf_counter()
         forces = np.zeros((n, 3))
         stress = np.zeros((n, 3, 3))
         contacts = 0
@@ -396,6 +395,13 @@ class Stepper:
             self.nlist.update(pos)
             for effect in self.force_effects:
                 contacts += effect(pos, forces, stress)
+        return forces, stress, contacts
+
+    def evaluate(self, pos):
+        """Velocities, stresslets and contact stresses at ``pos``."""
+        t0 = _time.perf_counter()
+        forces, stress, contacts = self.effect_forces(pos)
+        if self.force_effects:
             p, w = _min_gaps(pos, self.radii, self.lengths, self.periodic, self.nlist.pairs,
                              self.nlist.npairs, self.config.walls)
             self.min_pair, self.min_wall = min(self.min_pair, p), min(self.min_wall, w)

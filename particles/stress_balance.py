@@ -70,12 +70,7 @@ def fluid_profiles(path, frames=None, planner="FFTW_ESTIMATE"):
     wall = np.zeros((idx.size, 2))
     for col, f in enumerate(idx):
         pos = np.ascontiguousarray(t["position"][f], dtype=np.float64)
-        forces = np.zeros_like(pos)
-        stress = np.zeros((pos.shape[0], 3, 3))
-        if stepper.force_effects:
-            stepper.nlist.build(pos)
-            for effect in stepper.force_effects:
-                effect(pos, forces, stress)
+        forces = stepper.effect_forces(pos)[0]
         res = mobility.solve(pos, forces, body_force=stepper.body_force, fluid=True)
         if U is None:
             y = res.fluid.y
@@ -99,8 +94,11 @@ def shear_balance(path, frames=None, dy=0.25, fluid=None):
     tau_p = prof.field("sigma23", "all").mean(axis=1)
     sw = fl["config"].f_D * h
     total = tau_f + tau_p
+    from continuum.conservation import mirror_operator
+
+    mirror = mirror_operator(y, 2.0 * h)  # averages with the mirror image about y = h
     return {"y": y, "fluid": tau_f, "particle": tau_p, "total": total,
-            "antisymmetric": 0.5 * (total - total[::-1]),
+            "antisymmetric": total - mirror @ total,
             "offset": float(np.mean(total)), "expected": sw * (1.0 - y / h), "sigma_w": sw, "h": h,
             "wall_stress": float(np.mean(np.abs(fl["wall_stress"]))), "frames": fl["frames"],
             "phi": prof.field("phi", "all").mean(axis=1)}

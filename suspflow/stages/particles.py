@@ -9,6 +9,7 @@ averages, continuum.profiles layout).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from continuum.settings import spec
@@ -103,8 +104,6 @@ def validate(scene):
                           f"<= {bound:.4g} (contact law: neighbours in the wall shear rate f_D h may "
                           f"approach by at most guard_fraction x 0.01 a per step)")
     need, n_est, n_grid = memory_estimate(cfg)
-    import os
-
     # an ensemble on this machine's LocalCluster runs one member per core at once
     together = min(int(p["members"]), os.cpu_count() or 1) if not p["scheduler"] else 1
     check_memory(scene, "particles", need * together,
