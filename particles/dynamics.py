@@ -81,7 +81,8 @@ CONTACT_SCHEMES = ("imex", "explicit")
 IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets", "lubrication")
 
 
-from .errors import RunError  # noqa: E402
+from .errors import BackendError, RunError  # noqa: E402
+from .torch_fcm import BACKENDS, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: E402
 from continuum.settings import REQUIRED, check_settings, setting, system_setting  # noqa: E402
 
 
@@ -131,6 +132,12 @@ class SimConfig:
                                      "identical without any file, slower transforms) or 'measure' (FFTW_MEASURE "
                                      "planned by each run: separate runs differ in round-off)",
                            choices=planning.PLANNERS)
+    backend: str = setting("numba", "FCM spreading, Stokes solve and interpolation: 'numba' (Numba kernels + FFTW, "
+                                    "CPU, float64) or 'torch' (torch operations on `device`)", choices=BACKENDS)
+    device: str = setting("cpu", "where the torch backend runs: 'cpu' or 'cuda' (torch's current CUDA device)",
+                          choices=("cpu", "cuda"))
+    precision: str = setting("float64", "grid arithmetic of the torch backend (float32: tol >= 1e-5)",
+                             choices=PRECISIONS)
 
     def to_dict(self):
         d = dataclasses.asdict(self)
@@ -174,9 +181,17 @@ def default_mobility(config, radii, fftw_flag=None):
 
     box = particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls)
     flag = fftw_flag or planning.FFTW_FLAGS[config.planner]
+    # the lubrication GMRES's default 1e-8 is out of float32's reach: ask it for the float32 floor
+    kw = {"lubrication_tol": FLOAT32_TOL_FLOOR} if config.precision == "float32" else {}
     return particles.Mobility(box, radii, grid_spacing=config.grid_spacing,
                               stresslets="stresslets" in config.effects, tol=config.tol, planner=flag,
-                              lubrication="lubrication" in config.effects)
+                              lubrication="lubrication" in config.effects, backend=config.backend,
+                              device=config.device, precision=config.precision, **kw)
+
+
+def backend_label(config):
+    """'numba (cpu, float64)' or 'torch (cuda, float32)': what the progress line and summary name."""
+    return f"{config.backend} ({config.device}, {config.precision})"
 
 
 def mobility_plan_key(config, radii):
@@ -520,7 +535,7 @@ class Stepper:
 CHECKPOINT = "checkpoint.h5"
 TRAJECTORY = "trajectory.h5"
 WISDOM = "fftw_wisdom.pkl"
-RESUME_FREE_KEYS = ("strain",)
+RESUME_FREE_KEYS = ("strain", "backend", "device", "precision")
 #: Values of keys added after a run could have started: a checkpoint without the key
 #: was written with this value (runs before the planner key measured their own plans).
 LEGACY_DEFAULTS = {"planner": "measure"}
@@ -572,6 +587,15 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     and ``checkpoint.h5``; an existing checkpoint in ``out`` is resumed.
     """
     check_settings(config, RunError, "SimConfig: ")
+    try:
+        check_backend(config.backend, config.device, config.precision,
+                      tols=[("tol", config.tol if "stresslets" in config.effects else None)])
+        if config.backend == "torch":
+            from .torch_fcm import resolve_device
+
+            resolve_device(config.device)
+    except BackendError as exc:
+        raise RunError(str(exc)) from None
     if "lubrication" in config.effects and config.kind != "monodisperse":
         raise RunError("effect 'lubrication': unequal radii are not supported yet; allowed: a monodisperse "
                        "suspension, or effects without 'lubrication'")
@@ -611,7 +635,12 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
                            config.inflation_steps)
         state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
         init_seconds = _time.perf_counter() - t_start
-    if mobility_factory is None:
+    if mobility_factory is None and config.backend == "torch":
+        try:
+            mobility, plan_info = default_mobility(config, comp.radii), {"planner": None}
+        except BackendError as exc:
+            raise RunError(str(exc)) from None
+    elif mobility_factory is None:
         mobility, plan_info = planning.plan(config.planner,
                                             lambda flag: default_mobility(config, comp.radii, flag),
                                             run_wisdom=out / WISDOM, key=mobility_plan_key(config, comp.radii))
@@ -668,7 +697,8 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
                 now = _time.perf_counter()
                 if now - last_bar > 0.5:
                     rate = (state.step - step0) / max(now - t_dyn, 1e-9)
-                    bar.set_postfix_str(f"step {state.step}, {rate:.1f} steps/s", refresh=False)
+                    bar.set_postfix_str(f"step {state.step}, {rate:.1f} steps/s, {backend_label(config)}",
+                                        refresh=False)
                     last_bar = now
                 bar.update(min(state.strain, strain_target) - min(before, strain_target))
         _checkpoint(ckpt_path, state, stepper, comp, config)
@@ -691,7 +721,7 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         f"CG iterations per solve: {stepper.cg_iterations / max(stepper.solves, 1):.2f}"
         + (f", lubrication GMRES iterations per step: {stepper.lubrication_iterations / max(stepper.solves, 1):.2f}"
            if "lubrication" in config.effects else ""),
-        f"particle-steps/s: {rate:.1f}",
+        f"particle-steps/s: {rate:.1f} (backend {backend_label(config)})",
         f"wrote: {traj_path} ({writer.frames} frames), {ckpt_path}",
     ]
     if writer.roundoff_changes:

@@ -9,3 +9,8 @@ class RunError(ValueError):
 class ConvergenceWarning(UserWarning):
     """An iterative solve (the stresslet conjugate gradients) stopped before its tolerance; the
     message names the iterations and the residual it reached."""
+
+
+class BackendError(ValueError):
+    """A backend, device or precision that cannot run the problem as asked (no CUDA device, too
+    little device memory, a tolerance float32 cannot reach); the message names what is allowed."""

@@ -117,12 +117,23 @@ class Mobility:
     lubrication : add the near-field squeeze resistance FCM does not resolve (particles.lubrication):
         ``solve`` then returns the velocities with F = applied + lubrication forces, solved together
         (GMRES on (I - M L) U = M F, each iteration one mobility solve, to ``lubrication_tol``).
+    backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
+        spreading, Stokes solve and interpolation as torch operations, on ``device``).
+    device : "cpu", "cuda" or "cuda:N" (torch backend only).
+    precision : "float64" or "float32" (the torch backend's grid arithmetic; the CG and the
+        results stay float64). float32 refuses tolerances below particles.torch_fcm.FLOAT32_TOL_FLOOR.
     """
 
     def __init__(self, box: Box, radii, grid_spacing: float | None = None, stresslets: bool = True,
                  tol: float = 1e-2, mu: float = 1.0, support: float = 4.0, max_iter: int = 200,
                  threads: int | None = None, planner: str = "FFTW_MEASURE", lubrication: bool = False,
-                 lubrication_tol: float = 1e-8):
+                 lubrication_tol: float = 1e-8, backend: str = "numba", device: str = "cpu",
+                 precision: str = "float64"):
+        from .torch_fcm import check_backend
+
+        check_backend(backend, device, precision,
+                      tols=[("tol", tol if stresslets else None),
+                            ("lubrication_tol", lubrication_tol if lubrication else None)])
         radii = np.atleast_1d(np.asarray(radii, dtype=np.float64))
         if radii.ndim != 1 or np.any(~np.isfinite(radii)) or np.any(radii <= 0):
             raise ValueError("radii must be a 1-D array of positive radii")
@@ -138,6 +149,7 @@ class Mobility:
         self.max_iter = int(max_iter)
         self.stresslets = bool(stresslets)
         self.support = float(support)
+        self.backend, self.device, self.precision = backend, device, precision
         self.lubrication = bool(lubrication)
         self.lubrication_tol = float(lubrication_tol)
         self._lub_correction = None
@@ -153,10 +165,20 @@ class Mobility:
         self.sigma_m = radii * K.MONOPOLE_WIDTH
         self.sigma_d = radii * K.DIPOLE_WIDTH
         self.trunc = self.support * self.sigma_m
-        self.stokes = StokesSolver(box, grid_spacing, mu=mu, pad=rmax, threads=self.threads, planner=planner)
-        g = self.stokes.grid
+        self._torch = None
+        if backend == "torch":
+            g = StokesGrid(box, grid_spacing, rmax)
+            self.stokes = None
+        else:
+            self.stokes = StokesSolver(box, grid_spacing, mu=mu, pad=rmax, threads=self.threads, planner=planner)
+            g = self.stokes.grid
         self.grid = g
         self.half = int(max(np.ceil(rmax / h - 1e-12) for h in g.spacing))
+        if backend == "torch":
+            from .torch_fcm import TorchFCM
+
+            self._torch = TorchFCM(box, g, self.sigma_m, self.sigma_d, self.trunc, self.half, self.mu,
+                                   device=device, precision=precision)
         w = 2 * self.half + 1
         self._idx = np.zeros((self.n, 3, w), dtype=np.int64)
         self._gm = np.zeros((self.n, 3, w))
@@ -205,6 +227,10 @@ class Mobility:
         if self.box.walls and self.n and (pos[:, 1].min() < 0.0 or pos[:, 1].max() > self.box.H_y):
             raise ValueError("particle centres must lie between the walls, 0 <= y <= ly")
         t = time.perf_counter()
+        if self._torch is not None:
+            self._torch.set_positions(pos)
+            self._tick("weights", t)
+            return pos
         K.envelope_weights(pos, self.sigma_m, self.sigma_d, self.trunc, self.grid.spacing, self._nodes,
                            self.half, self._idx, self._gm, self._gd, self._dgd, self._cells)
         K.sort_by_cell(self._cells, self.grid.nx, self._order, self._start)
@@ -217,6 +243,9 @@ class Mobility:
 
     def _stokes(self, forces, dipoles, body_force, gradient=True):
         """One spread-solve-interpolate; returns velocities, gradient tensors, wall stress."""
+        if self._torch is not None:
+            self._nsolves += 1
+            return self._torch.stokes(forces, dipoles, body_force, gradient=gradient, timings=self._timings)
         st = self.stokes
         t = time.perf_counter()
         st.force[...] = 0.0
@@ -345,7 +374,9 @@ class Mobility:
             dip = np.ascontiguousarray(stresslets if dip0 is None else stresslets + dip0)
             self._stokes(forces, dip, body, gradient=False)
             x, y, z = self.grid.coordinates()
-            res.fluid = FluidField(x, y, z, self.stokes.velocity[:, :, : self.grid.ny, :].copy())
+            u = (self._torch.fluid_velocity() if self._torch is not None
+                 else self.stokes.velocity[:, :, : self.grid.ny, :].copy())
+            res.fluid = FluidField(x, y, z, u)
         res.solves = self._nsolves
         self._timings["total"] = time.perf_counter() - t_all
         res.timings = dict(self._timings)

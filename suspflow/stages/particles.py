@@ -126,8 +126,27 @@ def validate(scene):
                           "host:8786, or empty for a LocalCluster")
     if sched and p["members"] < 2:
         raise scene.error("particles", "scheduler", sched, "empty unless members >= 2 (one run needs no cluster)")
+    if cfg.backend != "numba" or cfg.device != "cpu" or cfg.precision != "float64":
+        _check_backend(scene, cfg, comp)
     if cfg.output_every > cfg.strain:
         raise scene.error("particles", "output_every", cfg.output_every, f"<= strain ({cfg.strain:g})")
+
+
+def _check_backend(scene, cfg, comp):
+    """backend / device / precision: a CUDA device that exists and holds the problem, a tolerance
+    the precision reaches (particles.torch_fcm), before anything is written."""
+    from particles import Box
+    from particles.errors import BackendError
+    from particles.torch_fcm import check_backend, preflight
+
+    try:
+        check_backend(cfg.backend, cfg.device, cfg.precision,
+                      tols=[("tol", cfg.tol if "stresslets" in cfg.effects else None)])
+        if cfg.backend == "torch":
+            preflight(Box(cfg.L_x, cfg.H_y, cfg.L_z, walls=cfg.walls), comp.radii, cfg.grid_spacing,
+                      device=cfg.device, precision=cfg.precision)
+    except BackendError as exc:
+        raise SceneError(f"{scene.path}: [particles] {exc}") from None
 
 
 def run(scene, out, progress=True, steps=None, strain=None, single=False):

@@ -112,6 +112,12 @@ def _scene_cases():
 
 SCENE_CASES = _scene_cases()
 
+def _cuda_present():
+    import torch
+
+    return torch.cuda.is_available()
+
+
 HAND_SCENES = [
     ("[channel\nH_y = 40.0\n", "not valid TOML"),
     ("", "names no stage"),
@@ -128,6 +134,13 @@ HAND_SCENES = [
     (FCM_SYSTEM + "[particles]\ngrid_spacing = 1e-4\n", "would need about"),
     (FCM_SYSTEM + "[particles]\nmembers = 2\nscheduler = 'nonsense'\n", "scheduler address"),
     (FCM_SYSTEM + "[particles]\nscheduler = 'tcp://host:8786'\n", "unless members >= 2"),
+    (FCM_SYSTEM + "[particles]\nbackend = 'jax'\n", "allowed one of"),
+    (FCM_SYSTEM + "[particles]\ndevice = 'cuda'\n", "needs backend 'torch'"),
+    (FCM_SYSTEM + "[particles]\nprecision = 'float32'\n", "needs backend 'torch'"),
+    (FCM_SYSTEM + "[particles]\nbackend = 'torch'\nprecision = 'float32'\ntol = 1e-7\n",
+     "cannot be reached in float32"),
+    *([(FCM_SYSTEM + "[particles]\nbackend = 'torch'\ndevice = 'cuda'\n", "sees no CUDA device")]
+      if not _cuda_present() else []),
     ("[channel]\nH_y = 10.0\nL_x = 14.0\nL_z = 14.0\n[suspension]\nkind = 'bidisperse'\nphi_B = 0.4\n"
      "lambda = 1e-4\nbeta = 0.5\n[particles]\n", "would need about"),
     (SYSTEM + "[data]\n[recover]\nmesh = [100000, 100000]\n", "mesh"),
