@@ -48,6 +48,9 @@ PRECISIONS = ("float64", "float32")
 FLOAT32_TOL_FLOOR = 1e-5
 #: Stencil entries (particles x w^3) handled at once by spreading and interpolation.
 CHUNK = {"cpu": 1 << 21, "cuda": 1 << 24}
+#: Up to this many stencil entries, the flat grid indices (int64) are kept from set_positions
+#: to the next (every CG iteration reuses them) instead of being rebuilt per chunk and solve.
+INDEX_CACHE = {"cpu": 1 << 25, "cuda": 1 << 28}
 #: Fraction of the free device memory a problem may plan to use.
 MEMORY_FRACTION = 0.9
 
@@ -184,7 +187,7 @@ class TorchFCM:
         self._spectral_constants()
         self.velocity = None
         self.wall_gradient = None
-        self.timings = None
+        self._flat_cache = None
 
     # ------------------------------------------------------------------ set-up
     def _t(self, a, dtype=None):
@@ -238,14 +241,26 @@ class TorchFCM:
 
     # ------------------------------------------------------------------ weights
     def set_positions(self, pos):
-        """Envelope factors of every stencil (positions already wrapped and checked)."""
+        """Envelope factors of every stencil (positions already wrapped and checked).
+
+        The particles are held in a spatial order (blocks of about a stencil in x and y, then
+        z, as the Numba interpolation visits them): gathers and scatters of neighbouring
+        stencils then share cache lines (measured on the CPU at N = 6875: 2x faster).
+        """
         torch = self.torch
         p = torch.as_tensor(pos, dtype=torch.float64, device=self.device)
-        sm2 = (self._sig_m ** 2)[:, None]
-        sd2 = (self._sig_d ** 2)[:, None]
+        centre = [torch.floor(p[:, d] / self._spacing[d] + 0.5).to(torch.int64) for d in range(3)]
+        block = max(self.half, 1)
+        key = ((torch.remainder(centre[0], self._nodes[0]) // block) * (self._nodes[1] + 1)
+               + torch.remainder(centre[1], self._nodes[1]) // block) * (self._nodes[2] + 1) \
+            + torch.remainder(centre[2], self._nodes[2])
+        self._perm = perm = torch.argsort(key, stable=True)
+        p = p[perm]
+        sm2 = (self._sig_m[perm] ** 2)[:, None]
+        sd2 = (self._sig_d[perm] ** 2)[:, None]
         cm = 1.0 / torch.sqrt(2.0 * math.pi * sm2)
         cd = 1.0 / torch.sqrt(2.0 * math.pi * sd2)
-        r = self._trunc[:, None]
+        r = self._trunc[perm][:, None]
         idx, gm, gd, dgd = [], [], [], []
         for d in range(3):
             h = self._spacing[d]
@@ -264,15 +279,22 @@ class TorchFCM:
         cast = lambda a: torch.stack(a, 1).to(self.rdtype)  # noqa: E731
         self._gm, self._gd, self._dgd = cast(gm), cast(gd), cast(dgd)     # (N, 3, w)
         self._idx = torch.stack(idx, 1)                                     # (N, 3, w)
+        self._flat_cache = None
+        if self.n * self.width ** 3 <= INDEX_CACHE[self.device.type]:
+            self._flat_cache = self._flat(slice(0, self.n))
         qy = self._quad_y[self._idx[:, 1]]
         self._gm_yq = self._gm[:, 1] * qy
         self._gd_yq = self._gd[:, 1] * qy
         self._dgd_yq = self._dgd[:, 1] * qy
 
     def _flat(self, sl):
+        """Flat grid indices of the stencils of particles ``sl``, (n * w^3,); int64 (index_add_ with
+        int32 indices ran 13x slower on the CPU)."""
+        if self._flat_cache is not None:
+            return self._flat_cache[sl.start * self.width ** 3: sl.stop * self.width ** 3]
         i = self._idx[sl]
         return (i[:, 0, :, None, None] * self._strides[0] + i[:, 1, None, :, None] * self._strides[1]
-                + i[:, 2, None, None, :])
+                + i[:, 2, None, None, :]).reshape(-1)
 
     def _chunks(self):
         step = max(1, self.chunk // self.width ** 3)
@@ -284,46 +306,61 @@ class TorchFCM:
         torch = self.torch
         g = self.grid
         force = torch.zeros((3, g.nx * g.nyp * g.nz), dtype=self.rdtype, device=self.device)
-        f = torch.as_tensor(forces, dtype=self.rdtype, device=self.device)
-        dp = None if dipoles is None else torch.as_tensor(dipoles, dtype=self.rdtype, device=self.device)
-        ein = torch.einsum
+        f = torch.as_tensor(forces, dtype=self.rdtype, device=self.device)[self._perm]
+        dp = None if dipoles is None else torch.as_tensor(dipoles, dtype=self.rdtype, device=self.device)[self._perm]
         for sl in self._chunks():
             gm, gd, dgd = self._gm[sl], self._gd[sl], self._dgd[sl]
-            vals = ein("nc,na,nb,ne->cnabe", f[sl], gm[:, 0], gm[:, 1], gm[:, 2])
+            # separable products built outward (x, then y, then z): cheaper than one einsum
+            alpha = (f[sl].T[:, :, None] * gm[None, :, 0, :])[..., None] * gm[None, :, 1, None, :]
+            vals = alpha[..., None] * gm[None, :, 2, None, None, :]
             if dp is not None:
-                d = dp[sl]
-                beta = (ein("nc,na,nb->cnab", d[:, :, 0], dgd[:, 0], gd[:, 1])
-                        + ein("nc,na,nb->cnab", d[:, :, 1], gd[:, 0], dgd[:, 1]))
-                gamma = ein("nc,na,nb->cnab", d[:, :, 2], gd[:, 0], gd[:, 1])
-                vals = vals + beta[..., None] * gd[None, :, 2, None, None, :] \
-                    + gamma[..., None] * dgd[None, :, 2, None, None, :]
-            force.index_add_(1, self._flat(sl).reshape(-1), vals.reshape(3, -1))
+                d = dp[sl].permute(1, 2, 0)                                      # (3, 3, n)
+                beta = (d[:, 0, :, None] * dgd[None, :, 0, :])[..., None] * gd[None, :, 1, None, :] \
+                    + (d[:, 1, :, None] * gd[None, :, 0, :])[..., None] * dgd[None, :, 1, None, :]
+                gamma = (d[:, 2, :, None] * gd[None, :, 0, :])[..., None] * gd[None, :, 1, None, :]
+                vals += beta[..., None] * gd[None, :, 2, None, None, :]
+                vals += gamma[..., None] * dgd[None, :, 2, None, None, :]
+            force.index_add_(1, self._flat(sl), vals.reshape(3, -1))
         return force.reshape(3, g.nx, g.nyp, g.nz)
 
     # ------------------------------------------------------------------ Stokes
     def _fft_forward(self, force):
         return self.torch.fft.rfftn(force, dim=(1, 2, 3))
 
-    def solve_grid(self, force, body_force):
-        """Velocity (3, nx, nyp, nz) of the grid force; also sets wall_gradient, returns wall stress (2, 3)."""
+    def solve_grid(self, force, body_force, timings=None):
+        """Velocity (3, nx, nyp, nz) of the grid force and the wall stress (2, 3) (None without
+        walls); sets ``wall_gradient``. Phases timed into ``timings`` as the FFTW solver's."""
+        import time
+
         torch = self.torch
         g = self.grid
+        t = time.perf_counter()
         fk = self._fft_forward(force)
+        t = self._tick(timings, "fft", t)
         mean_force = fk[:, 0, 0, 0].real * self.scale
         kf = (self._kx * fk[0] + self._ky * fk[1] + self._kz * fk[2]) * self._inv_k2
         fk = torch.stack([self._green * (fk[0] - self._kx * kf), self._green * (fk[1] - self._ky * kf),
                           self._green * (fk[2] - self._kz * kf)])
+        del kf
         if not self.box.walls:
+            t = self._tick(timings, "green", t)
             self.wall_gradient = None
-            return torch.fft.irfftn(fk, s=(g.nx, g.nyp, g.nz), dim=(1, 2, 3), norm="forward"), None
+            vel = torch.fft.irfftn(fk, s=(g.nx, g.nyp, g.nz), dim=(1, 2, 3), norm="forward")
+            self._tick(timings, "fft", t)
+            return vel, None
         # wall-normal derivative of the periodic part on both walls, every (kx, kz)
         dwall = torch.stack([torch.einsum("cijm,j->cim", fk, self._iky),
                              torch.einsum("cijm,j->cim", fk, self._iky_top)])
+        t = self._tick(timings, "green", t)
         gk = torch.fft.ifft(fk, dim=2, norm="forward")
         del fk
+        t = self._tick(timings, "fft", t)
         wall_stress = self._wall_correction(gk, dwall, mean_force, body_force)
         self.wall_gradient = torch.fft.irfft2(dwall, s=(g.nx, g.nz), dim=(2, 3), norm="forward")
-        return torch.fft.irfft2(gk, s=(g.nx, g.nz), dim=(1, 3), norm="forward"), wall_stress
+        t = self._tick(timings, "wall_correction", t)
+        vel = torch.fft.irfft2(gk, s=(g.nx, g.nz), dim=(1, 3), norm="forward")
+        self._tick(timings, "fft", t)
+        return vel, wall_stress
 
     def _wall_correction(self, gk, dwall, fbar, body):
         """Homogeneous Stokes flow cancelling the periodic solution on both walls (all modes at once)."""
@@ -417,20 +454,21 @@ class TorchFCM:
         grad = torch.empty((self.n, 3, 3), dtype=self.rdtype, device=self.device) if gradient else None
         for sl in self._chunks():
             m = sl.stop - sl.start
-            u = flatvel.index_select(1, self._flat(sl).reshape(-1)).reshape(3, m, self.width, self.width,
-                                                                          self.width)
+            u = flatvel.index_select(1, self._flat(sl)).reshape(3, m, self.width, self.width, self.width)
             gm, gd, dgd = self._gm[sl], self._gd[sl], self._dgd[sl]
-            tm = ein("cnabe,ne->cnab", u, gm[:, 2])
+            tm = (u @ gm[None, :, 2, None, :, None])[..., 0]          # z contracted first
             v[sl] = ein("cnab,na,nb->nc", tm, gm[:, 0], self._gm_yq[sl]) * self.dvol
             if gradient:
-                te = ein("cnabe,ne->cnab", u, gd[:, 2])
-                td = ein("cnabe,ne->cnab", u, dgd[:, 2])
+                te = (u @ gd[None, :, 2, None, :, None])[..., 0]
+                td = (u @ dgd[None, :, 2, None, :, None])[..., 0]
                 grad[sl, :, 0] = -ein("cnab,na,nb->nc", te, dgd[:, 0], self._gd_yq[sl]) * self.dvol
                 grad[sl, :, 1] = -ein("cnab,na,nb->nc", te, gd[:, 0], self._dgd_yq[sl]) * self.dvol
                 grad[sl, :, 2] = -ein("cnab,na,nb->nc", td, gd[:, 0], self._gd_yq[sl]) * self.dvol
         if self.box.walls and self.n:
             self._wall_quadrature(v, grad)
-        return v, grad
+        inv = torch.empty_like(self._perm)
+        inv[self._perm] = torch.arange(self.n, device=self.device)
+        return v[inv], (None if grad is None else grad[inv])
 
     def _wall_quadrature(self, v, grad):
         """Euler-Maclaurin end terms for envelopes that reach a wall (fcm_kernels.wall_quadrature_correction)."""
@@ -472,10 +510,10 @@ class TorchFCM:
         try:
             t = time.perf_counter()
             force = self._spread(forces, dipoles)
-            t = self._tick(timings, "spread", t)
-            vel, wall = self.solve_grid(force, body_force)
+            self._tick(timings, "spread", t)
+            vel, wall = self.solve_grid(force, body_force, timings)
             del force
-            t = self._tick(timings, "fft", t)
+            t = time.perf_counter()
             self.velocity = vel
             v, grad = self._interpolate(vel, gradient)
             out_v = v.to(torch.float64).cpu().numpy()
