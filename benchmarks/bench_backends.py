@@ -115,6 +115,55 @@ def measure(n, stresslets, backend, device, precision, seconds):
                 split=split, grid=f"{g.nx}x{g.nyp}x{g.nz}")
 
 
+STUDY_TOLS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
+
+
+def precision_study(n, kinds, repeats=2):
+    """Work-precision of one stresslet mobility solve at N on each backend and precision: seconds
+    per solve (best of ``repeats``, after a warm-up) and the error of velocities and stresslets
+    against numba at tol 1e-8, over the CG tolerances STUDY_TOLS (float32 stops at its floor)."""
+    from particles import Box, Mobility
+    from particles.torch_fcm import FLOAT32_TOL_FLOOR
+
+    comp, pos = start(n)
+    lx, ly, lz = geometry(n)
+    box = Box(lx, ly, lz, walls=True)
+    rng = np.random.default_rng(1)
+    forces = rng.normal(size=(comp.n, 3))
+    body = (0.0, 0.0, 0.0288)
+    ref = Mobility(box, comp.radii, tol=1e-8, max_iter=400, planner="FFTW_ESTIMATE").solve(pos, forces,
+                                                                                           body_force=body)
+    rows = []
+    for label, backend, device, precision in kinds:
+        for tol in STUDY_TOLS:
+            if precision == "float32" and tol < FLOAT32_TOL_FLOOR:
+                continue
+            mob = Mobility(box, comp.radii, tol=tol, planner="FFTW_ESTIMATE", backend=backend, device=device,
+                           precision=precision)
+            mob.solve(pos, forces, body_force=body)
+            best = math.inf
+            for _ in range(repeats):
+                t = time.perf_counter()
+                res = mob.solve(pos, forces, body_force=body)
+                best = min(best, time.perf_counter() - t)
+            ev = float(np.abs(res.velocities - ref.velocities).max() / np.abs(ref.velocities).max())
+            es = float(np.abs(res.stresslets - ref.stresslets).max() / np.abs(ref.stresslets).max())
+            rows.append(dict(label=label, tol=tol, seconds=best, cg=res.cg_iterations, err_v=ev, err_s=es))
+            print(f"{label:15s} tol {tol:.0e}: {best:.4f} s, CG {res.cg_iterations}, error V {ev:.2e} S {es:.2e}",
+                  flush=True)
+    return rows
+
+
+def study_table(n, rows):
+    out = [f"## Work-precision of one stresslet solve (N = {n}, phi_B = 0.4, walls, from the random start)", "",
+           "Error: max over particles of |value - numba at tol 1e-8| / max |value|; seconds: best of 2 solves after a "
+           "warm-up (cold CG start).", "",
+           "| backend | CG tol | CG it | s/solve | velocity error | stresslet error |", "|---|---|---|---|---|---|"]
+    out += [f"| {r['label']} | {r['tol']:.0e} | {r['cg']} | {r['seconds']:.4f} | {r['err_v']:.2e} | {r['err_s']:.2e} |"
+            for r in rows]
+    return out
+
+
 def estimate(rows, label, n, stresslets):
     """Seconds a measurement would take (warm-up + timing), from this backend's smaller N."""
     done = [r for r in rows if r["label"] == label and r["stresslets"] == stresslets and "per_step" in r]
@@ -166,6 +215,8 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=420.0, help="seconds for the whole run (skips what would not fit)")
     ap.add_argument("--backends", nargs="*", default=None, help="labels to run (default: all this machine has)")
     ap.add_argument("--out", type=Path, default=None, help="results file (default: results/backends_<machine>.md)")
+    ap.add_argument("--study-n", type=int, default=1000,
+                    help="N of the work-precision study of one solve (0: none); runs first")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     kinds = [b for b in backends() if args.backends is None or b[0] in args.backends]
@@ -180,6 +231,9 @@ def main(argv=None):
     out = args.out or RESULTS / f"backends_{name}.md"
     threads = {"numba": int(__import__("numba").config.NUMBA_NUM_THREADS), "torch": torch.get_num_threads()}
     command = " ".join(argv if argv is not None else sys.argv[1:])
+    study_kinds = kinds + [(f"{label}-f32", b, d, "float32") for label, b, d, p in kinds
+                           if b == "torch" and d == "cpu" and p == "float64"]
+    study = precision_study(args.study_n, study_kinds) if args.study_n else []
 
     def write(final):
         lines = ["# FCM step throughput by backend", "",
@@ -193,7 +247,8 @@ def main(argv=None):
                  "numba-cpu' is the ratio of particle-steps/s measured in this run.", "", *table(rows), "",
                  "## Projected wall time of the paper's monodisperse run (N = 6875)", "",
                  f"600 strains x (h / U_z = 20 / 1.28) / dt = {PAPER_STEPS:.3g} steps x (s/step above):", "",
-                 *(projections(rows) or ["- N = 6875 not measured in this run"])]
+                 *(projections(rows) or ["- N = 6875 not measured in this run"]),
+                 *([""] + study_table(args.study_n, study) if study else [])]
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text("\n".join(lines) + "\n")
         out.with_suffix(".json").write_text(json.dumps(rows, indent=1))
