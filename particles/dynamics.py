@@ -597,8 +597,12 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     except BackendError as exc:
         raise RunError(str(exc)) from None
     if "lubrication" in config.effects and config.kind != "monodisperse":
-        raise RunError("effect 'lubrication': unequal radii are not supported yet; allowed: a monodisperse "
-                       "suspension, or effects without 'lubrication'")
+        from .lubrication import Correction
+
+        try:
+            Correction.for_radii(np.array([1.0, config.lam]), config.grid_spacing)
+        except ValueError as exc:
+            raise RunError(f"effect {exc}") from None
     out = pathlib.Path(out)
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: exists and is not a folder; allowed: a new or existing run folder")

@@ -153,14 +153,11 @@ class Mobility:
         self.lubrication = bool(lubrication)
         self.lubrication_tol = float(lubrication_tol)
         self._lub_correction = None
+        grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         if self.lubrication:
             from .lubrication import Correction
 
-            if np.ptp(radii) > 1e-12:
-                raise ValueError("lubrication: unequal radii are not supported yet (the FCM table is for equal "
-                                 "spheres); allowed: monodisperse suspensions")
-            self._lub_correction = Correction()
-        grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
+            self._lub_correction = Correction.for_radii(radii, grid_spacing)
         self.threads = int(threads or nb.config.NUMBA_NUM_THREADS)
         self.sigma_m = radii * K.MONOPOLE_WIDTH
         self.sigma_d = radii * K.DIPOLE_WIDTH

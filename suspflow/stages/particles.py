@@ -84,9 +84,6 @@ def validate(scene):
                               f"effects from {', '.join(IMPLEMENTED_EFFECTS)} ({eff!r} is not implemented yet)")
     if len(set(effects)) != len(effects):
         raise scene.error("particles", "effects", effects, "each effect at most once")
-    if "lubrication" in effects and sus["kind"] != "monodisperse":
-        raise scene.error("particles", "effects", effects, "'lubrication' only for a monodisperse suspension (the "
-                          "lubrication table is for equal spheres)")
     if ("walls" in effects) != bool(ch["walls"]):
         raise scene.error("particles", "effects", effects,
                           f"'walls' in effects exactly when [channel] walls = true (it is {str(ch['walls']).lower()})")

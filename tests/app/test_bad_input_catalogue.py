@@ -148,8 +148,6 @@ HAND_SCENES = [
     (SYSTEM + "[data]\n[recover]\nmethod = 'gnn'\nquadrature = [2048, 2048]\n", "would need about"),
     (SYSTEM + "[data]\n[recover]\nmethod = 'gnn'\nn_bases = 12\nwidth0 = 4096\n", "would need about"),
     (SYSTEM + "[particles]\n", "L_x"),
-    (FCM_SYSTEM.replace("phi_B = 0.3", "kind = 'bidisperse'\nphi_B = 0.3\nlambda = 0.6\nbeta = 0.5")
-     + "[particles]\neffects = ['walls', 'contact', 'lubrication']\n", "only for a monodisperse"),
     (SYSTEM + "[data]\n[recover]\nwindow = [30.0, 10.0, 20.0, 200.0]\n", "window"),
     (SYSTEM + "[data]\n[recover]\ninput = 'nowhere.h5'\n", "input"),
     (SYSTEM + "[data]\n[recover]\nboundary_stress = 'nowhere.csv'\n", "boundary_stress"),

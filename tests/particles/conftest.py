@@ -1,11 +1,12 @@
 """Particles tests: the machine FFTW wisdom directory of planner "wisdom"
-(particles.planning) is a fresh directory of the test session, not the user's cache;
-subprocesses inherit it."""
+(particles.planning) and the cache of bidisperse lubrication tables (particles.lubrication)
+are fresh directories of the test session, not the user's cache; subprocesses inherit them."""
 
 import os
 
 import pytest
 
+from particles.lubrication import CACHE_ENV
 from particles.planning import WISDOM_ENV
 
 
@@ -19,3 +20,15 @@ def session_wisdom_file(tmp_path_factory):
         os.environ.pop(WISDOM_ENV, None)
     else:
         os.environ[WISDOM_ENV] = old
+
+
+@pytest.fixture(autouse=True, scope="session")
+def session_lubrication_cache(tmp_path_factory):
+    old = os.environ.get(CACHE_ENV)
+    path = tmp_path_factory.mktemp("lubrication_tables")
+    os.environ[CACHE_ENV] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop(CACHE_ENV, None)
+    else:
+        os.environ[CACHE_ENV] = old
