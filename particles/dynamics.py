@@ -296,6 +296,24 @@ def _newton_correction(d, rhs, alpha, h, drag, forces, pairs, npairs, unit, kn, 
                 c = h * kn[p] * unit[p, k] * unit[p, k]
                 pre[pairs[p, 0], k] += c
                 pre[pairs[p, 1], k] += c
+    # the pairs in contact (kn != 0), in list order: the CG's pair loop visits only these (the same
+    # operations in the same order as over the whole list, without its inactive entries)
+    m = 0
+    for p in range(npairs):
+        if kn[p] != 0.0:
+            m += 1
+    act_pairs = np.empty((m, 2), dtype=pairs.dtype)
+    act_unit = np.empty((m, 3))
+    act_kn = np.empty(m)
+    m = 0
+    for p in range(npairs):
+        if kn[p] != 0.0:
+            act_pairs[m, 0] = pairs[p, 0]
+            act_pairs[m, 1] = pairs[p, 1]
+            for k in range(3):
+                act_unit[m, k] = unit[p, k]
+            act_kn[m] = kn[p]
+            m += 1
     # CG for (diag + h B) x = -g
     rr0 = 0.0
     for i in range(n):
@@ -310,7 +328,7 @@ def _newton_correction(d, rhs, alpha, h, drag, forces, pairs, npairs, unit, kn, 
     for cg in range(cg_max):
         if np.sum(r * r) <= target:
             break
-        _apply(q, diag_m, h, pairs, npairs, unit, kn, kw, ap)
+        _apply(q, diag_m, h, act_pairs, m, act_unit, act_kn, kw, ap)
         step = rz / np.sum(q * ap)
         for i in range(n):
             for k in range(3):
