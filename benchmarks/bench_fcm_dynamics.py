@@ -24,7 +24,8 @@ approaches. Writes benchmarks/results/fcm_dynamics.md.
     python benchmarks/bench_fcm_dynamics.py --lubrication 95 300 1000
 
 measures particle-steps/s with and without the "lubrication" effect (stresslets on) from the
-same start, and the GMRES iterations per step; it replaces the section "## Lubrication".
+same start, with the GMRES plain and preconditioned, and the GMRES iterations per step; it
+replaces the section "## Lubrication".
 
     python benchmarks/bench_fcm_dynamics.py --planners 95 300 1000 3000 6875 --planners-only
 
@@ -70,7 +71,7 @@ def geometry(n):
     return side, ly, side
 
 
-def measure(n, stresslets, steps, scheme="imex", lubrication=False):
+def measure(n, stresslets, steps, scheme="imex", lubrication=False, preconditioner=True):
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
     if lubrication:
@@ -79,6 +80,7 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False):
     comp = composition(lx, ly, lz, 0.4)
     pos = random_start(comp, cfg.lengths, True, seed=0)
     stepper = Stepper(cfg, comp.radii, default_mobility(cfg, comp.radii))
+    stepper.mobility.lubrication_preconditioner = preconditioner
     state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
     ev = stepper.evaluate(state.positions)
     for _ in range(2):
@@ -250,22 +252,27 @@ def run_lubrication(sizes, argv):
     rows = []
     for n in sizes:
         steps = 5 if n <= 1000 else 1
-        a, b = measure(n, True, steps), measure(n, True, steps, lubrication=True)
-        rows.append((a, b))
-        print(f"N={a['n']:5d} without {a['rate']:9.1f} with {b['rate']:9.1f} particle-steps/s "
-              f"(GMRES {b['gmres']:.1f} per step)", flush=True)
+        a, b = measure(n, True, steps), measure(n, True, steps, lubrication=True, preconditioner=False)
+        c = measure(n, True, steps, lubrication=True)
+        rows.append((a, b, c))
+        print(f"N={a['n']:5d} without {a['rate']:9.1f} with {b['rate']:9.1f} (GMRES {b['gmres']:.1f} per step) "
+              f"preconditioned {c['rate']:9.1f} (GMRES {c['gmres']:.1f}) particle-steps/s", flush=True)
     threads = os.environ.get("NUMBA_NUM_THREADS", "default")
     lines = [LUBRICATION_SECTION, "",
              f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}`. "
-             "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), dt = 4e-3, IMEX; both from the same random "
+             "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), dt = 4e-3, IMEX; all from the same random "
              "start (after inflation, so many pairs are inside the lubrication range 1 a), steps timed after two "
-             "warm-up steps. With lubrication every mobility solve is a GMRES on (I - M L) U = M F whose "
-             "iterations are FCM solves (asked to the stresslet CG's tolerance).", "",
-             "| N | grid | particle-steps/s without | with lubrication | ratio | GMRES iterations per step |",
-             "|---|---|---|---|---|---|"]
-    for a, b in rows:
+             "warm-up steps, in one run. With lubrication every mobility solve is a GMRES on (I - M L) U = M F whose "
+             "iterations are FCM solves (asked to the stresslet CG's tolerance); 'preconditioned' is the default, "
+             "right-preconditioned by the near-field model (free draining plus FCM's own tabulated squeeze "
+             "resistance of each lubricated pair and wall; one sparse LU per step), 'plain' without it.", "",
+             "| N | grid | particle-steps/s without | with lubrication, plain | GMRES it/step | preconditioned "
+             "| GMRES it/step | cost ratio plain / without | preconditioned / without |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for a, b, c in rows:
         lines.append(f"| {a['n']} | {'x'.join(map(str, a['grid']))} | {a['rate']:.1f} | {b['rate']:.1f} | "
-                     f"{a['rate'] / b['rate']:.1f} | {b['gmres']:.1f} |")
+                     f"{b['gmres']:.1f} | {c['rate']:.1f} | {c['gmres']:.1f} | {a['rate'] / b['rate']:.1f} | "
+                     f"{a['rate'] / c['rate']:.1f} |")
     return lines
 
 

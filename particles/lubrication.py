@@ -299,6 +299,8 @@ class Correction:
         wall_exact = two(t["wall_exact"])[0]
         self._wall = [CubicSpline(x, wall_exact - f) for f in two(t["wall_fcm"])]
         self._tang_fcm = [CubicSpline(x, f) for f in two(t["wall_parallel_fcm"])]
+        self._pair_fcm = [CubicSpline(x, f) for f in two(t["pair_fcm"])]
+        self._wall_fcm = [CubicSpline(x, f) for f in two(t["wall_fcm"])]
         self.grid_spacing = float(t["grid_spacing"])
         self.lam = float(t["lam"]) if "lam" in t else 1.0
         self.path = Path(path)
@@ -359,6 +361,16 @@ class Correction:
         val = self._by(self._wall, species, lambda sp, x: sp(np.log(np.minimum(x, GAP_CUT))) * self._taper(x), g)
         return np.where(g < GAP_CUT, val, 0.0)
 
+    def pair_fcm(self, gap, kind=0):
+        """This FCM's own relative resistance (units of 6 pi mu abar / 2) at gaps below GAP_CUT (1 above)."""
+        g = np.clip(np.asarray(gap, dtype=float), GAP_MIN, GAP_CUT)
+        return self._by(self._pair_fcm, kind, lambda sp, x: sp(np.log(x)), g)
+
+    def wall_fcm(self, gap, species=0):
+        """This FCM's own wall-normal resistance (units of 6 pi mu a) at gaps below GAP_CUT."""
+        g = np.clip(np.asarray(gap, dtype=float), GAP_MIN, GAP_CUT)
+        return self._by(self._wall_fcm, species, lambda sp, x: sp(np.log(x)), g)
+
     def wall_tangential(self, gap, species=0):
         """Goldman-Cox-Brenner minus FCM for translation parallel to a wall: positive below the gap
         (~0.19 a) where the two cross, zero above (FCM is the better of the two there)."""
@@ -404,6 +416,13 @@ class LubricationOperator:
         self.pairs, self.nvec, self.cpair = pairs[keep], d[keep] / r[keep, None], c[keep]
         self.dpair = d[keep]
         self.gaps = gap[keep]
+        kinds = (species[pairs[:, 0]] + species[pairs[:, 1]])[keep]
+        # FCM's own relative resistance of these pairs, above free draining (for the preconditioner)
+        ai, aj, abar = ai[keep], aj[keep], abar[keep]
+        c_fcm = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(self.gaps, kinds)
+        c_free = 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj)
+        self.cpair_fcm = np.maximum(c_fcm - c_free, 0.0)
+        self.radii = radii
         if walls:
             lo, hi = pos[:, 1] / radii - 1.0, (lengths[1] - pos[:, 1]) / radii - 1.0
             drag = 6 * np.pi * self.mu * radii
@@ -411,9 +430,58 @@ class LubricationOperator:
             self.ctan_lo = drag * corr.wall_tangential(lo, species)
             self.ctan_hi = drag * corr.wall_tangential(hi, species)
             self.dwall_lo, self.dwall_hi = pos[:, 1].copy(), lengths[1] - pos[:, 1]
+            near = lambda g: np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, species) - 1.0, 0.0), 0.0)  # noqa: E731
+            self.cwall_fcm = drag * (near(lo) + near(hi))
         else:
             self.cwall_lo = self.cwall_hi = self.ctan_lo = self.ctan_hi = np.zeros(self.n)
             self.dwall_lo = self.dwall_hi = np.zeros(self.n)
+            self.cwall_fcm = np.zeros(self.n)
+
+    def preconditioner(self):
+        """P = (R~ + R_lub)^-1 R~ for the coupled solve (I - M L) U = M F (right-preconditioned):
+        R~ is a sparse near-field model of the FCM resistance (free draining 6 pi mu a_i, plus, for
+        each lubricated pair and wall, FCM's own squeeze resistance above free draining, from the
+        table), R_lub = -L the lubrication resistance. Where M is close to R~^-1 on the close pairs,
+        (I - M L) P is close to the identity. Returns a callable y -> P y on flat (3N,) vectors."""
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
+        n = self.n
+        drag = 6 * np.pi * self.mu * np.repeat(self.radii, 3)
+        rows, cols, vals = [], [], []
+
+        def pair_block(coef):
+            if not self.pairs.shape[0]:
+                return
+            nn = coef[:, None, None] * np.einsum("pk,pl->pkl", self.nvec, self.nvec)
+            i, j = self.pairs[:, 0], self.pairs[:, 1]
+            for a_, b_, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+                for k in range(3):
+                    for m in range(3):
+                        rows.append(3 * a_ + k)
+                        cols.append(3 * b_ + m)
+                        vals.append(sign * nn[:, k, m])
+
+        def diagonal(y_coef, xz_coef):
+            idx = np.arange(n)
+            rows.extend([3 * idx + 1, 3 * idx, 3 * idx + 2])
+            cols.extend([3 * idx + 1, 3 * idx, 3 * idx + 2])
+            vals.extend([y_coef, xz_coef, xz_coef])
+
+        def assemble(extra):
+            m = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                              shape=(3 * n, 3 * n)).tocsc() if vals else sp.csc_matrix((3 * n, 3 * n))
+            return m + sp.diags(drag) + extra
+
+        pair_block(self.cpair_fcm)
+        diagonal(self.cwall_fcm, np.zeros(n))
+        model = assemble(0)
+        rows.clear(), cols.clear(), vals.clear()
+        pair_block(self.cpair)
+        diagonal(self.cwall_lo + self.cwall_hi, self.ctan_lo + self.ctan_hi)
+        lub = assemble(-sp.diags(drag))
+        solve = splu((model + lub).tocsc()).solve
+        return lambda y: solve(model @ y)
 
     @property
     def active(self):

@@ -116,7 +116,9 @@ class Mobility:
         imported wisdom (``particles.planning``; the dynamics does this per run).
     lubrication : add the near-field squeeze resistance FCM does not resolve (particles.lubrication):
         ``solve`` then returns the velocities with F = applied + lubrication forces, solved together
-        (GMRES on (I - M L) U = M F, each iteration one mobility solve, to ``lubrication_tol``).
+        (GMRES on (I - M L) U = M F, each iteration one mobility solve, to ``lubrication_tol``;
+        right-preconditioned by the near-field model of LubricationOperator.preconditioner unless
+        ``lubrication_preconditioner=False``).
     backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
         spreading, Stokes solve and interpolation as torch operations, on ``device``).
     device : "cpu", "cuda" or "cuda:N" (torch backend only).
@@ -128,7 +130,7 @@ class Mobility:
                  tol: float = 1e-2, mu: float = 1.0, support: float = 4.0, max_iter: int = 200,
                  threads: int | None = None, planner: str = "FFTW_MEASURE", lubrication: bool = False,
                  lubrication_tol: float = 1e-8, backend: str = "numba", device: str = "cpu",
-                 precision: str = "float64"):
+                 precision: str = "float64", lubrication_preconditioner: bool = True):
         from .torch_fcm import check_backend
 
         check_backend(backend, device, precision,
@@ -152,6 +154,7 @@ class Mobility:
         self.backend, self.device, self.precision = backend, device, precision
         self.lubrication = bool(lubrication)
         self.lubrication_tol = float(lubrication_tol)
+        self.lubrication_preconditioner = bool(lubrication_preconditioner)
         self._lub_correction = None
         grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         if self.lubrication:
@@ -310,10 +313,13 @@ class Mobility:
             count[0] += 1
             return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0)).velocities.ravel()
 
-        a = LinearOperator((3 * self.n, 3 * self.n), matvec=matvec, dtype=np.float64)
+        # right preconditioning, (A P) y = u0, U = P y: GMRES then measures the true residual
+        precond = op.preconditioner() if self.lubrication_preconditioner else (lambda y: y)
+        a = LinearOperator((3 * self.n, 3 * self.n), matvec=lambda y: matvec(precond(y)), dtype=np.float64)
         # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
         rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
-        u, info = gmres(a, u0, x0=u0, rtol=rtol, atol=0.0, restart=min(3 * self.n, 40), maxiter=3)
+        y, info = gmres(a, u0, x0=u0, rtol=rtol, atol=0.0, restart=min(3 * self.n, 40), maxiter=3)
+        u = precond(y)
         if info != 0:
             import warnings
 
