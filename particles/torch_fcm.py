@@ -104,18 +104,23 @@ def resolve_device(device):
     return torch.device("cuda", index)
 
 
-def memory_estimate(grid, n, width, precision, chunk):
+def memory_estimate(grid, n, width, precision, device_type="cpu", chunk=None):
     """Bytes the torch backend holds at once for a grid, n particles of stencil width w."""
+    chunk = int(chunk or CHUNK[device_type])
     s = 8 if precision == "float64" else 4
     points = grid.nx * grid.nyp * grid.nz
     # grid: force, velocity, 2 spectral fields, 4 spectral temporaries of the Green's
     # function, the FFT work area (about one field), the Green's factor and the wall
     # exponentials (about one field each)
     grid_bytes = (3 + 3 + 2 * 3 + 4 * 3 + 3) * points * s + 2 * points * s
-    m = min(chunk, max(n, 1) * width ** 3)
-    stencil_bytes = 8 * m * s + 2 * m * 8          # values / gathers and their flat indices
+    entries = max(n, 1) * width ** 3
+    m = min(chunk, entries)
+    # values / gathers of a chunk with the multipole temporaries, and their flat indices; the index
+    # cache when it is kept (measured on the CPU, N = 6875 at a/3: peak 678 MiB, this 816 MiB)
+    stencil_bytes = 14 * m * s + 2 * m * 8
+    cache_bytes = 8 * entries if entries <= INDEX_CACHE[device_type] else 0
     particle_bytes = n * (3 * width * (3 * s + 8) + 40 * 8)
-    return int(grid_bytes + stencil_bytes + particle_bytes)
+    return int(grid_bytes + stencil_bytes + cache_bytes + particle_bytes)
 
 
 def device_free_bytes(device):
@@ -145,8 +150,7 @@ def preflight(box, radii, grid_spacing=None, support=4.0, device="cpu", precisio
     spacing, rmax = Mobility._grid_setup(radii, grid_spacing, float(support))
     g = StokesGrid(box, spacing, rmax)
     half = int(max(np.ceil(rmax / h - 1e-12) for h in g.spacing))
-    check_memory(memory_estimate(g, radii.size, 2 * half + 1, precision, int(chunk or CHUNK[dev.type])),
-                 device_free_bytes(dev), dev)
+    check_memory(memory_estimate(g, radii.size, 2 * half + 1, precision, dev.type, chunk), device_free_bytes(dev), dev)
 
 
 class TorchFCM:
@@ -172,8 +176,8 @@ class TorchFCM:
         self.cdtype = torch.complex128 if precision == "float64" else torch.complex64
         self.n = int(len(sigma_m))
         self.chunk = int(chunk or CHUNK[self.device.type])
-        check_memory(memory_estimate(g, self.n, w, precision, self.chunk), device_free_bytes(self.device),
-                     self.device)
+        check_memory(memory_estimate(g, self.n, w, precision, self.device.type, self.chunk),
+                     device_free_bytes(self.device), self.device)
         dev, f64 = self.device, torch.float64
         self._sig_m = torch.as_tensor(sigma_m, dtype=f64, device=dev)
         self._sig_d = torch.as_tensor(sigma_d, dtype=f64, device=dev)

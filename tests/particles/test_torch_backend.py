@@ -137,8 +137,7 @@ def test_out_of_memory_refused_before_allocation(monkeypatch):
         T.preflight(box, np.ones(10), 1 / 3, device="cpu")
     with pytest.raises(BackendError, match="GiB are free"):
         Mobility(box, np.ones(10), backend="torch")
-    need = T.memory_estimate(Mobility(Box(8.0, 7.0, 9.0), np.ones(4), backend="numba").grid, 4, 15, "float64",
-                             T.CHUNK["cpu"])
+    need = T.memory_estimate(Mobility(Box(8.0, 7.0, 9.0), np.ones(4), backend="numba").grid, 4, 15, "float64")
     assert 1e6 < need < 1e9
 
 
