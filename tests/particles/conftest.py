@@ -11,24 +11,17 @@ from particles.planning import WISDOM_ENV
 
 
 @pytest.fixture(autouse=True, scope="session")
-def session_wisdom_file(tmp_path_factory):
-    old = os.environ.get(WISDOM_ENV)
-    path = tmp_path_factory.mktemp("fftw_wisdom")
-    os.environ[WISDOM_ENV] = str(path)
-    yield path
-    if old is None:
-        os.environ.pop(WISDOM_ENV, None)
-    else:
-        os.environ[WISDOM_ENV] = old
-
-
-@pytest.fixture(autouse=True, scope="session")
-def session_lubrication_cache(tmp_path_factory):
-    old = os.environ.get(CACHE_ENV)
-    path = tmp_path_factory.mktemp("lubrication_tables")
-    os.environ[CACHE_ENV] = str(path)
-    yield path
-    if old is None:
-        os.environ.pop(CACHE_ENV, None)
-    else:
-        os.environ[CACHE_ENV] = old
+def session_cache_dirs(tmp_path_factory):
+    """Point each cache variable at a fresh directory for the session; restore them after."""
+    names = {WISDOM_ENV: "fftw_wisdom", CACHE_ENV: "lubrication_tables"}
+    old = {env: os.environ.get(env) for env in names}
+    paths = {}
+    for env, stem in names.items():
+        paths[env] = tmp_path_factory.mktemp(stem)
+        os.environ[env] = str(paths[env])
+    yield paths
+    for env, value in old.items():
+        if value is None:
+            os.environ.pop(env, None)
+        else:
+            os.environ[env] = value
