@@ -14,7 +14,8 @@ Each force effect is one object (``particles.effects``) that supplies its forces
 contact stress (``effect(positions, forces, stress) -> active``), its linearised
 stiffness for the IMEX Newton step (``linearise``) and its term of the step guard
 (``guard``); the velocity function sums the effects it was given and calls
-``mobility.solve`` once, and the guard and the Newton step sum the same effects.
+``mobility.solve`` once (``rotations=False``: the dynamics uses velocities and stresslets
+only), and the guard and the Newton step sum the same effects.
 
 Integrator: variable-step second-order Adams-Bashforth,
 
@@ -409,10 +410,10 @@ class Stepper:
         if self.warm_start:
             self.guess_used = self.guess
             res = self.mobility.solve(pos, forces, torques=None, body_force=self.body_force,
-                                      stresslet_guess=self.guess)
+                                      stresslet_guess=self.guess, rotations=False)
             self.guess = np.asarray(res.stresslets)
         else:
-            res = self.mobility.solve(pos, forces, torques=None, body_force=self.body_force)
+            res = self.mobility.solve(pos, forces, torques=None, body_force=self.body_force, rotations=False)
         t2 = _time.perf_counter()
         self.timers["contacts"] += t1 - t0
         self.timers["mobility"] += t2 - t1

@@ -71,7 +71,8 @@ class MobilityResult:
 
     velocities (N, 3), rotations (N, 3), stresslets (N, 3, 3) (zeros when the mobility
     has ``stresslets=False``); strain_rates (N, 3, 3): the particle-averaged strain rates
-    left (zero up to the CG tolerance); cg_iterations, cg_residual (relative 2-norm of the
+    left (zero up to the CG tolerance); rotations and strain_rates are None when the solve
+    was asked for ``rotations=False``; cg_iterations, cg_residual (relative 2-norm of the
     strain-rate residual); wall_stress (2, 3): mean tangential stress the fluid exerts on
     the walls y = 0 (row 0) and y = ly (row 1), x and z components (y entry zero);
     force_on_fluid (3,): the driving force plus the particles' forces on the fluid inside
@@ -80,9 +81,9 @@ class MobilityResult:
     """
 
     velocities: np.ndarray
-    rotations: np.ndarray
+    rotations: np.ndarray | None
     stresslets: np.ndarray
-    strain_rates: np.ndarray
+    strain_rates: np.ndarray | None
     cg_iterations: int = 0
     cg_residual: float = 0.0
     wall_stress: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
@@ -257,14 +258,14 @@ class Mobility:
 
     # ------------------------------------------------------------------ public
     def solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
-              stresslet_guess=None) -> MobilityResult:
+              stresslet_guess=None, rotations: bool = True) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles (with the lubrication
         correction when the mobility was made with ``lubrication=True``); see :meth:`_solve`."""
         if not self.lubrication:
-            return self._solve(positions, forces, torques, body_force, fluid, stresslet_guess)
-        return self._solve_lubricated(positions, forces, torques, body_force, fluid, stresslet_guess)
+            return self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
+        return self._solve_lubricated(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
 
-    def _solve_lubricated(self, positions, forces, torques, body_force, fluid, stresslet_guess):
+    def _solve_lubricated(self, positions, forces, torques, body_force, fluid, stresslet_guess, rotations=True):
         from scipy.sparse.linalg import LinearOperator, gmres
 
         from .lubrication import LubricationOperator
@@ -273,16 +274,16 @@ class Mobility:
                                  self._lub_correction)
         forces = np.asarray(forces, dtype=np.float64).reshape(self.n, 3)
         if not op.active:
-            res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess)
+            res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
             res.lubrication_forces = np.zeros((self.n, 3))
             res.lubrication_stress = np.zeros((self.n, 3, 3))
             return res
-        u0 = self._solve(positions, forces, torques, body_force, False, stresslet_guess).velocities.ravel()
+        u0 = self._solve(positions, forces, torques, body_force, False, stresslet_guess, False).velocities.ravel()
         count = [0]
 
         def matvec(u):
             count[0] += 1
-            return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0)).velocities.ravel()
+            return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0), rotations=False).velocities.ravel()
 
         a = LinearOperator((3 * self.n, 3 * self.n), matvec=matvec, dtype=np.float64)
         # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
@@ -297,19 +298,22 @@ class Mobility:
             warnings.warn(ConvergenceWarning(f"lubrication GMRES stopped after {count[0]} iterations at relative "
                                              f"residual {r:.3g}, above {rtol:g}"), stacklevel=3)
         f_lub = op.forces(u)
-        res = self._solve(positions, forces + f_lub, torques, body_force, fluid, stresslet_guess)
+        res = self._solve(positions, forces + f_lub, torques, body_force, fluid, stresslet_guess, rotations)
         res.lubrication_forces = f_lub
         res.lubrication_stress = op.stresslets(res.velocities)
         res.lubrication_iterations = count[0]
         return res
 
     def _solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
-               stresslet_guess=None) -> MobilityResult:
+               stresslet_guess=None, rotations: bool = True) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles.
 
         positions, forces, torques: (N, 3); body_force: uniform force density on the fluid
         (the driving pressure gradient, e.g. (0, 0, f^D)); fluid: also return the fluid
-        velocity; stresslet_guess: (N, 3, 3) initial CG iterate (e.g. the previous step's).
+        velocity; stresslet_guess: (N, 3, 3) initial CG iterate (e.g. the previous step's);
+        rotations=False: the caller needs no rotation rates, the result's ``rotations`` and
+        ``strain_rates`` are None, and without stresslets the velocity gradient is not
+        interpolated (V alone costs about a third of V and grad V).
         """
         nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
         self._timings = {}
@@ -322,7 +326,7 @@ class Mobility:
         if torques is not None:
             torques = np.asarray(torques, dtype=np.float64).reshape(self.n, 3)
             dip0 = np.ascontiguousarray(0.5 * np.einsum("ijk,nk->nij", _EPS, torques))
-        need_grad = True
+        need_grad = rotations or self.stresslets
         v, grad, wall = self._stokes(forces, dip0, body, gradient=need_grad)
         s = np.zeros((self.n, 5))
         iters, resid = 0, 0.0
@@ -332,9 +336,12 @@ class Mobility:
             grad = grad + dgrad
             wall = wall + dwall
         stresslets = np.einsum("nk,kij->nij", s, STRESSLET_BASIS)
-        strain = 0.5 * (grad + grad.transpose(0, 2, 1))
-        strain -= np.eye(3)[None] * (np.trace(strain, axis1=1, axis2=2)[:, None, None] / 3.0)
-        res = MobilityResult(velocities=v, rotations=self._rotation(grad), stresslets=stresslets,
+        rot = strain = None
+        if rotations:
+            rot = self._rotation(grad)
+            strain = 0.5 * (grad + grad.transpose(0, 2, 1))
+            strain -= np.eye(3)[None] * (np.trace(strain, axis1=1, axis2=2)[:, None, None] / 3.0)
+        res = MobilityResult(velocities=v, rotations=rot, stresslets=stresslets,
                              strain_rates=strain, cg_iterations=iters, cg_residual=resid)
         if self.box.walls:
             res.wall_stress = wall

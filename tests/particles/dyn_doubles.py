@@ -19,7 +19,7 @@ class FreeDrainingMobility:
         self.H_y = config.H_y
         self.walls = config.walls
 
-    def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None):
+    def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None, rotations=True):
         v = forces / (6.0 * np.pi * self.radii[:, None])
         if body_force is not None and self.walls:
             y = positions[:, 1]

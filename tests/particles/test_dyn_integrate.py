@@ -19,7 +19,7 @@ class WaveMobility:
         self.k = 2 * math.pi / lz
         self.c = c
 
-    def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None):
+    def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None, rotations=True):
         v = np.zeros_like(positions)
         v[:, 2] = self.c * np.cos(self.k * positions[:, 2])
         return SimpleNamespace(velocities=v, stresslets=np.zeros((len(v), 3, 3)), cg_iterations=0)
@@ -62,7 +62,7 @@ def test_effects_are_composed_from_the_scene():
 def head_on(dt, max_sub):
     """Two spheres approaching at relative speed 2 (plus contact repulsion)."""
     class Approach:
-        def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None):
+        def solve(self, positions, forces, torques=None, body_force=None, stresslet_guess=None, rotations=True):
             v = forces / (6 * math.pi)
             v[0, 2] += 1.0
             v[1, 2] -= 1.0

@@ -158,3 +158,30 @@ def test_stresslet_cg_that_stops_early_warns_with_its_residual():
         res = mob.solve(pos, rng.normal(size=(12, 3)))
     assert res.cg_iterations == 2 and res.cg_residual > 1e-12
     assert f"{res.cg_residual:.3g}" in str(rec[0].message)
+
+
+@pytest.mark.parametrize("walls", [True, False])
+@pytest.mark.parametrize("radii", ["mono", "bi"])
+@pytest.mark.parametrize("stresslets", [False, True])
+def test_solve_without_rotations_gives_the_same_velocities(walls, radii, stresslets):
+    """rotations=False (what the dynamics asks for) leaves out rotations and strain rates and,
+    without stresslets, the velocity gradient; velocities and wall stress are those of the full
+    solve to round-off, also with envelopes crossing the walls."""
+    rng = np.random.default_rng(5)
+    box = Box(9.0, 10.0, 11.0, walls=walls)
+    n = 24
+    pos = _random_positions(rng, box, n, 0.0)
+    if walls:
+        pos[:3, 1] = [0.15, 1.1, 9.7]
+    a = np.ones(n) if radii == "mono" else rng.choice([0.7, 1.0], n)
+    mob = Mobility(box, a, grid_spacing=0.35, stresslets=stresslets, tol=1e-6, planner=ESTIMATE)
+    forces = rng.normal(size=(n, 3))
+    full = mob.solve(pos, forces, body_force=(0.0, 0.0, 0.3))
+    fast = mob.solve(pos, forces, body_force=(0.0, 0.0, 0.3), rotations=False)
+    assert fast.rotations is None and fast.strain_rates is None
+    assert full.rotations.shape == (n, 3) and full.strain_rates.shape == (n, 3, 3)
+    scale = np.abs(full.velocities).max()
+    np.testing.assert_allclose(fast.velocities, full.velocities, rtol=0, atol=1e-13 * scale)
+    np.testing.assert_allclose(fast.stresslets, full.stresslets, rtol=0, atol=1e-13 * np.abs(full.stresslets).max())
+    np.testing.assert_allclose(fast.wall_stress, full.wall_stress, rtol=0, atol=1e-13 * np.abs(full.wall_stress).max())
+    assert fast.solves == full.solves
