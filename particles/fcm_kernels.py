@@ -20,7 +20,8 @@ term, built from du/dy on the wall, is added (:func:`wall_quadrature_correction`
 Parallelism: the weights and the interpolation loop over particles (prange, read-only
 on the grid). Spreading loops over x planes of the grid (prange): each thread writes
 only its own plane and visits the particles whose stencil covers it (a counting sort by
-x cell), so there is no write race and no per-thread copy of the grid.
+x cell, and by y within a cell), so there is no write race and no per-thread copy of
+the grid.
 """
 
 from __future__ import annotations
@@ -100,6 +101,25 @@ def sort_by_cell(cells, ncell, order, start):
         fill[c] += 1
 
 
+@nb.njit(cache=True)
+def sort_by_cell_and_y(cells, idx, half, nyp, ncell, order, start):
+    """:func:`sort_by_cell` with the particles of each cell sorted by the y node nearest their
+    centre (idx[n, 1, half], ties in index order), so that spreading visits a plane's rows in order."""
+    n_part = cells.shape[0]
+    bounds = np.zeros(ncell * nyp + 1, np.int64)
+    key = np.empty(n_part, np.int64)
+    for n in range(n_part):
+        key[n] = cells[n] * nyp + idx[n, 1, half]
+        bounds[key[n] + 1] += 1
+    for b in range(ncell * nyp):
+        bounds[b + 1] += bounds[b]
+    for c in range(ncell + 1):
+        start[c] = bounds[c * nyp]
+    for n in range(n_part):
+        order[bounds[key[n]]] = n
+        bounds[key[n]] += 1
+
+
 @nb.njit(cache=True, inline="always")
 def _z_start(idx, n, width, nz):
     """First z index of particle n's stencil if the stencil is contiguous (no wrap), else -1."""
@@ -108,11 +128,18 @@ def _z_start(idx, n, width, nz):
 
 
 @nb.njit(parallel=True, cache=True)
-def spread_monopoles(force, order, start, idx, gm, forces, half):
-    """force[:, x, y, z] += sum_n F_n Delta_n(x, y, z)."""
+def spread_monopoles(force, order, start, idx, gm, forces, half, overwrite=False):
+    """force[:, x, y, z] += sum_n F_n Delta_n(x, y, z)  (``overwrite``: force = the sum).
+
+    Each thread owns x planes (zeroed first with ``overwrite``, while they are its own) and
+    adds the particles of the 2 half + 1 x cells that reach its plane, in ``order``: with
+    the particles of a cell sorted by y, the rows of the plane are visited in order.
+    """
     nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
     for i in nb.prange(nx):
+        if overwrite:
+            force[:, i] = 0.0
         for w in range(width):
             cell = (i + half - w) % nx
             for p in range(start[cell], start[cell + 1]):
@@ -148,16 +175,20 @@ def spread_monopoles(force, order, start, idx, gm, forces, half):
 
 
 @nb.njit(parallel=True, cache=True)
-def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, half):
-    """force[:, x] += sum_n F_n Delta_n(x) + G_n . grad Delta'_n(x)  (f_i += G_ij d_j Delta').
+def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, half, overwrite=False):
+    """force[:, x] += sum_n F_n Delta_n(x) + G_n . grad Delta'_n(x)  (f_i += G_ij d_j Delta';
+    ``overwrite``: force = the sum).
 
     Separable: along a z row of the stencil the contribution of component i is
     alpha_i gm_z + beta_i gd_z + gamma_i dgd_z with
     alpha_i = F_i gm_x gm_y, beta_i = G_i0 dgd_x gd_y + G_i1 gd_x dgd_y, gamma_i = G_i2 gd_x gd_y.
+    Planes and order as in :func:`spread_monopoles`.
     """
     nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
     for i in nb.prange(nx):
+        if overwrite:
+            force[:, i] = 0.0
         for w in range(width):
             cell = (i + half - w) % nx
             for p in range(start[cell], start[cell + 1]):

@@ -208,7 +208,7 @@ class Mobility:
         t = time.perf_counter()
         K.envelope_weights(pos, self.sigma_m, self.sigma_d, self.trunc, self.grid.spacing, self._nodes,
                            self.half, self._idx, self._gm, self._gd, self._dgd, self._cells)
-        K.sort_by_cell(self._cells, self.grid.nx, self._order, self._start)
+        K.sort_by_cell_and_y(self._cells, self._idx, self.half, self.grid.nyp, self.grid.nx, self._order, self._start)
         # visiting order for interpolation: blocks of about a stencil in x and y, then z
         block = max(self.half, 1)
         centre = self._idx[:, :, self.half]
@@ -220,12 +220,11 @@ class Mobility:
         """One spread-solve-interpolate; returns velocities, gradient tensors, wall stress."""
         st = self.stokes
         t = time.perf_counter()
-        st.force[...] = 0.0
         if dipoles is None:
-            K.spread_monopoles(st.force, self._order, self._start, self._idx, self._gm, forces, self.half)
+            K.spread_monopoles(st.force, self._order, self._start, self._idx, self._gm, forces, self.half, True)
         else:
             K.spread_multipoles(st.force, self._order, self._start, self._idx, self._gm, self._gd, self._dgd,
-                                forces, dipoles, self.half)
+                                forces, dipoles, self.half, True)
         t = self._tick("spread", t)
         st.timings = self._timings
         st.solve(body_force)

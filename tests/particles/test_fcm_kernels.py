@@ -68,6 +68,60 @@ def test_spreading_matches_direct_sum(scene):
     np.testing.assert_allclose(st.force, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
+@pytest.mark.parametrize("lengths, walls", [((3.1, 8.0, 4.3), True), ((3.7, 3.3, 4.1), False)])
+def test_spreading_wraps_stencils_wider_than_the_box(lengths, walls):
+    """Periodic directions shorter than a stencil: a particle reaches a node twice; still the direct sum."""
+    rng = np.random.default_rng(8)
+    box = Box(*lengths, walls=walls)
+    n = 7
+    pos = rng.uniform(0, 1, (n, 3)) * box.lengths
+    mob = Mobility(box, rng.choice([0.8, 1.0], n), grid_spacing=0.4, planner="FFTW_ESTIMATE")
+    assert 2 * mob.half + 1 > min(mob.grid.nx, mob.grid.nz)
+    mob._set_positions(pos)
+    forces, dipoles = rng.normal(size=(n, 3)), rng.normal(size=(n, 3, 3))
+    st = mob.stokes
+    st.force[...] = 0.0
+    K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
+                        forces, dipoles, mob.half)
+    ref = _direct_spread(mob, pos, forces, dipoles)
+    np.testing.assert_allclose(st.force, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    st.force[...] = 0.0
+    K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half)
+    ref = _direct_spread(mob, pos, forces, np.zeros_like(dipoles))
+    np.testing.assert_allclose(st.force, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_spreading_overwrite_replaces_the_field(scene):
+    """overwrite=True gives the spread field whatever the array held; the default adds to it."""
+    mob, pos, forces, dipoles, rng = scene
+    st = mob.stokes
+    st.force[...] = 0.0
+    K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
+                        forces, dipoles, mob.half)
+    clean = st.force.copy()
+    st.force[...] = rng.normal(size=st.force.shape)
+    K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
+                        forces, dipoles, mob.half, True)
+    assert np.array_equal(st.force, clean)
+    st.force[...] = 0.0
+    K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half)
+    clean = st.force.copy()
+    st.force[...] = 1.0
+    K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half)
+    np.testing.assert_allclose(st.force, clean + 1.0, rtol=0, atol=1e-12 * np.abs(clean).max())
+    K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half, True)
+    assert np.array_equal(st.force, clean)
+
+
+def test_spreading_order_is_by_x_cell_then_y(scene):
+    mob = scene[0]
+    order, start = np.empty(mob.n, np.int64), np.empty(mob.grid.nx + 1, np.int64)
+    K.sort_by_cell(mob._cells, mob.grid.nx, order, start)
+    assert np.array_equal(mob._start, start)
+    y = mob._idx[:, 1, mob.half]
+    assert np.array_equal(mob._order, np.lexsort((y, mob._cells)))
+
+
 def test_interpolation_is_adjoint_of_spreading(scene):
     """sum_grid q f . u dV = F . V - G : Gamma for any field u (q: the fluid quadrature)."""
     mob, pos, forces, dipoles, rng = scene
@@ -100,11 +154,16 @@ def test_kernels_free_of_races(scene):
         st.force[...] = 0.0
         K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
                             forces, dipoles, mob.half)
+        multi = st.force.copy()
+        K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half, True)
         v = np.empty((mob.n, 3))
         grad = np.empty((mob.n, 3, 3))
         K.interpolate_velocity_gradient(st.velocity, mob._locality, mob._idx, mob._gm, mob._gd, mob._dgd,
                                         g.quad_y, g.cell_volume, mob.half, v, grad)
-        results.append((st.force.copy(), v, grad))
+        v_only = np.empty((mob.n, 3))
+        K.interpolate_velocity(st.velocity, mob._locality, mob._idx, mob._gm, g.quad_y, g.cell_volume,
+                               mob.half, v_only)
+        results.append((multi, st.force.copy(), v, grad, v_only))
     nb.set_num_threads(nb.config.NUMBA_NUM_THREADS)
     for a, b in zip(results[0], results[-1]):
         assert np.array_equal(a, b)
