@@ -34,6 +34,31 @@ MONOPOLE_WIDTH = 1.0 / SQRT_PI                  # s / a
 DIPOLE_WIDTH = 1.0 / (6.0 * SQRT_PI) ** (1.0 / 3.0)  # s' / a
 
 
+@nb.njit(cache=True, inline="always")
+def _gaussian_nodes(out, dc, h, s2, half):
+    """out[w] = exp(-x_w^2 / (2 s2)) at x_w = dc + (w - half) h, w = 0 .. 2 half.
+
+    Four exponentials instead of 2 half + 1: going out from the centre node, the ratio of
+    neighbours is exp(-(2 x h + h^2) / (2 s2)) and itself changes by exp(-h^2 / s2) per node
+    (a few units in the last place after half steps).
+    """
+    q = np.exp(-h * h / s2)
+    e = np.exp(-0.5 * dc * dc / s2)
+    out[half] = e
+    ratio = np.exp(-(2.0 * dc * h + h * h) / (2.0 * s2))
+    g = e
+    for w in range(half + 1, 2 * half + 1):
+        g *= ratio
+        out[w] = g
+        ratio *= q
+    ratio = np.exp((2.0 * dc * h - h * h) / (2.0 * s2))
+    g = e
+    for w in range(half - 1, -1, -1):
+        g *= ratio
+        out[w] = g
+        ratio *= q
+
+
 @nb.njit(parallel=True, cache=True)
 def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, gd, dgd, cells):
     """1-D envelope factors on each particle's stencil of 2 half + 1 nodes per direction.
@@ -48,29 +73,28 @@ def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, g
     for n in nb.prange(n_part):
         sm2 = sig_m[n] * sig_m[n]
         sd2 = sig_d[n] * sig_d[n]
-        cm = 1.0 / np.sqrt(2.0 * np.pi * sm2)
-        cd = 1.0 / np.sqrt(2.0 * np.pi * sd2)
         r = radius[n]
         for d in range(3):
             h = spacing[d]
             c = int(np.floor(pos[n, d] / h + 0.5))
             if d == 0:
                 cells[n] = c % nodes[0]
+            dc = c * h - pos[n, d]
+            _gaussian_nodes(gm[n, d], dc, h, sm2, half)
+            _gaussian_nodes(gd[n, d], dc, h, sd2, half)
             sum_m = 0.0
             sum_d = 0.0
             moment = 0.0
             for w in range(width):
                 j = c - half + w
-                dist = j * h - pos[n, d]
+                dist = dc + (w - half) * h
                 idx[n, d, w] = j % nodes[d]
                 if abs(dist) > r:
                     gm[n, d, w] = 0.0
                     gd[n, d, w] = 0.0
                     dgd[n, d, w] = 0.0
                 else:
-                    gm[n, d, w] = cm * np.exp(-0.5 * dist * dist / sm2)
-                    e = cd * np.exp(-0.5 * dist * dist / sd2)
-                    gd[n, d, w] = e
+                    e = gd[n, d, w]
                     dgd[n, d, w] = -dist / sd2 * e
                     sum_m += gm[n, d, w]
                     sum_d += e

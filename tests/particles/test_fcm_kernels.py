@@ -54,6 +54,19 @@ def scene():
     return mob, pos, rng.normal(size=(n, 3)), rng.normal(size=(n, 3, 3)), rng
 
 
+def test_envelope_factors_are_the_normalised_gaussians(scene):
+    """The 1-D factors (computed by recurrence from four exponentials) against direct exponentials."""
+    mob, pos, _, _, _ = scene
+    g = mob.grid
+    for n in range(mob.n):
+        for d, (h, nodes) in enumerate(zip(g.spacing, (g.nx, g.nyp, g.nz))):
+            j, gm, gd, dgd = _factors(pos[n, d], h, nodes, (mob.sigma_m[n], mob.sigma_d[n]), mob.trunc[n])
+            keep = (mob._gm[n, d] != 0.0)
+            assert np.array_equal(mob._idx[n, d][keep], j)
+            for ours, ref in ((mob._gm, gm), (mob._gd, gd), (mob._dgd, dgd)):
+                np.testing.assert_allclose(ours[n, d][keep], ref, rtol=0, atol=3e-14 * np.abs(ref).max())
+
+
 def test_spreading_matches_direct_sum(scene):
     mob, pos, forces, dipoles, _ = scene
     st = mob.stokes
