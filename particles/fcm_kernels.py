@@ -144,6 +144,26 @@ def sort_by_cell_and_y(cells, idx, half, nyp, ncell, order, start):
         bounds[key[n]] += 1
 
 
+@nb.njit(cache=True)
+def sort_for_locality(idx, half, block, nodes, order):
+    """Visiting order for interpolation: particles by block of ``block`` nodes in x, then in y,
+    then by z node (of the node nearest the centre), ties in index order; the order of
+    ``np.lexsort((z, y // block, x // block))``, by a counting sort."""
+    nyb = (nodes[1] + block - 1) // block
+    nz = nodes[2]
+    nbin = ((nodes[0] + block - 1) // block) * nyb * nz
+    count = np.zeros(nbin + 1, np.int64)
+    key = np.empty(idx.shape[0], np.int64)
+    for n in range(idx.shape[0]):
+        key[n] = ((idx[n, 0, half] // block) * nyb + idx[n, 1, half] // block) * nz + idx[n, 2, half]
+        count[key[n] + 1] += 1
+    for b in range(nbin):
+        count[b + 1] += count[b]
+    for n in range(idx.shape[0]):
+        order[count[key[n]]] = n
+        count[key[n]] += 1
+
+
 @nb.njit(cache=True, inline="always")
 def _z_start(idx, n, width, nz):
     """First z index of particle n's stencil if the stencil is contiguous (no wrap), else -1."""

@@ -165,6 +165,7 @@ class Mobility:
         self._dgd = np.zeros((self.n, 3, w))
         self._cells = np.zeros(self.n, dtype=np.int64)
         self._order = np.zeros(self.n, dtype=np.int64)
+        self._locality = np.zeros(self.n, dtype=np.int64)
         self._start = np.zeros(g.nx + 1, dtype=np.int64)
         self._nodes = np.array([g.nx, g.nyp, g.nz], dtype=np.int64)
         self._precond = (20.0 / 3.0) * np.pi * self.mu * radii ** 3
@@ -210,9 +211,7 @@ class Mobility:
                            self.half, self._idx, self._gm, self._gd, self._dgd, self._cells)
         K.sort_by_cell_and_y(self._cells, self._idx, self.half, self.grid.nyp, self.grid.nx, self._order, self._start)
         # visiting order for interpolation: blocks of about a stencil in x and y, then z
-        block = max(self.half, 1)
-        centre = self._idx[:, :, self.half]
-        self._locality = np.lexsort((centre[:, 2], centre[:, 1] // block, centre[:, 0] // block))
+        K.sort_for_locality(self._idx, self.half, max(self.half, 1), self._nodes, self._locality)
         self._tick("weights", t)
         return pos
 

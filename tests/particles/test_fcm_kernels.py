@@ -135,6 +135,13 @@ def test_spreading_order_is_by_x_cell_then_y(scene):
     assert np.array_equal(mob._order, np.lexsort((y, mob._cells)))
 
 
+def test_locality_order_is_the_lexsort_of_the_blocks(scene):
+    mob = scene[0]
+    centre = mob._idx[:, :, mob.half]
+    block = max(mob.half, 1)
+    assert np.array_equal(mob._locality, np.lexsort((centre[:, 2], centre[:, 1] // block, centre[:, 0] // block)))
+
+
 def test_interpolation_is_adjoint_of_spreading(scene):
     """sum_grid q f . u dV = F . V - G : Gamma for any field u (q: the fluid quadrature)."""
     mob, pos, forces, dipoles, rng = scene
