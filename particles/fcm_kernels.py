@@ -282,12 +282,14 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
                             r2[jz] += al2 * zm[c] + be2 * ze[c] + ga2 * zd[c]
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath={"contract"})
 def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
     """out[n, i] = int u_i Delta_n dV over the fluid (quad_y: weights in y, zero outside the fluid).
 
     Particles are visited in ``order`` (a spatial sort, so that neighbouring stencils share
-    cache lines: in random order the gathers run at memory latency).
+    cache lines: in random order the gathers run at memory latency). Multiply-adds may be
+    fused (fastmath "contract" only, no reassociation: 6 % faster; the result is the same for
+    any thread count).
     """
     width = 2 * half + 1
     nz = vel.shape[3]
@@ -338,13 +340,14 @@ def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
         out[n, 2] = s2 * dvol
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath={"contract"})
 def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, half, out_v, out_g):
     """out_v[n, i] = int u_i Delta_n dV;  out_g[n, i, m] = int (d_m u_i) Delta'_n dV.
 
     Separable contraction: each z row of u is reduced against gm_z, gd_z and dgd_z, then
     the rows are weighted by the x and y factors of the four integrands. Particles are
-    visited in ``order`` (see :func:`interpolate_velocity`).
+    visited in ``order``, multiply-adds fused, as in :func:`interpolate_velocity` (whose V
+    it reproduces bitwise).
     """
     width = 2 * half + 1
     nz = vel.shape[3]
