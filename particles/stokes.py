@@ -107,57 +107,130 @@ class StokesGrid:
 # ----------------------------------------------------------------------------- kernels
 
 
+@nb.njit(cache=True, inline="always")
+def _green_row(f, i, j, a, b, kz, mz, c0):
+    """Row (i, j) of the modes f (real view: re, im of mode m at 2m, 2m + 1) <- c0 (I - k k / k^2) f / k^2
+    (c0 = scale / mu) for m < mz; zero beyond (the Nyquist kz) and at k = 0."""
+    ab2 = a * a + b * b
+    m0 = 0
+    if ab2 == 0.0:
+        m0 = 1
+        for c in range(3):
+            f[c, i, j, 0] = 0.0
+            f[c, i, j, 1] = 0.0
+    r0 = f[0, i, j]
+    r1 = f[1, i, j]
+    r2 = f[2, i, j]
+    for m in range(m0, mz):
+        g = kz[m]
+        inv = 1.0 / (ab2 + g * g)
+        s = c0 * inv
+        for part in range(2):
+            q = 2 * m + part
+            f0 = r0[q]
+            f1 = r1[q]
+            f2 = r2[q]
+            kf = (a * f0 + b * f1 + g * f2) * inv
+            r0[q] = s * (f0 - a * kf)
+            r1[q] = s * (f1 - b * kf)
+            r2[q] = s * (f2 - g * kf)
+    for q in range(2 * mz, r0.shape[0]):
+        r0[q] = 0.0
+        r1[q] = 0.0
+        r2[q] = 0.0
+
+
 @nb.njit(parallel=True, cache=True, fastmath=False)
 def _apply_periodic_green(fk, kx, ky, kz, scale, mu):
-    """fk <- scale (I - k k / k^2) fk / (mu k^2); the k = 0 and Nyquist modes are zeroed."""
-    nx, nyp, nzr = fk.shape[1], fk.shape[2], fk.shape[3]
+    """fk <- scale (I - k k / k^2) fk / (mu k^2); the k = 0 and Nyquist modes are zeroed.
+
+    ``fk``: the modes as real numbers (``complex_modes.view(np.float64)``: re, im of kz_m at
+    2m, 2m + 1). NaN wavenumbers mark Nyquist modes (in z only the last, see
+    :func:`_wavenumbers`); one division per mode.
+    """
+    nx, nyp, nzr = fk.shape[1], fk.shape[2], fk.shape[3] // 2
+    mz = nzr - 1 if kz[nzr - 1] != kz[nzr - 1] else nzr
+    c0 = scale / mu
     for i in nb.prange(nx):
+        a = kx[i]
         for j in range(nyp):
-            for m in range(nzr):
-                k2 = kx[i] * kx[i] + ky[j] * ky[j] + kz[m] * kz[m]
-                if k2 == 0.0 or kx[i] != kx[i] or ky[j] != ky[j] or kz[m] != kz[m]:
-                    fk[0, i, j, m] = 0.0
-                    fk[1, i, j, m] = 0.0
-                    fk[2, i, j, m] = 0.0
-                    continue
-                f0 = fk[0, i, j, m]
-                f1 = fk[1, i, j, m]
-                f2 = fk[2, i, j, m]
-                kf = (kx[i] * f0 + ky[j] * f1 + kz[m] * f2) / k2
-                c = scale / (mu * k2)
-                fk[0, i, j, m] = c * (f0 - kx[i] * kf)
-                fk[1, i, j, m] = c * (f1 - ky[j] * kf)
-                fk[2, i, j, m] = c * (f2 - kz[m] * kf)
+            b = ky[j]
+            if a != a or b != b:
+                fk[:, i, j, :] = 0.0
+            else:
+                _green_row(fk, i, j, a, b, kz, mz, c0)
 
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
-def _add_wall_correction(gk, kx, kz, minv, ny, dy, height, dwall):
+def _apply_green_wall_derivative(fk, kx, ky, kz, scale, mu, iky_top, dwall):
+    """:func:`_apply_periodic_green`, and in the same pass the wall-normal derivative of the
+    periodic solution on both walls for every (kx, kz): dwall[0, c, i, m] = sum_j i ky_j fk,
+    dwall[1, c, i, m] = sum_j i ky_j e^{i ky_j H} fk (``iky_top`` = i ky e^{i ky H}).
+    ``fk`` and ``dwall`` as real views (re, im at 2m, 2m + 1)."""
+    nx, nyp, nzr = fk.shape[1], fk.shape[2], fk.shape[3] // 2
+    mz = nzr - 1 if kz[nzr - 1] != kz[nzr - 1] else nzr
+    c0 = scale / mu
+    for i in nb.prange(nx):
+        a = kx[i]
+        # real sums over j of ky_j f, Re(i ky_j e^{i ky_j H}) f and Im(...) f, per component
+        sums = np.zeros((3, 3, 2 * nzr))
+        for j in range(nyp):
+            b = ky[j]
+            if a != a or b != b:
+                fk[:, i, j, :] = 0.0
+                continue
+            _green_row(fk, i, j, a, b, kz, mz, c0)
+            tr = iky_top[j].real
+            ti = iky_top[j].imag
+            for c in range(3):
+                row = fk[c, i, j]
+                s_b = sums[c, 0]
+                s_r = sums[c, 1]
+                s_i = sums[c, 2]
+                for q in range(2 * nzr):
+                    s_b[q] += b * row[q]
+                    s_r[q] += tr * row[q]
+                    s_i[q] += ti * row[q]
+        for c in range(3):
+            s_b = sums[c, 0]
+            s_r = sums[c, 1]
+            s_i = sums[c, 2]
+            for m in range(nzr):
+                dwall[0, c, i, 2 * m] = -s_b[2 * m + 1]
+                dwall[0, c, i, 2 * m + 1] = s_b[2 * m]
+                dwall[1, c, i, 2 * m] = s_r[2 * m] - s_i[2 * m + 1]
+                dwall[1, c, i, 2 * m + 1] = s_r[2 * m + 1] + s_i[2 * m]
+
+
+@nb.njit(parallel=True, cache=True, fastmath=False)
+def _add_wall_correction(gk, gkf, kx, kz, minv, ny, dy, height, dwall):
     """Add to the mixed (kx, y, kz) field the homogeneous Stokes flow cancelling it on the walls.
 
-    gk[c, i, j, m] is the coefficient of exp(i kx x + i kz z) at y = j dy; the wall
-    nodes are j = 0 and j = ny - 1. ``minv[i, m]`` is the inverse of the 4 x 4 system
-    for (A, B, C, D) of the v basis; NaN wavenumbers mark Nyquist modes, which are zeroed.
+    gk[c, i, j, m] is the coefficient of exp(i kx x + i kz z) at y = j dy (``gkf``: the same
+    array as real numbers, re and im at 2m, 2m + 1); the wall nodes are j = 0 and j = ny - 1.
+    ``minv[i, m]`` is the inverse of the 4 x 4 system for (A, B, C, D) of the v basis; NaN
+    wavenumbers mark Nyquist modes, which are zeroed. Per mode the flow is written as
+    u_c = (p_c + q_c y) e^{-k y} + (r_c + s_c (H - y)) e^{-k (H - y)} (u_x, u_z of the v-eta
+    form expanded), so the node loop is four multiply-adds per component and part.
     """
     nx, nyp, nzr = gk.shape[1], gk.shape[2], gk.shape[3]
     top = ny - 1
     for i in nb.prange(nx):
         a = kx[i]
-        coef = np.zeros((6, nzr), dtype=np.complex128)
-        kk = np.zeros(nzr)
-        active = np.zeros(nzr, dtype=np.bool_)
+        # per mode and component: real and imaginary parts of p, q, r, s
+        lin = np.zeros((3, 8, nzr))
         decay = np.zeros((ny, nzr))
         for m in range(nzr):
             b = kz[m]
             if a != a or b != b:
-                for j in range(nyp):
-                    gk[0, i, j, m] = 0.0
-                    gk[1, i, j, m] = 0.0
-                    gk[2, i, j, m] = 0.0
+                gk[:, i, :, m] = 0.0
                 for c in range(3):
                     dwall[0, c, i, m] = 0.0
                     dwall[1, c, i, m] = 0.0
+                decay[:, m] = 1.0
                 continue
             k2 = a * a + b * b
+            decay[:, m] = 1.0
             if k2 == 0.0:
                 continue
             k = np.sqrt(k2)
@@ -171,16 +244,16 @@ def _add_wall_correction(gk, kx, kz, minv, ny, dy, height, dwall):
             r1 = 1j * (a * u0 + b * w0)
             r2 = -gk[1, i, top, m]
             r3 = 1j * (a * uh + b * wh)
-            for q in range(4):
-                coef[q, m] = minv[i, m, q, 0] * r0 + minv[i, m, q, 1] * r1 + minv[i, m, q, 2] * r2 \
-                    + minv[i, m, q, 3] * r3
+            mi = minv[i, m]
+            ca = mi[0, 0] * r0 + mi[0, 1] * r1 + mi[0, 2] * r2 + mi[0, 3] * r3
+            cb = mi[1, 0] * r0 + mi[1, 1] * r1 + mi[1, 2] * r2 + mi[1, 3] * r3
+            cc = mi[2, 0] * r0 + mi[2, 1] * r1 + mi[2, 2] * r2 + mi[2, 3] * r3
+            cd = mi[3, 0] * r0 + mi[3, 1] * r1 + mi[3, 2] * r2 + mi[3, 3] * r3
             eta0 = -1j * (b * u0 - a * w0)
             etah = -1j * (b * uh - a * wh)
             den = 1.0 - e * e
-            coef[4, m] = (eta0 - e * etah) / den
-            coef[5, m] = (etah - e * eta0) / den
-            kk[m] = k
-            active[m] = True
+            cp = (eta0 - e * etah) / den
+            cq = (etah - e * eta0) / den
             # d/dy on the walls: D2v = [-2kB + k^2 (A + B y)] e1 + [-2kD + k^2 (C + D zeta)] e2,
             # D eta = -k P e1 + k Q e2; u_x' = (i kx D2v - i kz D eta)/k^2, u_z' likewise, u_y' = Dv
             for wall in range(2):
@@ -188,59 +261,39 @@ def _add_wall_correction(gk, kx, kz, minv, ny, dy, height, dwall):
                 e1 = 1.0 if wall == 0 else e
                 e2 = e if wall == 0 else 1.0
                 zeta = height - y
-                ca = coef[0, m]
-                cb = coef[1, m]
-                cc = coef[2, m]
-                cd = coef[3, m]
                 dv = (cb - k * (ca + cb * y)) * e1 + (-cd + k * (cc + cd * zeta)) * e2
                 d2v = (-2.0 * k * cb + k2 * (ca + cb * y)) * e1 + (-2.0 * k * cd + k2 * (cc + cd * zeta)) * e2
-                deta = -k * coef[4, m] * e1 + k * coef[5, m] * e2
+                deta = -k * cp * e1 + k * cq * e2
                 dwall[wall, 0, i, m] += (1j * a * d2v - 1j * b * deta) / k2
                 dwall[wall, 1, i, m] += dv
                 dwall[wall, 2, i, m] += (1j * b * d2v + 1j * a * deta) / k2
+            # v = (A + B y) e1 + (C + D zeta) e2, Dv = (B - kA - kB y) e1 + (kC - D + kD zeta) e2,
+            # eta = P e1 + Q e2; u_x = i (kx Dv - kz eta) / k^2, u_z = i (kz Dv + kx eta) / k^2
+            ia = 1j * a / k2
+            ib = 1j * b / k2
+            dv1 = cb - k * ca          # Dv: e1 constant, e1 slope -k B; e2 constant, e2 slope k D
+            dv2 = k * cc - cd
+            coef = ((ia * dv1 - ib * cp, -ia * k * cb, ia * dv2 - ib * cq, ia * k * cd),
+                    (ca, cb, cc, cd),
+                    (ib * dv1 + ia * cp, -ib * k * cb, ib * dv2 + ia * cq, ib * k * cd))
+            for c in range(3):
+                for t in range(4):
+                    lin[c, 2 * t, m] = coef[c][t].real
+                    lin[c, 2 * t + 1, m] = coef[c][t].imag
             step = np.exp(-k * dy)
-            decay[0, m] = 1.0
             for j in range(1, ny):
                 decay[j, m] = decay[j - 1, m] * step
         for j in range(ny):
             y = j * dy
             zeta = height - y
-            for m in range(nzr):
-                if not active[m]:
-                    continue
-                k = kk[m]
-                e1 = decay[j, m]           # exp(-k y)
-                e2 = decay[top - j, m]     # exp(-k (H - y))
-                ca = coef[0, m]
-                cb = coef[1, m]
-                cc = coef[2, m]
-                cd = coef[3, m]
-                v = (ca + cb * y) * e1 + (cc + cd * zeta) * e2
-                dv = (cb - k * (ca + cb * y)) * e1 + (-cd + k * (cc + cd * zeta)) * e2
-                eta = coef[4, m] * e1 + coef[5, m] * e2
-                ia = 1j * a / (k * k)
-                ib = 1j * kz[m] / (k * k)
-                gk[0, i, j, m] += ia * dv - ib * eta
-                gk[1, i, j, m] += v
-                gk[2, i, j, m] += ib * dv + ia * eta
-
-
-@nb.njit(parallel=True, cache=True, fastmath=False)
-def _periodic_wall_derivative(fk, iky, phase_top, dwall):
-    """dwall[b, c, i, m] = d/dy of the periodic solution's mode (kx_i, kz_m) on wall b (y = 0, H)."""
-    nx, nyp, nzr = fk.shape[1], fk.shape[2], fk.shape[3]
-    for i in nb.prange(nx):
-        for c in range(3):
-            for m in range(nzr):
-                dwall[0, c, i, m] = 0.0
-                dwall[1, c, i, m] = 0.0
-            for j in range(nyp):
-                d0 = iky[j]
-                dh = iky[j] * phase_top[j]
+            e1 = decay[j]              # exp(-k y)
+            e2 = decay[top - j]        # exp(-k (H - y))
+            for c in range(3):
+                lc = lin[c]
+                row = gkf[c, i, j]
                 for m in range(nzr):
-                    f = fk[c, i, j, m]
-                    dwall[0, c, i, m] += d0 * f
-                    dwall[1, c, i, m] += dh * f
+                    row[2 * m] += (lc[0, m] + lc[2, m] * y) * e1[m] + (lc[4, m] + lc[6, m] * zeta) * e2[m]
+                    row[2 * m + 1] += (lc[1, m] + lc[3, m] * y) * e1[m] + (lc[5, m] + lc[7, m] * zeta) * e2[m]
 
 
 # ----------------------------------------------------------------------------- solver
@@ -314,6 +367,8 @@ class StokesSolver:
         self.velocity = pyfftw.zeros_aligned((3, g.nx, g.nyp, g.nz), dtype=np.float64)
         self._fk = pyfftw.zeros_aligned((3, g.nx, g.nyp, nzr), dtype=np.complex128)
         self._gk = pyfftw.zeros_aligned((3, g.nx, g.nyp, nzr), dtype=np.complex128)
+        self._fkf = self._fk.view(np.float64)
+        self._gkf = self._gk.view(np.float64)
         flags = (planner, "FFTW_DESTROY_INPUT")
         self.planner = planner
         t0 = time.perf_counter()
@@ -332,9 +387,10 @@ class StokesSolver:
         if box.walls:
             self._minv = _wall_system_inverse(self._kx, self._kz, box.H_y)
             self._yw = np.arange(g.ny) * g.dy
-            self._iky = 1j * np.nan_to_num(self._ky)
-            self._phase_top = np.exp(self._iky * box.H_y)
+            iky = 1j * np.nan_to_num(self._ky)
+            self._iky_top = iky * np.exp(iky * box.H_y)
             self._dwall = np.zeros((2, 3, g.nx, nzr), dtype=np.complex128)
+            self._dwallf = self._dwall.view(np.float64)
         #: d u / d y on the wall nodes, shape (2, 3, nx, nz): [y = 0 | y = ly, component, x, z]
         self.wall_gradient = np.zeros((2, 3, g.nx, g.nz))
         self.wall_stress = np.zeros((2, 3))
@@ -365,20 +421,22 @@ class StokesSolver:
         self._fft_forward.execute()
         t = self._tick("fft", t)
         mean_force = self._fk[:, 0, 0, 0].real * self._scale
-        _apply_periodic_green(self._fk, self._kx, self._ky, self._kz, self._scale, self.mu)
         if not self.box.walls:
+            _apply_periodic_green(self._fkf, self._kx, self._ky, self._kz, self._scale, self.mu)
             t = self._tick("green", t)
             self._fft_back.execute()
             self._tick("fft", t)
             return self.velocity
-        # wall-normal derivative of the periodic part on both walls, every (kx, kz)
-        _periodic_wall_derivative(self._fk, self._iky, self._phase_top, self._dwall)
+        # with the wall-normal derivative of the periodic part on both walls, every (kx, kz)
+        _apply_green_wall_derivative(self._fkf, self._kx, self._ky, self._kz, self._scale, self.mu,
+                                     self._iky_top, self._dwallf)
         dp0 = self._dwall[0, :, 0, 0].real.copy()
         dph = self._dwall[1, :, 0, 0].real.copy()
         t = self._tick("green", t)
         self._fft_y.execute()
         t = self._tick("fft", t)
-        _add_wall_correction(self._gk, self._kx, self._kz, self._minv, g.ny, g.dy, self.box.H_y, self._dwall)
+        _add_wall_correction(self._gk, self._gkf, self._kx, self._kz, self._minv, g.ny, g.dy, self.box.H_y,
+                             self._dwall)
         self._mean_mode(mean_force, np.asarray(body_force, dtype=np.float64), dp0, dph)
         self.wall_gradient[...] = np.fft.irfft2(self._dwall, s=(g.nx, g.nz), axes=(2, 3)) * (g.nx * g.nz)
         t = self._tick("wall_correction", t)
