@@ -39,6 +39,8 @@ __all__ = ["StokesGrid", "StokesSolver", "smooth_size"]
 
 #: Grids with fewer nodes than this run their FFTs on one thread.
 SMALL_GRID = 1 << 17
+#: e^{-k y} below which the wall correction of a mode is not added at a node.
+NEGLIGIBLE_DECAY = 1e-18
 
 
 def fft_threads(grid, threads: int) -> int:
@@ -211,7 +213,10 @@ def _add_wall_correction(gk, gkf, kx, kz, minv, ny, dy, height, dwall):
     ``minv[i, m]`` is the inverse of the 4 x 4 system for (A, B, C, D) of the v basis; NaN
     wavenumbers mark Nyquist modes, which are zeroed. Per mode the flow is written as
     u_c = (p_c + q_c y) e^{-k y} + (r_c + s_c (H - y)) e^{-k (H - y)} (u_x, u_z of the v-eta
-    form expanded), so the node loop is four multiply-adds per component and part.
+    form expanded), so the node loop is four multiply-adds per component and part. Nodes where
+    both exponentials are below NEGLIGIBLE_DECAY (1e-18) get nothing: the term would be below
+    1e-18 H of the mode's wall coefficients, far under the round-off of the field (on the
+    paper's grid two thirds of the (mode, node) pairs).
     """
     nx, nyp, nzr = gk.shape[1], gk.shape[2], gk.shape[3]
     top = ny - 1
@@ -283,15 +288,21 @@ def _add_wall_correction(gk, gkf, kx, kz, minv, ny, dy, height, dwall):
             step = np.exp(-k * dy)
             for j in range(1, ny):
                 decay[j, m] = decay[j - 1, m] * step
+        mz = nzr - 1 if kz[nzr - 1] != kz[nzr - 1] else nzr
         for j in range(ny):
             y = j * dy
             zeta = height - y
             e1 = decay[j]              # exp(-k y)
             e2 = decay[top - j]        # exp(-k (H - y))
+            # k grows with m: beyond the first modes both exponentials are below NEGLIGIBLE_DECAY
+            near = decay[min(j, top - j)]
+            mlim = mz
+            while mlim > 0 and near[mlim - 1] <= NEGLIGIBLE_DECAY:
+                mlim -= 1
             for c in range(3):
                 lc = lin[c]
                 row = gkf[c, i, j]
-                for m in range(nzr):
+                for m in range(mlim):
                     row[2 * m] += (lc[0, m] + lc[2, m] * y) * e1[m] + (lc[4, m] + lc[6, m] * zeta) * e2[m]
                     row[2 * m + 1] += (lc[1, m] + lc[3, m] * y) * e1[m] + (lc[5, m] + lc[7, m] * zeta) * e2[m]
 
