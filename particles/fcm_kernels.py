@@ -60,13 +60,15 @@ def _gaussian_nodes(out, dc, h, s2, half):
 
 
 @nb.njit(parallel=True, cache=True)
-def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, gd, dgd, cells):
+def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, gd, dgd, cells, dipoles=True):
     """1-D envelope factors on each particle's stencil of 2 half + 1 nodes per direction.
 
     idx[n, d, w]: grid index (periodically wrapped) of stencil node w in direction d;
     gm, gd: monopole and dipole Gaussians; dgd: d/dx_d of the dipole Gaussian; all zero
     beyond the truncation radius, each normalised on the grid (sum h gm = sum h gd = 1,
     -sum h (x - Y) dgd = 1). cells[n]: the x index of the node nearest particle n.
+    ``dipoles=False``: gd and dgd are left as they were (a solve that spreads monopoles and
+    interpolates V only does not read them).
     """
     n_part = pos.shape[0]
     width = 2 * half + 1
@@ -81,31 +83,36 @@ def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, g
                 cells[n] = c % nodes[0]
             dc = c * h - pos[n, d]
             _gaussian_nodes(gm[n, d], dc, h, sm2, half)
-            _gaussian_nodes(gd[n, d], dc, h, sd2, half)
             sum_m = 0.0
+            for w in range(width):
+                idx[n, d, w] = (c - half + w) % nodes[d]
+                if abs(dc + (w - half) * h) > r:
+                    gm[n, d, w] = 0.0
+                else:
+                    sum_m += gm[n, d, w]
+            # discrete normalisation: unit mass of both envelopes, unit first moment of the
+            # derivative (the spread force and force dipole are exactly F and G)
+            fm = 1.0 / (h * sum_m)
+            for w in range(width):
+                gm[n, d, w] *= fm
+            if not dipoles:
+                continue
+            _gaussian_nodes(gd[n, d], dc, h, sd2, half)
             sum_d = 0.0
             moment = 0.0
             for w in range(width):
-                j = c - half + w
                 dist = dc + (w - half) * h
-                idx[n, d, w] = j % nodes[d]
                 if abs(dist) > r:
-                    gm[n, d, w] = 0.0
                     gd[n, d, w] = 0.0
                     dgd[n, d, w] = 0.0
                 else:
                     e = gd[n, d, w]
                     dgd[n, d, w] = -dist / sd2 * e
-                    sum_m += gm[n, d, w]
                     sum_d += e
                     moment -= dist * dgd[n, d, w]
-            # discrete normalisation: unit mass of both envelopes, unit first moment of the
-            # derivative (the spread force and force dipole are exactly F and G)
-            fm = 1.0 / (h * sum_m)
             fd = 1.0 / (h * sum_d)
             f1 = 1.0 / (h * moment)
             for w in range(width):
-                gm[n, d, w] *= fm
                 dgd[n, d, w] *= f1
                 gd[n, d, w] *= fd
 
@@ -412,6 +419,7 @@ def wall_quadrature_correction(wall_gradient, idx, gm, gd, dgd, ny, dy, darea, h
     makes the interpolation of a wall-crossing envelope fourth-order accurate (as its
     spreading already is spectrally), for V and, with ``gradient``, for
     Gamma_im = -int u_i d_m Delta'. ``wall_gradient`` (2, 3, nx, nz): du/dy on y = 0, H.
+    Without ``gradient`` gd and dgd are not read.
     """
     width = 2 * half + 1
     c12 = dy * dy / 12.0 * darea
@@ -421,7 +429,7 @@ def wall_quadrature_correction(wall_gradient, idx, gm, gd, dgd, ny, dy, darea, h
             sign = 1.0 if wall == 0 else -1.0
             w = -1
             for b in range(width):
-                if idx[n, 1, b] == node and (gm[n, 1, b] != 0.0 or gd[n, 1, b] != 0.0):
+                if idx[n, 1, b] == node and (gm[n, 1, b] != 0.0 or (gradient and gd[n, 1, b] != 0.0)):
                     w = b
             if w < 0:
                 continue
@@ -436,8 +444,8 @@ def wall_quadrature_correction(wall_gradient, idx, gm, gd, dgd, ny, dy, darea, h
                 for a in range(width):
                     ix = idx[n, 0, a]
                     mx = gm[n, 0, a]
-                    ex = gd[n, 0, a]
-                    dx = dgd[n, 0, a]
+                    ex = gd[n, 0, a] if gradient else 0.0
+                    dx = dgd[n, 0, a] if gradient else 0.0
                     if mx == 0.0 and ex == 0.0:
                         continue
                     for c in range(width):

@@ -197,7 +197,7 @@ class Mobility:
         self._timings[key] = self._timings.get(key, 0.0) + (t1 - t0)
         return t1
 
-    def _set_positions(self, positions):
+    def _set_positions(self, positions, dipoles=True):
         pos = np.ascontiguousarray(positions, dtype=np.float64)
         if pos.shape != (self.n, 3):
             raise ValueError(f"positions must have shape ({self.n}, 3), got {pos.shape}")
@@ -208,7 +208,7 @@ class Mobility:
             raise ValueError("particle centres must lie between the walls, 0 <= y <= ly")
         t = time.perf_counter()
         K.envelope_weights(pos, self.sigma_m, self.sigma_d, self.trunc, self.grid.spacing, self._nodes,
-                           self.half, self._idx, self._gm, self._gd, self._dgd, self._cells)
+                           self.half, self._idx, self._gm, self._gd, self._dgd, self._cells, dipoles)
         K.sort_by_cell_and_y(self._cells, self._idx, self.half, self.grid.nyp, self.grid.nx, self._order, self._start)
         # visiting order for interpolation: blocks of about a stencil in x and y, then z
         K.sort_for_locality(self._idx, self.half, max(self.half, 1), self._nodes, self._locality)
@@ -317,14 +317,15 @@ class Mobility:
         self._timings = {}
         self._nsolves = 0
         t_all = time.perf_counter()
-        self._set_positions(positions)
+        need_grad = rotations or self.stresslets
+        # the dipole envelope is read by multipole spreading and the gradient interpolation only
+        self._set_positions(positions, dipoles=need_grad or fluid or torques is not None)
         forces = np.ascontiguousarray(forces, dtype=np.float64).reshape(self.n, 3)
         body = np.asarray(body_force, dtype=np.float64).reshape(3)
         dip0 = None
         if torques is not None:
             torques = np.asarray(torques, dtype=np.float64).reshape(self.n, 3)
             dip0 = np.ascontiguousarray(0.5 * np.einsum("ijk,nk->nij", _EPS, torques))
-        need_grad = rotations or self.stresslets
         v, grad, wall = self._stokes(forces, dip0, body, gradient=need_grad)
         s = np.zeros((self.n, 5))
         iters, resid = 0, 0.0
@@ -333,7 +334,7 @@ class Mobility:
             v = v + dv
             grad = grad + dgrad
             wall = wall + dwall
-        stresslets = np.einsum("nk,kij->nij", s, STRESSLET_BASIS)
+        stresslets = np.einsum("nk,kij->nij", s, STRESSLET_BASIS) if self.stresslets else np.zeros((self.n, 3, 3))
         rot = strain = None
         if rotations:
             rot = self._rotation(grad)

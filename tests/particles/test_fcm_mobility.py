@@ -176,8 +176,11 @@ def test_solve_without_rotations_gives_the_same_velocities(walls, radii, stressl
     a = np.ones(n) if radii == "mono" else rng.choice([0.7, 1.0], n)
     mob = Mobility(box, a, grid_spacing=0.35, stresslets=stresslets, tol=1e-6, planner=ESTIMATE)
     forces = rng.normal(size=(n, 3))
+    first = mob.solve(pos, forces, body_force=(0.0, 0.0, 0.3), rotations=False)  # no dipole envelope yet
     full = mob.solve(pos, forces, body_force=(0.0, 0.0, 0.3))
+    fast = mob.solve(pos + [0.1, 0.0, 0.1], forces, body_force=(0.0, 0.0, 0.3))    # stale dipole envelope
     fast = mob.solve(pos, forces, body_force=(0.0, 0.0, 0.3), rotations=False)
+    assert np.array_equal(first.velocities, fast.velocities)
     assert fast.rotations is None and fast.strain_rates is None
     assert full.rotations.shape == (n, 3) and full.strain_rates.shape == (n, 3, 3)
     scale = np.abs(full.velocities).max()
