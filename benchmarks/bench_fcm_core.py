@@ -2,10 +2,14 @@
 
     python benchmarks/bench_fcm_core.py            # timings + accuracy tables (about 6 minutes on 2 cores)
     python benchmarks/bench_fcm_core.py --quick    # smaller sizes, for a smoke run
+    python benchmarks/bench_fcm_core.py --previous-only [--rounds 9]
 
 Writes benchmarks/results/fcm_core.md (and fcm_core.png). Timings are medians of
 repeated solves after a Numba/FFTW warm-up; every ratio compares numbers measured in
-the same run on the same grid.
+the same run on the same grid. The section "Monopole solve against the previous FCM
+core" times the FCM core of commit PREVIOUS (read with git, benchmarks/baseline.py)
+and today's in alternating rounds of one process; --previous-only runs just that and
+replaces its section of the results file.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
+from baseline import previous_fcm
+from machine import machine
 from particles import Box, Mobility, fcm_kernels as K
 from particles.fcm_references import channel_reference, hasimoto
 
@@ -120,6 +126,8 @@ def bench_kernels(n, repeats, rng, lines, threads_list):
     box, pos = paper_density_scene(n, rng)
     lines += [f"## Spreading and interpolation per particle (N = {n}, dx = a/3, support 4 s: "
               "15^3 nodes per particle)", "",
+              "Spreading overwrites the grid (its zeroing included), as in a solve; interpolation without the "
+              "wall quadrature correction.", "",
               "| threads | weights | spread F | spread F + G | interp V | interp V + grad V |",
               "|---|---|---|---|---|---|"]
     for threads in threads_list:
@@ -133,9 +141,9 @@ def bench_kernels(n, repeats, rng, lines, threads_list):
         st.velocity[...] = rng.normal(size=st.velocity.shape)
         fns = [
             lambda: mob._set_positions(pos),
-            lambda: K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half),
+            lambda: K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half, True),
             lambda: K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
-                                        forces, dip, mob.half),
+                                        forces, dip, mob.half, True),
             lambda: K.interpolate_velocity(st.velocity, mob._locality, mob._idx, mob._gm, g.quad_y, g.cell_volume, mob.half, v),
             lambda: K.interpolate_velocity_gradient(st.velocity, mob._locality, mob._idx, mob._gm, mob._gd, mob._dgd, g.quad_y,
                                                     g.cell_volume, mob.half, v, grad),
@@ -145,6 +153,73 @@ def bench_kernels(n, repeats, rng, lines, threads_list):
         us = [median_time(f, repeats) / n * 1e6 for f in fns]
         lines.append(f"| {threads} | " + " | ".join(f"{u:.2f} us" for u in us) + " |")
         print(lines[-1], flush=True)
+    lines.append("")
+
+
+PREVIOUS = "e40f95a"
+
+
+def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS):
+    """Monopole solve of the FCM core at commit ``rev`` (benchmarks/baseline.py) against today's, in
+    alternating rounds of one process: the previous path (V and grad V interpolated), today's
+    with rotations=False (what the dynamics asks for) and today's full solve. Its own random
+    scene (seed 2024), the same with or without the other sections."""
+    rng = np.random.default_rng(2024)
+    old = previous_fcm(rev)
+    if old is None:
+        lines += [f"## Monopole solve against {rev}", "", f"(skipped: commit {rev} not readable with git)", ""]
+        return
+    box, pos = paper_density_scene(n, rng)
+    forces = rng.normal(size=(n, 3))
+    body = (0.0, 0.0, 0.0288)
+    lines += [f"## Monopole solve against the previous FCM core ({rev}), same run", "",
+              f"N = {n}, grid a/3, walls, no stresslets. Paths: `{rev}` = that commit's particles/"
+              "{fcm_kernels,stokes,mobility}.py (read with git, benchmarks/baseline.py), whose solve "
+              "interpolates V and grad V; `now, V only` = `Mobility.solve(..., rotations=False)` (the dynamics' "
+              "call); `now, V + grad V` = the default solve. The three solve in turn, "
+              f"{rounds} rounds; medians over rounds. Spreading = envelope weights + spreading (grid zeroing "
+              "included); interpolation = interpolation + wall quadrature correction; FFT set = "
+              "`StokesSolver.transforms_only()` of the same solver, timed after each of its solves (the bare "
+              "forward and inverse transforms of one Stokes solve); solve / FFT set = the whole "
+              "`Mobility.solve` (weights, spreading, Stokes solve, interpolation, Python) over one FFT set; "
+              "Stokes / FFT set = transforms + Green's function + wall correction inside that solve over one "
+              "FFT set. Ratios now / previous are medians of the per-round ratios.", "",
+              "| threads | path | spreading [us/particle] | interpolation [us/particle] | sum [us/particle] | "
+              "t solve [ms] | FFT set [ms] | solve / FFT set | Stokes / FFT set | sum now/prev | solve now/prev |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for threads in threads_list:
+        nb.set_num_threads(threads)
+        mobs = {rev: old.Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=False, threads=threads),
+                "now, V only": Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=False, threads=threads),
+                "now, V + grad V": None}
+        mobs["now, V + grad V"] = mobs["now, V only"]
+        calls = {rev: lambda m: m.solve(pos, forces, body_force=body),
+                 "now, V only": lambda m: m.solve(pos, forces, body_force=body, rotations=False),
+                 "now, V + grad V": lambda m: m.solve(pos, forces, body_force=body)}
+        for name, m in mobs.items():
+            calls[name](m)
+        samples = {name: [] for name in mobs}
+        for _ in range(rounds):
+            for name, m in mobs.items():
+                tm = calls[name](m).timings
+                t0 = time.perf_counter()
+                m.stokes.transforms_only()
+                fft = time.perf_counter() - t0
+                samples[name].append(dict(spread=(tm["weights"] + tm["spread"]) / n * 1e6,
+                                          interp=tm["interpolate"] / n * 1e6, total=tm["total"], fft=fft,
+                                          stokes=tm["fft"] + tm.get("green", 0) + tm.get("wall_correction", 0)))
+        prev = samples[rev]
+        for name, rows in samples.items():
+            med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+            ratio_sum = np.median([(r["spread"] + r["interp"]) / (p["spread"] + p["interp"]) for r, p in zip(rows, prev)])
+            ratio_solve = np.median([r["total"] / p["total"] for r, p in zip(rows, prev)])
+            per_set = np.median([r["total"] / r["fft"] for r in rows])
+            stokes_set = np.median([r["stokes"] / r["fft"] for r in rows])
+            lines.append(f"| {threads} | {name} | {med['spread']:.2f} | {med['interp']:.2f} | "
+                         f"{med['spread'] + med['interp']:.2f} | {med['total'] * 1e3:.1f} | {med['fft'] * 1e3:.1f} | "
+                         f"{per_set:.2f} | {stokes_set:.2f} | {ratio_sum:.2f} | {ratio_solve:.2f} |")
+            print(lines[-1], flush=True)
+        del mobs
     lines.append("")
 
 
@@ -266,20 +341,48 @@ def plot(rows, path):
     fig.savefig(path, dpi=120)
 
 
+def replace_section(text, heading, block):
+    """``text`` with the section starting at ``heading`` (to the next '## ' or the end) replaced by
+    ``block`` (appended if absent)."""
+    lines = text.rstrip("\n").split("\n") if text else []
+    if heading in lines:
+        a = lines.index(heading)
+        b = next((i for i in range(a + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+        lines = lines[:a] + block + lines[b:]
+    else:
+        lines = lines + [""] + block
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
     parser.add_argument("--threads", type=int, default=nb.config.NUMBA_NUM_THREADS)
+    parser.add_argument("--previous-only", action="store_true",
+                        help=f"only the comparison with {PREVIOUS}: replace its section of the results file")
+    parser.add_argument("--rounds", type=int, default=9, help="rounds of the comparison with the previous core")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(2024)
     RESULTS.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     # warm up the Numba kernels (compilation or cache load) and FFTW
     warm = Mobility(Box(6.0, 8.0, 6.0), np.ones(4), stresslets=True, planner="FFTW_ESTIMATE")
     warm.solve(np.array([[1, 2, 3], [3, 4, 1], [5, 6, 2], [2, 2, 5.0]]), np.ones((4, 3)), torques=np.ones((4, 3)))
     sizes = (300, 1000) if args.quick else (300, 1000, 3000, PAPER_N)
     big = 1000 if args.quick else PAPER_N
     repeats = 2 if args.quick else 3
+    if args.previous_only:
+        lines = []
+        bench_previous(big, args.rounds, lines, (1, 2))
+        lines[2:2] = [f"Command: `python benchmarks/bench_fcm_core.py --previous-only --rounds {args.rounds}` "
+                      f"({time.strftime('%Y-%m-%d %H:%M')}; {machine()}; {nb.config.NUMBA_NUM_THREADS} Numba threads; "
+                      f"load average at start {load0:.1f}, at the end {os.getloadavg()[0]:.1f}).", ""]
+        out = RESULTS / ("fcm_core_quick.md" if args.quick else "fcm_core.md")
+        text = out.read_text() if out.exists() else "# FCM core benchmarks (particles.Mobility)\n"
+        out.write_text(replace_section(text, lines[0], lines))
+        print("\n".join(lines))
+        return
     lines = ["# FCM core benchmarks (particles.Mobility)", "",
              f"Command: `python benchmarks/bench_fcm_core.py{' --quick' if args.quick else ''}`  ",
              f"Machine: {platform.processor() or platform.machine()}, {nb.config.NUMBA_NUM_THREADS} Numba threads, "
@@ -292,6 +395,7 @@ def main(argv=None):
     rows = bench_solves(sizes, repeats, rng, lines, args.threads)
     bench_grid((0.5, 1 / 3, 0.25) if not args.quick else (0.5, 1 / 3), repeats, rng, lines, args.threads)
     bench_kernels(big, repeats, rng, lines, (1, 2))
+    bench_previous(big, 3 if args.quick else args.rounds, lines, (1, 2))
     bench_threads(big, repeats, rng, lines)
     bench_tolerance(1000 if not args.quick else 300, rng, lines, args.threads)
     accuracy_hasimoto(lines)

@@ -26,6 +26,12 @@ approaches. Writes benchmarks/results/fcm_dynamics.md.
 measures particle-steps/s with and without the "lubrication" effect (stresslets on) from the
 same start, and the GMRES iterations per step; it replaces the section "## Lubrication".
 
+    python benchmarks/bench_fcm_dynamics.py --previous 6875
+
+times the same steps with the FCM core of commit PREVIOUS (read with git,
+benchmarks/baseline.py) and today's, alternating, and replaces the section
+"## Against the previous FCM core, NUMBA_NUM_THREADS=..." of its thread count.
+
     python benchmarks/bench_fcm_dynamics.py --planners 95 300 1000 3000 6875 --planners-only
 
 compares the FFTW planners of the [particles] key ``planner`` in one run
@@ -50,9 +56,11 @@ from pathlib import Path
 
 import numpy as np
 
+from machine import machine
+from particles import Box
 from particles.dynamics import SimConfig, State, Stepper, default_mobility
 from particles.initial import composition, random_start
-from particles.planning import isolated_wisdom, roundoff_provenance
+from particles.planning import FFTW_FLAGS, isolated_wisdom, roundoff_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
 PLANNER_SECTION = "## FFTW planners"
@@ -70,7 +78,7 @@ def geometry(n):
     return side, ly, side
 
 
-def measure(n, stresslets, steps, scheme="imex", lubrication=False):
+def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=default_mobility):
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
     if lubrication:
@@ -78,7 +86,7 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False):
     cfg = SimConfig(L_x=lx, H_y=ly, L_z=lz, f_D=0.0288, dt=4e-3, effects=eff, contact_scheme=scheme)
     comp = composition(lx, ly, lz, 0.4)
     pos = random_start(comp, cfg.lengths, True, seed=0)
-    stepper = Stepper(cfg, comp.radii, default_mobility(cfg, comp.radii))
+    stepper = Stepper(cfg, comp.radii, mobility(cfg, comp.radii))
     state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
     ev = stepper.evaluate(state.positions)
     for _ in range(2):
@@ -242,6 +250,77 @@ def existing_section(path, heading):
     return lines[a:b]
 
 
+PREVIOUS = "e40f95a"
+PREVIOUS_SECTION = "## Against the previous FCM core"
+
+
+def previous_heading():
+    """Section heading of :func:`run_previous` for this process's NUMBA_NUM_THREADS."""
+    return f"{PREVIOUS_SECTION}, NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}"
+
+
+class _PreviousMobility:
+    """A Mobility of the earlier commit in the Stepper (its solve has no ``rotations`` keyword:
+    it always interpolates V and grad V)."""
+
+    def __init__(self, mob):
+        self.mob = mob
+        self.grid = mob.grid
+
+    def solve(self, *args, rotations=True, **kwargs):
+        return self.mob.solve(*args, **kwargs)
+
+
+def run_previous(sizes, argv, rounds=3, rev=PREVIOUS):
+    """Cost split per step of the FCM core at ``rev`` and today's, same starts, alternating."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from baseline import previous_fcm
+
+    old = previous_fcm(rev)
+    if old is None:
+        return [previous_heading(), "", f"(skipped: commit {rev} not readable with git)"]
+
+    def previous(cfg, radii):
+        box = Box(cfg.L_x, cfg.H_y, cfg.L_z, walls=cfg.walls)
+        return _PreviousMobility(old.Mobility(box, radii, grid_spacing=cfg.grid_spacing,
+                                              stresslets="stresslets" in cfg.effects, tol=cfg.tol,
+                                              planner=FFTW_FLAGS[cfg.planner]))
+
+    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
+    lines = [previous_heading(), "",
+             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
+             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+             "",
+             f"The same steps as the table above (random start, two warm-up steps, then timed steps) with the FCM "
+             f"core of {rev} (particles/{{fcm_kernels,stokes,mobility}}.py read with git, benchmarks/baseline.py; "
+             "its solve interpolates V and grad V) and with today's (the dynamics asks for rotations=False), "
+             f"in alternating order, {rounds} rounds each; best round per core. Seconds per step; "
+             "us/particle = (spreading + interpolation) / N.", "",
+             "| N | stresslets | core | spreading | transforms | y-solve | interpolation | spreading + interpolation "
+             "[us/particle] | s/solve | now / previous (s/solve) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for n in sizes:
+        for st in (False, True):
+            steps = 10 if n <= 1000 else 2
+            best = {}
+            for r in range(rounds):
+                for name, factory in ((rev, previous), ("now", default_mobility))[::1 if r % 2 == 0 else -1]:
+                    m = measure(n, st, steps, mobility=factory)
+                    if name not in best or m["per_solve"] < best[name]["per_solve"]:
+                        best[name] = m
+            for name in (rev, "now"):
+                m, sp = best[name], best[name]["split"]
+                us = (sp["spreading"] + sp["interpolation"]) / m["n"] * 1e6
+                lines.append(f"| {m['n']} | {'yes' if st else 'no'} | {name} | " +
+                             " | ".join(f"{sp[k]:.4f}" for k in ("spreading", "transforms", "y-solve", "interpolation"))
+                             + f" | {us:.1f} | {m['per_solve']:.3f} | "
+                             f"{m['per_solve'] / best[rev]['per_solve']:.2f} |")
+                print(lines[-1], flush=True)
+    return lines
+
+
 LUBRICATION_SECTION = "## Lubrication"
 
 
@@ -296,10 +375,19 @@ def main():
                     help="only the planner comparison: replace its section of the results file")
     ap.add_argument("--lubrication", type=int, nargs="*", default=None,
                     help="only the cost of the lubrication effect at these N: replace its section")
+    ap.add_argument("--previous", type=int, nargs="*", default=None,
+                    help=f"only the cost split of the FCM core of {PREVIOUS} against today's at these N: "
+                         "replace its section")
     args = ap.parse_args()
     import sys
 
     out = RESULTS / "fcm_dynamics.md"
+    if args.previous is not None:
+        block = run_previous(args.previous or [6875], sys.argv[1:])
+        text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
+        out.write_text(replace_section(text, previous_heading(), block))
+        print("\n".join(block))
+        return
     if args.lubrication is not None:
         block = run_lubrication(args.lubrication or [95, 300], sys.argv[1:])
         text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
@@ -366,6 +454,11 @@ def main():
                          f"{t:.3g} s = {t / 86400:.0f} days on this machine")
     if planners:
         lines += [""] + planners
+    old_lines = out.read_text().split("\n") if out.exists() else []
+    for heading in [h for h in old_lines if h.startswith(PREVIOUS_SECTION)] + [LUBRICATION_SECTION]:
+        kept = existing_section(out, heading)
+        if kept:
+            lines += [""] + kept
     RESULTS.mkdir(exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
