@@ -20,7 +20,8 @@ term, built from du/dy on the wall, is added (:func:`wall_quadrature_correction`
 Parallelism: the weights and the interpolation loop over particles (prange, read-only
 on the grid). Spreading loops over x planes of the grid (prange): each thread writes
 only its own plane and visits the particles whose stencil covers it (a counting sort by
-x cell), so there is no write race and no per-thread copy of the grid.
+x cell, and by y within a cell), so there is no write race and no per-thread copy of
+the grid.
 """
 
 from __future__ import annotations
@@ -33,54 +34,85 @@ MONOPOLE_WIDTH = 1.0 / SQRT_PI                  # s / a
 DIPOLE_WIDTH = 1.0 / (6.0 * SQRT_PI) ** (1.0 / 3.0)  # s' / a
 
 
+@nb.njit(cache=True, inline="always")
+def _gaussian_nodes(out, dc, h, s2, half):
+    """out[w] = exp(-x_w^2 / (2 s2)) at x_w = dc + (w - half) h, w = 0 .. 2 half.
+
+    Four exponentials instead of 2 half + 1: going out from the centre node, the ratio of
+    neighbours is exp(-(2 x h + h^2) / (2 s2)) and itself changes by exp(-h^2 / s2) per node
+    (a few units in the last place after half steps).
+    """
+    q = np.exp(-h * h / s2)
+    e = np.exp(-0.5 * dc * dc / s2)
+    out[half] = e
+    ratio = np.exp(-(2.0 * dc * h + h * h) / (2.0 * s2))
+    g = e
+    for w in range(half + 1, 2 * half + 1):
+        g *= ratio
+        out[w] = g
+        ratio *= q
+    ratio = np.exp((2.0 * dc * h - h * h) / (2.0 * s2))
+    g = e
+    for w in range(half - 1, -1, -1):
+        g *= ratio
+        out[w] = g
+        ratio *= q
+
+
 @nb.njit(parallel=True, cache=True)
-def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, gd, dgd, cells):
+def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, gd, dgd, cells, dipoles=True):
     """1-D envelope factors on each particle's stencil of 2 half + 1 nodes per direction.
 
     idx[n, d, w]: grid index (periodically wrapped) of stencil node w in direction d;
     gm, gd: monopole and dipole Gaussians; dgd: d/dx_d of the dipole Gaussian; all zero
     beyond the truncation radius, each normalised on the grid (sum h gm = sum h gd = 1,
     -sum h (x - Y) dgd = 1). cells[n]: the x index of the node nearest particle n.
+    ``dipoles=False``: gd and dgd are left as they were (a solve that spreads monopoles and
+    interpolates V only does not read them).
     """
     n_part = pos.shape[0]
     width = 2 * half + 1
     for n in nb.prange(n_part):
         sm2 = sig_m[n] * sig_m[n]
         sd2 = sig_d[n] * sig_d[n]
-        cm = 1.0 / np.sqrt(2.0 * np.pi * sm2)
-        cd = 1.0 / np.sqrt(2.0 * np.pi * sd2)
         r = radius[n]
         for d in range(3):
             h = spacing[d]
             c = int(np.floor(pos[n, d] / h + 0.5))
             if d == 0:
                 cells[n] = c % nodes[0]
+            dc = c * h - pos[n, d]
+            _gaussian_nodes(gm[n, d], dc, h, sm2, half)
             sum_m = 0.0
-            sum_d = 0.0
-            moment = 0.0
             for w in range(width):
-                j = c - half + w
-                dist = j * h - pos[n, d]
-                idx[n, d, w] = j % nodes[d]
-                if abs(dist) > r:
+                idx[n, d, w] = (c - half + w) % nodes[d]
+                if abs(dc + (w - half) * h) > r:
                     gm[n, d, w] = 0.0
-                    gd[n, d, w] = 0.0
-                    dgd[n, d, w] = 0.0
                 else:
-                    gm[n, d, w] = cm * np.exp(-0.5 * dist * dist / sm2)
-                    e = cd * np.exp(-0.5 * dist * dist / sd2)
-                    gd[n, d, w] = e
-                    dgd[n, d, w] = -dist / sd2 * e
                     sum_m += gm[n, d, w]
-                    sum_d += e
-                    moment -= dist * dgd[n, d, w]
             # discrete normalisation: unit mass of both envelopes, unit first moment of the
             # derivative (the spread force and force dipole are exactly F and G)
             fm = 1.0 / (h * sum_m)
+            for w in range(width):
+                gm[n, d, w] *= fm
+            if not dipoles:
+                continue
+            _gaussian_nodes(gd[n, d], dc, h, sd2, half)
+            sum_d = 0.0
+            moment = 0.0
+            for w in range(width):
+                dist = dc + (w - half) * h
+                if abs(dist) > r:
+                    gd[n, d, w] = 0.0
+                    dgd[n, d, w] = 0.0
+                else:
+                    e = gd[n, d, w]
+                    dgd[n, d, w] = -dist / sd2 * e
+                    sum_d += e
+                    moment -= dist * dgd[n, d, w]
             fd = 1.0 / (h * sum_d)
             f1 = 1.0 / (h * moment)
             for w in range(width):
-                gm[n, d, w] *= fm
                 dgd[n, d, w] *= f1
                 gd[n, d, w] *= fd
 
@@ -100,6 +132,45 @@ def sort_by_cell(cells, ncell, order, start):
         fill[c] += 1
 
 
+@nb.njit(cache=True)
+def sort_by_cell_and_y(cells, idx, half, nyp, ncell, order, start):
+    """:func:`sort_by_cell` with the particles of each cell sorted by the y node nearest their
+    centre (idx[n, 1, half], ties in index order), so that spreading visits a plane's rows in order."""
+    n_part = cells.shape[0]
+    bounds = np.zeros(ncell * nyp + 1, np.int64)
+    key = np.empty(n_part, np.int64)
+    for n in range(n_part):
+        key[n] = cells[n] * nyp + idx[n, 1, half]
+        bounds[key[n] + 1] += 1
+    for b in range(ncell * nyp):
+        bounds[b + 1] += bounds[b]
+    for c in range(ncell + 1):
+        start[c] = bounds[c * nyp]
+    for n in range(n_part):
+        order[bounds[key[n]]] = n
+        bounds[key[n]] += 1
+
+
+@nb.njit(cache=True)
+def sort_for_locality(idx, half, block, nodes, order):
+    """Visiting order for interpolation: particles by block of ``block`` nodes in x, then in y,
+    then by z node (of the node nearest the centre), ties in index order; the order of
+    ``np.lexsort((z, y // block, x // block))``, by a counting sort."""
+    nyb = (nodes[1] + block - 1) // block
+    nz = nodes[2]
+    nbin = ((nodes[0] + block - 1) // block) * nyb * nz
+    count = np.zeros(nbin + 1, np.int64)
+    key = np.empty(idx.shape[0], np.int64)
+    for n in range(idx.shape[0]):
+        key[n] = ((idx[n, 0, half] // block) * nyb + idx[n, 1, half] // block) * nz + idx[n, 2, half]
+        count[key[n] + 1] += 1
+    for b in range(nbin):
+        count[b + 1] += count[b]
+    for n in range(idx.shape[0]):
+        order[count[key[n]]] = n
+        count[key[n]] += 1
+
+
 @nb.njit(cache=True, inline="always")
 def _z_start(idx, n, width, nz):
     """First z index of particle n's stencil if the stencil is contiguous (no wrap), else -1."""
@@ -108,11 +179,18 @@ def _z_start(idx, n, width, nz):
 
 
 @nb.njit(parallel=True, cache=True)
-def spread_monopoles(force, order, start, idx, gm, forces, half):
-    """force[:, x, y, z] += sum_n F_n Delta_n(x, y, z)."""
+def spread_monopoles(force, order, start, idx, gm, forces, half, overwrite=False):
+    """force[:, x, y, z] += sum_n F_n Delta_n(x, y, z)  (``overwrite``: force = the sum).
+
+    Each thread owns x planes (zeroed first with ``overwrite``, while they are its own) and
+    adds the particles of the 2 half + 1 x cells that reach its plane, in ``order``: with
+    the particles of a cell sorted by y, the rows of the plane are visited in order.
+    """
     nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
     for i in nb.prange(nx):
+        if overwrite:
+            force[:, i] = 0.0
         for w in range(width):
             cell = (i + half - w) % nx
             for p in range(start[cell], start[cell + 1]):
@@ -148,16 +226,20 @@ def spread_monopoles(force, order, start, idx, gm, forces, half):
 
 
 @nb.njit(parallel=True, cache=True)
-def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, half):
-    """force[:, x] += sum_n F_n Delta_n(x) + G_n . grad Delta'_n(x)  (f_i += G_ij d_j Delta').
+def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, half, overwrite=False):
+    """force[:, x] += sum_n F_n Delta_n(x) + G_n . grad Delta'_n(x)  (f_i += G_ij d_j Delta';
+    ``overwrite``: force = the sum).
 
     Separable: along a z row of the stencil the contribution of component i is
     alpha_i gm_z + beta_i gd_z + gamma_i dgd_z with
     alpha_i = F_i gm_x gm_y, beta_i = G_i0 dgd_x gd_y + G_i1 gd_x dgd_y, gamma_i = G_i2 gd_x gd_y.
+    Planes and order as in :func:`spread_monopoles`.
     """
     nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
     for i in nb.prange(nx):
+        if overwrite:
+            force[:, i] = 0.0
         for w in range(width):
             cell = (i + half - w) % nx
             for p in range(start[cell], start[cell + 1]):
@@ -207,12 +289,14 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
                             r2[jz] += al2 * zm[c] + be2 * ze[c] + ga2 * zd[c]
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath={"contract"})
 def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
     """out[n, i] = int u_i Delta_n dV over the fluid (quad_y: weights in y, zero outside the fluid).
 
     Particles are visited in ``order`` (a spatial sort, so that neighbouring stencils share
-    cache lines: in random order the gathers run at memory latency).
+    cache lines: in random order the gathers run at memory latency). Multiply-adds may be
+    fused (fastmath "contract" only, no reassociation: 6 % faster; the result is the same for
+    any thread count).
     """
     width = 2 * half + 1
     nz = vel.shape[3]
@@ -263,13 +347,14 @@ def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
         out[n, 2] = s2 * dvol
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath={"contract"})
 def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, half, out_v, out_g):
     """out_v[n, i] = int u_i Delta_n dV;  out_g[n, i, m] = int (d_m u_i) Delta'_n dV.
 
     Separable contraction: each z row of u is reduced against gm_z, gd_z and dgd_z, then
     the rows are weighted by the x and y factors of the four integrands. Particles are
-    visited in ``order`` (see :func:`interpolate_velocity`).
+    visited in ``order``, multiply-adds fused, as in :func:`interpolate_velocity` (whose V
+    it reproduces bitwise).
     """
     width = 2 * half + 1
     nz = vel.shape[3]
@@ -334,6 +419,7 @@ def wall_quadrature_correction(wall_gradient, idx, gm, gd, dgd, ny, dy, darea, h
     makes the interpolation of a wall-crossing envelope fourth-order accurate (as its
     spreading already is spectrally), for V and, with ``gradient``, for
     Gamma_im = -int u_i d_m Delta'. ``wall_gradient`` (2, 3, nx, nz): du/dy on y = 0, H.
+    Without ``gradient`` gd and dgd are not read.
     """
     width = 2 * half + 1
     c12 = dy * dy / 12.0 * darea
@@ -343,7 +429,7 @@ def wall_quadrature_correction(wall_gradient, idx, gm, gd, dgd, ny, dy, darea, h
             sign = 1.0 if wall == 0 else -1.0
             w = -1
             for b in range(width):
-                if idx[n, 1, b] == node and (gm[n, 1, b] != 0.0 or gd[n, 1, b] != 0.0):
+                if idx[n, 1, b] == node and (gm[n, 1, b] != 0.0 or (gradient and gd[n, 1, b] != 0.0)):
                     w = b
             if w < 0:
                 continue
@@ -358,8 +444,8 @@ def wall_quadrature_correction(wall_gradient, idx, gm, gd, dgd, ny, dy, darea, h
                 for a in range(width):
                     ix = idx[n, 0, a]
                     mx = gm[n, 0, a]
-                    ex = gd[n, 0, a]
-                    dx = dgd[n, 0, a]
+                    ex = gd[n, 0, a] if gradient else 0.0
+                    dx = dgd[n, 0, a] if gradient else 0.0
                     if mx == 0.0 and ex == 0.0:
                         continue
                     for c in range(width):

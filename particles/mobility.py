@@ -71,7 +71,8 @@ class MobilityResult:
 
     velocities (N, 3), rotations (N, 3), stresslets (N, 3, 3) (zeros when the mobility
     has ``stresslets=False``); strain_rates (N, 3, 3): the particle-averaged strain rates
-    left (zero up to the CG tolerance); cg_iterations, cg_residual (relative 2-norm of the
+    left (zero up to the CG tolerance); rotations and strain_rates are None when the solve
+    was asked for ``rotations=False``; cg_iterations, cg_residual (relative 2-norm of the
     strain-rate residual); wall_stress (2, 3): mean tangential stress the fluid exerts on
     the walls y = 0 (row 0) and y = ly (row 1), x and z components (y entry zero);
     force_on_fluid (3,): the driving force plus the particles' forces on the fluid inside
@@ -80,9 +81,9 @@ class MobilityResult:
     """
 
     velocities: np.ndarray
-    rotations: np.ndarray
+    rotations: np.ndarray | None
     stresslets: np.ndarray
-    strain_rates: np.ndarray
+    strain_rates: np.ndarray | None
     cg_iterations: int = 0
     cg_residual: float = 0.0
     wall_stress: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
@@ -186,6 +187,7 @@ class Mobility:
         self._dgd = np.zeros((self.n, 3, w))
         self._cells = np.zeros(self.n, dtype=np.int64)
         self._order = np.zeros(self.n, dtype=np.int64)
+        self._locality = np.zeros(self.n, dtype=np.int64)
         self._start = np.zeros(g.nx + 1, dtype=np.int64)
         self._nodes = np.array([g.nx, g.nyp, g.nz], dtype=np.int64)
         self._precond = (20.0 / 3.0) * np.pi * self.mu * radii ** 3
@@ -217,7 +219,7 @@ class Mobility:
         self._timings[key] = self._timings.get(key, 0.0) + (t1 - t0)
         return t1
 
-    def _set_positions(self, positions):
+    def _set_positions(self, positions, dipoles=True):
         pos = np.ascontiguousarray(positions, dtype=np.float64)
         if pos.shape != (self.n, 3):
             raise ValueError(f"positions must have shape ({self.n}, 3), got {pos.shape}")
@@ -232,12 +234,10 @@ class Mobility:
             self._tick("weights", t)
             return pos
         K.envelope_weights(pos, self.sigma_m, self.sigma_d, self.trunc, self.grid.spacing, self._nodes,
-                           self.half, self._idx, self._gm, self._gd, self._dgd, self._cells)
-        K.sort_by_cell(self._cells, self.grid.nx, self._order, self._start)
+                           self.half, self._idx, self._gm, self._gd, self._dgd, self._cells, dipoles)
+        K.sort_by_cell_and_y(self._cells, self._idx, self.half, self.grid.nyp, self.grid.nx, self._order, self._start)
         # visiting order for interpolation: blocks of about a stencil in x and y, then z
-        block = max(self.half, 1)
-        centre = self._idx[:, :, self.half]
-        self._locality = np.lexsort((centre[:, 2], centre[:, 1] // block, centre[:, 0] // block))
+        K.sort_for_locality(self._idx, self.half, max(self.half, 1), self._nodes, self._locality)
         self._tick("weights", t)
         return pos
 
@@ -248,12 +248,11 @@ class Mobility:
             return self._torch.stokes(forces, dipoles, body_force, gradient=gradient, timings=self._timings)
         st = self.stokes
         t = time.perf_counter()
-        st.force[...] = 0.0
         if dipoles is None:
-            K.spread_monopoles(st.force, self._order, self._start, self._idx, self._gm, forces, self.half)
+            K.spread_monopoles(st.force, self._order, self._start, self._idx, self._gm, forces, self.half, True)
         else:
             K.spread_multipoles(st.force, self._order, self._start, self._idx, self._gm, self._gd, self._dgd,
-                                forces, dipoles, self.half)
+                                forces, dipoles, self.half, True)
         t = self._tick("spread", t)
         st.timings = self._timings
         st.solve(body_force)
@@ -286,14 +285,14 @@ class Mobility:
 
     # ------------------------------------------------------------------ public
     def solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
-              stresslet_guess=None) -> MobilityResult:
+              stresslet_guess=None, rotations: bool = True) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles (with the lubrication
         correction when the mobility was made with ``lubrication=True``); see :meth:`_solve`."""
         if not self.lubrication:
-            return self._solve(positions, forces, torques, body_force, fluid, stresslet_guess)
-        return self._solve_lubricated(positions, forces, torques, body_force, fluid, stresslet_guess)
+            return self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
+        return self._solve_lubricated(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
 
-    def _solve_lubricated(self, positions, forces, torques, body_force, fluid, stresslet_guess):
+    def _solve_lubricated(self, positions, forces, torques, body_force, fluid, stresslet_guess, rotations=True):
         from scipy.sparse.linalg import LinearOperator, gmres
 
         from .lubrication import LubricationOperator
@@ -302,16 +301,16 @@ class Mobility:
                                  self._lub_correction)
         forces = np.asarray(forces, dtype=np.float64).reshape(self.n, 3)
         if not op.active:
-            res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess)
+            res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
             res.lubrication_forces = np.zeros((self.n, 3))
             res.lubrication_stress = np.zeros((self.n, 3, 3))
             return res
-        u0 = self._solve(positions, forces, torques, body_force, False, stresslet_guess).velocities.ravel()
+        u0 = self._solve(positions, forces, torques, body_force, False, stresslet_guess, False).velocities.ravel()
         count = [0]
 
         def matvec(u):
             count[0] += 1
-            return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0)).velocities.ravel()
+            return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0), rotations=False).velocities.ravel()
 
         # right preconditioning, (A P) y = u0, U = P y: GMRES then measures the true residual
         precond = op.preconditioner() if self.lubrication_preconditioner else (lambda y: y)
@@ -329,32 +328,36 @@ class Mobility:
             warnings.warn(ConvergenceWarning(f"lubrication GMRES stopped after {count[0]} iterations at relative "
                                              f"residual {r:.3g}, above {rtol:g}"), stacklevel=3)
         f_lub = op.forces(u)
-        res = self._solve(positions, forces + f_lub, torques, body_force, fluid, stresslet_guess)
+        res = self._solve(positions, forces + f_lub, torques, body_force, fluid, stresslet_guess, rotations)
         res.lubrication_forces = f_lub
         res.lubrication_stress = op.stresslets(res.velocities)
         res.lubrication_iterations = count[0]
         return res
 
     def _solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
-               stresslet_guess=None) -> MobilityResult:
+               stresslet_guess=None, rotations: bool = True) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles.
 
         positions, forces, torques: (N, 3); body_force: uniform force density on the fluid
         (the driving pressure gradient, e.g. (0, 0, f^D)); fluid: also return the fluid
-        velocity; stresslet_guess: (N, 3, 3) initial CG iterate (e.g. the previous step's).
+        velocity; stresslet_guess: (N, 3, 3) initial CG iterate (e.g. the previous step's);
+        rotations=False: the caller needs no rotation rates, the result's ``rotations`` and
+        ``strain_rates`` are None, and without stresslets the velocity gradient is not
+        interpolated (V alone costs about a third of V and grad V).
         """
         nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
         self._timings = {}
         self._nsolves = 0
         t_all = time.perf_counter()
-        self._set_positions(positions)
+        need_grad = rotations or self.stresslets
+        # the dipole envelope is read by multipole spreading and the gradient interpolation only
+        self._set_positions(positions, dipoles=need_grad or fluid or torques is not None)
         forces = np.ascontiguousarray(forces, dtype=np.float64).reshape(self.n, 3)
         body = np.asarray(body_force, dtype=np.float64).reshape(3)
         dip0 = None
         if torques is not None:
             torques = np.asarray(torques, dtype=np.float64).reshape(self.n, 3)
             dip0 = np.ascontiguousarray(0.5 * np.einsum("ijk,nk->nij", _EPS, torques))
-        need_grad = True
         v, grad, wall = self._stokes(forces, dip0, body, gradient=need_grad)
         s = np.zeros((self.n, 5))
         iters, resid = 0, 0.0
@@ -363,10 +366,13 @@ class Mobility:
             v = v + dv
             grad = grad + dgrad
             wall = wall + dwall
-        stresslets = np.einsum("nk,kij->nij", s, STRESSLET_BASIS)
-        strain = 0.5 * (grad + grad.transpose(0, 2, 1))
-        strain -= np.eye(3)[None] * (np.trace(strain, axis1=1, axis2=2)[:, None, None] / 3.0)
-        res = MobilityResult(velocities=v, rotations=self._rotation(grad), stresslets=stresslets,
+        stresslets = np.einsum("nk,kij->nij", s, STRESSLET_BASIS) if self.stresslets else np.zeros((self.n, 3, 3))
+        rot = strain = None
+        if rotations:
+            rot = self._rotation(grad)
+            strain = 0.5 * (grad + grad.transpose(0, 2, 1))
+            strain -= np.eye(3)[None] * (np.trace(strain, axis1=1, axis2=2)[:, None, None] / 3.0)
+        res = MobilityResult(velocities=v, rotations=rot, stresslets=stresslets,
                              strain_rates=strain, cg_iterations=iters, cg_residual=resid)
         if self.box.walls:
             res.wall_stress = wall
