@@ -190,6 +190,24 @@ def default_mobility(config, radii, fftw_flag=None):
                               device=config.device, precision=config.precision, **kw)
 
 
+def check_run_backend(config, radii=None):
+    """One-line BackendError, before anything is written, where the run's backend, device and
+    precision cannot run it: combinations, a CUDA device that is absent or too small (the memory
+    check needs ``radii``; default: the config's composition), a tolerance float32 cannot reach."""
+    check_backend(config.backend, config.device, config.precision,
+                  tols=[("tol", config.tol if "stresslets" in config.effects else None)])
+    if config.backend == "torch":
+        import particles
+
+        from .torch_fcm import preflight
+
+        if radii is None:
+            radii = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind, config.lam,
+                                config.beta).radii
+        preflight(particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls), radii,
+                  config.grid_spacing, device=config.device, precision=config.precision)
+
+
 def backend_label(config):
     """'numba (cpu, float64)' or 'torch (cuda, float32)': what the progress line and summary name."""
     return f"{config.backend} ({config.device}, {config.precision})"
@@ -607,12 +625,7 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     """
     check_settings(config, RunError, "SimConfig: ")
     try:
-        check_backend(config.backend, config.device, config.precision,
-                      tols=[("tol", config.tol if "stresslets" in config.effects else None)])
-        if config.backend == "torch":
-            from .torch_fcm import resolve_device
-
-            resolve_device(config.device)
+        check_run_backend(config)
     except BackendError as exc:
         raise RunError(str(exc)) from None
     if "lubrication" in config.effects and config.kind != "monodisperse":

@@ -259,6 +259,8 @@ class TorchFCM:
                + torch.remainder(centre[1], self._nodes[1]) // block) * (self._nodes[2] + 1) \
             + torch.remainder(centre[2], self._nodes[2])
         self._perm = perm = torch.argsort(key, stable=True)
+        self._inv_perm = torch.empty_like(perm)
+        self._inv_perm[perm] = torch.arange(self.n, device=self.device)
         p = p[perm]
         sm2 = (self._sig_m[perm] ** 2)[:, None]
         sd2 = (self._sig_d[perm] ** 2)[:, None]
@@ -470,9 +472,7 @@ class TorchFCM:
                 grad[sl, :, 2] = -ein("cnab,na,nb->nc", td, gd[:, 0], self._gd_yq[sl]) * self.dvol
         if self.box.walls and self.n:
             self._wall_quadrature(v, grad)
-        inv = torch.empty_like(self._perm)
-        inv[self._perm] = torch.arange(self.n, device=self.device)
-        return v[inv], (None if grad is None else grad[inv])
+        return v[self._inv_perm], (None if grad is None else grad[self._inv_perm])
 
     def _wall_quadrature(self, v, grad):
         """Euler-Maclaurin end terms for envelopes that reach a wall (fcm_kernels.wall_quadrature_correction)."""

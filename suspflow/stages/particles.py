@@ -130,18 +130,12 @@ def validate(scene):
 
 
 def _check_backend(scene, cfg, comp):
-    """backend / device / precision: a CUDA device that exists and holds the problem, a tolerance
-    the precision reaches (particles.torch_fcm), before anything is written."""
-    from particles import Box
+    """backend / device / precision (particles.dynamics.check_run_backend), before anything is written."""
+    from particles.dynamics import check_run_backend
     from particles.errors import BackendError
-    from particles.torch_fcm import check_backend, preflight
 
     try:
-        check_backend(cfg.backend, cfg.device, cfg.precision,
-                      tols=[("tol", cfg.tol if "stresslets" in cfg.effects else None)])
-        if cfg.backend == "torch":
-            preflight(Box(cfg.L_x, cfg.H_y, cfg.L_z, walls=cfg.walls), comp.radii, cfg.grid_spacing,
-                      device=cfg.device, precision=cfg.precision)
+        check_run_backend(cfg, comp.radii)
     except BackendError as exc:
         raise SceneError(f"{scene.path}: [particles] {exc}") from None
 

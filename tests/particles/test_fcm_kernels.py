@@ -67,8 +67,8 @@ def test_envelope_factors_are_the_normalised_gaussians(scene):
                 np.testing.assert_allclose(ours[n, d][keep], ref, rtol=0, atol=3e-14 * np.abs(ref).max())
 
 
-def test_spreading_matches_direct_sum(scene):
-    mob, pos, forces, dipoles, _ = scene
+def _assert_spreads_match_direct_sum(mob, pos, forces, dipoles):
+    """Multipole and monopole spreading of the mobility's stencils against the direct sum."""
     st = mob.stokes
     st.force[...] = 0.0
     K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
@@ -79,6 +79,11 @@ def test_spreading_matches_direct_sum(scene):
     K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half)
     ref = _direct_spread(mob, pos, forces, np.zeros_like(dipoles))
     np.testing.assert_allclose(st.force, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_spreading_matches_direct_sum(scene):
+    mob, pos, forces, dipoles, _ = scene
+    _assert_spreads_match_direct_sum(mob, pos, forces, dipoles)
 
 
 @pytest.mark.parametrize("lengths, walls", [((3.1, 8.0, 4.3), True), ((3.7, 3.3, 4.1), False)])
@@ -92,16 +97,7 @@ def test_spreading_wraps_stencils_wider_than_the_box(lengths, walls):
     assert 2 * mob.half + 1 > min(mob.grid.nx, mob.grid.nz)
     mob._set_positions(pos)
     forces, dipoles = rng.normal(size=(n, 3)), rng.normal(size=(n, 3, 3))
-    st = mob.stokes
-    st.force[...] = 0.0
-    K.spread_multipoles(st.force, mob._order, mob._start, mob._idx, mob._gm, mob._gd, mob._dgd,
-                        forces, dipoles, mob.half)
-    ref = _direct_spread(mob, pos, forces, dipoles)
-    np.testing.assert_allclose(st.force, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
-    st.force[...] = 0.0
-    K.spread_monopoles(st.force, mob._order, mob._start, mob._idx, mob._gm, forces, mob.half)
-    ref = _direct_spread(mob, pos, forces, np.zeros_like(dipoles))
-    np.testing.assert_allclose(st.force, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    _assert_spreads_match_direct_sum(mob, pos, forces, dipoles)
 
 
 def test_spreading_overwrite_replaces_the_field(scene):
