@@ -342,10 +342,12 @@ def run_lubrication(sizes, argv):
              f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}`. "
              "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), dt = 4e-3, IMEX; all from the same random "
              "start (after inflation, so many pairs are inside the lubrication range 1 a), steps timed after two "
-             "warm-up steps, in one run. With lubrication every mobility solve is a GMRES on (I - M L) U = M F whose "
-             "iterations are FCM solves (asked to the stresslet CG's tolerance); 'preconditioned' is the default, "
-             "right-preconditioned by the near-field model (free draining plus FCM's own tabulated squeeze "
-             "resistance of each lubricated pair and wall; one sparse LU per step), 'plain' without it.", "",
+             "warm-up steps, in one run. With lubrication (squeeze, wall normal, tangential pair and wall modes) "
+             "every mobility solve is a GMRES on (I - M L) x = M f, x = (U, W), whose iterations are force-torque "
+             "FCM solves (asked to the stresslet CG's tolerance); 'preconditioned' is the default, "
+             "right-preconditioned by the near-field model (free draining plus FCM's own tabulated resistance of "
+             "each lubricated pair and wall in the corrected modes; one sparse LU per step), 'plain' without it. "
+             f"{time.strftime('%Y-%m-%d %H:%M')}, {machine()}.", "",
              "| N | grid | particle-steps/s without | with lubrication, plain | GMRES it/step | preconditioned "
              "| GMRES it/step | cost ratio plain / without | preconditioned / without |",
              "|---|---|---|---|---|---|---|---|---|"]

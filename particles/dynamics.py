@@ -628,11 +628,13 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         check_run_backend(config)
     except BackendError as exc:
         raise RunError(str(exc)) from None
-    if "lubrication" in config.effects and config.kind != "monodisperse":
+    if "lubrication" in config.effects:
         from .lubrication import Correction
 
         try:
-            Correction.for_radii(np.array([1.0, config.lam]), config.grid_spacing)
+            # the table of these radii and grid (made now, before the run folder, if it is missing)
+            Correction.for_radii(np.array([1.0] if config.kind == "monodisperse" else [1.0, config.lam]),
+                                 config.grid_spacing)
         except ValueError as exc:
             raise RunError(f"effect {exc}") from None
     out = pathlib.Path(out)

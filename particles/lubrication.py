@@ -1,38 +1,34 @@
 """Lubrication: the near-field resistance that FCM's envelopes do not resolve (paper Sec. 3).
 
 FCM resolves the flow between two spheres, or a sphere and a wall, down to gaps of about half a
-radius; below that the squeeze resistance grows as a/gap and FCM's levels off. The correction
-added here is, for each close pair and each sphere near a wall,
+radius; below that the squeeze resistance grows as a/gap and FCM's levels off, and the shear
+(tangential) resistances grow as ln(a/gap) while FCM's stay nearly flat. The correction added here
+is, for each close pair and each sphere near a wall, Delta R(gap) = R_exact(gap) - R_FCM(gap), with
 
-    Delta R(gap) = R_exact(gap) - R_FCM(gap)           (units of 6 pi mu a),
+- squeeze (along the line of centres): the exact bispherical solution (Maude 1961, Brenner 1961;
+  ``pair_resistance_exact`` for unequal radii), units 6 pi mu abar / 2;
+- wall normal: Brenner's (1961) series, units 6 pi mu a;
+- the pair's relative tangential modes, sliding and counter-rotation (``tangential_modes``: the
+  4 x 4 tangential block restricted to the motions orthogonal to the pair's rigid translation and
+  rotation, so the correction puts no net force or torque on the pair): Jeffrey & Onishi's (1984)
+  resistance functions from the twin-multipole series (particles.twosphere), units mu abar;
+- the wall's translation-rotation block (U.t, a W.b): Goldman, Cox & Brenner (1967), used where
+  GCB minus FCM is positive (its positive semi-definite part; it vanishes before TANGENTIAL_CUT).
 
-with R_exact the exact resistance of the normal (squeeze) mode: for two equal spheres approaching
-along their line of centres, (X11A - X12A), the bispherical series of Maude (1961) / Brenner
-(1961); for a sphere approaching a plane wall, Brenner's (1961) series. R_FCM is the same
-resistance of this project's FCM (monopoles and rigidity stresslets, grid a/3, support 4 s),
-tabulated by ``python -m particles.lubrication --make-table`` (written to
-particles/data/lubrication_fcm.npz, committed with this module). Between table gaps it is
-interpolated in log(gap) (cubic); beyond ``GAP_CUT`` = 1 a, where FCM is within 0.4 % of the
-exact value, the correction is tapered to zero over [0.75 a, 1 a]; below ``GAP_MIN`` = 1e-3 a
-the gap is held at GAP_MIN (the regularisation that keeps the resistance finite; the contact
-force acts below 0.01 a anyway).
+R_FCM is the same resistance of this project's FCM (monopoles and rigidity stresslets, support 4 s),
+tabulated per size ratio and grid spacing by ``python -m particles.lubrication --make-table``: the
+equal-sphere table for grid a/3 (particles/data/lubrication_fcm.npz) and lambda = 0.6 at a_L/3 are
+committed, others are made on first use into the cache directory. Between table gaps the
+corrections are interpolated in log(gap) (cubic); the pair corrections are tapered to zero over
+[GAP_TAPER, GAP_CUT] = [0.75, 1] abar, where FCM is within 0.4 % (squeeze) and 0.5 % (sliding) of
+exact; below ``GAP_MIN`` = 1e-3 the gap is held at GAP_MIN (the regularisation that keeps the
+resistance finite; the contact force acts below 0.01 a anyway). The twisting mode (relative
+rotation about the line of centres) is not corrected: its resistance stays finite at contact.
 
-Forces: a pair i, j with unit vector n from j to i and gap h gets F_i = -(6 pi mu abar /
-2) Delta R(h) n n . (U_i - U_j) and F_j = -F_i; a sphere at gap h from a wall gets
-F_i = -6 pi mu a Delta R_w(h) (U_i . e_y) e_y, and, for its motion parallel to the wall,
--6 pi mu a Delta R_t(h) (U_x, 0, U_z) with Delta R_t = Goldman-Cox-Brenner's (8/15) ln(a/h) + 0.9588
-minus this FCM's translational resistance (from its force and torque solves), where positive
-(below h ~ 0.19 a, where the two cross; the rotation coupling is not corrected). Their stresslet uses the contact stress's
-convention (-1/2 d (x) F on both spheres of a pair; -d (x) F for a wall).
-
-Unequal radii (bidisperse): the exact relative resistance of two spheres of radii a1, a2 from the
-bispherical solution (``pair_resistance_exact``), and an FCM table per size ratio and grid spacing
-(``make_bidisperse_table``; committed for lambda = 0.6 at grid a_L/3, made on first use into the
-cache directory otherwise) with the large-large, large-small and small-small pairs (gaps in units of
-the pair's abar) and both species at a wall (gaps in units of their radius): docs/lubrication.md.
-
-Not yet: the tangential (shear) mode between two spheres (Jeffrey-Onishi Y functions) and the
-rotation modes at a wall.
+The operator (LubricationOperator) is a sparse symmetric positive semi-definite (6N, 6N) resistance
+on (U, W); the coupled solve (Mobility(..., lubrication=True)) finds U and W with F, T = applied +
+lubrication. Its stress uses the contact stress's convention (-1/2 d (x) F_i on both spheres of a
+pair; -d (x) F for a wall). docs/lubrication.md has the measurements.
 """
 
 from __future__ import annotations
@@ -147,55 +143,150 @@ def pair_relative_exact(a1, a2, gap):
     return np.array(vals) if np.ndim(gap) else float(vals[0])
 
 
-# ------------------------------------------------------------------------- the FCM table
-def fcm_resistances(gaps, grid_spacing=1.0 / 3.0, box=16.0, height=24.0):
-    """(pair squeeze, wall normal) resistances / (6 pi mu a U) of this project's FCM at ``gaps``:
-    two unit spheres in a periodic box of side ``box`` (the squeeze mode is insensitive to the
-    images); one sphere in a channel of height ``height``, periodic ``box`` x ``box``."""
-    from .box import Box
-    from .mobility import Mobility
-
-    pair = Mobility(Box(box, box, box, walls=False), [1.0, 1.0], grid_spacing=grid_spacing, stresslets=True,
-                    tol=1e-8, planner="FFTW_ESTIMATE")
-    wall = Mobility(Box(box, height, box, walls=True), [1.0], grid_spacing=grid_spacing, stresslets=True,
-                    tol=1e-8, planner="FFTW_ESTIMATE")
-    c = np.full(3, 0.5 * box)
-    rp, rw, rt = [], [], []
-    for g in np.atleast_1d(gaps):
-        d = 1.0 + 0.5 * g
-        res = pair.solve(np.array([c - [d, 0, 0], c + [d, 0, 0]]), np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
-        rp.append(1.0 / (6 * np.pi * 0.5 * (res.velocities[0, 0] - res.velocities[1, 0])))
-        x = np.array([[0.5 * box, 1.0 + g, 0.5 * box]])
-        res = wall.solve(x, np.array([[0.0, -1.0, 0.0]]))
-        rw.append(1.0 / (6 * np.pi * -res.velocities[0, 1]))
-        rt.append(wall_parallel_resistance(wall, x) / (6 * np.pi))
-    return np.array(rp), np.array(rw), np.array(rt)
-
-
-def wall_parallel_resistance(mobility, x):
-    """Force / U to translate the sphere at ``x`` along x parallel to the wall without rotating: the
-    (U_x, Omega_z) block of the mobility from a force and a torque solve, inverted."""
-    a = mobility.solve(x, np.array([[1.0, 0.0, 0.0]]))
-    b = mobility.solve(x, np.zeros((1, 3)), torques=np.array([[0.0, 0.0, 1.0]]))
-    m = np.array([[a.velocities[0, 0], b.velocities[0, 0]], [a.rotations[0, 2], b.rotations[0, 2]]])
-    return float(np.linalg.inv(m)[0, 0])
-
-
-def make_table(path=TABLE):
-    gaps = TABLE_GAPS
-    pair, wall, tang = fcm_resistances(gaps)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, gaps=gaps, pair_fcm=pair, wall_fcm=wall, wall_parallel_fcm=tang, pair_exact=pair_squeeze_exact(gaps),
-             wall_exact=wall_normal_exact(gaps), grid_spacing=1.0 / 3.0, support=4.0)
-    return path
-
-
-# ------------------------------------------------------------------------- bidisperse tables
+# ------------------------------------------------------------------------- the FCM tables
+#: Format of the tables; 2 added the tangential pair block and the wall's translation-rotation block.
+TABLE_VERSION = 2
 #: Pair kinds of a bidisperse suspension, indexed by the sum of the species (0 large, 1 small).
 PAIR_KINDS = ("large-large", "large-small", "small-small")
 #: Directory of tables made outside the source tree (``--make-table --cache``); the environment
 #: variable overrides it.
 CACHE_ENV = "SUSPFLOW_LUBRICATION_TABLES"
+
+
+def tangential_modes(g):
+    """Orthonormal basis (..., 4, 2) of a pair's relative tangential motions at gap ``g`` (units of
+    abar), in the coordinates x = (U1.t, U2.t, abar W1.b, abar W2.b) (n from sphere 1 to sphere 2, t
+    perpendicular to n, b = n x t): the counter-rotation (0, 0, 1, -1) / sqrt 2 and the sliding mode
+    (1, -1, r/2, r/2) / norm (r = 2 + g in units of abar). Both are orthogonal to the pair's rigid
+    translation (1, 1, 0, 0) and rigid rotation (-r/2, r/2, 1, 1), so a resistance restricted to them
+    puts no net force and no net torque on the pair."""
+    g = np.asarray(g, dtype=float)
+    r = 2.0 + g
+    q = np.zeros(g.shape + (4, 2))
+    q[..., 2, 0], q[..., 3, 0] = 1 / math.sqrt(2.0), -1 / math.sqrt(2.0)
+    norm = np.sqrt(2.0 + 0.5 * r * r)
+    q[..., 0, 1], q[..., 1, 1] = 1.0 / norm, -1.0 / norm
+    q[..., 2, 1] = q[..., 3, 1] = 0.5 * r / norm
+    return q
+
+
+def pair_tangential_exact(a1, a2, gap):
+    """Exact tangential resistance (4 x 4) of spheres a1, a2 at surface gap ``gap`` (absolute units):
+    x = (U1.t, U2.t, abar W1.b, abar W2.b) -> f = (F1.t, F2.t, T1.b / abar, T2.b / abar) in units of
+    mu abar, the force and torque needed for the motion (Jeffrey & Onishi's functions,
+    particles.twosphere)."""
+    from .twosphere import pair_resistance
+
+    r = pair_resistance(a1, a2, gap)
+    idx = [1, 4, 8, 11]               # U1y, U2y, W1z, W2z for n = e_x, t = e_y, b = e_z
+    abar = 0.5 * (a1 + a2)
+    s = np.array([1.0, 1.0, 1.0 / abar, 1.0 / abar])
+    return s[:, None] * r[np.ix_(idx, idx)] * s[None, :] / abar
+
+
+def wall_tangential_gcb(gap):
+    """Goldman, Cox & Brenner (1967), gap << a: the resistance (..., 2, 2) of a sphere translating
+    parallel to a plane wall and rotating about b = n x t (n towards the wall, t the direction of
+    motion), x = (U.t, a W.b) -> f = (F.t, T.b / a), units mu a: [[6 pi ((8/15) L + 0.9588),
+    6 pi ((2/15) L - 0.2526)], [sym., 8 pi ((2/5) L + 0.3817)]], L = ln(a / gap). The coupling is
+    positive in these coordinates: a sphere sliding over a wall is turned to roll (this FCM's own
+    coupling has the same sign)."""
+    big = np.log(1.0 / np.asarray(gap, dtype=float))
+    out = np.empty(big.shape + (2, 2))
+    out[..., 0, 0] = 6 * np.pi * (8.0 / 15.0 * big + 0.9588)
+    out[..., 0, 1] = out[..., 1, 0] = 6 * np.pi * (2.0 / 15.0 * big - 0.2526)
+    out[..., 1, 1] = 8 * np.pi * (0.4 * big + 0.3817)
+    return out
+
+
+def _psd(m):
+    """Positive semi-definite part of symmetric matrices (..., k, k)."""
+    w, v = np.linalg.eigh(m)
+    return np.einsum("...ik,...k,...jk->...ij", v, np.maximum(w, 0.0), v)
+
+
+def wall_tangential_resistance(mobility, x):
+    """This mobility's (2 x 2) resistance of its one sphere at ``x`` near the lower wall for
+    x = (U_x, a W_z) -> f = (F_x, T_z / a) (n = -e_y, t = e_x, b = e_z), units mu (dimensional):
+    the force-torque mobility of that plane inverted."""
+    a = float(mobility.radii[0])
+    u = mobility.solve(x, np.array([[1.0, 0.0, 0.0]]))
+    w = mobility.solve(x, np.zeros((1, 3)), torques=np.array([[0.0, 0.0, a]]))
+    m = np.array([[u.velocities[0, 0], w.velocities[0, 0]], [a * u.rotations[0, 2], a * w.rotations[0, 2]]])
+    r = np.linalg.inv(m)
+    return 0.5 * (r + r.T)
+
+
+def wall_parallel_resistance(mobility, x):
+    """Force / U to translate the sphere at ``x`` along x parallel to the wall without rotating."""
+    return float(wall_tangential_resistance(mobility, x)[0, 0])
+
+
+def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0):
+    """This FCM's resistances at ``gaps`` for spheres of radii 1 and ``lam`` (lam = 1: one size) on a
+    grid of ``grid_spacing``: two spheres in a periodic box of side ``box`` (the relative modes are
+    insensitive to the images), one sphere in a channel of height ``height``. A dict of
+
+    pair_fcm (K, G): the relative squeeze resistance, units 6 pi mu abar / 2, for the K pair kinds
+        (PAIR_KINDS; one kind for lam = 1), gaps in units of the pair's abar;
+    pair_tangential_fcm (K, G, 4, 4): the tangential block in ``pair_tangential_exact``'s coordinates;
+    wall_fcm (S, G): the wall-normal resistance, units 6 pi mu a, gaps in units of a, per species;
+    wall_tangential_fcm (S, G, 2, 2): the block of ``wall_tangential_gcb``'s coordinates, units mu a;
+    wall_parallel_fcm (S, G): translation without rotation, units 6 pi mu a."""
+    from .box import Box
+    from .mobility import Mobility
+
+    radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
+    kinds = ((0, 0),) if lam == 1.0 else ((0, 0), (0, 1), (1, 1))
+    kw = dict(grid_spacing=grid_spacing, stresslets=True, tol=1e-8, planner="FFTW_ESTIMATE")
+    c = np.full(3, 0.5 * box)
+    ng = len(gaps)
+    out = {"pair_fcm": np.zeros((len(kinds), ng)), "pair_tangential_fcm": np.zeros((len(kinds), ng, 4, 4)),
+           "wall_fcm": np.zeros((len(radii), ng)), "wall_tangential_fcm": np.zeros((len(radii), ng, 2, 2)),
+           "wall_parallel_fcm": np.zeros((len(radii), ng))}
+    for kind, (s, t) in enumerate(kinds):
+        a1, a2 = radii[s], radii[t]
+        abar = 0.5 * (a1 + a2)
+        mob = Mobility(Box(box, box, box, walls=False), [a1, a2], **kw)
+        for k, g in enumerate(gaps):
+            h = g * abar
+            x = np.array([c - [a1 + 0.5 * h, 0, 0], c + [a2 + 0.5 * h, 0, 0]])
+            res = mob.solve(x, np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
+            out["pair_fcm"][kind, k] = 2.0 / (6 * np.pi * abar * (res.velocities[0, 0] - res.velocities[1, 0]))
+            m = np.zeros((4, 4))
+            for col in range(4):          # unit f = (F1y, F2y, T1z / abar, T2z / abar)
+                f, tq = np.zeros((2, 3)), np.zeros((2, 3))
+                if col < 2:
+                    f[col, 1] = 1.0
+                else:
+                    tq[col - 2, 2] = abar
+                res = mob.solve(x, f, torques=tq)
+                m[:, col] = [res.velocities[0, 1], res.velocities[1, 1], abar * res.rotations[0, 2],
+                             abar * res.rotations[1, 2]]
+            r = np.linalg.inv(m) / abar
+            out["pair_tangential_fcm"][kind, k] = 0.5 * (r + r.T)
+    for s, a in enumerate(radii):
+        mob = Mobility(Box(box, height, box, walls=True), [a], **kw)
+        for k, g in enumerate(gaps):
+            x = np.array([[0.5 * box, a * (1.0 + g), 0.5 * box]])
+            res = mob.solve(x, np.array([[0.0, -1.0, 0.0]]))
+            out["wall_fcm"][s, k] = 1.0 / (6 * np.pi * a * -res.velocities[0, 1])
+            r = wall_tangential_resistance(mob, x) / a
+            out["wall_tangential_fcm"][s, k] = r
+            out["wall_parallel_fcm"][s, k] = r[0, 0] / (6 * np.pi)
+    return out
+
+
+def exact_table_data(gaps, lam=1.0):
+    """The exact resistances of ``fcm_table_data``'s pair kinds at ``gaps``: pair_exact (K, G)
+    (bispherical), pair_tangential_exact (K, G, 4, 4) (twin multipoles), wall_exact (G,) (Brenner)."""
+    radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
+    kinds = ((0, 0),) if lam == 1.0 else ((0, 0), (0, 1), (1, 1))
+    pair = np.array([[pair_relative_exact(radii[s], radii[t], g * 0.5 * (radii[s] + radii[t])) for g in gaps]
+                     for s, t in kinds])
+    tang = np.array([[pair_tangential_exact(radii[s], radii[t], g * 0.5 * (radii[s] + radii[t])) for g in gaps]
+                     for s, t in kinds])
+    return {"pair_exact": pair, "pair_tangential_exact": tang, "wall_exact": wall_normal_exact(gaps)}
 
 
 def cache_dir() -> Path:
@@ -208,19 +299,30 @@ def cache_dir() -> Path:
     return Path(base) / "suspflow" / "lubrication"
 
 
+def _packaged(lam, grid_spacing):
+    return abs(lam - 1.0) < 1e-9 and abs(grid_spacing - 1.0 / 3.0) < 1e-9
+
+
 def table_name(lam, grid_spacing):
-    """File name of the bidisperse table for a_S / a_L = ``lam`` on a grid of ``grid_spacing`` a_L."""
+    """File name of the table for a_S / a_L = ``lam`` (1: one size) on a grid of ``grid_spacing`` a_L."""
+    if _packaged(lam, grid_spacing):
+        return TABLE.name
     return f"lubrication_fcm_lam{lam:.4f}_dx{grid_spacing:.4f}.npz"
 
 
+def _table_matches(path, lam, grid_spacing):
+    t = np.load(path)
+    return (int(t["version"]) if "version" in t else 1) >= TABLE_VERSION and \
+        abs(float(t["lam"]) - lam) < 1e-6 and abs(float(t["grid_spacing"]) - grid_spacing) < 1e-6
+
+
 def find_table(lam, grid_spacing):
-    """Path of the bidisperse table for (lam, grid_spacing), packaged or cached; None if there is none."""
+    """Path of the current table for (lam, grid_spacing), packaged or cached; None if there is none
+    (a cached table of an older format counts as none: it is made again)."""
     for d in (TABLE.parent, cache_dir()):
         path = d / table_name(lam, grid_spacing)
-        if path.is_file():
-            t = np.load(path)
-            if abs(float(t["lam"]) - lam) < 1e-6 and abs(float(t["grid_spacing"]) - grid_spacing) < 1e-6:
-                return path
+        if path.is_file() and _table_matches(path, lam, grid_spacing):
+            return path
     return None
 
 
@@ -229,97 +331,82 @@ def make_command(lam, grid_spacing):
             "--cache")
 
 
-def fcm_bidisperse_resistances(gaps, lam, grid_spacing, box=16.0, height=24.0):
-    """This FCM's resistances of a bidisperse suspension (radii 1 and ``lam``, grid ``grid_spacing``) at
-    ``gaps`` (units: abar of the pair, a of the sphere at a wall): (pair (3, G) relative resistances in
-    units of 6 pi mu abar / 2 for the kinds PAIR_KINDS, wall normal (2, G) and wall parallel (2, G)
-    resistances in units of 6 pi mu a, for the large and the small sphere)."""
-    from .box import Box
-    from .mobility import Mobility
-
-    radii = (1.0, float(lam))
-    kw = dict(grid_spacing=grid_spacing, stresslets=True, tol=1e-8, planner="FFTW_ESTIMATE")
-    c = np.full(3, 0.5 * box)
-    pair = np.zeros((3, len(gaps)))
-    for kind, (s, t) in enumerate(((0, 0), (0, 1), (1, 1))):
-        a1, a2 = radii[s], radii[t]
-        abar = 0.5 * (a1 + a2)
-        mob = Mobility(Box(box, box, box, walls=False), [a1, a2], **kw)
-        for k, g in enumerate(gaps):
-            h = g * abar
-            x = np.array([c - [a1 + 0.5 * h, 0, 0], c + [a2 + 0.5 * h, 0, 0]])
-            res = mob.solve(x, np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
-            pair[kind, k] = 2.0 / (6 * np.pi * abar * (res.velocities[0, 0] - res.velocities[1, 0]))
-    wall = np.zeros((2, len(gaps)))
-    tang = np.zeros((2, len(gaps)))
-    for s, a in enumerate(radii):
-        mob = Mobility(Box(box, height, box, walls=True), [a], **kw)
-        for k, g in enumerate(gaps):
-            x = np.array([[0.5 * box, a * (1.0 + g), 0.5 * box]])
-            res = mob.solve(x, np.array([[0.0, -1.0, 0.0]]))
-            wall[s, k] = 1.0 / (6 * np.pi * a * -res.velocities[0, 1])
-            tang[s, k] = wall_parallel_resistance(mob, x) / (6 * np.pi * a)
-    return pair, wall, tang
-
-
-def make_bidisperse_table(lam, grid_spacing, directory=None):
-    """Write the bidisperse table (this FCM's and the exact resistances) for (lam, grid_spacing)."""
+def make_table(lam=1.0, grid_spacing=1.0 / 3.0, directory=None):
+    """Write the table (this FCM's and the exact resistances at TABLE_GAPS) for (lam, grid_spacing)
+    into ``directory`` (default: the package's data directory, for committing)."""
     gaps = TABLE_GAPS
-    pair, wall, tang = fcm_bidisperse_resistances(gaps, lam, grid_spacing)
-    radii = (1.0, float(lam))
-    exact = np.array([[pair_relative_exact(radii[s], radii[t], g * 0.5 * (radii[s] + radii[t])) for g in gaps]
-                      for s, t in ((0, 0), (0, 1), (1, 1))])
+    data = fcm_table_data(gaps, lam, grid_spacing)
+    data.update(exact_table_data(gaps, lam))
+    radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
     path = Path(directory or TABLE.parent) / table_name(lam, grid_spacing)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, gaps=gaps, pair_fcm=pair, pair_exact=exact, wall_fcm=wall, wall_exact=wall_normal_exact(gaps),
-             wall_parallel_fcm=tang, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0,
-             radii=np.array(radii))
+    np.savez(path, gaps=gaps, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0, radii=np.array(radii),
+             version=TABLE_VERSION, **data)
     return path
 
 
 class Correction:
-    """Delta R(gap) of the pair squeeze and the wall modes, from a committed (or cached) table.
+    """Delta R(gap) of the pair and wall modes, from a committed (or cached) table.
 
     ``Correction()`` is the equal-sphere table (gaps in units of a, grid a/3);
-    ``Correction.for_radii(radii, grid_spacing)`` picks it for one size and the bidisperse table of
-    (a_S / a_L, grid_spacing / a_L) for two. Pair methods take ``kind`` (0, 1, 2: PAIR_KINDS), wall
-    methods ``species`` (0 large, 1 small); scalars or arrays like the gaps.
+    ``Correction.for_radii(radii, grid_spacing)`` picks the table of (a_S / a_L, grid_spacing / a_L).
+    Pair methods take ``kind`` (0, 1, 2: PAIR_KINDS), wall methods ``species`` (0 large, 1 small);
+    gaps scalars or arrays. The squeeze and normal modes are scalars (units 6 pi mu abar / 2 and
+    6 pi mu a), the tangential modes 2 x 2 matrices: the pair's in the basis ``tangential_modes``
+    (units mu abar), the wall's in ``wall_tangential_gcb``'s coordinates (units mu a).
     """
 
     def __init__(self, path=TABLE):
         from scipy.interpolate import CubicSpline
 
-        if not Path(path).is_file():
+        path = Path(path)
+        if not path.is_file():
             raise FileNotFoundError(f"{path}: the lubrication table is missing; make it with "
                                     "`python -m particles.lubrication --make-table`")
         t = np.load(path)
-        x = np.log(t["gaps"])
-        two = np.atleast_2d
-        self._pair = [CubicSpline(x, e - f) for e, f in zip(two(t["pair_exact"]), two(t["pair_fcm"]))]
-        wall_exact = two(t["wall_exact"])[0]
-        self._wall = [CubicSpline(x, wall_exact - f) for f in two(t["wall_fcm"])]
-        self._tang_fcm = [CubicSpline(x, f) for f in two(t["wall_parallel_fcm"])]
-        self._pair_fcm = [CubicSpline(x, f) for f in two(t["pair_fcm"])]
-        self._wall_fcm = [CubicSpline(x, f) for f in two(t["wall_fcm"])]
+        if (int(t["version"]) if "version" in t else 1) < TABLE_VERSION:
+            raise ValueError(f"{path}: lubrication table of format {int(t['version']) if 'version' in t else 1}; "
+                             f"allowed: format {TABLE_VERSION} (make it again with `python -m particles.lubrication "
+                             "--make-table`)")
+        gaps = t["gaps"]
+        x = np.log(gaps)
+        self.lam = float(t["lam"])
         self.grid_spacing = float(t["grid_spacing"])
-        self.lam = float(t["lam"]) if "lam" in t else 1.0
-        self.path = Path(path)
+        self.path = path
+        radii = t["radii"]
+        kinds = ((0, 0),) if radii.size == 1 else ((0, 0), (0, 1), (1, 1))
+        self._pair = [CubicSpline(x, e - f) for e, f in zip(t["pair_exact"], t["pair_fcm"])]
+        self._pair_fcm = [CubicSpline(x, f) for f in t["pair_fcm"]]
+        self._wall = [CubicSpline(x, t["wall_exact"] - f) for f in t["wall_fcm"]]
+        self._wall_fcm = [CubicSpline(x, f) for f in t["wall_fcm"]]
+        q = tangential_modes(gaps)
+        proj = lambda m: np.einsum("gki,gkl,glj->gij", q, m, q)  # noqa: E731
+        self._tan, self._tan_fcm = [], []
+        for (s, u), ex, fcm in zip(kinds, t["pair_tangential_exact"], t["pair_tangential_fcm"]):
+            a1, a2 = radii[s], radii[u]
+            abar = 0.5 * (a1 + a2)
+            free = np.diag([6 * np.pi * a1 / abar, 6 * np.pi * a2 / abar, 8 * np.pi * (a1 / abar) ** 3,
+                            8 * np.pi * (a2 / abar) ** 3])
+            self._tan.append(CubicSpline(x, proj(ex - fcm)))
+            self._tan_fcm.append(CubicSpline(x, proj(fcm - free[None])))
+        self._wall_tan_fcm = [CubicSpline(x, f) for f in t["wall_tangential_fcm"]]
 
     @classmethod
     def for_radii(cls, radii, grid_spacing, make=True):
-        """The correction of a suspension of these radii on a grid of ``grid_spacing``. Two sizes use
-        the bidisperse table of (a_S / a_L, grid_spacing / a_L): packaged, cached, or (``make``) made
-        now into the cache directory (about 10 s at grid a_L / 3; a file lock keeps concurrent runs from
-        making it twice). A one-line ValueError for more than two sizes, or a missing table with
-        ``make=False``."""
+        """The correction of a suspension of these radii on a grid of ``grid_spacing`` (None: a/3 of the
+        smallest): the table of (a_S / a_L, grid_spacing / a_L), packaged, cached, or (``make``) made
+        now into the cache directory (10-60 s; a file lock keeps concurrent runs from making it twice).
+        A one-line ValueError for more than two sizes, or a missing table with ``make=False``."""
         radii = np.asarray(radii, dtype=float)
         sizes = np.unique(np.round(radii / radii.max(), 9)) * radii.max() if radii.size else np.ones(1)
-        if sizes.size == 1:
-            return cls()
         if sizes.size > 2:
             raise ValueError(f"lubrication: {sizes.size} particle sizes; allowed: one or two sizes "
                              "(mono- or bidisperse)")
-        lam, dx = float(sizes[0] / sizes[1]), float(grid_spacing / sizes[1])
+        if grid_spacing is None:
+            grid_spacing = sizes[0] / 3.0
+        lam, dx = float(sizes[0] / sizes[-1]), float(grid_spacing / sizes[-1])
+        if sizes.size == 1:
+            lam = 1.0
         path = find_table(lam, dx)
         if path is None and make:
             from .planning import file_lock
@@ -330,7 +417,7 @@ class Correction:
                 if path is None:
                     print(f"lubrication: making the FCM table for radius ratio {lam:.4g}, grid {dx:.4g} a_L "
                           f"into {target.parent}", file=sys.stderr, flush=True)
-                    path = make_bidisperse_table(lam, dx, target.parent)
+                    path = make_table(lam, dx, target.parent)
         if path is None:
             raise ValueError(f"lubrication: no table for radius ratio {lam:.4g} on a grid of {dx:.4g} a_L; make it "
                              f"with `{make_command(lam, dx)}`, or leave out 'lubrication'")
@@ -342,14 +429,15 @@ class Correction:
         return s * s * (3.0 - 2.0 * s)
 
     @staticmethod
-    def _by(splines, which, fn, g):
-        which = np.broadcast_to(np.asarray(which), np.shape(g))
-        out = np.zeros(np.shape(g))
+    def _by(splines, which, fn, g, tail=()):
+        g = np.asarray(g, dtype=float)
+        which = np.broadcast_to(np.asarray(which), g.shape)
+        out = np.zeros(g.shape + tail)
         for k, spline in enumerate(splines):
             m = which == k
             if np.any(m):
-                out[m] = fn(spline, g[m]) if np.ndim(g) else fn(spline, g)
-        return out if np.ndim(g) else float(out)
+                out[m] = fn(spline, g[m])
+        return out if g.ndim or tail else float(out)
 
     def pair(self, gap, kind=0):
         g = np.maximum(np.asarray(gap, dtype=float), GAP_MIN)
@@ -371,24 +459,83 @@ class Correction:
         g = np.clip(np.asarray(gap, dtype=float), GAP_MIN, GAP_CUT)
         return self._by(self._wall_fcm, species, lambda sp, x: sp(np.log(x)), g)
 
-    def wall_tangential(self, gap, species=0):
-        """Goldman-Cox-Brenner minus FCM for translation parallel to a wall: positive below the gap
-        (~0.19 a) where the two cross, zero above (FCM is the better of the two there)."""
+    def pair_tangential(self, gap, kind=0):
+        """Exact minus FCM for the relative tangential modes (..., 2, 2), its positive semi-definite
+        part, tapered like the squeeze mode; zero from GAP_CUT on."""
         g = np.maximum(np.asarray(gap, dtype=float), GAP_MIN)
+        val = self._by(self._tan, kind, lambda sp, x: _psd(sp(np.log(np.minimum(x, GAP_CUT))))
+                       * self._taper(x)[:, None, None], np.atleast_1d(g), (2, 2))
+        val[np.atleast_1d(g) >= GAP_CUT] = 0.0
+        return val if g.ndim else val[0]
+
+    def pair_tangential_fcm(self, gap, kind=0):
+        """FCM's own relative tangential resistance above free draining (PSD part; preconditioner)."""
+        g = np.atleast_1d(np.clip(np.asarray(gap, dtype=float), GAP_MIN, GAP_CUT))
+        return self._by(self._tan_fcm, kind, lambda sp, x: _psd(sp(np.log(x))), g, (2, 2))
+
+    def wall_tangential(self, gap, species=0):
+        """Goldman-Cox-Brenner minus FCM for translation parallel to a wall and rotation (..., 2, 2), its
+        positive semi-definite part below TANGENTIAL_CUT (it vanishes before: FCM is the better of the
+        two from gaps of about 0.2 a on), zero above."""
+        g = np.atleast_1d(np.maximum(np.asarray(gap, dtype=float), GAP_MIN))
         gl = np.minimum(g, TANGENTIAL_CUT)
-        val = self._by(self._tang_fcm, species, lambda sp, x: wall_parallel_gcb(x) - sp(np.log(x)), gl)
-        return np.where(g < TANGENTIAL_CUT, np.maximum(val, 0.0), 0.0)
+        val = self._by(self._wall_tan_fcm, species, lambda sp, x: _psd(wall_tangential_gcb(x) - sp(np.log(x))),
+                       gl, (2, 2))
+        val[g >= TANGENTIAL_CUT] = 0.0
+        return val if np.ndim(gap) else val[0]
+
+    def wall_tangential_fcm(self, gap, species=0):
+        """FCM's own wall block above free draining (PSD part; preconditioner), zero from GAP_CUT on."""
+        g = np.atleast_1d(np.maximum(np.asarray(gap, dtype=float), GAP_MIN))
+        free = np.diag([6 * np.pi, 8 * np.pi])
+        val = self._by(self._wall_tan_fcm, species, lambda sp, x: _psd(sp(np.log(np.minimum(x, GAP_CUT))) - free),
+                       g, (2, 2))
+        val[g >= GAP_CUT] = 0.0
+        return val
 
 
 # ------------------------------------------------------------------------- the resistance operator
+def _cross_matrix(n):
+    """[n]_x (..., 3, 3): [n]_x v = n x v."""
+    m = np.zeros(n.shape[:-1] + (3, 3))
+    m[..., 0, 1], m[..., 0, 2] = -n[..., 2], n[..., 1]
+    m[..., 1, 0], m[..., 1, 2] = n[..., 2], -n[..., 0]
+    m[..., 2, 0], m[..., 2, 1] = -n[..., 1], n[..., 0]
+    return m
+
+
+def _tangential_blocks(d, n, length, mu):
+    """Dimensional resistance blocks (P, k, k, 3, 3) of tangential matrices d (P, k, k) (k = 4 for a
+    pair in x = (U1.t, U2.t, l W1.b, l W2.b), k = 2 for a wall in x = (U.t, l W.b)), with n (P, 3)
+    from sphere 1 to sphere 2 (or to the wall) and l = ``length`` (P,): block (k, m) maps body slot
+    m's vector (U or W) to slot k's force or torque, summed over the two directions t perpendicular to n."""
+    k = d.shape[1]
+    perp = np.eye(3)[None] - np.einsum("pi,pj->pij", n, n)
+    cx = _cross_matrix(n)
+    half = k // 2
+    emb = [perp] * half + [-length[:, None, None] * cx] * half          # sum_t x_m t = E_m V_m
+    outm = [np.broadcast_to(np.eye(3), perp.shape)] * half + [length[:, None, None] * cx] * half
+    blocks = np.zeros(d.shape + (3, 3))
+    for a in range(k):
+        for b in range(k):
+            blocks[:, a, b] = (mu * length * d[:, a, b])[:, None, None] * np.einsum("pij,pjk->pik", outm[a], emb[b])
+    return blocks
+
+
 class LubricationOperator:
-    """The linear map U -> F_lub (N, 3) of the pairs and walls within GAP_CUT at given positions
-    (gaps in units of the pair's abar, or of the sphere's radius at a wall)."""
+    """The linear map (U, W) -> (F_lub, T_lub) of the pairs and walls within GAP_CUT at given positions
+    (gaps in units of the pair's abar, or of the sphere's radius at a wall): the squeeze and wall-
+    normal modes along the line of centres and the wall normal; the relative tangential modes of
+    each pair (sliding and counter-rotation, no net force or torque on the pair) and the
+    translation-rotation block at a wall. Held as a sparse (6N, 6N) resistance ``matrix`` on
+    x = (U.ravel(), W.ravel()); F_lub, T_lub = -matrix @ x."""
 
     def __init__(self, positions, radii, lengths, walls, mu=1.0, correction=None):
+        from scipy.spatial import cKDTree
+
         radii = np.asarray(radii, dtype=float)
         self.mu = float(mu)
-        self.n = radii.size
+        n = self.n = radii.size
         corr = correction or Correction()
         a_max = float(radii.max()) if radii.size else 1.0
         species = (radii < a_max * (1 - 1e-9)).astype(np.int64)    # 0 large, 1 small
@@ -398,8 +545,6 @@ class LubricationOperator:
         pos = np.asarray(positions, dtype=float)
         lengths = np.asarray(lengths, dtype=float)
         periodic = np.array([True, not walls, True])
-        from scipy.spatial import cKDTree
-
         box = np.where(periodic, lengths, 10.0 * lengths.max() + 10.0)
         tree = cKDTree(np.where(periodic, pos % np.where(periodic, lengths, np.inf), pos), boxsize=box)
         pairs = np.array(sorted(tree.query_pairs((2.0 + GAP_CUT) * a_max)), dtype=np.int64).reshape(-1, 2)
@@ -411,147 +556,172 @@ class LubricationOperator:
         ai, aj = radii[pairs[:, 0]], radii[pairs[:, 1]]
         abar = 0.5 * (ai + aj)
         gap = (r - ai - aj) / abar
-        c = 6 * np.pi * self.mu * abar * 0.5 * corr.pair(gap, species[pairs[:, 0]] + species[pairs[:, 1]])
-        keep = c > 0
-        self.pairs, self.nvec, self.cpair = pairs[keep], d[keep] / r[keep, None], c[keep]
-        self.dpair = d[keep]
-        self.gaps = gap[keep]
-        kinds = (species[pairs[:, 0]] + species[pairs[:, 1]])[keep]
-        # FCM's own relative resistance of these pairs, above free draining (for the preconditioner)
-        ai, aj, abar = ai[keep], aj[keep], abar[keep]
-        c_fcm = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(self.gaps, kinds)
-        c_free = 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj)
-        self.cpair_fcm = np.maximum(c_fcm - c_free, 0.0)
-        self.radii = radii
-        if walls:
-            lo, hi = pos[:, 1] / radii - 1.0, (lengths[1] - pos[:, 1]) / radii - 1.0
+        kinds = species[pairs[:, 0]] + species[pairs[:, 1]]
+        keep = gap < GAP_CUT
+        pairs, d, r, ai, aj, abar, gap, kinds = (v[keep] for v in (pairs, d, r, ai, aj, abar, gap, kinds))
+        self.pairs, self.dpair, self.gaps, self.radii = pairs, d, gap, radii
+        self.nvec = d / r[:, None] if len(r) else d
+        self.cpair = 6 * np.pi * self.mu * abar * 0.5 * corr.pair(gap, kinds)
+        # the table's sphere 1 is the large one: n from sphere 1 to sphere 2
+        swap = species[pairs[:, 0]] > species[pairs[:, 1]]          # i small, j large: sphere 1 is j
+        n12 = np.where(swap[:, None], self.nvec, -self.nvec)
+        npair = len(gap)
+        blocks = np.zeros((npair, 4, 4, 3, 3))                     # slots (U_i, U_j, W_i, W_j)
+        fcm_blocks = np.zeros((npair, 4, 4, 3, 3))
+        if npair:
+            nn = np.einsum("pi,pj->pij", self.nvec, self.nvec)
+            c_fcm = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(gap, kinds)
+            c_free = 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj)
+            c_fcm = np.maximum(c_fcm - c_free, 0.0)               # FCM's own squeeze above free draining
+            for a_, b_, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
+                blocks[:, a_, b_] = sign * self.cpair[:, None, None] * nn
+                fcm_blocks[:, a_, b_] = sign * c_fcm[:, None, None] * nn
+            q = tangential_modes(gap)
+            perm = np.where(swap[:, None], np.array([[1, 0, 3, 2]]), np.array([[0, 1, 2, 3]]))
+            p = np.arange(npair)[:, None, None]
+            for target, core in ((blocks, corr.pair_tangential(gap, kinds)),
+                                 (fcm_blocks, corr.pair_tangential_fcm(gap, kinds))):
+                tb = _tangential_blocks(np.einsum("pki,pij,plj->pkl", q, core, q), n12, abar, self.mu)
+                target += tb[p, perm[:, :, None], perm[:, None, :]]      # (1, 2) slots -> (i, j) slots
+        self.pair_blocks = blocks
+        self.wall_blocks = np.zeros((2, n, 2, 2, 3, 3))              # lower, upper wall; slots (U, W)
+        wall_fcm_blocks = np.zeros((2, n, 2, 2, 3, 3))
+        self.dwall = np.zeros((2, n))
+        if walls and n:
             drag = 6 * np.pi * self.mu * radii
-            self.cwall_lo, self.cwall_hi = drag * corr.wall(lo, species), drag * corr.wall(hi, species)
-            self.ctan_lo = drag * corr.wall_tangential(lo, species)
-            self.ctan_hi = drag * corr.wall_tangential(hi, species)
-            self.dwall_lo, self.dwall_hi = pos[:, 1].copy(), lengths[1] - pos[:, 1]
-            near = lambda g: np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, species) - 1.0, 0.0), 0.0)  # noqa: E731
-            self.cwall_fcm = drag * (near(lo) + near(hi))
-        else:
-            self.cwall_lo = self.cwall_hi = self.ctan_lo = self.ctan_hi = np.zeros(self.n)
-            self.dwall_lo = self.dwall_hi = np.zeros(self.n)
-            self.cwall_fcm = np.zeros(self.n)
+            ey = np.zeros((n, 3))
+            ey[:, 1] = 1.0
+            eyy = np.einsum("pi,pj->pij", ey, ey)
+            self.dwall[:] = pos[:, 1], lengths[1] - pos[:, 1]
+            for side, sign in ((0, -1.0), (1, 1.0)):               # n towards the wall: -e_y below, +e_y above
+                g = self.dwall[side] / radii - 1.0
+                self.wall_blocks[side, :, 0, 0] = (drag * corr.wall(g, species))[:, None, None] * eyy
+                self.wall_blocks[side] += _tangential_blocks(corr.wall_tangential(g, species), sign * ey, radii, self.mu)
+                near = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, species) - 1.0, 0.0), 0.0)
+                wall_fcm_blocks[side, :, 0, 0] = (drag * near)[:, None, None] * eyy
+                wall_fcm_blocks[side] += _tangential_blocks(corr.wall_tangential_fcm(g, species), sign * ey, radii,
+                                                            self.mu)
+        self._has_pairs = bool(npair)
+        self._has_walls = bool(np.any(self.wall_blocks))
+        self.matrix = self._assemble(blocks, self.wall_blocks)
+        self._fcm_model = self._assemble(fcm_blocks, wall_fcm_blocks)
+
+    def _assemble(self, pair_blocks, wall_blocks):
+        """Sparse (6N, 6N) matrix of pair blocks (P, 4, 4, 3, 3) and wall blocks (2, N, 2, 2, 3, 3)."""
+        import scipy.sparse as sp
+
+        n = self.n
+        k3 = np.arange(3)
+        rows, cols, vals = [], [], []
+        if len(self.pairs):
+            i, j = self.pairs[:, 0], self.pairs[:, 1]
+            base = np.stack([3 * i, 3 * j, 3 * n + 3 * i, 3 * n + 3 * j], axis=1)       # (P, 4)
+            shape = pair_blocks.shape
+            rows.append(np.broadcast_to(base[:, :, None, None, None] + k3[:, None], shape))
+            cols.append(np.broadcast_to(base[:, None, :, None, None] + k3, shape))
+            vals.append(pair_blocks)
+        if n:
+            idx = np.arange(n)
+            base = np.stack([3 * idx, 3 * n + 3 * idx], axis=1)                          # (N, 2)
+            shape = wall_blocks.shape[1:]
+            r = np.broadcast_to(base[:, :, None, None, None] + k3[:, None], shape)
+            c = np.broadcast_to(base[:, None, :, None, None] + k3, shape)
+            for side in range(2):
+                rows.append(r)
+                cols.append(c)
+                vals.append(wall_blocks[side])
+        if not rows:
+            return sp.csr_matrix((6 * n, 6 * n))
+        m = sp.coo_matrix((np.concatenate([v.ravel() for v in vals]),
+                           (np.concatenate([v.ravel() for v in rows]), np.concatenate([v.ravel() for v in cols]))),
+                          shape=(6 * n, 6 * n)).tocsr()
+        m.eliminate_zeros()
+        return m
 
     def preconditioner(self):
-        """P = (R~ + R_lub)^-1 R~ for the coupled solve (I - M L) U = M F (right-preconditioned):
-        R~ is a sparse near-field model of the FCM resistance (free draining 6 pi mu a_i, plus, for
-        each lubricated pair and wall, FCM's own squeeze resistance above free draining, from the
-        table), R_lub = -L the lubrication resistance. Where M is close to R~^-1 on the close pairs,
-        (I - M L) P is close to the identity. Returns a callable y -> P y on flat (3N,) vectors."""
+        """P = (R~ + R_lub)^-1 R~ for the coupled solve (I - M L) x = M f (right-preconditioned),
+        x = (U, W): R~ is a sparse near-field model of the FCM resistance (free draining 6 pi mu a and
+        8 pi mu a^3, plus, for each lubricated pair and wall, FCM's own resistance above free draining
+        from the table: squeeze, wall normal, relative tangential modes, wall tangential block), R_lub
+        the lubrication resistance. Where M is close to R~^-1 on the close pairs, (I - M L) P is close
+        to the identity. Returns a callable y -> P y on flat (6N,) vectors."""
         import scipy.sparse as sp
         from scipy.sparse.linalg import splu
 
-        n = self.n
-        drag = 6 * np.pi * self.mu * np.repeat(self.radii, 3)
-        rows, cols, vals = [], [], []
-
-        def pair_block(coef):
-            if not self.pairs.shape[0]:
-                return
-            nn = coef[:, None, None] * np.einsum("pk,pl->pkl", self.nvec, self.nvec)
-            i, j = self.pairs[:, 0], self.pairs[:, 1]
-            for a_, b_, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
-                for k in range(3):
-                    for m in range(3):
-                        rows.append(3 * a_ + k)
-                        cols.append(3 * b_ + m)
-                        vals.append(sign * nn[:, k, m])
-
-        def diagonal(y_coef, xz_coef):
-            idx = np.arange(n)
-            rows.extend([3 * idx + 1, 3 * idx, 3 * idx + 2])
-            cols.extend([3 * idx + 1, 3 * idx, 3 * idx + 2])
-            vals.extend([y_coef, xz_coef, xz_coef])
-
-        def assemble(extra):
-            m = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                              shape=(3 * n, 3 * n)).tocsc() if vals else sp.csc_matrix((3 * n, 3 * n))
-            return m + sp.diags(drag) + extra
-
-        pair_block(self.cpair_fcm)
-        diagonal(self.cwall_fcm, np.zeros(n))
-        model = assemble(0)
-        rows.clear(), cols.clear(), vals.clear()
-        pair_block(self.cpair)
-        diagonal(self.cwall_lo + self.cwall_hi, self.ctan_lo + self.ctan_hi)
-        lub = assemble(-sp.diags(drag))
-        solve = splu((model + lub).tocsc()).solve
+        a = self.radii
+        free = np.concatenate([np.repeat(6 * np.pi * self.mu * a, 3), np.repeat(8 * np.pi * self.mu * a ** 3, 3)])
+        model = (self._fcm_model + sp.diags(free)).tocsc()
+        solve = splu((model + self.matrix).tocsc()).solve
         return lambda y: solve(model @ y)
 
     @property
     def active(self):
-        return bool(self.pairs.shape[0] or np.any(self.cwall_lo > 0) or np.any(self.cwall_hi > 0)
-                    or np.any(self.ctan_lo > 0) or np.any(self.ctan_hi > 0))
+        return bool(self.matrix.nnz)
 
-    def forces(self, velocities):
-        """F_lub (N, 3) for particle velocities (N, 3)."""
+    def _split(self, velocities, rotations):
         u = np.asarray(velocities, dtype=float).reshape(self.n, 3)
-        f = np.zeros((self.n, 3))
-        if self.pairs.shape[0]:
-            i, j = self.pairs[:, 0], self.pairs[:, 1]
-            rel = np.einsum("pk,pk->p", self.nvec, u[i] - u[j])
-            fp = -(self.cpair * rel)[:, None] * self.nvec
-            np.add.at(f, i, fp)
-            np.add.at(f, j, -fp)
-        f[:, 1] -= (self.cwall_lo + self.cwall_hi) * u[:, 1]
-        for k in (0, 2):
-            f[:, k] -= (self.ctan_lo + self.ctan_hi) * u[:, k]
-        return f
+        w = np.zeros((self.n, 3)) if rotations is None else np.asarray(rotations, dtype=float).reshape(self.n, 3)
+        return u, w
 
-    def stresslets(self, velocities):
-        """The lubrication stress (N, 3, 3) of these velocities, in the contact stress's convention."""
-        u = np.asarray(velocities, dtype=float).reshape(self.n, 3)
+    def apply(self, velocities, rotations=None):
+        """(F_lub, T_lub), each (N, 3), for particle velocities and rotation rates (N, 3)."""
+        u, w = self._split(velocities, rotations)
+        ft = -(self.matrix @ np.concatenate([u.ravel(), w.ravel()]))
+        return ft[: 3 * self.n].reshape(self.n, 3), ft[3 * self.n:].reshape(self.n, 3)
+
+    def forces(self, velocities, rotations=None):
+        """F_lub (N, 3) for particle velocities and rotation rates (N, 3; None: zero)."""
+        return self.apply(velocities, rotations)[0]
+
+    def stresslets(self, velocities, rotations=None):
+        """The lubrication stress (N, 3, 3) of these velocities and rotation rates, in the contact
+        stress's convention: -1/2 d (x) F_i on both spheres of a pair (d = x_i - x_j, F_i the pair's
+        force on i; F_j = -F_i), -d (x) F for a wall (d from the wall to the centre)."""
+        u, w = self._split(velocities, rotations)
         s = np.zeros((self.n, 3, 3))
-        if self.pairs.shape[0]:
+        if len(self.pairs):
             i, j = self.pairs[:, 0], self.pairs[:, 1]
-            rel = np.einsum("pk,pk->p", self.nvec, u[i] - u[j])
-            fp = -(self.cpair * rel)[:, None] * self.nvec
-            sp = -0.5 * np.einsum("pm,pk->pmk", self.dpair, fp)
+            v = np.stack([u[i], u[j], w[i], w[j]], axis=1)                              # (P, 4, 3)
+            fi = -np.einsum("pbkm,pbm->pk", self.pair_blocks[:, 0], v)
+            sp = -0.5 * np.einsum("pm,pk->pmk", self.dpair, fi)
             np.add.at(s, i, sp)
             np.add.at(s, j, sp)
-        # wall: the force on i is -c u_y e_y; d is the distance to that wall, signed like the contact's
-        s[:, 1, 1] -= self.dwall_lo * (-self.cwall_lo * u[:, 1]) - self.dwall_hi * (-self.cwall_hi * u[:, 1])
-        for k in (0, 2):
-            s[:, 1, k] -= self.dwall_lo * (-self.ctan_lo * u[:, k]) - self.dwall_hi * (-self.ctan_hi * u[:, k])
+        if self._has_walls:
+            v = np.stack([u, w], axis=1)
+            f_lo, f_hi = (-np.einsum("pbkm,pbm->pk", self.wall_blocks[side, :, 0], v) for side in range(2))
+            # the wall's force on i, times its distance from that wall, signed like the contact's
+            s[:, 1, :] -= self.dwall[0][:, None] * f_lo - self.dwall[1][:, None] * f_hi
         return s
 
 
 def main(argv=None):
     import argparse
 
-    ap = argparse.ArgumentParser(description="make the FCM lubrication table: equal spheres "
-                                 "(particles/data/lubrication_fcm.npz) or, with --lam, a bidisperse one")
+    ap = argparse.ArgumentParser(description="make the FCM lubrication table: equal spheres on a grid of a/3 "
+                                 "(particles/data/lubrication_fcm.npz), or another size ratio and grid")
     ap.add_argument("--make-table", action="store_true")
-    ap.add_argument("--lam", type=float, default=None, help="a_S / a_L of a bidisperse table (0 < lam < 1)")
-    ap.add_argument("--grid-spacing", type=float, default=1.0 / 3.0, help="FCM grid spacing in a_L (bidisperse)")
-    ap.add_argument("--cache", action="store_true", help=f"write the bidisperse table to {cache_dir()} "
+    ap.add_argument("--lam", type=float, default=1.0, help="a_S / a_L (0 < lam <= 1; 1: one size)")
+    ap.add_argument("--grid-spacing", type=float, default=1.0 / 3.0, help="FCM grid spacing in a_L")
+    ap.add_argument("--cache", action="store_true", help=f"write the table to {cache_dir()} "
                     "(default: particles/data, for committing)")
     args = ap.parse_args(argv)
     if not args.make_table:
         ap.print_help()
         return 0
-    if args.lam is not None:
-        if not 0.0 < args.lam < 1.0 or not 0.0 < args.grid_spacing <= 1.0:
-            ap.error(f"--lam {args.lam:g} --grid-spacing {args.grid_spacing:g}: allowed 0 < lam < 1 and "
-                     "0 < grid spacing <= 1")
-        path = make_bidisperse_table(args.lam, args.grid_spacing, cache_dir() if args.cache else None)
-        t = np.load(path)
-        for k, g in enumerate(t["gaps"]):
-            print(f"gap {g:.4g}: " + "  ".join(f"{name} FCM {t['pair_fcm'][i, k]:.4f} exact {t['pair_exact'][i, k]:.4f}"
-                                              for i, name in enumerate(PAIR_KINDS)))
-        print(f"wrote {path}")
-        return 0
-    path = make_table()
+    if not 0.0 < args.lam <= 1.0 or not 0.0 < args.grid_spacing <= 1.0:
+        ap.error(f"--lam {args.lam:g} --grid-spacing {args.grid_spacing:g}: allowed 0 < lam <= 1 and "
+                 "0 < grid spacing <= 1")
+    path = make_table(args.lam, args.grid_spacing, cache_dir() if args.cache else None)
     t = np.load(path)
-    for g, p, pe, w, we, wt in zip(t["gaps"], t["pair_fcm"], t["pair_exact"], t["wall_fcm"], t["wall_exact"],
-                                   t["wall_parallel_fcm"]):
-        print(f"gap {g:.4g}: pair FCM {p:.4f} exact {pe:.4f}   wall FCM {w:.4f} exact {we:.4f}   "
-              f"parallel FCM {wt:.4f} GCB {wall_parallel_gcb(g):.4f}")
+    kinds = PAIR_KINDS if args.lam < 1.0 else ("pair",)
+    q = tangential_modes(t["gaps"])
+    for k, g in enumerate(t["gaps"]):
+        line = [f"{name} squeeze FCM {t['pair_fcm'][i, k]:.4f} exact {t['pair_exact'][i, k]:.4f}, sliding FCM "
+                f"{q[k, :, 1] @ t['pair_tangential_fcm'][i, k] @ q[k, :, 1]:.4f} exact "
+                f"{q[k, :, 1] @ t['pair_tangential_exact'][i, k] @ q[k, :, 1]:.4f}" for i, name in enumerate(kinds)]
+        line.append(f"wall FCM {t['wall_fcm'][0, k]:.4f} exact {t['wall_exact'][k]:.4f}, parallel FCM "
+                    f"{t['wall_parallel_fcm'][0, k]:.4f} GCB {float(wall_parallel_gcb(g)):.4f}")
+        print(f"gap {g:.4g}: " + "; ".join(line))
     print(f"wrote {path}")
     return 0
 

@@ -91,9 +91,11 @@ class MobilityResult:
     solves: int = 0
     timings: dict = field(default_factory=dict)
     fluid: FluidField | None = None
-    #: with ``lubrication=True``: forces (N, 3) and stress (N, 3, 3) of the lubrication
-    #: correction at the solved velocities, and the GMRES iterations of the coupled solve
+    #: with ``lubrication=True``: forces and torques (N, 3) and stress (N, 3, 3) of the lubrication
+    #: correction at the solved velocities and rotation rates, and the GMRES iterations of the
+    #: coupled solve
     lubrication_forces: np.ndarray | None = None
+    lubrication_torques: np.ndarray | None = None
     lubrication_stress: np.ndarray | None = None
     lubrication_iterations: int = 0
 
@@ -115,9 +117,10 @@ class Mobility:
     planner : FFTW planner flag ("FFTW_MEASURE", "FFTW_ESTIMATE", ...); ESTIMATE plans are
         the same in every process, MEASURE plans are chosen by timing unless taken from
         imported wisdom (``particles.planning``; the dynamics does this per run).
-    lubrication : add the near-field squeeze resistance FCM does not resolve (particles.lubrication):
-        ``solve`` then returns the velocities with F = applied + lubrication forces, solved together
-        (GMRES on (I - M L) U = M F, each iteration one mobility solve, to ``lubrication_tol``;
+    lubrication : add the near-field resistance FCM does not resolve (particles.lubrication: squeeze,
+        wall normal, tangential pair and wall modes): ``solve`` then returns the velocities and rotation
+        rates with F, T = applied + lubrication forces and torques, solved together (GMRES on
+        (I - M L) x = M f, x = (U, W), each iteration one mobility solve, to ``lubrication_tol``;
         right-preconditioned by the near-field model of LubricationOperator.preconditioner unless
         ``lubrication_preconditioner=False``).
     backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
@@ -299,39 +302,49 @@ class Mobility:
 
         op = LubricationOperator(positions, self.radii, self.box.lengths, self.box.walls, self.mu,
                                  self._lub_correction)
-        forces = np.asarray(forces, dtype=np.float64).reshape(self.n, 3)
+        n = self.n
+        forces = np.asarray(forces, dtype=np.float64).reshape(n, 3)
+        torques = np.zeros((n, 3)) if torques is None else np.asarray(torques, dtype=np.float64).reshape(n, 3)
         if not op.active:
             res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
-            res.lubrication_forces = np.zeros((self.n, 3))
-            res.lubrication_stress = np.zeros((self.n, 3, 3))
+            res.lubrication_forces = np.zeros((n, 3))
+            res.lubrication_torques = np.zeros((n, 3))
+            res.lubrication_stress = np.zeros((n, 3, 3))
             return res
-        u0 = self._solve(positions, forces, torques, body_force, False, stresslet_guess, False).velocities.ravel()
+        # unknowns x = (U, W): the tangential modes couple translation and rotation
+        first = self._solve(positions, forces, torques, body_force, False, stresslet_guess, True)
+        x0 = np.concatenate([first.velocities.ravel(), first.rotations.ravel()])
         count = [0]
 
-        def matvec(u):
+        def matvec(x):
             count[0] += 1
-            return u - self._solve(positions, op.forces(u), None, (0.0, 0.0, 0.0), rotations=False).velocities.ravel()
+            f, t = op.apply(x[: 3 * n], x[3 * n:])
+            r = self._solve(positions, f, t, (0.0, 0.0, 0.0), rotations=True)
+            return x - np.concatenate([r.velocities.ravel(), r.rotations.ravel()])
 
-        # right preconditioning, (A P) y = u0, U = P y: GMRES then measures the true residual
+        # right preconditioning, (A P) y = x0, x = P y: GMRES then measures the true residual
         precond = op.preconditioner() if self.lubrication_preconditioner else (lambda y: y)
-        a = LinearOperator((3 * self.n, 3 * self.n), matvec=lambda y: matvec(precond(y)), dtype=np.float64)
+        a = LinearOperator((6 * n, 6 * n), matvec=lambda y: matvec(precond(y)), dtype=np.float64)
         # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
         rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
-        y, info = gmres(a, u0, x0=u0, rtol=rtol, atol=0.0, restart=min(3 * self.n, 40), maxiter=3)
-        u = precond(y)
+        y, info = gmres(a, x0, x0=x0, rtol=rtol, atol=0.0, restart=min(6 * n, 40), maxiter=3)
+        x = precond(y)
         if info != 0:
             import warnings
 
             from .errors import ConvergenceWarning
 
-            r = np.linalg.norm(u0 - matvec(u)) / max(np.linalg.norm(u0), 1e-300)
+            r = np.linalg.norm(x0 - matvec(x)) / max(np.linalg.norm(x0), 1e-300)
             warnings.warn(ConvergenceWarning(f"lubrication GMRES stopped after {count[0]} iterations at relative "
                                              f"residual {r:.3g}, above {rtol:g}"), stacklevel=3)
-        f_lub = op.forces(u)
-        res = self._solve(positions, forces + f_lub, torques, body_force, fluid, stresslet_guess, rotations)
+        f_lub, t_lub = op.apply(x[: 3 * n], x[3 * n:])
+        res = self._solve(positions, forces + f_lub, torques + t_lub, body_force, fluid, stresslet_guess, True)
         res.lubrication_forces = f_lub
-        res.lubrication_stress = op.stresslets(res.velocities)
+        res.lubrication_torques = t_lub
+        res.lubrication_stress = op.stresslets(res.velocities, res.rotations)
         res.lubrication_iterations = count[0]
+        if not rotations:
+            res.rotations = res.strain_rates = None
         return res
 
     def _solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,

@@ -6,10 +6,10 @@ import pytest
 
 from particles import Box, Mobility
 import particles.lubrication as lub
-from particles.lubrication import (GAP_CUT, TABLE, Correction, LubricationOperator, fcm_bidisperse_resistances,
-                                   fcm_resistances, find_table, pair_relative_exact, pair_resistance_exact,
-                                   pair_squeeze_exact, wall_normal_exact, wall_parallel_gcb,
-                                   wall_parallel_resistance)
+from particles.lubrication import (GAP_CUT, TABLE, Correction, LubricationOperator, fcm_table_data, find_table,
+                                   pair_relative_exact, pair_resistance_exact, pair_squeeze_exact,
+                                   pair_tangential_exact, tangential_modes, wall_normal_exact, wall_parallel_gcb,
+                                   wall_parallel_resistance, wall_tangential_gcb, wall_tangential_resistance)
 
 GAPS = [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
 #: resistance / (6 pi mu a U), the issue's exact values (Brenner 1961; Jeffrey-Onishi X11A - X12A)
@@ -28,11 +28,15 @@ def test_exact_series_give_the_published_values():
     assert wall_normal_exact(200.0) == pytest.approx(1 + 9 / 8 / 201, rel=2e-4)
 
 
+FCM_FIELDS = ("pair_fcm", "pair_tangential_fcm", "wall_fcm", "wall_tangential_fcm", "wall_parallel_fcm")
+
+
 def test_committed_table_is_this_fcm():
     t = np.load(TABLE)
-    pair, wall, tang = fcm_resistances(t["gaps"][[3, 20]])
-    assert np.allclose(pair, t["pair_fcm"][[3, 20]], rtol=1e-9) and np.allclose(wall, t["wall_fcm"][[3, 20]], rtol=1e-9)
-    assert np.allclose(tang, t["wall_parallel_fcm"][[3, 20]], rtol=1e-9)
+    got = fcm_table_data(t["gaps"][[3, 20]])
+    for name in FCM_FIELDS:
+        assert np.allclose(got[name], t[name][:, [3, 20]], rtol=1e-9, atol=1e-12), name
+    assert np.allclose(t["pair_tangential_exact"][0, 20], pair_tangential_exact(1.0, 1.0, t["gaps"][20]), rtol=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +55,10 @@ def test_two_spheres_squeeze_within_five_percent(mobilities, gap):
     u = 0.5 * (res.velocities[0] - res.velocities[1]) @ n
     assert 1 / (6 * np.pi * u) == pytest.approx(pair_squeeze_exact(gap), rel=0.05)
     assert (res.lubrication_iterations >= 1) == (gap < GAP_CUT)
-    # the lubrication force is along the line of centres, equal and opposite
+    # the lubrication force is along the line of centres (up to the tangential modes' answer to the
+    # grid's anisotropy: FCM on an off-axis line turns the spheres by 1e-5 of their speed), equal and opposite
     f = res.lubrication_forces
-    assert np.allclose(f[0], -f[1]) and np.allclose(np.cross(f[0], n), 0, atol=1e-12 * abs(f).max() + 1e-300)
+    assert np.allclose(f[0], -f[1]) and np.linalg.norm(np.cross(f[0], n)) <= 1e-4     # applied force: 1
 
 
 @pytest.mark.parametrize("gap", GAPS + [0.03, 0.3])
@@ -67,26 +72,94 @@ def test_sphere_approaching_a_wall_within_five_percent(mobilities, gap, side):
 
 @pytest.mark.parametrize("gap", [0.01, 0.02, 0.05, 0.1])
 @pytest.mark.parametrize("side", ["bottom", "top"])
-def test_sphere_translating_parallel_to_a_wall_within_ten_percent_of_gcb(mobilities, gap, side):
-    """Translation without rotation (the force-torque mobility inverted): Goldman-Cox-Brenner's
-    (8/15) ln(a/gap) + 0.9588; FCM alone is 10-36 % low at these gaps."""
+def test_sphere_translating_and_rotating_parallel_to_a_wall_within_ten_percent_of_gcb(mobilities, gap, side):
+    """The (U.t, a W.b) resistance block at a wall (the force-torque mobility inverted) against
+    Goldman-Cox-Brenner's: translation without rotation (8/15) ln(a/gap) + 0.9588, the coupling and
+    rotation without translation; FCM alone is 10-36 % low in translation, 2-2.4 times low in the
+    coupling. At the top wall b = n x t = -e_z, so the coupling's sign flips in (U_x, W_z)."""
     _, wall = mobilities
     y = 1 + gap if side == "bottom" else 24.0 - 1 - gap
-    r = wall_parallel_resistance(wall, np.array([[L / 2, y, L / 2]])) / (6 * np.pi)
-    assert r == pytest.approx(float(wall_parallel_gcb(gap)), rel=0.10)
+    x = np.array([[L / 2, y, L / 2]])
+    r = wall_tangential_resistance(wall, x)
+    if side == "top":
+        r = r * np.array([[1, -1], [-1, 1]])
+    gcb = wall_tangential_gcb(gap)
+    assert r[0, 0] / (6 * np.pi) == pytest.approx(float(wall_parallel_gcb(gap)), rel=0.10)
+    assert wall_parallel_resistance(wall, x) == pytest.approx(r[0, 0], rel=1e-12)
+    assert np.allclose(r, gcb, rtol=0.10)
 
 
-def test_rigid_motion_and_far_pairs_feel_no_lubrication(mobilities):
+def tangential_block(mob, x1, x2, t):
+    """The mobility's tangential resistance (4 x 4) of the pair at x1, x2 in x = (U1.t, U2.t, abar W1.b,
+    abar W2.b) -> f = (F1.t, F2.t, T1.b / abar, T2.b / abar) / (mu abar), b = n x t: four force-torque
+    solves, inverted."""
+    n = (x2 - x1) / np.linalg.norm(x2 - x1)
+    b = np.cross(n, t)
+    abar = 0.5 * mob.radii.sum()
+    m = np.zeros((4, 4))
+    for col in range(4):
+        f, tq = np.zeros((2, 3)), np.zeros((2, 3))
+        if col < 2:
+            f[col] = t
+        else:
+            tq[col - 2] = abar * b
+        r = mob.solve(np.array([x1, x2]), f, torques=tq)
+        m[:, col] = [r.velocities[0] @ t, r.velocities[1] @ t, abar * r.rotations[0] @ b, abar * r.rotations[1] @ b]
+    return np.linalg.inv(m) / abar
+
+
+OBLIQUE = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+ACROSS = np.cross(OBLIQUE, [0.3, -0.2, 0.9]) / np.linalg.norm(np.cross(OBLIQUE, [0.3, -0.2, 0.9]))
+
+
+@pytest.mark.parametrize("gap", GAPS)
+@pytest.mark.parametrize("radii", [(1.0, 1.0), (1.0, 0.6)])
+def test_two_spheres_tangential_modes_within_five_percent(mobilities, bidisperse, gap, radii):
+    """The relative tangential modes (sliding with the rotations that make it torque-balanced, and
+    counter-rotation; ``tangential_modes``) of FCM + lubrication against the twin-multipole
+    resistance (particles.twosphere), on an oblique line of centres: the 2 x 2 resistance within 5 %
+    (Frobenius) at gaps 0.01-1 abar; FCM alone is 42 % low in sliding at gap 0.01 (equal spheres)."""
+    mob = mobilities[0] if radii[1] == 1.0 else bidisperse[0]
+    a1, a2 = radii
+    abar = 0.5 * (a1 + a2)
+    x1, x2 = C - (a1 + 0.5 * gap * abar) * OBLIQUE, C + (a2 + 0.5 * gap * abar) * OBLIQUE
+    q = tangential_modes(gap)
+    got = q.T @ tangential_block(mob, x1, x2, ACROSS) @ q
+    want = q.T @ pair_tangential_exact(a1, a2, gap * abar) @ q
+    assert np.linalg.norm(got - want) <= 0.05 * np.linalg.norm(want)
+
+
+def test_operator_moves_no_rigid_pair_and_conserves_momentum():
+    """The pair corrections act on relative motion only: a rigid translation plus rotation of three
+    close spheres gets no lubrication force or torque; for any motion the forces sum to zero and
+    the torques (about the origin) too; the resistance matrix is symmetric positive semi-definite,
+    walls included."""
+    pos = np.array([[5.0, 1.05, 5.0], [7.02, 1.3, 5.3], [5.5, 3.0, 5.9], [3.0, 8.95, 3.0]])
+    rng = np.random.default_rng(1)
+    op = LubricationOperator(pos[:3], np.ones(3), [10.0, 10.0, 10.0], False)
+    assert len(op.pairs) == 3
+    big_u, big_w = rng.normal(size=3), rng.normal(size=3)
+    f, t = op.apply(big_u + np.cross(big_w, pos[:3] - pos[:3].mean(0)), np.tile(big_w, (3, 1)))
+    u, w = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    f2, t2 = op.apply(u, w)
+    scale = np.abs(f2).max()
+    assert scale > 1.0 and np.abs(f).max() < 1e-12 * scale and np.abs(t).max() < 1e-12 * scale
+    assert np.abs(f2.sum(0)).max() < 1e-12 * scale
+    assert np.abs((t2 + np.cross(pos[:3], f2)).sum(0)).max() < 1e-12 * scale * 10
+    walled = LubricationOperator(pos, np.ones(4), [10.0, 10.0, 10.0], True).matrix.toarray()
+    assert np.abs(walled - walled.T).max() < 1e-12 * np.abs(walled).max()
+    assert np.linalg.eigvalsh(walled).min() > -1e-10 * np.abs(walled).max()
+    assert np.abs(walled[3 * 4:, 3 * 4:]).max() > 0      # the rotations are resisted too
+
+
+def test_far_pairs_feel_no_lubrication(mobilities):
     pair, _ = mobilities
     plain = Mobility(Box(L, L, L, walls=False), [1.0, 1.0], grid_spacing=1 / 3, stresslets=True, tol=1e-8,
                      planner="FFTW_ESTIMATE")
-    x = np.array([C - [1.02, 0, 0], C + [1.02, 0, 0]])
-    f = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])          # both along z: no normal relative motion
-    a, b = pair.solve(x, f), plain.solve(x, f)
-    assert np.allclose(a.velocities, b.velocities, rtol=1e-7, atol=1e-12)
     far = np.array([C - [1.0 + GAP_CUT, 0, 0], C + [1.0 + GAP_CUT, 0, 0]])
-    g = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
-    assert np.array_equal(pair.solve(far, g).velocities, plain.solve(far, g).velocities)
+    g = np.array([[1.0, 0.3, 0], [-1.0, 0, 0.2]])
+    a, b = pair.solve(far, g), plain.solve(far, g)
+    assert np.array_equal(a.velocities, b.velocities) and np.array_equal(a.rotations, b.rotations)
 
 
 def test_lubrication_stress_follows_the_contact_convention():
@@ -129,11 +202,12 @@ def test_committed_bidisperse_table_is_this_fcm():
     path = find_table(0.6, 1 / 3)
     assert path is not None and path.parent == TABLE.parent
     t = np.load(path)
-    pair, wall, tang = fcm_bidisperse_resistances(t["gaps"][[5, 20]], 0.6, 1 / 3)
-    assert np.allclose(pair, t["pair_fcm"][:, [5, 20]], rtol=1e-9) and np.allclose(wall, t["wall_fcm"][:, [5, 20]],
-                                                                                   rtol=1e-9)
-    assert np.allclose(tang, t["wall_parallel_fcm"][:, [5, 20]], rtol=1e-9)
+    got = fcm_table_data(t["gaps"][[5, 20]], 0.6, 1 / 3)
+    for name in FCM_FIELDS:
+        assert np.allclose(got[name], t[name][:, [5, 20]], rtol=1e-9, atol=1e-12), name
     assert np.allclose(t["pair_exact"][0], pair_squeeze_exact(t["gaps"]), rtol=1e-10)
+    assert np.allclose(t["pair_tangential_exact"][1, 5], pair_tangential_exact(1.0, 0.6, 0.8 * t["gaps"][5]),
+                       rtol=1e-12)
 
 
 @pytest.fixture(scope="module")
