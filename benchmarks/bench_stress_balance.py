@@ -160,8 +160,8 @@ def dilute_part(out, seeds, lines):
 
 
 def lubrication_part(out, lines):
-    """The same balance with the lubrication effect: a short run from a random start (its cost is
-    40-66 times a step without), with and without lubrication."""
+    """The same balance with the lubrication effect: a short run from a random start (a step costs
+    26-31 times one without), with and without lubrication."""
     from particles import stress_balance as sb
     from particles.dynamics import SimConfig, simulate
 
@@ -273,8 +273,37 @@ def main():
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "stress_balance.md").write_text(text)
-    plot(figs, RESULTS / "stress_balance.png")
+    target = RESULTS / "stress_balance.md"
+    if parts >= {"shear", "dilute", "lubrication", "normal"} or not target.is_file():
+        target.write_text(text)
+        plot(figs, RESULTS / "stress_balance.png")
+    else:
+        # a partial run replaces its own sections of the record and says when and how it was made
+        target.write_text(merge_sections(target.read_text(), lines[4:], lines[2]))
+
+
+def merge_sections(old, new_lines, command):
+    """``old`` (markdown) with each "## " section of ``new_lines`` replaced (or appended), each
+    replaced section starting with ``command`` (the partial run's command line)."""
+    def split(lines):
+        head, sections, name = [], {}, None
+        for line in lines:
+            if line.startswith("## "):
+                name = line
+                sections[name] = [line]
+            elif name is None:
+                head.append(line)
+            else:
+                sections[name].append(line)
+        return head, sections
+
+    head, sections = split(old.rstrip("\n").split("\n"))
+    _, fresh = split(new_lines)
+    for name, body in fresh.items():
+        while body and not body[-1].strip():
+            body.pop()
+        sections[name] = [body[0], "", "Re-run of this section alone. " + command, *body[1:], ""]
+    return "\n".join(head + [line for body in sections.values() for line in body]).rstrip("\n") + "\n"
 
 
 if __name__ == "__main__":
