@@ -241,6 +241,21 @@ def test_small_sphere_approaching_a_wall_within_five_percent(bidisperse, gap):
     assert 1 / (6 * np.pi * a * -res.velocities[1, 1]) == pytest.approx(float(wall_normal_exact(gap)), rel=0.05)
 
 
+@pytest.mark.parametrize("gap", [0.01, 0.05, 0.1])
+def test_small_sphere_sliding_and_rolling_at_a_wall_gets_gcb(bidisperse, gap):
+    """The small species' (a = 0.6) translation-rotation block at the lower wall (the large sphere far
+    away): Goldman-Cox-Brenner's at gaps 0.01-0.1 a_S, within 10 %."""
+    _, wall = bidisperse
+    a = 0.6
+    x = np.array([[3.0, 12.0, 3.0], [L / 2, a * (1 + gap), L / 2]])
+    m = np.zeros((2, 2))
+    for col, (f, t) in enumerate((([1.0, 0, 0], [0, 0, 0]), ([0, 0, 0], [0, 0, a]))):
+        r = wall.solve(x, np.array([[0.0, 0, 0], f]), torques=np.array([[0.0, 0, 0], t]))
+        m[:, col] = [r.velocities[1, 0], a * r.rotations[1, 2]]
+    got = np.linalg.inv(m) / a
+    assert np.allclose(0.5 * (got + got.T), wall_tangential_gcb(gap), rtol=0.10)
+
+
 def test_bidisperse_table_made_on_demand_and_refusals(monkeypatch, tmp_path):
     monkeypatch.setenv(lub.CACHE_ENV, str(tmp_path))
     corr = Correction.for_radii([1.0, 0.5, 1.0], 0.5)          # no packaged table: made into the cache
