@@ -66,6 +66,25 @@ def test_float64_parity(walls, bidisperse, device):
         assert rel(b.force_on_fluid, a.force_on_fluid) < 1e-10
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_lubricated_solve_parity(device):
+    """The coupled lubrication solve (GMRES on velocities and rotation rates, force-torque solves of
+    either backend): close pairs, a sphere at each wall, mono table (grid a/3)."""
+    box = Box(8.0, 7.0, 9.0, walls=True)
+    pos = np.array([[2.0, 3.0, 2.0], [4.02, 3.1, 2.2], [3.0, 1.03, 6.0], [6.0, 5.95, 6.5], [5.1, 3.5, 7.6]])
+    rng = np.random.default_rng(5)
+    forces, torques = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    out = {}
+    for backend, dev in (("numba", "cpu"), ("torch", device)):
+        mob = Mobility(box, np.ones(5), grid_spacing=1 / 3, stresslets=True, tol=1e-9, lubrication=True,
+                       lubrication_tol=1e-9, planner="FFTW_ESTIMATE", backend=backend, device=dev)
+        out[backend] = mob.solve(pos, forces, torques, body_force=(0.0, 0.0, 0.3))
+    a, b = out["numba"], out["torch"]
+    assert a.lubrication_iterations >= 3
+    for key in ("velocities", "rotations", "lubrication_forces", "lubrication_torques", "lubrication_stress"):
+        assert rel(getattr(b, key), getattr(a, key)) < 1e-8, key
+
+
 @pytest.mark.parametrize("walls", [True, False], ids=["walls", "periodic"])
 def test_monopole_parity_and_grid_quantities(walls):
     """Monopoles only (one Stokes solve), and the wall-gradient field the quadrature uses."""
