@@ -346,7 +346,7 @@ def run_lubrication(sizes, argv):
              "every mobility solve is a GMRES on (I - M L) x = M f, x = (U, W), whose iterations are force-torque "
              "FCM solves (asked to the stresslet CG's tolerance); 'preconditioned' is the default, "
              "right-preconditioned by the near-field model (free draining plus FCM's own tabulated resistance of "
-             "each lubricated pair and wall in the corrected modes; one sparse LU per step), 'plain' without it. "
+             "each lubricated pair and wall in the corrected modes, inverted by eight multigrid V-cycles), 'plain' without it. "
              f"{time.strftime('%Y-%m-%d %H:%M')}, {machine()}.", "",
              "| N | grid | particle-steps/s without | with lubrication, plain | GMRES it/step | preconditioned "
              "| GMRES it/step | cost ratio plain / without | preconditioned / without |",

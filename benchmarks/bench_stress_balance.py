@@ -161,7 +161,7 @@ def dilute_part(out, seeds, lines):
 
 def lubrication_part(out, lines):
     """The same balance with the lubrication effect: a short run from a random start (a step costs
-    26-31 times one without), with and without lubrication."""
+    22-25 times one without), with and without lubrication."""
     from particles import stress_balance as sb
     from particles.dynamics import SimConfig, simulate
 

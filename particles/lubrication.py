@@ -44,6 +44,7 @@ GAP_MIN = 1e-3
 GAP_CUT = 1.0
 GAP_TAPER = 0.75
 TANGENTIAL_CUT = 0.3
+PRECONDITION_CYCLES = 8
 TABLE_GAPS = np.geomspace(1e-3, 1.5, 33)
 
 
@@ -511,15 +512,11 @@ def _tangential_blocks(d, n, length, mu):
     m's vector (U or W) to slot k's force or torque, summed over the two directions t perpendicular to n."""
     k = d.shape[1]
     perp = np.eye(3)[None] - np.einsum("pi,pj->pij", n, n)
-    cx = _cross_matrix(n)
-    half = k // 2
-    emb = [perp] * half + [-length[:, None, None] * cx] * half          # sum_t x_m t = E_m V_m
-    outm = [np.broadcast_to(np.eye(3), perp.shape)] * half + [length[:, None, None] * cx] * half
-    blocks = np.zeros(d.shape + (3, 3))
-    for a in range(k):
-        for b in range(k):
-            blocks[:, a, b] = (mu * length * d[:, a, b])[:, None, None] * np.einsum("pij,pjk->pik", outm[a], emb[b])
-    return blocks
+    lc = length[:, None, None] * _cross_matrix(n)
+    # O_a E_b: U-U P_perp, U-W -l [n]x, W-U l [n]x P_perp = l [n]x, W-W -l^2 [n]x^2 = l^2 P_perp
+    prod = np.stack([np.stack([perp, -lc], 1), np.stack([lc, (length ** 2)[:, None, None] * perp], 1)], 1)
+    kind = np.repeat([0, 1], k // 2)
+    return (mu * length)[:, None, None, None, None] * d[:, :, :, None, None] * prod[:, kind][:, :, kind]
 
 
 class LubricationOperator:
@@ -584,45 +581,52 @@ class LubricationOperator:
                 tb = _tangential_blocks(np.einsum("pki,pij,plj->pkl", q, core, q), n12, abar, self.mu)
                 target += tb[p, perm[:, :, None], perm[:, None, :]]      # (1, 2) slots -> (i, j) slots
         self.pair_blocks = blocks
-        self.wall_blocks = np.zeros((2, n, 2, 2, 3, 3))              # lower, upper wall; slots (U, W)
-        wall_fcm_blocks = np.zeros((2, n, 2, 2, 3, 3))
-        self.dwall = np.zeros((2, n))
+        # the spheres within GAP_CUT of a wall, and their blocks: lower, upper wall; slots (U, W)
         if walls and n:
-            drag = 6 * np.pi * self.mu * radii
-            ey = np.zeros((n, 3))
+            dist = np.stack([pos[:, 1], lengths[1] - pos[:, 1]])
+            self.wall_idx = np.flatnonzero((dist / radii - 1.0).min(axis=0) < GAP_CUT)
+        else:
+            self.wall_idx = np.zeros(0, dtype=np.int64)
+        m = len(self.wall_idx)
+        self.wall_blocks = np.zeros((2, m, 2, 2, 3, 3))
+        wall_fcm_blocks = np.zeros((2, m, 2, 2, 3, 3))
+        self.dwall = np.zeros((2, m))
+        if m:
+            a, sp_ = radii[self.wall_idx], species[self.wall_idx]
+            drag = 6 * np.pi * self.mu * a
+            ey = np.zeros((m, 3))
             ey[:, 1] = 1.0
             eyy = np.einsum("pi,pj->pij", ey, ey)
-            self.dwall[:] = pos[:, 1], lengths[1] - pos[:, 1]
+            self.dwall[:] = dist[:, self.wall_idx]
             for side, sign in ((0, -1.0), (1, 1.0)):               # n towards the wall: -e_y below, +e_y above
-                g = self.dwall[side] / radii - 1.0
-                self.wall_blocks[side, :, 0, 0] = (drag * corr.wall(g, species))[:, None, None] * eyy
-                self.wall_blocks[side] += _tangential_blocks(corr.wall_tangential(g, species), sign * ey, radii, self.mu)
-                near = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, species) - 1.0, 0.0), 0.0)
+                g = self.dwall[side] / a - 1.0
+                self.wall_blocks[side, :, 0, 0] = (drag * corr.wall(g, sp_))[:, None, None] * eyy
+                self.wall_blocks[side] += _tangential_blocks(corr.wall_tangential(g, sp_), sign * ey, a, self.mu)
+                near = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, sp_) - 1.0, 0.0), 0.0)
                 wall_fcm_blocks[side, :, 0, 0] = (drag * near)[:, None, None] * eyy
-                wall_fcm_blocks[side] += _tangential_blocks(corr.wall_tangential_fcm(g, species), sign * ey, radii,
-                                                            self.mu)
-        self._has_pairs = bool(npair)
+                wall_fcm_blocks[side] += _tangential_blocks(corr.wall_tangential_fcm(g, sp_), sign * ey, a, self.mu)
         self._has_walls = bool(np.any(self.wall_blocks))
-        self.matrix = self._assemble(blocks, self.wall_blocks)
-        self._fcm_model = self._assemble(fcm_blocks, wall_fcm_blocks)
+        self.matrix = self._assemble(self.pairs, blocks, self.wall_blocks)
+        self._fcm_pair_blocks, self._wall_fcm_blocks = fcm_blocks, wall_fcm_blocks
 
-    def _assemble(self, pair_blocks, wall_blocks):
-        """Sparse (6N, 6N) matrix of pair blocks (P, 4, 4, 3, 3) and wall blocks (2, N, 2, 2, 3, 3)."""
+    def _assemble(self, pairs, pair_blocks, wall_blocks):
+        """Sparse (6N, 6N) matrix of pair blocks (P, 4, 4, 3, 3) of ``pairs`` and wall blocks
+        (2, M, 2, 2, 3, 3) of the spheres ``wall_idx``."""
         import scipy.sparse as sp
 
         n = self.n
         k3 = np.arange(3)
         rows, cols, vals = [], [], []
-        if len(self.pairs):
-            i, j = self.pairs[:, 0], self.pairs[:, 1]
+        if len(pairs):
+            i, j = pairs[:, 0], pairs[:, 1]
             base = np.stack([3 * i, 3 * j, 3 * n + 3 * i, 3 * n + 3 * j], axis=1)       # (P, 4)
             shape = pair_blocks.shape
             rows.append(np.broadcast_to(base[:, :, None, None, None] + k3[:, None], shape))
             cols.append(np.broadcast_to(base[:, None, :, None, None] + k3, shape))
             vals.append(pair_blocks)
-        if n:
-            idx = np.arange(n)
-            base = np.stack([3 * idx, 3 * n + 3 * idx], axis=1)                          # (N, 2)
+        if len(self.wall_idx):
+            idx = self.wall_idx
+            base = np.stack([3 * idx, 3 * n + 3 * idx], axis=1)                          # (M, 2)
             shape = wall_blocks.shape[1:]
             r = np.broadcast_to(base[:, :, None, None, None] + k3[:, None], shape)
             c = np.broadcast_to(base[:, None, :, None, None] + k3, shape)
@@ -644,15 +648,25 @@ class LubricationOperator:
         8 pi mu a^3, plus, for each lubricated pair and wall, FCM's own resistance above free draining
         from the table: squeeze, wall normal, relative tangential modes, wall tangential block), R_lub
         the lubrication resistance. Where M is close to R~^-1 on the close pairs, (I - M L) P is close
-        to the identity. Returns a callable y -> P y on flat (6N,) vectors."""
+        to the identity. The inverse is PRECONDITION_CYCLES V-cycles of smoothed-aggregation
+        algebraic multigrid (pyamg) on the diagonally scaled R~ + R_lub: a fixed linear map, as GMRES
+        needs, and cheap at any N (a sparse LU of the same matrix fills in: 98 s at N = 6875 from a
+        dense start, against 0.23 s for the multigrid set-up and 0.03 s per cycle). Returns a
+        callable y -> P y on flat (6N,) vectors."""
+        import pyamg
         import scipy.sparse as sp
-        from scipy.sparse.linalg import splu
 
         a = self.radii
         free = np.concatenate([np.repeat(6 * np.pi * self.mu * a, 3), np.repeat(8 * np.pi * self.mu * a ** 3, 3)])
-        model = (self._fcm_model + sp.diags(free)).tocsc()
-        solve = splu((model + self.matrix).tocsc()).solve
-        return lambda y: solve(model @ y)
+        model = (self._assemble(self.pairs, self._fcm_pair_blocks, self._wall_fcm_blocks) + sp.diags(free)).tocsr()
+        full = (model + self.matrix).tocsr()
+        d = 1.0 / np.sqrt(full.diagonal())
+        # 'local' (Gershgorin) weighting of the prolongation smoother: pyamg's default estimates a
+        # spectral radius from a random vector, which would make runs differ in the last bits
+        ml = pyamg.smoothed_aggregation_solver((sp.diags(d) @ full @ sp.diags(d)).tocsr(), symmetry="symmetric",
+                                               smooth=("jacobi", {"weighting": "local"}), max_coarse=500)
+        zero = np.zeros(full.shape[0])
+        return lambda y: d * ml.solve(d * (model @ y), x0=zero, tol=1e-300, maxiter=PRECONDITION_CYCLES, cycle="V")
 
     @property
     def active(self):
@@ -687,10 +701,11 @@ class LubricationOperator:
             np.add.at(s, i, sp)
             np.add.at(s, j, sp)
         if self._has_walls:
-            v = np.stack([u, w], axis=1)
+            k = self.wall_idx
+            v = np.stack([u[k], w[k]], axis=1)
             f_lo, f_hi = (-np.einsum("pbkm,pbm->pk", self.wall_blocks[side, :, 0], v) for side in range(2))
             # the wall's force on i, times its distance from that wall, signed like the contact's
-            s[:, 1, :] -= self.dwall[0][:, None] * f_lo - self.dwall[1][:, None] * f_hi
+            s[k, 1, :] -= self.dwall[0][:, None] * f_lo - self.dwall[1][:, None] * f_hi
         return s
 
 
