@@ -206,15 +206,43 @@ def _psd(m):
     return np.einsum("...ik,...k,...jk->...ij", v, np.maximum(w, 0.0), v)
 
 
-def wall_tangential_resistance(mobility, x):
-    """This mobility's (2 x 2) resistance of its one sphere at ``x`` near the lower wall for
-    x = (U_x, a W_z) -> f = (F_x, T_z / a) (n = -e_y, t = e_x, b = e_z), units mu (dimensional):
-    the force-torque mobility of that plane inverted."""
-    a = float(mobility.radii[0])
-    u = mobility.solve(x, np.array([[1.0, 0.0, 0.0]]))
-    w = mobility.solve(x, np.zeros((1, 3)), torques=np.array([[0.0, 0.0, a]]))
-    m = np.array([[u.velocities[0, 0], w.velocities[0, 0]], [a * u.rotations[0, 2], a * w.rotations[0, 2]]])
+def wall_tangential_resistance(mobility, x, index=0):
+    """This mobility's (2 x 2) resistance of sphere ``index`` of positions ``x`` near the lower wall
+    (the others held force- and torque-free) for x = (U_x, a W_z) -> f = (F_x, T_z / a) (n = -e_y,
+    t = e_x, b = e_z), units mu (dimensional): the force-torque mobility of that plane inverted."""
+    a = float(mobility.radii[index])
+    m = np.zeros((2, 2))
+    for col in range(2):
+        f, t = np.zeros((len(x), 3)), np.zeros((len(x), 3))
+        if col == 0:
+            f[index, 0] = 1.0
+        else:
+            t[index, 2] = a
+        res = mobility.solve(x, f, torques=None if col == 0 else t)
+        m[:, col] = [res.velocities[index, 0], a * res.rotations[index, 2]]
     r = np.linalg.inv(m)
+    return 0.5 * (r + r.T)
+
+
+def pair_tangential_resistance(mobility, x, t):
+    """This mobility's (4 x 4) tangential resistance of its two spheres at ``x`` (2, 3) in the
+    coordinates of ``pair_tangential_exact`` with n from sphere 0 to sphere 1, t perpendicular to n and
+    b = n x t, units mu abar: four force-torque solves, the mobility inverted."""
+    n = (x[1] - x[0]) / np.linalg.norm(x[1] - x[0])
+    t = np.asarray(t, dtype=float)
+    b = np.cross(n, t)
+    abar = 0.5 * float(mobility.radii.sum())
+    m = np.zeros((4, 4))
+    for col in range(4):          # unit f = (F1.t, F2.t, T1.b / abar, T2.b / abar)
+        f, tq = np.zeros((2, 3)), np.zeros((2, 3))
+        if col < 2:
+            f[col] = t
+        else:
+            tq[col - 2] = abar * b
+        res = mobility.solve(x, f, torques=tq)
+        m[:, col] = [res.velocities[0] @ t, res.velocities[1] @ t, abar * res.rotations[0] @ b,
+                     abar * res.rotations[1] @ b]
+    r = np.linalg.inv(m) / abar
     return 0.5 * (r + r.T)
 
 
@@ -254,18 +282,7 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
             x = np.array([c - [a1 + 0.5 * h, 0, 0], c + [a2 + 0.5 * h, 0, 0]])
             res = mob.solve(x, np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
             out["pair_fcm"][kind, k] = 2.0 / (6 * np.pi * abar * (res.velocities[0, 0] - res.velocities[1, 0]))
-            m = np.zeros((4, 4))
-            for col in range(4):          # unit f = (F1y, F2y, T1z / abar, T2z / abar)
-                f, tq = np.zeros((2, 3)), np.zeros((2, 3))
-                if col < 2:
-                    f[col, 1] = 1.0
-                else:
-                    tq[col - 2, 2] = abar
-                res = mob.solve(x, f, torques=tq)
-                m[:, col] = [res.velocities[0, 1], res.velocities[1, 1], abar * res.rotations[0, 2],
-                             abar * res.rotations[1, 2]]
-            r = np.linalg.inv(m) / abar
-            out["pair_tangential_fcm"][kind, k] = 0.5 * (r + r.T)
+            out["pair_tangential_fcm"][kind, k] = pair_tangential_resistance(mob, x, (0.0, 1.0, 0.0))
     for s, a in enumerate(radii):
         mob = Mobility(Box(box, height, box, walls=True), [a], **kw)
         for k, g in enumerate(gaps):

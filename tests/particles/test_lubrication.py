@@ -8,7 +8,8 @@ from particles import Box, Mobility
 import particles.lubrication as lub
 from particles.lubrication import (GAP_CUT, TABLE, Correction, LubricationOperator, fcm_table_data, find_table,
                                    pair_relative_exact, pair_resistance_exact, pair_squeeze_exact,
-                                   pair_tangential_exact, tangential_modes, wall_normal_exact, wall_parallel_gcb,
+                                   pair_tangential_exact, pair_tangential_resistance, tangential_modes,
+                                   wall_normal_exact, wall_parallel_gcb,
                                    wall_parallel_resistance, wall_tangential_gcb, wall_tangential_resistance)
 
 GAPS = [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
@@ -89,25 +90,6 @@ def test_sphere_translating_and_rotating_parallel_to_a_wall_within_ten_percent_o
     assert np.allclose(r, gcb, rtol=0.10)
 
 
-def tangential_block(mob, x1, x2, t):
-    """The mobility's tangential resistance (4 x 4) of the pair at x1, x2 in x = (U1.t, U2.t, abar W1.b,
-    abar W2.b) -> f = (F1.t, F2.t, T1.b / abar, T2.b / abar) / (mu abar), b = n x t: four force-torque
-    solves, inverted."""
-    n = (x2 - x1) / np.linalg.norm(x2 - x1)
-    b = np.cross(n, t)
-    abar = 0.5 * mob.radii.sum()
-    m = np.zeros((4, 4))
-    for col in range(4):
-        f, tq = np.zeros((2, 3)), np.zeros((2, 3))
-        if col < 2:
-            f[col] = t
-        else:
-            tq[col - 2] = abar * b
-        r = mob.solve(np.array([x1, x2]), f, torques=tq)
-        m[:, col] = [r.velocities[0] @ t, r.velocities[1] @ t, abar * r.rotations[0] @ b, abar * r.rotations[1] @ b]
-    return np.linalg.inv(m) / abar
-
-
 OBLIQUE = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
 ACROSS = np.cross(OBLIQUE, [0.3, -0.2, 0.9]) / np.linalg.norm(np.cross(OBLIQUE, [0.3, -0.2, 0.9]))
 
@@ -124,7 +106,7 @@ def test_two_spheres_tangential_modes_within_five_percent(mobilities, bidisperse
     abar = 0.5 * (a1 + a2)
     x1, x2 = C - (a1 + 0.5 * gap * abar) * OBLIQUE, C + (a2 + 0.5 * gap * abar) * OBLIQUE
     q = tangential_modes(gap)
-    got = q.T @ tangential_block(mob, x1, x2, ACROSS) @ q
+    got = q.T @ pair_tangential_resistance(mob, np.array([x1, x2]), ACROSS) @ q
     want = q.T @ pair_tangential_exact(a1, a2, gap * abar) @ q
     assert np.linalg.norm(got - want) <= 0.05 * np.linalg.norm(want)
 
@@ -248,12 +230,8 @@ def test_small_sphere_sliding_and_rolling_at_a_wall_gets_gcb(bidisperse, gap):
     _, wall = bidisperse
     a = 0.6
     x = np.array([[3.0, 12.0, 3.0], [L / 2, a * (1 + gap), L / 2]])
-    m = np.zeros((2, 2))
-    for col, (f, t) in enumerate((([1.0, 0, 0], [0, 0, 0]), ([0, 0, 0], [0, 0, a]))):
-        r = wall.solve(x, np.array([[0.0, 0, 0], f]), torques=np.array([[0.0, 0, 0], t]))
-        m[:, col] = [r.velocities[1, 0], a * r.rotations[1, 2]]
-    got = np.linalg.inv(m) / a
-    assert np.allclose(0.5 * (got + got.T), wall_tangential_gcb(gap), rtol=0.10)
+    got = wall_tangential_resistance(wall, x, index=1) / a
+    assert np.allclose(got, wall_tangential_gcb(gap), rtol=0.10)
 
 
 def test_bidisperse_table_made_on_demand_and_refusals(monkeypatch, tmp_path):
