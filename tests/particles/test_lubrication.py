@@ -132,6 +132,14 @@ def test_operator_moves_no_rigid_pair_and_conserves_momentum():
     assert np.abs(walled - walled.T).max() < 1e-12 * np.abs(walled).max()
     assert np.linalg.eigvalsh(walled).min() > -1e-10 * np.abs(walled).max()
     assert np.abs(walled[3 * 4:, 3 * 4:]).max() > 0      # the rotations are resisted too
+    # overlaps as a step can leave them (a pair at gap -0.02, a sphere 0.01 a inside a wall): the gap
+    # is held at GAP_MIN, the operator stays finite, symmetric and positive semi-definite
+    over = np.array([[5.0, 5.0, 5.0], [6.98, 5.0, 5.0], [2.0, 0.99, 2.0]])
+    op = LubricationOperator(over, np.ones(3), [10.0, 10.0, 10.0], True)
+    m = op.matrix.toarray()
+    assert op.gaps.min() < 0 and np.all(np.isfinite(m)) and np.abs(m - m.T).max() < 1e-12 * np.abs(m).max()
+    assert np.linalg.eigvalsh(m).min() > -1e-10 * np.abs(m).max()
+    assert np.all(np.isfinite(op.stresslets(rng.normal(size=(3, 3)), rng.normal(size=(3, 3)))))
 
 
 def test_far_pairs_feel_no_lubrication(mobilities):
