@@ -156,19 +156,22 @@ def bench_kernels(n, repeats, rng, lines, threads_list):
     lines.append("")
 
 
-PREVIOUS = "e40f95a"
+PREVIOUS = "e40f95a"     # the FCM core when issue 13 was filed
+SCALAR = "0430af0"       # the last core with scalar z rows (before the padded, vectorised rows)
 
 
-def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS):
-    """Monopole solve of the FCM core at commit ``rev`` (benchmarks/baseline.py) against today's, in
-    alternating rounds of one process: the previous path (V and grad V interpolated), today's
-    with rotations=False (what the dynamics asks for) and today's full solve. Its own random
-    scene (seed 2024), the same with or without the other sections."""
+def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS, rev2=SCALAR):
+    """Monopole solve of the FCM core at commits ``rev`` and ``rev2`` (benchmarks/baseline.py)
+    against today's, in alternating rounds of one process: the previous paths (``rev``: V and
+    grad V interpolated; ``rev2``: V only, as the dynamics asks), today's with rotations=False
+    and today's full solve. Its own random scene (seed 2024), the same with or without the other
+    sections."""
     rng = np.random.default_rng(2024)
     old = previous_fcm(rev)
     if old is None:
         lines += [f"## Monopole solve against {rev}", "", f"(skipped: commit {rev} not readable with git)", ""]
         return
+    old2 = previous_fcm(rev2)
     box, pos = paper_density_scene(n, rng)
     forces = rng.normal(size=(n, 3))
     body = (0.0, 0.0, 0.0288)
@@ -183,19 +186,27 @@ def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS):
               "forward and inverse transforms of one Stokes solve); solve / FFT set = the whole "
               "`Mobility.solve` (weights, spreading, Stokes solve, interpolation, Python) over one FFT set; "
               "Stokes / FFT set = transforms + Green's function + wall correction inside that solve over one "
-              "FFT set. Ratios now / previous are medians of the per-round ratios.", "",
+              f"FFT set. Ratios now / previous are medians of the per-round ratios; `{rev2}, V only` is "
+              "the core before its z rows were padded and vectorised (the last columns compare with it: "
+              "V only with V only, V + grad V with V + grad V).", "",
               "| threads | path | spreading [us/particle] | interpolation [us/particle] | sum [us/particle] | "
-              "t solve [ms] | FFT set [ms] | solve / FFT set | Stokes / FFT set | sum now/prev | solve now/prev |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              f"t solve [ms] | FFT set [ms] | solve / FFT set | Stokes / FFT set | sum now/prev | solve now/prev | "
+              f"sum vs {rev2} | solve vs {rev2} |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for threads in threads_list:
         nb.set_num_threads(threads)
-        mobs = {rev: old.Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=False, threads=threads),
-                "now, V only": Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=False, threads=threads),
-                "now, V + grad V": None}
+        mobs = {rev: old.Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=False, threads=threads)}
+        calls = {rev: lambda m: m.solve(pos, forces, body_force=body)}
+        if old2 is not None:
+            mobs[f"{rev2}, V only"] = old2.Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=False,
+                                                    threads=threads)
+            mobs[f"{rev2}, V + grad V"] = mobs[f"{rev2}, V only"]
+            calls[f"{rev2}, V only"] = lambda m: m.solve(pos, forces, body_force=body, rotations=False)
+            calls[f"{rev2}, V + grad V"] = lambda m: m.solve(pos, forces, body_force=body)
+        mobs["now, V only"] = Mobility(box, np.ones(n), grid_spacing=1 / 3, stresslets=False, threads=threads)
         mobs["now, V + grad V"] = mobs["now, V only"]
-        calls = {rev: lambda m: m.solve(pos, forces, body_force=body),
-                 "now, V only": lambda m: m.solve(pos, forces, body_force=body, rotations=False),
-                 "now, V + grad V": lambda m: m.solve(pos, forces, body_force=body)}
+        calls["now, V only"] = lambda m: m.solve(pos, forces, body_force=body, rotations=False)
+        calls["now, V + grad V"] = lambda m: m.solve(pos, forces, body_force=body)
         for name, m in mobs.items():
             calls[name](m)
         samples = {name: [] for name in mobs}
@@ -209,15 +220,23 @@ def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS):
                                           interp=tm["interpolate"] / n * 1e6, total=tm["total"], fft=fft,
                                           stokes=tm["fft"] + tm.get("green", 0) + tm.get("wall_correction", 0)))
         prev = samples[rev]
+
+        def ratios(rows, base):
+            if base is None:
+                return "-", "-"
+            return (f'{np.median([(r["spread"] + r["interp"]) / (p["spread"] + p["interp"]) for r, p in zip(rows, base)]):.2f}',
+                    f'{np.median([r["total"] / p["total"] for r, p in zip(rows, base)]):.2f}')
+
         for name, rows in samples.items():
             med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
-            ratio_sum = np.median([(r["spread"] + r["interp"]) / (p["spread"] + p["interp"]) for r, p in zip(rows, prev)])
-            ratio_solve = np.median([r["total"] / p["total"] for r, p in zip(rows, prev)])
+            ratio_sum, ratio_solve = ratios(rows, prev)
+            same = f"{rev2}, " + name.split(", ", 1)[1] if name.startswith("now") else None
+            vs_sum, vs_solve = ratios(rows, samples.get(same))
             per_set = np.median([r["total"] / r["fft"] for r in rows])
             stokes_set = np.median([r["stokes"] / r["fft"] for r in rows])
             lines.append(f"| {threads} | {name} | {med['spread']:.2f} | {med['interp']:.2f} | "
                          f"{med['spread'] + med['interp']:.2f} | {med['total'] * 1e3:.1f} | {med['fft'] * 1e3:.1f} | "
-                         f"{per_set:.2f} | {stokes_set:.2f} | {ratio_sum:.2f} | {ratio_solve:.2f} |")
+                         f"{per_set:.2f} | {stokes_set:.2f} | {ratio_sum} | {ratio_solve} | {vs_sum} | {vs_solve} |")
             print(lines[-1], flush=True)
         del mobs
     lines.append("")

@@ -17,6 +17,13 @@ fluid nodes only (trapezoidal rule on [0, H]; u = 0 on the wall nodes), so an en
 that crosses a wall is truncated at it; for such an envelope the Euler-Maclaurin end
 term, built from du/dy on the wall, is added (:func:`wall_quadrature_correction`).
 
+Vectorised z rows: the z factors are stored padded with zeros to a multiple of 8 nodes
+(``gm.shape[2] >= 2 half + 1``), and a stencil whose padded z row lies inside the grid (no
+periodic wrap) is visited as one contiguous row of that length, indexed with unsigned
+integers (no negative-index wraparound in the address, so LLVM can vectorise the row with
+run-time alias checks; signed indices left every kernel scalar). The padded nodes add
+exact zeros. The other stencils take the scalar path through their wrapped indices.
+
 Parallelism: the weights and the interpolation loop over particles (prange, read-only
 on the grid). Spreading loops over x planes of the grid (prange): each thread writes
 only its own plane and visits the particles whose stencil covers it (a counting sort by
@@ -171,11 +178,20 @@ def sort_for_locality(idx, half, block, nodes, order):
         count[key[n]] += 1
 
 
+U64 = nb.uint64
+
+
+def padded_width(width: int) -> int:
+    """Length of the stored z rows of a stencil of ``width`` nodes: the next multiple of 8."""
+    return -(-width // 8) * 8
+
+
 @nb.njit(cache=True, inline="always")
-def _z_start(idx, n, width, nz):
-    """First z index of particle n's stencil if the stencil is contiguous (no wrap), else -1."""
+def _z_start(idx, n, length, nz):
+    """First z index of particle n's stencil if ``length`` nodes from it lie inside the grid
+    (a contiguous row, no wrap), else -1."""
     z0 = idx[n, 2, 0]
-    return z0 if z0 + width <= nz else -1
+    return z0 if z0 + length <= nz else -1
 
 
 @nb.njit(parallel=True, cache=True)
@@ -188,6 +204,7 @@ def spread_monopoles(force, order, start, idx, gm, forces, half, overwrite=False
     """
     nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
+    padw = gm.shape[2]
     for i in nb.prange(nx):
         if overwrite:
             force[:, i] = 0.0
@@ -198,7 +215,8 @@ def spread_monopoles(force, order, start, idx, gm, forces, half, overwrite=False
                 wx = gm[n, 0, w]
                 if wx == 0.0:
                     continue
-                z0 = _z_start(idx, n, width, nz)
+                z0 = _z_start(idx, n, padw, nz)
+                zm = gm[n, 2]
                 for b in range(width):
                     wy = gm[n, 1, b] * wx
                     if wy == 0.0:
@@ -211,14 +229,15 @@ def spread_monopoles(force, order, start, idx, gm, forces, half, overwrite=False
                     r1 = force[1, i, jy]
                     r2 = force[2, i, jy]
                     if z0 >= 0:
-                        for c in range(width):
-                            wz = gm[n, 2, c]
-                            r0[z0 + c] += a0 * wz
-                            r1[z0 + c] += a1 * wz
-                            r2[z0 + c] += a2 * wz
+                        for c in range(padw):
+                            u = U64(z0 + c)
+                            wz = zm[U64(c)]
+                            r0[u] += a0 * wz
+                            r1[u] += a1 * wz
+                            r2[u] += a2 * wz
                     else:
                         for c in range(width):
-                            wz = gm[n, 2, c]
+                            wz = zm[c]
                             jz = idx[n, 2, c]
                             r0[jz] += a0 * wz
                             r1[jz] += a1 * wz
@@ -237,6 +256,7 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
     """
     nx, nz = force.shape[1], force.shape[3]
     width = 2 * half + 1
+    padw = gm.shape[2]
     for i in nb.prange(nx):
         if overwrite:
             force[:, i] = 0.0
@@ -249,7 +269,7 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
                 dx = dgd[n, 0, w]
                 if mx == 0.0 and ex == 0.0:
                     continue
-                z0 = _z_start(idx, n, width, nz)
+                z0 = _z_start(idx, n, padw, nz)
                 for b in range(width):
                     my = gm[n, 1, b] * mx
                     e_dy = dx * gd[n, 1, b]
@@ -274,13 +294,16 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
                     ze = gd[n, 2]
                     zd = dgd[n, 2]
                     if z0 >= 0:
-                        s0 = r0[z0: z0 + width]
-                        s1 = r1[z0: z0 + width]
-                        s2 = r2[z0: z0 + width]
-                        for c in range(width):
-                            s0[c] += al0 * zm[c] + be0 * ze[c] + ga0 * zd[c]
-                            s1[c] += al1 * zm[c] + be1 * ze[c] + ga1 * zd[c]
-                            s2[c] += al2 * zm[c] + be2 * ze[c] + ga2 * zd[c]
+                        # one store stream per loop: few enough run-time alias checks to vectorise
+                        for c in range(padw):
+                            k = U64(c)
+                            r0[U64(z0 + c)] += al0 * zm[k] + be0 * ze[k] + ga0 * zd[k]
+                        for c in range(padw):
+                            k = U64(c)
+                            r1[U64(z0 + c)] += al1 * zm[k] + be1 * ze[k] + ga1 * zd[k]
+                        for c in range(padw):
+                            k = U64(c)
+                            r2[U64(z0 + c)] += al2 * zm[k] + be2 * ze[k] + ga2 * zd[k]
                     else:
                         for c in range(width):
                             jz = idx[n, 2, c]
@@ -289,20 +312,22 @@ def spread_multipoles(force, order, start, idx, gm, gd, dgd, forces, dipoles, ha
                             r2[jz] += al2 * zm[c] + be2 * ze[c] + ga2 * zd[c]
 
 
-@nb.njit(parallel=True, cache=True, fastmath={"contract"})
+@nb.njit(parallel=True, cache=True, fastmath={"contract", "reassoc"})
 def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
     """out[n, i] = int u_i Delta_n dV over the fluid (quad_y: weights in y, zero outside the fluid).
 
     Particles are visited in ``order`` (a spatial sort, so that neighbouring stencils share
-    cache lines: in random order the gathers run at memory latency). Multiply-adds may be
-    fused (fastmath "contract" only, no reassociation: 6 % faster; the result is the same for
-    any thread count).
+    cache lines: in random order the gathers run at memory latency). fastmath "contract" and
+    "reassoc" only (fused multiply-adds, and the z-row sums reassociated into vector lanes; no
+    assumptions about NaN, infinities or signed zeros): the summation order is fixed by the
+    compiled code, so the result is the same for any thread count and from run to run.
     """
     width = 2 * half + 1
+    padw = gm.shape[2]
     nz = vel.shape[3]
     for p in nb.prange(idx.shape[0]):
         n = order[p]
-        z0 = _z_start(idx, n, width, nz)
+        z0 = _z_start(idx, n, padw, nz)
         zm = gm[n, 2]
         s0 = 0.0
         s1 = 0.0
@@ -324,14 +349,12 @@ def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
                 t1 = 0.0
                 t2 = 0.0
                 if z0 >= 0:
-                    s0_ = r0[z0: z0 + width]
-                    s1_ = r1[z0: z0 + width]
-                    s2_ = r2[z0: z0 + width]
-                    for c in range(width):
-                        wz = zm[c]
-                        t0 += s0_[c] * wz
-                        t1 += s1_[c] * wz
-                        t2 += s2_[c] * wz
+                    for c in range(padw):
+                        u = U64(z0 + c)
+                        wz = zm[U64(c)]
+                        t0 += r0[u] * wz
+                        t1 += r1[u] * wz
+                        t2 += r2[u] * wz
                 else:
                     for c in range(width):
                         jz = idx[n, 2, c]
@@ -347,20 +370,21 @@ def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
         out[n, 2] = s2 * dvol
 
 
-@nb.njit(parallel=True, cache=True, fastmath={"contract"})
+@nb.njit(parallel=True, cache=True, fastmath={"contract", "reassoc"})
 def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, half, out_v, out_g):
     """out_v[n, i] = int u_i Delta_n dV;  out_g[n, i, m] = int (d_m u_i) Delta'_n dV.
 
     Separable contraction: each z row of u is reduced against gm_z, gd_z and dgd_z, then
     the rows are weighted by the x and y factors of the four integrands. Particles are
-    visited in ``order``, multiply-adds fused, as in :func:`interpolate_velocity` (whose V
-    it reproduces bitwise).
+    visited in ``order``, the same fastmath flags as :func:`interpolate_velocity` (whose V
+    it reproduces to round-off).
     """
     width = 2 * half + 1
+    padw = gm.shape[2]
     nz = vel.shape[3]
     for p in nb.prange(idx.shape[0]):
         n = order[p]
-        z0 = _z_start(idx, n, width, nz)
+        z0 = _z_start(idx, n, padw, nz)
         acc = np.zeros((3, 4))       # [component, (monopole, d_x, d_y, d_z)]
         zm = gm[n, 2]
         ze = gd[n, 2]
@@ -387,12 +411,12 @@ def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, ha
                     te = 0.0
                     td = 0.0
                     if z0 >= 0:
-                        seg = row[z0: z0 + width]
-                        for c in range(width):
-                            u = seg[c]
-                            tm += u * zm[c]
-                            te += u * ze[c]
-                            td += u * zd[c]
+                        for c in range(padw):
+                            u = row[U64(z0 + c)]
+                            k = U64(c)
+                            tm += u * zm[k]
+                            te += u * ze[k]
+                            td += u * zd[k]
                     else:
                         for c in range(width):
                             u = row[idx[n, 2, c]]

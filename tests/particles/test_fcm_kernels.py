@@ -61,10 +61,13 @@ def test_envelope_factors_are_the_normalised_gaussians(scene):
     for n in range(mob.n):
         for d, (h, nodes) in enumerate(zip(g.spacing, (g.nx, g.nyp, g.nz))):
             j, gm, gd, dgd = _factors(pos[n, d], h, nodes, (mob.sigma_m[n], mob.sigma_d[n]), mob.trunc[n])
-            keep = (mob._gm[n, d] != 0.0)
+            w = mob._idx.shape[2]
+            keep = (mob._gm[n, d, :w] != 0.0)
             assert np.array_equal(mob._idx[n, d][keep], j)
             for ours, ref in ((mob._gm, gm), (mob._gd, gd), (mob._dgd, dgd)):
-                np.testing.assert_allclose(ours[n, d][keep], ref, rtol=0, atol=3e-14 * np.abs(ref).max())
+                np.testing.assert_allclose(ours[n, d, :w][keep], ref, rtol=0, atol=3e-14 * np.abs(ref).max())
+                # the stored rows are padded to a multiple of 8 nodes with exact zeros
+                assert ours.shape[2] % 8 == 0 and not np.any(ours[n, d, w:])
 
 
 def _assert_spreads_match_direct_sum(mob, pos, forces, dipoles):
