@@ -46,8 +46,9 @@ stiff local part implicitly: the variable-step second-order IMEX BDF2 (SBDF2),
     ((1 + 2w) / (1 + w)) d - (w^2 / (1 + w)) d' = h [(1 + w) E^n - w E^(n-1)] + h M0 F_c(Y^n + d),
 
 d = Y^(n+1) - Y^n, d' the previous displacement, w = h / h'. The nonlinear
-equation is solved by Newton's method (normal contact stiffness, Jacobi-
-preconditioned CG on the SPD Newton system, tolerance 1e-8 a); the first step is
+equation is solved by Newton's method (normal contact stiffness, block-Jacobi
+preconditioned CG on the SPD Newton system, stopped at 1e-2 of the Newton residual:
+inexact Newton; tolerance 1e-8 a on the correction); the first step is
 implicit Euler. For a stiff relative mode whose FCM mobility is m times the free
 draining one the scheme is stable for every h when m <= 1.5 (two touching spheres
 have m = 0.35, 0.24 with stresslets), so the step is limited only by the approach
@@ -73,7 +74,7 @@ import numba
 import numpy as np
 
 from . import h5md, planning
-from .cells import NeighbourList, min_image
+from .cells import NeighbourList, max_displacement, min_image
 from .contact import F_REF, R_REF_FACTOR
 from .initial import composition, random_start
 
@@ -269,15 +270,13 @@ def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
 
 @numba.njit(cache=True)
 def _apply(x, diag, h, pairs, npairs, unit, kn, kw, out):
-    """out = (diag + h B) x for x of shape (N, 3)."""
+    """out = (diag + h B) x for x of shape (N, 3), over the listed (active) pairs."""
     n = x.shape[0]
     for i in range(n):
         for k in range(3):
             out[i, k] = diag[i] * x[i, k]
         out[i, 1] += h * kw[i] * x[i, 1]
     for p in range(npairs):
-        if kn[p] == 0.0:
-            continue
         i = pairs[p, 0]
         j = pairs[p, 1]
         s = 0.0
@@ -289,34 +288,28 @@ def _apply(x, diag, h, pairs, npairs, unit, kn, kw, out):
             out[j, k] -= s * unit[p, k]
 
 
+@numba.njit(cache=True, inline="always")
+def _block_solve(pinv, i, r, z):
+    """z[i] = pinv[i] r[i] (the 3 x 3 block of particle i)."""
+    r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
+    for k in range(3):
+        z[i, k] = pinv[i, k, 0] * r0 + pinv[i, k, 1] * r1 + pinv[i, k, 2] * r2
+
+
 @numba.njit(cache=True)
-def _newton_correction(d, rhs, alpha, h, drag, forces, pairs, npairs, unit, kn, kw, tol, cg_max):
+def _newton_correction(d, rhs, alpha, h, drag, forces, pairs, npairs, unit, kn, kw, tol, cg_max, eta):
     """One Newton correction of  alpha d - h M0 F_c(pos + d) = rhs  (M0 = 1 / (6 pi a_i)) with the
-    effects' forces and stiffness at pos + d, by Jacobi-preconditioned CG on the SPD system
-    (alpha M0^-1 + h B); adds it to d. Returns (largest |correction|, CG iterations)."""
+    effects' forces and stiffness at pos + d, by block-Jacobi preconditioned CG on the SPD system
+    (alpha M0^-1 + h B); adds it to d. Returns (largest |correction|, CG iterations).
+
+    The preconditioner is each particle's 3 x 3 diagonal block of the system (its drag, the wall
+    stiffness and the sum of its contacts' h k_n u u^T), inverted. The CG is inexact (Eisenstat &
+    Walker's forcing term): it stops when the residual is ``eta`` times the Newton residual |g|,
+    or at the absolute floor 1e-3 tol alpha min(drag) that a tight solve reaches.
+    """
     n = d.shape[0]
     diag_m = alpha * drag
-    g = np.empty((n, 3))
-    x = np.empty((n, 3))
-    r = np.empty((n, 3))
-    z = np.empty((n, 3))
-    q = np.empty((n, 3))
-    ap = np.empty((n, 3))
-    pre = np.empty((n, 3))
-    cg_total = 0
-    for i in range(n):
-        for k in range(3):
-            g[i, k] = drag[i] * (alpha * d[i, k] - rhs[i, k]) - h * forces[i, k]
-            pre[i, k] = diag_m[i]
-        pre[i, 1] += h * kw[i]
-    for p in range(npairs):
-        if kn[p] > 0.0:
-            for k in range(3):
-                c = h * kn[p] * unit[p, k] * unit[p, k]
-                pre[pairs[p, 0], k] += c
-                pre[pairs[p, 1], k] += c
-    # the pairs in contact (kn != 0), in list order: the CG's pair loop visits only these (the same
-    # operations in the same order as over the whole list, without its inactive entries)
+    # the pairs in contact (kn != 0), in list order: the CG's pair loop visits only these
     m = 0
     for p in range(npairs):
         if kn[p] != 0.0:
@@ -333,28 +326,71 @@ def _newton_correction(d, rhs, alpha, h, drag, forces, pairs, npairs, unit, kn, 
                 act_unit[m, k] = unit[p, k]
             act_kn[m] = kn[p]
             m += 1
-    # CG for (diag + h B) x = -g
-    rr0 = 0.0
+    blk = np.zeros((n, 3, 3))
+    r = np.empty((n, 3))
     for i in range(n):
         for k in range(3):
-            x[i, k] = 0.0
-            r[i, k] = -g[i, k]
-            z[i, k] = r[i, k] / pre[i, k]
+            r[i, k] = h * forces[i, k] - drag[i] * (alpha * d[i, k] - rhs[i, k])   # -g
+            blk[i, k, k] = diag_m[i]
+        blk[i, 1, 1] += h * kw[i]
+    for p in range(m):
+        i = act_pairs[p, 0]
+        j = act_pairs[p, 1]
+        for k in range(3):
+            for l in range(3):
+                c = h * act_kn[p] * act_unit[p, k] * act_unit[p, l]
+                blk[i, k, l] += c
+                blk[j, k, l] += c
+    pinv = np.empty((n, 3, 3))
+    for i in range(n):
+        a = blk[i]
+        c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
+        c01 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
+        c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
+        inv_det = 1.0 / (a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02)
+        pinv[i, 0, 0] = c00 * inv_det
+        pinv[i, 1, 0] = c01 * inv_det
+        pinv[i, 2, 0] = c02 * inv_det
+        pinv[i, 0, 1] = (a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]) * inv_det
+        pinv[i, 1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) * inv_det
+        pinv[i, 2, 1] = (a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]) * inv_det
+        pinv[i, 0, 2] = (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) * inv_det
+        pinv[i, 1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) * inv_det
+        pinv[i, 2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * inv_det
+    # CG for (diag + h B) x = -g from x = 0
+    x = np.zeros((n, 3))
+    z = np.empty((n, 3))
+    q = np.empty((n, 3))
+    ap = np.empty((n, 3))
+    rr = 0.0
+    rz = 0.0
+    for i in range(n):
+        _block_solve(pinv, i, r, z)
+        for k in range(3):
             q[i, k] = z[i, k]
-            rr0 += r[i, k] * r[i, k]
-    rz = np.sum(r * z)
-    target = (1e-3 * tol * alpha * drag.min()) ** 2
+            rr += r[i, k] * r[i, k]
+            rz += r[i, k] * z[i, k]
+    target = max((1e-3 * tol * alpha * drag.min()) ** 2, eta * eta * rr)
+    cg_total = 0
     for cg in range(cg_max):
-        if np.sum(r * r) <= target:
+        if rr <= target:
             break
         _apply(q, diag_m, h, act_pairs, m, act_unit, act_kn, kw, ap)
-        step = rz / np.sum(q * ap)
+        qap = 0.0
+        for i in range(n):
+            for k in range(3):
+                qap += q[i, k] * ap[i, k]
+        step = rz / qap
+        rr = 0.0
+        rz_new = 0.0
         for i in range(n):
             for k in range(3):
                 x[i, k] += step * q[i, k]
                 r[i, k] -= step * ap[i, k]
-                z[i, k] = r[i, k] / pre[i, k]
-        rz_new = np.sum(r * z)
+            _block_solve(pinv, i, r, z)
+            for k in range(3):
+                rr += r[i, k] * r[i, k]
+                rz_new += r[i, k] * z[i, k]
         beta = rz_new / rz
         rz = rz_new
         for i in range(n):
@@ -380,9 +416,11 @@ def _initial_displacement(rhs, alpha, h, drag, forces):
     return d
 
 
-def imex_newton(effects, pos, rhs, alpha, h, radii, pairs, npairs, tol, newton_max, cg_max):
+def imex_newton(effects, pos, rhs, alpha, h, radii, pairs, npairs, tol, newton_max, cg_max, eta=1e-2):
     """Newton for  alpha d - h M0 F_c(pos + d) = rhs, F_c and its stiffness from the effects'
-    ``linearise``. Returns (d, Newton iterations, CG iterations, converged)."""
+    ``linearise``; each correction's CG stops at ``eta`` times the Newton residual (inexact
+    Newton). Converged when the largest correction is at most ``tol``. Returns (d, Newton
+    iterations, CG iterations, converged)."""
     drag = 6.0 * math.pi * radii
     stiff = Stiffness(pos.shape[0], npairs)
     for e in effects:
@@ -395,7 +433,7 @@ def imex_newton(effects, pos, rhs, alpha, h, radii, pairs, npairs, tol, newton_m
         for e in effects:
             e.linearise(y, stiff)
         worst, cgs = _newton_correction(d, rhs, alpha, h, drag, stiff.forces, pairs, npairs, stiff.unit,
-                                        stiff.kn, stiff.kw, tol, cg_max)
+                                        stiff.kn, stiff.kw, tol, cg_max, eta)
         cg_total += cgs
         if not np.isfinite(worst):
             return d, it + 1, cg_total, False
@@ -410,6 +448,10 @@ class Stepper:
 
     NEWTON_MAX = 25
     NEWTON_TOL = 1e-8
+    #: forcing term of the inexact Newton CG (docs/fcm_dynamics.md "IMEX Newton": 1e-2 took 0.21 of
+    #: the tight solve's CG iterations at N = 6875, at the same Newton count, the result 4.5e-11 a
+    #: from the tight one, against NEWTON_TOL 1e-8 a)
+    NEWTON_ETA = 1e-2
     CG_MAX = 2000
 
     def __init__(self, config, radii, mobility):
@@ -487,9 +529,11 @@ class Stepper:
     def _refresh(self, pos, disp):
         """Rebuild the neighbour list unless it still covers pos and pos + disp."""
         if self.force_effects:
-            ref = self.nlist.reference
-            if ref is None or np.max(np.abs(pos + disp - ref)) > 0.5 * self.config.skin:
-                self.nlist.build(pos)
+            nl = self.nlist
+            # minimum image: a particle that crossed a periodic face since the build has not moved far
+            if nl.reference is None or max_displacement(pos + disp, nl.reference, nl.lengths,
+                                                        nl.periodic) > 0.5 * self.config.skin:
+                nl.build(pos)
 
     def _guard(self, pos, disp, h):
         """Largest guard term of the effects for displacement ``disp`` (> 1 refuses the step)."""
@@ -508,7 +552,7 @@ class Stepper:
         self._refresh(pos, rhs / alpha)
         d, its, cgs, ok = imex_newton(self.force_effects, pos, np.ascontiguousarray(rhs), alpha, h, self.radii,
                                       nl.pairs, nl.npairs, self.NEWTON_TOL * self.radii.min(), self.NEWTON_MAX,
-                                      self.CG_MAX)
+                                      self.CG_MAX, self.NEWTON_ETA)
         self.newton_iterations += its
         self.newton_cg_iterations += cgs
         if not ok:

@@ -88,3 +88,40 @@ def test_resume_is_bitwise_for_each_scheme(tmp_path, scheme):
     simulate(cfg, tmp_path / "b", steps=90, progress=False, mobility_factory=free_draining)
     simulate(cfg, tmp_path / "b", steps=200, progress=False, mobility_factory=free_draining)
     assert_same_trajectory(tmp_path / "a", tmp_path / "b")
+
+
+@pytest.mark.parametrize("kind, steps", [("monodisperse", 20), ("bidisperse", 20)])
+def test_inexact_newton_gives_the_tight_solution_for_less_cg(kind, steps):
+    """The Newton step's CG stops at NEWTON_ETA of the Newton residual (block-Jacobi preconditioned):
+    on the contact networks a few steps from a random start (both walls, one or two species), the
+    displacement is that of CG solved to its absolute floor (eta = 0) well inside the
+    Newton tolerance, at the same Newton count, for at most 0.6 of the CG iterations (0.23 at N = 6875)."""
+    from particles.dynamics import imex_newton
+
+    cfg = dataclasses.replace(BASE, kind=kind, lam=0.6 if kind == "bidisperse" else 1.0,
+                              beta=0.5 if kind == "bidisperse" else 0.0)
+    comp = composition(cfg.L_x, cfg.H_y, cfg.L_z, cfg.phi_B, cfg.kind, cfg.lam, cfg.beta)
+    st = Stepper(cfg, comp.radii, default_mobility(cfg, comp.radii))
+    s = State(positions=random_start(comp, cfg.lengths, True, seed=11), images=np.zeros((comp.n, 3), np.int64))
+    ev = st.evaluate(s.positions)
+    for _ in range(steps):          # the channel flow presses the random start into contact
+        ev = st.advance(s, ev)
+    pos = s.positions
+    h = cfg.dt
+    rhs = h * st.explicit_part(ev)     # an implicit Euler step from here
+    st._refresh(pos, rhs)
+    nl = st.nlist
+    tol = st.NEWTON_TOL * comp.radii.min()
+    out = {}
+    for eta in (0.0, st.NEWTON_ETA):
+        out[eta] = imex_newton(st.force_effects, pos, rhs, 1.0, h, comp.radii, nl.pairs, nl.npairs, tol,
+                               st.NEWTON_MAX, st.CG_MAX, eta)
+    (d0, its0, cg0, ok0), (d1, its1, cg1, ok1) = out[0.0], out[st.NEWTON_ETA]
+    assert ok0 and ok1 and ev.contacts > comp.n / 4, ev.contacts
+    assert np.max(np.abs(d1 - d0)) < 0.1 * tol
+    assert its1 <= its0 + 1
+    assert cg1 < 0.6 * cg0, (cg0, cg1)
+    # the Newton residual itself: alpha d - h M0 F_c(pos + d) = rhs
+    forces, _, _ = st.effect_forces(pos + d1)
+    resid = d1 - h * forces / (6 * math.pi * comp.radii[:, None]) - rhs
+    assert np.max(np.abs(resid)) < tol
