@@ -478,10 +478,33 @@ class Stepper:
         self.imex = config.contact_scheme == "imex" and bool(self.force_effects)
         self.newton_iterations = 0
         self.newton_cg_iterations = 0
+        # the torch backend runs the contact side of the step on its device too (particles.torch_effects)
+        self.device = getattr(getattr(mobility, "_torch", None), "device", None)
+        self.device_effects = None
+        if self.device is not None and self.force_effects:
+            from .torch_effects import device_effects
+
+            self.device_effects = device_effects(self.force_effects, self.device)
+            self._radii_dev = self._dev(self.radii)
+
+    def _dev(self, a):
+        """float64 tensor of ``a`` on the backend's device."""
+        import torch
+
+        return torch.as_tensor(np.ascontiguousarray(a, dtype=np.float64), device=self.device)
 
     def effect_forces(self, pos):
         """(forces (N, 3), their stress (N, 3, 3), active contacts) of the force effects at ``pos``."""
         n = pos.shape[0]
+        if self.device_effects is not None:
+            import torch
+
+            self.nlist.update(pos)
+            p = self._dev(pos)
+            forces = torch.zeros((n, 3), dtype=torch.float64, device=self.device)
+            stress = torch.zeros((n, 3, 3), dtype=torch.float64, device=self.device)
+            contacts = sum(effect(p, forces, stress) for effect in self.device_effects)
+            return forces.cpu().numpy(), stress.cpu().numpy(), contacts
         forces = np.zeros((n, 3))
         stress = np.zeros((n, 3, 3))
         contacts = 0
@@ -491,13 +514,21 @@ class Stepper:
                 contacts += effect(pos, forces, stress)
         return forces, stress, contacts
 
+    def _min_gaps(self, pos):
+        """(min r_ij / (2 abar_ij) over the listed pairs, min wall distance / a_i)."""
+        if self.device_effects is not None:
+            p = self._dev(pos)
+            gaps = {e.name: e.min_gap(p) for e in self.device_effects}
+            return gaps.get("contact", math.inf), gaps.get("wall_contact", math.inf)
+        return _min_gaps(pos, self.radii, self.lengths, self.periodic, self.nlist.pairs, self.nlist.npairs,
+                         self.config.walls)
+
     def evaluate(self, pos):
         """Velocities, stresslets and contact stresses at ``pos``."""
         t0 = _time.perf_counter()
         forces, stress, contacts = self.effect_forces(pos)
         if self.force_effects:
-            p, w = _min_gaps(pos, self.radii, self.lengths, self.periodic, self.nlist.pairs,
-                             self.nlist.npairs, self.config.walls)
+            p, w = self._min_gaps(pos)
             self.min_pair, self.min_wall = min(self.min_pair, p), min(self.min_wall, w)
         t1 = _time.perf_counter()
         if self.warm_start:
@@ -539,6 +570,9 @@ class Stepper:
         """Largest guard term of the effects for displacement ``disp`` (> 1 refuses the step)."""
         self._refresh(pos, disp)
         m = 0.0 if self.imex else self.config.contact_mobility
+        if self.device_effects is not None:
+            p, dp = self._dev(pos), self._dev(disp)
+            return max((e.guard(p, dp, h, m) for e in self.device_effects), default=0.0)
         return max((e.guard(pos, disp, h, m) for e in self.force_effects), default=0.0)
 
     def explicit_part(self, ev):
@@ -550,6 +584,19 @@ class Stepper:
         """Newton for  alpha d - h M0 F_c(pos + d) = rhs;  None if it does not converge."""
         nl = self.nlist
         self._refresh(pos, rhs / alpha)
+        if self.device_effects is not None:
+            from .torch_effects import imex_newton_torch
+
+            d, its, cgs, ok = imex_newton_torch(self.device_effects, self._dev(pos), self._dev(rhs), alpha, h,
+                                                self._radii_dev, self.NEWTON_TOL * self.radii.min(),
+                                                self.NEWTON_MAX, self.CG_MAX, self.NEWTON_ETA)
+            d = d.cpu().numpy()
+            self.newton_iterations += its
+            self.newton_cg_iterations += cgs
+            if not ok:
+                return None
+            self._refresh(pos, d)
+            return d
         d, its, cgs, ok = imex_newton(self.force_effects, pos, np.ascontiguousarray(rhs), alpha, h, self.radii,
                                       nl.pairs, nl.npairs, self.NEWTON_TOL * self.radii.min(), self.NEWTON_MAX,
                                       self.CG_MAX, self.NEWTON_ETA)

@@ -19,8 +19,10 @@ code runs on the CPU and, through cuFFT and CUDA scatter/gather, on a GPU:
 - interpolation: gather of the stencil values, contracted with the z, then the x and y
   factors; the wall quadrature correction likewise.
 
-Only these operators run on the device: the stresslet conjugate gradients, contacts and
-the IMEX Newton step stay in the caller (float64 on the host), which receives the
+These operators, and the contact side of a step (particles.torch_effects: contact forces,
+stiffness, guard and the IMEX Newton step), run on the device; the stresslet conjugate
+gradients and the lubrication GMRES stay in the caller (float64 on the host: vector
+operations on (N, 5) and (N, 6) arrays between two device solves), which receives the
 particle velocities, gradients and wall stress of each solve. ``precision="float32"``
 runs the grid in float32 / complex64; the solves' true residual then stalls near 4e-7,
 which is why tolerances below FLOAT32_TOL_FLOOR are refused before work.
