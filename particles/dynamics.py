@@ -134,8 +134,9 @@ class SimConfig:
                                      "identical without any file, slower transforms) or 'measure' (FFTW_MEASURE "
                                      "planned by each run: separate runs differ in round-off)",
                            choices=planning.PLANNERS)
-    backend: str = setting("numba", "FCM spreading, Stokes solve and interpolation: 'numba' (Numba kernels + FFTW, "
-                                    "CPU, float64) or 'torch' (torch operations on `device`)", choices=BACKENDS)
+    backend: str = setting("numba", "FCM solve (spreading, Stokes solve, interpolation) and contact side (forces, "
+                                    "guard, IMEX Newton): 'numba' (Numba kernels + FFTW, CPU, float64) or 'torch' "
+                                    "(torch operations on `device`)", choices=BACKENDS)
     device: str = setting("cpu", "where the torch backend runs: 'cpu' or 'cuda' (torch's current CUDA device)",
                           choices=("cpu", "cuda"))
     precision: str = setting("float64", "grid arithmetic of the torch backend (float32: tol >= 1e-5)",
