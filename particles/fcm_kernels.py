@@ -91,8 +91,13 @@ def envelope_weights(pos, sig_m, sig_d, radius, spacing, nodes, half, idx, gm, g
             dc = c * h - pos[n, d]
             _gaussian_nodes(gm[n, d], dc, h, sm2, half)
             sum_m = 0.0
+            nd = nodes[d]
+            j = (c - half) % nd            # one integer modulo per direction, not one per node
             for w in range(width):
-                idx[n, d, w] = (c - half + w) % nodes[d]
+                idx[n, d, w] = j
+                j += 1
+                if j == nd:
+                    j = 0
                 if abs(dc + (w - half) * h) > r:
                     gm[n, d, w] = 0.0
                 else:
