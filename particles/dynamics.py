@@ -417,30 +417,41 @@ def _initial_displacement(rhs, alpha, h, drag, forces):
     return d
 
 
-def imex_newton(effects, pos, rhs, alpha, h, radii, pairs, npairs, tol, newton_max, cg_max, eta=1e-2):
-    """Newton for  alpha d - h M0 F_c(pos + d) = rhs, F_c and its stiffness from the effects'
-    ``linearise``; each correction's CG stops at ``eta`` times the Newton residual (inexact
-    Newton). Converged when the largest correction is at most ``tol``. Returns (d, Newton
-    iterations, CG iterations, converged)."""
-    drag = 6.0 * math.pi * radii
-    stiff = Stiffness(pos.shape[0], npairs)
+def newton_loop(effects, pos, stiff, predictor, correct, tol, newton_max):
+    """Newton's loop of the IMEX step, for either array kind (NumPy here, torch in
+    particles.torch_effects): ``stiff`` holds the effects' forces and stiffness, ``predictor(stiff)``
+    the first displacement from those at ``pos``, ``correct(d, stiff)`` adds one correction to d and
+    returns (largest |correction|, CG iterations). Returns (d, Newton iterations, CG iterations,
+    converged: the largest correction at most ``tol``)."""
     for e in effects:
         e.linearise(pos, stiff)
-    d = _initial_displacement(rhs, alpha, h, drag, stiff.forces)
+    d = predictor(stiff)
     cg_total = 0
     for it in range(newton_max):
-        y = pos + d
         stiff.reset()
         for e in effects:
-            e.linearise(y, stiff)
-        worst, cgs = _newton_correction(d, rhs, alpha, h, drag, stiff.forces, pairs, npairs, stiff.unit,
-                                        stiff.kn, stiff.kw, tol, cg_max, eta)
+            e.linearise(pos + d, stiff)
+        worst, cgs = correct(d, stiff)
         cg_total += cgs
         if not np.isfinite(worst):
             return d, it + 1, cg_total, False
         if worst <= tol:
             return d, it + 1, cg_total, True
     return d, newton_max, cg_total, False
+
+
+def imex_newton(effects, pos, rhs, alpha, h, radii, pairs, npairs, tol, newton_max, cg_max, eta=1e-2):
+    """Newton for  alpha d - h M0 F_c(pos + d) = rhs, F_c and its stiffness from the effects'
+    ``linearise``; each correction's CG stops at ``eta`` times the Newton residual (inexact
+    Newton). Converged when the largest correction is at most ``tol``. Returns (d, Newton
+    iterations, CG iterations, converged)."""
+    drag = 6.0 * math.pi * radii
+    return newton_loop(
+        effects, pos, Stiffness(pos.shape[0], npairs),
+        lambda stiff: _initial_displacement(rhs, alpha, h, drag, stiff.forces),
+        lambda d, stiff: _newton_correction(d, rhs, alpha, h, drag, stiff.forces, pairs, npairs, stiff.unit,
+                                            stiff.kn, stiff.kw, tol, cg_max, eta),
+        tol, newton_max)
 
 
 class Stepper:
@@ -585,22 +596,16 @@ class Stepper:
         """Newton for  alpha d - h M0 F_c(pos + d) = rhs;  None if it does not converge."""
         nl = self.nlist
         self._refresh(pos, rhs / alpha)
+        tol = self.NEWTON_TOL * self.radii.min()
         if self.device_effects is not None:
             from .torch_effects import imex_newton_torch
 
             d, its, cgs, ok = imex_newton_torch(self.device_effects, self._dev(pos), self._dev(rhs), alpha, h,
-                                                self._radii_dev, self.NEWTON_TOL * self.radii.min(),
-                                                self.NEWTON_MAX, self.CG_MAX, self.NEWTON_ETA)
+                                                self._radii_dev, tol, self.NEWTON_MAX, self.CG_MAX, self.NEWTON_ETA)
             d = d.cpu().numpy()
-            self.newton_iterations += its
-            self.newton_cg_iterations += cgs
-            if not ok:
-                return None
-            self._refresh(pos, d)
-            return d
-        d, its, cgs, ok = imex_newton(self.force_effects, pos, np.ascontiguousarray(rhs), alpha, h, self.radii,
-                                      nl.pairs, nl.npairs, self.NEWTON_TOL * self.radii.min(), self.NEWTON_MAX,
-                                      self.CG_MAX, self.NEWTON_ETA)
+        else:
+            d, its, cgs, ok = imex_newton(self.force_effects, pos, np.ascontiguousarray(rhs), alpha, h, self.radii,
+                                          nl.pairs, nl.npairs, tol, self.NEWTON_MAX, self.CG_MAX, self.NEWTON_ETA)
         self.newton_iterations += its
         self.newton_cg_iterations += cgs
         if not ok:

@@ -67,18 +67,25 @@ class TorchStiffness:
         self.kw.zero_()
 
 
-class TorchPairContact:
+class _DeviceEffect:
+    """The parts every device effect shares: its host effect, the device and the radii there."""
+
+    def __init__(self, effect, device):
+        self.effect, self.device = effect, device
+        self.radii = _torch().as_tensor(np.asarray(effect.radii, np.float64), device=device)
+        self.f_ref, self.guard_fraction = float(effect.f_ref), float(effect.guard_fraction)
+
+
+class TorchPairContact(_DeviceEffect):
     """particles.effects.PairContact on torch: Eq. 1 between the pairs of the (host) neighbour list."""
 
     name = "contact"
 
     def __init__(self, effect, device):
+        super().__init__(effect, device)
         torch = _torch()
-        self.effect, self.device = effect, device
-        self.radii = torch.as_tensor(np.asarray(effect.radii, np.float64), device=device)
         self.lengths = torch.as_tensor(np.asarray(effect.lengths, np.float64), device=device)
         self.periodic = [bool(p) for p in effect.periodic]
-        self.f_ref, self.guard_fraction = float(effect.f_ref), float(effect.guard_fraction)
         self._build = None
 
     @property
@@ -164,16 +171,14 @@ class TorchPairContact:
         return float((r / (self.radii[i] + self.radii[j])).min())
 
 
-class TorchWallContact:
+class TorchWallContact(_DeviceEffect):
     """particles.effects.WallContact on torch: the mirror image in the walls y = 0 and y = H_y."""
 
     name = "wall_contact"
 
     def __init__(self, effect, device):
-        torch = _torch()
-        self.effect, self.device = effect, device
-        self.radii = torch.as_tensor(np.asarray(effect.radii, np.float64), device=device)
-        self.ly, self.f_ref, self.guard_fraction = float(effect.ly), float(effect.f_ref), float(effect.guard_fraction)
+        super().__init__(effect, device)
+        self.ly = float(effect.ly)
 
     def _wall(self, dist):
         f, k = _force_stiffness(2.0 * dist, self.radii, self.f_ref, R_REF_FACTOR)
@@ -315,6 +320,8 @@ def imex_newton_torch(effects, pos, rhs, alpha, h, radii, tol, newton_max, cg_ma
     """particles.dynamics.imex_newton on the device effects: Newton for  alpha d - h M0 F_c(pos + d)
     = rhs. ``pos``, ``rhs``, ``radii``: float64 tensors on the effects' device. Returns (d, Newton
     iterations, CG iterations, converged)."""
+    from .dynamics import newton_loop
+
     drag = 6.0 * math.pi * radii
     pair = next((e for e in effects if isinstance(e, TorchPairContact)), None)
     pairs = None
@@ -322,20 +329,8 @@ def imex_newton_torch(effects, pos, rhs, alpha, h, radii, tol, newton_max, cg_ma
     if pair is not None:
         i, j, _ = pair._pairs()
         pairs, npairs = (i, j), int(i.shape[0])
-    stiff = TorchStiffness(pos.shape[0], npairs, pos.device)
-    for e in effects:
-        e.linearise(pos, stiff)
-    d = (rhs + h * stiff.forces / drag[:, None]) / alpha
-    cg_total = 0
-    for it in range(newton_max):
-        y = pos + d
-        stiff.reset()
-        for e in effects:
-            e.linearise(y, stiff)
-        worst, cgs = _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta)
-        cg_total += cgs
-        if not np.isfinite(worst):
-            return d, it + 1, cg_total, False
-        if worst <= tol:
-            return d, it + 1, cg_total, True
-    return d, newton_max, cg_total, False
+    return newton_loop(
+        effects, pos, TorchStiffness(pos.shape[0], npairs, pos.device),
+        lambda stiff: (rhs + h * stiff.forces / drag[:, None]) / alpha,
+        lambda d, stiff: _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta),
+        tol, newton_max)
