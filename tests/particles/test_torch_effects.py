@@ -185,3 +185,27 @@ def test_stepper_runs_the_contact_side_on_the_backend_device():
     assert rel(ev.forces, numba_forces) < 1e-12 if np.abs(numba_forces).max() > 0 else np.all(ev.forces == 0)
     bare = dataclasses.replace(cfg, effects=("walls",))
     assert Stepper(bare, comp.radii, default_mobility(bare, comp.radii)).device_effects is None
+
+
+def test_no_pairs_in_the_list():
+    """A dilute box whose neighbour list is empty: no forces, a guard of 0, closest approach inf, and
+    the Newton step is d = rhs / alpha in one iteration, as with Numba."""
+    cfg = SimConfig(L_x=12.0, H_y=12.0, L_z=12.0, f_D=0.144, effects=("walls", "contact"), dt=4e-3)
+    pos = np.array([[2.0, 3.0, 2.0], [8.0, 9.0, 8.0]])
+    radii = np.ones(2)
+    nlist = NeighbourList(cfg.lengths, np.array([True, False, True]), R_REF_FACTOR, cfg.skin)
+    nlist.build(pos)
+    assert nlist.npairs == 0
+    effects = build_force_effects(cfg, radii, nlist)
+    dev = device_effects(effects, torch.device("cpu"))
+    p = torch.as_tensor(pos)
+    f, s = torch.zeros((2, 3), dtype=torch.float64), torch.zeros((2, 3, 3), dtype=torch.float64)
+    assert sum(e(p, f, s) for e in dev) == 0 and not f.any() and not s.any()
+    assert dev[0].guard(p, torch.full((2, 3), 0.1, dtype=torch.float64), 4e-3, 0.35) == 0.0
+    assert dev[0].min_gap(p) == math.inf and dev[1].min_gap(p) == 3.0
+    rhs = np.full((2, 3), 1e-3)
+    d, its, cgs, ok = imex_newton_torch(dev, p, torch.as_tensor(rhs), 1.5, 4e-3, torch.as_tensor(radii), 1e-8, 25,
+                                        2000)
+    d0, its0, _, ok0 = imex_newton(effects, pos, rhs, 1.5, 4e-3, radii, nlist.pairs, nlist.npairs, 1e-8, 25, 2000)
+    assert ok and ok0 and its == its0 == 1 and cgs == 0
+    assert np.allclose(d.numpy(), rhs / 1.5, rtol=0, atol=1e-15) and np.allclose(d0, rhs / 1.5, rtol=0, atol=1e-15)
