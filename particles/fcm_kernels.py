@@ -192,6 +192,18 @@ def padded_width(width: int) -> int:
 
 
 @nb.njit(cache=True, inline="always")
+def _z_first(z0, width, padw, nz):
+    """How a stencil's z row starting at node z0 lies in the grid: ``padw`` if its padded row is
+    contiguous; else, if the row wraps the periodic z faces once (width <= nz), the number of its
+    nodes before the wrap (the rest start at node 0); else -1 (scalar path through the indices)."""
+    if z0 + padw <= nz:
+        return padw
+    if width <= nz:
+        return min(nz - z0, width)
+    return -1
+
+
+@nb.njit(cache=True, inline="always")
 def _z_start(idx, n, length, nz):
     """First z index of particle n's stencil if ``length`` nodes from it lie inside the grid
     (a contiguous row, no wrap), else -1."""
@@ -241,6 +253,8 @@ def spread_monopoles(force, order, start, idx, gm, forces, half, overwrite=False
                             r1[u] += a1 * wz
                             r2[u] += a2 * wz
                     else:
+                        # wrapped rows (7 % of the stencils on the paper's grid): splitting them into two
+                        # vector loops, as interpolation does, was not faster here
                         for c in range(width):
                             wz = zm[c]
                             jz = idx[n, 2, c]
@@ -332,7 +346,8 @@ def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
     nz = vel.shape[3]
     for p in nb.prange(idx.shape[0]):
         n = order[p]
-        z0 = _z_start(idx, n, padw, nz)
+        z0 = idx[n, 2, 0]
+        first = _z_first(z0, width, padw, nz)
         zm = gm[n, 2]
         s0 = 0.0
         s1 = 0.0
@@ -353,13 +368,20 @@ def interpolate_velocity(vel, order, idx, gm, quad_y, dvol, half, out):
                 t0 = 0.0
                 t1 = 0.0
                 t2 = 0.0
-                if z0 >= 0:
-                    for c in range(padw):
+                if first >= 0:
+                    for c in range(first):
                         u = U64(z0 + c)
                         wz = zm[U64(c)]
                         t0 += r0[u] * wz
                         t1 += r1[u] * wz
                         t2 += r2[u] * wz
+                    if first < padw:
+                        for c in range(width - first):
+                            u = U64(c)
+                            wz = zm[U64(first + c)]
+                            t0 += r0[u] * wz
+                            t1 += r1[u] * wz
+                            t2 += r2[u] * wz
                 else:
                     for c in range(width):
                         jz = idx[n, 2, c]
@@ -389,7 +411,8 @@ def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, ha
     nz = vel.shape[3]
     for p in nb.prange(idx.shape[0]):
         n = order[p]
-        z0 = _z_start(idx, n, padw, nz)
+        z0 = idx[n, 2, 0]
+        first = _z_first(z0, width, padw, nz)
         acc = np.zeros((3, 4))       # [component, (monopole, d_x, d_y, d_z)]
         zm = gm[n, 2]
         ze = gd[n, 2]
@@ -415,13 +438,20 @@ def interpolate_velocity_gradient(vel, order, idx, gm, gd, dgd, quad_y, dvol, ha
                     tm = 0.0
                     te = 0.0
                     td = 0.0
-                    if z0 >= 0:
-                        for c in range(padw):
+                    if first >= 0:
+                        for c in range(first):
                             u = row[U64(z0 + c)]
                             k = U64(c)
                             tm += u * zm[k]
                             te += u * ze[k]
                             td += u * zd[k]
+                        if first < padw:
+                            for c in range(width - first):
+                                u = row[U64(c)]
+                                k = U64(first + c)
+                                tm += u * zm[k]
+                                te += u * ze[k]
+                                td += u * zd[k]
                     else:
                         for c in range(width):
                             u = row[idx[n, 2, c]]

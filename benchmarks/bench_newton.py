@@ -1,0 +1,104 @@
+"""Work-precision of the IMEX contact Newton step (particles.dynamics.imex_newton).
+
+    python benchmarks/bench_newton.py [--sizes 1000 6875] [--steps 3 60] [--etas 0 1e-3 1e-2 1e-1]
+
+The Newton problems are those of real runs: the channel at phi_B = 0.4 with walls and contacts
+(dt = 4e-3, monopoles, the paper's box shape scaled to N, as benchmarks/bench_backends.py), stepped
+from its random start with the default scheme; after each of ``--steps`` steps the next step's
+SBDF2 problem (alpha d - h M0 F_c(Y + d) = rhs) is taken and solved afresh with each CG forcing
+term eta (0: every correction's CG solved to its absolute floor). Reported per problem kind:
+Newton iterations, CG iterations, milliseconds per Newton solve (best of 3, after a warm-up) and
+the largest displacement difference from eta = 0, in units of the Newton tolerance (1e-8 a).
+Writes benchmarks/results/newton.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench_backends import geometry, start
+from machine import machine
+from particles.dynamics import SimConfig, State, Stepper, default_mobility, imex_newton
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def problems(n, after):
+    """(label, stepper, positions, rhs, alpha) of the SBDF2 Newton problems after ``after`` steps."""
+    lx, ly, lz = geometry(n)
+    cfg = SimConfig(L_x=lx, H_y=ly, L_z=lz, f_D=0.0288, dt=4e-3, effects=("walls", "contact"), planner="estimate")
+    comp, pos = start(n)
+    st = Stepper(cfg, comp.radii, default_mobility(cfg, comp.radii))
+    state = State(positions=pos.copy(), images=np.zeros(pos.shape, np.int64))
+    ev = st.evaluate(state.positions)
+    out = []
+    done = 0
+    for target in sorted(after):
+        while done < target:
+            ev = st.advance(state, ev)
+            done += 1
+        h = cfg.dt
+        w = h / state.dt_prev
+        alpha = (1.0 + 2.0 * w) / (1.0 + w)
+        rhs = (w * w / (1.0 + w)) * state.disp_prev + h * ((1.0 + w) * st.explicit_part(ev) - w * state.v_prev)
+        st._refresh(state.positions, rhs / alpha)
+        out.append((f"N = {comp.n}, after {target} steps ({ev.contacts} contacts, {st.nlist.npairs} listed pairs)",
+                    st, state.positions.copy(), rhs, alpha, comp.radii))
+    return out
+
+
+def study(label, st, pos, rhs, alpha, radii, etas, lines):
+    tol = st.NEWTON_TOL * radii.min()
+    nl = st.nlist
+    sols = {}
+    for eta in etas:
+        run = lambda: imex_newton(st.force_effects, pos, rhs, alpha, st.config.dt, radii, nl.pairs,  # noqa: E731
+                                  nl.npairs, tol, st.NEWTON_MAX, st.CG_MAX, eta)
+        run()
+        best = np.inf
+        for _ in range(3):
+            t = time.perf_counter()
+            d, its, cgs, ok = run()
+            best = min(best, time.perf_counter() - t)
+        sols[eta] = (d, its, cgs, ok, best)
+    ref = sols[min(etas)][0]
+    for eta in etas:
+        d, its, cgs, ok, best = sols[eta]
+        lines.append(f"| {label} | {eta:g} | {its} | {cgs} | {cgs / its:.1f} | {best * 1e3:.1f} | "
+                     f"{np.abs(d - ref).max() / tol:.1e} | {'yes' if ok else 'no'} |")
+        print(lines[-1], flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 6875])
+    ap.add_argument("--steps", type=int, nargs="+", default=[3, 60], help="steps from the random start")
+    ap.add_argument("--etas", type=float, nargs="+", default=[0.0, 1e-3, 1e-2, 1e-1])
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    lines = ["# IMEX contact Newton: work-precision of the CG forcing term", "",
+             f"Command: `python benchmarks/bench_newton.py --sizes {' '.join(map(str, args.sizes))} --steps "
+             f"{' '.join(map(str, args.steps))} --etas {' '.join(f'{e:g}' for e in args.etas)}`  ",
+             f"Date: {time.strftime('%Y-%m-%d %H:%M')}; {machine()}; one thread (the Newton kernels are serial).", "",
+             "Channel at phi_B = 0.4, walls, contacts, dt = 4e-3, monopoles, from the random start; the next "
+             "step's SBDF2 problem after the given steps, solved afresh for each eta (the CG of each Newton "
+             "correction stops at eta times the Newton residual, or at its absolute floor; block-Jacobi "
+             "preconditioned). 'difference': the largest |d - d(eta = 0)| over the Newton tolerance 1e-8 a; "
+             "ms: best of 3 solves after a warm-up. The default is eta = 1e-2 (Stepper.NEWTON_ETA).", "",
+             "| problem | eta | Newton its | CG its | CG / Newton | ms per solve | difference / tol | converged |",
+             "|---|---|---|---|---|---|---|---|"]
+    for n in args.sizes:
+        for label, st, pos, rhs, alpha, radii in problems(n, args.steps):
+            study(label, st, pos, rhs, alpha, radii, args.etas, lines)
+    lines += ["", f"Whole run: {time.perf_counter() - t0:.0f} s.", ""]
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "newton.md").write_text("\n".join(lines))
+    print(f"wrote {RESULTS / 'newton.md'}")
+
+
+if __name__ == "__main__":
+    main()
