@@ -460,9 +460,9 @@ class Stepper:
 
     NEWTON_MAX = 25
     NEWTON_TOL = 1e-8
-    #: forcing term of the inexact Newton CG (docs/fcm_dynamics.md "IMEX Newton": 1e-2 took 0.21 of
-    #: the tight solve's CG iterations at N = 6875, at the same Newton count, the result 4.5e-11 a
-    #: from the tight one, against NEWTON_TOL 1e-8 a)
+    #: forcing term of the inexact Newton CG (benchmarks/results/newton.md: 1e-2 took 0.26-0.48 of the
+    #: tight solve's CG iterations at N = 1000 and 6875, at the same Newton count, within 2.3e-3 of
+    #: NEWTON_TOL of the tight displacement)
     NEWTON_ETA = 1e-2
     CG_MAX = 2000
 
@@ -505,14 +505,15 @@ class Stepper:
 
         return torch.as_tensor(np.ascontiguousarray(a, dtype=np.float64), device=self.device)
 
-    def effect_forces(self, pos):
-        """(forces (N, 3), their stress (N, 3, 3), active contacts) of the force effects at ``pos``."""
+    def effect_forces(self, pos, p=None):
+        """(forces (N, 3), their stress (N, 3, 3), active contacts) of the force effects at ``pos``
+        (``p``: ``pos`` already on the backend's device)."""
         n = pos.shape[0]
         if self.device_effects is not None:
             import torch
 
             self.nlist.update(pos)
-            p = self._dev(pos)
+            p = self._dev(pos) if p is None else p
             forces = torch.zeros((n, 3), dtype=torch.float64, device=self.device)
             stress = torch.zeros((n, 3, 3), dtype=torch.float64, device=self.device)
             contacts = sum(effect(p, forces, stress) for effect in self.device_effects)
@@ -526,10 +527,10 @@ class Stepper:
                 contacts += effect(pos, forces, stress)
         return forces, stress, contacts
 
-    def _min_gaps(self, pos):
+    def _min_gaps(self, pos, p=None):
         """(min r_ij / (2 abar_ij) over the listed pairs, min wall distance / a_i)."""
         if self.device_effects is not None:
-            p = self._dev(pos)
+            p = self._dev(pos) if p is None else p
             gaps = {e.name: e.min_gap(p) for e in self.device_effects}
             return gaps.get("contact", math.inf), gaps.get("wall_contact", math.inf)
         return _min_gaps(pos, self.radii, self.lengths, self.periodic, self.nlist.pairs, self.nlist.npairs,
@@ -538,9 +539,10 @@ class Stepper:
     def evaluate(self, pos):
         """Velocities, stresslets and contact stresses at ``pos``."""
         t0 = _time.perf_counter()
-        forces, stress, contacts = self.effect_forces(pos)
+        p_dev = self._dev(pos) if self.device_effects is not None else None    # one upload for both
+        forces, stress, contacts = self.effect_forces(pos, p_dev)
         if self.force_effects:
-            p, w = self._min_gaps(pos)
+            p, w = self._min_gaps(pos, p_dev)
             self.min_pair, self.min_wall = min(self.min_pair, p), min(self.min_wall, w)
         t1 = _time.perf_counter()
         if self.warm_start:

@@ -220,18 +220,27 @@ class TorchWallContact(_DeviceEffect):
         return float((_torch().minimum(y, self.ly - y) / self.radii).min())
 
 
-def device_effects(effects, device):
-    """The torch counterparts of particles.effects' effects, in the same order."""
+def _counterparts():
+    """Host effect class -> its device counterpart (every force effect a scene can name has one)."""
     from .effects import PairContact, WallContact
 
+    return {PairContact: TorchPairContact, WallContact: TorchWallContact}
+
+
+def device_effects(effects, device):
+    """The torch counterparts of particles.effects' effects, in the same order. An effect without
+    one is a one-line BackendError before work, naming the backend that runs it."""
+    from .errors import BackendError
+
+    table = _counterparts()
     out = []
     for e in effects:
-        if isinstance(e, PairContact):
-            out.append(TorchPairContact(e, device))
-        elif isinstance(e, WallContact):
-            out.append(TorchWallContact(e, device))
-        else:                                       # a new effect needs its device counterpart here
-            raise NotImplementedError(f"effect {e.name!r} has no torch counterpart (particles/torch_effects.py)")
+        cls = table.get(type(e))
+        if cls is None:
+            raise BackendError(f"effect {e.name!r} has no torch implementation "
+                               f"(allowed with backend 'torch': {', '.join(c.name for c in table.values())}; "
+                               "or backend 'numba')")
+        out.append(cls(e, device))
     return out
 
 

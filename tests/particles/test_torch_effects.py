@@ -209,3 +209,23 @@ def test_no_pairs_in_the_list():
     d0, its0, _, ok0 = imex_newton(effects, pos, rhs, 1.5, 4e-3, radii, nlist.pairs, nlist.npairs, 1e-8, 25, 2000)
     assert ok and ok0 and its == its0 == 1 and cgs == 0
     assert np.allclose(d.numpy(), rhs / 1.5, rtol=0, atol=1e-15) and np.allclose(d0, rhs / 1.5, rtol=0, atol=1e-15)
+
+
+def test_every_scene_effect_has_a_device_counterpart():
+    """Whatever force effects a scene names (walls or not), the torch step has them all; an effect
+    without a counterpart is a one-line BackendError naming what is allowed."""
+    from particles.errors import BackendError
+
+    for walls in (True, False):
+        cfg = SimConfig(L_x=9.0, H_y=9.0, L_z=9.0, f_D=0.144, walls=walls,
+                        effects=("walls", "contact") if walls else ("contact",))
+        nlist = NeighbourList(cfg.lengths, np.array([True, not walls, True]), R_REF_FACTOR, cfg.skin)
+        effects = build_force_effects(cfg, np.ones(3), nlist)
+        assert [e.name for e in device_effects(effects, torch.device("cpu"))] == [e.name for e in effects]
+
+    class Magnetic:
+        name = "magnetic"
+
+    with pytest.raises(BackendError, match=r"^effect 'magnetic' has no torch implementation \(allowed with "
+                                           r"backend 'torch': contact, wall_contact; or backend 'numba'\)$"):
+        device_effects([Magnetic()], torch.device("cpu"))
