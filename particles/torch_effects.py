@@ -88,10 +88,6 @@ class TorchPairContact(_DeviceEffect):
         self.periodic = [bool(p) for p in effect.periodic]
         self._build = None
 
-    @property
-    def npairs(self):
-        return self.effect.nlist.npairs
-
     def _pairs(self):
         """(i, j, abar) of the listed pairs, uploaded once per neighbour-list build."""
         nl = self.effect.nlist
@@ -244,26 +240,6 @@ def device_effects(effects, device):
     return out
 
 
-def _block_inverse(blk):
-    """Inverses of SPD 3 x 3 blocks (n, 3, 3) by the adjugate, as the Numba step."""
-    a = blk
-    c00 = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
-    c01 = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
-    c02 = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
-    inv_det = 1.0 / (a[:, 0, 0] * c00 + a[:, 0, 1] * c01 + a[:, 0, 2] * c02)
-    out = blk.new_empty(blk.shape)
-    out[:, 0, 0] = c00 * inv_det
-    out[:, 1, 0] = c01 * inv_det
-    out[:, 2, 0] = c02 * inv_det
-    out[:, 0, 1] = (a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]) * inv_det
-    out[:, 1, 1] = (a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]) * inv_det
-    out[:, 2, 1] = (a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]) * inv_det
-    out[:, 0, 2] = (a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]) * inv_det
-    out[:, 1, 2] = (a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]) * inv_det
-    out[:, 2, 2] = (a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]) * inv_det
-    return out
-
-
 def _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta):
     """particles.dynamics._newton_correction on tensors: one block-Jacobi preconditioned, inexact
     CG correction of  alpha d - h M0 F_c(pos + d) = rhs, added to d. Returns (largest |correction|,
@@ -285,14 +261,15 @@ def _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta):
         flat = blk.view(-1, 9)
         flat.index_add_(0, ai, c.reshape(-1, 9))
         flat.index_add_(0, aj, c.reshape(-1, 9))
-    pinv = _block_inverse(blk)
+    pinv = torch.linalg.inv(blk)          # batched 3 x 3 (the Numba step writes out the adjugate)
     kw_h = h * stiff.kw
+    hkn = None if akn is None else h * akn
 
     def apply(x):
         out = diag_m[:, None] * x
         out[:, 1] += kw_h * x[:, 1]
         if ai is not None and ai.shape[0]:
-            s = (h * akn) * (au * (x[ai] - x[aj])).sum(1)
+            s = hkn * (au * (x[ai] - x[aj])).sum(1)
             contrib = s[:, None] * au
             out.index_add_(0, ai, contrib)
             out.index_add_(0, aj, -contrib)
