@@ -45,6 +45,11 @@ GAP_CUT = 1.0
 GAP_TAPER = 0.75
 TANGENTIAL_CUT = 0.3
 PRECONDITION_CYCLES = 8
+#: preconditioners of the coupled solve (Mobility's ``lubrication_preconditioner``); the first is the default
+PRECONDITIONERS = ("chebyshev", "multigrid", "none")
+#: A-norm accuracy the Chebyshev preconditioner's polynomial guarantees for (R~ + R_lub)^-1 on its bound
+#: interval (more buys no GMRES iteration: degree 20-138 gave the same 4 at N = 1000, docs/lubrication.md)
+PRECONDITION_ACCURACY = 0.1
 TABLE_GAPS = np.geomspace(1e-3, 1.5, 33)
 
 
@@ -513,6 +518,45 @@ class Correction:
 
 
 # ------------------------------------------------------------------------- the resistance operator
+def chebyshev_degree(kappa, accuracy=PRECONDITION_ACCURACY):
+    """Smallest degree k of the Chebyshev iteration whose A-norm error bound
+    2 c^k / (1 + c^2k), c = (sqrt(kappa) - 1) / (sqrt(kappa) + 1), is at most ``accuracy`` for a
+    symmetric positive definite matrix of condition number at most ``kappa``."""
+    if not kappa > 1.0 + 1e-12:
+        return 1
+    c = (math.sqrt(kappa) - 1.0) / (math.sqrt(kappa) + 1.0)
+    k = 1
+    while 2.0 * c ** k / (1.0 + c ** (2 * k)) > accuracy:
+        k += 1
+    return k
+
+
+def chebyshev_solve(matvec, b, lo, hi, degree):
+    """x = p(A) b ~ A^-1 b by ``degree`` steps of the Chebyshev iteration on [lo, hi] from x = 0
+    (Saad 2003, Alg. 12.1): a fixed polynomial in A, so a fixed linear map (as right preconditioning
+    of GMRES needs), symmetric when A is. Only ``matvec``, additions and scalings: ``b`` may be a
+    NumPy array or a torch tensor (on any device). Eigenvalues in (0, lo) converge more slowly but
+    never diverge; hi must bound the spectrum from above."""
+    if not hi - lo > 1e-12 * hi:
+        return b / hi
+    theta, delta = 0.5 * (hi + lo), 0.5 * (hi - lo)
+    sigma = theta / delta
+    rho = 1.0 / sigma
+    x = b / theta
+    if degree < 2:
+        return x
+    r = b - matvec(x)
+    step = x
+    for i in range(degree - 1):
+        rho_next = 1.0 / (2.0 * sigma - rho)
+        step = (rho_next * rho) * step + (2.0 * rho_next / delta) * r
+        rho = rho_next
+        x = x + step
+        if i < degree - 2:                  # the last residual is not needed: degree - 1 products
+            r = r - matvec(step)
+    return x
+
+
 def _cross_matrix(n):
     """[n]_x (..., 3, 3): [n]_x v = n x v."""
     m = np.zeros(n.shape[:-1] + (3, 3))
@@ -659,24 +703,61 @@ class LubricationOperator:
         m.eliminate_zeros()
         return m
 
-    def preconditioner(self):
-        """P = (R~ + R_lub)^-1 R~ for the coupled solve (I - M L) x = M f (right-preconditioned),
-        x = (U, W): R~ is a sparse near-field model of the FCM resistance (free draining 6 pi mu a and
-        8 pi mu a^3, plus, for each lubricated pair and wall, FCM's own resistance above free draining
-        from the table: squeeze, wall normal, relative tangential modes, wall tangential block), R_lub
-        the lubrication resistance. Where M is close to R~^-1 on the close pairs, (I - M L) P is close
-        to the identity. The inverse is PRECONDITION_CYCLES V-cycles of smoothed-aggregation
-        algebraic multigrid (pyamg) on the diagonally scaled R~ + R_lub: a fixed linear map, as GMRES
-        needs, and cheap at any N (a sparse LU of the same matrix fills in: 98 s at N = 6875 from a
-        dense start, against 0.23 s for the multigrid set-up and 0.03 s per cycle). Returns a
-        callable y -> P y on flat (6N,) vectors."""
-        import pyamg
+    def near_field(self):
+        """(R~, R~ + R_lub, free) as scipy CSR matrices and the free-draining diagonal: R~ the sparse
+        near-field model of the FCM resistance (free draining 6 pi mu a and 8 pi mu a^3, plus, for
+        each lubricated pair and wall, FCM's own resistance above free draining from the table:
+        squeeze, wall normal, relative tangential modes, wall tangential block)."""
         import scipy.sparse as sp
 
         a = self.radii
         free = np.concatenate([np.repeat(6 * np.pi * self.mu * a, 3), np.repeat(8 * np.pi * self.mu * a ** 3, 3)])
         model = (self._assemble(self.pairs, self._fcm_pair_blocks, self._wall_fcm_blocks) + sp.diags(free)).tocsr()
-        full = (model + self.matrix).tocsr()
+        return model, (model + self.matrix).tocsr(), free
+
+    def chebyshev_parts(self, accuracy=PRECONDITION_ACCURACY):
+        """What the Chebyshev preconditioner needs, for either array kind: (R~ (CSR), d, A (CSR), lo,
+        hi, degree) with d = diag(R~ + R_lub)^-1/2 and A = D (R~ + R_lub) D, whose spectrum lies in
+        [lo, hi]: hi is Gershgorin's bound (largest absolute row sum), lo = min_i free_i d_i^2 (R~ +
+        R_lub is free draining plus positive semi-definite blocks, so x^T A x >= lo |x|^2). The degree
+        makes the polynomial's A-norm error at most ``accuracy`` at condition number hi / lo."""
+        import scipy.sparse as sp
+
+        model, full, free = self.near_field()
+        diag = full.diagonal()
+        d = 1.0 / np.sqrt(diag)
+        scaled = (sp.diags(d) @ full @ sp.diags(d)).tocsr()
+        hi = float(np.abs(scaled).sum(axis=1).max())
+        lo = float((free / diag).min())
+        return model, d, scaled, lo, hi, chebyshev_degree(hi / lo, accuracy)
+
+    def preconditioner(self, kind="chebyshev"):
+        """P = (R~ + R_lub)^-1 R~ for the coupled solve (I - M L) x = M f (right-preconditioned),
+        x = (U, W): R~ the near-field model of the FCM resistance (:meth:`near_field`), R_lub the
+        lubrication resistance. Where M is close to R~^-1 on the close pairs, (I - M L) P is close
+        to the identity. Both inverses are fixed linear maps, as GMRES needs, on the diagonally
+        scaled A = D (R~ + R_lub) D:
+
+        - "chebyshev" (default): the Chebyshev polynomial of :meth:`chebyshev_parts` (sparse
+          products only, no set-up beyond one pass over the matrix, the same on a GPU);
+        - "multigrid": PRECONDITION_CYCLES V-cycles of smoothed-aggregation algebraic multigrid
+          (pyamg, Gauss-Seidel smoothing; host only);
+        - "none": P = I.
+
+        (A sparse LU of the same matrix fills in: 98 s at N = 6875 from a dense start.) Returns a
+        callable y -> P y on flat (6N,) NumPy vectors."""
+        import scipy.sparse as sp
+
+        if kind not in PRECONDITIONERS:
+            raise ValueError(f"lubrication preconditioner {kind!r} is not known; allowed: {', '.join(PRECONDITIONERS)}")
+        if kind == "none":
+            return lambda y: y
+        if kind == "chebyshev":
+            model, d, scaled, lo, hi, degree = self.chebyshev_parts()
+            return lambda y: d * chebyshev_solve(scaled.dot, d * (model @ y), lo, hi, degree)
+        import pyamg
+
+        model, full, _ = self.near_field()
         d = 1.0 / np.sqrt(full.diagonal())
         # 'local' (Gershgorin) weighting of the prolongation smoother: pyamg's default estimates a
         # spectral radius from a random vector, which would make runs differ in the last bits

@@ -100,6 +100,18 @@ class MobilityResult:
     lubrication_iterations: int = 0
 
 
+def _preconditioner_kind(kind):
+    """The lubrication preconditioner's name: True/False mean "chebyshev"/"none"."""
+    from .lubrication import PRECONDITIONERS
+
+    if kind is True or kind is False:
+        return PRECONDITIONERS[0] if kind else "none"
+    if kind not in PRECONDITIONERS:
+        raise ValueError(f"lubrication_preconditioner {kind!r} is not known; allowed: "
+                         f"{', '.join(PRECONDITIONERS)} (or True, False)")
+    return kind
+
+
 class Mobility:
     """FCM mobility solver for N particles of given radii in a :class:`Box`.
 
@@ -121,8 +133,10 @@ class Mobility:
         wall normal, tangential pair and wall modes): ``solve`` then returns the velocities and rotation
         rates with F, T = applied + lubrication forces and torques, solved together (GMRES on
         (I - M L) x = M f, x = (U, W), each iteration one mobility solve, to ``lubrication_tol``;
-        right-preconditioned by the near-field model of LubricationOperator.preconditioner unless
-        ``lubrication_preconditioner=False``).
+        right-preconditioned by the near-field model of LubricationOperator.preconditioner).
+    lubrication_preconditioner : "chebyshev" (default; a polynomial in the sparse near-field
+        matrix, on the backend's device), "multigrid" (pyamg V-cycles, host) or "none"; True and
+        False mean "chebyshev" and "none".
     backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
         spreading, Stokes solve and interpolation as torch operations, on ``device``).
     device : "cpu", "cuda" or "cuda:N" (torch backend only).
@@ -134,7 +148,7 @@ class Mobility:
                  tol: float = 1e-2, mu: float = 1.0, support: float = 4.0, max_iter: int = 200,
                  threads: int | None = None, planner: str = "FFTW_MEASURE", lubrication: bool = False,
                  lubrication_tol: float = 1e-8, backend: str = "numba", device: str = "cpu",
-                 precision: str = "float64", lubrication_preconditioner: bool = True):
+                 precision: str = "float64", lubrication_preconditioner: str | bool = "chebyshev"):
         from .torch_fcm import check_backend
 
         check_backend(backend, device, precision,
@@ -158,7 +172,7 @@ class Mobility:
         self.backend, self.device, self.precision = backend, device, precision
         self.lubrication = bool(lubrication)
         self.lubrication_tol = float(lubrication_tol)
-        self.lubrication_preconditioner = bool(lubrication_preconditioner)
+        self.lubrication_preconditioner = _preconditioner_kind(lubrication_preconditioner)
         self._lub_correction = None
         grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         if self.lubrication:
@@ -320,12 +334,20 @@ class Mobility:
 
         def matvec(x):
             count[0] += 1
-            f, t = op.apply(x[: 3 * n], x[3 * n:])
-            r = self._solve(positions, f, t, (0.0, 0.0, 0.0), rotations=True)
+            ft = -resistance(x)
+            r = self._solve(positions, ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3), (0.0, 0.0, 0.0),
+                            rotations=True)
             return x - np.concatenate([r.velocities.ravel(), r.rotations.ravel()])
 
         # right preconditioning, (A P) y = x0, x = P y: GMRES then measures the true residual
-        precond = op.preconditioner() if self.lubrication_preconditioner else (lambda y: y)
+        kind = _preconditioner_kind(self.lubrication_preconditioner)
+        if self._torch is not None:
+            from .torch_effects import TorchLubrication
+
+            device = TorchLubrication(op, self._torch.device, kind)
+            resistance, precond = device.resistance, device.precondition
+        else:
+            resistance, precond = op.matrix.dot, op.preconditioner(kind)
         a = LinearOperator((6 * n, 6 * n), matvec=lambda y: matvec(precond(y)), dtype=np.float64)
         # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
         rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
@@ -339,7 +361,8 @@ class Mobility:
             r = np.linalg.norm(x0 - matvec(x)) / max(np.linalg.norm(x0), 1e-300)
             warnings.warn(ConvergenceWarning(f"lubrication GMRES stopped after {count[0]} iterations at relative "
                                              f"residual {r:.3g}, above {rtol:g}"), stacklevel=3)
-        f_lub, t_lub = op.apply(x[: 3 * n], x[3 * n:])
+        ft = -resistance(x)
+        f_lub, t_lub = ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3)
         res = self._solve(positions, forces + f_lub, torques + t_lub, body_force, fluid, stresslet_guess, True)
         res.lubrication_forces = f_lub
         res.lubrication_torques = t_lub

@@ -1,6 +1,8 @@
 """Lubrication (issue 12, item 1 for the normal modes): exact resistances, the FCM table, and
 FCM + lubrication against the exact squeeze resistances of two spheres and of a sphere at a wall."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -288,9 +290,9 @@ def test_lubrication_effect_in_the_dynamics_is_deterministic_and_adds_stress(tmp
 
 @pytest.mark.parametrize("kind", ["monodisperse", "bidisperse"])
 def test_preconditioned_gmres_same_answer_fewer_iterations(kind):
-    """The near-field preconditioner of the lubrication GMRES: at a dense random start (phi_B = 0.4,
+    """The near-field preconditioners of the lubrication GMRES: at a dense random start (phi_B = 0.4,
     many pairs below 0.1 abar) the same velocities to the tolerance asked, in at most half the
-    iterations (measured: 48 -> 17 mono, 50 -> 19 bidisperse at tol 1e-7)."""
+    iterations (measured at tol 1e-6: none 42, multigrid 15, Chebyshev 15 mono; 45, 17, 17 bidisperse)."""
     from particles.initial import composition, random_start
 
     lam = 1.0 if kind == "monodisperse" else 0.6
@@ -298,10 +300,66 @@ def test_preconditioned_gmres_same_answer_fewer_iterations(kind):
     pos = random_start(comp, np.array([10.0, 10.0, 10.0]), True, seed=3)
     f = np.random.default_rng(0).normal(size=(comp.n, 3))
     res = {}
-    for pc in (False, True):
+    for pc in ("none", "multigrid", "chebyshev"):
         mob = Mobility(Box(10.0, 10.0, 10.0), comp.radii, grid_spacing=1 / 3, stresslets=True, tol=1e-6,
                        lubrication=True, lubrication_preconditioner=pc, planner="FFTW_ESTIMATE")
         res[pc] = mob.solve(pos, f, body_force=(0.0, 0.0, 0.0288))
-    assert res[True].lubrication_iterations <= 0.5 * res[False].lubrication_iterations
-    err = np.abs(res[True].velocities - res[False].velocities).max() / np.abs(res[False].velocities).max()
-    assert err < 2e-5
+    for pc in ("multigrid", "chebyshev"):
+        assert res[pc].lubrication_iterations <= 0.5 * res["none"].lubrication_iterations
+        err = np.abs(res[pc].velocities - res["none"].velocities).max() / np.abs(res["none"].velocities).max()
+        assert err < 2e-5
+    assert abs(res["chebyshev"].lubrication_iterations - res["multigrid"].lubrication_iterations) <= 1
+
+
+def test_chebyshev_polynomial_meets_its_bound_and_is_a_fixed_linear_map():
+    """chebyshev_solve on a symmetric positive definite matrix with spectrum in [0.01, 3]: the
+    A-norm error of chebyshev_degree's polynomial is below the accuracy asked (0.1, 1e-3, 1e-8),
+    the map is linear and symmetric (to round-off), and a spectrum reaching below the interval's
+    lower end converges more slowly but does not diverge."""
+    from particles.lubrication import chebyshev_degree, chebyshev_solve
+
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.standard_normal((120, 120)))
+    a = (q * np.geomspace(0.01, 3.0, 120)) @ q.T
+    b, c = rng.standard_normal(120), rng.standard_normal(120)
+    exact = np.linalg.solve(a, b)
+    anorm = lambda e: math.sqrt(e @ a @ e)
+    for accuracy in (0.1, 1e-3, 1e-8):
+        k = chebyshev_degree(300.0, accuracy)
+        assert anorm(chebyshev_solve(a.dot, b, 0.01, 3.0, k) - exact) <= accuracy * anorm(exact)
+    p = lambda v: chebyshev_solve(a.dot, v, 0.01, 3.0, 40)
+    assert np.abs(p(2.0 * b - 3.0 * c) - (2.0 * p(b) - 3.0 * p(c))).max() < 1e-12 * np.abs(p(b)).max()
+    assert abs(c @ p(b) - b @ p(c)) < 1e-12 * abs(c @ p(b))
+    too_high = chebyshev_solve(a.dot, b, 0.1, 3.0, 40)        # eigenvalues 0.01-0.1 below the interval
+    assert anorm(too_high - exact) < anorm(exact)
+    assert chebyshev_degree(1.0) == 1 and chebyshev_degree(300.0, 0.1) < chebyshev_degree(3000.0, 0.1)
+
+
+@pytest.mark.parametrize("kind", ["monodisperse", "bidisperse"])
+def test_chebyshev_interval_holds_the_near_field_spectrum(kind):
+    """The Chebyshev preconditioner's interval [lo, hi] (free draining over the diagonal, and
+    Gershgorin) contains every eigenvalue of the scaled R~ + R_lub at a dense random start with
+    walls, and its polynomial reaches PRECONDITION_ACCURACY for the inverse."""
+    from particles.initial import composition, random_start
+    from particles.lubrication import PRECONDITION_ACCURACY, Correction, LubricationOperator, chebyshev_solve
+
+    lam = 1.0 if kind == "monodisperse" else 0.6
+    comp = composition(8.0, 8.0, 8.0, 0.4, kind, lam, 0.5)
+    pos = random_start(comp, np.array([8.0, 8.0, 8.0]), True, seed=3)
+    op = LubricationOperator(pos, comp.radii, np.array([8.0, 8.0, 8.0]), True,
+                             correction=Correction.for_radii(comp.radii, 1.0 / 3.0))
+    model, d, scaled, lo, hi, degree = op.chebyshev_parts()
+    eig = np.linalg.eigvalsh(scaled.toarray())
+    assert lo <= eig[0] and eig[-1] <= hi
+    b = np.random.default_rng(1).standard_normal(scaled.shape[0])
+    dense = scaled.toarray()
+    exact = np.linalg.solve(dense, b)
+    e = chebyshev_solve(scaled.dot, b, lo, hi, degree) - exact
+    assert math.sqrt(e @ dense @ e) <= PRECONDITION_ACCURACY * math.sqrt(exact @ dense @ exact)
+
+
+def test_unknown_preconditioner_is_refused_in_one_line():
+    with pytest.raises(ValueError, match="allowed: chebyshev, multigrid, none") as err:
+        Mobility(Box(10.0, 10.0, 10.0), np.ones(3), lubrication=True, lubrication_preconditioner="ilu",
+                 planner="FFTW_ESTIMATE")
+    assert "\n" not in str(err.value)

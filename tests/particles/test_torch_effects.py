@@ -229,3 +229,39 @@ def test_every_scene_effect_has_a_device_counterpart():
     with pytest.raises(BackendError, match=r"^effect 'magnetic' has no torch implementation \(allowed with "
                                            r"backend 'torch': contact, wall_contact; or backend 'numba'\)$"):
         device_effects([Magnetic()], torch.device("cpu"))
+
+
+@pytest.mark.parametrize("walls", [True, False], ids=["walls", "periodic"])
+@pytest.mark.parametrize("bidisperse", [False, True], ids=["mono", "bi"])
+@pytest.mark.parametrize("device", DEVICES)
+def test_lubricated_solve_matches_numba(walls, bidisperse, device):
+    """The lubricated coupled solve with the resistance and the Chebyshev preconditioner on the
+    torch device (TorchLubrication) against the Numba backend's host one, at a dense random start
+    (phi_B = 0.4, 8a box, many pairs below 0.1 abar): the same GMRES iterations, and velocities,
+    rotation rates, stresslets and lubrication stress within 1e-10 (measured 1e-14 to 4e-13 at
+    tol 1e-6); the device preconditioner itself within 1e-12 of the host one."""
+    from particles import Box, Mobility
+    from particles.initial import composition, random_start
+    from particles.lubrication import Correction, LubricationOperator
+    from particles.torch_effects import TorchLubrication
+
+    comp = composition(8.0, 8.0, 8.0, 0.4, "bidisperse" if bidisperse else "monodisperse",
+                       0.6 if bidisperse else 1.0, 0.5)
+    lengths = np.array([8.0, 8.0, 8.0])
+    pos = random_start(comp, lengths, walls, seed=3)
+    f = np.random.default_rng(0).normal(size=(comp.n, 3))
+    op = LubricationOperator(pos, comp.radii, lengths, walls, correction=Correction.for_radii(comp.radii, 1.0 / 3.0))
+    y = np.random.default_rng(1).normal(size=6 * comp.n)
+    dev = TorchLubrication(op, device)
+    assert rel(dev.precondition(y), op.preconditioner("chebyshev")(y)) < 1e-12
+    assert rel(dev.resistance(y), op.matrix @ y) < 1e-13
+    out = {}
+    for backend in ("numba", "torch"):
+        mob = Mobility(Box(8.0, 8.0, 8.0, walls=walls), comp.radii, grid_spacing=1 / 3, tol=1e-6, lubrication=True,
+                       lubrication_tol=1e-6, planner="FFTW_ESTIMATE", backend=backend,
+                       device=device if backend == "torch" else "cpu")
+        out[backend] = mob.solve(pos, f, body_force=(0.0, 0.0, 0.0288 if walls else 0.0))
+    a, b = out["numba"], out["torch"]
+    assert a.lubrication_iterations == b.lubrication_iterations > 3
+    for field in ("velocities", "rotations", "stresslets", "lubrication_stress", "lubrication_forces"):
+        assert rel(getattr(b, field), getattr(a, field)) < 1e-10, field
