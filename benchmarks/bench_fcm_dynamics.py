@@ -79,7 +79,8 @@ def geometry(n):
     return side, ly, side
 
 
-def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=default_mobility, preconditioner=True):
+def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=default_mobility,
+            preconditioner="chebyshev"):
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
     if lubrication:
@@ -107,6 +108,9 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
     split = {k: sum(stepper.mobility_timings.get(p, 0.0) for p in ps) / steps for k, ps in PHASES.items()}
     split["cg"] = stepper.mobility_timings.get("total", 0.0) / steps - sum(split.values())
     split["contacts"] = (stepper.timers["contacts"] + stepper.timers["guard"]) / steps
+    for key in ("lubrication_setup", "lubrication_preconditioner"):
+        split[key] = stepper.mobility_timings.get(key, 0.0) / steps
+    split["fcm"] = stepper.mobility_timings.get("total", 0.0) / steps
     return dict(n=comp.n, stresslets=stresslets, wall=wall, steps=steps, solves=solves,
                 rate=comp.n * steps / wall, per_solve=wall / solves,
                 cg=(stepper.cg_iterations - cg0) / solves, split=split,
@@ -328,15 +332,19 @@ LUBRICATION_SECTION = "## Lubrication"
 
 
 def run_lubrication(sizes, argv):
-    """Particle-steps/s with and without the lubrication effect (stresslets on), same start."""
+    """Particle-steps/s with and without the lubrication effect (stresslets on), same start, for
+    each preconditioner of the coupled solve, with the lubricated step's cost split."""
     rows = []
+    kinds = ("none", "multigrid", "chebyshev")
     for n in sizes:
         steps = 5 if n <= 1000 else 1
-        a, b = measure(n, True, steps), measure(n, True, steps, lubrication=True, preconditioner=False)
-        c = measure(n, True, steps, lubrication=True)
-        rows.append((a, b, c))
-        print(f"N={a['n']:5d} without {a['rate']:9.1f} with {b['rate']:9.1f} (GMRES {b['gmres']:.1f} per step) "
-              f"preconditioned {c['rate']:9.1f} (GMRES {c['gmres']:.1f}) particle-steps/s", flush=True)
+        a = measure(n, True, steps)
+        lub = {k: measure(n, True, steps, lubrication=True, preconditioner=k) for k in kinds}
+        rows.append((a, lub))
+        print(f"N={a['n']:5d} without {a['rate']:9.1f} " + " ".join(
+            f"{k} {r['rate']:9.1f} (GMRES {r['gmres']:.1f}, setup {r['split']['lubrication_setup']:.3f} s, "
+            f"preconditioner {r['split']['lubrication_preconditioner']:.3f} s, FCM {r['split']['fcm']:.3f} s "
+            f"per step)" for k, r in lub.items()), flush=True)
     threads = os.environ.get("NUMBA_NUM_THREADS", "default")
     lines = [LUBRICATION_SECTION, "",
              f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}`. "
@@ -344,17 +352,22 @@ def run_lubrication(sizes, argv):
              "start (after inflation, so many pairs are inside the lubrication range 1 a), steps timed after two "
              "warm-up steps, in one run. With lubrication (squeeze, wall normal, tangential pair and wall modes) "
              "every mobility solve is a GMRES on (I - M L) x = M f, x = (U, W), whose iterations are force-torque "
-             "FCM solves (asked to the stresslet CG's tolerance); 'preconditioned' is the default, "
-             "right-preconditioned by the near-field model (free draining plus FCM's own tabulated resistance of "
-             "each lubricated pair and wall in the corrected modes, inverted by eight multigrid V-cycles), 'plain' without it. "
-             f"{time.strftime('%Y-%m-%d %H:%M')}, {machine()}.", "",
-             "| N | grid | particle-steps/s without | with lubrication, plain | GMRES it/step | preconditioned "
-             "| GMRES it/step | cost ratio plain / without | preconditioned / without |",
+             "FCM solves (asked to the stresslet CG's tolerance), right-preconditioned by the near-field model "
+             "(free draining plus FCM's own tabulated resistance of each lubricated pair and wall in the corrected "
+             "modes) inverted by eight multigrid V-cycles ('multigrid') or by the Chebyshev polynomial "
+             "('chebyshev', the default), or not preconditioned ('none'). Seconds per step: 'setup' builds the "
+             "lubrication operator and the preconditioner, 'precond.' applies it, 'FCM' is the mobility solves "
+             f"(stresslet CGs). {time.strftime('%Y-%m-%d %H:%M')}, {machine()}.", "",
+             "| N | grid | preconditioner | particle-steps/s | GMRES it/step | setup [s] | precond. [s] | FCM [s] "
+             "| cost / without lubrication |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for a, b, c in rows:
-        lines.append(f"| {a['n']} | {'x'.join(map(str, a['grid']))} | {a['rate']:.1f} | {b['rate']:.1f} | "
-                     f"{b['gmres']:.1f} | {c['rate']:.1f} | {c['gmres']:.1f} | {a['rate'] / b['rate']:.1f} | "
-                     f"{a['rate'] / c['rate']:.1f} |")
+    for a, lub in rows:
+        lines.append(f"| {a['n']} | {'x'.join(map(str, a['grid']))} | (without lubrication) | {a['rate']:.1f} "
+                     f"| - | - | - | {a['split']['fcm']:.3f} | 1.0 |")
+        for k, r in lub.items():
+            sp = r["split"]
+            lines.append(f"| {a['n']} | | {k} | {r['rate']:.1f} | {r['gmres']:.1f} | {sp['lubrication_setup']:.3f} "
+                         f"| {sp['lubrication_preconditioner']:.3f} | {sp['fcm']:.3f} | {a['rate'] / r['rate']:.1f} |")
     return lines
 
 

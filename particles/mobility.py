@@ -316,6 +316,7 @@ class Mobility:
 
         from .lubrication import LubricationOperator
 
+        t_setup = time.perf_counter()
         op = LubricationOperator(positions, self.radii, self.box.lengths, self.box.walls, self.mu,
                                  self._lub_correction)
         n = self.n
@@ -327,27 +328,43 @@ class Mobility:
             res.lubrication_torques = np.zeros((n, 3))
             res.lubrication_stress = np.zeros((n, 3, 3))
             return res
-        # unknowns x = (U, W): the tangential modes couple translation and rotation
-        first = self._solve(positions, forces, torques, body_force, False, stresslet_guess, True)
-        x0 = np.concatenate([first.velocities.ravel(), first.rotations.ravel()])
-        count = [0]
-
-        def matvec(x):
-            count[0] += 1
-            ft = -resistance(x)
-            r = self._solve(positions, ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3), (0.0, 0.0, 0.0),
-                            rotations=True)
-            return x - np.concatenate([r.velocities.ravel(), r.rotations.ravel()])
-
         # right preconditioning, (A P) y = x0, x = P y: GMRES then measures the true residual
         kind = _preconditioner_kind(self.lubrication_preconditioner)
         if self._torch is not None:
             from .torch_effects import TorchLubrication
 
             device = TorchLubrication(op, self._torch.device, kind)
-            resistance, precond = device.resistance, device.precondition
+            resistance, apply_precond = device.resistance, device.precondition
         else:
-            resistance, precond = op.matrix.dot, op.preconditioner(kind)
+            resistance, apply_precond = op.matrix.dot, op.preconditioner(kind)
+        # the whole coupled solve's cost split: every FCM solve's phases, plus the lubrication's own
+        timings = {"lubrication_setup": time.perf_counter() - t_setup}
+
+        def solve(*args, **kw):
+            r = self._solve(*args, **kw)
+            for key, value in r.timings.items():
+                timings[key] = timings.get(key, 0.0) + value
+            return r
+
+        def precond(y):
+            t = time.perf_counter()
+            out = apply_precond(y)
+            timings["lubrication_preconditioner"] = timings.get("lubrication_preconditioner", 0.0) + (
+                time.perf_counter() - t)
+            return out
+
+        # unknowns x = (U, W): the tangential modes couple translation and rotation
+        first = solve(positions, forces, torques, body_force, False, stresslet_guess, True)
+        x0 = np.concatenate([first.velocities.ravel(), first.rotations.ravel()])
+        count = [0]
+
+        def matvec(x):
+            count[0] += 1
+            ft = -resistance(x)
+            r = solve(positions, ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3), (0.0, 0.0, 0.0),
+                      rotations=True)
+            return x - np.concatenate([r.velocities.ravel(), r.rotations.ravel()])
+
         a = LinearOperator((6 * n, 6 * n), matvec=lambda y: matvec(precond(y)), dtype=np.float64)
         # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
         rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
@@ -363,7 +380,8 @@ class Mobility:
                                              f"residual {r:.3g}, above {rtol:g}"), stacklevel=3)
         ft = -resistance(x)
         f_lub, t_lub = ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3)
-        res = self._solve(positions, forces + f_lub, torques + t_lub, body_force, fluid, stresslet_guess, True)
+        res = solve(positions, forces + f_lub, torques + t_lub, body_force, fluid, stresslet_guess, True)
+        res.timings = timings
         res.lubrication_forces = f_lub
         res.lubrication_torques = t_lub
         res.lubrication_stress = op.stresslets(res.velocities, res.rotations)
