@@ -605,7 +605,8 @@ class LubricationOperator:
         periodic = np.array([True, not walls, True])
         box = np.where(periodic, lengths, 10.0 * lengths.max() + 10.0)
         tree = cKDTree(np.where(periodic, pos % np.where(periodic, lengths, np.inf), pos), boxsize=box)
-        pairs = np.array(sorted(tree.query_pairs((2.0 + GAP_CUT) * a_max)), dtype=np.int64).reshape(-1, 2)
+        pairs = tree.query_pairs((2.0 + GAP_CUT) * a_max, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]          # sorted by (i, j), i < j
         d = pos[pairs[:, 0]] - pos[pairs[:, 1]]
         for k in range(3):
             if periodic[k]:
@@ -667,56 +668,69 @@ class LubricationOperator:
                 wall_fcm_blocks[side, :, 0, 0] = (drag * near)[:, None, None] * eyy
                 wall_fcm_blocks[side] += _tangential_blocks(corr.wall_tangential_fcm(g, sp_), sign * ey, a, self.mu)
         self._has_walls = bool(np.any(self.wall_blocks))
-        self.matrix = self._assemble(self.pairs, blocks, self.wall_blocks)
+        self._pattern_cache = None
+        self.matrix = self._assemble(blocks, self.wall_blocks)
+        self._active = bool(np.any(self.matrix.data))
         self._fcm_pair_blocks, self._wall_fcm_blocks = fcm_blocks, wall_fcm_blocks
 
-    def _assemble(self, pairs, pair_blocks, wall_blocks):
-        """Sparse (6N, 6N) matrix of pair blocks (P, 4, 4, 3, 3) of ``pairs`` and wall blocks
-        (2, M, 2, 2, 3, 3) of the spheres ``wall_idx``."""
+    def _pattern(self):
+        """The 3 x 3 block structure shared by R_lub, R~ and R~ + R_lub (block rows and columns
+        0..N-1 for U, N..2N-1 for W): the blocks of every pair (16) and wall sphere (4) and every
+        diagonal block, sorted by (row, column); made once per operator. Returns (order, starts,
+        indptr, indices): entries in the order pair blocks, wall blocks, diagonal blocks sorted by
+        ``order``, and summed over the runs beginning at ``starts``, give the BSR data."""
+        if getattr(self, "_pattern_cache", None) is None:
+            n, nb_ = self.n, 2 * self.n
+            i, j = self.pairs[:, 0], self.pairs[:, 1]
+            base = np.stack([i, j, n + i, n + j], axis=1)                                 # (P, 4)
+            wall = np.stack([self.wall_idx, n + self.wall_idx], axis=1)                  # (M, 2)
+            rows = np.concatenate([np.repeat(base, 4, axis=1).ravel(), np.repeat(wall, 2, axis=1).ravel(),
+                                   np.arange(nb_)])
+            cols = np.concatenate([np.tile(base, (1, 4)).ravel(), np.tile(wall, (1, 2)).ravel(), np.arange(nb_)])
+            key = rows.astype(np.int64) * nb_ + cols
+            order = np.argsort(key, kind="stable")
+            ks = key[order]
+            starts = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))
+            uniq = ks[starts]
+            indptr = np.searchsorted(uniq // nb_, np.arange(nb_ + 1)).astype(np.int64)
+            self._pattern_cache = (order, starts, indptr, (uniq % nb_).astype(np.int64))
+        return self._pattern_cache
+
+    def _assemble(self, pair_blocks, wall_blocks, diagonal=None):
+        """Sparse (6N, 6N) BSR matrix (3 x 3 blocks) of pair blocks (P, 4, 4, 3, 3) of the
+        operator's pairs, wall blocks (2, M, 2, 2, 3, 3) of the spheres ``wall_idx`` and, if given,
+        the diagonal (6N,) added to it."""
         import scipy.sparse as sp
 
         n = self.n
-        k3 = np.arange(3)
-        rows, cols, vals = [], [], []
-        if len(pairs):
-            i, j = pairs[:, 0], pairs[:, 1]
-            base = np.stack([3 * i, 3 * j, 3 * n + 3 * i, 3 * n + 3 * j], axis=1)       # (P, 4)
-            shape = pair_blocks.shape
-            rows.append(np.broadcast_to(base[:, :, None, None, None] + k3[:, None], shape))
-            cols.append(np.broadcast_to(base[:, None, :, None, None] + k3, shape))
-            vals.append(pair_blocks)
-        if len(self.wall_idx):
-            idx = self.wall_idx
-            base = np.stack([3 * idx, 3 * n + 3 * idx], axis=1)                          # (M, 2)
-            shape = wall_blocks.shape[1:]
-            r = np.broadcast_to(base[:, :, None, None, None] + k3[:, None], shape)
-            c = np.broadcast_to(base[:, None, :, None, None] + k3, shape)
-            for side in range(2):
-                rows.append(r)
-                cols.append(c)
-                vals.append(wall_blocks[side])
-        if not rows:
-            return sp.csr_matrix((6 * n, 6 * n))
-        m = sp.coo_matrix((np.concatenate([v.ravel() for v in vals]),
-                           (np.concatenate([v.ravel() for v in rows]), np.concatenate([v.ravel() for v in cols]))),
-                          shape=(6 * n, 6 * n)).tocsr()
-        m.eliminate_zeros()
-        return m
+        order, starts, indptr, indices = self._pattern()
+        diag = np.zeros((2 * n, 3, 3))
+        if diagonal is not None:
+            diag[:, np.arange(3), np.arange(3)] = np.asarray(diagonal).reshape(2 * n, 3)
+        vals = np.concatenate([pair_blocks.reshape(-1, 9), wall_blocks.sum(axis=0).reshape(-1, 9),
+                               diag.reshape(-1, 9)])
+        data = np.add.reduceat(vals[order], starts, axis=0).reshape(-1, 3, 3) if len(vals) else np.zeros((0, 3, 3))
+        return sp.bsr_matrix((data, indices, indptr), shape=(6 * n, 6 * n))
+
+    def _free_draining(self):
+        a = self.radii
+        return np.concatenate([np.repeat(6 * np.pi * self.mu * a, 3), np.repeat(8 * np.pi * self.mu * a ** 3, 3)])
 
     def near_field(self):
-        """(R~, R~ + R_lub, free) as scipy CSR matrices and the free-draining diagonal: R~ the sparse
-        near-field model of the FCM resistance (free draining 6 pi mu a and 8 pi mu a^3, plus, for
-        each lubricated pair and wall, FCM's own resistance above free draining from the table:
-        squeeze, wall normal, relative tangential modes, wall tangential block)."""
+        """(R~, R~ + R_lub, free) as scipy sparse (BSR) matrices and the free-draining diagonal:
+        R~ the sparse near-field model of the FCM resistance (free draining 6 pi mu a and
+        8 pi mu a^3, plus, for each lubricated pair and wall, FCM's own resistance above free
+        draining from the table: squeeze, wall normal, relative tangential modes, wall tangential
+        block). All three share one block pattern."""
         import scipy.sparse as sp
 
-        a = self.radii
-        free = np.concatenate([np.repeat(6 * np.pi * self.mu * a, 3), np.repeat(8 * np.pi * self.mu * a ** 3, 3)])
-        model = (self._assemble(self.pairs, self._fcm_pair_blocks, self._wall_fcm_blocks) + sp.diags(free)).tocsr()
-        return model, (model + self.matrix).tocsr(), free
+        free = self._free_draining()
+        model = self._assemble(self._fcm_pair_blocks, self._wall_fcm_blocks, free)
+        full = sp.bsr_matrix((model.data + self.matrix.data, model.indices, model.indptr), shape=model.shape)
+        return model, full, free
 
     def chebyshev_parts(self, accuracy=PRECONDITION_ACCURACY):
-        """What the Chebyshev preconditioner needs, for either array kind: (R~ (CSR), d, A (CSR), lo,
+        """What the Chebyshev preconditioner needs, for either array kind: (R~ (BSR), d, A (BSR), lo,
         hi, degree) with d = diag(R~ + R_lub)^-1/2 and A = D (R~ + R_lub) D, whose spectrum lies in
         [lo, hi]: hi is Gershgorin's bound (largest absolute row sum), lo = min_i free_i d_i^2 (R~ +
         R_lub is free draining plus positive semi-definite blocks, so x^T A x >= lo |x|^2). The degree
@@ -724,10 +738,16 @@ class LubricationOperator:
         import scipy.sparse as sp
 
         model, full, free = self.near_field()
-        diag = full.diagonal()
+        order, starts, indptr, indices = self._pattern()
+        nb_ = 2 * self.n
+        rows = np.repeat(np.arange(nb_), np.diff(indptr))
+        diag = full.data[indices == rows][:, np.arange(3), np.arange(3)].ravel()     # every diagonal block is stored
         d = 1.0 / np.sqrt(diag)
-        scaled = (sp.diags(d) @ full @ sp.diags(d)).tocsr()
-        hi = float(np.abs(scaled).sum(axis=1).max())
+        db = d.reshape(nb_, 3)
+        data = full.data * db[rows][:, :, None] * db[indices][:, None, :]
+        scaled = sp.bsr_matrix((data, indices, indptr), shape=full.shape)
+        row_sums = np.add.reduceat(np.abs(data).sum(axis=2), indptr[:-1], axis=0) if len(data) else np.zeros((1, 3))
+        hi = float(row_sums.max())
         lo = float((free / diag).min())
         return model, d, scaled, lo, hi, chebyshev_degree(hi / lo, accuracy)
 
@@ -758,6 +778,7 @@ class LubricationOperator:
         import pyamg
 
         model, full, _ = self.near_field()
+        model, full = model.tocsr(), full.tocsr()
         d = 1.0 / np.sqrt(full.diagonal())
         # 'local' (Gershgorin) weighting of the prolongation smoother: pyamg's default estimates a
         # spectral radius from a random vector, which would make runs differ in the last bits
@@ -768,7 +789,7 @@ class LubricationOperator:
 
     @property
     def active(self):
-        return bool(self.matrix.nnz)
+        return self._active
 
     def _split(self, velocities, rotations):
         u = np.asarray(velocities, dtype=float).reshape(self.n, 3)
