@@ -29,8 +29,9 @@ export SUSPFLOW_FFTW_WISDOM=/tmp/suspflow_wisdom
 print('torch', torch.__version__, 'cuda', torch.version.cuda, torch.cuda.is_available(), 'numba', numba.__version__, \
 'numpy', numpy.__version__)"; } > "$OUT/nvidia_smi.txt" 2>&1
 cat "$OUT/nvidia_smi.txt"
-# 1. parity on CUDA (float64 against numba; float32 measured), bad-input errors: about 1 minute
-timeout 150 $PY -m pytest -q -p no:cacheprovider tests/particles/test_torch_backend.py tests/particles/test_torch_effects.py -rA > "$OUT/parity.txt" 2>&1
+# 1. parity on CUDA (float64 against numba, contacts, Newton and the lubricated solve; float32 measured),
+#    bad-input errors: 1-2 minutes
+timeout 180 $PY -m pytest -q -p no:cacheprovider tests/particles/test_torch_backend.py tests/particles/test_torch_effects.py -rA > "$OUT/parity.txt" 2>&1
 echo "parity tests exit $?"; tail -3 "$OUT/parity.txt"
 # 2. throughput, numba-CPU vs torch-CPU vs torch-CUDA (f64, f32), N = 300 .. 6875 and 27500 on the GPU
 timeout 330 $PY benchmarks/bench_backends.py --budget 290 --seconds 2 --gpu-large 27500 55000 \
