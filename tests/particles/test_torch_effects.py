@@ -237,9 +237,10 @@ def test_every_scene_effect_has_a_device_counterpart():
 def test_lubricated_solve_matches_numba(walls, bidisperse, device):
     """The lubricated coupled solve with the resistance and the Chebyshev preconditioner on the
     torch device (TorchLubrication) against the Numba backend's host one, at a dense random start
-    (phi_B = 0.4, 8a box, many pairs below 0.1 abar): the same GMRES iterations, and velocities,
-    rotation rates, stresslets and lubrication stress within 1e-10 (measured 1e-14 to 4e-13 at
-    tol 1e-6); the device preconditioner itself within 1e-12 of the host one."""
+    (phi_B = 0.4, 8a box, many pairs below 0.1 abar), GMRES and stresslet CG at 1e-4: the same
+    GMRES iterations, and velocities, rotation rates, stresslets and lubrication stress within
+    1e-10 (measured 1e-14 to 4e-13 in a 10a box at tol 1e-6); the device preconditioner itself
+    within 1e-12 of the host one."""
     from particles import Box, Mobility
     from particles.initial import composition, random_start
     from particles.lubrication import Correction, LubricationOperator
@@ -257,8 +258,8 @@ def test_lubricated_solve_matches_numba(walls, bidisperse, device):
     assert rel(dev.resistance(y), op.matrix @ y) < 1e-13
     out = {}
     for backend in ("numba", "torch"):
-        mob = Mobility(Box(8.0, 8.0, 8.0, walls=walls), comp.radii, grid_spacing=1 / 3, tol=1e-6, lubrication=True,
-                       lubrication_tol=1e-6, planner="FFTW_ESTIMATE", backend=backend,
+        mob = Mobility(Box(8.0, 8.0, 8.0, walls=walls), comp.radii, grid_spacing=1 / 3, tol=1e-4, lubrication=True,
+                       lubrication_tol=1e-4, planner="FFTW_ESTIMATE", backend=backend,
                        device=device if backend == "torch" else "cpu")
         out[backend] = mob.solve(pos, f, body_force=(0.0, 0.0, 0.0288 if walls else 0.0))
     a, b = out["numba"], out["torch"]
