@@ -518,6 +518,17 @@ class Correction:
 
 
 # ------------------------------------------------------------------------- the resistance operator
+def preconditioner_kind(kind):
+    """The coupled solve's preconditioner name (one of PRECONDITIONERS; True and False mean
+    "chebyshev" and "none"), or a one-line ValueError naming what is allowed."""
+    if kind is True or kind is False:
+        return PRECONDITIONERS[0] if kind else "none"
+    if kind not in PRECONDITIONERS:
+        raise ValueError(f"lubrication_preconditioner {kind!r} is not known; allowed: "
+                         f"{', '.join(PRECONDITIONERS)} (or True, False)")
+    return kind
+
+
 def chebyshev_degree(kappa, accuracy=PRECONDITION_ACCURACY):
     """Smallest degree k of the Chebyshev iteration whose A-norm error bound
     2 c^k / (1 + c^2k), c = (sqrt(kappa) - 1) / (sqrt(kappa) + 1), is at most ``accuracy`` for a
@@ -679,7 +690,7 @@ class LubricationOperator:
         diagonal block, sorted by (row, column); made once per operator. Returns (order, starts,
         indptr, indices): entries in the order pair blocks, wall blocks, diagonal blocks sorted by
         ``order``, and summed over the runs beginning at ``starts``, give the BSR data."""
-        if getattr(self, "_pattern_cache", None) is None:
+        if self._pattern_cache is None:
             n, nb_ = self.n, 2 * self.n
             i, j = self.pairs[:, 0], self.pairs[:, 1]
             base = np.stack([i, j, n + i, n + j], axis=1)                                 # (P, 4)
@@ -768,8 +779,7 @@ class LubricationOperator:
         callable y -> P y on flat (6N,) NumPy vectors."""
         import scipy.sparse as sp
 
-        if kind not in PRECONDITIONERS:
-            raise ValueError(f"lubrication preconditioner {kind!r} is not known; allowed: {', '.join(PRECONDITIONERS)}")
+        kind = preconditioner_kind(kind)
         if kind == "none":
             return lambda y: y
         if kind == "chebyshev":

@@ -100,18 +100,6 @@ class MobilityResult:
     lubrication_iterations: int = 0
 
 
-def _preconditioner_kind(kind):
-    """The lubrication preconditioner's name: True/False mean "chebyshev"/"none"."""
-    from .lubrication import PRECONDITIONERS
-
-    if kind is True or kind is False:
-        return PRECONDITIONERS[0] if kind else "none"
-    if kind not in PRECONDITIONERS:
-        raise ValueError(f"lubrication_preconditioner {kind!r} is not known; allowed: "
-                         f"{', '.join(PRECONDITIONERS)} (or True, False)")
-    return kind
-
-
 class Mobility:
     """FCM mobility solver for N particles of given radii in a :class:`Box`.
 
@@ -149,6 +137,7 @@ class Mobility:
                  threads: int | None = None, planner: str = "FFTW_MEASURE", lubrication: bool = False,
                  lubrication_tol: float = 1e-8, backend: str = "numba", device: str = "cpu",
                  precision: str = "float64", lubrication_preconditioner: str | bool = "chebyshev"):
+        from .lubrication import preconditioner_kind
         from .torch_fcm import check_backend
 
         check_backend(backend, device, precision,
@@ -172,7 +161,7 @@ class Mobility:
         self.backend, self.device, self.precision = backend, device, precision
         self.lubrication = bool(lubrication)
         self.lubrication_tol = float(lubrication_tol)
-        self.lubrication_preconditioner = _preconditioner_kind(lubrication_preconditioner)
+        self.lubrication_preconditioner = preconditioner_kind(lubrication_preconditioner)
         self._lub_correction = None
         grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         if self.lubrication:
@@ -314,7 +303,7 @@ class Mobility:
     def _solve_lubricated(self, positions, forces, torques, body_force, fluid, stresslet_guess, rotations=True):
         from scipy.sparse.linalg import LinearOperator, gmres
 
-        from .lubrication import LubricationOperator
+        from .lubrication import LubricationOperator, preconditioner_kind
 
         t_setup = time.perf_counter()
         op = LubricationOperator(positions, self.radii, self.box.lengths, self.box.walls, self.mu,
@@ -329,7 +318,7 @@ class Mobility:
             res.lubrication_stress = np.zeros((n, 3, 3))
             return res
         # right preconditioning, (A P) y = x0, x = P y: GMRES then measures the true residual
-        kind = _preconditioner_kind(self.lubrication_preconditioner)
+        kind = preconditioner_kind(self.lubrication_preconditioner)
         if self._torch is not None:
             from .torch_effects import TorchLubrication
 

@@ -348,15 +348,12 @@ class TorchLubrication:
     Both callables take and return flat float64 NumPy vectors."""
 
     def __init__(self, op, device, kind="chebyshev"):
-        from .lubrication import PRECONDITIONERS, chebyshev_solve
+        from .lubrication import preconditioner_kind
 
         torch = _torch()
-        if kind not in PRECONDITIONERS:
-            raise ValueError(f"lubrication preconditioner {kind!r} is not known; allowed: {', '.join(PRECONDITIONERS)}")
         self.device = device
         self._matrix = csr_to_torch(op.matrix, device)
-        self._solve = chebyshev_solve
-        if kind == "chebyshev":
+        if preconditioner_kind(kind) == "chebyshev":
             model, d, scaled, self._lo, self._hi, self._degree = op.chebyshev_parts()
             self._model, self._scaled = csr_to_torch(model, device), csr_to_torch(scaled, device)
             self._d = torch.as_tensor(d, dtype=torch.float64, device=device)
@@ -372,7 +369,9 @@ class TorchLubrication:
         return (self._matrix @ self._up(x)).cpu().numpy()
 
     def _chebyshev(self, y):
+        from .lubrication import chebyshev_solve
+
         scaled = self._scaled
         b = self._d * (self._model @ self._up(y))
-        x = self._solve(lambda v: scaled @ v, b, self._lo, self._hi, self._degree)
+        x = chebyshev_solve(lambda v: scaled @ v, b, self._lo, self._hi, self._degree)
         return (self._d * x).cpu().numpy()
