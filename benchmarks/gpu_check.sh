@@ -6,8 +6,9 @@
 #
 # then run there (the device tool: command "bash benchmarks/gpu_check.sh", carry [".device_wheels"],
 # timeout_s 560). Results land in $OUT (default out/gpu_check): nvidia_smi.txt, parity.txt,
-# backends_gpu.md / .json, bench_log.txt. The GPU image has torch, numba, numpy, scipy, h5py and
-# pytest; it lacks pyfftw (the numba backend's FFTs), which comes from the carried wheel.
+# lubrication_device.md, backends_gpu.md / .json, bench_log.txt. The GPU image has torch, numba,
+# numpy, scipy, h5py and pytest; it lacks pyfftw (the numba backend's FFTs), which comes from the
+# carried wheel.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 if [ "${1:-}" = "--fetch" ]; then
@@ -31,9 +32,14 @@ print('torch', torch.__version__, 'cuda', torch.version.cuda, torch.cuda.is_avai
 cat "$OUT/nvidia_smi.txt"
 # 1. parity on CUDA (float64 against numba, contacts, Newton and the lubricated solve; float32 measured),
 #    bad-input errors: 1-2 minutes
-timeout 180 $PY -m pytest -q -p no:cacheprovider tests/particles/test_torch_backend.py tests/particles/test_torch_effects.py -rA > "$OUT/parity.txt" 2>&1
+timeout 200 $PY -m pytest -q -p no:cacheprovider tests/particles/test_torch_backend.py tests/particles/test_torch_effects.py \
+    tests/particles/test_torch_lubrication.py -rA > "$OUT/parity.txt" 2>&1
 echo "parity tests exit $?"; tail -3 "$OUT/parity.txt"
-# 2. throughput, numba-CPU vs torch-CPU vs torch-CUDA (f64, f32), N = 300 .. 6875 and 27500 on the GPU
-timeout 330 $PY benchmarks/bench_backends.py --budget 290 --seconds 2 --gpu-large 27500 55000 \
+# 2. the lubrication operator: assembly and application, host vs torch-CPU vs torch-CUDA: under a minute
+timeout 60 $PY benchmarks/bench_lubrication_device.py --sizes 1000 6875 27500 --repeat 2 \
+    --out "$OUT/lubrication_device.md" > "$OUT/lubrication_log.txt" 2>&1
+echo "lubrication benchmark exit $?"; cat "$OUT/lubrication_device.md" 2>/dev/null || tail -20 "$OUT/lubrication_log.txt"
+# 3. throughput, numba-CPU vs torch-CPU vs torch-CUDA (f64, f32), N = 300 .. 6875 and 27500 on the GPU
+timeout 290 $PY benchmarks/bench_backends.py --budget 250 --seconds 2 --gpu-large 27500 55000 \
     --out "$OUT/backends_gpu.md" > "$OUT/bench_log.txt" 2>&1
 echo "benchmark exit $?"; cat "$OUT/backends_gpu.md" 2>/dev/null || tail -20 "$OUT/bench_log.txt"

@@ -568,6 +568,49 @@ def chebyshev_solve(matvec, b, lo, hi, degree):
     return x
 
 
+def species_of(radii, correction):
+    """(largest radius, species (N,): 0 large, 1 small) of these radii, or a one-line ValueError
+    where they are unequal and ``correction`` is the equal-sphere table."""
+    a_max = float(radii.max()) if radii.size else 1.0
+    species = (radii < a_max * (1 - 1e-9)).astype(np.int64)
+    if species.any() and correction.lam == 1.0:
+        raise ValueError("lubrication: unequal radii need the bidisperse table (Correction.for_radii); "
+                         "allowed: a Correction made for these radii")
+    return a_max, species
+
+
+def candidate_pairs(positions, a_max, lengths, walls):
+    """The pairs (P, 2) of centres closer than (2 + GAP_CUT) a_max (minimum image along the periodic
+    axes: x and z, and y without walls), sorted by (i, j) with i < j: a k-d tree query (27 ms at
+    N = 6875 from a dense start), which both the host and the device operator start from."""
+    from scipy.spatial import cKDTree
+
+    pos = np.asarray(positions, dtype=float)
+    lengths = np.asarray(lengths, dtype=float)
+    periodic = np.array([True, not walls, True])
+    box = np.where(periodic, lengths, 10.0 * lengths.max() + 10.0)
+    tree = cKDTree(np.where(periodic, pos % np.where(periodic, lengths, np.inf), pos), boxsize=box)
+    pairs = tree.query_pairs((2.0 + GAP_CUT) * a_max, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+def multigrid_preconditioner(model, full):
+    """y -> d * (PRECONDITION_CYCLES V-cycles on A = D full D)(d * model y), d = diag(full)^-1/2:
+    smoothed-aggregation algebraic multigrid (pyamg, Gauss-Seidel smoothing) of scipy sparse
+    matrices R~ (``model``) and R~ + R_lub (``full``), on flat (6N,) NumPy vectors (host only)."""
+    import pyamg
+    import scipy.sparse as sp
+
+    model, full = model.tocsr(), full.tocsr()
+    d = 1.0 / np.sqrt(full.diagonal())
+    # 'local' (Gershgorin) weighting of the prolongation smoother: pyamg's default estimates a
+    # spectral radius from a random vector, which would make runs differ in the last bits
+    ml = pyamg.smoothed_aggregation_solver((sp.diags(d) @ full @ sp.diags(d)).tocsr(), symmetry="symmetric",
+                                           smooth=("jacobi", {"weighting": "local"}), max_coarse=500)
+    zero = np.zeros(full.shape[0])
+    return lambda y: d * ml.solve(d * (model @ y), x0=zero, tol=1e-300, maxiter=PRECONDITION_CYCLES, cycle="V")
+
+
 def _cross_matrix(n):
     """[n]_x (..., 3, 3): [n]_x v = n x v."""
     m = np.zeros(n.shape[:-1] + (3, 3))
@@ -600,24 +643,15 @@ class LubricationOperator:
     x = (U.ravel(), W.ravel()); F_lub, T_lub = -matrix @ x."""
 
     def __init__(self, positions, radii, lengths, walls, mu=1.0, correction=None):
-        from scipy.spatial import cKDTree
-
         radii = np.asarray(radii, dtype=float)
         self.mu = float(mu)
         n = self.n = radii.size
         corr = correction or Correction()
-        a_max = float(radii.max()) if radii.size else 1.0
-        species = (radii < a_max * (1 - 1e-9)).astype(np.int64)    # 0 large, 1 small
-        if species.any() and corr.lam == 1.0:
-            raise ValueError("lubrication: unequal radii need the bidisperse table (Correction.for_radii); "
-                             "allowed: a Correction made for these radii")
+        a_max, species = species_of(radii, corr)
         pos = np.asarray(positions, dtype=float)
         lengths = np.asarray(lengths, dtype=float)
         periodic = np.array([True, not walls, True])
-        box = np.where(periodic, lengths, 10.0 * lengths.max() + 10.0)
-        tree = cKDTree(np.where(periodic, pos % np.where(periodic, lengths, np.inf), pos), boxsize=box)
-        pairs = tree.query_pairs((2.0 + GAP_CUT) * a_max, output_type="ndarray").astype(np.int64).reshape(-1, 2)
-        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]          # sorted by (i, j), i < j
+        pairs = candidate_pairs(pos, a_max, lengths, walls)
         d = pos[pairs[:, 0]] - pos[pairs[:, 1]]
         for k in range(3):
             if periodic[k]:
@@ -777,25 +811,13 @@ class LubricationOperator:
 
         (A sparse LU of the same matrix fills in: 98 s at N = 6875 from a dense start.) Returns a
         callable y -> P y on flat (6N,) NumPy vectors."""
-        import scipy.sparse as sp
-
         kind = preconditioner_kind(kind)
         if kind == "none":
             return lambda y: y
         if kind == "chebyshev":
             model, d, scaled, lo, hi, degree = self.chebyshev_parts()
             return lambda y: d * chebyshev_solve(scaled.dot, d * (model @ y), lo, hi, degree)
-        import pyamg
-
-        model, full, _ = self.near_field()
-        model, full = model.tocsr(), full.tocsr()
-        d = 1.0 / np.sqrt(full.diagonal())
-        # 'local' (Gershgorin) weighting of the prolongation smoother: pyamg's default estimates a
-        # spectral radius from a random vector, which would make runs differ in the last bits
-        ml = pyamg.smoothed_aggregation_solver((sp.diags(d) @ full @ sp.diags(d)).tocsr(), symmetry="symmetric",
-                                               smooth=("jacobi", {"weighting": "local"}), max_coarse=500)
-        zero = np.zeros(full.shape[0])
-        return lambda y: d * ml.solve(d * (model @ y), x0=zero, tol=1e-300, maxiter=PRECONDITION_CYCLES, cycle="V")
+        return multigrid_preconditioner(*self.near_field()[:2])
 
     @property
     def active(self):

@@ -162,7 +162,7 @@ class Mobility:
         self.lubrication = bool(lubrication)
         self.lubrication_tol = float(lubrication_tol)
         self.lubrication_preconditioner = preconditioner_kind(lubrication_preconditioner)
-        self._lub_correction = None
+        self._lub_correction = self._lub_device_correction = None
         grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         if self.lubrication:
             from .lubrication import Correction
@@ -306,9 +306,19 @@ class Mobility:
         from .lubrication import LubricationOperator, preconditioner_kind
 
         t_setup = time.perf_counter()
-        op = LubricationOperator(positions, self.radii, self.box.lengths, self.box.walls, self.mu,
-                                 self._lub_correction)
         n = self.n
+        kind = preconditioner_kind(self.lubrication_preconditioner)
+        if self._torch is not None:
+            # assembled and applied on the backend's device (particles.torch_lubrication)
+            from .torch_lubrication import DeviceCorrection, TorchLubrication
+
+            if self._lub_device_correction is None:
+                self._lub_device_correction = DeviceCorrection(self._lub_correction, self._torch.device)
+            op = TorchLubrication(positions, self.radii, self.box.lengths, self.box.walls, self.mu,
+                                  self._lub_device_correction, self._torch.device, kind)
+        else:
+            op = LubricationOperator(positions, self.radii, self.box.lengths, self.box.walls, self.mu,
+                                     self._lub_correction)
         forces = np.asarray(forces, dtype=np.float64).reshape(n, 3)
         torques = np.zeros((n, 3)) if torques is None else np.asarray(torques, dtype=np.float64).reshape(n, 3)
         if not op.active:
@@ -318,12 +328,8 @@ class Mobility:
             res.lubrication_stress = np.zeros((n, 3, 3))
             return res
         # right preconditioning, (A P) y = x0, x = P y: GMRES then measures the true residual
-        kind = preconditioner_kind(self.lubrication_preconditioner)
         if self._torch is not None:
-            from .torch_effects import TorchLubrication
-
-            device = TorchLubrication(op, self._torch.device, kind)
-            resistance, apply_precond = device.resistance, device.precondition
+            resistance, apply_precond = op.resistance, op.precondition
         else:
             resistance, apply_precond = op.matrix.dot, op.preconditioner(kind)
         # the whole coupled solve's cost split: every FCM solve's phases, plus the lubrication's own

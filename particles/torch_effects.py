@@ -27,8 +27,7 @@ import numpy as np
 
 from .contact import R_REF_FACTOR
 
-__all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "TorchLubrication", "device_effects",
-           "imex_newton_torch"]
+__all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "device_effects", "imex_newton_torch"]
 
 
 def _torch():
@@ -321,57 +320,3 @@ def imex_newton_torch(effects, pos, rhs, alpha, h, radii, tol, newton_max, cg_ma
         lambda stiff: (rhs + h * stiff.forces / drag[:, None]) / alpha,
         lambda d, stiff: _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta),
         tol, newton_max)
-
-
-def csr_to_torch(m, device):
-    """A scipy CSR matrix as a float64 torch sparse CSR tensor on ``device``."""
-    import warnings
-
-    torch = _torch()
-    m = m.tocsr()
-    with warnings.catch_warnings():        # torch's "sparse CSR support is in beta" notice
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.sparse_csr_tensor(torch.as_tensor(m.indptr, dtype=torch.int64, device=device),
-                                       torch.as_tensor(m.indices, dtype=torch.int64, device=device),
-                                       torch.as_tensor(m.data, dtype=torch.float64, device=device),
-                                       size=m.shape)
-
-
-class TorchLubrication:
-    """The lubrication side of a ``backend="torch"`` coupled solve on the device: the resistance
-    R_lub (the LubricationOperator's sparse matrix) and the preconditioner P = (R~ + R_lub)^-1 R~,
-    uploaded once per solve (a sparse CSR each, float64 also with ``precision = "float32"``, as the
-    GMRES tolerance asks). The "chebyshev" preconditioner runs as sparse products on the device
-    (particles.lubrication.chebyshev_solve, the same polynomial as on the host); "multigrid" has no
-    device form and stays on the host (pyamg). The GMRES itself keeps its Krylov vectors on the
-    host: per iteration one (6N,) vector goes each way, beside the FCM solve's (N, 3) arrays.
-    Both callables take and return flat float64 NumPy vectors."""
-
-    def __init__(self, op, device, kind="chebyshev"):
-        from .lubrication import preconditioner_kind
-
-        torch = _torch()
-        self.device = device
-        self._matrix = csr_to_torch(op.matrix, device)
-        if preconditioner_kind(kind) == "chebyshev":
-            model, d, scaled, self._lo, self._hi, self._degree = op.chebyshev_parts()
-            self._model, self._scaled = csr_to_torch(model, device), csr_to_torch(scaled, device)
-            self._d = torch.as_tensor(d, dtype=torch.float64, device=device)
-            self.precondition = self._chebyshev
-        else:
-            self.precondition = op.preconditioner(kind)
-
-    def _up(self, x):
-        return _torch().as_tensor(np.ascontiguousarray(x, dtype=np.float64), device=self.device)
-
-    def resistance(self, x):
-        """R_lub x (so F_lub, T_lub = -R_lub x)."""
-        return (self._matrix @ self._up(x)).cpu().numpy()
-
-    def _chebyshev(self, y):
-        from .lubrication import chebyshev_solve
-
-        scaled = self._scaled
-        b = self._d * (self._model @ self._up(y))
-        x = chebyshev_solve(lambda v: scaled @ v, b, self._lo, self._hi, self._degree)
-        return (self._d * x).cpu().numpy()
