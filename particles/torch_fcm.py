@@ -141,9 +141,12 @@ def check_memory(need, free, device):
                            "precision 'float32', or device 'cpu'")
 
 
-def preflight(box, radii, grid_spacing=None, support=4.0, device="cpu", precision="float64", chunk=None):
+def preflight(box, radii, grid_spacing=None, support=4.0, device="cpu", precision="float64", chunk=None,
+              lubrication=False):
     """Check, before anything is allocated or written, that a torch-backend Mobility of these
-    arguments can run on ``device``: the device exists and has the memory (one-line BackendError)."""
+    arguments can run on ``device``: the device exists and has the memory (one-line BackendError);
+    with ``lubrication`` also for the lubrication operator at PLANNED_PAIRS_PER_SPHERE pairs per
+    sphere (particles.torch_lubrication; each step checks its actual pairs again)."""
     from .mobility import Mobility
     from .stokes import StokesGrid
 
@@ -152,7 +155,14 @@ def preflight(box, radii, grid_spacing=None, support=4.0, device="cpu", precisio
     spacing, rmax = Mobility._grid_setup(radii, grid_spacing, float(support))
     g = StokesGrid(box, spacing, rmax)
     half = int(max(np.ceil(rmax / h - 1e-12) for h in g.spacing))
-    check_memory(memory_estimate(g, radii.size, 2 * half + 1, precision, dev.type, chunk), device_free_bytes(dev), dev)
+    need = memory_estimate(g, radii.size, 2 * half + 1, precision, dev.type, chunk)
+    free = device_free_bytes(dev)
+    check_memory(need, free, dev)
+    if lubrication:
+        from .torch_lubrication import PLANNED_PAIRS_PER_SPHERE, check_lubrication_memory
+
+        check_lubrication_memory(radii.size, PLANNED_PAIRS_PER_SPHERE * radii.size, dev,
+                                 None if free is None else max(free - need, 0))
 
 
 class TorchFCM:

@@ -33,7 +33,16 @@ from .lubrication import (GAP_CUT, GAP_MIN, GAP_TAPER, PRECONDITION_ACCURACY, TA
                           chebyshev_degree, chebyshev_solve, multigrid_preconditioner, preconditioner_kind,
                           species_of)
 
-__all__ = ["DeviceSplines", "DeviceCorrection", "TorchLubrication", "psd2"]
+__all__ = ["DeviceSplines", "DeviceCorrection", "TorchLubrication", "psd2", "lubrication_bytes"]
+
+#: Device bytes the operator holds at its peak per lubricated pair: the pair blocks of R_lub and R~
+#: with their temporaries, the CSR values of R_lub, R~, R~ + R_lub and the scaled matrix, and the
+#: pattern's index arrays (measured: 10.9 KiB peak per pair on the CPU at N = 6875 from a dense
+#: start; the rest is margin for CUDA's caching allocator).
+BYTES_PER_PAIR = 16 * 1024
+#: Pairs per sphere a run plans for before it starts (the dense random start at phi_B = 0.4 has
+#: 5.1 per sphere within the candidate range; twice that covers denser plugs).
+PLANNED_PAIRS_PER_SPHERE = 10
 
 
 def _torch():
@@ -80,6 +89,26 @@ def psd2(m):
     proj = (sym - l2[..., None, None] * eye) / torch.where(rad > 0, 2.0 * rad, 1.0)[..., None, None]
     out = torch.where((l1 <= 0)[..., None, None], torch.zeros_like(sym), l1[..., None, None] * proj)
     return torch.where((l2 >= 0)[..., None, None], sym, out)
+
+
+def lubrication_bytes(n, pairs):
+    """Peak device bytes of the operator of ``n`` spheres and ``pairs`` candidate pairs."""
+    return int(pairs * BYTES_PER_PAIR + n * 6 * 9 * 8 * 8)
+
+
+def check_lubrication_memory(n, pairs, device, free=None):
+    """One-line BackendError when the operator of ``n`` spheres and ``pairs`` pairs would not fit in
+    the free memory of a CUDA device (nothing is checked on the CPU, as for the FCM solve)."""
+    from .torch_fcm import MEMORY_FRACTION, device_free_bytes
+
+    free = device_free_bytes(device) if free is None else free
+    need = lubrication_bytes(n, pairs)
+    if free is not None and need > MEMORY_FRACTION * free:
+        from .errors import BackendError
+
+        raise BackendError(f"device {device}: the lubrication operator of {n} spheres and {pairs} close pairs needs "
+                           f"about {need / 2**30:.2f} GiB, {free / 2**30:.2f} GiB are free; allowed: a smaller "
+                           "box, backend 'numba', or device 'cpu'")
 
 
 def _taper(g):
@@ -187,15 +216,31 @@ class TorchLubrication:
     def __init__(self, positions, radii, lengths, walls, mu, correction, device, kind="chebyshev",
                  accuracy=PRECONDITION_ACCURACY):
         torch = _torch()
+        device = torch.device(device)
         dc = correction if isinstance(correction, DeviceCorrection) else DeviceCorrection(correction, device)
         self.device, self.mu = device, float(mu)
-        f64 = dict(dtype=torch.float64, device=device)
         radii_np = np.asarray(radii, dtype=float)
         n = self.n = radii_np.size
         a_max, species_np = species_of(radii_np, dc.correction)
         pos_np = np.asarray(positions, dtype=float).reshape(n, 3)
         lengths = np.asarray(lengths, dtype=float)
-        pairs = torch.as_tensor(candidate_pairs(pos_np, a_max, lengths, walls), device=device)
+        pairs_np = candidate_pairs(pos_np, a_max, lengths, walls)
+        check_lubrication_memory(n, len(pairs_np), device)
+        try:
+            self._build(pos_np, radii_np, species_np, pairs_np, lengths, walls, dc, kind, accuracy)
+        except torch.cuda.OutOfMemoryError:
+            from .errors import BackendError
+            from .torch_fcm import device_free_bytes
+
+            free = device_free_bytes(device)
+            raise BackendError(f"device {device}: out of memory in the lubrication operator ({free / 2**30:.2f} GiB "
+                               "free now); allowed: a smaller box, backend 'numba', or device 'cpu'") from None
+
+    def _build(self, pos_np, radii_np, species_np, pairs_np, lengths, walls, dc, kind, accuracy):
+        torch = _torch()
+        device, n = self.device, self.n
+        f64 = dict(dtype=torch.float64, device=device)
+        pairs = torch.as_tensor(pairs_np, device=device)
         pos, radii = torch.as_tensor(pos_np, **f64), torch.as_tensor(radii_np, **f64)
         species = torch.as_tensor(species_np, device=device)
         i, j = pairs[:, 0], pairs[:, 1]

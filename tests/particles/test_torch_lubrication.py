@@ -193,3 +193,29 @@ def test_lubricated_solve_matches_numba(walls, bidisperse, device):
     for field in ("velocities", "rotations", "stresslets", "lubrication_stress", "lubrication_forces"):
         assert rel(getattr(b, field), getattr(a, field)) < 1e-10, field
     assert math.isfinite(b.timings["lubrication_setup"])
+
+
+def test_too_little_device_memory_is_one_line_before_allocation(monkeypatch):
+    """The operator's memory is checked against the device's free memory before anything is
+    allocated there: per solve with the actual pairs (TorchLubrication), and before a run with
+    PLANNED_PAIRS_PER_SPHERE pairs per sphere (preflight with lubrication); the free-memory query is
+    replaced, as if the CPU were a small GPU."""
+    import particles.torch_fcm as T
+    from particles import Box, Mobility
+    from particles.errors import BackendError
+
+    pos, radii, lengths = dense_start(True, True)
+    corr = Correction.for_radii(radii, 1.0 / 3.0)
+    monkeypatch.setattr(T, "device_free_bytes", lambda device: 1 << 20)
+    with pytest.raises(BackendError, match=rf"lubrication operator of {len(radii)} spheres and \d+ close pairs "
+                                           r"needs about 0\.\d\d GiB, 0\.00 GiB are free; allowed: a smaller box") as err:
+        TorchLubrication(pos, radii, lengths, True, 1.0, corr, "cpu")
+    assert "\n" not in str(err.value)
+    box = Box(20.0, 20.0, 20.0)
+    radii = np.ones(1500)
+    g = Mobility(box, radii[:4], grid_spacing=1 / 3, backend="numba").grid
+    need = T.memory_estimate(g, radii.size, 13, "float64")
+    monkeypatch.setattr(T, "device_free_bytes", lambda device: int(need / T.MEMORY_FRACTION) + (16 << 20))
+    T.preflight(box, radii, 1 / 3, device="cpu")                       # the FCM alone fits
+    with pytest.raises(BackendError, match=r"lubrication operator of 1500 spheres and 15000 close pairs"):
+        T.preflight(box, radii, 1 / 3, device="cpu", lubrication=True)
