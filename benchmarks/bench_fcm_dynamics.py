@@ -80,7 +80,7 @@ def geometry(n):
 
 
 def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=default_mobility,
-            preconditioner="chebyshev"):
+            preconditioner="chebyshev", warm_inner=True):
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
     if lubrication:
@@ -91,6 +91,7 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
     stepper = Stepper(cfg, comp.radii, mobility(cfg, comp.radii))
     if hasattr(stepper.mobility, "lubrication_preconditioner"):
         stepper.mobility.lubrication_preconditioner = preconditioner
+        stepper.mobility.lubrication_warm_start = warm_inner
     state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
     ev = stepper.evaluate(state.positions)
     for _ in range(2):
@@ -335,11 +336,13 @@ def run_lubrication(sizes, argv):
     """Particle-steps/s with and without the lubrication effect (stresslets on), same start, for
     each preconditioner of the coupled solve, with the lubricated step's cost split."""
     rows = []
-    kinds = ("none", "multigrid", "chebyshev")
+    kinds = {"none": ("none", True), "multigrid": ("multigrid", True), "chebyshev": ("chebyshev", True),
+             "chebyshev, cold inner CG": ("chebyshev", False)}
     for n in sizes:
         steps = 5 if n <= 1000 else 1
         a = measure(n, True, steps)
-        lub = {k: measure(n, True, steps, lubrication=True, preconditioner=k) for k in kinds}
+        lub = {k: measure(n, True, steps, lubrication=True, preconditioner=pc, warm_inner=warm)
+               for k, (pc, warm) in kinds.items()}
         rows.append((a, lub))
         print(f"N={a['n']:5d} without {a['rate']:9.1f} " + " ".join(
             f"{k} {r['rate']:9.1f} (GMRES {r['gmres']:.1f}, setup {r['split']['lubrication_setup']:.3f} s, "
@@ -355,7 +358,10 @@ def run_lubrication(sizes, argv):
              "FCM solves (asked to the stresslet CG's tolerance), right-preconditioned by the near-field model "
              "(free draining plus FCM's own tabulated resistance of each lubricated pair and wall in the corrected "
              "modes) inverted by eight multigrid V-cycles ('multigrid') or by the Chebyshev polynomial "
-             "('chebyshev', the default), or not preconditioned ('none'). Seconds per step: 'setup' builds the "
+             "('chebyshev', the default), or not preconditioned ('none'). Each GMRES iteration's stresslet CG starts "
+             "from the same iteration's stresslets of the previous step and stops at 0.1 x its tolerance (the "
+             "default lubrication_warm_start), except in the 'cold inner CG' row (from zero at the tolerance, the "
+             "code before 2026-12-24). Seconds per step: 'setup' builds the "
              "lubrication operator and the preconditioner, 'precond.' applies it, 'FCM' is the mobility solves "
              f"(stresslet CGs). {time.strftime('%Y-%m-%d %H:%M')}, {machine()}.", "",
              "| N | grid | preconditioner | particle-steps/s | GMRES it/step | setup [s] | precond. [s] | FCM [s] "

@@ -207,7 +207,8 @@ def check_run_backend(config, radii=None):
             radii = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind, config.lam,
                                 config.beta).radii
         preflight(particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls), radii,
-                  config.grid_spacing, device=config.device, precision=config.precision)
+                  config.grid_spacing, device=config.device, precision=config.precision,
+                  lubrication="lubrication" in config.effects)
 
 
 def backend_label(config):
@@ -693,6 +694,9 @@ def _checkpoint(path, state, stepper, comp, config):
         arrays["nlist_reference"] = nlist.reference
     if stepper.guess_used is not None:
         arrays["stresslet_guess"] = stepper.guess_used
+    lub_guesses = getattr(stepper.mobility, "lubrication_guesses_used", None)
+    if lub_guesses:                       # the lubrication GMRES's inner warm starts of that solve
+        arrays["lubrication_guess"] = np.stack(lub_guesses)
     scalars = dict(step=state.step, time=state.time, strain=state.strain,
                    dt_prev=state.dt_prev, next_output=state.next_output,
                    next_checkpoint=state.next_checkpoint, frames=state.frames,
@@ -789,6 +793,12 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         stepper.nlist.build(arrays["nlist_reference"])
     if resumed and "stresslet_guess" in arrays:
         stepper.guess = arrays["stresslet_guess"]
+    if resumed and "lubrication_guess" in arrays and hasattr(mobility, "lubrication_guesses"):
+        lg = np.asarray(arrays["lubrication_guess"])
+        if lg.ndim != 4 or lg.shape[1:] != (comp.n, 3, 3):
+            raise RunError(f"{ckpt_path}: lubrication_guess of shape {lg.shape}; allowed: (k, {comp.n}, 3, 3), the "
+                           "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)")
+        mobility.lubrication_guesses = list(lg)
     parameters = dict(config=params, composition=comp.report(),
                       n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
     if resumed and not (traj_path.is_file() and h5py.is_hdf5(traj_path)):

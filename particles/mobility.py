@@ -65,6 +65,17 @@ class FluidField:
     u: np.ndarray
 
 
+#: With ``lubrication_warm_start``, the lubrication GMRES's inner stresslet CG solves start from the
+#: stresslets of the same GMRES iteration of the previous coupled solve and stop at this fraction
+#: of ``tol``: a finer inner solve, so that GMRES sees as consistent an operator as from cold starts
+#: (at the plain ``tol`` the warm starts raised GMRES from 4 to 7 iterations per step), in fewer CG
+#: iterations than from zero.
+LUBRICATION_WARM_TOL = 0.1
+#: A warm start whose residual is above this fraction of the right-hand side's is dropped: that
+#: solve starts from zero at ``tol`` (one Stokes solve spent on the start).
+LUBRICATION_WARM_USEFUL = 0.5
+
+
 @dataclass
 class MobilityResult:
     """Outcome of :meth:`Mobility.solve` (units: a, mu, force).
@@ -125,6 +136,10 @@ class Mobility:
     lubrication_preconditioner : "chebyshev" (default; a polynomial in the sparse near-field
         matrix, on the backend's device), "multigrid" (pyamg V-cycles, host) or "none"; True and
         False mean "chebyshev" and "none".
+    lubrication_warm_start : with stresslets, start each GMRES iteration's stresslet CG from the
+        stresslets of the same iteration of the previous coupled solve (``lubrication_guesses``;
+        ``lubrication_guesses_used`` are those the last solve started from, which a checkpoint
+        keeps), at LUBRICATION_WARM_TOL times ``tol``; False: every inner CG from zero.
     backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
         spreading, Stokes solve and interpolation as torch operations, on ``device``).
     device : "cpu", "cuda" or "cuda:N" (torch backend only).
@@ -136,7 +151,8 @@ class Mobility:
                  tol: float = 1e-2, mu: float = 1.0, support: float = 4.0, max_iter: int = 200,
                  threads: int | None = None, planner: str = "FFTW_MEASURE", lubrication: bool = False,
                  lubrication_tol: float = 1e-8, backend: str = "numba", device: str = "cpu",
-                 precision: str = "float64", lubrication_preconditioner: str | bool = "chebyshev"):
+                 precision: str = "float64", lubrication_preconditioner: str | bool = "chebyshev",
+                 lubrication_warm_start: bool = True):
         from .lubrication import preconditioner_kind
         from .torch_fcm import check_backend
 
@@ -163,6 +179,8 @@ class Mobility:
         self.lubrication_tol = float(lubrication_tol)
         self.lubrication_preconditioner = preconditioner_kind(lubrication_preconditioner)
         self._lub_correction = self._lub_device_correction = None
+        self.lubrication_warm_start = bool(lubrication_warm_start)
+        self.lubrication_guesses, self.lubrication_guesses_used = [], []
         grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         if self.lubrication:
             from .lubrication import Correction
@@ -353,11 +371,23 @@ class Mobility:
         x0 = np.concatenate([first.velocities.ravel(), first.rotations.ravel()])
         count = [0]
 
+        # the inner solves start from the same iteration's stresslets of the previous coupled solve
+        guesses = self.lubrication_guesses if self.stresslets and self.lubrication_warm_start else []
+        self.lubrication_guesses_used, kept = list(guesses), []
+        warm_tol = LUBRICATION_WARM_TOL * self.tol
+        if self.precision == "float32":               # no finer than float32 reaches
+            from .torch_fcm import FLOAT32_TOL_FLOOR
+
+            warm_tol = max(warm_tol, FLOAT32_TOL_FLOOR)
+
         def matvec(x):
+            k = count[0]
             count[0] += 1
             ft = -resistance(x)
+            guess = guesses[k] if k < len(guesses) else None
             r = solve(positions, ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3), (0.0, 0.0, 0.0),
-                      rotations=True)
+                      False, guess, rotations=True, warm_tol=None if guess is None else warm_tol)
+            kept.append(r.stresslets)
             return x - np.concatenate([r.velocities.ravel(), r.rotations.ravel()])
 
         a = LinearOperator((6 * n, 6 * n), matvec=lambda y: matvec(precond(y)), dtype=np.float64)
@@ -365,6 +395,7 @@ class Mobility:
         rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
         y, info = gmres(a, x0, x0=x0, rtol=rtol, atol=0.0, restart=min(6 * n, 40), maxiter=3)
         x = precond(y)
+        self.lubrication_guesses = list(kept)
         if info != 0:
             import warnings
 
@@ -386,7 +417,7 @@ class Mobility:
         return res
 
     def _solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
-               stresslet_guess=None, rotations: bool = True) -> MobilityResult:
+               stresslet_guess=None, rotations: bool = True, warm_tol=None) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles.
 
         positions, forces, torques: (N, 3); body_force: uniform force density on the fluid
@@ -394,7 +425,9 @@ class Mobility:
         velocity; stresslet_guess: (N, 3, 3) initial CG iterate (e.g. the previous step's);
         rotations=False: the caller needs no rotation rates, the result's ``rotations`` and
         ``strain_rates`` are None, and without stresslets the velocity gradient is not
-        interpolated (V alone costs about a third of V and grad V).
+        interpolated (V alone costs about a third of V and grad V); warm_tol: with a guess, the CG
+        tolerance when the guess is useful (residual at most LUBRICATION_WARM_USEFUL of the
+        right-hand side; otherwise the CG starts from zero at ``tol``).
         """
         nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
         self._timings = {}
@@ -413,7 +446,7 @@ class Mobility:
         s = np.zeros((self.n, 5))
         iters, resid = 0, 0.0
         if self.stresslets:
-            s, dv, dgrad, dwall, iters, resid = self._stresslet_cg(self._strain_coords(grad), stresslet_guess)
+            s, dv, dgrad, dwall, iters, resid = self._stresslet_cg(self._strain_coords(grad), stresslet_guess, warm_tol)
             v = v + dv
             grad = grad + dgrad
             wall = wall + dwall
@@ -448,8 +481,9 @@ class Mobility:
         v, grad, wall = self._stokes(np.zeros((self.n, 3)), dip, np.zeros(3))
         return -self._strain_coords(grad), v, grad, wall
 
-    def _stresslet_cg(self, e0, guess):
-        """Preconditioned CG for A s = e0 with A s = -E(s); returns s and the accumulated flow."""
+    def _stresslet_cg(self, e0, guess, warm_tol=None):
+        """Preconditioned CG for A s = e0 with A s = -E(s); returns s and the accumulated flow.
+        With ``warm_tol`` the guess is kept only if useful (see _solve), and then sets the tolerance."""
         t = time.perf_counter()
         n = self.n
         x = np.zeros((n, 5))
@@ -460,10 +494,17 @@ class Mobility:
         if bnorm == 0.0:
             return x, dv, dgrad, dwall, 0, 0.0
         r = e0.copy()
+        tol = self.tol
         if guess is not None:
             x = self._strain_coords(np.asarray(guess, dtype=np.float64).reshape(n, 3, 3))
             ax, dv, dgrad, dwall = self._apply(x)
             r = e0 - ax
+            if warm_tol is not None:
+                if math.sqrt(_dot(r, r)) <= LUBRICATION_WARM_USEFUL * bnorm:
+                    tol = warm_tol
+                else:                              # a start worse than half of zero's: from zero
+                    x, r = np.zeros((n, 5)), e0.copy()
+                    dv, dgrad, dwall = np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((2, 3))
         precond = self._precond[:, None]
         z = precond * r
         p = z.copy()
@@ -471,7 +512,7 @@ class Mobility:
         resid = math.sqrt(_dot(r, r)) / bnorm
         it = 0
         self._tick("cg", t)
-        while resid > self.tol and it < self.max_iter:
+        while resid > tol and it < self.max_iter:
             ap, vp, gp, wp = self._apply(p)
             t = time.perf_counter()
             alpha = rz / _dot(p, ap)
@@ -487,8 +528,8 @@ class Mobility:
             p = z + (rz_new / rz) * p
             rz = rz_new
             self._tick("cg", t)
-        if resid > self.tol:
+        if resid > tol:
             warnings.warn(ConvergenceWarning(
                 f"stresslet CG stopped after {it} iterations (max_iter) at relative residual {resid:.3g}, "
-                f"above tol {self.tol:g}"), stacklevel=3)
+                f"above tol {tol:g}"), stacklevel=3)
         return x, dv, dgrad, dwall, it, float(resid)

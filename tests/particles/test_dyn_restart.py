@@ -112,3 +112,26 @@ def test_mdanalysis_reads_the_trajectory(tmp_path):
         np.testing.assert_allclose(ts.dimensions, [*ours["edges"], 90, 90, 90])
         assert ts.time == pytest.approx(ours["time"][k])
     r.close()
+
+
+def test_resume_is_bitwise_with_lubrication(tmp_path):
+    """With the lubrication effect the checkpoint also keeps the inner warm starts of the coupled
+    solve (lubrication_guess), so a resumed run is the uninterrupted one bit for bit; a checkpoint
+    whose lubrication_guess has the wrong shape is a one-line error naming the allowed shape."""
+    cfg = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, phi_B=0.3, dt=2e-3, strain=1.0, output_every=2e-4,
+                    checkpoint_every=5e-4, inflation_steps=2, planner="estimate",
+                    effects=("walls", "contact", "stresslets", "lubrication"))
+    simulate(cfg, tmp_path / "a", steps=14, progress=False)
+    simulate(cfg, tmp_path / "b", steps=7, progress=False)
+    arrays, _, _ = read_checkpoint(tmp_path / "b" / "checkpoint.h5")
+    n = arrays["positions"].shape[0]
+    assert arrays["lubrication_guess"].shape[1:] == (n, 3, 3) and arrays["lubrication_guess"].shape[0] >= 3
+    simulate(cfg, tmp_path / "b", steps=14, progress=False)
+    assert_same_trajectory(tmp_path / "a", tmp_path / "b")
+    with h5py.File(tmp_path / "a" / "checkpoint.h5", "r+") as f:
+        del f["lubrication_guess"]
+        f["lubrication_guess"] = np.zeros((3, n + 1, 3, 3))
+    from particles.dynamics import RunError
+
+    with pytest.raises(RunError, match=rf"lubrication_guess of shape \(3, {n + 1}, 3, 3\); allowed: \(k, {n}, 3, 3\)"):
+        simulate(cfg, tmp_path / "a", steps=20, progress=False)

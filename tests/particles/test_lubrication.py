@@ -363,3 +363,52 @@ def test_unknown_preconditioner_is_refused_in_one_line():
         Mobility(Box(10.0, 10.0, 10.0), np.ones(3), lubrication=True, lubrication_preconditioner="ilu",
                  planner="FFTW_ESTIMATE")
     assert "\n" not in str(err.value)
+
+
+def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
+    """lubrication_warm_start (the default): each coupled solve starts every GMRES iteration's
+    stresslet CG from the previous solve's and stops at LUBRICATION_WARM_TOL x tol. Four solves
+    along a trajectory (a dense random start moved by 4e-3 x the velocities after each, as steps
+    of dt = 4e-3 do, the outer CG warm-started as in the dynamics), tolerances 1e-2 as there;
+    at the fourth, against cold inner starts: the same GMRES iterations, at most 0.7 of the Stokes
+    solves (measured 15 against 27), and velocities no further from a reference at 1e-8 than
+    the cold ones' (times 1.5). A start worse than zero's is dropped: the same answer, bit for bit,
+    as from cold."""
+    from particles.initial import composition, random_start
+
+    comp = composition(8.0, 8.0, 8.0, 0.4, "monodisperse", 1.0, 0.5)
+    start = random_start(comp, np.array([8.0, 8.0, 8.0]), True, seed=3)
+    f = np.random.default_rng(0).normal(size=(comp.n, 3))
+    kw = dict(grid_spacing=1 / 3, stresslets=True, lubrication=True, planner="FFTW_ESTIMATE")
+    body = (0.0, 0.0, 0.0288)
+
+    def run(warm, steps=4):
+        mob = Mobility(Box(8.0, 8.0, 8.0), comp.radii, tol=1e-2, lubrication_tol=1e-2, lubrication_warm_start=warm,
+                       **kw)
+        calls = [0]
+        apply = mob._apply
+        mob._apply = lambda x: (calls.__setitem__(0, calls[0] + 1), apply(x))[1]
+        pos, guess = start.copy(), None
+        for k in range(steps):
+            calls[0] = 0
+            res = mob.solve(pos, f, body_force=body, stresslet_guess=guess)
+            if k < steps - 1:
+                pos, guess = pos + 4e-3 * res.velocities, res.stresslets
+        return mob, res, calls[0], pos, guess
+
+    mob, warm, n_warm, pos, guess = run(True)
+    _, cold, n_cold, pos_cold, _ = run(False)
+    assert np.abs(pos - pos_cold).max() < 1e-3
+    assert len(mob.lubrication_guesses_used) == warm.lubrication_iterations >= 4       # one per matvec
+    assert warm.lubrication_iterations == cold.lubrication_iterations
+    assert n_warm <= 0.7 * n_cold
+    ref = Mobility(Box(8.0, 8.0, 8.0), comp.radii, tol=1e-8, lubrication_tol=1e-8, lubrication_warm_start=False,
+                   **kw).solve(pos, f, body_force=body)
+    err = lambda r: np.abs(r.velocities - ref.velocities).max() / np.abs(ref.velocities).max()  # noqa: E731
+    cold_here = Mobility(Box(8.0, 8.0, 8.0), comp.radii, tol=1e-2, lubrication_tol=1e-2,
+                         lubrication_warm_start=False, **kw)
+    plain = cold_here.solve(pos, f, body_force=body, stresslet_guess=guess)
+    assert err(warm) <= 1.5 * err(plain) and err(plain) < 5e-2
+    mob.lubrication_guesses = [1e3 * g for g in mob.lubrication_guesses_used]      # useless starts
+    dropped = mob.solve(pos, f, body_force=body, stresslet_guess=guess)
+    assert np.array_equal(dropped.velocities, plain.velocities)
