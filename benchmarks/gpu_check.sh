@@ -5,8 +5,9 @@
 #     bash benchmarks/gpu_check.sh --fetch      # pyfftw wheel for the GPU image's Python into .device_wheels/
 #
 # then run there (the device tool: command "bash benchmarks/gpu_check.sh", carry [".device_wheels"],
-# timeout_s 560). Results land in $OUT (default out/gpu_check): nvidia_smi.txt, parity.txt,
-# lubrication_device.md, backends_gpu.md / .json, bench_log.txt. The GPU image has torch, numba,
+# timeout_s 590; the three steps are capped at 200 + 90 + 270 s). Results land in $OUT (default
+# out/gpu_check): nvidia_smi.txt, parity.txt, lubrication_device.md, backends_gpu.md / .json,
+# bench_log.txt. The GPU image has torch, numba,
 # numpy, scipy, h5py and pytest; it lacks pyfftw (the numba backend's FFTs), which comes from the
 # carried wheel.
 set -uo pipefail
@@ -35,11 +36,12 @@ cat "$OUT/nvidia_smi.txt"
 timeout 200 $PY -m pytest -q -p no:cacheprovider tests/particles/test_torch_backend.py tests/particles/test_torch_effects.py \
     tests/particles/test_torch_lubrication.py -rA > "$OUT/parity.txt" 2>&1
 echo "parity tests exit $?"; tail -3 "$OUT/parity.txt"
-# 2. the lubrication operator: assembly and application, host vs torch-CPU vs torch-CUDA: under a minute
-timeout 60 $PY benchmarks/bench_lubrication_device.py --sizes 1000 6875 27500 --repeat 2 \
+# 2. the lubrication operator: assembly and application, host vs torch-CPU vs torch-CUDA (52 s without the
+#    CUDA rows on the 2-core CPU of 2026-12-24)
+timeout 90 $PY benchmarks/bench_lubrication_device.py --sizes 1000 6875 27500 --repeat 2 \
     --out "$OUT/lubrication_device.md" > "$OUT/lubrication_log.txt" 2>&1
 echo "lubrication benchmark exit $?"; cat "$OUT/lubrication_device.md" 2>/dev/null || tail -20 "$OUT/lubrication_log.txt"
 # 3. throughput, numba-CPU vs torch-CPU vs torch-CUDA (f64, f32), N = 300 .. 6875 and 27500 on the GPU
-timeout 290 $PY benchmarks/bench_backends.py --budget 250 --seconds 2 --gpu-large 27500 55000 \
+timeout 270 $PY benchmarks/bench_backends.py --budget 230 --seconds 2 --gpu-large 27500 55000 \
     --out "$OUT/backends_gpu.md" > "$OUT/bench_log.txt" 2>&1
 echo "benchmark exit $?"; cat "$OUT/backends_gpu.md" 2>/dev/null || tail -20 "$OUT/bench_log.txt"
