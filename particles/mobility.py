@@ -136,10 +136,12 @@ class Mobility:
     lubrication_preconditioner : "chebyshev" (default; a polynomial in the sparse near-field
         matrix, on the backend's device), "multigrid" (pyamg V-cycles, host) or "none"; True and
         False mean "chebyshev" and "none".
-    lubrication_warm_start : with stresslets, start each GMRES iteration's stresslet CG from the
-        stresslets of the same iteration of the previous coupled solve (``lubrication_guesses``;
-        ``lubrication_guesses_used`` are those the last solve started from, which a checkpoint
-        keeps), at LUBRICATION_WARM_TOL times ``tol``; False: every inner CG from zero.
+    lubrication_warm_start : with stresslets, start the coupled solve's first stresslet CG (without
+        the lubrication forces) from the previous coupled solve's first, at ``tol``, and each GMRES
+        iteration's from the same iteration's of the previous coupled solve, at LUBRICATION_WARM_TOL
+        times ``tol`` (``lubrication_guesses``, first solve first; ``lubrication_guesses_used`` are
+        those the last solve started from, which a checkpoint keeps); False: the first solve from
+        the caller's ``stresslet_guess``, every inner CG from zero.
     backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
         spreading, Stokes solve and interpolation as torch operations, on ``device``).
     device : "cpu", "cuda" or "cuda:N" (torch backend only).
@@ -340,6 +342,8 @@ class Mobility:
         forces = np.asarray(forces, dtype=np.float64).reshape(n, 3)
         torques = np.zeros((n, 3)) if torques is None else np.asarray(torques, dtype=np.float64).reshape(n, 3)
         if not op.active:
+            # no pair or wall in range: the starts wait for the next coupled solve (and a checkpoint keeps them)
+            self.lubrication_guesses_used = list(self.lubrication_guesses)
             res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
             res.lubrication_forces = np.zeros((n, 3))
             res.lubrication_torques = np.zeros((n, 3))
@@ -366,14 +370,24 @@ class Mobility:
                 time.perf_counter() - t)
             return out
 
-        # unknowns x = (U, W): the tangential modes couple translation and rotation
-        first = solve(positions, forces, torques, body_force, False, stresslet_guess, True)
+        # the solves start from the same solve's stresslets of the previous coupled solve: [0] the
+        # first solve's (without the lubrication forces), then one per GMRES iteration
+        guesses = self.lubrication_guesses if self.stresslets and self.lubrication_warm_start else []
+        self.lubrication_guesses_used = list(guesses)
+        # unknowns x = (U, W): the tangential modes couple translation and rotation. The first solve
+        # from the previous first solve's stresslets at tol (the caller's guess, the previous coupled
+        # answer, is another problem's: 4 CG iterations at N = 6875 from 0.7 of zero's residual); that
+        # start not useful, from the caller's, as without starts
+        if guesses:
+            first = solve(positions, forces, torques, body_force, False, guesses[0], True, warm_tol=self.tol,
+                          fallback_guess=stresslet_guess)
+            guesses = guesses[1:]
+        else:
+            first = solve(positions, forces, torques, body_force, False, stresslet_guess, True)
+        kept = [first.stresslets]
         x0 = np.concatenate([first.velocities.ravel(), first.rotations.ravel()])
         count = [0]
 
-        # the inner solves start from the same iteration's stresslets of the previous coupled solve
-        guesses = self.lubrication_guesses if self.stresslets and self.lubrication_warm_start else []
-        self.lubrication_guesses_used, kept = list(guesses), []
         warm_tol = LUBRICATION_WARM_TOL * self.tol
         if self.precision == "float32":               # no finer than float32 reaches
             from .torch_fcm import FLOAT32_TOL_FLOOR
@@ -417,7 +431,8 @@ class Mobility:
         return res
 
     def _solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
-               stresslet_guess=None, rotations: bool = True, warm_tol=None) -> MobilityResult:
+               stresslet_guess=None, rotations: bool = True, warm_tol=None,
+               fallback_guess=None) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles.
 
         positions, forces, torques: (N, 3); body_force: uniform force density on the fluid
@@ -427,7 +442,7 @@ class Mobility:
         ``strain_rates`` are None, and without stresslets the velocity gradient is not
         interpolated (V alone costs about a third of V and grad V); warm_tol: with a guess, the CG
         tolerance when the guess is useful (residual at most LUBRICATION_WARM_USEFUL of the
-        right-hand side; otherwise the CG starts from zero at ``tol``).
+        right-hand side; otherwise the CG starts from ``fallback_guess`` (zero when None) at ``tol``).
         """
         nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
         self._timings = {}
@@ -446,7 +461,8 @@ class Mobility:
         s = np.zeros((self.n, 5))
         iters, resid = 0, 0.0
         if self.stresslets:
-            s, dv, dgrad, dwall, iters, resid = self._stresslet_cg(self._strain_coords(grad), stresslet_guess, warm_tol)
+            s, dv, dgrad, dwall, iters, resid = self._stresslet_cg(self._strain_coords(grad), stresslet_guess, warm_tol,
+                                                                  fallback_guess)
             v = v + dv
             grad = grad + dgrad
             wall = wall + dwall
@@ -481,9 +497,10 @@ class Mobility:
         v, grad, wall = self._stokes(np.zeros((self.n, 3)), dip, np.zeros(3))
         return -self._strain_coords(grad), v, grad, wall
 
-    def _stresslet_cg(self, e0, guess, warm_tol=None):
+    def _stresslet_cg(self, e0, guess, warm_tol=None, fallback=None):
         """Preconditioned CG for A s = e0 with A s = -E(s); returns s and the accumulated flow.
-        With ``warm_tol`` the guess is kept only if useful (see _solve), and then sets the tolerance."""
+        With ``warm_tol`` the guess is kept only if useful (see _solve), and then sets the tolerance;
+        otherwise the CG starts from ``fallback`` (zero when None) at ``tol``."""
         t = time.perf_counter()
         n = self.n
         x = np.zeros((n, 5))
@@ -502,7 +519,11 @@ class Mobility:
             if warm_tol is not None:
                 if math.sqrt(_dot(r, r)) <= LUBRICATION_WARM_USEFUL * bnorm:
                     tol = warm_tol
-                else:                              # a start worse than half of zero's: from zero
+                elif fallback is not None:         # a start worse than half of zero's: the fallback
+                    x = self._strain_coords(np.asarray(fallback, dtype=np.float64).reshape(n, 3, 3))
+                    ax, dv, dgrad, dwall = self._apply(x)
+                    r = e0 - ax
+                else:                              # ... or zero
                     x, r = np.zeros((n, 5)), e0.copy()
                     dv, dgrad, dwall = np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((2, 3))
         precond = self._precond[:, None]

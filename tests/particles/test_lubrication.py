@@ -366,12 +366,13 @@ def test_unknown_preconditioner_is_refused_in_one_line():
 
 
 def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
-    """lubrication_warm_start (the default): each coupled solve starts every GMRES iteration's
-    stresslet CG from the previous solve's and stops at LUBRICATION_WARM_TOL x tol. Four solves
-    along a trajectory (a dense random start moved by 4e-3 x the velocities after each, as steps
-    of dt = 4e-3 do, the outer CG warm-started as in the dynamics), tolerances 1e-2 as there;
-    at the fourth, against cold inner starts: the same GMRES iterations, at most 0.7 of the Stokes
-    solves (measured 15 against 27), and velocities no further from a reference at 1e-8 than
+    """lubrication_warm_start (the default): each coupled solve starts its first stresslet CG from
+    the previous solve's first, and every GMRES iteration's from the previous solve's and stops at
+    LUBRICATION_WARM_TOL x tol. Four solves along a trajectory (a dense random start moved by 4e-3
+    x the velocities after each, as steps of dt = 4e-3 do, the caller's guess the previous answer as
+    in the dynamics), tolerances 1e-2 as there; at the fourth, against cold starts: the same GMRES
+    iterations, at most half the stresslet Stokes solves (measured 11 against 27; 15 with the first
+    solve from the caller's guess), and velocities no further from a reference at 1e-8 than
     the cold ones' (times 1.5). A start worse than zero's is dropped: the same answer, bit for bit,
     as from cold."""
     from particles.initial import composition, random_start
@@ -399,9 +400,9 @@ def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
     mob, warm, n_warm, pos, guess = run(True)
     _, cold, n_cold, pos_cold, _ = run(False)
     assert np.abs(pos - pos_cold).max() < 1e-3
-    assert len(mob.lubrication_guesses_used) == warm.lubrication_iterations >= 4       # one per matvec
+    assert len(mob.lubrication_guesses_used) == warm.lubrication_iterations + 1 >= 5   # first, one per matvec
     assert warm.lubrication_iterations == cold.lubrication_iterations
-    assert n_warm <= 0.7 * n_cold
+    assert n_warm <= 0.5 * n_cold
     ref = Mobility(Box(8.0, 8.0, 8.0), comp.radii, tol=1e-8, lubrication_tol=1e-8, lubrication_warm_start=False,
                    **kw).solve(pos, f, body_force=body)
     err = lambda r: np.abs(r.velocities - ref.velocities).max() / np.abs(ref.velocities).max()  # noqa: E731
