@@ -413,3 +413,25 @@ def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
     mob.lubrication_guesses = [1e3 * g for g in mob.lubrication_guesses_used]      # useless starts
     dropped = mob.solve(pos, f, body_force=body, stresslet_guess=guess)
     assert np.array_equal(dropped.velocities, plain.velocities)
+
+
+def test_a_solve_without_close_pairs_keeps_the_warm_starts_for_the_next():
+    """A coupled solve with no pair or wall in range solves without GMRES and leaves the starts
+    alone: ``lubrication_guesses_used`` (what a checkpoint keeps) are then the starts the next
+    coupled solve will use, the first solve's first and one per GMRES iteration."""
+    mob = Mobility(Box(8.0, 8.0, 8.0), np.ones(2), grid_spacing=1 / 3, stresslets=True, lubrication=True, tol=1e-2,
+                   lubrication_tol=1e-2, planner="FFTW_ESTIMATE")
+    f = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    close = np.array([[4.0, 4.0, 2.95], [4.0, 4.0, 5.05]])      # gap 0.1 a, 2 a from the walls
+    far = np.array([[2.0, 4.0, 2.0], [6.0, 4.0, 6.0]])          # gaps 3.7 a apart, 3 a from the walls
+    res = mob.solve(close, f)
+    assert res.lubrication_iterations >= 1
+    starts = mob.lubrication_guesses
+    assert len(starts) == res.lubrication_iterations + 1 and not mob.lubrication_guesses_used
+    inactive = mob.solve(far, f)
+    assert np.abs(inactive.lubrication_forces).max() == 0.0
+    assert [g is s for g, s in zip(mob.lubrication_guesses_used, starts)] == [True] * len(starts)
+    assert mob.lubrication_guesses is starts
+    again = mob.solve(close, f)
+    assert [g is s for g, s in zip(mob.lubrication_guesses_used, starts)] == [True] * len(starts)
+    np.testing.assert_allclose(again.velocities, res.velocities, rtol=0, atol=1e-2 * np.abs(res.velocities).max())
