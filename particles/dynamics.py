@@ -695,7 +695,7 @@ def _checkpoint(path, state, stepper, comp, config):
     if stepper.guess_used is not None:
         arrays["stresslet_guess"] = stepper.guess_used
     lub_guesses = getattr(stepper.mobility, "lubrication_guesses_used", None)
-    if lub_guesses:                       # the lubrication GMRES's inner warm starts of that solve
+    if lub_guesses:                       # the coupled solve's warm starts (first solve, then GMRES's)
         arrays["lubrication_guess"] = np.stack(lub_guesses)
     scalars = dict(step=state.step, time=state.time, strain=state.strain,
                    dt_prev=state.dt_prev, next_output=state.next_output,

@@ -199,10 +199,16 @@ def wall_tangential_gcb(gap):
     coupling has the same sign)."""
     big = np.log(1.0 / np.asarray(gap, dtype=float))
     out = np.empty(big.shape + (2, 2))
-    out[..., 0, 0] = 6 * np.pi * (8.0 / 15.0 * big + 0.9588)
-    out[..., 0, 1] = out[..., 1, 0] = 6 * np.pi * (2.0 / 15.0 * big - 0.2526)
-    out[..., 1, 1] = 8 * np.pi * (0.4 * big + 0.3817)
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 1] = gcb_entries(big)
+    out[..., 1, 0] = out[..., 0, 1]
     return out
+
+
+def gcb_entries(big):
+    """The (0, 0), (0, 1) = (1, 0) and (1, 1) entries of wall_tangential_gcb at L = ``big``, by
+    arithmetic only (NumPy arrays or torch tensors alike: particles.torch_lubrication uses it)."""
+    return (6 * math.pi * (8.0 / 15.0 * big + 0.9588), 6 * math.pi * (2.0 / 15.0 * big - 0.2526),
+            8 * math.pi * (0.4 * big + 0.3817))
 
 
 def _psd(m):

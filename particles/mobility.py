@@ -72,7 +72,8 @@ class FluidField:
 #: iterations than from zero.
 LUBRICATION_WARM_TOL = 0.1
 #: A warm start whose residual is above this fraction of the right-hand side's is dropped: that
-#: solve starts from zero at ``tol`` (one Stokes solve spent on the start).
+#: solve starts at ``tol`` from zero (an inner solve) or from the caller's guess (the first solve),
+#: as without warm starts (one Stokes solve spent on the start).
 LUBRICATION_WARM_USEFUL = 0.5
 
 

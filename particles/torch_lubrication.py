@@ -30,8 +30,8 @@ import warnings
 import numpy as np
 
 from .lubrication import (GAP_CUT, GAP_MIN, GAP_TAPER, PRECONDITION_ACCURACY, TANGENTIAL_CUT, candidate_pairs,
-                          chebyshev_degree, chebyshev_solve, multigrid_preconditioner, preconditioner_kind,
-                          species_of)
+                          chebyshev_degree, chebyshev_solve, gcb_entries, multigrid_preconditioner,
+                          preconditioner_kind, species_of)
 
 __all__ = ["DeviceSplines", "DeviceCorrection", "TorchLubrication", "psd2", "lubrication_bytes"]
 
@@ -162,10 +162,8 @@ class DeviceCorrection:
         torch = _torch()
         g = gap.clamp(min=GAP_MIN)
         gl = g.clamp(max=TANGENTIAL_CUT)
-        big = torch.log(1.0 / gl)                       # Goldman, Cox & Brenner (lubrication.wall_tangential_gcb)
-        off = 6 * math.pi * (2.0 / 15.0 * big - 0.2526)
-        gcb = torch.stack([torch.stack([6 * math.pi * (8.0 / 15.0 * big + 0.9588), off], -1),
-                           torch.stack([off, 8 * math.pi * (0.4 * big + 0.3817)], -1)], -2)
+        tt, off, rr = gcb_entries(torch.log(1.0 / gl))   # Goldman, Cox & Brenner (lubrication.wall_tangential_gcb)
+        gcb = torch.stack([torch.stack([tt, off], -1), torch.stack([off, rr], -1)], -2)
         val = psd2(gcb - self._wall_tan_fcm(torch.log(gl), species))
         return torch.where((g < TANGENTIAL_CUT)[:, None, None], val, torch.zeros_like(val))
 
