@@ -435,3 +435,42 @@ def test_a_solve_without_close_pairs_keeps_the_warm_starts_for_the_next():
     again = mob.solve(close, f)
     assert [g is s for g, s in zip(mob.lubrication_guesses_used, starts)] == [True] * len(starts)
     np.testing.assert_allclose(again.velocities, res.velocities, rtol=0, atol=1e-2 * np.abs(res.velocities).max())
+
+
+def test_warm_starts_with_two_species():
+    """The warm starts on a bidisperse suspension (lambda = 0.6, phi_B = 0.4, the committed table):
+    four solves along a trajectory as in the monodisperse test. Measured at the fourth: 5 GMRES
+    iterations against 9 cold, 14 stresslet Stokes solves against 57, velocities 1.4e-2 from a
+    1e-8 reference against 7.9e-3 for a cold solve there (both at the 1e-2 asked)."""
+    from particles.initial import composition, random_start
+
+    comp = composition(8.0, 8.0, 8.0, 0.4, "bidisperse", 0.6, 0.5)
+    start = random_start(comp, np.array([8.0, 8.0, 8.0]), True, seed=3)
+    f = np.random.default_rng(0).normal(size=(comp.n, 3))
+    kw = dict(grid_spacing=1 / 3, stresslets=True, lubrication=True, planner="FFTW_ESTIMATE", tol=1e-2,
+              lubrication_tol=1e-2)
+    body = (0.0, 0.0, 0.0288)
+
+    def run(warm):
+        mob = Mobility(Box(8.0, 8.0, 8.0), comp.radii, lubrication_warm_start=warm, **kw)
+        calls = [0]
+        apply = mob._apply
+        mob._apply = lambda x: (calls.__setitem__(0, calls[0] + 1), apply(x))[1]
+        pos, guess = start.copy(), None
+        for k in range(4):
+            calls[0] = 0
+            res = mob.solve(pos, f, body_force=body, stresslet_guess=guess)
+            if k < 3:
+                pos, guess = pos + 4e-3 * res.velocities, res.stresslets
+        return res, calls[0], pos, guess
+
+    warm, n_warm, pos, guess = run(True)
+    cold, n_cold, _, _ = run(False)
+    assert sorted(set(comp.radii)) == [0.6, 1.0]
+    assert warm.lubrication_iterations <= cold.lubrication_iterations and n_warm <= 0.5 * n_cold
+    ref = Mobility(Box(8.0, 8.0, 8.0), comp.radii, **{**kw, "tol": 1e-8, "lubrication_tol": 1e-8},
+                   lubrication_warm_start=False).solve(pos, f, body_force=body)
+    plain = Mobility(Box(8.0, 8.0, 8.0), comp.radii, lubrication_warm_start=False, **kw).solve(
+        pos, f, body_force=body, stresslet_guess=guess)
+    err = lambda r: np.abs(r.velocities - ref.velocities).max() / np.abs(ref.velocities).max()  # noqa: E731
+    assert err(warm) < 3e-2 and err(plain) < 3e-2
