@@ -697,11 +697,34 @@ def _checkpoint(path, state, stepper, comp, config):
     lub_guesses = getattr(stepper.mobility, "lubrication_guesses_used", None)
     if lub_guesses:                       # the coupled solve's warm starts (first solve, then GMRES's)
         arrays["lubrication_guess"] = np.stack(lub_guesses)
+    refs = getattr(stepper.mobility, "warm_references_used", None)
+    if refs:                              # the fused starts' strain rates (particles.mobility.FUSED_START_AGE)
+        arrays["warm_reference_stresslets"] = np.stack([r[0] for r in refs])
+        arrays["warm_reference_strain"] = np.stack([r[1] for r in refs])
+        arrays["warm_reference_age"] = np.array([r[2] for r in refs], dtype=np.int64)
+        arrays["warm_reference_positions"] = np.stack([r[3] for r in refs])
     scalars = dict(step=state.step, time=state.time, strain=state.strain,
                    dt_prev=state.dt_prev, next_output=state.next_output,
                    next_checkpoint=state.next_checkpoint, frames=state.frames,
                    substeps=state.substeps, level=state.level)
     h5md.write_checkpoint(path, arrays, scalars, config.to_dict())
+
+
+def _warm_references(arrays, n, ckpt_path):
+    """The mobility's ``warm_references`` from a checkpoint's arrays (shapes checked)."""
+    x, strain = np.asarray(arrays["warm_reference_stresslets"]), arrays.get("warm_reference_strain")
+    age, pos = arrays.get("warm_reference_age"), arrays.get("warm_reference_positions")
+    k = x.shape[0] if x.ndim == 3 else -1
+    if (x.shape != (k, n, 5) or strain is None or np.shape(strain) != (k, n, 5) or age is None
+            or np.shape(age) != (k,) or not np.issubdtype(np.asarray(age).dtype, np.integer)
+            or pos is None or np.shape(pos) != (k, n, 3) or not np.all(np.isfinite(pos))
+            or not np.all(np.isfinite(x)) or not np.all(np.isfinite(strain))):
+        raise RunError(f"{ckpt_path}: warm_reference_stresslets, _strain, _age, _positions of shapes {x.shape}, "
+                       f"{np.shape(strain)}, {np.shape(age)}, {np.shape(pos)}; allowed: (k, {n}, 5), (k, {n}, 5), "
+                       f"(k,) integers, (k, {n}, 3), finite, the checkpoint a run wrote here (remove the folder's "
+                       "checkpoint.h5 to start afresh)")
+    return [(np.ascontiguousarray(x[i], dtype=np.float64), np.ascontiguousarray(strain[i], dtype=np.float64),
+             int(age[i]), np.ascontiguousarray(pos[i], dtype=np.float64)) for i in range(k)]
 
 
 def _resume_view(params):
@@ -799,6 +822,8 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
             raise RunError(f"{ckpt_path}: lubrication_guess of shape {lg.shape}; allowed: (k, {comp.n}, 3, 3), the "
                            "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)")
         mobility.lubrication_guesses = list(lg)
+    if resumed and "warm_reference_stresslets" in arrays and hasattr(mobility, "warm_references"):
+        mobility.warm_references = _warm_references(arrays, comp.n, ckpt_path)
     parameters = dict(config=params, composition=comp.report(),
                       n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
     if resumed and not (traj_path.is_file() and h5py.is_hdf5(traj_path)):

@@ -75,6 +75,18 @@ LUBRICATION_WARM_TOL = 0.1
 #: solve starts at ``tol`` from zero (an inner solve) or from the caller's guess (the first solve),
 #: as without warm starts (one Stokes solve spent on the start).
 LUBRICATION_WARM_USEFUL = 0.5
+#: A stresslet CG started from the stresslets a previous solve returned takes the forces and the
+#: start in one Stokes solve, whose strain rates are the start's residual e0 - A s0 (the separate
+#: solve for A s0 is saved: a warm solve at 0 CG iterations costs one Stokes solve, not two). The
+#: stopping test's ||e0|| is then estimated as ||(e0 - A s0) + R||, R = the A s0 that previous
+#: solve ended with (``Mobility.warm_references``); R stays exact while the particles have not
+#: moved and drifts with A as they move, so it is recomputed (a solve with the separate start
+#: solve) once this many solves in a row estimated it. 0: never fuse.
+FUSED_START_AGE = 16
+#: ... and a start is fused only while no particle has moved more than this many smallest radii
+#: (minimum image) since the solve that returned it, so that R ~ A s0 stays close: a caller
+#: passing old stresslets at a new configuration gets the unfused (exact) start.
+FUSED_START_MOVE = 0.25
 
 
 @dataclass
@@ -89,7 +101,9 @@ class MobilityResult:
     the walls y = 0 (row 0) and y = ly (row 1), x and z components (y entry zero);
     force_on_fluid (3,): the driving force plus the particles' forces on the fluid inside
     the channel; solves: number of Stokes solves; timings: seconds per phase; fluid: the
-    velocity field when asked for; lubrication_*: see the fields.
+    velocity field when asked for; lubrication_*: see the fields. With lubrication, solves,
+    cg_iterations and timings count all the FCM solves of the coupled solve, cg_residual is
+    the last one's.
     """
 
     velocities: np.ndarray
@@ -184,6 +198,12 @@ class Mobility:
         self._lub_correction = self._lub_device_correction = None
         self.lubrication_warm_start = bool(lubrication_warm_start)
         self.lubrication_guesses, self.lubrication_guesses_used = [], []
+        # the stresslets each stresslet CG of the last solve returned (coordinates x), with A x, the
+        # number of solves in a row that estimated it (FUSED_START_AGE) and the wrapped positions it was
+        # solved at (FUSED_START_MOVE); ``warm_references_used``: the ones the last solve started from,
+        # which a checkpoint keeps
+        self.warm_references, self.warm_references_used = [], []
+        self._new_references = []
         grid_spacing, rmax = self._grid_setup(radii, grid_spacing, self.support)
         if self.lubrication:
             from .lubrication import Correction
@@ -317,9 +337,14 @@ class Mobility:
               stresslet_guess=None, rotations: bool = True) -> MobilityResult:
         """Velocities, rotation rates and stresslets of the particles (with the lubrication
         correction when the mobility was made with ``lubrication=True``); see :meth:`_solve`."""
+        self.warm_references_used = list(self.warm_references)
+        self._new_references = []
         if not self.lubrication:
-            return self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
-        return self._solve_lubricated(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
+            res = self._solve(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
+        else:
+            res = self._solve_lubricated(positions, forces, torques, body_force, fluid, stresslet_guess, rotations)
+        self.warm_references = self._new_references
+        return res
 
     def _solve_lubricated(self, positions, forces, torques, body_force, fluid, stresslet_guess, rotations=True):
         from scipy.sparse.linalg import LinearOperator, gmres
@@ -358,10 +383,14 @@ class Mobility:
         # the whole coupled solve's cost split: every FCM solve's phases, plus the lubrication's own
         timings = {"lubrication_setup": time.perf_counter() - t_setup}
 
+        work = [0, 0]                                 # Stokes solves, CG iterations of all the FCM solves
+
         def solve(*args, **kw):
             r = self._solve(*args, **kw)
             for key, value in r.timings.items():
                 timings[key] = timings.get(key, 0.0) + value
+            work[0] += r.solves
+            work[1] += r.cg_iterations
             return r
 
         def precond(y):
@@ -423,6 +452,7 @@ class Mobility:
         f_lub, t_lub = ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3)
         res = solve(positions, forces + f_lub, torques + t_lub, body_force, fluid, stresslet_guess, True)
         res.timings = timings
+        res.solves, res.cg_iterations = work
         res.lubrication_forces = f_lub
         res.lubrication_torques = t_lub
         res.lubrication_stress = op.stresslets(res.velocities, res.rotations)
@@ -451,23 +481,37 @@ class Mobility:
         t_all = time.perf_counter()
         need_grad = rotations or self.stresslets
         # the dipole envelope is read by multipole spreading and the gradient interpolation only
-        self._set_positions(positions, dipoles=need_grad or fluid or torques is not None)
+        self._pos = self._set_positions(positions, dipoles=need_grad or fluid or torques is not None)
         forces = np.ascontiguousarray(forces, dtype=np.float64).reshape(self.n, 3)
         body = np.asarray(body_force, dtype=np.float64).reshape(3)
         dip0 = None
         if torques is not None:
             torques = np.asarray(torques, dtype=np.float64).reshape(self.n, 3)
             dip0 = np.ascontiguousarray(0.5 * np.einsum("ijk,nk->nij", _EPS, torques))
-        v, grad, wall = self._stokes(forces, dip0, body, gradient=need_grad)
+        ref = self._reference(stresslet_guess) if self.stresslets else None
         s = np.zeros((self.n, 5))
         iters, resid = 0, 0.0
+        if ref is not None:
+            # the forces and the start in one Stokes solve (FUSED_START_AGE)
+            x0, strain0, age = ref
+            start = np.einsum("nk,kij->nij", x0, STRESSLET_BASIS)
+            v, grad, wall = self._stokes(forces, start if dip0 is None else dip0 + start, body)
+            s, dv, dgrad, dwall, iters, resid, e0, age = self._fused_cg(x0, strain0, age, v, grad, wall, warm_tol,
+                                                                     fallback_guess)
+        else:
+            v, grad, wall = self._stokes(forces, dip0, body, gradient=need_grad)
+            age = 0
+            if self.stresslets:
+                e0 = self._strain_coords(grad)
+                s, dv, dgrad, dwall, iters, resid = self._stresslet_cg(e0, stresslet_guess, warm_tol, fallback_guess)
         if self.stresslets:
-            s, dv, dgrad, dwall, iters, resid = self._stresslet_cg(self._strain_coords(grad), stresslet_guess, warm_tol,
-                                                                  fallback_guess)
             v = v + dv
             grad = grad + dgrad
             wall = wall + dwall
         stresslets = np.einsum("nk,kij->nij", s, STRESSLET_BASIS) if self.stresslets else np.zeros((self.n, 3, 3))
+        if self.stresslets:
+            # what a later solve starting from these stresslets needs: A s = e0 - (the residual left)
+            self._new_references.append((self._strain_coords(stresslets), e0 - self._cg_residual, age, self._pos))
         rot = strain = None
         if rotations:
             rot = self._rotation(grad)
@@ -510,6 +554,7 @@ class Mobility:
         dwall = np.zeros((2, 3))
         bnorm = math.sqrt(_dot(e0, e0))
         if bnorm == 0.0:
+            self._cg_residual = e0
             return x, dv, dgrad, dwall, 0, 0.0
         r = e0.copy()
         tol = self.tol
@@ -527,6 +572,56 @@ class Mobility:
                 else:                              # ... or zero
                     x, r = np.zeros((n, 5)), e0.copy()
                     dv, dgrad, dwall = np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((2, 3))
+        self._tick("cg", t)
+        return self._cg_loop(x, r, dv, dgrad, dwall, bnorm, tol)
+
+    def _reference(self, guess):
+        """(x, A x, age) of the previous solve that returned the stresslets ``guess``, if it may be
+        fused into this solve's Stokes solve (FUSED_START_AGE, FUSED_START_MOVE); else None."""
+        if guess is None or not self.warm_references_used or self.n == 0:
+            return None
+        x = self._strain_coords(np.asarray(guess, dtype=np.float64).reshape(self.n, 3, 3))
+        for x_ref, strain, age, pos in self.warm_references_used:
+            if age < FUSED_START_AGE and np.array_equal(x_ref, x) and self._moved(pos) <= FUSED_START_MOVE:
+                return x_ref, strain, age
+        return None
+
+    def _moved(self, pos):
+        """The largest minimum-image displacement from ``pos`` to the current positions, in smallest radii."""
+        d = self._pos - pos
+        for axis, length in ((0, self.box.L_x), (2, self.box.L_z)) + (() if self.box.walls else ((1, self.box.H_y),)):
+            d[:, axis] -= length * np.round(d[:, axis] / length)
+        return math.sqrt(float(np.max(np.einsum("ni,ni->n", d, d)))) / float(np.min(self.radii))
+
+    def _fused_cg(self, x0, strain0, age, v, grad, wall, warm_tol, fallback):
+        """The stresslet CG from x0 after one Stokes solve of the forces and x0 (v, grad, wall):
+        its strain rates are the residual e0 - A x0, and e0 is estimated with strain0 ~ A x0. Returns
+        _stresslet_cg's tuple with the increments taken relative to (v, grad, wall), then e0 and the
+        age of its estimate (0 when the start was not useful and e0 was recomputed)."""
+        t = time.perf_counter()
+        n = self.n
+        r = self._strain_coords(grad)           # A s = -E(s): the residual e0 - A x0 is E(forces + x0)
+        e0 = r + strain0
+        bnorm = math.sqrt(_dot(e0, e0))
+        zero = (np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((2, 3)))
+        useful = warm_tol is None or math.sqrt(_dot(r, r)) <= LUBRICATION_WARM_USEFUL * bnorm
+        if bnorm > 0.0 and useful:
+            self._tick("cg", t)
+            out = self._cg_loop(x0.copy(), r, *zero, bnorm, self.tol if warm_tol is None else warm_tol)
+            return (*out, e0, age + 1)
+        # the start is not useful (or e0 estimated as zero): take it out again (one more Stokes solve),
+        # then as _stresslet_cg from the fallback at tol, with the exact e0
+        ax, vs, gs, ws = self._apply(x0)
+        e0 = r + ax
+        self._tick("cg", t)
+        s, dv, dgrad, dwall, it, resid = self._stresslet_cg(e0, fallback)
+        return s, dv - vs, dgrad - gs, dwall - ws, it, resid, e0, 0
+
+    def _cg_loop(self, x, r, dv, dgrad, dwall, bnorm, tol):
+        """Preconditioned CG iterations from iterate x with residual r (relative to bnorm) until tol;
+        the flow of the steps is accumulated in dv, dgrad, dwall. The residual left is kept in
+        ``_cg_residual``."""
+        t = time.perf_counter()
         precond = self._precond[:, None]
         z = precond * r
         p = z.copy()
@@ -553,5 +648,6 @@ class Mobility:
         if resid > tol:
             warnings.warn(ConvergenceWarning(
                 f"stresslet CG stopped after {it} iterations (max_iter) at relative residual {resid:.3g}, "
-                f"above tol {tol:g}"), stacklevel=3)
+                f"above tol {tol:g}"), stacklevel=4)
+        self._cg_residual = r
         return x, dv, dgrad, dwall, it, float(resid)

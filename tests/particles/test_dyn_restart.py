@@ -27,14 +27,29 @@ def test_resume_is_bitwise_free_draining(tmp_path):
 
 
 def test_resume_is_bitwise_fcm_with_stresslets(tmp_path):
-    """Real FCM mobility with stresslets (warm-started CG) and FFTW wisdom."""
+    """Real FCM mobility with stresslets (warm-started CG, its start fused into the force solve) and
+    FFTW wisdom. Step 13 is inside a run of fused starts (a resume without the checkpoint's
+    warm_reference_* would solve it unfused, and differ in the last bits)."""
     cfg = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, dt=4e-3, strain=5.0, output_every=0.004,
                     checkpoint_every=0.02, effects=("walls", "contact", "stresslets"))
     simulate(cfg, tmp_path / "a", steps=40, progress=False)
-    simulate(cfg, tmp_path / "b", steps=17, progress=False)
+    simulate(cfg, tmp_path / "b", steps=13, progress=False)
+    arrays, _, _ = read_checkpoint(tmp_path / "b" / "checkpoint.h5")
+    n = arrays["positions"].shape[0]
+    assert arrays["warm_reference_strain"].shape == (1, n, 5) and arrays["warm_reference_age"][0] == 12
+    assert arrays["warm_reference_positions"].shape == (1, n, 3)
     simulate(cfg, tmp_path / "b", steps=40, progress=False)
     assert_same_trajectory(tmp_path / "a", tmp_path / "b")
     assert np.any(read_trajectory(tmp_path / "a" / "trajectory.h5")["stresslet"] != 0)
+    with h5py.File(tmp_path / "a" / "checkpoint.h5", "r+") as f:
+        del f["warm_reference_strain"]
+        f["warm_reference_strain"] = np.zeros((1, n, 3))
+    before = (tmp_path / "a" / "trajectory.h5").read_bytes()
+    from particles.dynamics import RunError
+
+    with pytest.raises(RunError, match=rf"of shapes \(1, {n}, 5\), \(1, {n}, 3\), \(1,\), \(1, {n}, 3\); allowed: \(k, {n}, 5\)"):
+        simulate(cfg, tmp_path / "a", steps=50, progress=False)
+    assert (tmp_path / "a" / "trajectory.h5").read_bytes() == before
 
 
 def test_resume_refuses_a_different_run(tmp_path):

@@ -188,3 +188,82 @@ def test_solve_without_rotations_gives_the_same_velocities(walls, radii, stressl
     np.testing.assert_allclose(fast.stresslets, full.stresslets, rtol=0, atol=1e-13 * np.abs(full.stresslets).max())
     np.testing.assert_allclose(fast.wall_stress, full.wall_stress, rtol=0, atol=1e-13 * np.abs(full.wall_stress).max())
     assert fast.solves == full.solves
+
+
+@pytest.mark.parametrize("walls", [True, False])
+def test_warm_start_fused_into_the_force_solve(monkeypatch, walls):
+    """A stresslet CG started from the stresslets the previous solve returned takes the forces and the
+    start in one Stokes solve (1 + CG iterations, not 2 + CG iterations) and estimates ||e0|| from
+    that solve's A s0; the estimate is recomputed every FUSED_START_AGE + 1 solves. Along a moving
+    trajectory (two species) the true relative residual, ||E left|| against ||e0|| of a solve
+    without stresslets, stays at tol to 1e-3 of it, as the unfused solves' does; the answers of
+    the two agree to the tolerance."""
+    import particles.mobility as M
+
+    rng = np.random.default_rng(8)
+    box = Box(9.0, 10.0, 9.0, walls=walls)
+    n = 40
+    a = rng.choice([0.7, 1.0], n)
+    pos0 = _random_positions(rng, box, n, 1.0)
+    forces = rng.normal(size=(n, 3))
+    body = (0.0, 0.0, 0.5) if walls else (0.0, 0.0, 0.0)
+    tol = 1e-3
+    bare = Mobility(box, a, grid_spacing=0.35, stresslets=False, planner=ESTIMATE)
+
+    def trajectory(age, steps=20):
+        monkeypatch.setattr(M, "FUSED_START_AGE", age)
+        mob = Mobility(box, a, grid_spacing=0.35, stresslets=True, tol=tol, planner=ESTIMATE)
+        pos, guess, out = pos0.copy(), None, []
+        for _ in range(steps):
+            res = mob.solve(pos, forces, body_force=body, stresslet_guess=guess)
+            e0 = bare.solve(pos, forces, body_force=body).strain_rates
+            out.append((res, np.linalg.norm(res.strain_rates) / np.linalg.norm(e0), mob.warm_references[0][2]))
+            pos, guess = pos + 0.01 * res.velocities / np.abs(res.velocities).max(), res.stresslets
+        return out
+
+    fused, plain = trajectory(M.FUSED_START_AGE), trajectory(0)
+    ages = [age for _, _, age in fused]
+    assert ages == list(range(17)) + [0, 1, 2]             # recomputed after 16 estimates
+    for k, ((f, rf, age), (p, rp, _)) in enumerate(zip(fused, plain)):
+        assert p.solves == (1 if k == 0 else 2) + p.cg_iterations
+        assert f.solves == (1 if age else 2 - (k == 0)) + f.cg_iterations
+        assert rf <= tol * (1 + 1e-3) and rp <= tol * (1 + 1e-3)
+        scale = np.abs(p.velocities).max()
+        np.testing.assert_allclose(f.velocities, p.velocities, rtol=0, atol=2 * tol * scale)
+    assert [f.cg_iterations for f, _, _ in fused] == [p.cg_iterations for p, _, _ in plain]
+    np.testing.assert_allclose([r for _, r, _ in fused], [r for _, r, _ in plain], rtol=1e-3)
+    saved = sum(1 for age in ages if age)                   # one Stokes solve per fused start
+    assert sum(f.solves for f, _, _ in fused) == sum(p.solves for p, _, _ in plain) - saved
+
+
+def test_fused_start_not_taken_after_a_large_move():
+    """The previous solve's stresslets passed as the guess at a configuration where particles moved
+    more than FUSED_START_MOVE smallest radii: the start is not fused (2 + CG iterations Stokes solves,
+    as an unfused warm start) and the residual relative to the exact ||e0|| is at tol; a move within
+    the bound (minimum image across the periodic x boundary included) is fused (1 + iterations)."""
+    import particles.mobility as M
+
+    rng = np.random.default_rng(11)
+    box = Box(9.0, 10.0, 9.0, walls=True)
+    n = 30
+    a = rng.choice([0.7, 1.0], n)
+    pos = _random_positions(rng, box, n, 1.0)
+    pos[0, 0] = 8.95                                          # wraps across x = L_x below
+    forces = rng.normal(size=(n, 3))
+    tol = 1e-4
+    mob = Mobility(box, a, grid_spacing=0.35, stresslets=True, tol=tol, planner=ESTIMATE)
+    bare = Mobility(box, a, grid_spacing=0.35, stresslets=False, planner=ESTIMATE)
+    first = mob.solve(pos, forces, body_force=(0.0, 0.0, 0.5))
+
+    near = pos.copy()
+    near[0, 0] += 0.1                                         # 8.95 -> 9.05 = 0.05 (+L_x): moved 0.1
+    near[1, 2] += 0.9 * M.FUSED_START_MOVE * a.min()
+    res = mob.solve(near, forces, body_force=(0.0, 0.0, 0.5), stresslet_guess=first.stresslets)
+    assert mob.warm_references[0][2] == 1 and res.solves == 1 + res.cg_iterations
+
+    far = near.copy()
+    far[2, 2] += 1.5 * M.FUSED_START_MOVE * a.min()                     # over the bound
+    res = mob.solve(far, forces, body_force=(0.0, 0.0, 0.5), stresslet_guess=res.stresslets)
+    assert mob.warm_references[0][2] == 0 and res.solves == 2 + res.cg_iterations
+    e0 = bare.solve(far, forces, body_force=(0.0, 0.0, 0.5)).strain_rates
+    assert np.linalg.norm(res.strain_rates) / np.linalg.norm(e0) <= tol * (1 + 1e-3)

@@ -371,7 +371,8 @@ def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
     LUBRICATION_WARM_TOL x tol. Four solves along a trajectory (a dense random start moved by 4e-3
     x the velocities after each, as steps of dt = 4e-3 do, the caller's guess the previous answer as
     in the dynamics), tolerances 1e-2 as there; at the fourth, against cold starts: the same GMRES
-    iterations, at most half the stresslet Stokes solves (measured 11 against 27; 15 with the first
+    iterations, at most half the stresslet Stokes solves (measured 5 against 25 with the starts fused
+    into the force solves, 11 of 31 Stokes solves in all; unfused 11 against 27, 15 with the first
     solve from the caller's guess), and velocities no further from a reference at 1e-8 than
     the cold ones' (times 1.5). A start worse than zero's is dropped: the same answer, bit for bit,
     as from cold."""
@@ -440,7 +441,8 @@ def test_a_solve_without_close_pairs_keeps_the_warm_starts_for_the_next():
 def test_warm_starts_with_two_species():
     """The warm starts on a bidisperse suspension (lambda = 0.6, phi_B = 0.4, the committed table):
     four solves along a trajectory as in the monodisperse test. Measured at the fourth: 5 GMRES
-    iterations against 9 cold, 14 stresslet Stokes solves against 57, velocities 1.4e-2 from a
+    iterations against 9 cold, 7 stresslet Stokes solves against 55 (14 against 66 in all; 14 against
+    57 stresslet solves unfused), velocities 1.4e-2 from a
     1e-8 reference against 7.9e-3 for a cold solve there (both at the 1e-2 asked)."""
     from particles.initial import composition, random_start
 
