@@ -33,6 +33,12 @@ times the same steps with the FCM core of commit PREVIOUS (read with git,
 benchmarks/baseline.py) and today's, alternating, and replaces the section
 "## Against the previous FCM core, NUMBA_NUM_THREADS=..." of its thread count.
 
+    python benchmarks/bench_fcm_dynamics.py --fused 300 1000 6875
+
+times stresslet steps with the stresslet CG's warm start fused into the force solve (the default)
+and unfused, alternating, with and without lubrication (N <= 1000); it replaces the section
+"## Fused warm starts".
+
     python benchmarks/bench_fcm_dynamics.py --planners 95 300 1000 3000 6875 --planners-only
 
 compares the FFTW planners of the [particles] key ``planner`` in one run
@@ -378,6 +384,79 @@ def run_lubrication(sizes, argv):
     return lines
 
 
+FUSED_SECTION = "## Fused warm starts"
+
+
+class _CountingMobility:
+    """The dynamics' mobility, counting the Stokes solves of its solves."""
+
+    def __init__(self, mob):
+        self.mob, self.stokes_solves = mob, 0
+
+    def __getattr__(self, name):
+        return getattr(self.mob, name)
+
+    def solve(self, *args, **kwargs):
+        res = self.mob.solve(*args, **kwargs)
+        self.stokes_solves += res.solves
+        return res
+
+
+def run_fused(sizes, argv, rounds=2):
+    """Stresslet steps with the warm start fused into the force solve (FUSED_START_AGE, the default)
+    against unfused (FUSED_START_AGE = 0, the code before 2026-12-24), same start, alternating."""
+    import particles.mobility as M
+
+    default_age = M.FUSED_START_AGE
+    rows = []
+    for n in sizes:
+        for lub in (False, True) if n <= 1000 else (False,):
+            steps = (2 * default_age + 2 if n <= 1000 else default_age + 1) if not lub else 4
+            best = {}
+            for r in range(rounds):
+                for age in (default_age, 0)[::1 if r % 2 == 0 else -1]:
+                    M.FUSED_START_AGE = age
+                    counted = []
+
+                    def factory(cfg, radii):
+                        counted.append(_CountingMobility(default_mobility(cfg, radii)))
+                        return counted[-1]
+
+                    m = measure(n, True, steps, lubrication=lub, mobility=factory)
+                    m["stokes"] = counted[-1].stokes_solves
+                    if age not in best or m["wall"] < best[age]["wall"]:
+                        best[age] = m
+            M.FUSED_START_AGE = default_age
+            rows.append((n, lub, steps, best))
+            f, u = best[default_age], best[0]
+            print(f"N={n:5d} lubrication={lub!s:5} fused {f['rate']:9.1f} unfused {u['rate']:9.1f} particle-steps/s "
+                  f"ratio {f['rate'] / u['rate']:.2f}", flush=True)
+    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
+    lines = [FUSED_SECTION, "",
+             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
+             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+             "",
+             "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), dt = 4e-3, IMEX, from the same random start, "
+             "steps timed after two warm-up steps. 'fused': a stresslet CG started from the stresslets the "
+             "previous solve returned takes the forces and the start in one Stokes solve and estimates ||e0|| "
+             f"from the previous solve's A s0, recomputed after {default_age} estimates in a row "
+             f"(particles.mobility.FUSED_START_AGE = {default_age}, the default); 'unfused': FUSED_START_AGE = 0, "
+             "a separate Stokes solve applies the start (the code before 2026-12-24). The two alternate, "
+             f"{rounds} rounds each, best round each; the Stokes solves (stokes/step) and CG iterations are those "
+             "of the best round. Random-start steps take more CG iterations than a developed flow, where a "
+             "warm solve takes about 0 (table above).", "",
+             "| N | lubrication | steps | start | particle-steps/s | Stokes solves/step | CG it/solve | GMRES it/step "
+             "| fused / unfused |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for n, lub, steps, best in rows:
+        for age, name in ((0, "unfused"), (default_age, "fused")):
+            m = best[age]
+            lines.append(f"| {m['n']} | {'yes' if lub else 'no'} | {steps} | {name} | {m['rate']:.1f} | "
+                         f"{m['stokes'] / steps:.2f} | {m['cg']:.2f} | {m['gmres'] if lub else '-'} | "
+                         f"{m['rate'] / best[0]['rate']:.2f} |")
+    return lines
+
+
 def run_planners(sizes, argv):
     rows = []
     for n in sizes:
@@ -408,10 +487,18 @@ def main():
     ap.add_argument("--previous", type=int, nargs="*", default=None,
                     help=f"only the cost split of the FCM core of {PREVIOUS} against today's at these N: "
                          "replace its section")
+    ap.add_argument("--fused", type=int, nargs="*", default=None,
+                    help="only fused against unfused warm starts of the stresslet CG at these N: replace its section")
     args = ap.parse_args()
     import sys
 
     out = RESULTS / "fcm_dynamics.md"
+    if args.fused is not None:
+        block = run_fused(args.fused or [300, 1000], sys.argv[1:])
+        text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
+        out.write_text(replace_section(text, FUSED_SECTION, block))
+        print("\n".join(block))
+        return
     if args.previous is not None:
         block = run_previous(args.previous or [6875], sys.argv[1:])
         text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
@@ -450,7 +537,8 @@ def main():
              "phi_B = 0.4, walls, contact on, dt = 4e-3, grid spacing a/3, CG tol 1e-2 (warm-started), IMEX contacts.",
              "Steps timed after two warm-up steps from the random start (few contacts: about 1 solve per step).",
              "Cost split in seconds per step; cg = the rest of the mobility solve (CG vector work, assembly).",
-             "A warm-started stresslet solve costs two Stokes solves even at 0 CG iterations (the guess is applied once).", "",
+             "A warm-started stresslet solve costs one Stokes solve at 0 CG iterations (the start fused into the force "
+             "solve; two every FUSED_START_AGE + 1 solves, section 'Fused warm starts').", "",
              "| N | stresslets | grid | particle-steps/s | s/solve | solves/step | CG it/solve | spreading | transforms | y-solve | interpolation | cg | contacts |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -485,7 +573,7 @@ def main():
     if planners:
         lines += [""] + planners
     old_lines = out.read_text().split("\n") if out.exists() else []
-    for heading in [h for h in old_lines if h.startswith(PREVIOUS_SECTION)] + [LUBRICATION_SECTION]:
+    for heading in [h for h in old_lines if h.startswith(PREVIOUS_SECTION)] + [LUBRICATION_SECTION, FUSED_SECTION]:
         kept = existing_section(out, heading)
         if kept:
             lines += [""] + kept
