@@ -493,24 +493,16 @@ def main():
     import sys
 
     out = RESULTS / "fcm_dynamics.md"
-    if args.fused is not None:
-        block = run_fused(args.fused or [300, 1000], sys.argv[1:])
-        text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
-        out.write_text(replace_section(text, FUSED_SECTION, block))
-        print("\n".join(block))
-        return
-    if args.previous is not None:
-        block = run_previous(args.previous or [6875], sys.argv[1:])
-        text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
-        out.write_text(replace_section(text, previous_heading(), block))
-        print("\n".join(block))
-        return
-    if args.lubrication is not None:
-        block = run_lubrication(args.lubrication or [95, 300], sys.argv[1:])
-        text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
-        out.write_text(replace_section(text, LUBRICATION_SECTION, block))
-        print("\n".join(block))
-        return
+    # the options that each measure one section and replace it in the results file
+    for sizes, run, default, heading in ((args.fused, run_fused, [300, 1000], FUSED_SECTION),
+                                         (args.previous, run_previous, [6875], None),
+                                         (args.lubrication, run_lubrication, [95, 300], LUBRICATION_SECTION)):
+        if sizes is not None:
+            block = run(sizes or default, sys.argv[1:])
+            text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
+            out.write_text(replace_section(text, heading or previous_heading(), block))
+            print("\n".join(block))
+            return
     planners = run_planners(args.planners, sys.argv[1:]) if args.planners else existing_section(out, PLANNER_SECTION)
     if args.planners_only:
         RESULTS.mkdir(exist_ok=True)
