@@ -39,6 +39,12 @@ times stresslet steps with the stresslet CG's warm start fused into the force so
 and unfused, alternating, with and without lubrication (N <= 1000); it replaces the section
 "## Fused warm starts".
 
+    python benchmarks/bench_fcm_dynamics.py --developed 300 1000 6875
+
+times monopole and stresslet steps after 200 untimed steps from the random start (its overlaps
+resolved, a warm stresslet solve at few CG iterations, as in a long run), with the paper run's
+projected wall time from them at N = 6875; it replaces the section "## After the start-up transient".
+
     python benchmarks/bench_fcm_dynamics.py --planners 95 300 1000 3000 6875 --planners-only
 
 compares the FFTW planners of the [particles] key ``planner`` in one run
@@ -86,7 +92,9 @@ def geometry(n):
 
 
 def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=default_mobility,
-            preconditioner="chebyshev", warm_inner=True):
+            preconditioner="chebyshev", warm_inner=True, develop=2):
+    """``steps`` timed steps from the random start after ``develop`` untimed ones; 'stokes': the
+    Stokes solves of the timed steps."""
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
     if lubrication:
@@ -98,14 +106,23 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
     if hasattr(stepper.mobility, "lubrication_preconditioner"):
         stepper.mobility.lubrication_preconditioner = preconditioner
         stepper.mobility.lubrication_warm_start = warm_inner
+    stokes = [0]
+    solve = stepper.mobility.solve
+
+    def counted(*args, **kwargs):             # the Stokes solves of each mobility solve
+        res = solve(*args, **kwargs)
+        stokes[0] += getattr(res, "solves", 0)
+        return res
+
+    stepper.mobility.solve = counted
     state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
     ev = stepper.evaluate(state.positions)
-    for _ in range(2):
+    for _ in range(develop):
         ev = stepper.advance(state, ev)
     stepper.mobility_timings.clear()
     for key in stepper.timers:
         stepper.timers[key] = 0.0
-    solves0, cg0, sub0 = stepper.solves, stepper.cg_iterations, state.substeps
+    solves0, cg0, sub0, stokes0 = stepper.solves, stepper.cg_iterations, state.substeps, stokes[0]
     lub0 = stepper.lubrication_iterations
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -118,7 +135,7 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
     for key in ("lubrication_setup", "lubrication_preconditioner"):
         split[key] = stepper.mobility_timings.get(key, 0.0) / steps
     split["fcm"] = stepper.mobility_timings.get("total", 0.0) / steps
-    return dict(n=comp.n, stresslets=stresslets, wall=wall, steps=steps, solves=solves,
+    return dict(n=comp.n, stresslets=stresslets, wall=wall, steps=steps, solves=solves, stokes=stokes[0] - stokes0,
                 rate=comp.n * steps / wall, per_solve=wall / solves,
                 cg=(stepper.cg_iterations - cg0) / solves, split=split,
                 grid=(stepper.mobility.grid.nx, stepper.mobility.grid.ny, stepper.mobility.grid.nz),
@@ -387,21 +404,6 @@ def run_lubrication(sizes, argv):
 FUSED_SECTION = "## Fused warm starts"
 
 
-class _CountingMobility:
-    """The dynamics' mobility, counting the Stokes solves of its solves."""
-
-    def __init__(self, mob):
-        self.mob, self.stokes_solves = mob, 0
-
-    def __getattr__(self, name):
-        return getattr(self.mob, name)
-
-    def solve(self, *args, **kwargs):
-        res = self.mob.solve(*args, **kwargs)
-        self.stokes_solves += res.solves
-        return res
-
-
 def run_fused(sizes, argv, rounds=2):
     """Stresslet steps with the warm start fused into the force solve (FUSED_START_AGE, the default)
     against unfused (FUSED_START_AGE = 0, the code before 2026-12-24), same start, alternating."""
@@ -416,14 +418,7 @@ def run_fused(sizes, argv, rounds=2):
             for r in range(rounds):
                 for age in (default_age, 0)[::1 if r % 2 == 0 else -1]:
                     M.FUSED_START_AGE = age
-                    counted = []
-
-                    def factory(cfg, radii):
-                        counted.append(_CountingMobility(default_mobility(cfg, radii)))
-                        return counted[-1]
-
-                    m = measure(n, True, steps, lubrication=lub, mobility=factory)
-                    m["stokes"] = counted[-1].stokes_solves
+                    m = measure(n, True, steps, lubrication=lub)
                     if age not in best or m["wall"] < best[age]["wall"]:
                         best[age] = m
             M.FUSED_START_AGE = default_age
@@ -443,8 +438,8 @@ def run_fused(sizes, argv, rounds=2):
              f"(particles.mobility.FUSED_START_AGE = {default_age}, the default); 'unfused': FUSED_START_AGE = 0, "
              "a separate Stokes solve applies the start (the code before 2026-12-24). The two alternate, "
              f"{rounds} rounds each, best round each; the Stokes solves (stokes/step) and CG iterations are those "
-             "of the best round. Random-start steps take more CG iterations than a developed flow, where a "
-             "warm solve takes about 0 (table above).", "",
+             "of the best round's timed steps. Random-start steps take more CG iterations than later steps (section "
+             "'After the start-up transient').", "",
              "| N | lubrication | steps | start | particle-steps/s | Stokes solves/step | CG it/solve | GMRES it/step "
              "| fused / unfused |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -454,6 +449,53 @@ def run_fused(sizes, argv, rounds=2):
             lines.append(f"| {m['n']} | {'yes' if lub else 'no'} | {steps} | {name} | {m['rate']:.1f} | "
                          f"{m['stokes'] / steps:.2f} | {m['cg']:.2f} | {m['gmres'] if lub else '-'} | "
                          f"{m['rate'] / best[0]['rate']:.2f} |")
+    return lines
+
+
+DEVELOPED_SECTION = "## After the start-up transient"
+PAPER_STEPS = 600 * 20 / 1.28 / 4e-3     # the paper's monodisperse run: 600 strains, h / U_z = 20 / 1.28, dt = 4e-3
+
+
+def run_developed(sizes, argv, develop=200, steps=50):
+    """Monopole and stresslet steps timed after ``develop`` untimed steps from the random start, when
+    the contacts of the random start are resolved and a warm stresslet CG takes few iterations; with
+    the projected wall time of the paper's run at N = 6875."""
+    rows = []
+    for n in sizes:
+        for st in (False, True):
+            m = measure(n, st, steps, develop=develop)
+            rows.append(m)
+            print(f"N={m['n']:5d} stresslets={st!s:5} {m['rate']:9.1f} particle-steps/s "
+                  f"{m['wall'] / steps:.4f} s/step stokes/step {m['stokes'] / steps:.2f} cg/solve {m['cg']:.2f}",
+                  flush=True)
+    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
+    lines = [DEVELOPED_SECTION, "",
+             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
+             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+             "",
+             f"phi_B = 0.4, walls, contact, CG tol 1e-2 warm-started (fused starts), dt = 4e-3, IMEX, numba; {steps} "
+             f"steps timed after {develop} untimed steps from the random start (strain about {develop * 2.3e-4:.2f}: "
+             "the start's overlaps are resolved and a warm stresslet solve takes few CG iterations, as in a long run). "
+             "The section 'Fused warm starts' times the steps right after the random start instead.", "",
+             "| N | stresslets | particle-steps/s | s/step | Stokes solves/step | CG it/solve | spreading | transforms "
+             "| y-solve | interpolation | cg | contacts | stresslet / monopole step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for k, m in enumerate(rows):
+        sp = m["split"]
+        ratio = f"{(m['wall'] / rows[k - 1]['wall']):.2f}" if m["stresslets"] else ""
+        lines.append(f"| {m['n']} | {'yes' if m['stresslets'] else 'no'} | {m['rate']:.1f} | {m['wall'] / steps:.4f} | "
+                     f"{m['stokes'] / steps:.2f} | {m['cg']:.2f} | "
+                     + " | ".join(f"{sp[key]:.4f}" for key in ("spreading", "transforms", "y-solve", "interpolation",
+                                                              "cg", "contacts"))
+                     + f" | {ratio} |")
+    paper = [m for m in rows if m["n"] == 6875]
+    if paper:
+        lines += ["", f"Projected wall time of the paper's monodisperse run (N = 6875, {PAPER_STEPS:.3g} steps of "
+                  "dt = 4e-3) from these steps:", ""]
+        for m in paper:
+            t = PAPER_STEPS * m["wall"] / steps
+            lines.append(f"- stresslets {'yes' if m['stresslets'] else 'no'}: {m['wall'] / steps:.4f} s/step -> "
+                         f"{t:.3g} s = {t / 3600:.1f} h = {t / 86400:.2f} days on this machine")
     return lines
 
 
@@ -489,12 +531,16 @@ def main():
                          "replace its section")
     ap.add_argument("--fused", type=int, nargs="*", default=None,
                     help="only fused against unfused warm starts of the stresslet CG at these N: replace its section")
+    ap.add_argument("--developed", type=int, nargs="*", default=None,
+                    help="only steps after the start-up transient (200 untimed steps) at these N, with the paper "
+                         "run's projection at N = 6875: replace its section")
     args = ap.parse_args()
     import sys
 
     out = RESULTS / "fcm_dynamics.md"
     # the options that each measure one section and replace it in the results file
     for sizes, run, default, heading in ((args.fused, run_fused, [300, 1000], FUSED_SECTION),
+                                         (args.developed, run_developed, [300, 1000, 6875], DEVELOPED_SECTION),
                                          (args.previous, run_previous, [6875], None),
                                          (args.lubrication, run_lubrication, [95, 300], LUBRICATION_SECTION)):
         if sizes is not None:
@@ -565,7 +611,8 @@ def main():
     if planners:
         lines += [""] + planners
     old_lines = out.read_text().split("\n") if out.exists() else []
-    for heading in [h for h in old_lines if h.startswith(PREVIOUS_SECTION)] + [LUBRICATION_SECTION, FUSED_SECTION]:
+    for heading in [h for h in old_lines if h.startswith(PREVIOUS_SECTION)] + [LUBRICATION_SECTION, FUSED_SECTION,
+                                                                                 DEVELOPED_SECTION]:
         kept = existing_section(out, heading)
         if kept:
             lines += [""] + kept
