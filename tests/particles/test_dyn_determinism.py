@@ -99,9 +99,9 @@ def test_three_processes_give_bitwise_identical_trajectories(tmp_path, planner):
     assert history[-1]["roundoff"][0]["planner"] == planner
 
 
-def _stepping(out, launched_ns):
-    """The process launched at ``launched_ns`` has opened the trajectory and written a frame
-    of its own (past start-up: imports, planning, Numba kernels loaded, first solve)."""
+def _stepping(out, launched_ns, more=0):
+    """The process launched at ``launched_ns`` has opened the trajectory and written ``more`` + 1
+    frames of its own (past start-up: imports, planning, Numba kernels loaded, first solve)."""
     try:
         counted = read_checkpoint(out / "checkpoint.h5")[1]["frames"]
     except Exception:
@@ -113,7 +113,7 @@ def _stepping(out, launched_ns):
             opened = os.stat(traj).st_mtime_ns > launched_ns
         except FileNotFoundError:
             return False
-        return opened and frames_on_disk(traj) > counted
+        return opened and frames_on_disk(traj) > counted + more
     return ready
 
 
@@ -128,7 +128,7 @@ def _check_killed_files(out, cfg_every):
         assert traj["strain"][-1] - scalars["strain"] <= cfg_every + 0.004 + 1e-12
 
 
-@pytest.mark.parametrize("effects,steps", [(MONO, 400), (STRESSLETS, 200)], ids=["monopoles", "stresslets"])
+@pytest.mark.parametrize("effects,steps", [(MONO, 400), (STRESSLETS, 600)], ids=["monopoles", "stresslets"])
 def test_sigkill_at_random_moments_resumed_in_new_processes(tmp_path, effects, steps):
     scene = write_scene(tmp_path, effects)      # default planner ("wisdom")
     env = fresh_env(tmp_path)
@@ -145,6 +145,7 @@ def test_sigkill_at_random_moments_resumed_in_new_processes(tmp_path, effects, s
     assert proc.returncode == 0, err[-2000:]
     t_dyn = (time.time_ns() - launched) * 1e-9 - t_startup
 
+    frames = len(read_trajectory(ref / "trajectory.h5")["step"])
     out = tmp_path / "killed"
     rng = np.random.default_rng(15)
     kills = []
@@ -152,12 +153,21 @@ def test_sigkill_at_random_moments_resumed_in_new_processes(tmp_path, effects, s
         launched = time.time_ns()
         proc = subprocess.Popen(simulate_command(scene, out, steps), env=env, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
-        if trial in (0, 5):          # during start-up: imports, planning, inflation, file set-up
-            when, delay = (lambda: True), rng.uniform(0.0, t_startup)
-        else:                        # while stepping (frames and checkpoints being written)
-            when, delay = _stepping(out, launched), rng.uniform(0.0, 0.1 * t_dyn)
+        if trial in (0, 5):
+            # during start-up (imports, planning, inflation, file set-up): after a share of the
+            # uninterrupted run's start-up time, or at its first own frame if that comes first
+            stepping, until = _stepping(out, launched), time.time() + rng.uniform(0.0, t_startup)
+            when, delay = (lambda: time.time() >= until or stepping()), 0.0
+        else:
+            # while stepping (frames and checkpoints being written): one or two frames after the
+            # checkpoint's (a checkpoint every second frame), then within about one frame's time, so
+            # that each kill takes the run a few frames on, however the machine's load stretches the
+            # uninterrupted run's timing (a delay drawn as a share of the whole run let the eight
+            # kills reach the end of the run when the uninterrupted one had been slowed)
+            more = int(rng.integers(0, 2))
+            when, delay = _stepping(out, launched, more), rng.uniform(0.0, t_dyn / frames)
         assert kill_when(proc, when, delay), f"trial {trial}: the run ended before the kill"
-        kills.append(round(delay, 3))
+        kills.append(round((time.time_ns() - launched) * 1e-9, 3))      # seconds after the launch
         _check_killed_files(out, 0.008)
     run_process(simulate_command(scene, out, steps), env=env)
     assert_same_trajectory(out, ref)
