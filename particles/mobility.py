@@ -26,6 +26,7 @@ import numpy as np
 
 from . import fcm_kernels as K
 from .box import Box
+from .cells import max_displacement
 from .errors import ConvergenceWarning
 from .stokes import StokesGrid, StokesSolver, fft_threads
 
@@ -588,10 +589,8 @@ class Mobility:
 
     def _moved(self, pos):
         """The largest minimum-image displacement from ``pos`` to the current positions, in smallest radii."""
-        d = self._pos - pos
-        for axis, length in ((0, self.box.L_x), (2, self.box.L_z)) + (() if self.box.walls else ((1, self.box.H_y),)):
-            d[:, axis] -= length * np.round(d[:, axis] / length)
-        return math.sqrt(float(np.max(np.einsum("ni,ni->n", d, d)))) / float(np.min(self.radii))
+        periodic = np.array([True, not self.box.walls, True])
+        return float(max_displacement(self._pos, pos, self.box.lengths, periodic)) / float(np.min(self.radii))
 
     def _fused_cg(self, x0, strain0, age, v, grad, wall, warm_tol, fallback):
         """The stresslet CG from x0 after one Stokes solve of the forces and x0 (v, grad, wall):
