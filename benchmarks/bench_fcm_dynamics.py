@@ -92,7 +92,7 @@ def geometry(n):
 
 
 def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=default_mobility,
-            preconditioner="chebyshev", warm_inner=True, develop=2):
+            preconditioner="chebyshev", warm_inner=True, develop=2, velocity_start=True, record=None):
     """``steps`` timed steps from the random start after ``develop`` untimed ones; 'stokes': the
     Stokes solves of the timed steps."""
     lx, ly, lz = geometry(n)
@@ -106,12 +106,15 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
     if hasattr(stepper.mobility, "lubrication_preconditioner"):
         stepper.mobility.lubrication_preconditioner = preconditioner
         stepper.mobility.lubrication_warm_start = warm_inner
+        stepper.mobility.lubrication_velocity_start = velocity_start
     stokes = [0]
     solve = stepper.mobility.solve
 
     def counted(*args, **kwargs):             # the Stokes solves of each mobility solve
         res = solve(*args, **kwargs)
         stokes[0] += getattr(res, "solves", 0)
+        if record is not None:                # (positions, forces, velocities) of each solve
+            record.append((np.array(args[0]), np.array(args[1]), np.array(res.velocities)))
         return res
 
     stepper.mobility.solve = counted
@@ -452,6 +455,72 @@ def run_fused(sizes, argv, rounds=2):
     return lines
 
 
+VELOCITY_START_SECTION = "## The coupled solve started from the previous answer"
+
+
+def run_velocity_start(sizes, argv, rounds=2, accuracy_n=300):
+    """Lubricated stresslet steps with the coupled solve started from the previous step's answer
+    (lubrication_velocity_start, the default) against from M f (the code before), same random start,
+    alternating; at ``accuracy_n`` also each variant's velocity error against a reference solve at
+    1e-7 at the same positions."""
+    from particles import Box, Mobility
+
+    rows, accuracy = [], {}
+    for n in sizes:
+        steps = 10 if n <= 1000 else 4
+        best = {}
+        for r in range(rounds):
+            for vs in (True, False)[::1 if r % 2 == 0 else -1]:
+                rec = [] if n == accuracy_n and r == 0 else None
+                m = measure(n, True, steps, lubrication=True, velocity_start=vs, record=rec)
+                if vs not in best or m["wall"] < best[vs]["wall"]:
+                    best[vs] = m
+                if rec is not None:
+                    accuracy[vs] = rec
+        rows.append((n, steps, best))
+        print(f"N={n:5d} from the previous answer {best[True]['rate']:9.1f}, from M f {best[False]['rate']:9.1f} "
+              f"particle-steps/s, ratio {best[True]['rate'] / best[False]['rate']:.2f}", flush=True)
+    errors = {}
+    if accuracy:
+        lx, ly, lz = geometry(accuracy_n)
+        radii = np.ones(len(accuracy[True][0][0]))
+        ref = Mobility(Box(lx, ly, lz, walls=True), radii, tol=1e-7, lubrication=True, lubrication_tol=1e-7,
+                       lubrication_warm_start=False, lubrication_velocity_start=False)
+        for vs, rec in accuracy.items():
+            errors[vs] = []
+            for pos, forces, v in rec[3::2]:               # the timed steps' solves
+                vr = ref.solve(pos, forces, body_force=(0.0, 0.0, 0.0288), rotations=False).velocities
+                errors[vs].append(float(np.abs(v - vr).max() / np.abs(vr).max()))
+    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
+    lines = [VELOCITY_START_SECTION, "",
+             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
+             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+             "",
+             "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), lubrication (GMRES to 1e-2, Chebyshev, warm inner "
+             "solves), dt = 4e-3, IMEX, numba, from the same random start, steps timed after two warm-up steps. "
+             "'previous answer': each coupled solve first tries the previous step's x = (U, W) in one FCM solve with "
+             "its lubrication forces and keeps it when the coupled residual is within the tolerance times ||x||, "
+             "else GMRES solves for the correction (particles.mobility.LUBRICATION_START_USEFUL, the default "
+             "lubrication_velocity_start); 'M f': every coupled solve from the velocities without lubrication "
+             f"(the code before). The two alternate, {rounds} rounds each, best round each; Stokes solves and GMRES "
+             "iterations (matrix-vector products, each one FCM solve) of the best round's timed steps.", "",
+             "| N | steps | start | particle-steps/s | s/step | Stokes solves/step | GMRES it/step | previous / M f |",
+             "|---|---|---|---|---|---|---|---|"]
+    for n, steps, best in rows:
+        for vs, name in ((False, "M f"), (True, "previous answer")):
+            m = best[vs]
+            lines.append(f"| {m['n']} | {steps} | {name} | {m['rate']:.1f} | {m['wall'] / steps:.4f} | "
+                         f"{m['stokes'] / steps:.2f} | {m['gmres']:.2f} | {m['rate'] / best[False]['rate']:.2f} |")
+    if errors:
+        lines += ["", f"Accuracy at N = {accuracy_n} (first round): max |V - V_ref| / max |V_ref| of every second "
+                  "timed step's velocities, V_ref from a cold coupled solve at 1e-7 (CG and GMRES) at the same "
+                  "positions:", ""]
+        for vs, name in ((False, "M f"), (True, "previous answer")):
+            e = errors[vs]
+            lines.append(f"- {name}: " + ", ".join(f"{x:.2e}" for x in e) + f" (max {max(e):.2e})")
+    return lines
+
+
 DEVELOPED_SECTION = "## After the start-up transient"
 PAPER_STEPS = 600 * 20 / 1.28 / 4e-3     # the paper's monodisperse run: 600 strains, h / U_z = 20 / 1.28, dt = 4e-3
 
@@ -531,6 +600,9 @@ def main():
                          "replace its section")
     ap.add_argument("--fused", type=int, nargs="*", default=None,
                     help="only fused against unfused warm starts of the stresslet CG at these N: replace its section")
+    ap.add_argument("--velocity-start", type=int, nargs="*", default=None,
+                    help="only lubricated steps with the coupled solve started from the previous answer against "
+                         "from M f at these N: replace its section")
     ap.add_argument("--developed", type=int, nargs="*", default=None,
                     help="only steps after the start-up transient (200 untimed steps) at these N, with the paper "
                          "run's projection at N = 6875: replace its section")
@@ -540,6 +612,8 @@ def main():
     out = RESULTS / "fcm_dynamics.md"
     # the options that each measure one section and replace it in the results file
     for sizes, run, default, heading in ((args.fused, run_fused, [300, 1000], FUSED_SECTION),
+                                         (args.velocity_start, run_velocity_start, [300, 1000, 6875],
+                                          VELOCITY_START_SECTION),
                                          (args.developed, run_developed, [300, 1000, 6875], DEVELOPED_SECTION),
                                          (args.previous, run_previous, [6875], None),
                                          (args.lubrication, run_lubrication, [95, 300], LUBRICATION_SECTION)):

@@ -697,6 +697,9 @@ def _checkpoint(path, state, stepper, comp, config):
     lub_guesses = getattr(stepper.mobility, "lubrication_guesses_used", None)
     if lub_guesses:                       # the coupled solve's warm starts (first solve, then GMRES's)
         arrays["lubrication_guess"] = np.stack(lub_guesses)
+    lub_start = getattr(stepper.mobility, "lubrication_start_used", None)
+    if lub_start is not None:             # the coupled solve's start (U, W) (particles.mobility.LUBRICATION_START_USEFUL)
+        arrays["lubrication_start"] = lub_start
     refs = getattr(stepper.mobility, "warm_references_used", None)
     if refs:                              # the fused starts' strain rates (particles.mobility.FUSED_START_AGE)
         arrays["warm_reference_stresslets"] = np.stack([r[0] for r in refs])
@@ -822,6 +825,13 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
             raise RunError(f"{ckpt_path}: lubrication_guess of shape {lg.shape}; allowed: (k, {comp.n}, 3, 3), the "
                            "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)")
         mobility.lubrication_guesses = list(lg)
+    if resumed and "lubrication_start" in arrays and hasattr(mobility, "lubrication_start"):
+        ls = np.asarray(arrays["lubrication_start"])
+        if ls.shape != (6 * comp.n,) or not np.all(np.isfinite(ls)):
+            raise RunError(f"{ckpt_path}: lubrication_start of shape {ls.shape}{'' if np.all(np.isfinite(ls)) else ', not finite'}; "
+                           f"allowed: ({6 * comp.n},) finite, the checkpoint a run wrote here (remove the folder's "
+                           "checkpoint.h5 to start afresh)")
+        mobility.lubrication_start = ls.astype(np.float64)
     if resumed and "warm_reference_stresslets" in arrays and hasattr(mobility, "warm_references"):
         mobility.warm_references = _warm_references(arrays, comp.n, ckpt_path)
     parameters = dict(config=params, composition=comp.report(),

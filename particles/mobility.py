@@ -76,6 +76,13 @@ LUBRICATION_WARM_TOL = 0.1
 #: solve starts at ``tol`` from zero (an inner solve) or from the caller's guess (the first solve),
 #: as without warm starts (one Stokes solve spent on the start).
 LUBRICATION_WARM_USEFUL = 0.5
+#: With ``lubrication_velocity_start``, a coupled solve first tries the previous coupled solve's
+#: answer x = (U, W): one FCM solve with the lubrication forces of x gives the residual
+#: M (F - R x) - x of the coupled system, and x is kept when that residual is at most the GMRES
+#: tolerance times ||x|| (that solve is then the answer); otherwise, while it is at most this
+#: fraction of ||x||, GMRES solves for the correction from x; above it (a jump), the solve starts
+#: afresh as without the start (one FCM solve spent on it).
+LUBRICATION_START_USEFUL = 0.5
 #: A stresslet CG started from the stresslets a previous solve returned takes the forces and the
 #: start in one Stokes solve, whose strain rates are the start's residual e0 - A s0 (the separate
 #: solve for A s0 is saved: a warm solve at 0 CG iterations costs one Stokes solve, not two). The
@@ -158,6 +165,9 @@ class Mobility:
         times ``tol`` (``lubrication_guesses``, first solve first; ``lubrication_guesses_used`` are
         those the last solve started from, which a checkpoint keeps); False: the first solve from
         the caller's ``stresslet_guess``, every inner CG from zero.
+    lubrication_velocity_start : start the coupled solve from the previous coupled solve's answer
+        (``lubrication_start``; LUBRICATION_START_USEFUL): kept, when its residual is within the
+        GMRES tolerance, at the cost of one FCM solve; False: every coupled solve from M f.
     backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
         spreading, Stokes solve and interpolation as torch operations, on ``device``).
     device : "cpu", "cuda" or "cuda:N" (torch backend only).
@@ -170,7 +180,7 @@ class Mobility:
                  threads: int | None = None, planner: str = "FFTW_MEASURE", lubrication: bool = False,
                  lubrication_tol: float = 1e-8, backend: str = "numba", device: str = "cpu",
                  precision: str = "float64", lubrication_preconditioner: str | bool = "chebyshev",
-                 lubrication_warm_start: bool = True):
+                 lubrication_warm_start: bool = True, lubrication_velocity_start: bool = True):
         from .lubrication import preconditioner_kind
         from .torch_fcm import check_backend
 
@@ -199,6 +209,10 @@ class Mobility:
         self._lub_correction = self._lub_device_correction = None
         self.lubrication_warm_start = bool(lubrication_warm_start)
         self.lubrication_guesses, self.lubrication_guesses_used = [], []
+        # the previous coupled solve's answer x = (U, W) raveled (6N,) (LUBRICATION_START_USEFUL); ``_used``:
+        # the one the last solve started from, which a checkpoint keeps
+        self.lubrication_velocity_start = bool(lubrication_velocity_start)
+        self.lubrication_start = self.lubrication_start_used = None
         # the stresslets each stresslet CG of the last solve returned (coordinates x), with A x, the
         # number of solves in a row that estimated it (FUSED_START_AGE) and the wrapped positions it was
         # solved at (FUSED_START_MOVE); ``warm_references_used``: the ones the last solve started from,
@@ -368,6 +382,8 @@ class Mobility:
                                      self._lub_correction)
         forces = np.asarray(forces, dtype=np.float64).reshape(n, 3)
         torques = np.zeros((n, 3)) if torques is None else np.asarray(torques, dtype=np.float64).reshape(n, 3)
+        start = self.lubrication_start if self.lubrication_velocity_start else None
+        self.lubrication_start_used = start
         if not op.active:
             # no pair or wall in range: the starts wait for the next coupled solve (and a checkpoint keeps them)
             self.lubrication_guesses_used = list(self.lubrication_guesses)
@@ -380,7 +396,12 @@ class Mobility:
         if self._torch is not None:
             resistance, apply_precond = op.resistance, op.precondition
         else:
-            resistance, apply_precond = op.matrix.dot, op.preconditioner(kind)
+            resistance, built = op.matrix.dot, []
+
+            def apply_precond(y):                     # built when GMRES first needs it (a start kept needs none)
+                if not built:
+                    built.append(op.preconditioner(kind))
+                return built[0](y)
         # the whole coupled solve's cost split: every FCM solve's phases, plus the lubrication's own
         timings = {"lubrication_setup": time.perf_counter() - t_setup}
 
@@ -405,18 +426,56 @@ class Mobility:
         # first solve's (without the lubrication forces), then one per GMRES iteration
         guesses = self.lubrication_guesses if self.stresslets and self.lubrication_warm_start else []
         self.lubrication_guesses_used = list(guesses)
+        # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
+        rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
+
+        def lubricated(x):
+            ft = -resistance(x)
+            return ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3)
+
+        def finish(res, x, f_lub, t_lub, iterations):
+            self.lubrication_start = x
+            res.timings = timings
+            res.solves, res.cg_iterations = work
+            res.lubrication_forces, res.lubrication_torques = f_lub, t_lub
+            res.lubrication_stress = op.stresslets(res.velocities, res.rotations)
+            res.lubrication_iterations = iterations
+            if not rotations:
+                res.rotations = res.strain_rates = None
+            return res
+
+        xs = None
+        if start is not None and not fluid:
+            # LUBRICATION_START_USEFUL: the residual of the previous answer, M (f - R xs) - xs, in one FCM
+            # solve with its lubrication forces (from the caller's guess, the previous answer's stresslets)
+            xs = start
+            f_s, t_s = lubricated(xs)
+            trial = solve(positions, forces + f_s, torques + t_s, body_force, False, stresslet_guess, True)
+            r0 = np.concatenate([trial.velocities.ravel(), trial.rotations.ravel()]) - xs
+            scale = float(np.linalg.norm(xs))
+            r0_norm = float(np.linalg.norm(r0))
+            if r0_norm <= rtol * scale:
+                return finish(trial, xs, f_s, t_s, 0)
+            if not r0_norm <= LUBRICATION_START_USEFUL * scale:
+                xs = None
         # unknowns x = (U, W): the tangential modes couple translation and rotation. The first solve
         # from the previous first solve's stresslets at tol (the caller's guess, the previous coupled
         # answer, is another problem's: 4 CG iterations at N = 6875 from 0.7 of zero's residual); that
         # start not useful, from the caller's, as without starts
-        if guesses:
+        if xs is not None:
+            # the correction from the previous answer (its right-hand side r0 in hand, GMRES from zero)
+            kept = list(guesses[:1])
+            guesses = guesses[1:]
+            x0 = r0
+        elif guesses:
             first = solve(positions, forces, torques, body_force, False, guesses[0], True, warm_tol=self.tol,
                           fallback_guess=stresslet_guess)
             guesses = guesses[1:]
         else:
             first = solve(positions, forces, torques, body_force, False, stresslet_guess, True)
-        kept = [first.stresslets]
-        x0 = np.concatenate([first.velocities.ravel(), first.rotations.ravel()])
+        if xs is None:
+            kept = [first.stresslets]
+            x0 = np.concatenate([first.velocities.ravel(), first.rotations.ravel()])
         count = [0]
 
         warm_tol = LUBRICATION_WARM_TOL * self.tol
@@ -436,31 +495,27 @@ class Mobility:
             return x - np.concatenate([r.velocities.ravel(), r.rotations.ravel()])
 
         a = LinearOperator((6 * n, 6 * n), matvec=lambda y: matvec(precond(y)), dtype=np.float64)
-        # the mobility is only as exact as its stresslet CG: ask GMRES for no more than that
-        rtol = max(self.lubrication_tol, self.tol) if self.stresslets else self.lubrication_tol
-        y, info = gmres(a, x0, x0=x0, rtol=rtol, atol=0.0, restart=min(6 * n, 40), maxiter=3)
-        x = precond(y)
+        if xs is None:
+            y, info = gmres(a, x0, x0=x0, rtol=rtol, atol=0.0, restart=min(6 * n, 40), maxiter=3)
+            x = precond(y)
+            bound = rtol * np.linalg.norm(x0)
+        else:
+            # the same test as the start's: residual at most rtol ||xs||
+            bound = rtol * scale
+            y, info = gmres(a, x0, rtol=0.0, atol=bound, restart=min(6 * n, 40), maxiter=3)
+            x = xs + precond(y)
         self.lubrication_guesses = list(kept)
         if info != 0:
             import warnings
 
             from .errors import ConvergenceWarning
 
-            r = np.linalg.norm(x0 - matvec(x)) / max(np.linalg.norm(x0), 1e-300)
+            r = np.linalg.norm(x0 - matvec(x if xs is None else x - xs)) / max(bound / rtol, 1e-300)
             warnings.warn(ConvergenceWarning(f"lubrication GMRES stopped after {count[0]} iterations at relative "
                                              f"residual {r:.3g}, above {rtol:g}"), stacklevel=3)
-        ft = -resistance(x)
-        f_lub, t_lub = ft[: 3 * n].reshape(n, 3), ft[3 * n:].reshape(n, 3)
+        f_lub, t_lub = lubricated(x)
         res = solve(positions, forces + f_lub, torques + t_lub, body_force, fluid, stresslet_guess, True)
-        res.timings = timings
-        res.solves, res.cg_iterations = work
-        res.lubrication_forces = f_lub
-        res.lubrication_torques = t_lub
-        res.lubrication_stress = op.stresslets(res.velocities, res.rotations)
-        res.lubrication_iterations = count[0]
-        if not rotations:
-            res.rotations = res.strain_rates = None
-        return res
+        return finish(res, x, f_lub, t_lub, count[0])
 
     def _solve(self, positions, forces, torques=None, body_force=(0.0, 0.0, 0.0), fluid: bool = False,
                stresslet_guess=None, rotations: bool = True, warm_tol=None,

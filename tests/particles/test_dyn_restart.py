@@ -131,8 +131,10 @@ def test_mdanalysis_reads_the_trajectory(tmp_path):
 
 def test_resume_is_bitwise_with_lubrication(tmp_path):
     """With the lubrication effect the checkpoint also keeps the inner warm starts of the coupled
-    solve (lubrication_guess), so a resumed run is the uninterrupted one bit for bit; a checkpoint
-    whose lubrication_guess has the wrong shape is a one-line error naming the allowed shape."""
+    solve (lubrication_guess) and its start (U, W) (lubrication_start), so a resumed run is the
+    uninterrupted one bit for bit; a checkpoint whose lubrication_guess or lubrication_start has the
+    wrong shape, or a start that is not finite, is a one-line error naming what is allowed, and the
+    run's files stay as they were."""
     cfg = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, phi_B=0.3, dt=2e-3, strain=1.0, output_every=2e-4,
                     checkpoint_every=5e-4, inflation_steps=2, planner="estimate",
                     effects=("walls", "contact", "stresslets", "lubrication"))
@@ -141,12 +143,27 @@ def test_resume_is_bitwise_with_lubrication(tmp_path):
     arrays, _, _ = read_checkpoint(tmp_path / "b" / "checkpoint.h5")
     n = arrays["positions"].shape[0]
     assert arrays["lubrication_guess"].shape[1:] == (n, 3, 3) and arrays["lubrication_guess"].shape[0] >= 3
+    assert arrays["lubrication_start"].shape == (6 * n,) and np.all(np.isfinite(arrays["lubrication_start"]))
     simulate(cfg, tmp_path / "b", steps=14, progress=False)
     assert_same_trajectory(tmp_path / "a", tmp_path / "b")
+    from particles.dynamics import RunError
+
+    before = {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()}
+    for bad, message in ((np.zeros(6 * n + 6), rf"lubrication_start of shape \({6 * n + 6},\); allowed: \({6 * n},\) finite"),
+                         (np.full(6 * n, np.nan), rf"lubrication_start of shape \({6 * n},\), not finite; allowed")):
+        with h5py.File(tmp_path / "a" / "checkpoint.h5", "r+") as f:
+            good = f["lubrication_start"][()]
+            del f["lubrication_start"]
+            f["lubrication_start"] = bad
+        with pytest.raises(RunError, match=message) as err:
+            simulate(cfg, tmp_path / "a", steps=20, progress=False)
+        assert "\n" not in str(err.value)
+        assert (tmp_path / "a" / "trajectory.h5").read_bytes() == before["trajectory.h5"]
+        with h5py.File(tmp_path / "a" / "checkpoint.h5", "r+") as f:
+            del f["lubrication_start"]
+            f["lubrication_start"] = good
     with h5py.File(tmp_path / "a" / "checkpoint.h5", "r+") as f:
         del f["lubrication_guess"]
         f["lubrication_guess"] = np.zeros((3, n + 1, 3, 3))
-    from particles.dynamics import RunError
-
     with pytest.raises(RunError, match=rf"lubrication_guess of shape \(3, {n + 1}, 3, 3\); allowed: \(k, {n}, 3, 3\)"):
         simulate(cfg, tmp_path / "a", steps=20, progress=False)

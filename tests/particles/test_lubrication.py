@@ -375,7 +375,7 @@ def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
     into the force solves, 11 of 31 Stokes solves in all; unfused 11 against 27, 15 with the first
     solve from the caller's guess), and velocities no further from a reference at 1e-8 than
     the cold ones' (times 1.5). A start worse than zero's is dropped: the same answer, bit for bit,
-    as from cold."""
+    as from cold. (Without the coupled solve's own start, lubrication_velocity_start, tested below.)"""
     from particles.initial import composition, random_start
 
     comp = composition(8.0, 8.0, 8.0, 0.4, "monodisperse", 1.0, 0.5)
@@ -386,7 +386,7 @@ def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
 
     def run(warm, steps=4):
         mob = Mobility(Box(8.0, 8.0, 8.0), comp.radii, tol=1e-2, lubrication_tol=1e-2, lubrication_warm_start=warm,
-                       **kw)
+                       lubrication_velocity_start=False, **kw)
         calls = [0]
         apply = mob._apply
         mob._apply = lambda x: (calls.__setitem__(0, calls[0] + 1), apply(x))[1]
@@ -454,7 +454,8 @@ def test_warm_starts_with_two_species():
     body = (0.0, 0.0, 0.0288)
 
     def run(warm):
-        mob = Mobility(Box(8.0, 8.0, 8.0), comp.radii, lubrication_warm_start=warm, **kw)
+        mob = Mobility(Box(8.0, 8.0, 8.0), comp.radii, lubrication_warm_start=warm, lubrication_velocity_start=False,
+                       **kw)
         calls = [0]
         apply = mob._apply
         mob._apply = lambda x: (calls.__setitem__(0, calls[0] + 1), apply(x))[1]
@@ -476,3 +477,70 @@ def test_warm_starts_with_two_species():
         pos, f, body_force=body, stresslet_guess=guess)
     err = lambda r: np.abs(r.velocities - ref.velocities).max() / np.abs(ref.velocities).max()  # noqa: E731
     assert err(warm) < 3e-2 and err(plain) < 3e-2
+
+
+@pytest.mark.parametrize("kind", ["monodisperse", "bidisperse"])
+def test_the_previous_answer_starts_the_coupled_solve(kind):
+    """lubrication_velocity_start (the default): a coupled solve first tries the previous answer
+    x = (U, W) in one FCM solve with its lubrication forces -R x, and keeps it when the coupled
+    residual M (f - R x) - x is within the tolerance times ||x||. Eight solves along a trajectory (a
+    dense random start, phi_B = 0.4, moved by 4e-3 x the velocities after each, the caller's guess
+    the previous stresslets, as in the dynamics), tolerances 1e-2. After the first: most solves kept
+    their start in one FCM solve, the returned forces are -R x of the start kept, the coupled residual
+    is within the tolerance, at most half the Stokes solves of starting each from M f, and velocities
+    within 1.5 x the tolerance of a reference at 1e-8 (measured: 6 of 7 kept; Stokes solves 33 against
+    78 monodisperse, 27 against 160 bidisperse (lambda = 0.6); max velocity error 7.6e-3 and 1.0e-2,
+    against 2.0e-2 and 6.5e-3 from M f at the same positions). A start from another problem (ten times
+    the answer) is dropped: the answer bit for bit as without it."""
+    from particles.initial import composition, random_start
+
+    comp = composition(8.0, 8.0, 8.0, 0.4, kind, 1.0 if kind == "monodisperse" else 0.6, 0.5)
+    lengths = np.array([8.0, 8.0, 8.0])
+    start = random_start(comp, lengths, True, seed=3)
+    f = np.random.default_rng(0).normal(size=(comp.n, 3))
+    kw = dict(grid_spacing=1 / 3, stresslets=True, lubrication=True, planner="FFTW_ESTIMATE", tol=1e-2,
+              lubrication_tol=1e-2)
+    body = (0.0, 0.0, 0.0288)
+    n = comp.n
+
+    def run(velocity_start, steps=8):
+        mob = Mobility(Box(*lengths), comp.radii, lubrication_velocity_start=velocity_start, **kw)
+        pos, guess, out = start.copy(), None, []
+        for _ in range(steps):
+            res = mob.solve(pos, f, body_force=body, stresslet_guess=guess)
+            out.append((pos, res, None if mob.lubrication_start is None else mob.lubrication_start.copy()))
+            pos, guess = pos + 4e-3 * res.velocities, res.stresslets
+        return mob, out
+
+    mob, warm = run(True)
+    _, cold = run(False)
+    kept = [k for k in range(1, len(warm)) if warm[k][1].lubrication_iterations == 0]
+    assert len(kept) >= 4
+    for k in kept:
+        pos, res, x = warm[k]
+        assert np.array_equal(x, warm[k - 1][2])                 # the previous answer, unchanged
+        r = LubricationOperator(pos, comp.radii, lengths, True, correction=mob._lub_correction).matrix.dot(x)
+        np.testing.assert_allclose(np.concatenate([res.lubrication_forces.ravel(), res.lubrication_torques.ravel()]),
+                                   -r, rtol=0, atol=1e-12 * np.abs(r).max())
+        u = np.concatenate([res.velocities.ravel(), res.rotations.ravel()])
+        assert np.linalg.norm(u - x) <= 1e-2 * np.linalg.norm(x)
+        assert res.solves <= 3                                   # one FCM solve, warm stresslets
+    stokes = lambda out: sum(r.solves for _, r, _ in out[1:])   # noqa: E731
+    assert stokes(warm) <= 0.5 * stokes(cold)
+    pos, res, _ = warm[-1]
+    ref = Mobility(Box(*lengths), comp.radii, **{**kw, "tol": 1e-8, "lubrication_tol": 1e-8},
+                   lubrication_warm_start=False).solve(pos, f, body_force=body)
+    plain = Mobility(Box(*lengths), comp.radii, **kw).solve(pos, f, body_force=body, stresslet_guess=warm[-2][1].stresslets)
+    err = lambda r: np.abs(r.velocities - ref.velocities).max() / np.abs(ref.velocities).max()  # noqa: E731
+    assert err(res) < 1.5e-2 and err(plain) < 5e-2
+    # a start from another problem: dropped, the same answer as without the start
+    guess, x = res.stresslets, warm[-1][2]
+    state = (list(mob.warm_references), list(mob.lubrication_guesses))
+    mob.lubrication_velocity_start = False
+    without = mob.solve(pos, f, body_force=body, stresslet_guess=guess)
+    mob.warm_references, mob.lubrication_guesses = list(state[0]), list(state[1])
+    mob.lubrication_velocity_start, mob.lubrication_start = True, 10.0 * x
+    dropped = mob.solve(pos, f, body_force=body, stresslet_guess=guess)
+    assert dropped.lubrication_iterations == without.lubrication_iterations > 0
+    assert np.array_equal(dropped.velocities, without.velocities)
+    assert np.array_equal(dropped.lubrication_forces, without.lubrication_forces)
