@@ -37,6 +37,7 @@ import math
 import sys
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
@@ -617,27 +618,52 @@ def multigrid_preconditioner(model, full):
     return lambda y: d * ml.solve(d * (model @ y), x0=zero, tol=1e-300, maxiter=PRECONDITION_CYCLES, cycle="V")
 
 
-def _cross_matrix(n):
-    """[n]_x (..., 3, 3): [n]_x v = n x v."""
-    m = np.zeros(n.shape[:-1] + (3, 3))
-    m[..., 0, 1], m[..., 0, 2] = -n[..., 2], n[..., 1]
-    m[..., 1, 0], m[..., 1, 2] = n[..., 2], -n[..., 0]
-    m[..., 2, 0], m[..., 2, 1] = -n[..., 1], n[..., 0]
-    return m
-
-
-def _tangential_blocks(d, n, length, mu):
-    """Dimensional resistance blocks (P, k, k, 3, 3) of tangential matrices d (P, k, k) (k = 4 for a
-    pair in x = (U1.t, U2.t, l W1.b, l W2.b), k = 2 for a wall in x = (U.t, l W.b)), with n (P, 3)
-    from sphere 1 to sphere 2 (or to the wall) and l = ``length`` (P,): block (k, m) maps body slot
-    m's vector (U or W) to slot k's force or torque, summed over the two directions t perpendicular to n."""
+@nb.njit(cache=True)
+def _add_tangential_blocks(out, d, n, length, mu, perm):
+    """Dimensional resistance blocks of tangential matrices d (P, k, k) (k = 4 for a pair in
+    x = (U1.t, U2.t, l W1.b, l W2.b), k = 2 for a wall in x = (U.t, l W.b)), with n (P, 3) from sphere 1
+    to sphere 2 (or to the wall) and l = ``length`` (P,), added to ``out`` (P, k', k', 3, 3) at the slots
+    ``perm`` (P, k): block (a, b) maps body slot b's vector (U or W) to slot a's force or torque, summed
+    over the two directions t perpendicular to n: U-U P_perp, U-W -l [n]x, W-U l [n]x, W-W l^2 P_perp
+    (times mu l d_ab)."""
     k = d.shape[1]
-    perp = np.eye(3)[None] - np.einsum("pi,pj->pij", n, n)
-    lc = length[:, None, None] * _cross_matrix(n)
-    # O_a E_b: U-U P_perp, U-W -l [n]x, W-U l [n]x P_perp = l [n]x, W-W -l^2 [n]x^2 = l^2 P_perp
-    prod = np.stack([np.stack([perp, -lc], 1), np.stack([lc, (length ** 2)[:, None, None] * perp], 1)], 1)
-    kind = np.repeat([0, 1], k // 2)
-    return (mu * length)[:, None, None, None, None] * d[:, :, :, None, None] * prod[:, kind][:, :, kind]
+    prod = np.empty((2, 2, 3, 3))
+    for p in range(d.shape[0]):
+        l = length[p]
+        for i in range(3):
+            for j in range(3):
+                perp = (1.0 if i == j else 0.0) - n[p, i] * n[p, j]
+                prod[0, 0, i, j] = perp
+                prod[1, 1, i, j] = (l ** 2) * perp
+        # l [n]x
+        c = np.zeros((3, 3))
+        c[0, 1], c[0, 2] = -n[p, 2], n[p, 1]
+        c[1, 0], c[1, 2] = n[p, 2], -n[p, 0]
+        c[2, 0], c[2, 1] = -n[p, 1], n[p, 0]
+        for i in range(3):
+            for j in range(3):
+                lc = l * c[i, j]
+                prod[0, 1, i, j] = -lc
+                prod[1, 0, i, j] = lc
+        ml = mu * l
+        for a in range(k):
+            ka = 0 if a < k // 2 else 1
+            for b in range(k):
+                kb = 0 if b < k // 2 else 1
+                f = ml * d[p, a, b]
+                pa, pb = perm[p, a], perm[p, b]
+                for i in range(3):
+                    for j in range(3):
+                        out[p, pa, pb, i, j] += f * prod[ka, kb, i, j]
+
+
+@nb.njit(cache=True)
+def _scatter_rows(out, slot, vals):
+    """out[slot[e]] += vals[e] for every row e, in order."""
+    for e in range(vals.shape[0]):
+        r = slot[e]
+        for c in range(vals.shape[1]):
+            out[r, c] += vals[e, c]
 
 
 class LubricationOperator:
@@ -676,23 +702,30 @@ class LubricationOperator:
         swap = species[pairs[:, 0]] > species[pairs[:, 1]]          # i small, j large: sphere 1 is j
         n12 = np.where(swap[:, None], self.nvec, -self.nvec)
         npair = len(gap)
-        blocks = np.zeros((npair, 4, 4, 3, 3))                     # slots (U_i, U_j, W_i, W_j)
-        fcm_blocks = np.zeros((npair, 4, 4, 3, 3))
-        if npair:
+
+        def pair_blocks(fcm):
+            """(P, 4, 4, 3, 3) blocks, slots (U_i, U_j, W_i, W_j): the lubrication's, or (fcm) FCM's own
+            resistance above free draining in the same modes (the preconditioner's model)."""
+            out = np.zeros((npair, 4, 4, 3, 3))
+            if not npair:
+                return out
             nn = np.einsum("pi,pj->pij", self.nvec, self.nvec)
-            c_fcm = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(gap, kinds)
-            c_free = 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj)
-            c_fcm = np.maximum(c_fcm - c_free, 0.0)               # FCM's own squeeze above free draining
+            if fcm:
+                c = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(gap, kinds)
+                c = np.maximum(c - 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj), 0.0)   # above free draining
+            else:
+                c = self.cpair
             for a_, b_, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
-                blocks[:, a_, b_] = sign * self.cpair[:, None, None] * nn
-                fcm_blocks[:, a_, b_] = sign * c_fcm[:, None, None] * nn
+                out[:, a_, b_] = sign * c[:, None, None] * nn
             q = tangential_modes(gap)
             perm = np.where(swap[:, None], np.array([[1, 0, 3, 2]]), np.array([[0, 1, 2, 3]]))
-            p = np.arange(npair)[:, None, None]
-            for target, core in ((blocks, corr.pair_tangential(gap, kinds)),
-                                 (fcm_blocks, corr.pair_tangential_fcm(gap, kinds))):
-                tb = _tangential_blocks(np.einsum("pki,pij,plj->pkl", q, core, q), n12, abar, self.mu)
-                target += tb[p, perm[:, :, None], perm[:, None, :]]      # (1, 2) slots -> (i, j) slots
+            core = corr.pair_tangential_fcm(gap, kinds) if fcm else corr.pair_tangential(gap, kinds)
+            # (1, 2) slots -> (i, j) slots
+            _add_tangential_blocks(out, np.ascontiguousarray(np.einsum("pki,pij,plj->pkl", q, core, q)),
+                                   np.ascontiguousarray(n12), np.ascontiguousarray(abar), self.mu, perm)
+            return out
+
+        blocks = pair_blocks(False)
         self.pair_blocks = blocks
         # the spheres within GAP_CUT of a wall, and their blocks: lower, upper wall; slots (U, W)
         if walls and n:
@@ -701,35 +734,49 @@ class LubricationOperator:
         else:
             self.wall_idx = np.zeros(0, dtype=np.int64)
         m = len(self.wall_idx)
-        self.wall_blocks = np.zeros((2, m, 2, 2, 3, 3))
-        wall_fcm_blocks = np.zeros((2, m, 2, 2, 3, 3))
         self.dwall = np.zeros((2, m))
         if m:
+            self.dwall[:] = dist[:, self.wall_idx]
+
+        def wall_blocks(fcm):
+            """(2, M, 2, 2, 3, 3) blocks of the spheres ``wall_idx`` at the lower and upper wall, slots (U, W):
+            the lubrication's, or (fcm) FCM's own resistance above free draining (the preconditioner's)."""
+            out = np.zeros((2, m, 2, 2, 3, 3))
+            if not m:
+                return out
             a, sp_ = radii[self.wall_idx], species[self.wall_idx]
             drag = 6 * np.pi * self.mu * a
             ey = np.zeros((m, 3))
             ey[:, 1] = 1.0
             eyy = np.einsum("pi,pj->pij", ey, ey)
-            self.dwall[:] = dist[:, self.wall_idx]
             for side, sign in ((0, -1.0), (1, 1.0)):               # n towards the wall: -e_y below, +e_y above
                 g = self.dwall[side] / a - 1.0
-                self.wall_blocks[side, :, 0, 0] = (drag * corr.wall(g, sp_))[:, None, None] * eyy
-                self.wall_blocks[side] += _tangential_blocks(corr.wall_tangential(g, sp_), sign * ey, a, self.mu)
-                near = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, sp_) - 1.0, 0.0), 0.0)
-                wall_fcm_blocks[side, :, 0, 0] = (drag * near)[:, None, None] * eyy
-                wall_fcm_blocks[side] += _tangential_blocks(corr.wall_tangential_fcm(g, sp_), sign * ey, a, self.mu)
+                if fcm:
+                    normal = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, sp_) - 1.0, 0.0), 0.0)
+                    tangential = corr.wall_tangential_fcm(g, sp_)
+                else:
+                    normal, tangential = corr.wall(g, sp_), corr.wall_tangential(g, sp_)
+                out[side, :, 0, 0] = (drag * normal)[:, None, None] * eyy
+                _add_tangential_blocks(out[side], np.ascontiguousarray(tangential), sign * ey, a, self.mu,
+                                       np.zeros((m, 2), dtype=np.int64) + np.arange(2))
+            return out
+
+        self.wall_blocks = wall_blocks(False)
         self._has_walls = bool(np.any(self.wall_blocks))
         self._pattern_cache = None
         self.matrix = self._assemble(blocks, self.wall_blocks)
         self._active = bool(np.any(self.matrix.data))
-        self._fcm_pair_blocks, self._wall_fcm_blocks = fcm_blocks, wall_fcm_blocks
+        # FCM's own near-field blocks, made when a preconditioner first asks (a coupled solve that keeps
+        # its start needs none): the model R~ of near_field
+        self._model_blocks = lambda: (pair_blocks(True), wall_blocks(True))
 
     def _pattern(self):
         """The 3 x 3 block structure shared by R_lub, R~ and R~ + R_lub (block rows and columns
         0..N-1 for U, N..2N-1 for W): the blocks of every pair (16) and wall sphere (4) and every
         diagonal block, sorted by (row, column); made once per operator. Returns (order, starts,
-        indptr, indices): entries in the order pair blocks, wall blocks, diagonal blocks sorted by
-        ``order``, and summed over the runs beginning at ``starts``, give the BSR data."""
+        indptr, indices, slot): entries in the order pair blocks, wall blocks, diagonal blocks sorted by
+        ``order`` and summed over the runs beginning at ``starts`` give the BSR data; ``slot``: the
+        stored block each entry adds to."""
         if self._pattern_cache is None:
             n, nb_ = self.n, 2 * self.n
             i, j = self.pairs[:, 0], self.pairs[:, 1]
@@ -744,7 +791,10 @@ class LubricationOperator:
             starts = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))
             uniq = ks[starts]
             indptr = np.searchsorted(uniq // nb_, np.arange(nb_ + 1)).astype(np.int64)
-            self._pattern_cache = (order, starts, indptr, (uniq % nb_).astype(np.int64))
+            # the stored block of each entry
+            slot = np.empty(len(key), dtype=np.int64)
+            slot[order] = np.cumsum(np.concatenate([[True], ks[1:] != ks[:-1]])) - 1 if len(key) else 0
+            self._pattern_cache = (order, starts, indptr, (uniq % nb_).astype(np.int64), slot)
         return self._pattern_cache
 
     def _assemble(self, pair_blocks, wall_blocks, diagonal=None):
@@ -754,14 +804,18 @@ class LubricationOperator:
         import scipy.sparse as sp
 
         n = self.n
-        order, starts, indptr, indices = self._pattern()
+        order, starts, indptr, indices, slot = self._pattern()
         diag = np.zeros((2 * n, 3, 3))
         if diagonal is not None:
             diag[:, np.arange(3), np.arange(3)] = np.asarray(diagonal).reshape(2 * n, 3)
-        vals = np.concatenate([pair_blocks.reshape(-1, 9), wall_blocks.sum(axis=0).reshape(-1, 9),
-                               diag.reshape(-1, 9)])
-        data = np.add.reduceat(vals[order], starts, axis=0).reshape(-1, 3, 3) if len(vals) else np.zeros((0, 3, 3))
-        return sp.bsr_matrix((data, indices, indptr), shape=(6 * n, 6 * n))
+        data = np.zeros((len(indices), 9))
+        # entries in the pattern's order: pair blocks, wall blocks, diagonal blocks, each added to its block
+        # in that order (the sums of np.add.reduceat over the sorted entries, bit for bit)
+        start = 0
+        for vals in (pair_blocks.reshape(-1, 9), wall_blocks.sum(axis=0).reshape(-1, 9), diag.reshape(-1, 9)):
+            _scatter_rows(data, slot[start:start + len(vals)], np.ascontiguousarray(vals))
+            start += len(vals)
+        return sp.bsr_matrix((data.reshape(-1, 3, 3), indices, indptr), shape=(6 * n, 6 * n))
 
     def _free_draining(self):
         a = self.radii
@@ -776,7 +830,7 @@ class LubricationOperator:
         import scipy.sparse as sp
 
         free = self._free_draining()
-        model = self._assemble(self._fcm_pair_blocks, self._wall_fcm_blocks, free)
+        model = self._assemble(*self._model_blocks(), free)
         full = sp.bsr_matrix((model.data + self.matrix.data, model.indices, model.indptr), shape=model.shape)
         return model, full, free
 
@@ -789,7 +843,7 @@ class LubricationOperator:
         import scipy.sparse as sp
 
         model, full, free = self.near_field()
-        order, starts, indptr, indices = self._pattern()
+        indptr, indices = self._pattern()[2:4]
         nb_ = 2 * self.n
         rows = np.repeat(np.arange(nb_), np.diff(indptr))
         diag = full.data[indices == rows][:, np.arange(3), np.arange(3)].ravel()     # every diagonal block is stored

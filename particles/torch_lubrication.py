@@ -183,7 +183,7 @@ def _cross(n):
 
 
 def _tangential_blocks(d, n, length, mu):
-    """particles.lubrication._tangential_blocks on tensors: the (P, k, k, 3, 3) resistance blocks of
+    """particles.lubrication._add_tangential_blocks on tensors: the (P, k, k, 3, 3) resistance blocks of
     tangential matrices d (P, k, k) about directions n (P, 3), lever arms ``length`` (P,)."""
     torch = _torch()
     k = d.shape[1]
