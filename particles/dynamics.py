@@ -730,6 +730,172 @@ def _warm_references(arrays, n, ckpt_path):
              int(age[i]), np.ascontiguousarray(pos[i], dtype=np.float64)) for i in range(k)]
 
 
+#: What every checkpoint refusal allows.
+_AFRESH = "the checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)"
+#: The checkpoint's attributes a resume reads: counters (integers) and real numbers.
+_CKPT_INTS = ("step", "frames", "substeps", "level")
+_CKPT_REALS = ("time", "strain", "dt_prev", "next_output", "next_checkpoint")
+
+
+def _ckpt_array(arrays, key, shape, kind, ckpt_path, required=False, what=""):
+    """Checkpoint array ``key`` (None where absent and not ``required``) of ``shape``, numpy kind
+    ``kind`` ('f': real floating, finite; 'i': integer); a one-line RunError otherwise."""
+    if key not in arrays:
+        if required:
+            raise RunError(f"{ckpt_path}: array {key} is missing; allowed: {_AFRESH}")
+        return None
+    a = np.asarray(arrays[key])
+    want = "real floating-point" if kind == "f" else "integer"
+    dims = "(" + ", ".join(map(str, shape)) + ("," if len(shape) == 1 else "") + ")"
+    if a.dtype.kind != kind:
+        raise RunError(f"{ckpt_path}: {key} of dtype {a.dtype}; allowed: {want} {dims}{what}, {_AFRESH}")
+    if a.shape != tuple(shape):
+        raise RunError(f"{ckpt_path}: {key} of shape {a.shape}; allowed: {dims}{what}, {_AFRESH}")
+    if kind == "f" and not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise RunError(f"{ckpt_path}: {key} is not finite ({a[tuple(bad)]} at {tuple(int(i) for i in bad)}); "
+                       f"allowed: finite {dims}{what}, {_AFRESH}")
+    return a
+
+
+def _check_in_box(a, key, config, ckpt_path):
+    """Centres (N, 3) inside the box: 0 <= x <= L_x, 0 <= z <= L_z, 0 <= y <= H_y (between the walls)."""
+    for k, name, edge in ((0, "x", "L_x"), (1, "y", "H_y"), (2, "z", "L_z")):
+        length = float(config.lengths[k])
+        out = np.flatnonzero((a[:, k] < 0.0) | (a[:, k] > length))
+        if out.size:
+            i = int(out[0])
+            where = "outside the walls" if (k == 1 and config.walls) else "outside the box"
+            raise RunError(f"{ckpt_path}: {key} has {name} = {a[i, k]:g} (particle {i}) {where}; allowed: "
+                           f"0 <= {name} <= {edge} = {length:g} for every particle, {_AFRESH}")
+
+
+def _check_distinct(a, key, config, ckpt_path):
+    """No two centres coincide (periodic axes taken modulo the box: the contact law divides by r)."""
+    w = np.array(a, dtype=np.float64)
+    periodic = np.array([True, not config.walls, True])
+    for k in range(3):
+        if periodic[k]:
+            w[:, k] = np.mod(w[:, k], config.lengths[k])
+    order = np.lexsort(w.T[::-1])
+    same = np.flatnonzero(np.all(w[order[1:]] == w[order[:-1]], axis=1))
+    if same.size:
+        i, j = sorted((int(order[same[0]]), int(order[same[0] + 1])))
+        raise RunError(f"{ckpt_path}: {key} has particles {i} and {j} at the same centre "
+                       f"({', '.join(f'{v:g}' for v in a[i])}){' and more' if same.size > 1 else ''}; "
+                       f"allowed: distinct centres, {_AFRESH}")
+
+
+def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
+    """Validate everything a resume reads from checkpoint ``arrays`` and ``scalars`` (and the
+    trajectory's last counted frame, reading only) before anything is opened for writing; return
+    (State, extras) with extras the validated warm starts (nlist_reference, stresslet_guess,
+    lubrication_guess, lubrication_start, warm_references; absent keys absent). One-line
+    RunErrors name the key, what is wrong and what is allowed."""
+    n = comp.n
+    rows = f", one row per particle of the scene ({n})"
+    # --- attributes: present, of their type, in range
+    vals = {}
+    for key in _CKPT_INTS + _CKPT_REALS:
+        if key not in scalars:
+            raise RunError(f"{ckpt_path}: attribute {key} is missing; allowed: a checkpoint with the attributes "
+                           f"{', '.join(_CKPT_INTS + _CKPT_REALS)}, {_AFRESH}")
+        v = scalars[key]
+        if key in _CKPT_INTS:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise RunError(f"{ckpt_path}: attribute {key} = {v!r}; allowed: an integer >= 0, {_AFRESH}")
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise RunError(f"{ckpt_path}: attribute {key} = {v!r}; allowed: a finite real number, {_AFRESH}")
+        vals[key] = v
+    step, frames, level = vals["step"], vals["frames"], vals["level"]
+    time, strain, dt_prev = float(vals["time"]), float(vals["strain"]), float(vals["dt_prev"])
+    if level > config.max_subdivisions:
+        raise RunError(f"{ckpt_path}: attribute level = {level}; allowed: an integer from 0 to max_subdivisions = "
+                       f"{config.max_subdivisions}, {_AFRESH}")
+    if time < 0.0 or (step == 0 and time != 0.0):
+        raise RunError(f"{ckpt_path}: attribute time = {time!r} at step {step}; allowed: time >= 0, and 0 at step 0, "
+                       f"{_AFRESH}")
+    if frames > step + 1:
+        raise RunError(f"{ckpt_path}: attribute frames = {frames} at step {step}; allowed: at most step + 1 = "
+                       f"{step + 1} (one frame a step at most), {_AFRESH}")
+    # --- arrays: present where needed, dtype, shape against the scene's composition, finite, in the box
+    pos = _ckpt_array(arrays, "positions", (n, 3), "f", ckpt_path, required=True, what=rows)
+    _check_in_box(pos, "positions", config, ckpt_path)
+    _check_distinct(pos, "positions", config, ckpt_path)
+    images = _ckpt_array(arrays, "images", (n, 3), "i", ckpt_path, required=True, what=rows)
+    if config.walls and np.any(images[:, 1] != 0):
+        raise RunError(f"{ckpt_path}: images has nonzero y image counts between walls; allowed: 0 in column y "
+                       f"(walls are not periodic), {_AFRESH}")
+    for key, ref, kind in (("radii", comp.radii, "f"), ("species", comp.species, "i")):
+        a = _ckpt_array(arrays, key, (n,), kind, ckpt_path, what=rows)
+        if a is not None and not np.allclose(a, ref, rtol=1e-12, atol=0.0):
+            raise RunError(f"{ckpt_path}: {key} differ from the scene's composition ({comp.report()}); allowed: "
+                           f"the scene's own {key}, {_AFRESH}")
+    v_prev = _ckpt_array(arrays, "v_prev", (n, 3), "f", ckpt_path, what=rows)
+    disp_prev = _ckpt_array(arrays, "disp_prev", (n, 3), "f", ckpt_path, what=rows)
+    if (v_prev is None) != (disp_prev is None):
+        raise RunError(f"{ckpt_path}: has {'v_prev' if disp_prev is None else 'disp_prev'} without "
+                       f"{'disp_prev' if disp_prev is None else 'v_prev'}; allowed: both (the previous step's "
+                       f"velocity and displacement) or neither, {_AFRESH}")
+    if not (0.0 <= dt_prev <= config.dt * (1.0 + 1e-12)) or (v_prev is not None and dt_prev <= 0.0):
+        raise RunError(f"{ckpt_path}: attribute dt_prev = {dt_prev!r}{' with v_prev' if v_prev is not None else ''}; "
+                       f"allowed: a step length in {'(0' if v_prev is not None else '[0'}, dt = {config.dt:g}], "
+                       f"{_AFRESH}")
+    extras = {}
+    ref = _ckpt_array(arrays, "nlist_reference", (n, 3), "f", ckpt_path, what=rows)
+    if ref is not None:
+        _check_in_box(ref, "nlist_reference", config, ckpt_path)
+        extras["nlist_reference"] = ref
+    guess = _ckpt_array(arrays, "stresslet_guess", (n, 3, 3), "f", ckpt_path, what=rows)
+    if guess is not None:
+        extras["stresslet_guess"] = guess
+    if "lubrication_guess" in arrays:
+        lg = np.asarray(arrays["lubrication_guess"])
+        finite = lg.dtype.kind == "f" and bool(np.all(np.isfinite(lg)))
+        if lg.ndim != 4 or lg.shape[1:] != (n, 3, 3) or not finite:
+            raise RunError(f"{ckpt_path}: lubrication_guess of shape {lg.shape}{'' if finite else ', not finite'}; "
+                           f"allowed: (k, {n}, 3, 3) finite, {_AFRESH}")
+        extras["lubrication_guess"] = list(lg)
+    if "lubrication_start" in arrays:
+        ls = np.asarray(arrays["lubrication_start"])
+        finite = ls.dtype.kind == "f" and bool(np.all(np.isfinite(ls)))
+        if ls.shape != (6 * n,) or not finite:
+            raise RunError(f"{ckpt_path}: lubrication_start of shape {ls.shape}{'' if finite else ', not finite'}; "
+                           f"allowed: ({6 * n},) finite, {_AFRESH}")
+        extras["lubrication_start"] = ls.astype(np.float64)
+    if "warm_reference_stresslets" in arrays:
+        extras["warm_references"] = _warm_references(arrays, n, ckpt_path)
+    # --- counters against each other and against the trajectory's last counted frame
+    if not (traj_path.is_file() and h5py.is_hdf5(traj_path)):
+        raise RunError(f"{traj_path}: missing or not HDF5, but {ckpt_path.name} expects its frames; allowed: the "
+                       "trajectory the run wrote here (or remove the checkpoint to start afresh)")
+    last = h5md.resume_frame(traj_path, frames, n)
+    out_every, ckpt_every = config.output_every, config.checkpoint_every
+    next_output, next_ckpt = float(vals["next_output"]), float(vals["next_checkpoint"])
+    if last is not None:
+        step_f, time_f, strain_f = last
+        frame = f"{traj_path.name} frame {frames - 1} (the last the checkpoint counts: step {step_f}, strain {strain_f:.6g})"
+        if step_f > step or time_f > time * (1.0 + 1e-12) + 1e-300:
+            raise RunError(f"{ckpt_path}: attributes step = {step}, time = {time!r} precede {frame}; allowed: "
+                           f"step >= {step_f} and time >= {time_f!r}, {_AFRESH}")
+        if step_f == step and abs(strain - strain_f) > 1e-12 * (1.0 + abs(strain_f)):
+            raise RunError(f"{ckpt_path}: attribute strain = {strain!r} at step {step}, but {frame}; allowed: the "
+                           f"frame's strain {strain_f!r} at its own step, {_AFRESH}")
+        if not strain_f < next_output <= strain_f + out_every * (1.0 + 1e-9) + 1e-12 * (1.0 + abs(strain_f)):
+            raise RunError(f"{ckpt_path}: attribute next_output = {next_output!r} after {frame}; allowed: in "
+                           f"({strain_f:.6g}, {strain_f + out_every:.6g}], that strain plus at most output_every = "
+                           f"{out_every:g}, {_AFRESH}")
+    elif abs(next_output - strain) > out_every * (1.0 + 1e-9):
+        raise RunError(f"{ckpt_path}: attribute next_output = {next_output!r} at strain {strain:.6g}; allowed: "
+                       f"within output_every = {out_every:g} of the strain, {_AFRESH}")
+    if not strain < next_ckpt <= strain + 2.0 * ckpt_every:
+        raise RunError(f"{ckpt_path}: attribute next_checkpoint = {next_ckpt!r} at strain {strain:.6g}; allowed: "
+                       f"above the strain by at most checkpoint_every = {ckpt_every:g} (twice that at most), {_AFRESH}")
+    state = State(positions=pos, images=images, v_prev=v_prev, disp_prev=disp_prev,
+                  **{k: vals[k] for k in _CKPT_INTS + _CKPT_REALS})
+    return state, extras
+
+
 def _resume_view(params):
     d = {**LEGACY_DEFAULTS, **{LEGACY_NAMES.get(k, k): v for k, v in params.items()}}
     d = {k: v for k, v in d.items() if k not in RESUME_FREE_KEYS}
@@ -787,15 +953,15 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise RunError(f"{ckpt_path}: not a readable checkpoint ({type(exc).__name__}: {exc}); allowed: the "
                            "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)") from None
+        if not isinstance(saved, dict):
+            raise RunError(f"{ckpt_path}: its parameters are not a JSON object; allowed: {_AFRESH}")
         if not _same_run(saved, params):
             a, b = _resume_view(saved), _resume_view(params)
             diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
             raise RunError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)}); allowed: the "
                            "same scene, or a new output folder")
-        state = State(positions=arrays["positions"], images=arrays["images"],
-                      v_prev=arrays.get("v_prev"), disp_prev=arrays.get("disp_prev"), **{k: scalars[k] for k in (
-                          "step", "time", "strain", "dt_prev", "next_output",
-                          "next_checkpoint", "frames", "substeps", "level")})
+        # every check before anything is written (the plans' wisdom, the trajectory, the checkpoint)
+        state, extras = _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path)
         init_seconds = 0.0
     else:
         pos = random_start(comp, config.lengths, config.walls, config.seed,
@@ -815,30 +981,21 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         mobility, plan_info = mobility_factory(config, comp.radii), {"planner": None}
     provenance = planning.roundoff_provenance(mobility, plan_info)
     stepper = Stepper(config, comp.radii, mobility)
-    if resumed and "nlist_reference" in arrays:
-        stepper.nlist.build(arrays["nlist_reference"])
-    if resumed and "stresslet_guess" in arrays:
-        stepper.guess = arrays["stresslet_guess"]
-    if resumed and "lubrication_guess" in arrays and hasattr(mobility, "lubrication_guesses"):
-        lg = np.asarray(arrays["lubrication_guess"])
-        if lg.ndim != 4 or lg.shape[1:] != (comp.n, 3, 3):
-            raise RunError(f"{ckpt_path}: lubrication_guess of shape {lg.shape}; allowed: (k, {comp.n}, 3, 3), the "
-                           "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)")
-        mobility.lubrication_guesses = list(lg)
-    if resumed and "lubrication_start" in arrays and hasattr(mobility, "lubrication_start"):
-        ls = np.asarray(arrays["lubrication_start"])
-        if ls.shape != (6 * comp.n,) or not np.all(np.isfinite(ls)):
-            raise RunError(f"{ckpt_path}: lubrication_start of shape {ls.shape}{'' if np.all(np.isfinite(ls)) else ', not finite'}; "
-                           f"allowed: ({6 * comp.n},) finite, the checkpoint a run wrote here (remove the folder's "
-                           "checkpoint.h5 to start afresh)")
-        mobility.lubrication_start = ls.astype(np.float64)
-    if resumed and "warm_reference_stresslets" in arrays and hasattr(mobility, "warm_references"):
-        mobility.warm_references = _warm_references(arrays, comp.n, ckpt_path)
+    if resumed and "nlist_reference" in extras:
+        stepper.nlist.build(extras["nlist_reference"])
+    if resumed and "stresslet_guess" in extras:
+        stepper.guess = extras["stresslet_guess"]
+    if resumed and "lubrication_guess" in extras and hasattr(mobility, "lubrication_guesses"):
+        mobility.lubrication_guesses = extras["lubrication_guess"]
+    if resumed and "lubrication_start" in extras and hasattr(mobility, "lubrication_start"):
+        mobility.lubrication_start = extras["lubrication_start"]
+    if resumed and "warm_references" in extras and hasattr(mobility, "warm_references"):
+        mobility.warm_references = extras["warm_references"]
     parameters = dict(config=params, composition=comp.report(),
                       n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
-    if resumed and not (traj_path.is_file() and h5py.is_hdf5(traj_path)):
-        raise RunError(f"{traj_path}: missing or not HDF5, but {ckpt_path.name} expects its frames; allowed: the "
-                       "trajectory the run wrote here (or remove the checkpoint to start afresh)")
+    t_dyn = _time.perf_counter()
+    # the first evaluation before the trajectory is opened: a state it cannot evaluate leaves the folder as it was
+    ev = stepper.evaluate(state.positions)
     try:
         writer = h5md.TrajectoryWriter(traj_path, comp.radii, comp.species, config.lengths,
                                        config.walls, parameters,
@@ -854,11 +1011,9 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
         bar = progress_bar(round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
                            bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
     step0, sub0 = state.step, state.substeps
-    t_dyn = _time.perf_counter()
     strain0 = state.strain
     last_bar = t_dyn
     try:
-        ev = stepper.evaluate(state.positions)
         while True:
             if state.strain >= state.next_output:
                 writer.write(state.step, state.time, state.positions, state.images,

@@ -153,10 +153,12 @@ class TrajectoryWriter:
             yield g["box/edges/value"]
 
     def _truncate(self, frames):
-        for ds in self._datasets():
+        datasets = list(self._datasets())
+        for ds in datasets:                 # all checked before any is cut
             if ds.shape[0] < frames:
                 raise RunError(f"{self.path} holds {ds.shape[0]} frames, the checkpoint expects {frames}: "
                                "the trajectory is not this checkpoint's")
+        for ds in datasets:
             ds.resize(frames, axis=0)
 
     def write(self, step, time, positions, images, velocities, stresslets, contact_stress,
@@ -209,6 +211,59 @@ def read_trajectory(path):
         out["walls"] = g["box"].attrs["boundary"][1] == b"none"
         out["parameters"] = {k: json.loads(v) for k, v in f["parameters"].attrs.items()}
     return out
+
+
+def resume_frame(path, frames, n):
+    """Check, reading only, that trajectory ``path`` can be resumed with ``frames`` counted frames of
+    ``n`` particles (every element a resume cuts back and appends to is there, with at least that
+    many frames; the provenance is readable); return (step, time, strain) of the last counted frame,
+    or None where ``frames`` is 0. Raises a one-line RunError naming what is wrong."""
+    path = os.fspath(path)
+    allowed = ("allowed: the trajectory the run wrote here, with the frames its checkpoint counts "
+               "(or remove the checkpoint to start afresh)")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise RunError(f"{path}: cannot be read ({exc}); {allowed}") from None
+    with f:
+        names = ["particles/all/position/step", "particles/all/position/time"]
+        names += [f"particles/all/{name}/value" for name in TIME_ELEMENTS]
+        names += [f"observables/{name}/value" for name in OBSERVABLES]
+        if isinstance(f.get("particles/all/box/edges"), h5py.Group):
+            names.append("particles/all/box/edges/value")
+        for name in names:
+            ds = f.get(name)
+            if not isinstance(ds, h5py.Dataset) or ds.ndim < 1:
+                raise RunError(f"{path}: {name} is missing or not a data set; {allowed}")
+            if ds.shape[0] < frames:
+                raise RunError(f"{path}: {name} holds {ds.shape[0]} frames, the checkpoint counts {frames}; "
+                               f"{allowed}")
+        for name, (shape, _) in TIME_ELEMENTS.items():
+            ds = f[f"particles/all/{name}/value"]
+            if ds.shape[1:] != (n,) + shape:
+                raise RunError(f"{path}: particles/all/{name}/value of shape {ds.shape}; allowed: "
+                               f"(frames, {', '.join(map(str, (n,) + shape))}), the scene's {n} particles")
+        par = f.get("parameters")
+        if not isinstance(par, h5py.Group):
+            raise RunError(f"{path}: parameters is missing or not a group; {allowed}")
+        if "provenance" in par.attrs:
+            try:
+                prov = json.loads(par.attrs["provenance"])
+            except (TypeError, ValueError):
+                prov = None
+            if not (isinstance(prov, list) and all(isinstance(e, dict) and isinstance(e.get("step", 0), int)
+                                                  for e in prov)):
+                raise RunError(f"{path}: parameters/provenance is not a JSON list of segment entries; {allowed}")
+        if frames == 0:
+            return None
+        k = frames - 1
+        step = f["particles/all/position/step"][k]
+        time = f["particles/all/position/time"][k]
+        strain = f["observables/strain/value"][k]
+    if not (np.issubdtype(np.asarray(step).dtype, np.integer) and np.isfinite(time) and np.isfinite(strain)):
+        raise RunError(f"{path}: frame {k} (the last the checkpoint counts) has step {step}, time {time}, "
+                       f"strain {strain}; allowed: an integer step, finite time and strain")
+    return int(step), float(time), float(strain)
 
 
 def write_checkpoint(path, arrays, scalars, parameters):
