@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .settings import SYSTEM, allowed as allowed_words, value_ok
+
 FORMAT = "suspflow-profiles"
 VERSION = 1
 
@@ -214,22 +216,39 @@ class Profiles:
                         raise ProfilesError(f"{path}: missing grid/y or grid/gamma")
                     if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
                         raise ProfilesError(f"{path}: {name} is not a numeric dataset")
-                y = f["grid/y"][()]
-                gamma = f["grid/gamma"][()]
-                fields = {}
+                    if obj.ndim != 1:
+                        raise ProfilesError(f"{path}: {name} has shape {obj.shape}; allowed: a 1-D dataset "
+                                            "(at least 2 points)")
+                grid_shape = (f["grid/y"].shape[0], f["grid/gamma"].shape[0])
                 species = f.get("species", {})
                 if not isinstance(species, (h5py.Group, dict)):
                     raise ProfilesError(f"{path}: /species is not a group")
+                # every dataset's declared shape is checked before anything is read: a sparse or
+                # compressed file can declare far more data than it holds (or than this machine has)
+                datasets = {}
                 for sp in species:
                     if not isinstance(species[sp], h5py.Group):
                         raise ProfilesError(f"{path}: /species/{sp} is not a group of fields")
-                    fields[sp] = {}
                     for name, obj in species[sp].items():
                         if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
                             what = "a group" if isinstance(obj, h5py.Group) else f"of type {getattr(obj, 'dtype', '?')}"
                             raise ProfilesError(f"{path}: field {sp}/{name} is {what}; allowed: a numeric (ny, ngamma) "
                                                 "dataset")
-                        fields[sp][name] = obj[()]
+                        if obj.shape != grid_shape:
+                            raise ProfilesError(f"{path}: field {sp}/{name} has shape {obj.shape}; allowed: the grid's "
+                                                f"(ny, ngamma) = {grid_shape}")
+                        datasets[(sp, name)] = obj
+                need = 8 * (sum(grid_shape) + len(datasets) * grid_shape[0] * grid_shape[1])  # float64 in memory
+                have = machine_memory()
+                if need > have:
+                    raise ProfilesError(f"{path}: grid {grid_shape[0]} y x {grid_shape[1]} gamma with {len(datasets)} "
+                                        f"field(s) would need about {need / 2**30:.3g} GiB, more than this machine's "
+                                        f"{have / 2**30:.3g} GiB; allowed: profiles that fit in memory")
+                y = f["grid/y"][()]
+                gamma = f["grid/gamma"][()]
+                fields = {sp: {} for sp in species}
+                for (sp, name), obj in datasets.items():
+                    fields[sp][name] = obj[()]
                 attrs = {}
                 for key, val in f.attrs.items():
                     if key in ("format", "version"):
@@ -245,7 +264,10 @@ class Profiles:
                             pass
                     attrs[key] = val
             try:
-                return cls(y, gamma, fields, attrs)
+                check_attrs(attrs, gamma.size if np.ndim(gamma) == 1 else None)
+                prof = cls(y, gamma, fields, attrs)
+                check_field_ranges(prof)
+                return prof
             except ProfilesError as exc:
                 raise ProfilesError(f"{path}: {exc}") from None
 
@@ -352,7 +374,13 @@ class Profiles:
         bv = meta.get("bulk_velocity")
         if isinstance(bv, list) and len(bv) != g_ref.size:
             raise ProfilesError(f"{path}: bulk_velocity has {len(bv)} values for {g_ref.size} strains")
-        return cls(y_ref, g_ref, fields, meta)
+        try:
+            check_attrs(meta, g_ref.size)
+            prof = cls(y_ref, g_ref, fields, meta)
+            check_field_ranges(prof)
+        except ProfilesError as exc:
+            raise ProfilesError(f"{path}: {exc}") from None
+        return prof
 
     def to_csv(self, path):
         """Write a CSV with header species, y, gamma, then every field present (atomic)."""
@@ -405,6 +433,109 @@ class Profiles:
 #: The channel data a table keeps in its first line (``to_csv``) and ``from_table`` reads back.
 TABLE_ATTRS = ("H_y", "f_D", "sigma_w", "radius_large", "radius_small", "bulk_velocity", "flow_rate")
 ATTRS_COMMENT = "# suspflow-attrs:"
+
+
+def _attr_spec(doc, kind=float, lo=None, hi=None, lo_open=False, hi_open=False, units="", default=None):
+    """The metadata of continuum.settings.setting for an attribute (so that value_ok and allowed apply)."""
+    return dict(doc=doc, kind=kind, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, units=units, choices=None,
+                item=None, length=None, none="", default=None)
+
+
+def _system_attr(name, **override):
+    kw = dict(SYSTEM[name], **override)
+    return _attr_spec(**kw)
+
+
+#: The scalar root attributes that the engines read from a profiles file, with what is allowed (the
+#: system quantities take the bounds of continuum.settings.SYSTEM, the scene's [channel] and [suspension]).
+SCALAR_ATTRS = {
+    "H_y": _system_attr("H_y"),
+    "L_x": _system_attr("L_x"),
+    "L_z": _system_attr("L_z"),
+    "f_D": _system_attr("f_D"),
+    "phi_B": _system_attr("phi_B"),
+    "lambda": _system_attr("lam"),
+    "beta": _system_attr("beta"),
+    "radius_small": _system_attr("lam", doc="small-particle radius a_S / a_L"),
+    "radius_large": _attr_spec("large-particle radius", lo=0, lo_open=True),
+    "radius": _attr_spec("particle radius", lo=0, lo_open=True),
+    "sigma_w": _attr_spec("wall shear stress f_D H_y / 2 (0: not recorded)", lo=0),
+    "noise_rms": _attr_spec("sampling noise rms on phi", lo=0),
+}
+#: Root attributes that are series over the strains: a number (constant) or one value per strain.
+SERIES_ATTRS = ("bulk_velocity", "flow_rate", "centreline_velocity", "gdot_nl", "time")
+#: How far a noisy measurement's phi may leave [0, 1), in units of its recorded sampling noise noise_rms.
+NOISE_SIGMAS = 6.0
+
+
+def _short(value, n=60):
+    text = repr(value)
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
+def check_attrs(attrs, n_gamma=None):
+    """Raise ProfilesError (one line) for a root attribute the engines read that has a wrong type or range."""
+    for key, md in SCALAR_ATTRS.items():
+        if key not in attrs:
+            continue
+        val = attrs[key]
+        if isinstance(val, np.generic):
+            val = val.item()
+        if val is None or not value_ok(val, md):
+            words = allowed_words(md).replace("a number", "a finite number", 1)
+            raise ProfilesError(f"attribute {key} = {_short(val)}; allowed: {words} ({md['doc']})")
+    for key in SERIES_ATTRS:
+        if key not in attrs:
+            continue
+        val = attrs[key]
+        what = f"a finite number or a list of {n_gamma if n_gamma is not None else 'ngamma'} finite numbers (one per strain)"
+        ok = not isinstance(val, (str, bytes, bool, dict)) and val is not None
+        if ok:
+            try:
+                arr = np.asarray(val, dtype=float)
+            except (TypeError, ValueError):
+                ok = False
+            else:
+                ok = (arr.ndim == 0 or (arr.ndim == 1 and (n_gamma is None or arr.size == n_gamma))) and bool(
+                    np.all(np.isfinite(arr)))
+        if not ok:
+            raise ProfilesError(f"attribute {key} = {_short(val)}; allowed: {what}")
+
+
+def check_field_ranges(prof):
+    """Raise ProfilesError (one line) for fields outside their physical range: a volume fraction phi in
+    [0, 1) (a recorded sampling noise noise_rms widens it by NOISE_SIGMAS * noise_rms), standard errors >= 0.
+    The closure's maximum packing phi_m is not imposed here: local averages of particle data may exceed
+    it, and the recovery checks phi < phi_m for the closure it is given."""
+    noise = prof.attrs.get("noise_rms") or 0.0
+    tol = NOISE_SIGMAS * float(noise)
+    for sp, fs in prof.fields.items():
+        phi = fs.get("phi")
+        if phi is not None:
+            lo, hi = float(phi.min()), float(phi.max())
+            if lo < -tol or hi >= 1.0 + tol:
+                extra = (f", widened by {NOISE_SIGMAS:g} x noise_rms = {tol:.4g} for the recorded sampling noise"
+                         if tol else "")
+                raise ProfilesError(f"field {sp}/phi has values in [{lo:.4g}, {hi:.4g}]; allowed: a volume "
+                                    f"fraction in [0, 1){extra}")
+        for name, arr in fs.items():
+            if name.endswith("_stderr") and arr.size and float(arr.min()) < 0:
+                raise ProfilesError(f"field {sp}/{name} has negative values (min {float(arr.min()):.4g}); "
+                                    "allowed: a standard error >= 0")
+
+
+def machine_memory():
+    """Physical memory of this machine in bytes (or of its cgroup, when that is smaller)."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    for name in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            with open(name) as fh:
+                v = fh.read().strip()
+        except OSError:
+            continue
+        if v.isdigit():
+            total = min(total, int(v))
+    return total
 
 
 def _plain_attr(value):

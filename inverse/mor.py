@@ -325,17 +325,104 @@ class MORModel:
             raise MORError(f"{path}: not a suspflow MOR-Physics model (format != {FORMAT!r})")
         if state.get("version") != VERSION:
             raise MORError(f"{path}: model version {state.get('version')} not supported (allowed: {VERSION})")
-        st = state["settings"]
-        known = {f.name for f in fields(MORSettings)}
-        settings = MORSettings(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in st.items() if k in known})
-        if "inputs" not in st:
-            settings = MORSettings(**{**{f: getattr(settings, f) for f in known}, "inputs": ("u",)})
-        n_in = n_inputs(settings, len(state["species"]))
-        op = MOROperator(len(state["species"]), settings.n_y, settings.width, settings.depth, settings.residual,
-                         DTYPES[settings.dtype], n_in=n_in)
-        op.load_state_dict(state["state"])
-        return cls(settings, tuple(state["species"]), float(state["sigma_w"]), Scaling(**state["scaling"]), op,
-                   state.get("report", {}))
+        settings, species, sigma_w, scaling, tensors = _checked_state(path, state)
+        op = MOROperator(len(species), settings.n_y, settings.width, settings.depth, settings.residual,
+                         DTYPES[settings.dtype], n_in=n_inputs(settings, len(species)))
+        try:
+            op.load_state_dict(tensors)
+        except RuntimeError as exc:  # not expected after _checked_state; still one line
+            raise MORError(f"{path}: the saved weights do not fit the model ({str(exc).splitlines()[0]})") from None
+        report = state.get("report", {})
+        return cls(settings, species, sigma_w, scaling, op, report if isinstance(report, dict) else {})
+
+
+def _checked_state(path, state):
+    """(settings, species, sigma_w, Scaling, tensors) of a loaded model file, every entry checked (presence, type,
+    range, and the saved tensors' shapes against what the settings and species build) before any network is made."""
+    from continuum.profiles import SPECIES
+
+    def bad(key, value, allowed):
+        text = repr(value)
+        text = text if len(text) <= 60 else text[:57] + "..."
+        raise MORError(f"{path}: model {key} = {text}; allowed: {allowed}")
+
+    for key in ("settings", "species", "sigma_w", "scaling", "state"):
+        if key not in state:
+            raise MORError(f"{path}: model file has no {key!r} entry; allowed: a model file as suspflow learn writes "
+                           "it (format, version, settings, species, sigma_w, scaling, state)")
+    st = state["settings"]
+    if not isinstance(st, dict):
+        bad("settings", st, "a dict of the [learn] settings")
+    known = {f.name for f in fields(MORSettings)}
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in st.items() if k in known}
+    if "inputs" not in st:
+        kw["inputs"] = ("u",)  # models saved before the inputs setting took u_z only
+    try:
+        settings = MORSettings(**kw).validate()
+    except MORError as exc:
+        msg = str(exc)
+        raise MORError(f"{path}: model settings.{msg[len('mor: '):] if msg.startswith('mor: ') else msg}") from None
+    except (TypeError, ValueError) as exc:
+        raise MORError(f"{path}: model settings are malformed ({str(exc).splitlines()[0]}); allowed: the [learn] "
+                       "settings as suspflow learn writes them") from None
+
+    species = state["species"]
+    if (not isinstance(species, (list, tuple)) or not species or any(s not in SPECIES for s in species)
+            or len(set(species)) != len(species)):
+        bad("species", species, f"a list of distinct species from {', '.join(SPECIES)}")
+    species = tuple(species)
+    ns, n_in = len(species), n_inputs(settings, len(species))
+
+    sigma_w = state["sigma_w"]
+    if isinstance(sigma_w, bool) or not isinstance(sigma_w, (int, float)) or not math.isfinite(sigma_w) \
+            or sigma_w <= 0:
+        bad("sigma_w", sigma_w, "a finite number > 0 (the wall shear stress of the training data)")
+
+    sc = state["scaling"]
+    names = [f.name for f in fields(Scaling)]
+    if not isinstance(sc, dict) or set(sc) != set(names):
+        bad("scaling", sc if not isinstance(sc, dict) else sorted(sc), f"a dict of {', '.join(names)}")
+    for key, n, positive in (("u_mean", n_in, False), ("u_std", n_in, True), ("s_mean", ns, False),
+                             ("s_std", ns, True)):
+        v = sc[key]
+        ok = isinstance(v, (list, tuple)) and len(v) == n and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and (x > 0 or not positive)
+            for x in v)
+        if not ok:
+            what = "input channel: settings.inputs per species" if key.startswith("u") else "species"
+            bad(f"scaling.{key}", v, f"a list of {n} finite numbers{' > 0' if positive else ''} (one per {what})")
+    for key in ("t_min", "t_max"):
+        v = sc[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            bad(f"scaling.{key}", v, "a finite number")
+    if not sc["t_max"] > sc["t_min"]:
+        bad("scaling.t_max", sc["t_max"], f"a number > scaling.t_min = {sc['t_min']!r}")
+    scaling = Scaling(**{k: (list(sc[k]) if isinstance(sc[k], tuple) else sc[k]) for k in names})
+
+    tensors = state["state"]
+    if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
+        bad("state", type(tensors).__name__, "a dict of the operator's weight tensors")
+    with torch.device("meta"):  # the shapes the settings and species build, without allocating them
+        want = {k: tuple(v.shape) for k, v in MOROperator(ns, settings.n_y, settings.width, settings.depth,
+                                                            settings.residual, DTYPES[settings.dtype],
+                                                            n_in=n_in).state_dict().items()}
+    have = {k: tuple(v.shape) for k, v in tensors.items()}
+    described = (f"settings width = {settings.width}, depth = {settings.depth}, residual = {settings.residual}, "
+                 f"n_y = {settings.n_y}, inputs = {list(settings.inputs)} and species = {list(species)}")
+    missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
+    if missing or extra:
+        raise MORError(f"{path}: model state has {'no ' + ', '.join(missing[:3]) if missing else ''}"
+                       f"{'; ' if missing and extra else ''}{'extra ' + ', '.join(extra[:3]) if extra else ''}"
+                       f"{' ...' if len(missing) > 3 or len(extra) > 3 else ''}; allowed: the weights that {described} "
+                       "build")
+    for k, shape in want.items():
+        if have[k] != shape:
+            raise MORError(f"{path}: model state {k} has shape {list(have[k])}; allowed: {list(shape)}, what "
+                           f"{described} build")
+        t = tensors[k]
+        if not t.is_floating_point() or not bool(torch.isfinite(t).all()):
+            raise MORError(f"{path}: model state {k} is not finite floating point ({t.dtype}); allowed: finite weights")
+    return settings, species, float(sigma_w), scaling, tensors
 
 
 def rmse(a, b, sigma_w):

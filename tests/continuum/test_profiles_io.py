@@ -11,7 +11,7 @@ from continuum.profiles import Profiles, ProfilesError
 def small_profiles():
     y = np.array([0.5, 1.0, 2.0, 4.0])
     g = np.array([0.0, 10.0, 30.0])
-    phi = 0.4 + 0.01 * np.outer(y, g)
+    phi = 0.4 + 0.001 * np.outer(y, g)  # a volume fraction in [0, 1) (Profiles.load checks it)
     return Profiles(y, g, {"all": {"phi": phi, "sigma22": -phi}}, {"H_y": 8.0, "sigma_w": 0.1152, "note": "x",
                                                                    "closure": {"K_n": 0.75}})
 
