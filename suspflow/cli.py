@@ -70,37 +70,17 @@ def _series(text, name, words=("data", "closure")):
     return v
 
 
-def _same_file(a, b):
-    a, b = Path(a), Path(b)
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
 def _out_path(path, suffixes, name="-o", inputs=(), companions=()):
-    """The output path, checked: an allowed file type, and neither it nor a file written beside it
-    (``companions``: e.g. the heavy data of an XDMF file) is one of the command's inputs."""
+    """The output path, checked before any work: an allowed file type, and neither it nor a file
+    written beside it (``companions``: e.g. the heavy data of an XDMF file, a figure, trained
+    bases) is a folder, unwritable, or one of the command's inputs."""
+    from .outputs import check_written
+
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise UsageError(f"{name} {path}: allowed file types: {', '.join(suffixes)}")
-    for written in (p, *companions):
-        if written.is_dir():
-            raise UsageError(f"{name} {path}: {written} is a directory; allowed: a file path")
-    anc = p.parent
-    while not anc.exists() and anc != anc.parent:
-        anc = anc.parent
-    if not anc.is_dir():
-        raise UsageError(f"{name} {path}: {anc} is a file, not a folder; allowed: a path in a folder")
-    if not os.access(anc, os.W_OK | os.X_OK):
-        raise UsageError(f"{name} {path}: the folder {anc} is not writable")
-    for written in (p, *companions):
-        for src in inputs:
-            if src and _same_file(written, src):
-                what = "" if written == p else f" (it writes {written} beside it)"
-                raise UsageError(f"{name} {path}: would overwrite the input {src}{what}; allowed: a new path")
+    written = [(p, "the output")] + [(Path(c), "the file written beside it") for c in companions]
+    check_written(written, [(src, "") for src in inputs if src], f"{name} {path}")
     return p
 
 
@@ -139,7 +119,42 @@ def _check_flags(opts, schema, flags=None):
         except BadValue as exc:
             flag = (flags or {}).get(key, "--" + key.replace("_", "-"))
             shown = "x".join(str(v) for v in value) if isinstance(value, list) else fmt(value)
-            raise UsageError(f"{flag} {shown}: allowed: {exc}") from None
+            allowed = str(exc)
+            if isinstance(value, float) and not np.isfinite(value) and allowed.startswith("a number"):
+                allowed = "a finite number" + allowed[len("a number"):]
+            raise UsageError(f"{flag} {shown}: allowed: {allowed}") from None
+
+
+def _finite_positive(v):
+    import math
+
+    return math.isfinite(v) and v > 0
+
+
+def _check_imported(prof, args):
+    """An imported table's channel: H_y (from --H-y or the table's attributes line) within the
+    [channel] key's bounds, and every y inside [0, H_y] (up to rounding)."""
+    from .scenes import COMMON
+    from .schema import BadValue, fmt
+
+    H = prof.attrs.get("H_y")
+    if H is None:
+        return
+    given = "--H-y" if args.H_y is not None else "the table's H_y attribute"
+    try:
+        H = COMMON["channel"]["H_y"].check(H)
+    except BadValue as exc:
+        flag = "--H-y" if args.H_y is not None else f"{args.table}: attribute H_y ="
+        raise UsageError(f"{flag} {fmt(H)}: allowed: {exc}") from None
+    for key in ("f_D", "sigma_w"):
+        v = prof.attrs.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
+            raise UsageError(f"{args.table}: attribute {key} = {v!r}: allowed: a finite number")
+    tol = 1e-6 * max(1.0, H)
+    lo, hi = float(np.min(prof.y)), float(np.max(prof.y))
+    if lo < -tol or hi > H + tol:
+        raise UsageError(f"{args.table}: y from {lo:g} to {hi:g} leaves the channel of H_y = {H:g} ({given}); "
+                         "allowed: y in [0, H_y]")
 
 
 # ---------------------------------------------------------------------- commands
@@ -152,11 +167,12 @@ def cmd_check(args):
 
 
 def cmd_run(args):
-    from .pipeline import run_scene
+    from .pipeline import check_run_outputs, run_scene
     from .scenes import load_scene
 
     scene = load_scene(args.scene)
     out = Path(args.output) if args.output else Path("out") / scene.name
+    check_run_outputs(scene, out, f"-o {out}" if args.output else f"the output folder {out}")
     t0 = time.perf_counter()
     written = run_scene(scene, out, progress=not args.quiet)
     print(f"done in {time.perf_counter() - t0:.1f} s; results in {out}/")
@@ -169,7 +185,8 @@ def cmd_forward(args):
     from .pipeline import run_stage
     from .scenes import load_scene
 
-    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.scene,))
+    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.scene,),
+                    companions=(Path(args.output).with_suffix(".png"),))
     scene = load_scene(args.scene)
     if "sbm" not in scene.stages:
         raise UsageError(f"{scene.path}: has no [sbm] section; `suspflow forward` runs the suspension balance model")
@@ -187,12 +204,10 @@ def cmd_simulate(args):
         raise UsageError(f"{scene.path}: has no [particles] section; `suspflow simulate` runs the FCM simulator")
     if args.steps is not None and args.steps < 1:
         raise UsageError(f"--steps {args.steps}: allowed: a positive integer")
-    if args.strain is not None and not args.strain > 0:
-        raise UsageError(f"--strain {args.strain}: allowed: a positive number")
-    if args.seed is not None:
-        from .stages.particles import SCHEMA
+    from .stages.particles import SCHEMA
 
-        _check_flags({"seed": args.seed}, SCHEMA)
+    _check_flags({"strain": args.strain, "seed": args.seed}, SCHEMA)
+    if args.seed is not None:
         scene["particles"]["seed"] = args.seed
     # one run, whatever the scene's members: an ensemble's members are simulate processes
     for line in run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
@@ -215,9 +230,9 @@ def cmd_ensemble(args):
                                    ("--threads", args.threads, lambda v: 1 <= v <= 256, "an integer from 1 to 256"),
                                    ("--workers", args.workers, lambda v: 1 <= v <= 4096, "an integer from 1 to 4096"),
                                    ("--steps", args.steps, lambda v: v >= 1, "a positive integer"),
-                                   ("--strain", args.strain, lambda v: v > 0, "a positive number"),
-                                   ("--reseed-at", args.reseed_at, lambda v: v > 0, "a positive strain"),
-                                   ("--reseed-length", args.reseed_length, lambda v: v > 0, "a positive strain"),
+                                   ("--strain", args.strain, _finite_positive, "a finite number > 0"),
+                                   ("--reseed-at", args.reseed_at, _finite_positive, "a finite strain > 0"),
+                                   ("--reseed-length", args.reseed_length, _finite_positive, "a finite strain > 0"),
                                    ("--jiggle", args.jiggle, lambda v: 0 < v < 1, "a displacement in (0, 1) a")):
         if val is not None and not ok(val):
             raise UsageError(f"{flag} {val}: allowed: {allowed}")
@@ -241,7 +256,9 @@ def cmd_recover(args):
 
     from .stages.recover import recover_profiles, report_lines
 
-    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.reference, args.model))
+    bs_table = args.boundary_stress if args.boundary_stress and Path(args.boundary_stress).is_file() else None
+    out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.reference, args.model, bs_table),
+                    companions=(Path(args.output).with_suffix(".gnn.pt"),) if args.method == "gnn" else ())
     prof = Profiles.load(args.input)
     from .stages.recover import FE_FIELDS, FLAGS, GNN_FIELDS, SCHEMA
 
@@ -285,8 +302,9 @@ def cmd_flux(args):
 
     from .stages.flux import flux_profiles
 
+    tables = [v for v in (args.bulk_velocity, args.flow_rate) if v and Path(v).is_file()]
     out = _out_path(args.output, (".h5", ".hdf5"),
-                    inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None)))
+                    inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None), *tables))
     prof = Profiles.load(args.input)
     if args.H_y is not None:
         from .scenes import COMMON
@@ -303,7 +321,7 @@ def cmd_flux(args):
                 bulk_velocity=_series(args.bulk_velocity, "--bulk-velocity", ("auto", "data", "closure")),
                 flow_rate=_series(args.flow_rate, "--flow-rate", ("data",)),
                 model=args.model or "", prior=args.prior or "none")
-    _check_flags({k: opts[k] for k in FLAG_KEYS}, SCHEMA)
+    _check_flags({k: opts[k] for k in FLAG_KEYS + ("bulk_velocity", "flow_rate")}, SCHEMA)
     if args.species:
         opts["species"] = [s.strip() for s in args.species.split(",")]
     species = opts.get("species") or (["large", "small"] if prof.bidisperse() else ["all"])
@@ -366,13 +384,18 @@ def cmd_learn(args):
                                           "dtype", "device", "threads")}
     opts["residual"] = not args.plain
     opts.update(inputs=args.inputs, split=args.split, window=args.window)
+    from .stages.learn import SCHEMA, check_learn_memory
+
+    _check_flags({k: opts[k] for k in ("device", "threads")}, SCHEMA)
     if args.device == "cuda":
         import torch
 
         if not torch.cuda.is_available():
             raise UsageError("--device cuda: no CUDA device is available here; allowed: cpu")
-    if args.threads < 1:
-        raise UsageError(f"--threads {args.threads}: allowed: a positive integer")
+
+    def too_big(msg):
+        raise UsageError(f"learn: {msg}")
+    check_learn_memory(opts, too_big)
     _, lines = learn(args.data, opts, args.test or (), progress=not args.quiet, out=out)
     for line in lines:
         print(line)
@@ -426,6 +449,7 @@ def cmd_import(args):
     if args.radius_small is not None:
         attrs["radius_small"] = args.radius_small
     prof = Profiles.from_table(args.table, species=args.species, attrs=attrs)
+    _check_imported(prof, args)
     prof.save(out)
     print(f"imported {args.table}: {prof.shape[0]} y x {prof.shape[1]} gamma, species "
           f"{', '.join(prof.species)}, fields {', '.join(sorted({n for f in prof.fields.values() for n in f}))}")
@@ -462,6 +486,11 @@ def cmd_plot(args):
     for sp in species or prof.species:
         if sp not in prof.species:
             raise UsageError(f"--species {sp}: allowed: {', '.join(prof.species)}")
+    present = sorted({n for sp in (species or prof.species) for n in prof.fields.get(sp, {})})
+    for f in fields:
+        if f not in present:
+            raise UsageError(f"--fields {args.fields}: {f!r} is not in {args.input}; allowed: fields from "
+                             f"{', '.join(present)}")
     if not any(prof.has(f, sp) for f in fields for sp in (species or prof.species)):
         raise UsageError(f"--fields {args.fields}: none present in {args.input}")
     reference = Profiles.load(args.reference) if args.reference else None
@@ -650,8 +679,9 @@ def _known_errors():
     except ImportError:
         errs_mor = []
     from .ensemble import EnsembleError
+    from .outputs import OutputPathError
 
-    errs = errs_mor + [EnsembleError, UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError, FluxError, ClosureError,
+    errs = errs_mor + [EnsembleError, OutputPathError, UsageError, SceneError, ProfilesError, RecoveryError, DerivativeError, FluxError, ClosureError,
             SeriesError, SmoothingError, RouteError]
     try:
         from inverse.calibration import CalibrationError
@@ -675,16 +705,57 @@ def _known_errors():
     return tuple(errs)
 
 
+class _HeldWarnings:
+    """Numerical warnings (RuntimeWarning: numpy's overflow, invalid value, ...) held back while a
+    command runs: printed when it succeeds, dropped when it ends in its one-line error (which
+    then says what was wrong). Other warnings (e.g. solver convergence) are printed at once."""
+
+    def __enter__(self):
+        import warnings
+
+        self.held = []
+        self._orig = warnings.showwarning
+
+        def hold(message, category, filename, lineno, file=None, line=None):
+            if issubclass(category, RuntimeWarning):
+                self.held.append((message, category, filename, lineno, file, line))
+            else:
+                self._orig(message, category, filename, lineno, file, line)
+        warnings.showwarning = hold
+        return self
+
+    def __exit__(self, *exc):
+        import warnings
+
+        warnings.showwarning = self._orig
+        return False
+
+    def release(self):
+        for w in self.held:
+            self._orig(*w)
+        self.held = []
+
+
 def main(argv=None):
     parser = build_parser()
+    held = _HeldWarnings()
     try:
-        args = parser.parse_args(argv)
-        if not getattr(args, "func", None):
-            raise UsageError("suspflow: a command is needed; allowed: " + ", ".join(COMMANDS))
-        return args.func(args)
+        with held:
+            args = parser.parse_args(argv)
+            if not getattr(args, "func", None):
+                raise UsageError("suspflow: a command is needed; allowed: " + ", ".join(COMMANDS))
+            code = args.func(args)
+        held.release()
+        return code
     except _known_errors() as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"suspflow: error: {msg}", file=sys.stderr)
+        return 2
+    except MemoryError:  # a size the estimates let through (e.g. other processes hold the memory)
+        from .resources import machine_memory
+
+        print(f"suspflow: error: ran out of memory (this machine has {machine_memory() / 2**30:.3g} GiB); allowed: "
+              "smaller sizes (mesh, quadrature, grid, network)", file=sys.stderr)
         return 2
     except OSError as exc:  # a path the system refuses (missing folder, a file in the way, permissions, disk full)
         where = f"{exc.filename}: " if exc.filename else ""

@@ -3,21 +3,7 @@ with a one-line error naming the estimate (instead of allocating until the machi
 
 from __future__ import annotations
 
-import os
-
-
-def machine_memory():
-    """Physical memory of this machine in bytes (or of its cgroup, when that is smaller)."""
-    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    for f in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
-        try:
-            with open(f) as fh:
-                v = fh.read().strip()
-        except OSError:
-            continue
-        if v.isdigit():
-            total = min(total, int(v))
-    return total
+from continuum.profiles import machine_memory  # noqa: F401  (one copy, in the engine that reads data files)
 
 
 def check_memory(scene, section, need, what, allowed):

@@ -45,6 +45,10 @@ def validate(scene):
         if c[key] and not phi_route.resolve_path(scene.path, c[key]).is_file():
             raise scene.error("calibrate", key, c[key], "an existing " + ("scene" if key == "base" else "profiles")
                               + " file")
+    if c["input"]:
+        from ._inputs import load_input
+
+        load_input(scene, "calibrate", "input", c["input"], phi_route.resolve_path(scene.path, c["input"]))
     if not c["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("calibrate", "input", c["input"], "a profiles file, or a [data], [sbm] or [particles] stage")
     params = base_params(scene, None)

@@ -44,8 +44,16 @@ SCHEMA = {
 }
 
 
+#: Most points (ny x ngamma) of generated data (manufactured or sbm): about 150 bytes per point
+#: at the peak of generating the manufactured fields (0.65 GB at 4e6 points).
+MAX_POINTS = 4_000_000
+
+
 def validate(scene):
     d = scene["data"]
+    if d["source"] in ("manufactured", "sbm") and d["ny"] * d["ngamma"] > MAX_POINTS:
+        raise scene.error("data", "ny", d["ny"], f"ny x ngamma <= {MAX_POINTS:.3g} (here ngamma = {d['ngamma']}: "
+                          f"{d['ny'] * d['ngamma']:.3g} points)")
     if d["source"] == "manufactured":
         if scene.channel["H_y"] != H_Y:
             raise scene.error("channel", "H_y", scene.channel["H_y"], f"{H_Y:g} for manufactured data")
@@ -58,6 +66,9 @@ def validate(scene):
             raise scene.error("data", "path", d["path"], "a profiles or table file when source = \"file\"")
         if not _resolve(scene, d["path"]).is_file():
             raise scene.error("data", "path", d["path"], "an existing file")
+        from ._inputs import load_input
+
+        load_input(scene, "data", "path", d["path"], _resolve(scene, d["path"]))
     else:
         if not scene.channel["walls"]:
             raise scene.error("channel", "walls", False, "true for [data] source = \"sbm\"")
@@ -68,8 +79,6 @@ def validate(scene):
                               "and 0 <= gamma0 < gamma1")
         if d["truth"] and not _resolve(scene, d["truth"]).is_file():
             raise scene.error("data", "truth", d["truth"], "an existing scene file with an [sbm] section")
-        if d["ny"] * d["ngamma"] > 4_000_000:
-            raise scene.error("data", "ny", d["ny"], f"ny x ngamma <= 4e6 (here {d['ny'] * d['ngamma']:.3g})")
         if "phi" not in d["fields"]:
             raise scene.error("data", "fields", d["fields"], "a list that includes \"phi\"")
         _truth_params(scene)

@@ -88,6 +88,10 @@ def validate(scene):
         raise scene.error("flux", "model", "none", "'calibrated', a model scene or empty")
     if f["input"] and not phi_route.resolve_path(base, f["input"]).is_file():
         raise scene.error("flux", "input", f["input"], "an existing profiles file")
+    if f["input"]:
+        from ._inputs import load_input
+
+        load_input(scene, "flux", "input", f["input"], phi_route.resolve_path(base, f["input"]))
     if not f["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("flux", "input", f["input"], "a profiles file, or a [data], [sbm] or [particles] stage before it")
     if f["source"] == "sigma22" and f["smoother"] != "fe":

@@ -43,6 +43,33 @@ def settings_from(opts):
     return MORSettings(**kw)
 
 
+def memory_estimate(opts):
+    """(bytes, what) training a MOR-Physics operator with these [learn] options needs at least: the
+    two pointwise networks h and g (depth hidden width x width layers each) as weights, gradients and
+    the two Adam moments, and the activations of a batch (kept for the backward pass)."""
+    d = MORSettings()
+    width = int(opts.get("width") or d.width)
+    depth = int(opts.get("depth") if opts.get("depth") is not None else d.depth)
+    n_y = int(opts.get("n_y") or d.n_y)
+    batch = int(opts.get("batch") if opts.get("batch") is not None else d.batch) or 1
+    item = 8 if (opts.get("dtype") or d.dtype) == "float64" else 4
+    params = 2 * ((depth + 2) * (width * width + width) + depth)
+    activations = 2 * depth * width * batch * n_y * 4
+    return (item * (4 * params + activations) + 200 * 2**20,
+            f"{params:.3g} weights (width {width}, depth {depth}, {opts.get('dtype') or d.dtype})")
+
+
+def check_learn_memory(opts, fail):
+    """Call ``fail(message)`` when training would not fit in this machine's memory."""
+    from ..resources import machine_memory
+
+    need, what = memory_estimate(opts)
+    have = machine_memory()
+    if need > have:
+        fail(f"would need about {need / 2**30:.3g} GiB ({what}), more than this machine's {have / 2**30:.3g} GiB; "
+             "allowed: a smaller width or depth")
+
+
 def validate(scene):
     from inverse.mor_settings import MORError
 
@@ -51,6 +78,9 @@ def validate(scene):
         for path in l[key]:
             if not phi_route.resolve_path(scene.path, path).is_file():
                 raise scene.error("learn", key, l[key], "a list of existing profiles files")
+            from ._inputs import load_input
+
+            load_input(scene, "learn", key, l[key], phi_route.resolve_path(scene.path, path))
     if not l["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("learn", "input", l["input"], "profiles files, or a [data], [sbm] or [particles] stage before it")
     try:
@@ -58,6 +88,11 @@ def validate(scene):
     except MORError as exc:
         key = str(exc).split(" = ")[0].replace("mor: ", "")
         raise scene.error("learn", key, l.get(key), str(exc).split("allowed: ")[-1]) from None
+    from ..schema import SceneError
+
+    def fail(msg):
+        raise SceneError(f"{scene.path}: [learn] {msg}")
+    check_learn_memory(l, fail)
 
 
 def load_snapshots(paths, settings, species=None):

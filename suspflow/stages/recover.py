@@ -50,10 +50,16 @@ SCHEMA = {
 _D = RecoverySettings()
 _G = GNNSettings()
 
-#: Rough upper bounds of the memory of a recovery: FE bytes per (dof x matrix entries of its row)
-#: (CSR matrix, assembly temporaries, the direct solver's fill); GNN bytes per (quadrature point x
-#: width of the widest basis) (two hidden layers, their gradients and the least-squares features).
-BYTES_FE = 40
+#: Upper bounds of the memory of a recovery. FE: bytes per unknown (per species coupled) and per
+#: element (matrix, assembly temporaries, the solver's work arrays), fitted to the peak resident
+#: memory of `suspflow recover` (one species) at meshes 256^2 to 1024^2 (Q1: 2.2 kB per unknown and
+#: element together; Q2: 1.77 kB per unknown + 0.46 kB per element; linear in the mesh, the large
+#: systems use preconditioned CG) with a safety factor of 1.5, plus the interpreter and libraries.
+#: GNN bytes per (quadrature point x width of the widest basis) (two hidden layers, their gradients
+#: and the least-squares features).
+BYTES_FE_DOF = 2700
+BYTES_FE_ELEMENT = 700
+BYTES_BASE = 200 * 2**20
 BYTES_GNN = 32
 
 
@@ -68,7 +74,8 @@ def memory_estimate(opts, ns=1):
     my, mg = opts.get("mesh") or _D.mesh
     k = int(opts.get("order") or _D.order)
     dofs = ns * (k * my + 1) * (k * mg + 1)
-    return dofs * (2 * k + 1) ** 2 * ns * BYTES_FE, f"{dofs:.3g} unknowns (Q{k} on {my} x {mg})"
+    need = BYTES_BASE + ns * (dofs * BYTES_FE_DOF + my * mg * BYTES_FE_ELEMENT)
+    return need, f"{dofs:.3g} unknowns (Q{k} on {my} x {mg})"
 
 
 def check_recovery_memory(opts, ns, fail):
@@ -92,7 +99,7 @@ def validate(scene):
         y0, y1, g0, g1 = r["window"]
         if not (y1 > y0 and g1 > g0):
             raise scene.error("recover", "window", r["window"], "[y0, y1, gamma0, gamma1] with y1 > y0, gamma1 > gamma0")
-    if r["input"] and not Path(r["input"]).is_file() and not (scene.path.parent / r["input"]).is_file():
+    if r["input"] and not phi_route.resolve_path(scene.path, r["input"]).is_file():
         raise scene.error("recover", "input", r["input"], "an existing profiles file")
     bs = r["boundary_stress"]
     if isinstance(bs, str) and bs not in ("data", "closure") and not phi_route.resolve_path(scene.path, bs).is_file():
@@ -108,6 +115,20 @@ def validate(scene):
         raise scene.error("recover", "reference", ref, "'truth' or an existing profiles file")
     if not r["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("recover", "input", r["input"], "a profiles file, or a [data], [sbm] or [particles] stage before it")
+    from ._inputs import input_grid, load_input, window_problem
+
+    if ref and ref != "truth":
+        load_input(scene, "recover", "reference", ref, phi_route.resolve_path(scene.path, ref))
+    grid = input_grid(scene, "recover")  # reads the input file: a file that is not profiles fails here
+    if r["window"] is not None:
+        H = scene.channel["H_y"]
+        y0, y1, g0, g1 = r["window"]
+        if y0 < 0 or y1 > H or g0 < 0:
+            raise scene.error("recover", "window", r["window"], f"[y0, y1, gamma0, gamma1] with 0 <= y0 < y1 <= "
+                              f"H_y = {H:g} and 0 <= gamma0 < gamma1")
+        why = window_problem(r["window"], *grid) if grid is not None else None
+        if why:
+            raise scene.error("recover", "window", r["window"], why)
     from ..schema import SceneError
 
     def fail(msg):
