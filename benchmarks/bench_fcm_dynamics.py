@@ -41,9 +41,17 @@ and unfused, alternating, with and without lubrication (N <= 1000); it replaces 
 
     python benchmarks/bench_fcm_dynamics.py --developed 300 1000 6875
 
-times monopole and stresslet steps after 200 untimed steps from the random start (its overlaps
-resolved, a warm stresslet solve at few CG iterations, as in a long run), with the paper run's
-projected wall time from them at N = 6875; it replaces the section "## After the start-up transient".
+times monopole, stresslet and lubricated stresslet steps after 200 untimed steps from the random
+start (its overlaps resolved, a warm stresslet solve at few CG iterations, as in a long run), with the
+paper run's projected wall time from them at N = 6875; it replaces the section "## After the start-up
+transient".
+
+    python benchmarks/bench_fcm_dynamics.py --velocity-start 300 1000 6875
+
+times lubricated stresslet steps with the coupled solve started from the previous step's answer (the
+default lubrication_velocity_start) and from M f, alternating, and at N = 300 each one's velocity error
+against a reference solve at 1e-7; it replaces the section "## The coupled solve started from the
+previous answer".
 
     python benchmarks/bench_fcm_dynamics.py --planners 95 300 1000 3000 6875 --planners-only
 
@@ -95,6 +103,17 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
             preconditioner="chebyshev", warm_inner=True, develop=2, velocity_start=True, record=None):
     """``steps`` timed steps from the random start after ``develop`` untimed ones; 'stokes': the
     Stokes solves of the timed steps."""
+    run = prepare(n, stresslets, scheme, lubrication, mobility, preconditioner, warm_inner, develop,
+                  velocity_start, record)
+    timed_steps(run, steps)
+    return metrics(run)
+
+
+def prepare(n, stresslets, scheme="imex", lubrication=False, mobility=default_mobility,
+            preconditioner="chebyshev", warm_inner=True, develop=2, velocity_start=True, record=None):
+    """A stepper at phi_B = 0.4 from the random start after ``develop`` untimed steps, its counters
+    zeroed: what :func:`timed_steps` advances (in one go or in chunks alternating with others) and
+    :func:`metrics` reports."""
     lx, ly, lz = geometry(n)
     eff = ("walls", "contact", "stresslets") if stresslets else ("walls", "contact")
     if lubrication:
@@ -125,12 +144,26 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
     stepper.mobility_timings.clear()
     for key in stepper.timers:
         stepper.timers[key] = 0.0
-    solves0, cg0, sub0, stokes0 = stepper.solves, stepper.cg_iterations, state.substeps, stokes[0]
-    lub0 = stepper.lubrication_iterations
+    return dict(comp=comp, stresslets=stresslets, stepper=stepper, state=state, ev=ev, stokes=stokes,
+                start=(stepper.solves, stepper.cg_iterations, state.substeps, stokes[0],
+                       stepper.lubrication_iterations), wall=0.0, steps=0)
+
+
+def timed_steps(run, steps):
+    """Advance a :func:`prepare`d run by ``steps`` timed steps."""
+    stepper, state, ev = run["stepper"], run["state"], run["ev"]
     t0 = time.perf_counter()
     for _ in range(steps):
         ev = stepper.advance(state, ev)
-    wall = time.perf_counter() - t0
+    run["wall"] += time.perf_counter() - t0
+    run["steps"] += steps
+    run["ev"] = ev
+
+
+def metrics(run):
+    """Throughput, counts and cost split of a run's timed steps."""
+    stepper, state, comp, steps, wall = run["stepper"], run["state"], run["comp"], run["steps"], run["wall"]
+    solves0, cg0, sub0, stokes0, lub0 = run["start"]
     solves = stepper.solves - solves0
     split = {k: sum(stepper.mobility_timings.get(p, 0.0) for p in ps) / steps for k, ps in PHASES.items()}
     split["cg"] = stepper.mobility_timings.get("total", 0.0) / steps - sum(split.values())
@@ -138,11 +171,19 @@ def measure(n, stresslets, steps, scheme="imex", lubrication=False, mobility=def
     for key in ("lubrication_setup", "lubrication_preconditioner"):
         split[key] = stepper.mobility_timings.get(key, 0.0) / steps
     split["fcm"] = stepper.mobility_timings.get("total", 0.0) / steps
-    return dict(n=comp.n, stresslets=stresslets, wall=wall, steps=steps, solves=solves, stokes=stokes[0] - stokes0,
+    return dict(n=comp.n, stresslets=run["stresslets"], wall=wall, steps=steps, solves=solves,
+                stokes=run["stokes"][0] - stokes0,
                 rate=comp.n * steps / wall, per_solve=wall / solves,
                 cg=(stepper.cg_iterations - cg0) / solves, split=split,
                 grid=(stepper.mobility.grid.nx, stepper.mobility.grid.ny, stepper.mobility.grid.nz),
                 substeps=state.substeps - sub0, gmres=(stepper.lubrication_iterations - lub0) / solves)
+
+
+def command_line(argv, load0):
+    """The results' line naming the command, when, the machine and the load average at the start."""
+    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
+    return (f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
+            f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {load0:.1f} at the start).")
 
 
 def compare_schemes(n, develop=2.0, span=0.5):
@@ -307,6 +348,7 @@ class _PreviousMobility:
 
 def run_previous(sizes, argv, rounds=3, rev=PREVIOUS):
     """Cost split per step of the FCM core at ``rev`` and today's, same starts, alternating."""
+    load0 = os.getloadavg()[0]
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -322,10 +364,7 @@ def run_previous(sizes, argv, rounds=3, rev=PREVIOUS):
                                               stresslets="stresslets" in cfg.effects, tol=cfg.tol,
                                               planner=FFTW_FLAGS[cfg.planner]))
 
-    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
-    lines = [previous_heading(), "",
-             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
-             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+    lines = [previous_heading(), "", command_line(argv, load0),
              "",
              f"The same steps as the table above (random start, two warm-up steps, then timed steps) with the FCM "
              f"core of {rev} (particles/{{fcm_kernels,stokes,mobility}}.py read with git, benchmarks/baseline.py; "
@@ -410,6 +449,7 @@ FUSED_SECTION = "## Fused warm starts"
 def run_fused(sizes, argv, rounds=2):
     """Stresslet steps with the warm start fused into the force solve (FUSED_START_AGE, the default)
     against unfused (FUSED_START_AGE = 0, the code before 2026-12-24), same start, alternating."""
+    load0 = os.getloadavg()[0]
     import particles.mobility as M
 
     default_age = M.FUSED_START_AGE
@@ -429,10 +469,7 @@ def run_fused(sizes, argv, rounds=2):
             f, u = best[default_age], best[0]
             print(f"N={n:5d} lubrication={lub!s:5} fused {f['rate']:9.1f} unfused {u['rate']:9.1f} particle-steps/s "
                   f"ratio {f['rate'] / u['rate']:.2f}", flush=True)
-    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
-    lines = [FUSED_SECTION, "",
-             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
-             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+    lines = [FUSED_SECTION, "", command_line(argv, load0),
              "",
              "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), dt = 4e-3, IMEX, from the same random start, "
              "steps timed after two warm-up steps. 'fused': a stresslet CG started from the stresslets the "
@@ -463,6 +500,7 @@ def run_velocity_start(sizes, argv, rounds=2, accuracy_n=300):
     (lubrication_velocity_start, the default) against from M f (the code before), same random start,
     alternating; at ``accuracy_n`` also each variant's velocity error against a reference solve at
     1e-7 at the same positions."""
+    load0 = os.getloadavg()[0]
     from particles import Box, Mobility
 
     rows, accuracy = [], {}
@@ -491,10 +529,7 @@ def run_velocity_start(sizes, argv, rounds=2, accuracy_n=300):
             for pos, forces, v in rec[3::2]:               # the timed steps' solves
                 vr = ref.solve(pos, forces, body_force=(0.0, 0.0, 0.0288), rotations=False).velocities
                 errors[vs].append(float(np.abs(v - vr).max() / np.abs(vr).max()))
-    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
-    lines = [VELOCITY_START_SECTION, "",
-             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
-             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+    lines = [VELOCITY_START_SECTION, "", command_line(argv, load0),
              "",
              "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), lubrication (GMRES to 1e-2, Chebyshev, warm inner "
              "solves), dt = 4e-3, IMEX, numba, from the same random start, steps timed after two warm-up steps. "
@@ -525,37 +560,54 @@ DEVELOPED_SECTION = "## After the start-up transient"
 PAPER_STEPS = 600 * 20 / 1.28 / 4e-3     # the paper's monodisperse run: 600 strains, h / U_z = 20 / 1.28, dt = 4e-3
 
 
-def run_developed(sizes, argv, develop=200, steps=50):
+def run_developed(sizes, argv, develop=200, steps=50, chunks=5):
     """Monopole and stresslet steps timed after ``develop`` untimed steps from the random start, when
     the contacts of the random start are resolved and a warm stresslet CG takes few iterations; with
     the projected wall time of the paper's run at N = 6875."""
+    load0 = os.getloadavg()[0]
     rows = []
+    variants = ((False, False), (True, False), (True, True))
     for n in sizes:
-        for st in (False, True):
-            m = measure(n, st, steps, develop=develop)
+        runs = [prepare(n, st, develop=develop, lubrication=lub) for st, lub in variants]
+        for c in range(chunks):            # the three alternate, so that a change of machine speed hits all
+            for k in (range(3) if c % 2 == 0 else range(2, -1, -1)):
+                timed_steps(runs[k], steps // chunks)
+        for (st, lub), run in zip(variants, runs):
+            m = metrics(run)
+            m["lubrication"] = lub
             rows.append(m)
-            print(f"N={m['n']:5d} stresslets={st!s:5} {m['rate']:9.1f} particle-steps/s "
-                  f"{m['wall'] / steps:.4f} s/step stokes/step {m['stokes'] / steps:.2f} cg/solve {m['cg']:.2f}",
-                  flush=True)
-    threads = os.environ.get("NUMBA_NUM_THREADS", "default")
-    lines = [DEVELOPED_SECTION, "",
-             f"Command: `NUMBA_NUM_THREADS={threads} python benchmarks/bench_fcm_dynamics.py {' '.join(argv)}` "
-             f"({time.strftime('%Y-%m-%d %H:%M')}, {machine()}, load average {os.getloadavg()[0]:.1f} at the start).",
+            print(f"N={m['n']:5d} stresslets={st!s:5} lubrication={lub!s:5} {m['rate']:9.1f} particle-steps/s "
+                  f"{m['wall'] / m['steps']:.4f} s/step stokes/step {m['stokes'] / m['steps']:.2f} cg/solve "
+                  f"{m['cg']:.2f}", flush=True)
+        del runs
+    lines = [DEVELOPED_SECTION, "", command_line(argv, load0),
              "",
              f"phi_B = 0.4, walls, contact, CG tol 1e-2 warm-started (fused starts), dt = 4e-3, IMEX, numba; {steps} "
-             f"steps timed after {develop} untimed steps from the random start (strain about {develop * 2.3e-4:.2f}: "
+             f"steps timed (in {chunks} chunks, the three kinds of step alternating) after {develop} untimed steps "
+             f"from the random start (strain about {develop * 2.3e-4:.2f}: "
              "the start's overlaps are resolved and a warm stresslet solve takes few CG iterations, as in a long run). "
-             "The section 'Fused warm starts' times the steps right after the random start instead.", "",
-             "| N | stresslets | particle-steps/s | s/step | Stokes solves/step | CG it/solve | spreading | transforms "
-             "| y-solve | interpolation | cg | contacts | stresslet / monopole step |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for k, m in enumerate(rows):
+             "The section 'Fused warm starts' times the steps right after the random start instead. Lubricated "
+             "steps: squeeze, wall normal, tangential pair and wall modes, GMRES to 1e-2 (Chebyshev), the coupled "
+             "solve started from the previous answer (lubrication_velocity_start); 'GMRES it/step' counts its "
+             "matrix-vector products (0 when the previous answer was kept); 'lubrication': seconds per step "
+             "building the lubrication operator (and a preconditioner when GMRES ran) and applying it.", "",
+             "| N | stresslets | lubrication | particle-steps/s | s/step | Stokes solves/step | CG it/solve "
+             "| GMRES it/step | spreading | transforms | y-solve | interpolation | cg | contacts | lubrication "
+             "| / monopole step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    mono = {}
+    for m in rows:
         sp = m["split"]
-        ratio = f"{(m['wall'] / rows[k - 1]['wall']):.2f}" if m["stresslets"] else ""
-        lines.append(f"| {m['n']} | {'yes' if m['stresslets'] else 'no'} | {m['rate']:.1f} | {m['wall'] / steps:.4f} | "
-                     f"{m['stokes'] / steps:.2f} | {m['cg']:.2f} | "
+        if not m["stresslets"]:
+            mono[m["n"]] = m["wall"]
+        ratio = f"{m['wall'] / mono[m['n']]:.2f}" if m["stresslets"] else ""
+        lines.append(f"| {m['n']} | {'yes' if m['stresslets'] else 'no'} | {'yes' if m['lubrication'] else 'no'} | "
+                     f"{m['rate']:.1f} | {m['wall'] / steps:.4f} | {m['stokes'] / steps:.2f} | {m['cg']:.2f} | "
+                     f"{m['gmres']:.2f} | "
                      + " | ".join(f"{sp[key]:.4f}" for key in ("spreading", "transforms", "y-solve", "interpolation",
                                                               "cg", "contacts"))
+                     + (f" | {sp['lubrication_setup'] + sp['lubrication_preconditioner']:.4f}" if m["lubrication"]
+                        else " | -")
                      + f" | {ratio} |")
     paper = [m for m in rows if m["n"] == 6875]
     if paper:
@@ -563,7 +615,8 @@ def run_developed(sizes, argv, develop=200, steps=50):
                   "dt = 4e-3) from these steps:", ""]
         for m in paper:
             t = PAPER_STEPS * m["wall"] / steps
-            lines.append(f"- stresslets {'yes' if m['stresslets'] else 'no'}: {m['wall'] / steps:.4f} s/step -> "
+            lines.append(f"- stresslets {'yes' if m['stresslets'] else 'no'}, lubrication "
+                         f"{'yes' if m['lubrication'] else 'no'}: {m['wall'] / steps:.4f} s/step -> "
                          f"{t:.3g} s = {t / 3600:.1f} h = {t / 86400:.2f} days on this machine")
     return lines
 

@@ -1,5 +1,7 @@
 """Shared by the command-line tests: run ``suspflow`` in-process and capture its output."""
 
+import hashlib
+import os
 from pathlib import Path
 
 from suspflow.cli import main
@@ -12,3 +14,27 @@ def run_cli(args, capsys):
     code = main([str(a) for a in args])
     out, err = capsys.readouterr()
     return code, out, err
+
+
+def run_cli_in(folder, args, capsys):
+    """:func:`run_cli` with ``folder`` as the working directory (restored afterwards)."""
+    here = os.getcwd()
+    os.chdir(folder)
+    try:
+        return run_cli(args, capsys)
+    finally:
+        os.chdir(here)
+
+
+def snapshot(root):
+    """Every folder and every file's SHA-256 under ``root``: equal before and after a refused command
+    when it wrote and changed nothing."""
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for d in dirnames:
+            out[os.path.join(dirpath, d)] = "dir"
+        for f in filenames:
+            p = os.path.join(dirpath, f)
+            with open(p, "rb") as fh:
+                out[p] = hashlib.sha256(fh.read()).hexdigest()
+    return out

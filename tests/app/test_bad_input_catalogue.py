@@ -9,7 +9,6 @@ file; the file, flag, output-path and resume cases are written out.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import resource
 import signal
@@ -18,7 +17,7 @@ import stat
 import h5py
 import numpy as np
 import pytest
-from app_cli import run_cli
+from app_cli import run_cli, snapshot as _snapshot
 
 from continuum.manufactured import manufactured_profiles
 from suspflow import scenes
@@ -160,18 +159,6 @@ HAND_SCENES = [
 
 
 # ------------------------------------------------------------------------------ helpers
-def _snapshot(root):
-    out = {}
-    for dirpath, dirnames, filenames in os.walk(root):
-        for d in dirnames:
-            out[os.path.join(dirpath, d)] = "dir"
-        for f in filenames:
-            p = os.path.join(dirpath, f)
-            with open(p, "rb") as fh:
-                out[p] = hashlib.sha256(fh.read()).hexdigest()
-    return out
-
-
 class _Hang(Exception):
     pass
 

@@ -7,41 +7,22 @@ nothing written or changed (listing and checksums of the whole folder before and
 
 from __future__ import annotations
 
-import hashlib
-import os
 import shutil
 import warnings
 
 import h5py
 import numpy as np
 import pytest
-from app_cli import ROOT, run_cli
+from app_cli import ROOT, run_cli, run_cli_in, snapshot as _snapshot
 
 SYSTEM = "[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n"
 SMALL_SBM = "[sbm]\nstrain = 100.0\nn_strains = 21\nny_out = 41\nn_y = 16\n"
 
 
-def _snapshot(root):
-    out = {}
-    for dirpath, dirnames, filenames in os.walk(root):
-        for d in dirnames:
-            out[os.path.join(dirpath, d)] = "dir"
-        for f in filenames:
-            p = os.path.join(dirpath, f)
-            with open(p, "rb") as fh:
-                out[p] = hashlib.sha256(fh.read()).hexdigest()
-    return out
-
-
 def refused(args, capsys, root, *needles):
     """``suspflow ARGS`` (in ``root``): exit 2, one stderr line with every needle, nothing written."""
     before = _snapshot(root)
-    here = os.getcwd()
-    os.chdir(root)
-    try:
-        code, out, err = run_cli(args, capsys)
-    finally:
-        os.chdir(here)
+    code, out, err = run_cli_in(root, args, capsys)
     assert code == 2, (code, out, err)
     assert err.count("\n") == 1 and err.startswith("suspflow: error: "), err
     assert "Traceback" not in out + err

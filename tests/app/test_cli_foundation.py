@@ -10,7 +10,7 @@ import pytest
 
 from continuum.manufactured import manufactured_problem, manufactured_profiles
 from continuum.profiles import Profiles
-from app_cli import ROOT, run_cli
+from app_cli import ROOT, run_cli, run_cli_in
 
 
 def test_table_through_command_line_recovers_manufactured_solution(tmp_path, capsys):
@@ -159,12 +159,7 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, needle):
     args = [a.replace("{data}", str(data)).replace("{binary}", str(tmp_path / "b.bin"))
             .replace("{latin}", str(tmp_path / "l.toml")) for a in args]
     before = sorted(p.name for p in tmp_path.iterdir())
-    cwd = os.getcwd()
-    os.chdir(tmp_path)
-    try:
-        code, out, err = run_cli(args, capsys)
-    finally:
-        os.chdir(cwd)
+    code, out, err = run_cli_in(tmp_path, args, capsys)
     assert code == 2 and err.count("\n") == 1 and needle in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
