@@ -102,17 +102,42 @@ def machine_wisdom_path(key) -> Path:
     return machine_wisdom_dir() / f"{_safe(key)}.pkl"
 
 
+#: Largest wisdom file read (FFTW's wisdom of a run's few plans is a few kB).
+WISDOM_MAX_BYTES = 16 * 2**20
+
+
+class _DataUnpickler(pickle.Unpickler):
+    """Unpickles plain data only (tuples, bytes): a file naming any class or function, as one
+    crafted to run code on loading would, is refused instead of executed."""
+
+    def find_class(self, module, name):
+        raise pickle.UnpicklingError(f"it names {module}.{name}; only a tuple of bytes is allowed")
+
+
 def read_wisdom(path):
-    """Wisdom stored in ``path`` (a pickled ``pyfftw.export_wisdom()``), None if absent."""
+    """Wisdom stored in ``path`` (a pickled ``pyfftw.export_wisdom()``: a tuple of bytes), None if
+    absent; a RunError (one line) for anything else, nothing of the file executed."""
+    from .errors import RunError
+
     path = Path(path)
     if not path.exists():
         return None
+    allowed = ("allowed: the wisdom file a run wrote (a pickled tuple of FFTW wisdom bytes), or none "
+               "(remove it to plan afresh)")
     try:
-        wisdom = tuple(pickle.loads(path.read_bytes()))
+        size = path.stat().st_size
+        if not path.is_file() or size > WISDOM_MAX_BYTES:
+            raise RunError(f"{path}: not an FFTW wisdom file ({'not a file' if not path.is_file() else f'{size} bytes'}); "
+                           f"{allowed}, at most {WISDOM_MAX_BYTES} bytes")
+        import io
+
+        wisdom = _DataUnpickler(io.BytesIO(path.read_bytes())).load()
+    except RunError:
+        raise
     except Exception as exc:
-        raise ValueError(f"{path}: not an FFTW wisdom file ({exc})") from None
-    if not all(isinstance(w, bytes) for w in wisdom):
-        raise ValueError(f"{path}: not an FFTW wisdom file")
+        raise RunError(f"{path}: not an FFTW wisdom file ({type(exc).__name__}: {exc}); {allowed}") from None
+    if not (isinstance(wisdom, tuple) and all(isinstance(w, bytes) for w in wisdom)):
+        raise RunError(f"{path}: not an FFTW wisdom file (a {type(wisdom).__name__}); {allowed}")
     return wisdom
 
 

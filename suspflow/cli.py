@@ -241,6 +241,12 @@ def cmd_ensemble(args):
         raise UsageError(f"-o {out}: exists and is not a folder; allowed: a new or existing ensemble folder")
     if args.reseed_from and not (Path(args.reseed_from) / "trajectory.h5").is_file():
         raise UsageError(f"--reseed-from {args.reseed_from}: no trajectory.h5 there; allowed: a run folder")
+    if args.reseed_from:
+        src, dst = Path(args.reseed_from).resolve(), out.resolve()
+        if src == dst or dst in src.parents:
+            raise UsageError(f"-o {out}: the ensemble would write into the original run {args.reseed_from} (its "
+                             "profiles, member folders); allowed: an output folder that is not the original's nor "
+                             "one above it")
     if (args.reseed_from or args.jiggle) and args.reseed_at is None:
         raise UsageError("--reseed-from and --jiggle need --reseed-at")
     path = run_ensemble(scene, out, args.members, scheduler=args.scheduler, workers=args.workers,
@@ -349,6 +355,9 @@ def cmd_calibrate(args):
     if args.scene:
         if not Path(args.scene).is_file():
             raise UsageError(f"--scene {args.scene}: no such scene file")
+        if args.phi_B is not None:
+            raise UsageError(f"--phi-B {args.phi_B:g} with --scene {args.scene}: the scene's [suspension] phi_B is the "
+                             "system's; allowed: one of the two")
         params = phi_route.params_from_scene(args.scene)
     else:
         over = {}

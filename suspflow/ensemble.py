@@ -58,11 +58,30 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
     (out / "member.log").write_text(proc.stdout + proc.stderr)
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or proc.stdout.strip().splitlines() or [""])[-1]
-        raise EnsembleError(f"member {out.name} (seed {seed}) ended with status {proc.returncode}: {last}")
+        exc = EnsembleError(f"member {out.name} (seed {seed}) ended with status {proc.returncode}: {last}")
+        exc.final = proc.returncode == 2          # the member's one-line input error: a retry would repeat it
+        raise exc
     prof = out / PROFILES
     if not prof.is_file():
-        raise EnsembleError(f"member {out.name} (seed {seed}) wrote no profiles (too short a run?)")
+        exc = EnsembleError(f"member {out.name} (seed {seed}) wrote no profiles (too short a run?)")
+        exc.final = True
+        raise exc
     return str(prof)
+
+
+def _member_task(*args):
+    """run_member on a Dask worker: a failure that a retry would repeat comes back as a value (no
+    retry, no worker traceback on the terminal), others raise and are retried from the checkpoint."""
+    try:
+        return run_member(*args)
+    except EnsembleError as exc:
+        if getattr(exc, "final", False):
+            return EnsembleFailure(str(exc))
+        raise
+
+
+class EnsembleFailure(str):
+    """The message of a member that failed for good (see _member_task)."""
 
 
 def average(paths, info):
@@ -207,10 +226,11 @@ def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, s
             client = Client(cluster)
             where = f"LocalCluster({n} workers)"
         try:
-            futures = [client.submit(run_member, *a, key=f"{out.name}-{Path(a[1]).name}", retries=retries, pure=False)
-                       for a in args]
+            futures = [client.submit(_member_task, *a, key=f"{out.name}-{Path(a[1]).name}", retries=retries,
+                                     pure=False) for a in args]
             for fut in as_completed(futures):
-                fut.result()
+                if isinstance(fut.result(), EnsembleFailure):
+                    raise EnsembleError(str(fut.result()))
                 progress(f"{fut.key} done")
             paths = [f.result() for f in futures]
         finally:

@@ -278,3 +278,53 @@ def test_import_within_the_channel_still_works(work, capsys):
 def test_plot_refuses_an_unknown_field(work, capsys):
     refused(["plot", "B.h5", "-o", "p.png", "--fields", "phi,foo"], capsys, work, "'foo'", "allowed: fields from",
             "sigma22")
+
+
+# ------------------------------------------------------------------ second fuzzing pass
+def test_a_figure_replaces_a_symbolic_link_and_leaves_its_target_alone(work, capsys):
+    """A figure path that is a symbolic link (to an input or an unrelated file) is replaced by the
+    figure: the file the link pointed to keeps its bytes (plot's own figure and forward's side one)."""
+    (work / "other.txt").write_text("keep\n")
+    (work / "lk.png").symlink_to(work / "other.txt")
+    code, out, err = run_cli(["plot", work / "B.h5", "-o", work / "lk.png"], capsys)
+    assert code == 0, err
+    assert (work / "other.txt").read_text() == "keep\n"
+    assert not (work / "lk.png").is_symlink() and (work / "lk.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    before = (work / "B.h5").read_bytes()
+    (work / "s.toml").write_text(SYSTEM + SMALL_SBM)
+    (work / "f.png").symlink_to(work / "B.h5")
+    code, out, err = run_cli(["forward", work / "s.toml", "-o", work / "f.h5", "-q"], capsys)
+    assert code == 0, err
+    assert (work / "B.h5").read_bytes() == before and not (work / "f.png").is_symlink()
+
+
+def test_calibrate_refuses_a_volume_fraction_flag_beside_a_scene(work, capsys):
+    (work / "s.toml").write_text(SYSTEM + SMALL_SBM)
+    refused(["calibrate", "B.h5", "-q", "--scene", "s.toml", "-o", "c.toml", "--fit", "alpha", "--max-runs", "2",
+             "--phi-B", "2"], capsys, work, "--phi-B 2 with --scene s.toml", "allowed: one of the two")
+
+
+def test_an_ensemble_refuses_to_write_into_the_run_it_reseeds(work, capsys):
+    """-o equal to --reseed-from, or a folder above it, would overwrite the original run's files."""
+    orig = work / "orig"
+    orig.mkdir()
+    (orig / "trajectory.h5").write_bytes(b"not read: refused before")
+    scene = ROOT / "cases" / "small_mono_fcm.toml"
+    for out in (orig, work):
+        refused(["ensemble", scene, "--members", "2", "--sequential", "-o", out, "--reseed-from", orig,
+                 "--reseed-at", "0.008", "--reseed-length", "0.004"], capsys, work, "would write into the original run",
+                "allowed")
+
+
+def test_an_ensemble_member_input_error_is_one_line_without_retries(tmp_path):
+    """A member that fails for good (too few steps to write profiles) through Dask: one line on stderr,
+    no worker tracebacks, no retries (the member ran once: one member.log line of its own)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "suspflow.cli", "ensemble", str(ROOT / "cases" / "small_mono_fcm.toml"),
+                           "--members", "2", "--steps", "2", "--workers", "2", "-o", str(tmp_path / "e")],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "wrote no profiles" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and "Compute Failed" not in proc.stderr

@@ -215,3 +215,28 @@ def test_the_command_line_prints_one_line(cli_folder, tmp_path, capsys, case, da
     assert code == 2 and err.count("\n") == 1 and str(folder / "checkpoint.h5") in err, err
     assert re.search(pattern, err), err
     assert _files(folder) == before
+
+
+def test_a_wisdom_file_is_read_as_data_only(tmp_path):
+    """The run folder's fftw_wisdom.pkl is unpickled as plain data: a file naming a function (one
+    crafted to run code on loading) or junk is a one-line RunError and nothing of it runs."""
+    import os
+    import pickle
+
+    from particles.errors import RunError
+    from particles.planning import read_wisdom
+
+    class Crafted:
+        def __reduce__(self):
+            return (os.system, (f"touch {tmp_path / 'ran'}",))
+
+    for name, data, needle in (("crafted.pkl", pickle.dumps(Crafted()), "only a tuple of bytes is allowed"),
+                               ("junk.pkl", b"x", "not an FFTW wisdom file"),
+                               ("list.pkl", pickle.dumps([b"a"]), "(a list)")):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(RunError, match=re.escape(needle)) as err:
+            read_wisdom(tmp_path / name)
+        assert "\n" not in str(err.value) and "allowed" in str(err.value)
+    assert not (tmp_path / "ran").exists()
+    (tmp_path / "good.pkl").write_bytes(pickle.dumps((b"a", b"b", b"")))
+    assert read_wisdom(tmp_path / "good.pkl") == (b"a", b"b", b"")
