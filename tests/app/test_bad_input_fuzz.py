@@ -55,25 +55,25 @@ def test_run_refuses_to_overwrite_its_data_file(work, capsys):
     r1.mkdir()
     shutil.copy(work / "B.h5", r1 / "data.h5")
     (r1 / "scene.toml").write_text(SYSTEM + '[data]\nsource = "file"\npath = "data.h5"\n')
-    refused(["run", "r1/scene.toml", "-o", "r1"], capsys, work, "-o r1", "data.h5", "[data] path", "allowed")
+    assert "allowed" in refused(["run", "r1/scene.toml", "-o", "r1"], capsys, work, "-o r1", "data.h5", "[data] path", "allowed")
 
 
 def test_run_refuses_to_overwrite_its_scene(work, capsys):
     r2 = work / "r2"
     r2.mkdir()
     (r2 / "calibrate.toml").write_text(SYSTEM + SMALL_SBM + '[calibrate]\nfit = ["K_n"]\nmax_runs = 5\nn_y = 16\n')
-    refused(["run", "r2/calibrate.toml", "-o", "r2"], capsys, work, "calibrate.toml", "the scene", "allowed")
+    assert "allowed" in refused(["run", "r2/calibrate.toml", "-o", "r2"], capsys, work, "calibrate.toml", "the scene", "allowed")
 
 
 def test_run_refuses_a_figure_path_that_is_an_input_or_a_folder(work, capsys):
     (work / "o").mkdir()
     (work / "o" / "sbm.png").mkdir()
     (work / "s.toml").write_text(SYSTEM + SMALL_SBM)
-    refused(["run", "s.toml", "-o", "o"], capsys, work, "sbm.png", "directory", "allowed")
+    assert "allowed" in refused(["run", "s.toml", "-o", "o"], capsys, work, "sbm.png", "directory", "allowed")
     (work / "p").mkdir()
     shutil.copy(work / "B.h5", work / "p" / "recover.png")
     (work / "t.toml").write_text(SYSTEM + SMALL_SBM + '[recover]\nmesh = [8, 4]\nreference = "p/recover.png"\n')
-    refused(["run", "t.toml", "-o", "p"], capsys, work, "recover.png", "[recover] reference")
+    assert "allowed" in refused(["run", "t.toml", "-o", "p"], capsys, work, "recover.png", "[recover] reference")
 
 
 # ------------------------------------------------------------------ 3, 4: side files of a command
@@ -83,7 +83,7 @@ GNN = ["--method", "gnn", "--bases", "1", "--epochs", "2", "--quadrature", "8x8"
 def test_recover_gnn_refuses_an_input_named_like_its_bases_file(work, capsys):
     (work / "o").mkdir()
     shutil.copy(work / "B.h5", work / "o" / "r.gnn.pt")
-    refused(["recover", "o/r.gnn.pt", "-o", "o/r.h5", *GNN], capsys, work, "o/r.gnn.pt", "input", "allowed")
+    assert "allowed" in refused(["recover", "o/r.gnn.pt", "-o", "o/r.h5", *GNN], capsys, work, "o/r.gnn.pt", "input", "allowed")
 
 
 @pytest.mark.parametrize("args,folder", [
@@ -111,14 +111,14 @@ def test_a_side_file_path_that_is_a_folder_is_refused_before_work(work, capsys, 
 def test_unreadable_inputs_and_windows_outside_the_data_are_refused_by_check_and_run(work, capsys, extra, needle):
     (work / "notes.h5").write_text("some notes\n")
     (work / "s.toml").write_text(SYSTEM + SMALL_SBM + extra)
-    refused(["check", "s.toml"], capsys, work, needle, "allowed")
-    refused(["run", "s.toml", "-o", "out"], capsys, work, needle, "allowed")
+    assert "allowed" in refused(["check", "s.toml"], capsys, work, needle, "allowed")
+    assert "allowed" in refused(["run", "s.toml", "-o", "out"], capsys, work, needle, "allowed")
 
 
 def test_a_data_path_that_is_not_hdf5_is_refused_by_check(work, capsys):
     (work / "notes.h5").write_text("some notes\n")
     (work / "s.toml").write_text(SYSTEM + '[data]\nsource = "file"\npath = "notes.h5"\n')
-    refused(["check", "s.toml"], capsys, work, "[data] path", "not an HDF5 file", "allowed")
+    assert "allowed" in refused(["check", "s.toml"], capsys, work, "[data] path", "not an HDF5 file", "allowed")
 
 
 def test_a_window_inside_the_data_still_passes(work, capsys):
@@ -129,10 +129,10 @@ def test_a_window_inside_the_data_still_passes(work, capsys):
 
 # ------------------------------------------------------------------ 7, 8, 9: sizes that do not fit
 def test_learn_refuses_a_network_that_does_not_fit(work, capsys):
-    refused(["learn", "mor", "B.h5", "-o", "o/m.pt", "--width", "4096", "--depth", "512", "--steps", "5"],
+    assert "allowed" in refused(["learn", "mor", "B.h5", "-o", "o/m.pt", "--width", "4096", "--depth", "512", "--steps", "5"],
             capsys, work, "would need about", "GiB", "allowed")
     (work / "s.toml").write_text(SYSTEM + SMALL_SBM + "[learn]\nwidth = 4096\ndepth = 512\n")
-    refused(["check", "s.toml"], capsys, work, "[learn] would need about", "allowed")
+    assert "allowed" in refused(["check", "s.toml"], capsys, work, "[learn] would need about", "allowed")
 
 
 def test_recover_mesh_estimate_covers_the_measured_peaks(work, capsys):
@@ -142,14 +142,14 @@ def test_recover_mesh_estimate_covers_the_measured_peaks(work, capsys):
     assert memory_estimate({"mesh": [512, 512], "order": 2})[0] > 1.2 * 2.11e9
     assert memory_estimate({"mesh": [768, 768], "order": 2})[0] > 1.2 * 4.56e9
     assert memory_estimate({"mesh": [1024, 1024], "order": 1})[0] > 1.2 * 2.47e9
-    refused(["recover", "B.h5", "-o", "o/x.h5", "--mesh", "2048x2048"], capsys, work, "would need about", "Q2 on 2048 x 2048",
+    assert "allowed" in refused(["recover", "B.h5", "-o", "o/x.h5", "--mesh", "2048x2048"], capsys, work, "would need about", "Q2 on 2048 x 2048",
             "allowed")
 
 
 def test_manufactured_data_size_is_limited(work, capsys):
     (work / "s.toml").write_text(SYSTEM + "[data]\nny = 20001\nngamma = 20001\n")
-    refused(["check", "s.toml"], capsys, work, "[data] ny = 20001", "ny x ngamma <=")
-    refused(["run", "s.toml", "-o", "out"], capsys, work, "[data] ny = 20001", "ny x ngamma <=")
+    assert "allowed" in refused(["check", "s.toml"], capsys, work, "[data] ny = 20001", "ny x ngamma <=")
+    assert "allowed" in refused(["run", "s.toml", "-o", "out"], capsys, work, "[data] ny = 20001", "ny x ngamma <=")
 
 
 # ------------------------------------------------------------------ 10: values that overflow
@@ -166,7 +166,7 @@ HUGE_GAP = "[channel]\nH_y = 1e300\n[suspension]\nphi_B = 0.4\n[sbm]\n"
 ], ids=["check", "forward", "flux-prior", "flux-closure", "recover-closure", "calibrate-scene"])
 def test_an_absurd_gap_is_refused_everywhere(work, capsys, args):
     (work / "huge.toml").write_text(HUGE_GAP)
-    refused(args, capsys, work, "H_y = 1e+300", "allowed a number > 0 and <= 1e+06")
+    assert "allowed" in refused(args, capsys, work, "H_y = 1e+300", "allowed a number > 0 and <= 1e+06")
 
 
 @pytest.mark.parametrize("args", [
@@ -175,13 +175,13 @@ def test_an_absurd_gap_is_refused_everywhere(work, capsys, args):
 ], ids=["flux", "import"])
 def test_an_absurd_gap_flag_is_refused(work, capsys, args):
     (work / "t.csv").write_text("y,gamma,phi\n0,0,0.4\n1,0,0.4\n0,1,0.4\n1,1,0.4\n")
-    refused(args, capsys, work, "--H-y 1e+300", "<= 1e+06")
+    assert "allowed" in refused(args, capsys, work, "--H-y 1e+300", "<= 1e+06")
 
 
 @pytest.mark.parametrize("key", ["K_s", "K_n", "lambda_2", "xi", "alpha"])
 def test_absurd_closure_coefficients_are_refused_in_one_line(work, capsys, key):
     (work / "s.toml").write_text(SYSTEM + SMALL_SBM + f"{key} = 1e300\n")
-    refused(["forward", "s.toml", "-o", "o.h5"], capsys, work, f"[sbm] {key} = 1e+300", "<= 1e+06")
+    assert "allowed" in refused(["forward", "s.toml", "-o", "o.h5"], capsys, work, f"[sbm] {key} = 1e+300", "<= 1e+06")
 
 
 _NOISY = """
@@ -231,7 +231,7 @@ def test_flux_on_data_with_a_nan_gap_is_one_line(work, capsys):
         f.attrs["H_y"] = float("nan")
     with warnings.catch_warnings():
         warnings.simplefilter("always")
-        refused(["flux", "nan.h5", "--from", "phi", "--replace", "-o", "o.h5", "-q"], capsys, work, "H_y")
+        assert "allowed" in refused(["flux", "nan.h5", "--from", "phi", "--replace", "-o", "o.h5", "-q"], capsys, work, "H_y")
 
 
 # ------------------------------------------------------------------ 15: flags bounded like their scene keys
@@ -258,14 +258,14 @@ def test_flags_use_the_scene_keys_bounds(work, capsys, args, needle):
 ], ids=["outside-40", "outside-half"])
 def test_import_refuses_y_outside_the_channel(work, capsys, rows, flags, needle):
     (work / "t.csv").write_text("y,gamma,phi\n" + "".join(f"{y},{g},0.4\n" for y, g in rows))
-    refused(["import", "t.csv", "-o", "o.h5", *flags], capsys, work, needle, "allowed: y in [0, H_y]")
+    assert "allowed" in refused(["import", "t.csv", "-o", "o.h5", *flags], capsys, work, needle, "allowed: y in [0, H_y]")
 
 
 @pytest.mark.parametrize("value", ["-5", "0", "1e300"])
 def test_import_refuses_a_bad_gap_in_the_table_attributes(work, capsys, value):
     (work / "t.csv").write_text('# suspflow-attrs: {"H_y": %s}\ny,gamma,phi\n0,0,0.4\n1,0,0.4\n0,1,0.4\n1,1,0.4\n'
                                 % value)
-    refused(["import", "t.csv", "-o", "o.h5"], capsys, work, "H_y", "allowed")
+    assert "allowed" in refused(["import", "t.csv", "-o", "o.h5"], capsys, work, "H_y", "allowed")
 
 
 def test_import_within_the_channel_still_works(work, capsys):
@@ -276,7 +276,7 @@ def test_import_within_the_channel_still_works(work, capsys):
 
 # ------------------------------------------------------------------ minor
 def test_plot_refuses_an_unknown_field(work, capsys):
-    refused(["plot", "B.h5", "-o", "p.png", "--fields", "phi,foo"], capsys, work, "'foo'", "allowed: fields from",
+    assert "allowed" in refused(["plot", "B.h5", "-o", "p.png", "--fields", "phi,foo"], capsys, work, "'foo'", "allowed: fields from",
             "sigma22")
 
 
@@ -300,7 +300,7 @@ def test_a_figure_replaces_a_symbolic_link_and_leaves_its_target_alone(work, cap
 
 def test_calibrate_refuses_a_volume_fraction_flag_beside_a_scene(work, capsys):
     (work / "s.toml").write_text(SYSTEM + SMALL_SBM)
-    refused(["calibrate", "B.h5", "-q", "--scene", "s.toml", "-o", "c.toml", "--fit", "alpha", "--max-runs", "2",
+    assert "allowed" in refused(["calibrate", "B.h5", "-q", "--scene", "s.toml", "-o", "c.toml", "--fit", "alpha", "--max-runs", "2",
              "--phi-B", "2"], capsys, work, "--phi-B 2 with --scene s.toml", "allowed: one of the two")
 
 
@@ -311,7 +311,7 @@ def test_an_ensemble_refuses_to_write_into_the_run_it_reseeds(work, capsys):
     (orig / "trajectory.h5").write_bytes(b"not read: refused before")
     scene = ROOT / "cases" / "small_mono_fcm.toml"
     for out in (orig, work):
-        refused(["ensemble", scene, "--members", "2", "--sequential", "-o", out, "--reseed-from", orig,
+        assert "allowed" in refused(["ensemble", scene, "--members", "2", "--sequential", "-o", out, "--reseed-from", orig,
                  "--reseed-at", "0.008", "--reseed-length", "0.004"], capsys, work, "would write into the original run",
                 "allowed")
 

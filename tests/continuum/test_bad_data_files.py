@@ -67,19 +67,19 @@ def one_line_error(path, *words):
     ("bulk_velocity", "[" + ", ".join(["NaN"] * 21) + "]", ("attribute bulk_velocity", "finite")),
 ])
 def test_bad_attribute_is_one_line(mono, tmp_path, key, value, words):
-    one_line_error(damaged(mono, tmp_path / "d.h5", set_attr(key, value)), *words)
+    assert "allowed" in one_line_error(damaged(mono, tmp_path / "d.h5", set_attr(key, value)), *words)
 
 
 @pytest.mark.parametrize("key,value", [("radius_small", "x"), ("radius_small", -0.5), ("radius_small", 2.0),
                                        ("beta", 1.5), ("lambda", 0.0)])
 def test_bad_bidisperse_attribute_is_one_line(bi, tmp_path, key, value):
-    one_line_error(damaged(bi, tmp_path / "d.h5", set_attr(key, value)), f"attribute {key}", "allowed")
+    assert "allowed" in one_line_error(damaged(bi, tmp_path / "d.h5", set_attr(key, value)), f"attribute {key}", "allowed")
 
 
 @pytest.mark.parametrize("value,species", [(-0.5, "all"), (1.0, "all"), (-0.2, "large")])
 def test_volume_fraction_out_of_range(mono, bi, tmp_path, value, species):
     src = mono if species == "all" else bi
-    one_line_error(damaged(src, tmp_path / "d.h5", set_field("phi", value, species)),
+    assert "allowed" in one_line_error(damaged(src, tmp_path / "d.h5", set_field("phi", value, species)),
                    f"field {species}/phi", "[0, 1)")
 
 
@@ -92,14 +92,14 @@ def test_noisy_measurement_may_dip_below_zero_within_its_noise(mono, tmp_path):
         d[...] = a
     prof = Profiles.load(damaged(mono, tmp_path / "d.h5", edit))
     assert prof.field("phi").min() == -0.03
-    one_line_error(damaged(mono, tmp_path / "e.h5", lambda f: (edit(f), set_field("phi", -0.5)(f))),
+    assert "allowed" in one_line_error(damaged(mono, tmp_path / "e.h5", lambda f: (edit(f), set_field("phi", -0.5)(f))),
                    "field all/phi", "noise_rms")
 
 
 def test_negative_standard_error(mono, tmp_path):
     def edit(f):
         f["species/all"].create_dataset("phi_stderr", data=-np.ones(f["species/all/phi"].shape))
-    one_line_error(damaged(mono, tmp_path / "d.h5", edit), "field all/phi_stderr", ">= 0")
+    assert "allowed" in one_line_error(damaged(mono, tmp_path / "d.h5", edit), "field all/phi_stderr", ">= 0")
 
 
 def test_sparse_dataset_larger_than_the_grid_is_not_read(mono, tmp_path):
@@ -108,7 +108,7 @@ def test_sparse_dataset_larger_than_the_grid_is_not_read(mono, tmp_path):
         f["species/all"].create_dataset("phi", shape=(200000, 200000), dtype="f8")   # 298 GiB declared
     path = damaged(mono, tmp_path / "d.h5", edit)
     assert path.stat().st_size < 10 * 2**20
-    one_line_error(path, "field all/phi has shape (200000, 200000)", "(ny, ngamma) = (41, 21)")
+    assert "allowed" in one_line_error(path, "field all/phi has shape (200000, 200000)", "(ny, ngamma) = (41, 21)")
 
 
 def test_grid_larger_than_memory_is_not_read(mono, tmp_path):
@@ -117,12 +117,12 @@ def test_grid_larger_than_memory_is_not_read(mono, tmp_path):
             del f["species/all"][name]
         del f["grid/y"]
         f["grid"].create_dataset("y", shape=(10**11,), dtype="f8")                    # 745 GiB declared
-    one_line_error(damaged(mono, tmp_path / "d.h5", edit), "GiB", "more than this machine's")
+    assert "allowed" in one_line_error(damaged(mono, tmp_path / "d.h5", edit), "GiB", "more than this machine's")
 
 
 def test_profiles_larger_than_memory_are_refused_before_reading(mono, tmp_path, monkeypatch):
     monkeypatch.setattr(profiles_mod, "machine_memory", lambda: 1000)
-    one_line_error(mono, "41 y x 21 gamma", "profiles that fit in memory")
+    assert "allowed" in one_line_error(mono, "41 y x 21 gamma", "profiles that fit in memory")
 
 
 def test_table_attributes_are_checked(tmp_path):

@@ -174,7 +174,7 @@ def test_a_damaged_checkpoint_is_a_one_line_error_and_changes_nothing(run_folder
 def test_a_damaged_trajectory_is_refused_before_it_is_opened(run_folder, tmp_path, case, damage, pattern):
     folder = _copy(run_folder, tmp_path)
     damage(folder)
-    _refused(folder, pattern)
+    assert "allowed" in _refused(folder, pattern)
 
 
 def test_the_undamaged_copy_resumes(run_folder, tmp_path):
