@@ -191,21 +191,9 @@ class RecoveryProblem:
         if window is None:
             window = default_window(profiles)
         y0, y1, g0, g1 = map(float, window)
-        if not (y1 > y0 and g1 > g0):
-            raise RecoveryError(f"empty recovery window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}]")
-        tol = 1e-9 * max(1.0, abs(y[-1]), abs(gm[-1]))
-        ty0, ty1 = y[1] - y[0] + tol, y[-1] - y[-2] + tol
-        tg0, tg1 = gm[1] - gm[0] + tol, gm[-1] - gm[-2] + tol
-        if y0 < y[0] - ty0 or y1 > y[-1] + ty1 or g0 < gm[0] - tg0 or g1 > gm[-1] + tg1:
-            raise RecoveryError(
-                f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] leaves the data range "
-                f"y in [{y[0]:g}, {y[-1]:g}], gamma in [{gm[0]:g}, {gm[-1]:g}] (by more than one grid step)")
-        ny_in = int(np.sum((y >= y0 - tol) & (y <= y1 + tol)))
-        ng_in = int(np.sum((gm >= g0 - tol) & (gm <= g1 + tol)))
-        if ny_in < 2 or ng_in < 2:
-            raise RecoveryError(
-                f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] holds {ny_in} x {ng_in} data points; "
-                "allowed: a window with at least 2 data points in y and in gamma")
+        problem = window_problem(window, y, gm)
+        if problem:
+            raise RecoveryError(problem)
         phi_i = {s: GridInterpolant(y, gm, profiles.field(phi_field, s)) for s in species}
         flux_i = {s: GridInterpolant(y, gm, profiles.field("flux", s)) for s in species}
         radii = {s: profiles.radius(s) for s in species}
@@ -270,6 +258,32 @@ class RecoveryProblem:
         return cls(species, (y0, y1, g0, g1), k, j, g, E, C,
                    meta={"hindrance": hindrance, "alpha": alpha, "phi_m": phi_m, "radii": radii,
                          "eps_ab": coupling[0], "eps_ba": coupling[1], "phi_field": phi_field})
+
+
+def window_problem(window, y, gamma):
+    """Why the recovery window [y0, y1, gamma0, gamma1] does not fit data on the grid ``y``, ``gamma``
+    (empty; leaving the data by more than one grid step; fewer than 2 data points in y or gamma), as
+    a one-line message naming what is allowed, or None. The recovery's own rule, which scene checks
+    apply before any work."""
+    y0, y1, g0, g1 = map(float, window)
+    if not (y1 > y0 and g1 > g0):
+        return f"empty recovery window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}]; allowed: y0 < y1, gamma0 < gamma1"
+    y, gamma = np.asarray(y, float), np.asarray(gamma, float)
+    if y.size < 2 or gamma.size < 2:
+        return None
+    tol = 1e-9 * max(1.0, abs(y[-1]), abs(gamma[-1]))
+    ty0, ty1 = y[1] - y[0] + tol, y[-1] - y[-2] + tol
+    tg0, tg1 = gamma[1] - gamma[0] + tol, gamma[-1] - gamma[-2] + tol
+    if y0 < y[0] - ty0 or y1 > y[-1] + ty1 or g0 < gamma[0] - tg0 or g1 > gamma[-1] + tg1:
+        return (f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] leaves the data range "
+                f"y in [{y[0]:g}, {y[-1]:g}], gamma in [{gamma[0]:g}, {gamma[-1]:g}] (by more than one grid step); "
+                "allowed: a window inside the data")
+    ny_in = int(np.sum((y >= y0 - tol) & (y <= y1 + tol)))
+    ng_in = int(np.sum((gamma >= g0 - tol) & (gamma <= g1 + tol)))
+    if ny_in < 2 or ng_in < 2:
+        return (f"window y in [{y0:g}, {y1:g}], gamma in [{g0:g}, {g1:g}] holds {ny_in} x {ng_in} data points; "
+                "allowed: a window with at least 2 data points in y and in gamma")
+    return None
 
 
 def default_window(profiles):

@@ -1,6 +1,7 @@
 """Checks of a stage's input data made by ``validate`` (so by ``suspflow check`` and before ``run``
 writes anything): an input file must be readable profiles (the loader's own validation), and a
-window must lie in the channel and in the data the stage will get."""
+window must lie in the channel and in the data the stage will get
+(continuum.recovery.window_problem, the recovery's own rule)."""
 
 from __future__ import annotations
 
@@ -62,20 +63,3 @@ def input_grid(scene, stage):
 
 def _grid_of(prof):
     return np.asarray(prof.y, float), np.asarray(prof.gamma, float)
-
-
-def window_problem(window, y, gamma):
-    """Why ``window`` does not fit the data grid (the recovery's own rule: inside the data up to one
-    grid step, at least 2 points in y and gamma), or None."""
-    y0, y1, g0, g1 = map(float, window)
-    if y.size < 2 or gamma.size < 2:
-        return None
-    tol = 1e-9 * max(1.0, abs(y[-1]), abs(gamma[-1]))
-    if (y0 < y[0] - (y[1] - y[0]) - tol or y1 > y[-1] + (y[-1] - y[-2]) + tol
-            or g0 < gamma[0] - (gamma[1] - gamma[0]) - tol or g1 > gamma[-1] + (gamma[-1] - gamma[-2]) + tol):
-        return f"a window inside the data: y in [{y[0]:g}, {y[-1]:g}], gamma in [{gamma[0]:g}, {gamma[-1]:g}]"
-    ny_in = int(np.sum((y >= y0 - tol) & (y <= y1 + tol)))
-    ng_in = int(np.sum((gamma >= g0 - tol) & (gamma <= g1 + tol)))
-    if ny_in < 2 or ng_in < 2:
-        return f"a window with at least 2 data points in y and in gamma (it holds {ny_in} x {ng_in})"
-    return None

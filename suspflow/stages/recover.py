@@ -14,7 +14,7 @@ import numpy as np
 
 from continuum import closures
 from continuum.profiles import Profiles
-from continuum.recovery import RecoverySettings, RecoveryProblem, default_window, recover_fe, rmse
+from continuum.recovery import RecoverySettings, RecoveryProblem, default_window, recover_fe, rmse, window_problem
 from continuum.settings import spec
 from inverse.gnn_settings import GNNSettings
 from inverse.quadrature import VALIDATION_SHAPE
@@ -115,7 +115,7 @@ def validate(scene):
         raise scene.error("recover", "reference", ref, "'truth' or an existing profiles file")
     if not r["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("recover", "input", r["input"], "a profiles file, or a [data], [sbm] or [particles] stage before it")
-    from ._inputs import input_grid, load_input, window_problem
+    from ._inputs import input_grid, load_input
 
     if ref and ref != "truth":
         load_input(scene, "recover", "reference", ref, phi_route.resolve_path(scene.path, ref))
@@ -128,7 +128,9 @@ def validate(scene):
                               f"H_y = {H:g} and 0 <= gamma0 < gamma1")
         why = window_problem(r["window"], *grid) if grid is not None else None
         if why:
-            raise scene.error("recover", "window", r["window"], why)
+            from ..schema import SceneError, fmt
+
+            raise SceneError(f"{scene.path}: [recover] window = {fmt(r['window'])}: {why}")
     from ..schema import SceneError
 
     def fail(msg):
