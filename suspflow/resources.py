@@ -6,11 +6,20 @@ from __future__ import annotations
 from continuum.profiles import machine_memory  # noqa: F401  (one copy, in the engine that reads data files)
 
 
+def memory_problem(need, what, allowed):
+    """The one-line reason when ``need`` bytes (``what``: how they come about) exceed this machine's
+    memory, naming what is ``allowed``; None when they fit."""
+    have = machine_memory()
+    if need > have:
+        return (f"would need about {need / 2**30:.3g} GiB ({what}), more than this machine's "
+                f"{have / 2**30:.3g} GiB; allowed: {allowed}")
+    return None
+
+
 def check_memory(scene, section, need, what, allowed):
     """Raise the scene's one-line error when ``need`` bytes exceed this machine's memory."""
     from .schema import SceneError
 
-    have = machine_memory()
-    if need > have:
-        raise SceneError(f"{scene.path}: [{section}] would need about {need / 2**30:.3g} GiB ({what}), more than "
-                         f"this machine's {have / 2**30:.3g} GiB; allowed: {allowed}")
+    problem = memory_problem(need, what, allowed)
+    if problem:
+        raise SceneError(f"{scene.path}: [{section}] {problem}")

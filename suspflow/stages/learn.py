@@ -61,13 +61,11 @@ def memory_estimate(opts):
 
 def check_learn_memory(opts, fail):
     """Call ``fail(message)`` when training would not fit in this machine's memory."""
-    from ..resources import machine_memory
+    from ..resources import memory_problem
 
-    need, what = memory_estimate(opts)
-    have = machine_memory()
-    if need > have:
-        fail(f"would need about {need / 2**30:.3g} GiB ({what}), more than this machine's {have / 2**30:.3g} GiB; "
-             "allowed: a smaller width or depth")
+    problem = memory_problem(*memory_estimate(opts), "a smaller width or depth")
+    if problem:
+        fail(problem)
 
 
 def validate(scene):

@@ -80,13 +80,11 @@ def memory_estimate(opts, ns=1):
 
 def check_recovery_memory(opts, ns, fail):
     """Call ``fail(message)`` when the recovery would not fit in this machine's memory."""
-    from ..resources import machine_memory
+    from ..resources import memory_problem
 
-    need, what = memory_estimate(opts, ns)
-    have = machine_memory()
-    if need > have:
-        fail(f"would need about {need / 2**30:.3g} GiB ({what}), more than this machine's {have / 2**30:.3g} GiB; "
-             "allowed: a coarser mesh or quadrature, fewer bases or a narrower first basis")
+    problem = memory_problem(*memory_estimate(opts, ns), "a coarser mesh or quadrature, fewer bases or a narrower first basis")
+    if problem:
+        fail(problem)
 
 
 def validate(scene):
