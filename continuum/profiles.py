@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .settings import SYSTEM, allowed as allowed_words, value_ok
+from .settings import allowed as allowed_words, metadata, system_metadata, value_ok
 
 FORMAT = "suspflow-profiles"
 VERSION = 1
@@ -435,28 +435,22 @@ TABLE_ATTRS = ("H_y", "f_D", "sigma_w", "radius_large", "radius_small", "bulk_ve
 ATTRS_COMMENT = "# suspflow-attrs:"
 
 
-def _attr_spec(doc, kind=float, lo=None, hi=None, lo_open=False, hi_open=False, units="", default=None):
-    """The metadata of continuum.settings.setting for an attribute (so that value_ok and allowed apply)."""
-    return dict(doc=doc, kind=kind, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, units=units, choices=None,
-                item=None, length=None, none="", default=None)
-
-
-def _system_attr(name, **override):
-    kw = dict(SYSTEM[name], **override)
-    return _attr_spec(**kw)
+def _attr_spec(doc, **bounds):
+    """The metadata (continuum.settings.metadata) of a real-valued attribute, so that value_ok and allowed apply."""
+    return metadata(doc, kind=float, **bounds)
 
 
 #: The scalar root attributes that the engines read from a profiles file, with what is allowed (the
 #: system quantities take the bounds of continuum.settings.SYSTEM, the scene's [channel] and [suspension]).
 SCALAR_ATTRS = {
-    "H_y": _system_attr("H_y"),
-    "L_x": _system_attr("L_x"),
-    "L_z": _system_attr("L_z"),
-    "f_D": _system_attr("f_D"),
-    "phi_B": _system_attr("phi_B"),
-    "lambda": _system_attr("lam"),
-    "beta": _system_attr("beta"),
-    "radius_small": _system_attr("lam", doc="small-particle radius a_S / a_L"),
+    "H_y": system_metadata("H_y"),
+    "L_x": system_metadata("L_x"),
+    "L_z": system_metadata("L_z"),
+    "f_D": system_metadata("f_D"),
+    "phi_B": system_metadata("phi_B"),
+    "lambda": system_metadata("lam"),
+    "beta": system_metadata("beta"),
+    "radius_small": system_metadata("lam", doc="small-particle radius a_S / a_L"),
     "radius_large": _attr_spec("large-particle radius", lo=0, lo_open=True),
     "radius": _attr_spec("particle radius", lo=0, lo_open=True),
     "sigma_w": _attr_spec("wall shear stress f_D H_y / 2 (0: not recorded)", lo=0),

@@ -71,6 +71,10 @@ class SBMSolveError(RuntimeError):
 
 
 # =========================================================================== model
+#: Largest closure coefficient (K_s, K_n, lambda_2, ...: measured values are O(0.001) to O(10)); far
+#: larger ones overflow the model's arithmetic and are refused as mistakes.
+COEFFICIENT_MAX = 1e6
+
 @dataclass(frozen=True)
 class SBMParams:
     """Physical system and closures of the forward model (defaults: docs/physics.md section 4).
@@ -91,22 +95,22 @@ class SBMParams:
                            choices=closures.CLOSURES)
     phi_m: float | None = setting(None, "maximum packing (monodisperse)", kind=float, lo=0, hi=1, lo_open=True,
                                   hi_open=True, none="0.68 Morris-Boulay, 0.585 Boyer")
-    K_s: float = setting(closures.K_S, "coefficient K_s of the particle shear viscosity eta_s", lo=0)
+    K_s: float = setting(closures.K_S, "coefficient K_s of the particle shear viscosity eta_s", lo=0, hi=COEFFICIENT_MAX)
     K_n: float | None = setting(None, "normal viscosity coefficient K_n", kind=float, lo=0, lo_open=True,
-                                none="0.75 Morris-Boulay, 1 Boyer")
+                                none="0.75 Morris-Boulay, 1 Boyer", hi=COEFFICIENT_MAX)
     lambda_2: float = setting(closures.LAMBDA_2, "Q = diag(1, lambda_2, lambda_3): gradient-direction normal stress ratio", lo=0,
-                              lo_open=True)
-    lambda_3: float = setting(closures.LAMBDA_3, "Q = diag(1, lambda_2, lambda_3): vorticity-direction normal stress ratio", lo=0, lo_open=True)
-    mu_1: float = setting(closures.MU_1_BOYER, "Boyer mu(J): mu_1", lo=0)
-    mu_2: float = setting(closures.MU_2_BOYER, "Boyer mu(J): mu_2", lo=0)
-    I_0: float = setting(closures.I_0_BOYER, "Boyer mu(J): I_0", lo=0)
+                              lo_open=True, hi=COEFFICIENT_MAX)
+    lambda_3: float = setting(closures.LAMBDA_3, "Q = diag(1, lambda_2, lambda_3): vorticity-direction normal stress ratio", lo=0, lo_open=True, hi=COEFFICIENT_MAX)
+    mu_1: float = setting(closures.MU_1_BOYER, "Boyer mu(J): mu_1", lo=0, hi=COEFFICIENT_MAX)
+    mu_2: float = setting(closures.MU_2_BOYER, "Boyer mu(J): mu_2", lo=0, hi=COEFFICIENT_MAX)
+    I_0: float = setting(closures.I_0_BOYER, "Boyer mu(J): I_0", lo=0, hi=COEFFICIENT_MAX)
     phi_mono_c: float = setting(closures.PHI_MONO_C, "Eq. 18 monodisperse packing (bidisperse)", lo=0, hi=1,
                                 lo_open=True, hi_open=True)
-    packing_c: float = setting(closures.PACKING_C, "Eq. 18 coefficient c (bidisperse)", lo=0)
+    packing_c: float = setting(closures.PACKING_C, "Eq. 18 coefficient c (bidisperse)", lo=0, hi=COEFFICIENT_MAX)
     hindrance: str | None = setting(None, "hindrance function of the flux", kind=str, choices=closures.HINDRANCES,
                                     none="richardson-zaki (mono), shauly (bi)")
-    alpha: float = setting(closures.ALPHA, "Richardson-Zaki exponent of the hindrance", lo=0, lo_open=True)
-    xi: float = setting(1.0, "non-local shear rate coefficient (0: off)", lo=0)
+    alpha: float = setting(closures.ALPHA, "Richardson-Zaki exponent of the hindrance", lo=0, lo_open=True, hi=COEFFICIENT_MAX)
+    xi: float = setting(1.0, "non-local shear rate coefficient (0: off)", lo=0, hi=COEFFICIENT_MAX)
     eps_ab: float = setting(0.0, "Eq. 21 coupling of the small-phase stress into the large flux", lo=0, hi=1)
     eps_ba: float = setting(0.0, "Eq. 21 coupling of the large-phase stress into the small flux", lo=0, hi=1)
 

@@ -38,13 +38,21 @@ def setting(default, doc, *, kind=None, lo=None, hi=None, lo_open=False, hi_open
         if default is REQUIRED:
             raise TypeError("a required setting needs its kind")
         kind = list if isinstance(default, (tuple, list)) else type(default)
-    if kind not in KINDS:
-        raise TypeError(f"setting kind {kind!r}; allowed: {KINDS}")
-    md = dict(doc=doc, kind=kind, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, units=units,
-              choices=tuple(choices) if choices is not None else None, item=item, length=length, none=none)
+    md = metadata(doc, kind=kind, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, units=units, choices=choices,
+                  item=item, length=length, none=none)
     if default is REQUIRED:
         return dataclasses.field(metadata=md)
     return dataclasses.field(default=default, metadata=md)
+
+
+def metadata(doc, *, kind, lo=None, hi=None, lo_open=False, hi_open=False, units="", choices=None, item=None,
+             length=None, none=""):
+    """What ``setting`` stores of a value (see there): the dict ``value_ok`` and ``allowed`` read, also
+    for values that are no dataclass field (e.g. the attributes of a profiles file)."""
+    if kind not in KINDS:
+        raise TypeError(f"setting kind {kind!r}; allowed: {KINDS}")
+    return dict(doc=doc, kind=kind, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, units=units,
+                choices=tuple(choices) if choices is not None else None, item=item, length=length, none=none)
 
 
 def spec(cls):
@@ -137,6 +145,7 @@ def check_settings(obj, error, prefix=""):
 #: [suspension] sections (the paper's names; lam is the size ratio lambda, a Python keyword).
 SYSTEM = {
     "H_y": dict(default=40.0, doc="gap between the walls (the period in y without walls)", lo=0, lo_open=True,
+                hi=1e6,         # the model is meant for tens to thousands of radii; near 1e300 it overflows
                 units="a_L"),
     "L_x": dict(default=REQUIRED, kind=float, doc="spanwise period", lo=0, lo_open=True, units="a_L"),
     "L_z": dict(default=REQUIRED, kind=float, doc="streamwise period", lo=0, lo_open=True, units="a_L"),
@@ -148,6 +157,14 @@ SYSTEM = {
     "lam": dict(default=0.6, doc="size ratio lambda = a_S / a_L (bidisperse)", lo=0, hi=1, lo_open=True),
     "beta": dict(default=0.5, doc="small-particle fraction phi_S / phi_B (bidisperse)", lo=0, hi=1),
 }
+
+
+def system_metadata(name, **override):
+    """The metadata (``metadata``) of a system quantity (SYSTEM), with changes (e.g. its doc)."""
+    kw = dict(SYSTEM[name], **override)
+    default = kw.pop("default")
+    kind = kw.pop("kind", None) or (list if isinstance(default, (tuple, list)) else type(default))
+    return metadata(kw.pop("doc"), kind=kind, **kw)
 
 
 def system_setting(name, **override):

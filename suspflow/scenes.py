@@ -27,16 +27,12 @@ def _system(name, **override):
     return key_of(dict(f.metadata, default=f.default), **override)
 
 
-#: Widest gap a scene (or a --H-y flag) may give, in particle radii: the paper's channel is 40 a and
-#: the continuum model is meant for gaps of tens to thousands of radii; near 1e300 its numbers
-#: overflow (the nonlocal shear rate), so anything wider is refused as a mistake.
-H_Y_MAX = 1e6
 
 #: [channel] and [suspension]: the system quantities of continuum.settings.SYSTEM (one source for
 #: their bounds and docs); in a scene the gap and the bulk fraction must be given.
 COMMON = {
     "channel": {
-        "H_y": _system("H_y", default=REQUIRED, hi=H_Y_MAX),
+        "H_y": _system("H_y", default=REQUIRED),
         "L_x": _system("L_x", default=None, doc="spanwise period [a_L] (particles only)"),
         "L_z": _system("L_z", default=None, doc="streamwise period [a_L] (particles only)"),
         "f_D": _system("f_D", lo_open=True),

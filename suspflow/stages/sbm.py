@@ -25,16 +25,11 @@ CLOSURE_FIELDS = ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_
                   "phi_mono_c", "packing_c", "hindrance", "alpha", "xi", "eps_ab", "eps_ba")
 NUMERICS_FIELDS = ("n_y", "order", "domain", "tol", "method")
 
-#: Largest closure coefficient a scene may give (K_s, K_n, lambda_2, ...: measured values are
-#: O(0.001) to O(10)); far larger ones overflow the model's arithmetic and are refused as mistakes.
-COEFFICIENT_MAX = 1e6
-CAPPED = ("K_s", "K_n", "lambda_2", "lambda_3", "mu_1", "mu_2", "I_0", "packing_c", "alpha", "xi")
 
 SCHEMA = {
     **keys(SBMParams, CLOSURE_FIELDS, hindrance=dict(default="auto", choices=("auto",) + closures.HINDRANCES,
                                                       doc="hindrance function of the flux; auto: richardson-zaki "
-                                                          "(mono), shauly (bi)"),
-           **{k: dict(hi=COEFFICIENT_MAX) for k in CAPPED}),
+                                                          "(mono), shauly (bi)")),
     "strain": Key(float, default=400.0, lo=0, lo_open=True, doc="final accumulated strain"),
     "strains": Key(list, default=None, item=float, doc="output strains (default: n_strains evenly to strain)"),
     "n_strains": Key(int, default=81, lo=2, hi=100001, doc="output strains from 0 to strain"),

@@ -46,9 +46,6 @@ def test_stage_keys_are_the_dataclass_fields(cls, schema, fields, changed):
             continue
         d = REQUIRED if md["default"] is dataclasses.MISSING else md["default"]
         assert _same(key.default, d), (name, key.default, d)
-        if schema is sbm.SCHEMA and name in sbm.CAPPED:  # a scene caps what the engine leaves open
-            assert md["hi"] is None and key.hi == sbm.COEFFICIENT_MAX, name
-            md = dict(md, hi=sbm.COEFFICIENT_MAX)
         assert (key.lo, key.hi, key.lo_open, key.hi_open) == (md["lo"], md["hi"], md["lo_open"], md["hi_open"]), name
         assert key.choices == md["choices"], name
         assert key.doc.startswith(md["doc"]), name
