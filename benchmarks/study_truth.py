@@ -1,0 +1,167 @@
+"""Work-precision study of the particle truth at the paper's gap (suspflow.truth_study).
+
+    python benchmarks/study_truth.py run    --out DIR [--variants ref,dt8e-3,...] [--members 4]
+                                            [--workers 2] [--strain 20] [--nice 19]
+    python benchmarks/study_truth.py report --out DIR [--window 5,20] [--record]
+    python benchmarks/study_truth.py status --out DIR
+
+``run`` writes each variant's scene (cases/gap_mono_fcm.toml with the variant's keys changed) to
+DIR/scenes/ and runs it as ``suspflow ensemble DIR/scenes/V.toml -o DIR/V --strain S``, one
+variant after another; rerunning the same command resumes every member from its checkpoint
+(a run longer than a session is simply started again). ``report`` compares every variant whose
+members reached the window with the reference (``ref``): per field the Welch statistic and its
+p-value, the verdict, and the cost per strain unit; it prints the table and, with ``--record``,
+writes it to benchmarks/results/truth_study.{md,json} (else to DIR/truth_study.{md,json}).
+``status`` prints each member's strain.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+sys.path.insert(0, str(REPO))
+
+from suspflow import truth_study as ts  # noqa: E402
+
+BASE = REPO / "cases" / "gap_mono_fcm.toml"
+
+
+def _members(out, name):
+    return sorted((out / name).glob("member_*"), key=lambda p: int(p.name.split("_")[1]))
+
+
+def _strain(member):
+    import h5py
+
+    ck = member / "checkpoint.h5"
+    try:
+        with h5py.File(ck, "r") as f:
+            return float(f.attrs["strain"])
+    except (OSError, KeyError):
+        return 0.0
+
+
+def cmd_run(a):
+    out = Path(a.out)
+    (out / "scenes").mkdir(parents=True, exist_ok=True)
+    base = tomllib.loads(BASE.read_text())
+    names = a.variants.split(",")
+    for name in names:
+        v = ts.variant(name)
+        scene = out / "scenes" / f"{name}.toml"
+        text = ts.scene_text(base, v.changes, header=f"truth study variant {name}: {v.why}\nmade from {BASE.name}")
+        if not scene.exists() or scene.read_text() != text:
+            scene.write_text(text)
+        cmd = ["nice", "-n", str(a.nice), sys.executable, "-m", "suspflow.cli", "ensemble", str(scene), "-o",
+               str(out / name), "--members", str(a.members), "--workers", str(a.workers), "--threads", "1",
+               "--strain", repr(float(a.strain))]
+        print(f"== {name}: {' '.join(cmd[3:])}", flush=True)
+        rc = subprocess.call(cmd, cwd=REPO)
+        if rc:
+            print(f"study_truth.py: variant {name} ended with status {rc}", file=sys.stderr)
+            return rc
+    return 0
+
+
+def _load_members(out, name, window, bin_width):
+    from continuum.profiles import Profiles
+    from particles.averages import trajectory_profiles
+
+    samples, costs, centres, frames = [], [], None, 0
+    for m in _members(out, name):
+        prof = None
+        if (m / "profiles.h5").is_file():
+            prof = Profiles.load(m / "profiles.h5")
+        if prof is None or prof.gamma.max() < window[1] - 1e-9:
+            continue
+        res, centres, nf = ts.member_profile(prof, window, bin_width=bin_width)
+        samples.append(res)
+        frames += nf
+        if (m / "member.log").is_file():
+            c = ts.member_cost((m / "member.log").read_text())
+            if c:
+                costs.append(ts.seconds_per_strain(*c))
+    return samples, costs, centres, frames
+
+
+def cmd_report(a):
+    out = Path(a.out)
+    window = tuple(float(x) for x in a.window.split(","))
+    ref_samples, ref_costs, centres, _ = _load_members(out, "ref", window, a.bin)
+    if len(ref_samples) < 2:
+        print(f"study_truth.py: the reference has {len(ref_samples)} members past strain {window[1]:g}; "
+              "allowed: at least 2", file=sys.stderr)
+        return 2
+    ref = ts.ensemble_profile(ref_samples)
+    rows, records = [], []
+    for v in ts.VARIANTS:
+        samples, costs, _, frames = _load_members(out, v.name, window, a.bin)
+        if len(samples) < 2:
+            continue
+        ens = ts.ensemble_profile(samples)
+        cmp = ts.compare(ens, ref) if v.name != "ref" else {}
+        verdict = ts.verdict(cmp) if cmp else "reference"
+        cost = float(np.mean(costs)) if costs else float("nan")
+        records.append(dict(variant=v.name, why=v.why, members=len(samples), frames=frames, verdict=verdict,
+                            seconds_per_strain=cost, fields=cmp))
+        worst = min(cmp.items(), key=lambda kv: kv[1]["p"]) if cmp else None
+        rows.append(f"| {v.name} | {len(samples)} | {cost:.0f} | {verdict} | "
+                    + (f"{worst[0]} (T {worst[1]['T']:.2f}, p {worst[1]['p']:.1e}, rms diff "
+                       f"{worst[1]['rms_diff_over_se']:.1f} se)" if worst else "-") + " |")
+    head = [f"Truth study, window gamma in [{window[0]:g}, {window[1]:g}], bins of {a.bin:g} a, folded about "
+            "the centreplane; T = mean over bins of the Welch t^2 (E[T] = nu/(nu-2) under the null), p its "
+            "Monte Carlo p-value; verdict at 5 % / 0.1 % family-wise (Bonferroni over fields).", "",
+            "| variant | members | s per strain (1 thread) | verdict | least compatible field |",
+            "|---|---|---|---|---|"]
+    text = "\n".join(head + rows) + "\n"
+    print(text)
+    dest = HERE / "results" if a.record else out
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "truth_study.md").write_text(text)
+    (dest / "truth_study.json").write_text(json.dumps(dict(window=window, bin=a.bin, variants=records), indent=1))
+    print(f"wrote {dest / 'truth_study.md'}, {dest / 'truth_study.json'}")
+    return 0
+
+
+def cmd_status(a):
+    out = Path(a.out)
+    for v in ts.VARIANTS:
+        ms = _members(out, v.name)
+        if ms:
+            print(f"{v.name}: " + ", ".join(f"{m.name} {_strain(m):.2f}" for m in ms))
+    return 0
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="study_truth.py", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--out", required=True)
+    r.add_argument("--variants", default=",".join(v.name for v in ts.VARIANTS))
+    r.add_argument("--members", type=int, default=4)
+    r.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    r.add_argument("--strain", type=float, default=20.0)
+    r.add_argument("--nice", type=int, default=19)
+    p = sub.add_parser("report")
+    p.add_argument("--out", required=True)
+    p.add_argument("--window", default="5,20")
+    p.add_argument("--bin", type=float, default=1.0)
+    p.add_argument("--record", action="store_true")
+    s = sub.add_parser("status")
+    s.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    return {"run": cmd_run, "report": cmd_report, "status": cmd_status}[a.cmd](a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""The truth study's statistics (suspflow.truth_study): folding, window averages, the Welch
+statistic's null distribution, verdicts, costs and the variants' scenes."""
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from continuum.profiles import Profiles
+from suspflow import truth_study as ts
+from suspflow.scenes import load_scene
+
+ROOT = Path(__file__).resolve().parents[2]
+H = 40.0
+
+
+def _grid(ny=160):
+    return (np.arange(ny) + 0.5) * H / ny
+
+
+def test_fold_separates_even_and_odd_parts():
+    y = _grid()
+    f = 2.0 + 0.3 * (y - H / 2) + 0.1 * np.cos(y)          # cos(y) is not symmetric about 20: check its part
+    d, even = ts.fold(y, f, H, +1)
+    _, odd = ts.fold(y, f, H, -1)
+    assert d.max() < H / 2 and np.allclose(d, y[: y.size // 2])
+    cos_even = 0.5 * (np.cos(d) + np.cos(H - d))
+    cos_odd = 0.5 * (np.cos(d) - np.cos(H - d))
+    np.testing.assert_allclose(even, 2.0 + 0.1 * cos_even, atol=1e-13)
+    np.testing.assert_allclose(odd, 0.3 * (d - H / 2) + 0.1 * cos_odd, atol=1e-13)
+
+
+def test_fold_refuses_an_asymmetric_grid():
+    with pytest.raises(ValueError, match="symmetric"):
+        ts.fold(np.linspace(0.1, 39.0, 50), np.ones(50), H, 1)
+
+
+def test_binned_means_are_bin_averages():
+    d = (np.arange(80) + 0.5) * 0.25                      # 0.125 .. 19.875
+    c, m = ts.binned(d, d, 1.0, 20.0)
+    assert c.size == 20
+    np.testing.assert_allclose(c, np.arange(20) + 0.5)
+    np.testing.assert_allclose(m, np.arange(20) + 0.5)     # mean of 4 points centred in each bin
+
+
+def _member(rng, shift=0.0, noise=0.01, gammas=np.arange(0.0, 21.0)):
+    y = _grid()
+    fields = {}
+    for name in ts.STUDY_FIELDS:
+        base = (0.4 + 0.05 * np.cos(np.pi * y / H) ** 2) if name == "phi" else np.sin(np.pi * y / H)
+        if ts.PARITY[name] < 0:
+            base = (y - H / 2) / H
+        fields[name] = base[:, None] + shift + noise * rng.standard_normal((y.size, gammas.size))
+    return Profiles(y, gammas.astype(float), {"all": fields}, {"H_y": H})
+
+
+def test_member_profile_uses_only_the_window():
+    rng = np.random.default_rng(0)
+    prof = _member(rng, noise=0.0)
+    prof.fields["all"]["phi"][:, prof.gamma > 10] += 1.0   # outside the window: must not count
+    res, centres, nf = ts.member_profile(prof, (5.0, 10.0))
+    assert nf == 6 and centres.size == 20
+    assert res["phi"].max() < 0.5
+    with pytest.raises(ValueError, match="window"):
+        ts.member_profile(prof, (30.0, 40.0))
+
+
+def _ensemble(seed, shift, m=4, noise=0.01):
+    rng = np.random.default_rng(seed)
+    return ts.ensemble_profile([ts.member_profile(_member(rng, shift, noise), (5.0, 20.0))[0] for _ in range(m)])
+
+
+def test_null_pvalue_is_calibrated():
+    """Under the null the p-values of the Welch statistic are uniform: 5 % fall below 0.05."""
+    rng = np.random.default_rng(3)
+    ps = []
+    for _ in range(200):
+        a, b = rng.standard_normal((20, 4)), rng.standard_normal((20, 4))
+        ta = {"x": (a.mean(1), a.std(1, ddof=1) / 2, 4)}
+        tb = {"x": (b.mean(1), b.std(1, ddof=1) / 2, 4)}
+        ps.append(ts.compare(ta, tb, draws=2000)["x"]["p"])
+    frac = np.mean(np.array(ps) < 0.05)
+    assert 0.02 < frac < 0.09, frac
+    # E[T] = nu / (nu - 2) for Welch t^2 with few members, not 1
+    stat = np.mean([ts.compare({"x": (a.mean(1), a.std(1, ddof=1) / 2, 4)},
+                               {"x": (b.mean(1), b.std(1, ddof=1) / 2, 4)}, draws=10)["x"]["T"]
+                    for a, b in (rng.standard_normal((2, 20, 4)) for _ in range(300))])
+    assert 1.2 < stat < 2.0, stat
+
+
+def test_verdicts_find_a_shift_of_a_few_standard_errors():
+    ref = _ensemble(1, 0.0)
+    same = _ensemble(2, 0.0)
+    # the standard error of a member's window mean over 16 frames and 2 x 4 points per bin
+    se = 0.01 / np.sqrt(16 * 8) / np.sqrt(4)
+    shifted = _ensemble(2, 6 * se)
+    assert ts.verdict(ts.compare(same, ref)) == "indistinguishable"
+    cmp = ts.compare(shifted, ref)
+    assert ts.verdict(cmp) == "different"
+    assert 3.0 < cmp["phi"]["rms_diff_over_se"] < 9.0
+
+
+def test_member_cost_from_a_run_summary():
+    log = ("particles: N = 382, phi = 0.400029\nrandom start, inflation over 1000 steps in 1.5 s\n"
+           "steps: 104000 (this run 104000, substeps 104000), time 416.0, strain 20.0010, U_z 0.9541\n"
+           "CG iterations per solve: 0.24\nparticle-steps/s: 22736.7 (backend numba (cpu, float64))\n")
+    n, rate, steps, strain = ts.member_cost(log)
+    assert (n, rate, steps) == (382, 22736.7, 104000)
+    assert ts.seconds_per_strain(n, rate, steps, strain) == pytest.approx(382 * 104000 / 20.001 / 22736.7)
+    assert ts.member_cost("no summary") is None
+
+
+@pytest.mark.parametrize("v", ts.VARIANTS, ids=lambda v: v.name)
+def test_every_variant_is_a_valid_scene(v, tmp_path):
+    base = tomllib.loads((ROOT / "cases" / "gap_mono_fcm.toml").read_text())
+    path = tmp_path / f"{v.name}.toml"
+    path.write_text(ts.scene_text(base, v.changes, header=v.why))
+    scene = load_scene(path)
+    for section, keys in v.changes.items():
+        for k, val in keys.items():
+            assert scene[section][k] == val
