@@ -43,8 +43,11 @@ def window_mask(prof, window):
     return ((prof.y >= y0 - eps) & (prof.y <= y1 + eps)), ((prof.gamma >= g0 - eps) & (prof.gamma <= g1 + eps))
 
 
-#: Fields odd about the centreline y = h (the rest are even).
-ODD = ("flux", "sigma12", "sigma23")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from suspflow.truth_study import PARITY  # noqa: E402
+
+#: Fields odd about the centreline y = h (the rest are even): one parity table for the project.
+ODD = tuple(n for n, s in PARITY.items() if s < 0)
 
 
 def symmetrised(prof):

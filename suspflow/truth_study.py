@@ -112,16 +112,21 @@ def scene_text(base, changes, header=""):
 # ---------------------------------------------------------------- profiles
 
 def fold(y, values, height, parity):
-    """Fold a profile (ny, ...) about the centreplane: (distance from the wall d, folded values).
+    """Fold a profile (ny, ...) about the centreplane: (wall distances d of the lower half, folded values).
 
-    The grid must be symmetric about H_y / 2 (cell centres of a uniform grid are)."""
+    Uses continuum.conservation.mirror_operator (exact on a grid symmetric about H_y / 2, cubic
+    splines otherwise); a grid that does not cover its own mirror image is refused."""
+    from continuum.conservation import mirror_operator
+
     y = np.asarray(y, float)
-    if not np.allclose(y + y[::-1], height, atol=1e-9 * max(height, 1.0)):
-        raise ValueError("profiles' y grid is not symmetric about the centreplane; allowed: a uniform grid "
-                         "of cell centres over the whole gap")
-    half = y.size // 2
-    folded = 0.5 * (values + parity * values[::-1])
-    return y[:half], folded[:half]
+    mirror = mirror_operator(y, height)
+    if mirror is None:
+        raise ValueError("profiles' y grid does not cover its mirror image about the centreplane (not symmetric); "
+                         "allowed: a grid over the whole gap")
+    even = mirror @ values
+    folded = even if parity > 0 else values - even
+    lower = y < height / 2
+    return y[lower], folded[lower]
 
 
 def binned(d, values, bin_width, half_height):

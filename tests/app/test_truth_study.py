@@ -31,9 +31,13 @@ def test_fold_separates_even_and_odd_parts():
     np.testing.assert_allclose(odd, 0.3 * (d - H / 2) + 0.1 * cos_odd, atol=1e-13)
 
 
-def test_fold_refuses_an_asymmetric_grid():
-    with pytest.raises(ValueError, match="symmetric"):
-        ts.fold(np.linspace(0.1, 39.0, 50), np.ones(50), H, 1)
+def test_fold_on_a_non_uniform_grid_and_refusal_of_half_a_gap():
+    y = np.sort(np.concatenate([np.linspace(0.2, 39.8, 90), [13.3, 27.1]]))
+    f = 1.0 + 0.01 * (y - H / 2) ** 2 + 0.5 * (y - H / 2)
+    d, even = ts.fold(y, f, H, +1)
+    np.testing.assert_allclose(even, 1.0 + 0.01 * (d - H / 2) ** 2, atol=1e-9)
+    with pytest.raises(ValueError, match="mirror image"):
+        ts.fold(np.linspace(0.1, 25.0, 50), np.ones(50), H, 1)
 
 
 def test_binned_means_are_bin_averages():
