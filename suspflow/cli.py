@@ -260,11 +260,12 @@ def cmd_ensemble(args):
 def cmd_recover(args):
     from continuum.profiles import Profiles
 
-    from .stages.recover import recover_profiles, report_lines
+    from .stages.recover import recover_profiles, recovery_figure, report_lines
 
     bs_table = args.boundary_stress if args.boundary_stress and Path(args.boundary_stress).is_file() else None
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.reference, args.model, bs_table),
-                    companions=(Path(args.output).with_suffix(".gnn.pt"),) if args.method == "gnn" else ())
+                    companions=(Path(args.output).with_suffix(".png"),)
+                    + ((Path(args.output).with_suffix(".gnn.pt"),) if args.method == "gnn" else ()))
     prof = Profiles.load(args.input)
     from .stages.recover import FE_FIELDS, FLAGS, GNN_FIELDS, SCHEMA
 
@@ -297,20 +298,22 @@ def cmd_recover(args):
         bases = out.with_suffix(".gnn.pt")
         sol.save(bases)
         print(f"trained bases: {bases}")
+    png = recovery_figure(res, report, out.with_suffix(".png"))
     for line in report_lines(report):
         print(line)
-    print(f"wrote {out}")
+    print(f"wrote {out} and {png}")
     return 0
 
 
 def cmd_flux(args):
     from continuum.profiles import Profiles
 
-    from .stages.flux import flux_profiles
+    from .stages.flux import flux_figure, flux_profiles
 
     tables = [v for v in (args.bulk_velocity, args.flow_rate) if v and Path(v).is_file()]
     out = _out_path(args.output, (".h5", ".hdf5"),
-                    inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None), *tables))
+                    inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None), *tables),
+                    companions=(Path(args.output).with_suffix(".png"),))
     prof = Profiles.load(args.input)
     if args.H_y is not None:
         from .scenes import COMMON
@@ -336,9 +339,10 @@ def cmd_flux(args):
             raise UsageError(f"{args.input}: already has {sp}/flux; pass --replace to overwrite it")
     res, lines = flux_profiles(prof, opts, progress=not args.quiet)
     res.save(out)
+    png = flux_figure(res, species, out.with_suffix(".png"))
     for line in lines:
         print(line)
-    print(f"wrote {out}")
+    print(f"wrote {out} and {png}")
     return 0
 
 
@@ -482,36 +486,60 @@ def cmd_export(args):
     return 0
 
 
+def _plot_fields(text):
+    """--fields of ``plot``: [(field, reference field or None)] from FIELD or FIELD=REFERENCE_FIELD items."""
+    pairs = []
+    for item in text.split(","):
+        name, eq, ref = (v.strip() for v in item.partition("="))
+        if not name or (eq and not ref) or "=" in ref:
+            raise UsageError(f"--fields {text}: {item.strip()!r}: allowed: FIELD or FIELD=REFERENCE_FIELD, "
+                             "comma-separated")
+        pairs.append((name, ref if eq else None))
+    return pairs
+
+
 def cmd_plot(args):
     from continuum.profiles import Profiles
 
-    from .plots import plot_profiles
+    from .plots import plot_comparison, plot_profiles, same_quantity, split_name
 
     out = _out_path(args.output, (".png",), inputs=(args.input, args.reference))
     prof = Profiles.load(args.input)
     strains = _strains_flag(args.strains, prof.gamma)
-    fields = [f.strip() for f in args.fields.split(",")]
+    pairs = _plot_fields(args.fields)
+    fields = [f for f, _ in pairs]
     species = [s.strip() for s in args.species.split(",")] if args.species else None
     for sp in species or prof.species:
         if sp not in prof.species:
             raise UsageError(f"--species {sp}: allowed: {', '.join(prof.species)}")
-    present = sorted({n for sp in (species or prof.species) for n in prof.fields.get(sp, {})})
+    chosen = species or prof.species
+    present = sorted({n for sp in chosen for n in prof.fields.get(sp, {})})
     for f in fields:
         if f not in present:
             raise UsageError(f"--fields {args.fields}: {f!r} is not in {args.input}; allowed: fields from "
                              f"{', '.join(present)}")
-    if not any(prof.has(f, sp) for f in fields for sp in (species or prof.species)):
-        raise UsageError(f"--fields {args.fields}: none present in {args.input}")
-    reference = Profiles.load(args.reference) if args.reference else None
-    if reference is not None:
-        if not any(prof.has(f, sp) and reference.has(f, sp) for f in fields for sp in (species or prof.species)):
-            raise UsageError(f"--reference {args.reference}: none of the fields {args.fields} is in both files")
-        from .plots import plot_comparison
-
-        plot_comparison(prof, reference, fields, out, species=species, strains=strains,
-                        labels=(Path(args.input).name, Path(args.reference).name))
-    else:
+    if not args.reference and not any(r for _, r in pairs):
         plot_profiles(prof, fields, out, species=species, strains=strains)
+        print(f"wrote {out}")
+        return 0
+    # compared: FIELD with the reference's FIELD, FIELD=OTHER with OTHER (of the input itself without --reference)
+    reference = Profiles.load(args.reference) if args.reference else prof
+    where = f"the reference {args.reference}" if args.reference else args.input
+    compared = []
+    for f, r in pairs:
+        r = r or (f if args.reference else None)
+        if r is not None and not same_quantity(f, r):
+            raise UsageError(f"--fields {args.fields}: {f}={r} pairs {split_name(f)[0]} with {split_name(r)[0]}; "
+                             f"allowed: a reference field of the same quantity (e.g. {split_name(f)[0]})")
+        for sp in chosen:
+            if r is not None and prof.has(f, sp) and not reference.has(r, sp):
+                have = sorted(reference.fields.get(sp, {}))
+                raise UsageError(f"--fields {args.fields}: {r!r} is not in {where}"
+                                 + (f" for species {sp}" if len(chosen) > 1 else "")
+                                 + f"; allowed: fields from {', '.join(have) or 'none'}")
+        compared.append((f, r))
+    plot_comparison(prof, reference, compared, out, species=species, strains=strains,
+                    labels=(Path(args.input).name, Path(args.reference).name) if args.reference else None)
     print(f"wrote {out}")
     return 0
 
@@ -574,7 +602,7 @@ def build_parser():
 
     s = sub.add_parser("recover", help="recover sigma22 from flux and volume fraction (least squares)")
     s.add_argument("input", help="profiles (.h5) with phi and flux")
-    s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
+    s.add_argument("-o", "--output", required=True, help="output profiles (.h5); its figure is written beside it (.png)")
     s.add_argument("--method", choices=("fe", "gnn"), default="fe", help="least-squares solver: finite elements or Galerkin neural network")
     from continuum.recovery import RecoverySettings
     from inverse.gnn_settings import GNNSettings
@@ -594,7 +622,7 @@ def build_parser():
 
     s = sub.add_parser("flux", help="flux from phi alone (Eq. 22) or from sigma22 (Eq. 11)")
     s.add_argument("input", help="profiles (.h5)")
-    s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
+    s.add_argument("-o", "--output", required=True, help="output profiles (.h5); its figure is written beside it (.png)")
     s.add_argument("--from", dest="source", choices=("phi", "sigma22"), required=True, help="Eq. 22 from phi, or Eq. 11 from sigma22")
     from .stages import flux as flux_stage
 
@@ -659,10 +687,16 @@ def build_parser():
     s = sub.add_parser("plot", help="plot profile fields at several strains")
     s.add_argument("input", help="profiles (.h5)")
     s.add_argument("-o", "--output", required=True, help="figure (.png)")
-    s.add_argument("--fields", default="phi,sigma22", help="fields, comma-separated (default phi,sigma22)")
+    s.add_argument("--fields", default="phi,sigma22",
+                   help="fields, comma-separated (default phi,sigma22); FIELD=REF compares FIELD (solid) with the "
+                        "reference's field REF (dashed) and draws FIELD - REF under it, e.g. "
+                        "sigma22_recovered=sigma22 with --reference truth.h5, or "
+                        "sigma22_recovered=sigma22_reference within one file (no --reference)")
     s.add_argument("--species", help="species, comma-separated (default: all present)")
-    s.add_argument("--strains", default="5", help="strains shown: a count, 1 to 50 (default 5), or values g1,g2,...")
-    s.add_argument("--reference", help="second profiles file drawn dashed, with an error panel per field")
+    s.add_argument("--strains", default="5", help="strains shown: a count, 1 to 50 (default 5), or values g1,g2,... "
+                   "(the nearest strains of the data, labelled with their values)")
+    s.add_argument("--reference", help="second profiles file drawn dashed (each FIELD against its FIELD, or REF of "
+                   "FIELD=REF), with an error panel per field")
     s.set_defaults(func=cmd_plot)
     return p
 

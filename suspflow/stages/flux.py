@@ -230,6 +230,20 @@ def _from_stress(prof, opts, species, H):
     return out, [f"flux from sigma22 (Eq. 11, {opts.get('method', 'fe')}) for species {', '.join(species)}"]
 
 
+def flux_figure(res, species, path):
+    """The flux's figure at ``path``: phi (solid) with its smoothed phi (dashed) and the flux from
+    it (Eq. 22), or sigma22 and the flux from it (Eq. 11), at five strains. Returns ``path``."""
+    from ..plots import plot_profiles
+
+    species = list(species or (["large", "small"] if res.bidisperse() else ["all"]))
+    if all(res.has("phi_smoothed", sp) for sp in species):
+        plot_profiles(res, ["phi", "flux"], path, species=species, overlays={"phi": "phi_smoothed"},
+                      title="flux from volume fraction (Eq. 22): phi data solid, smoothed dashed")
+    else:
+        plot_profiles(res, ["sigma22", "flux"], path, species=species, title="flux from sigma22 (Eq. 11)")
+    return path
+
+
 def run(scene, out, progress=True, input_path=None, calibrated=None):
     f = dict(scene["flux"])
     src = phi_route.resolve_path(scene.path, f["input"]) if f["input"] else input_path
@@ -238,10 +252,5 @@ def run(scene, out, progress=True, input_path=None, calibrated=None):
     res.attrs["scene"] = scene.text
     out = Path(out)
     res.save(out)
-    png = out.with_suffix(".png")
-    from ..plots import plot_profiles
-
-    sp = list(f["species"] or (["large", "small"] if prof.bidisperse() else ["all"]))
-    plot_profiles(res, ["phi", "flux"], png, species=sp, overlays={"phi": "phi_smoothed"},
-                  title="flux from volume fraction (Eq. 22): phi data solid, smoothed dashed")
+    png = flux_figure(res, f["species"], out.with_suffix(".png"))
     return lines + [f"wrote {out} and {png}"]

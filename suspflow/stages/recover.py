@@ -352,6 +352,22 @@ def compare_lines(res, report, sol, o_report, o_sol):
     return lines
 
 
+def recovery_figure(res, report, path):
+    """The recovery's figure at ``path``: recovered sigma22 and its implied flux (solid) against the
+    reference file's (or else the data's own) sigma22 and flux (dashed), each with the panel
+    recovered - reference under it (stresses in sigma_w). Returns ``path``."""
+    from ..plots import plot_comparison
+
+    species = list(report["species"])
+    against = "reference" if report.get("judged_against") == "reference" else "data"
+    suffix = "_reference" if against == "reference" else ""
+    pairs = [(f"{q}_recovered", f"{q}{suffix}" if all(res.has(f"{q}{suffix}", sp) for sp in species) else None)
+             for q in ("sigma22", "flux")]
+    plot_comparison(res, res, pairs, path, species=species, labels=("recovered", against),
+                    title=f"stress recovery ({report['method']}): recovered solid, {against} dashed")
+    return path
+
+
 def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None):
     """Run the [recover] stage; ``out`` is the output .h5 path. Returns summary lines."""
     r = dict(scene["recover"])
@@ -368,17 +384,7 @@ def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None)
     res, report, sol = recover_profiles(profiles, r, progress, **kw)
     out = Path(out)
     res.save(out)
-    png = out.with_suffix(".png")
-    from ..plots import plot_profiles
-
-    if reference is not None:
-        plot_profiles(res, ["sigma22_reference", "flux_reference"], png, species=list(report["species"]),
-                      overlays={"sigma22_reference": "sigma22_recovered", "flux_reference": "flux_recovered"},
-                      title=f"stress recovery ({report['method']}): truth solid, recovered dashed")
-    else:
-        plot_profiles(res, ["sigma22", "flux"], png, species=list(report["species"]),
-                      overlays={"sigma22": "sigma22_recovered", "flux": "flux_recovered"},
-                      title=f"stress recovery ({report['method']}): data solid, recovered dashed")
+    png = recovery_figure(res, report, out.with_suffix(".png"))
     lines = report_lines(report)
     if r["compare"]:
         other = "fe" if r["method"] == "gnn" else "gnn"

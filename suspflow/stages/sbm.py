@@ -76,6 +76,9 @@ def validate(scene):
         raise scene.error("sbm", key, s[key], "0 for a monodisperse suspension")
     if not scene.bidisperse and s["hindrance"].startswith("shauly"):
         raise scene.error("sbm", "hindrance", s["hindrance"], "richardson-zaki or miller-morris for a monodisperse suspension")
+    lo, hi = (min(s["strains"]), max(s["strains"])) if s["strains"] is not None else (0.0, s["strain"])
+    if s["plot_strains"] is not None and not all(lo <= g <= hi for g in s["plot_strains"]):
+        raise scene.error("sbm", "plot_strains", s["plot_strains"], f"strains in [{lo:g}, {hi:g}] (the output strains)")
     n_out = (len(s["strains"]) if s["strains"] is not None else s["n_strains"])
     n_sp = 2 if scene.bidisperse else 1
     # output fields (phi, flux, u_z, six stresses, pressure, shear rate, ...) per species, and the states
@@ -91,10 +94,6 @@ def validate(scene):
             raise scene.error("sbm", "?", None, str(exc)) from None
         key = "lambda" if exc.key == "lam" else exc.key
         raise scene.error(_SECTION.get(exc.key, "sbm"), key, exc.value, exc.allowed) from None
-
-
-def _nearest(gamma, wanted):
-    return np.unique([int(np.argmin(np.abs(gamma - w))) for w in wanted])
 
 
 def run(scene, out, progress=True):
@@ -117,7 +116,7 @@ def run(scene, out, progress=True):
     species = list(prof.species)
     if params.bidisperse:
         species = ["all", "large", "small"]
-    plot_profiles(prof, ["phi", "sigma22", "flux"], png, species=species, strains=_nearest(gamma, wanted),
+    plot_profiles(prof, ["phi", "sigma22", "flux"], png, species=species, strains=wanted,
                   title=f"SBM ({params.closure}, {params.kind}, phi_B = {params.phi_B:g}"
                         + (f", lambda = {params.lam:g}, beta = {params.beta:g}" if params.bidisperse else "") + ")")
     v0 = solver.volumes(solver.initial_state())

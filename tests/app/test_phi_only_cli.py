@@ -97,7 +97,7 @@ def test_plot_reference_overlays_and_error_panel(measured, tmp_path, capsys):
     assert code == 0
     code, out, err = run_cli(["plot", d / "truth.h5", "-o", tmp_path / "bad.png", "--fields", "flux",
                               "--reference", d / "phi.h5"], capsys)
-    assert code == 2 and "none of the fields" in err and not (tmp_path / "bad.png").exists()
+    assert code == 2 and "'flux' is not in the reference" in err and not (tmp_path / "bad.png").exists()
 
 
 def _bad_cases(d, tmp):
