@@ -64,13 +64,13 @@ def test_balance_model_figure_draws_the_asked_strains(tmp_path, drawn):
     run_stage(load_scene(tmp_path / "s.toml"), "sbm", tmp_path / "sbm.h5", progress=False)
     prof = Profiles.load(tmp_path / "sbm.h5")
     fig = drawn["sbm.png"]
-    assert [ax.get_ylabel() for ax in visible(fig)] == [PHI, S22, FLUX]
-    phi_ax = panel(fig, PHI)
-    assert strain_labels(phi_ax) == [r"$\gamma$ = 0", r"$\gamma$ = 20", r"$\gamma$ = 60"]
+    phi_ax, s_ax, j_ax = visible(fig)
     for ln, k in zip(strain_lines(phi_ax), columns(prof, (0, 20, 60)), strict=True):
         np.testing.assert_allclose(ln.get_ydata(), prof.field("phi")[:, k])
-    sw = prof.attrs["sigma_w"]
-    np.testing.assert_allclose(strain_lines(panel(fig, S22))[-1].get_ydata(), prof.field("sigma22")[:, -1] / sw)
+    np.testing.assert_allclose(strain_lines(s_ax)[-1].get_ydata(), prof.field("sigma22")[:, -1] / prof.attrs["sigma_w"])
+    np.testing.assert_allclose(strain_lines(j_ax)[1].get_ydata(), prof.field("flux")[:, columns(prof, [20])[0]])
+    assert strain_labels(phi_ax) == [r"$\gamma$ = 0", r"$\gamma$ = 20", r"$\gamma$ = 60"]
+    assert [ax.get_ylabel() for ax in (phi_ax, s_ax, j_ax)] == [PHI, S22, FLUX]
 
 
 @pytest.mark.parametrize("name", ["paper_mono", "twin_sbm_mono", "mor_sbm_bi", "paper_bi_beta050"])
