@@ -532,6 +532,9 @@ def cmd_plot(args):
             raise UsageError(f"--fields {args.fields}: {f}={r} pairs {split_name(f)[0]} with {split_name(r)[0]}; "
                              f"allowed: a reference field of the same quantity (e.g. {split_name(f)[0]})")
         for sp in chosen:
+            if r is not None and prof.has(f, sp) and sp not in reference.species:
+                raise UsageError(f"--fields {args.fields}: {where} has no species {sp}; allowed: --species from "
+                                 f"{', '.join(s for s in reference.species if s in prof.species) or 'none'}")
             if r is not None and prof.has(f, sp) and not reference.has(r, sp):
                 have = sorted(reference.fields.get(sp, {}))
                 raise UsageError(f"--fields {args.fields}: {r!r} is not in {where}"

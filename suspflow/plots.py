@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from continuum.profiles import STRESS_FIELDS
 
 #: Symbols of the profile fields (matplotlib mathtext).
 SYMBOLS = {"phi": r"\phi", "flux": r"j_\perp", "u_z": r"u_z", "sigma11": r"\sigma_{11}", "sigma22": r"\sigma_{22}",
@@ -22,7 +23,6 @@ VARIANTS = {"recovered": "recovered", "reference": "reference", "smoothed": "smo
 #: Units of the fields in simulation units (a = 1, mu = 1, t the simulation time unit); stresses are
 #: shown in sigma_w = f^D h where the data record it.
 UNITS = {"phi": "", "flux": "a/t", "u_z": "a/t", "shear_rate": "1/t"}
-STRESSES = ("sigma11", "sigma22", "sigma33", "sigma12", "sigma13", "sigma23", "pressure")
 
 
 def _pyplot():
@@ -69,7 +69,7 @@ def quantity_label(name, sigma_w=None):
     sym = SYMBOLS.get(base)
     if sym is None:
         return 1.0, name
-    if base in STRESSES:
+    if base in STRESS_FIELDS:
         if sigma_w:
             return 1.0 / float(sigma_w), rf"${sym}/\sigma_w$"
         return 1.0, rf"${sym}$ ($\mu/t$)"

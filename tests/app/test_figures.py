@@ -252,3 +252,14 @@ def test_flux_writes_its_figure(tmp_path, capsys, drawn):
                               "--bulk-velocity", tmp_path / "k.png"], capsys)
     assert code == 2 and err.count("\n") == 1 and "k.png" in err, err
     assert snapshot(tmp_path) == before
+
+
+def test_plot_refuses_a_species_the_reference_lacks(manufactured, tmp_path, capsys):
+    d, _ = manufactured
+    manufactured_profiles("bi", ny=21, ng=11).save(tmp_path / "bi.h5")
+    before = snapshot(tmp_path)
+    code, out, err = run_cli(["plot", tmp_path / "bi.h5", "-o", tmp_path / "x.png", "--fields", "phi",
+                              "--reference", d / "truth.h5"], capsys)
+    assert code == 2 and err.count("\n") == 1, err
+    assert "has no species large; allowed: --species from all" in err
+    assert snapshot(tmp_path) == before
