@@ -314,3 +314,124 @@ def roundoff_differences(a, b):
     if (a.get("machine") or {}).get("cpu") != (b.get("machine") or {}).get("cpu"):
         diff.append("cpu")
     return diff
+
+
+# --------------------------------------------------------------------------- cost of a run
+
+#: Measured throughput of the stresslet FCM step (particle-steps per second, one thread): N = 382,
+#: phi_B = 0.4, gap H_y = 40a in a 10a x 10a box, grid spacing a/3, IMEX contacts, this project's
+#: 2-core development machine, 2026-12-24.
+STRESSLET_RATE = 2.3e4
+RATE_MEASURED = ("2.3e4 particle-steps/s measured with stresslets on one thread at N = 382 "
+                 "(gap 40a, 10a x 10a box, grid a/3, 2026-12-24)")
+#: Cost of a step relative to the stresslet step: monopoles (no stresslets) about 2x faster,
+#: lubrication about 4-5x slower (4.5 taken).
+RELATIVE_COST = {"monopoles": 0.5, "stresslets": 1.0, "lubrication": 4.5}
+#: Stokes grid points per particle of the measurement (10 x 40 x 10 a^3 at (a/3)^3 a point, 382 particles).
+GRID_PER_PARTICLE = 10.0 * 40.0 * 10.0 * 27.0 / 382.0
+
+
+def relative_viscosity(phi, effects):
+    """mu_r of the suspension the FCM model carries: 1 without stresslets (monopoles leave the flow
+    rate unchanged), else 1 + 2.5 phi + 5.2 phi^2 (benchmarks/results/stress_balance.md: the
+    stresslet FCM channel matches it; at phi = 0.4 it gives the developed paper run's U_z 1.28
+    within 6%)."""
+    if "stresslets" not in effects and "lubrication" not in effects:
+        return 1.0
+    return 1.0 + 2.5 * phi + 5.2 * phi * phi
+
+
+def expected_bulk_velocity(config):
+    """U_z ~ f_D H_y^2 / (12 mu mu_r(phi_B)) [a_L / time], the channel's mean velocity (None without walls)."""
+    if not config.walls or config.f_D <= 0:
+        return None
+    return config.f_D * config.H_y ** 2 / (12.0 * relative_viscosity(config.phi_B, config.effects))
+
+
+class CostEstimate:
+    """Up-front cost of an FCM run: particles, steps and wall time (seconds) on one thread.
+
+    The strain grows by dt U_z / h per step (h = H_y / 2), so reaching ``strain`` takes
+    strain h / (dt U_z) steps; the wall time is particle-steps / (STRESSLET_RATE / RELATIVE_COST),
+    scaled up where the grid holds more points per particle than the measurement. An estimate:
+    the step cost of a random start is higher than of a developed state, and the machine's load
+    changes it by 2-3x; the run's progress bar measures the real rate."""
+
+    def __init__(self, particles, steps, strain, bulk_velocity, mu_r, rate, model, dt, h, grid_per_particle,
+                 step_limited=False):
+        self.particles, self.steps, self.strain, self.step_limited = particles, steps, strain, step_limited
+        self.bulk_velocity, self.mu_r, self.rate, self.model = bulk_velocity, mu_r, rate, model
+        self.dt, self.h, self.grid_per_particle = dt, h, grid_per_particle
+
+    @property
+    def seconds(self):
+        return None if self.steps is None else self.particles * self.steps / self.rate
+
+    def lines(self):
+        """Two lines: the numbers, and what the wall time is estimated from."""
+        u = self.bulk_velocity
+        flow = (f" (dt {self.dt:g}, expected bulk velocity U_z ~ f_D H_y^2 / 12 mu_r = {u:.3g} with mu_r "
+                f"{self.mu_r:.3g})" if u is not None else " (no walls: the strain rate is not set by f_D)")
+        if self.steps is None:
+            how = "steps unknown" + flow
+        elif self.step_limited:
+            reach = f"; strain about {self.steps * self.dt * u / self.h:.3g}" if u is not None else ""
+            how = f"{_g(self.steps)} steps (the step limit{reach})" + flow
+        else:
+            how = f"about {_g(self.steps)} steps to strain {self.strain:g}" + flow
+        first = f"cost estimate: N = {self.particles} particles, {how}"
+        if self.seconds is not None:
+            when = format_seconds(self.seconds)
+            first += f", wall time {'' if when.startswith('under') else 'about '}{when} on one thread"
+        grid = (f", scaled for {self.grid_per_particle:.0f} grid points per particle against {GRID_PER_PARTICLE:.0f}"
+                if self.grid_per_particle > 1.1 * GRID_PER_PARTICLE else "")
+        basis = (f"  an estimate, not a measurement: {_g(self.rate)} particle-steps/s for {self.model}{grid}, from "
+                 f"{RATE_MEASURED}; monopoles run about 2x faster, lubrication about 4-5x slower; the run's progress "
+                 "bar shows its real rate")
+        return [first, basis]
+
+
+def _g(x):
+    """2.21e6 rather than 2.21e+06; whole numbers below 1e5 as they are."""
+    if float(x).is_integer() and abs(x) < 1e5:
+        return str(int(x))
+    t = f"{x:.3g}"
+    return t.replace("e+0", "e").replace("e+", "e")
+
+
+def format_seconds(s):
+    """'40 s', '12 min', '3.1 h', '7.6 days (182 h)'."""
+    for unit, size in (("years", 365.25 * 86400), ("days", 86400), ("h", 3600), ("min", 60)):
+        if s >= 2 * size:
+            v = s / size
+            text = f"{v:.2g} {unit}" if v < 10 else f"{v:.0f} {unit}"
+            return text + (f" ({s / 3600:.0f} h)" if size >= 86400 else "")
+    return f"{s:.0f} s" if s >= 1 else "under 1 s"
+
+
+def estimate_cost(config, steps=None, strain=None, particles=None):
+    """CostEstimate of running ``config`` (a SimConfig) from its start to ``strain`` (default
+    config.strain) or ``steps`` steps, whichever comes first. ``particles``: the count if known
+    (default: the random start's composition)."""
+    import math
+
+    if particles is None:
+        from .initial import composition
+
+        particles = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind,
+                                config.lam, config.beta).n
+    strain = config.strain if strain is None else float(strain)
+    u = expected_bulk_velocity(config)
+    mu_r = relative_viscosity(config.phi_B, config.effects)
+    n_steps = None if u is None else int(math.ceil(strain * config.half_height / (config.dt * u)))
+    limited = steps is not None and (n_steps is None or int(steps) < n_steps)
+    if limited:
+        n_steps = int(steps)
+    model = ("lubrication" if "lubrication" in config.effects else
+             "stresslets" if "stresslets" in config.effects else "monopoles")
+    rate = STRESSLET_RATE / RELATIVE_COST[model]
+    grid = (config.L_x * config.H_y * config.L_z) / config.grid_spacing ** 3 / max(particles, 1)
+    if grid > 1.1 * GRID_PER_PARTICLE:  # a finer grid (e.g. small spheres): the FFTs grow with it
+        rate *= GRID_PER_PARTICLE / grid
+    return CostEstimate(int(particles), n_steps, strain, u, mu_r, rate, model, config.dt, config.half_height, grid,
+                        limited)

@@ -157,12 +157,29 @@ def _check_imported(prof, args):
                          "allowed: y in [0, H_y]")
 
 
+def _cost_lines(scene, steps=None, strain=None, members=None):
+    """The [particles] stage's up-front cost estimate (particles.planning.estimate_cost), if it has one."""
+    if "particles" not in scene.stages:
+        return []
+    from particles.planning import estimate_cost
+
+    from .stages.particles import config_from_scene
+
+    lines = estimate_cost(config_from_scene(scene), steps=steps, strain=strain).lines()
+    members = int(scene["particles"]["members"]) if members is None else members
+    if members > 1:
+        lines[0] += f", per member ({members} members)"
+    return ["particles: " + lines[0]] + lines[1:]
+
+
 # ---------------------------------------------------------------------- commands
 def cmd_check(args):
     from .scenes import load_scene
 
     scene = load_scene(args.scene)
     print(f"{scene.path}: valid; stages: {', '.join(scene.stages)}")
+    for line in _cost_lines(scene):
+        print(line)
     return 0
 
 
@@ -173,6 +190,9 @@ def cmd_run(args):
     scene = load_scene(args.scene)
     out = Path(args.output) if args.output else Path("out") / scene.name
     check_run_outputs(scene, out, f"-o {out}" if args.output else f"the output folder {out}")
+    if not args.quiet:
+        for line in _cost_lines(scene):
+            print(line, file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     written = run_scene(scene, out, progress=not args.quiet)
     print(f"done in {time.perf_counter() - t0:.1f} s; results in {out}/")
@@ -209,6 +229,9 @@ def cmd_simulate(args):
     _check_flags({"strain": args.strain, "seed": args.seed}, SCHEMA)
     if args.seed is not None:
         scene["particles"]["seed"] = args.seed
+    if not args.quiet:
+        for line in _cost_lines(scene, steps=args.steps, strain=args.strain, members=1):
+            print(line, file=sys.stderr, flush=True)
     # one run, whatever the scene's members: an ensemble's members are simulate processes
     for line in run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
                           steps=args.steps, strain=args.strain, single=True):
