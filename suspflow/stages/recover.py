@@ -176,6 +176,8 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
             report["estimates"] = [float(e) for e in sol.estimates]
             report["n_bases"] = len(sol.estimates)
             report["gnn_stopped"] = sol.report.get("stopped")
+            report["rel_energy_errors"] = [float(b["rel_energy_error"]) for b in sol.report.get("bases", [])]
+            report["tol"] = float(opts.get("tol", GNNSettings().tol))
         else:
             d = RecoverySettings()
             sol = recover_fe(problem, shape=tuple(opts.get("mesh", d.mesh)), order=opts.get("order", d.order))
@@ -284,7 +286,7 @@ def _recover_gnn(problem, opts, progress):
     def step(info):
         done.append((info["width"], info["seconds"]))
         if bar is not None:
-            bar.set_postfix(width=info["width"], estimate=f"{info['estimate']:.2e}")
+            bar.set_postfix_str(f"width {info['width']}, relative energy error {info['rel_energy_error']:.3g}")
             bar.update(1)
         rest = projected_seconds(done, widths)
         if progress and rest is not None and len(done) == 2:
@@ -297,12 +299,17 @@ def _recover_gnn(problem, opts, progress):
 
     threads = torch.get_num_threads()
     torch.set_num_threads(int(opts.get("threads") or 1))
+    sol = None
     try:
-        return recover_gnn(problem, progress=step, **kw)
+        sol = recover_gnn(problem, progress=step, **kw)
+        return sol
     finally:
         torch.set_num_threads(threads)
         if bar is not None:
-            bar.close()
+            from continuum.progress import finish
+
+            st = (sol.report.get("stopped") or {}) if sol is not None else {}
+            finish(bar, f"met tol = {kw['tol']:g} after {st['bases']} of {st['of']} bases" if st.get("early") else "")
 
 
 def report_lines(report):
@@ -322,12 +329,14 @@ def report_lines(report):
         t = report["timings"]
         lines.append(f"dofs: {report['dofs']}  assemble: {t['assemble']:.3f} s  solve: {t['solve']:.3f} s")
     if "estimates" in report:
-        lines.append("per-basis error estimates: " + ", ".join(f"{e:.3g}" for e in report["estimates"]))
+        if report.get("rel_energy_errors"):
+            lines.append("per-basis relative energy errors (what tol is compared with): "
+                         + ", ".join(f"{e:.3g}" for e in report["rel_energy_errors"]))
+        lines.append("per-basis error estimates (absolute, of the next basis, Eq. 23): "
+                     + ", ".join(f"{e:.3g}" for e in report["estimates"]))
         st = report.get("gnn_stopped")
         if st:
-            why = "met tol" if st["early"] else "the full schedule"
-            lines.append(f"GNN: {st['bases']} of {st['of']} bases ({why}), relative energy error "
-                         f"{st['rel_energy_error']:.3g}")
+            lines.append(f"GNN: {_gnn_stop(report)}")
     for w in report.get("warnings", []):
         lines.append(f"warning: {w}")
     return lines
@@ -347,9 +356,21 @@ def compare_lines(res, report, sol, o_report, o_sol):
         for key, val in rep.items():
             if key.startswith("rel_rms_sigma22"):
                 lines.append(f"  {rep['method']}: {key} = {val:.3g}")
-        if "estimates" in rep:
-            lines.append(f"  gnn: final error estimate {rep['estimates'][-1]:.3g} after {rep['n_bases']} bases")
+        if rep.get("gnn_stopped"):
+            lines.append(f"  gnn: {_gnn_stop(rep)}")
     return lines
+
+
+def _gnn_stop(report):
+    """'relative energy error 3.98e-05 after 1 of 3 bases (met tol = 0.001)': the quantity tol is compared with."""
+    st = report["gnn_stopped"]
+    tol = report.get("tol")
+    if st["early"]:
+        why = f"met tol = {tol:g}" if tol is not None else "met tol"
+    else:
+        why = "the full schedule" + (f"; tol = {tol:g}" + (" not met" if tol > 0 else ": every basis")
+                                     if tol is not None else "")
+    return f"relative energy error {st['rel_energy_error']:.3g} after {st['bases']} of {st['of']} bases ({why})"
 
 
 def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None):

@@ -82,3 +82,79 @@ def test_run_and_simulate_say_the_cost_before_starting(command, tmp_path, capsys
     assert "an estimate" in started[0]
     code, out, err = run_cli(args + ["-q"], capsys)
     assert code == 0 and "cost estimate" not in started[-1]
+
+
+# ----------------------------------------------------------------------------- progress in logs
+def test_a_log_gets_no_line_per_postfix():
+    """MOR-Physics sets the loss as postfix at each validation: off a terminal that is no line of its own."""
+    import io
+
+    from continuum.progress import progress_bar
+
+    log = io.StringIO()
+    bar = progress_bar(200, stream=log, desc="MOR-Physics", unit="step")
+    for i in range(200):
+        bar.set_postfix(loss=f"{1.0 / (i + 1):.2e}")
+        bar.set_postfix_str(f"step {i}")
+        bar.update(1)
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 2 and "0/200" in lines[0] and "200/200" in lines[1] and "step 199" in lines[1]
+
+
+class _FakeGNN:
+    estimates = [2.14]
+
+    def __init__(self, tol):
+        self.report = {"stopped": dict(bases=1, of=3, early=True, rel_energy_error=3.98e-5),
+                       "bases": [dict(rel_energy_error=3.98e-5)]}
+
+
+def test_gnn_bar_finishes_when_tol_is_met_and_names_the_relative_energy_error(monkeypatch, capsys):
+    import inverse.gnn
+    from suspflow.stages import recover
+
+    def fake(problem, progress=None, **kw):
+        progress(dict(basis=1, width=20, estimate=2.14, rel_energy_error=3.98e-5, seconds=1.0, n_bases=3))
+        return _FakeGNN(kw["tol"])
+    monkeypatch.setattr(inverse.gnn, "recover_gnn", fake)
+    recover._recover_gnn(None, {"n_bases": 3, "tol": 1e-3, "epochs": 10}, progress=True)
+    err = capsys.readouterr().err
+    bar = [ln for ln in err.splitlines() if ln.startswith("GNN bases")]
+    assert "relative energy error 3.98e-05" in bar[1] and "2.14" not in err
+    assert "100%" in bar[-1] and "1/1" in bar[-1] and "met tol = 0.001 after 1 of 3 bases" in bar[-1]
+    assert "33%" not in bar[-1]
+
+
+def test_gnn_summary_reports_what_tol_is_compared_with():
+    from suspflow.stages.recover import _gnn_stop, report_lines
+
+    report = {"method": "gnn", "species": ["all"], "window": [5, 35, 20, 200], "hindrance": "richardson-zaki",
+              "estimates": [2.14], "n_bases": 1, "rel_energy_errors": [3.98e-5], "tol": 1e-3,
+              "gnn_stopped": dict(bases=1, of=3, early=True, rel_energy_error=3.98e-5)}
+    text = "\n".join(report_lines(report))
+    assert "GNN: relative energy error 3.98e-05 after 1 of 3 bases (met tol = 0.001)" in text
+    assert "per-basis relative energy errors (what tol is compared with): 3.98e-05" in text
+    assert _gnn_stop(report) == "relative energy error 3.98e-05 after 1 of 3 bases (met tol = 0.001)"
+    report["gnn_stopped"] = dict(bases=3, of=3, early=False, rel_energy_error=0.002)
+    assert _gnn_stop(report) == "relative energy error 0.002 after 3 of 3 bases (the full schedule; tol = 0.001 not met)"
+
+
+def test_quickstart_compare_line_has_no_absolute_estimate_beside_tol():
+    import types
+
+    from suspflow.stages.recover import compare_lines
+
+    class Sol:
+        def __init__(self, v):
+            self.v = v
+
+        def evaluate(self, Y, G):
+            return np.full(Y.shape, self.v)
+    res = types.SimpleNamespace(y=np.linspace(5, 35, 4), gamma=np.linspace(20, 200, 3))
+    fe = {"method": "fe", "wall_time": 0.4}
+    gnn = {"method": "gnn", "wall_time": 19.0, "estimates": [2.14], "n_bases": 1, "tol": 1e-3,
+           "gnn_stopped": dict(bases=1, of=3, early=True, rel_energy_error=3.98e-5)}
+    text = "\n".join(compare_lines(res, fe, Sol(1.0), gnn, Sol(1.001)))
+    assert "gnn: relative energy error 3.98e-05 after 1 of 3 bases (met tol = 0.001)" in text
+    assert "final error estimate" not in text and "2.14" not in text
