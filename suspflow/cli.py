@@ -27,7 +27,9 @@ class UsageError(Exception):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
-        raise UsageError(f"{self.prog}: {message}")
+        # main prints "suspflow: error: ", so a subcommand's message starts with the subcommand alone
+        command = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        raise UsageError(f"{command}: {message}" if command else message)
 
 
 def _floats(text, n=None, name="value"):
@@ -172,6 +174,13 @@ def _cost_lines(scene, steps=None, strain=None, members=None):
     return ["particles: " + lines[0]] + lines[1:]
 
 
+def _load(path):
+    """Profiles of an input file; the error says what to do with a table or a trajectory."""
+    from .stages._inputs import load_profiles
+
+    return load_profiles(path)
+
+
 # ---------------------------------------------------------------------- commands
 def cmd_check(args):
     from .scenes import load_scene
@@ -280,6 +289,26 @@ def cmd_ensemble(args):
     return 0
 
 
+def _check_recover_fields(prof, args, opts):
+    """Data `recover` cannot use, with the command that makes what it lacks: flux from phi alone
+    (`suspflow flux --from phi`), and the boundary stress from the closure where there is no sigma22."""
+    default = ["large", "small"] if prof.bidisperse() else ["all"]
+    species = [sp for sp in (opts.get("species") or default) if sp in prof.species]
+    have = ", ".join(sorted({n for sp in prof.species for n in prof.fields.get(sp, {})})) or "none"
+    for sp in species:
+        if not prof.has("flux", sp) and prof.has("phi", sp):
+            out = Path(args.input).with_name(Path(args.input).stem + "_flux.h5")
+            raise UsageError(f"{args.input}: has phi but no flux ({sp}; fields: {have}); allowed: profiles with phi and "
+                             f"flux: make the flux from phi first, `suspflow flux {args.input} --from phi -o {out}`, "
+                             "then recover that file")
+    bs = opts.get("boundary_stress")
+    if bs in (None, "data") and species and not all(prof.has("sigma22", sp) for sp in species):
+        flag = "--boundary-stress data" if bs == "data" else "the default --boundary-stress data"
+        raise UsageError(f"{args.input}: has no sigma22 for {flag} (fields: {have}); allowed: --boundary-stress "
+                         "closure (the balance model's stress at y0 on the data's phi; --model SCENE for a calibrated "
+                         "model), a number or a (gamma, g) table")
+
+
 def cmd_recover(args):
     from continuum.profiles import Profiles
 
@@ -288,7 +317,7 @@ def cmd_recover(args):
     bs_table = args.boundary_stress if args.boundary_stress and Path(args.boundary_stress).is_file() else None
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.reference, args.model, bs_table),
                     companions=(Path(args.output).with_suffix(".gnn.pt"),) if args.method == "gnn" else ())
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     from .stages.recover import FE_FIELDS, FLAGS, GNN_FIELDS, SCHEMA
 
     opts = {k: getattr(args, k) for k in FE_FIELDS + GNN_FIELDS}
@@ -308,12 +337,13 @@ def cmd_recover(args):
             raise UsageError("--device cuda: no CUDA device is available here; allowed: cpu")
     if args.boundary_stress is not None:
         opts["boundary_stress"] = _series(args.boundary_stress, "--boundary-stress")
+    _check_recover_fields(prof, args, opts)
     opts["model"] = args.model or ""
     if args.model and not Path(args.model).is_file():
         raise UsageError(f"--model {args.model}: no such scene file")
     reference = None
     if args.reference:
-        reference = Profiles.load(args.reference)
+        reference = _load(args.reference)
     res, report, sol = recover_profiles(prof, opts, progress=not args.quiet, reference=reference)
     res.save(out)
     if args.method == "gnn" and hasattr(sol, "save"):
@@ -334,7 +364,7 @@ def cmd_flux(args):
     tables = [v for v in (args.bulk_velocity, args.flow_rate) if v and Path(v).is_file()]
     out = _out_path(args.output, (".h5", ".hdf5"),
                     inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None), *tables))
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     if args.H_y is not None:
         from .scenes import COMMON
 
@@ -374,7 +404,7 @@ def cmd_calibrate(args):
     from .stages.calibrate import calibrate_profiles, fitted_scene_text
 
     out = _out_path(args.output, (".toml",), inputs=(args.input, args.scene))
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     if args.scene:
         if not Path(args.scene).is_file():
             raise UsageError(f"--scene {args.scene}: no such scene file")
@@ -442,7 +472,7 @@ def cmd_predict(args):
     if not Path(args.model).is_file():
         raise UsageError(f"{args.model}: no such model file")
     model = MORModel.load(args.model)
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     y, gamma, iy, pred = model.predict_profiles(prof, name=args.input)
     ig = np.isin(prof.gamma, gamma)
     fields = {sp: {n: a[np.ix_(iy, ig)] for n, a in fs.items()} for sp, fs in prof.fields.items()}
@@ -496,7 +526,7 @@ def cmd_export(args):
 
     out = _out_path(args.output, (".csv", ".xdmf"), inputs=(args.input,),
                     companions=(xdmf_heavy_path(args.output),) if args.output.lower().endswith(".xdmf") else ())
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     if out.suffix.lower() == ".csv":
         prof.to_csv(out)
     else:

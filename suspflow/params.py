@@ -64,15 +64,26 @@ def flag_name(name):
     return "--" + name.replace("_", "-")
 
 
+def _example(md, sep):
+    d = md["default"]
+    if isinstance(d, (list, tuple)) and d:
+        return sep.join(str(v) for v in d)
+    return sep.join(["1", "2"])
+
+
 def _list_type(md, sep):
     item = md["item"] or str
 
     def parse(text):
-        parts = [p.strip() for p in str(text).replace(sep, ",").split(",")]
+        body = str(text).strip()
+        if len(body) >= 2 and (body[0], body[-1]) in (("[", "]"), ("(", ")")):  # "[5, 35, 20, 200]", as scenes write it
+            body = body[1:-1]
+        parts = [p.strip() for p in body.replace(sep, ",").split(",")]
         try:
             return [item(p) for p in parts if p != ""]
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {sep}-separated {item.__name__} values") from None
+            raise argparse.ArgumentTypeError(f"{text!r}: allowed: {sep}-separated {item.__name__} values, e.g. "
+                                             f"{_example(md, sep)}") from None
     return parse
 
 

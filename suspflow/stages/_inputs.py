@@ -13,6 +13,59 @@ import numpy as np
 _PASS_ON = ("flux",)
 
 
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+TABLE_SUFFIXES = (".csv", ".txt", ".dat", ".tsv", ".tab")
+
+
+def profiles_hint(path, message=""):
+    """What to do with a file that is not profiles (.h5): a table is read in with ``suspflow import``;
+    an FCM trajectory or checkpoint has its profiles in the run's profiles.h5. "" when nothing fits.
+    ``message``: the loader's error (the HDF5 file is only opened again when its root could be read)."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(512)
+    except OSError:
+        return ""
+    if not head.startswith(HDF5_SIGNATURE):
+        text = b"\0" not in head and (head.strip()[:1].isalpha() or head.startswith(b"#") or b"," in head)
+        if path.suffix.lower() in TABLE_SUFFIXES or text:
+            return (f"it is a table, not profiles (.h5); allowed: profiles (.h5): read the table in with "
+                    f"`suspflow import {path} -o {path.with_suffix('.h5').name}`")
+        return ""
+    if "not a suspflow profiles file" not in message:
+        return ""
+    try:
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            if "h5md" in f:
+                kind = "an FCM trajectory (H5MD)"
+            elif "positions" in f and "step" in f.attrs:
+                kind = "an FCM checkpoint"
+            else:
+                return ""
+    except Exception:
+        return ""
+    prof = path.parent / "profiles.h5"
+    where = f"{prof}, the run's averaged profiles" if prof.is_file() else \
+        "the run's profiles.h5 (`suspflow simulate` writes it beside the trajectory)"
+    return f"it is {kind}; allowed: profiles (.h5): use {where}"
+
+
+def load_profiles(path):
+    """Profiles.load, whose one-line error says what to do with a table or a trajectory."""
+    from continuum.profiles import Profiles, ProfilesError
+
+    try:
+        return Profiles.load(path)
+    except ProfilesError as exc:
+        hint = profiles_hint(path, str(exc))
+        if hint:
+            raise ProfilesError(f"{exc}: {hint}") from None
+        raise
+
+
 def load_input(scene, section, key, value, path):
     """Profiles of an input file named by ``[section] key = value``, or the scene's one-line error."""
     from continuum.profiles import Profiles, ProfilesError
@@ -24,7 +77,12 @@ def load_input(scene, section, key, value, path):
         return Profiles.from_table(path)
     except ProfilesError as exc:
         what = "a profiles (.h5) or table file" if section == "data" else "a suspflow profiles (.h5) file"
-        raise scene.error(section, key, value, f"{what} that can be read ({exc})") from None
+        hint = profiles_hint(path, str(exc)) if section != "data" else ""
+        if hint.startswith("it is a table"):
+            hint = f"it is a table: name it in a [data] section (source = \"file\") or read it in with " \
+                   f"`suspflow import {path} -o {path.with_suffix('.h5').name}`"
+        raise scene.error(section, key, value, f"{what} that can be read ({exc})" + (f"; {hint}" if hint else "")) \
+            from None
 
 
 def input_grid(scene, stage):

@@ -93,6 +93,22 @@ def validate(scene):
     check_learn_memory(l, fail)
 
 
+def _check_fields(prof, settings, species, path):
+    """The fields training needs (u_z for the inputs u and shear, phi for phi, and sigma22), named
+    before anything about the window: phi-only data lack u_z and sigma22 altogether."""
+    from inverse.mor_settings import MORError
+
+    species = species or (("large", "small") if prof.bidisperse() else ("all",))
+    need = (["u_z"] if {"u", "shear"} & set(settings.inputs) else []) + (["phi"] if "phi" in settings.inputs else [])
+    need.append("sigma22")
+    missing = [f for f in need if not all(prof.has(f, sp) for sp in species if sp in prof.species)]
+    if missing:
+        have = ", ".join(sorted({n for sp in prof.species for n in prof.fields.get(sp, {})})) or "none"
+        raise MORError(f"{path}: has no {' and no '.join(missing)} (fields: {have}); allowed: profiles with "
+                       f"{', '.join(need)}, e.g. from `suspflow forward` or a particle run's profiles.h5 "
+                       "(a phi-only measurement trains no operator)")
+
+
 def load_snapshots(paths, settings, species=None):
     from continuum.profiles import Profiles
     from inverse.mor import concatenate, snapshots_for
@@ -100,6 +116,7 @@ def load_snapshots(paths, settings, species=None):
     parts = []
     for p in paths:
         prof = Profiles.load(p)
+        _check_fields(prof, settings, species, p)
         parts.append(snapshots_for(prof, settings, species, name=str(p)))
     return concatenate(parts)
 

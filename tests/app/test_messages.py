@@ -158,3 +158,96 @@ def test_quickstart_compare_line_has_no_absolute_estimate_beside_tol():
     text = "\n".join(compare_lines(res, fe, Sol(1.0), gnn, Sol(1.001)))
     assert "gnn: relative energy error 3.98e-05 after 1 of 3 bases (met tol = 0.001)" in text
     assert "final error estimate" not in text and "2.14" not in text
+
+
+# ----------------------------------------------------------------------------- errors that say what to do next
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """Profiles with every field, a phi-only file, its table, a phi + flux file, a trajectory."""
+    from continuum.profiles import Profiles
+
+    d = tmp_path_factory.mktemp("msg")
+    y, g = np.linspace(0.0, 40.0, 41), np.linspace(0.0, 200.0, 21)
+    Y, G = np.meshgrid(y, g, indexing="ij")
+    phi = 0.4 + 0.05 * np.cos(np.pi * Y / 40.0) * (1 - np.exp(-G / 50.0))
+    attrs = {"H_y": 40.0, "f_D": 0.0288, "sigma_w": 0.576}
+    Profiles(y, g, {"all": {"phi": phi}}, dict(attrs)).save(d / "phi.h5")
+    Profiles(y, g, {"all": {"phi": phi}}, dict(attrs)).to_csv(d / "phi.csv")
+    Profiles(y, g, {"all": {"phi": phi, "flux": 0 * phi}}, dict(attrs)).save(d / "flux.h5")
+    # phi only, measured inside y in [6, 34]: the default MOR window [5, 35] is not covered
+    yi = np.linspace(6.0, 34.0, 29)
+    Profiles(yi, g, {"all": {"phi": np.full((29, 21), 0.4)}}, dict(attrs)).save(d / "inner.h5")
+    import h5py
+
+    (d / "run").mkdir()
+    with h5py.File(d / "run" / "trajectory.h5", "w") as f:
+        f.create_group("h5md")
+        f.create_group("particles")
+    return d
+
+
+def _error(args, capsys):
+    code, out, err = run_cli(args, capsys)
+    assert code == 2 and out == "" and len(err.splitlines()) == 1, err
+    assert err.startswith("suspflow: error: ")
+    return err.strip()
+
+
+def test_a_table_where_profiles_are_expected_names_import(files, tmp_path, capsys):
+    err = _error(["recover", files / "phi.csv", "-o", tmp_path / "r.h5"], capsys)
+    assert "phi.csv: not an HDF5 file: it is a table" in err
+    assert f"`suspflow import {files / 'phi.csv'} -o phi.h5`" in err
+    err = _error(["export", files / "phi.csv", "-o", tmp_path / "r.xdmf"], capsys)
+    assert "suspflow import" in err
+
+
+def test_a_scene_input_that_is_a_table_names_data_and_import(files, tmp_path, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[recover]\ninput = "{files / "phi.csv"}"\n')
+    err = _error(["check", scene], capsys)
+    assert "it is a table: name it in a [data] section" in err and "suspflow import" in err
+
+
+def test_recover_on_phi_only_data_names_flux_from_phi_and_the_file(files, tmp_path, capsys):
+    err = _error(["recover", files / "phi.h5", "-o", tmp_path / "r.h5"], capsys)
+    assert err == (f"suspflow: error: {files / 'phi.h5'}: has phi but no flux (all; fields: phi); allowed: profiles "
+                   f"with phi and flux: make the flux from phi first, `suspflow flux {files / 'phi.h5'} --from phi -o "
+                   f"{files / 'phi_flux.h5'}`, then recover that file")
+
+
+def test_recover_without_stress_data_offers_the_closure(files, tmp_path, capsys):
+    for extra in ([], ["--boundary-stress", "data"]):
+        err = _error(["recover", files / "flux.h5", "-o", tmp_path / "r.h5"] + extra, capsys)
+        assert "has no sigma22 for" in err and "--boundary-stress data" in err
+        assert "allowed: --boundary-stress closure" in err
+    assert not (tmp_path / "r.h5").exists()
+
+
+def test_learn_on_phi_only_data_names_the_missing_fields_not_the_window(files, tmp_path, capsys):
+    err = _error(["learn", "mor", files / "inner.h5", "-o", tmp_path / "m.pt"], capsys)
+    assert "inner.h5: has no u_z and no sigma22 (fields: phi)" in err and "window" not in err
+
+
+def test_window_in_the_form_the_help_shows_is_accepted():
+    from suspflow.cli import build_parser
+
+    p = build_parser()
+    args = p.parse_args(["learn", "mor", "a.h5", "-o", "m.pt", "--window", "[5, 35, 20, 200]"])
+    assert args.window == [5.0, 35.0, 20.0, 200.0]
+    args = p.parse_args(["recover", "a.h5", "-o", "r.h5", "--window", "(5, 35, 20, 200)", "--mesh", "[32x16]"])
+    assert args.window == [5.0, 35.0, 20.0, 200.0] and args.mesh == [32, 16]
+
+
+def test_export_of_a_trajectory_points_to_the_profiles(files, tmp_path, capsys):
+    err = _error(["export", files / "run" / "trajectory.h5", "-o", tmp_path / "t.csv"], capsys)
+    assert "it is an FCM trajectory (H5MD)" in err and "profiles.h5" in err
+    (files / "run" / "profiles.h5").write_bytes((files / "phi.h5").read_bytes())
+    err = _error(["export", files / "run" / "trajectory.h5", "-o", tmp_path / "t.csv"], capsys)
+    assert f"use {files / 'run' / 'profiles.h5'}, the run's averaged profiles" in err
+
+
+def test_argument_errors_have_one_prefix(capsys):
+    err = _error(["recover", "a.h5", "-o", "r.h5", "--mesh", "3xb"], capsys)
+    assert err == ("suspflow: error: recover: argument --mesh: '3xb': allowed: x-separated int values, e.g. 64x32")
+    err = _error(["learn", "mor", "a.h5", "-o", "m.pt", "--window", "5,a"], capsys)
+    assert err.count("suspflow") == 1 and err.startswith("suspflow: error: learn: argument --window")
