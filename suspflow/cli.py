@@ -25,6 +25,37 @@ class UsageError(Exception):
     """Bad command-line use; one line."""
 
 
+#: {dest: the option string typed} of the command being run (set by main): errors name a flag as
+#: the user spelled it, also an old spelling kept as a hidden alias (--H-y for --h-y).
+_SPELLED = {}
+
+
+def _spelled(dest, flag):
+    return _SPELLED.get(dest, flag)
+
+
+def _alias(parser, flag, *old):
+    """Accept the old spellings ``old`` of ``flag`` (same destination and type), not shown in the help."""
+    act = parser._option_string_actions[flag]
+    for o in old:
+        parser.add_argument(o, dest=act.dest, type=act.type, choices=act.choices, default=argparse.SUPPRESS,
+                            help=argparse.SUPPRESS)
+
+
+def _record_spellings(parser, argv):
+    """Fill _SPELLED from the command line's option strings."""
+    _SPELLED.clear()
+    sub = parser._subparsers._group_actions[0].choices if parser._subparsers else {}
+    command = next((a for a in argv if a in sub), None)
+    if command is None:
+        return
+    table = sub[command]._option_string_actions
+    for tok in argv:
+        act = table.get(tok.split("=", 1)[0]) if tok.startswith("-") else None
+        if act is not None:
+            _SPELLED[act.dest] = tok.split("=", 1)[0]
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         # main prints "suspflow: error: ", so a subcommand's message starts with the subcommand alone
@@ -119,7 +150,7 @@ def _check_flags(opts, schema, flags=None):
         try:
             schema[key].check(value)
         except BadValue as exc:
-            flag = (flags or {}).get(key, "--" + key.replace("_", "-"))
+            flag = _spelled(key, (flags or {}).get(key, "--" + key.replace("_", "-")))
             shown = "x".join(str(v) for v in value) if isinstance(value, list) else fmt(value)
             allowed = str(exc)
             if isinstance(value, float) and not np.isfinite(value) and allowed.startswith("a number"):
@@ -134,7 +165,7 @@ def _finite_positive(v):
 
 
 def _check_imported(prof, args):
-    """An imported table's channel: H_y (from --H-y or the table's attributes line) within the
+    """An imported table's channel: H_y (from --h-y or the table's attributes line) within the
     [channel] key's bounds, and every y inside [0, H_y] (up to rounding)."""
     from .scenes import COMMON
     from .schema import BadValue, fmt
@@ -142,11 +173,11 @@ def _check_imported(prof, args):
     H = prof.attrs.get("H_y")
     if H is None:
         return
-    given = "--H-y" if args.H_y is not None else "the table's H_y attribute"
+    given = _spelled("H_y", "--h-y") if args.H_y is not None else "the table's H_y attribute"
     try:
         H = COMMON["channel"]["H_y"].check(H)
     except BadValue as exc:
-        flag = "--H-y" if args.H_y is not None else f"{args.table}: attribute H_y ="
+        flag = _spelled("H_y", "--h-y") if args.H_y is not None else f"{args.table}: attribute H_y ="
         raise UsageError(f"{flag} {fmt(H)}: allowed: {exc}") from None
     for key in ("f_D", "sigma_w"):
         v = prof.attrs.get(key)
@@ -181,13 +212,44 @@ def _load(path):
     return load_profiles(path)
 
 
+class _Preface:
+    """stderr with lines to go first: written just before anything else reaches it (the run's
+    progress, once every check has passed), dropped when the command ends in its error first."""
+
+    def __init__(self, stream, lines):
+        self._stream, self._lines = stream, list(lines)
+
+    def write(self, text):
+        if self._lines and text:
+            pending, self._lines = self._lines, []
+            self._stream.write("".join(line + "\n" for line in pending))
+        return self._stream.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _prefaced(lines):
+    import contextlib
+
+    @contextlib.contextmanager
+    def ctx():
+        old = sys.stderr
+        sys.stderr = _Preface(old, lines)
+        try:
+            yield
+        finally:
+            sys.stderr = old
+    return ctx()
+
+
 # ---------------------------------------------------------------------- commands
 def cmd_check(args):
     from .scenes import load_scene
 
     scene = load_scene(args.scene)
     print(f"{scene.path}: valid; stages: {', '.join(scene.stages)}")
-    for line in _cost_lines(scene):
+    for line in [] if args.quiet else _cost_lines(scene):
         print(line)
     return 0
 
@@ -199,11 +261,9 @@ def cmd_run(args):
     scene = load_scene(args.scene)
     out = Path(args.output) if args.output else Path("out") / scene.name
     check_run_outputs(scene, out, f"-o {out}" if args.output else f"the output folder {out}")
-    if not args.quiet:
-        for line in _cost_lines(scene):
-            print(line, file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    written = run_scene(scene, out, progress=not args.quiet)
+    with _prefaced([] if args.quiet else _cost_lines(scene)):
+        written = run_scene(scene, out, progress=not args.quiet)
     print(f"done in {time.perf_counter() - t0:.1f} s; results in {out}/")
     for p in written:
         print(f"  {p}")
@@ -238,12 +298,14 @@ def cmd_simulate(args):
     _check_flags({"strain": args.strain, "seed": args.seed}, SCHEMA)
     if args.seed is not None:
         scene["particles"]["seed"] = args.seed
-    if not args.quiet:
-        for line in _cost_lines(scene, steps=args.steps, strain=args.strain, members=1):
-            print(line, file=sys.stderr, flush=True)
+    # a resumed run's progress bar starts at its checkpoint: the estimate is of a run from the start
+    fresh = not (Path(args.output) / "checkpoint.h5").exists()
     # one run, whatever the scene's members: an ensemble's members are simulate processes
-    for line in run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
-                          steps=args.steps, strain=args.strain, single=True):
+    with _prefaced(_cost_lines(scene, steps=args.steps, strain=args.strain, members=1)
+                   if fresh and not args.quiet else []):
+        lines = run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
+                          steps=args.steps, strain=args.strain, single=True)
+    for line in lines:
         print(line)
     return 0
 
@@ -305,8 +367,8 @@ def _check_recover_fields(prof, args, opts):
     if bs in (None, "data") and species and not all(prof.has("sigma22", sp) for sp in species):
         flag = "--boundary-stress data" if bs == "data" else "the default --boundary-stress data"
         raise UsageError(f"{args.input}: has no sigma22 for {flag} (fields: {have}); allowed: --boundary-stress "
-                         "closure (the balance model's stress at y0 on the data's phi; --model SCENE for a calibrated "
-                         "model), a number or a (gamma, g) table")
+                         "closure (the balance model's stress at y0 on the data's phi; --model-scene SCENE for a "
+                         "calibrated model), a number or a (gamma, g) table")
 
 
 def cmd_recover(args):
@@ -340,7 +402,7 @@ def cmd_recover(args):
     _check_recover_fields(prof, args, opts)
     opts["model"] = args.model or ""
     if args.model and not Path(args.model).is_file():
-        raise UsageError(f"--model {args.model}: no such scene file")
+        raise UsageError(f"{_spelled('model', '--model-scene')} {args.model}: no such scene file")
     reference = None
     if args.reference:
         reference = _load(args.reference)
@@ -368,9 +430,9 @@ def cmd_flux(args):
     if args.H_y is not None:
         from .scenes import COMMON
 
-        _check_flags({"H_y": args.H_y}, COMMON["channel"], {"H_y": "--H-y"})
+        _check_flags({"H_y": args.H_y}, COMMON["channel"], {"H_y": "--h-y"})
         prof.attrs["H_y"] = args.H_y
-    for flag, val in (("--model", args.model), ("--prior", args.prior)):
+    for flag, val in ((_spelled("model", "--model-scene"), args.model), ("--prior", args.prior)):
         if val and val not in ("none",) and not Path(val).is_file():
             raise UsageError(f"{flag} {val}: no such scene file")
     from .stages.flux import FLAG_KEYS, SCHEMA
@@ -409,7 +471,8 @@ def cmd_calibrate(args):
         if not Path(args.scene).is_file():
             raise UsageError(f"--scene {args.scene}: no such scene file")
         if args.phi_B is not None:
-            raise UsageError(f"--phi-B {args.phi_B:g} with --scene {args.scene}: the scene's [suspension] phi_B is the "
+            raise UsageError(f"{_spelled('phi_B', '--phi-b')} {args.phi_B:g} with --scene {args.scene}: the scene's "
+                             "[suspension] phi_B is the "
                              "system's; allowed: one of the two")
         params = phi_route.params_from_scene(args.scene)
     else:
@@ -417,7 +480,7 @@ def cmd_calibrate(args):
         if args.phi_B is not None:
             from .scenes import COMMON
 
-            _check_flags({"phi_B": args.phi_B}, COMMON["suspension"], {"phi_B": "--phi-B"})
+            _check_flags({"phi_B": args.phi_B}, COMMON["suspension"], {"phi_B": "--phi-b"})
             over["phi_B"] = args.phi_B
         params = phi_route.params_from_profiles(prof, **over)
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
@@ -499,7 +562,7 @@ def cmd_import(args):
     from .scenes import COMMON
 
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.table,))
-    _check_flags({"H_y": args.H_y, "f_D": args.f_D}, COMMON["channel"], {"H_y": "--H-y", "f_D": "--f-D"})
+    _check_flags({"H_y": args.H_y, "f_D": args.f_D}, COMMON["channel"], {"H_y": "--h-y", "f_D": "--f-d"})
     _check_flags({"lambda": args.radius_small}, COMMON["suspension"], {"lambda": "--radius-small"})
     attrs = {}
     if args.H_y is not None:
@@ -580,7 +643,10 @@ def _torch_flags(s, what=""):
 def build_parser():
     from continuum.sbm import SBMNumerics
 
-    p = _Parser(prog="suspflow", description="Particle stress development in suspension Poiseuille flows.")
+    p = _Parser(prog="suspflow", description="Particle stress development in suspension Poiseuille flows.",
+                epilog="`suspflow COMMAND --help` describes a command; `suspflow check SCENE` validates a scene "
+                       "(cases/ holds examples, cases/quickstart.toml runs in seconds).")
+    p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
 
     s = sub.add_parser("run", help="run every stage a scene names")
@@ -591,6 +657,7 @@ def build_parser():
 
     s = sub.add_parser("check", help="validate a scene without running it")
     s.add_argument("scene", help="scene file (TOML)")
+    s.add_argument("-q", "--quiet", action="store_true", help="the verdict only (no cost estimate)")
     s.set_defaults(func=cmd_check)
 
     s = sub.add_parser("forward", help="suspension balance model of a scene's [sbm] stage")
@@ -639,9 +706,13 @@ def build_parser():
     s.add_argument("--species", help="species to recover, comma-separated (default: all or large,small)")
     s.add_argument("--boundary-stress", help="g(gamma) at y0: a number, a (gamma, g) table, 'data' (the data's "
                    "sigma22, default) or 'closure' (the model's stress on the data's phi)")
-    s.add_argument("--model", help="balance model scene for --boundary-stress closure (default: closure defaults)")
+    s.add_argument("--model-scene", dest="model", metavar="SCENE",
+                   help="balance model scene (e.g. calibrate's FIT.toml) whose closure parameters --boundary-stress "
+                        "closure uses (default: closure defaults)")
+    _alias(s, "--model-scene", "--model")
     s.add_argument("--reference", help="profiles (.h5) to judge the recovered stress against (e.g. a truth file)")
     add_flags(s, GNNSettings, spec(GNNSettings), FLAGS, sep={"quadrature": "x"})
+    _alias(s, FLAGS["width0"], "--width")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_recover)
 
@@ -651,15 +722,20 @@ def build_parser():
     s.add_argument("--from", dest="source", choices=("phi", "sigma22"), required=True, help="Eq. 22 from phi, or Eq. 11 from sigma22")
     from .stages import flux as flux_stage
 
-    add_key_flags(s, flux_stage.SCHEMA, flux_stage.FLAG_KEYS)
+    add_key_flags(s, flux_stage.SCHEMA, flux_stage.FLAG_KEYS, {"width0": "--first-basis-width"})
+    _alias(s, "--first-basis-width", "--width0")
     s.add_argument("--asymmetric", action="store_true", help="the flow is not symmetric: no centreplane anchor")
     s.add_argument("--bulk-velocity", default="auto",
                    help="U_z(gamma): a number, a (gamma, U_z) table, 'data' (the data's series), 'closure', or "
                         "'auto' (data if present, else closure)")
     s.add_argument("--flow-rate", help="measured flow rate int u_z dy (number, table or 'data') for the closure U_z")
-    s.add_argument("--model", help="balance model scene for 'closure' inputs (default: closure defaults)")
+    s.add_argument("--model-scene", dest="model", metavar="SCENE",
+                   help="balance model scene whose closure the 'closure' inputs use (default: closure defaults)")
+    _alias(s, "--model-scene", "--model")
     s.add_argument("--prior", help="model scene used as prior for phi and d phi/d gamma (model-regularised route)")
-    s.add_argument("--H-y", dest="H_y", type=float, help="channel gap (default: the data's attribute)")
+    s.add_argument("--h-y", dest="H_y", type=float, metavar="H_Y",
+                   help="channel gap H_y (default: the data's attribute)")
+    _alias(s, "--h-y", "--H-y")
     s.add_argument("--species", help="species, comma-separated (default: all or large,small)")
     s.add_argument("--replace", action="store_true", help="overwrite an existing flux field")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -672,8 +748,11 @@ def build_parser():
     from .stages import calibrate as calibrate_stage
 
     s.add_argument("--scene", help="scene whose [sbm] gives start values and fixed parameters")
-    s.add_argument("--phi-B", dest="phi_B", type=float, help="bulk volume fraction (default: the data's attribute)")
-    add_key_flags(s, calibrate_stage.SCHEMA, calibrate_stage.FLAG_KEYS)
+    s.add_argument("--phi-b", dest="phi_B", type=float, metavar="PHI_B",
+                   help="bulk volume fraction phi_B (default: the data's attribute)")
+    _alias(s, "--phi-b", "--phi-B")
+    add_key_flags(s, calibrate_stage.SCHEMA, calibrate_stage.FLAG_KEYS, {"model": "--closure"})
+    _alias(s, "--closure", "--model")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_calibrate)
 
@@ -684,7 +763,8 @@ def build_parser():
     s.add_argument("--test", nargs="+", help="profiles held out entirely (generalisation)")
     from inverse.mor_settings import MORSettings
 
-    add_flags(s, MORSettings, [n for n in spec(MORSettings) if n != "residual"])
+    add_flags(s, MORSettings, [n for n in spec(MORSettings) if n != "residual"], {"width": "--hidden-width"})
+    _alias(s, "--hidden-width", "--width")
     s.add_argument("--plain", action="store_true", help="a plain ELU stack instead of the residual form")
     _torch_flags(s)
     s.set_defaults(func=cmd_learn)
@@ -693,20 +773,29 @@ def build_parser():
     s.add_argument("model", help="model file (.pt) from `suspflow learn`")
     s.add_argument("input", help="profiles (.h5) with u_z")
     s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress or notes (this command shows none; its "
+                   "summary stays): accepted like every command's -q")
     s.set_defaults(func=cmd_predict)
 
     s = sub.add_parser("import", help="read a plain table (y, gamma, fields) into profiles")
     s.add_argument("table", help="CSV or whitespace table with a header line")
     s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
     s.add_argument("--species", default="all", choices=("all", "large", "small"), help="species of a table without a species column")
-    s.add_argument("--H-y", dest="H_y", type=float, help="channel gap, recorded with the data")
-    s.add_argument("--f-D", dest="f_D", type=float, help="driving force, recorded (sigma_w = f_D H_y / 2)")
+    s.add_argument("--h-y", dest="H_y", type=float, metavar="H_Y", help="channel gap H_y, recorded with the data")
+    s.add_argument("--f-d", dest="f_D", type=float, metavar="F_D",
+                   help="driving force f_D, recorded (sigma_w = f_D H_y / 2)")
+    _alias(s, "--h-y", "--H-y")
+    _alias(s, "--f-d", "--f-D")
     s.add_argument("--radius-small", type=float, help="small radius / large radius (bidisperse tables)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress or notes (this command shows none; its "
+                   "summary stays): accepted like every command's -q")
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("export", help="write profiles as CSV or XDMF")
     s.add_argument("input", help="profiles (.h5)")
     s.add_argument("-o", "--output", required=True, help="OUT.csv or OUT.xdmf")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress or notes (this command shows none; its "
+                   "summary stays): accepted like every command's -q")
     s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("plot", help="plot profile fields at several strains")
@@ -717,7 +806,54 @@ def build_parser():
     s.add_argument("--strains", default="5", help="strains shown: a count, 1 to 50 (default 5), or values g1,g2,...")
     s.add_argument("--reference", help="second profiles file drawn dashed, with an error panel per field")
     s.set_defaults(func=cmd_plot)
+    for name, parser in sub.choices.items():
+        parser.description = DESCRIPTIONS.get(name, parser.description)
     return p
+
+
+def _version():
+    """'suspflow 0.1.0 (/path/to/suspflow)': the installed version and the code that runs."""
+    from importlib import metadata
+
+    try:
+        v = metadata.version("suspflow")
+    except metadata.PackageNotFoundError:
+        v = "(not installed)"
+    return f"suspflow {v} ({Path(__file__).resolve().parent})"
+
+
+#: What `suspflow COMMAND --help` says a command does: what it reads, writes, and where to go next.
+DESCRIPTIONS = {
+    "run": "Run every stage a scene names, in order, into one folder (default out/<scene name>): each stage "
+           "prints its summary, then the files written are listed. A [particles] stage first prints its cost "
+           "estimate.",
+    "check": "Validate a scene without running it: every key, input file and window, with one-line errors. A "
+             "[particles] stage also gets an up-front cost estimate (particles, steps, wall time).",
+    "forward": "Solve the suspension balance model of a scene's [sbm] stage: profiles (.h5) of phi, flux, u_z and "
+               "the stresses at the scene's strains, and a figure beside them (.png).",
+    "simulate": "Run (or resume from its checkpoint) the FCM particle simulation of a scene's [particles] stage into "
+                "a folder: trajectory.h5 (H5MD), checkpoint.h5 and profiles.h5, the averaged profiles that "
+                "recover, flux, export and plot read.",
+    "ensemble": "Run members of a scene's [particles] stage (seeds seed .. seed + members - 1) on Dask and average "
+                "their profiles: DIR/member_k/ and DIR/profiles.h5 (mean and standard error).",
+    "recover": "Recover the particle normal stress sigma22 from phi and the wall-normal flux by least squares "
+               "(finite elements or a Galerkin neural network). Phi-only data: make the flux first with "
+               "`suspflow flux IN.h5 --from phi`; without sigma22 data use --boundary-stress closure.",
+    "flux": "Add the wall-normal particle flux to profiles: from phi alone (mass conservation, Eq. 22) or from "
+            "sigma22 (Eq. 11). The output feeds `suspflow recover`.",
+    "calibrate": "Fit the balance model's closure parameters (e.g. alpha, K_n, xi, phi_m) to measured profiles; "
+                 "writes a scene (.toml) with the fitted [sbm] section, for `suspflow forward` or "
+                 "`recover --model-scene`.",
+    "learn": "Learn the particle stress operator u_z -> sigma22 (MOR-Physics) from profiles with u_z and sigma22 "
+             "(e.g. from `suspflow forward` or a particle run); writes the model (.pt) and a figure (.png).",
+    "predict": "Apply a learned operator (.pt from `suspflow learn`) to profiles with u_z; writes them with "
+               "sigma22_predicted added.",
+    "import": "Read a plain table (CSV or whitespace; a header line naming y, gamma, the fields and optionally "
+              "species) into profiles (.h5), the format every other command reads.",
+    "export": "Write profiles (.h5) as a CSV table or as XDMF for ParaView. Particle runs: export their "
+              "profiles.h5, not the trajectory.",
+    "plot": "Plot profile fields at several strains, optionally against a reference file.",
+}
 
 
 def _known_errors():
@@ -800,12 +936,18 @@ class _HeldWarnings:
 
 def main(argv=None):
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:
+        # nothing asked: the help is the answer (exit 0, like --help); no input was bad
+        parser.print_help()
+        return 0
     held = _HeldWarnings()
     try:
         with held:
+            _record_spellings(parser, argv)
             args = parser.parse_args(argv)
             if not getattr(args, "func", None):
-                raise UsageError("suspflow: a command is needed; allowed: " + ", ".join(COMMANDS))
+                raise UsageError("a command is needed; allowed: " + ", ".join(COMMANDS))
             code = args.func(args)
         held.release()
         return code

@@ -27,7 +27,7 @@ from ..schema import Key
 FE_FIELDS = tuple(spec(RecoverySettings))
 GNN_FIELDS = tuple(spec(GNNSettings))
 #: Scene spellings of settings fields that differ in the command line (flags) only.
-FLAGS = {"n_bases": "--bases", "width0": "--width", "C": "-C"}
+FLAGS = {"n_bases": "--bases", "width0": "--first-basis-width", "C": "-C"}
 HINDRANCE_AUTO = dict(default="auto", choices=("auto",) + closures.HINDRANCES,
                       doc="hindrance function f(phi) of the flux; auto: richardson-zaki (mono), shauly (bi)")
 

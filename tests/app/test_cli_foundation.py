@@ -128,7 +128,6 @@ def test_bad_scene_is_one_line_error_and_writes_nothing(tmp_path, capsys, text, 
     (["flux", "{data}", "--from", "phi", "-o", "x.h5"], "--replace"),
     (["import", "{data}", "-o", "x.h5"], "unknown column"),
     (["frobnicate"], "invalid choice"),
-    ([], "a command is needed"),
     # flags are checked against the stage's scene bounds (one set of bounds)
     (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--epochs", "0"], "--epochs 0: allowed: an integer >= 1"),
     (["recover", "{data}", "-o", "x.h5", "--method", "gnn", "--epochs", "-3"], "--epochs -3"),

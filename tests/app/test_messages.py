@@ -62,26 +62,34 @@ def _tiny_scene(tmp_path):
 
 @pytest.mark.parametrize("command", ["run", "simulate"])
 def test_run_and_simulate_say_the_cost_before_starting(command, tmp_path, capsys, monkeypatch):
-    import suspflow.pipeline as pipeline
+    """The estimate comes first on stderr, just before the run's progress (after every check has
+    passed: a command refused by its stage stays one line)."""
+    import sys
 
-    started = []
+    import suspflow.pipeline as pipeline
+    from suspflow.schema import SceneError
 
     def fake_stage(scene, name, out, progress=True, **kw):
-        started.append(capsys.readouterr().err)      # what was printed before any work
+        if "refuse" in str(out):
+            raise SceneError("refused by the stage")
+        sys.stderr.write("progress 0%\n")
         return []
     monkeypatch.setattr(pipeline, "run_stage", fake_stage)
     args = [command, _tiny_scene(tmp_path), "-o", tmp_path / "o"] + (["--steps", "5"] if command == "simulate" else [])
     code, out, err = run_cli(args, capsys)
-    assert code == 0 and started
-    first = started[0].splitlines()[0]
-    assert first.startswith("particles: cost estimate: N = 24 particles, ")
+    assert code == 0
+    lines = err.splitlines()
+    assert lines[0].startswith("particles: cost estimate: N = 24 particles, ")
     if command == "simulate":
-        assert "5 steps (the step limit; strain about 0.00384)" in first
+        assert "5 steps (the step limit; strain about 0.00384)" in lines[0]
     else:
-        assert "about 1303 steps to strain 1" in first
-    assert "an estimate" in started[0]
+        assert "about 1303 steps to strain 1" in lines[0]
+    assert "an estimate" in lines[1] and lines[2] == "progress 0%"
     code, out, err = run_cli(args + ["-q"], capsys)
-    assert code == 0 and "cost estimate" not in started[-1]
+    assert code == 0 and "cost estimate" not in err
+    args[3] = tmp_path / "refuse"
+    code, out, err = run_cli(args, capsys)
+    assert code == 2 and err == "suspflow: error: refused by the stage\n"
 
 
 # ----------------------------------------------------------------------------- progress in logs
@@ -251,3 +259,73 @@ def test_argument_errors_have_one_prefix(capsys):
     assert err == ("suspflow: error: recover: argument --mesh: '3xb': allowed: x-separated int values, e.g. 64x32")
     err = _error(["learn", "mor", "a.h5", "-o", "m.pt", "--window", "5,a"], capsys)
     assert err.count("suspflow") == 1 and err.startswith("suspflow: error: learn: argument --window")
+
+
+# ----------------------------------------------------------------------------- the command line's conventions
+def test_version(capsys):
+    from importlib import metadata
+
+    with pytest.raises(SystemExit) as exc:
+        run_cli(["--version"], capsys)
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"suspflow {metadata.version('suspflow')} (") and "suspflow)" in out
+
+
+def test_bare_suspflow_shows_the_help_and_exits_0(capsys):
+    code, out, err = run_cli([], capsys)
+    assert code == 0 and err == ""
+    assert out.startswith("usage: suspflow") and "recover" in out and "suspflow COMMAND --help" in out
+
+
+def test_every_command_has_a_description_and_q(capsys):
+    from suspflow.cli import COMMANDS, build_parser
+
+    sub = build_parser()._subparsers._group_actions[0].choices
+    assert set(sub) == set(COMMANDS)
+    for name, parser in sub.items():
+        text = parser.format_help()
+        assert parser.description and len(parser.description) > 60, name
+        if name not in ("ensemble", "plot"):     # those two belong to their own work
+            assert "-q, --quiet" in text, name
+
+
+def test_q_on_check_leaves_the_verdict_only(capsys):
+    code, out, err = run_cli(["check", ROOT / "cases" / "paper_mono_fcm.toml", "-q"], capsys)
+    assert code == 0 and out.splitlines() == [f"{ROOT / 'cases' / 'paper_mono_fcm.toml'}: valid; stages: particles"]
+
+
+def test_distinct_flag_names_and_old_spellings_as_hidden_aliases():
+    from suspflow.cli import build_parser
+
+    p = build_parser()
+    sub = p._subparsers._group_actions[0].choices
+    cases = [("recover", "--first-basis-width", "--width", "width0", "8"),
+             ("recover", "--model-scene", "--model", "model", "FIT.toml"),
+             ("flux", "--first-basis-width", "--width0", "width0", "8"),
+             ("flux", "--model-scene", "--model", "model", "FIT.toml"),
+             ("flux", "--h-y", "--H-y", "H_y", "40"),
+             ("calibrate", "--closure", "--model", "model", "boyer"),
+             ("calibrate", "--phi-b", "--phi-B", "phi_B", "0.4"),
+             ("learn", "--hidden-width", "--width", "width", "8"),
+             ("import", "--h-y", "--H-y", "H_y", "40"),
+             ("import", "--f-d", "--f-D", "f_D", "0.0288")]
+    base = {"recover": ["recover", "a.h5", "-o", "r.h5"], "flux": ["flux", "a.h5", "-o", "r.h5", "--from", "phi"],
+            "calibrate": ["calibrate", "a.h5", "-o", "f.toml", "--fit", "alpha"],
+            "learn": ["learn", "mor", "a.h5", "-o", "m.pt"], "import": ["import", "t.csv", "-o", "o.h5"]}
+    for command, new, old, dest, value in cases:
+        help_text = sub[command].format_help()
+        assert new in help_text and f"{old} " not in help_text.replace(new, ""), (command, new, old)
+        default = getattr(p.parse_args(base[command]), dest)
+        got = [getattr(p.parse_args(base[command] + [flag, value]), dest) for flag in (new, old)]
+        assert got[0] == got[1] != default and str(got[0]).rstrip("0").rstrip(".") == value, (command, got)
+
+
+@pytest.mark.parametrize("flag,value,shown", [("--h-y", "-40", "--h-y -40"), ("--H-y", "-40", "--H-y -40"),
+                                              ("--f-d", "nan", "--f-d nan"), ("--f-D", "nan", "--f-D nan")])
+def test_errors_name_the_flag_as_typed(flag, value, shown, tmp_path, capsys):
+    table = tmp_path / "t.csv"
+    table.write_text("y,gamma,phi\n0,0,0.4\n1,0,0.4\n0,1,0.4\n1,1,0.4\n")
+    extra = ["--h-y", "40"] if flag.lower() == "--f-d" else []
+    err = _error(["import", table, "-o", tmp_path / "o.h5", flag, value] + extra, capsys)
+    assert err.startswith(f"suspflow: error: {shown}") and ": allowed" in err

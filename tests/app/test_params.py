@@ -1,6 +1,7 @@
 """One source for every parameter: scene schemas, command-line flags and the README key tables are
 made from the engines' settings dataclasses, and agree with them."""
 
+import argparse
 import dataclasses
 
 import pytest
@@ -106,8 +107,8 @@ def test_command_line_defaults_and_help_are_the_dataclasses():
         for name, md in spec(cls).items():
             first = md["doc"].split()[0]
             assert first in text, (name, first)
-    flags = {a.dest: a.option_strings for a in sub["recover"]._actions}
-    assert flags["n_bases"] == ["--bases"] and flags["width0"] == ["--width"] and flags["tol"] == ["--tol"]
+    flags = {a.dest: a.option_strings for a in sub["recover"]._actions if a.help != argparse.SUPPRESS}
+    assert flags["n_bases"] == ["--bases"] and flags["width0"] == ["--first-basis-width"] and flags["tol"] == ["--tol"]
 
 
 def test_readme_key_tables_are_generated_from_the_schemas():
