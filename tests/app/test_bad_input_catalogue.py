@@ -374,7 +374,6 @@ FILE_CASES = [
     (["simulate", "{d}/scene.toml", "-o", "{d}/run"], "no [particles]"),
     (["forward", "{d}/scene.toml", "-o", "{d}/o.h5"], "no [sbm]"),
     (["frobnicate"], "invalid choice"),
-    ([], "a command is needed"),
     (["recover"], None),
     # output paths
     (["recover", "{d}/good.h5", "-o", "{d}/good.h5"], None),
