@@ -1,5 +1,6 @@
-"""FFTW planning of the Stokes solver (deterministic plans, wisdom files) and the
-round-off provenance of a run.
+"""FFTW planning of the Stokes solver (deterministic plans, wisdom files), the
+round-off provenance of a run, and the up-front cost estimate of a run
+(:func:`estimate_cost`: particles, steps, wall time).
 
 Why this module exists (docs/fcm_dynamics.md, "Reproducibility"): ``FFTW_MEASURE``
 chooses among algorithms by timing them, so two processes planning the same
@@ -334,8 +335,8 @@ GRID_PER_PARTICLE = 10.0 * 40.0 * 10.0 * 27.0 / 382.0
 def relative_viscosity(phi, effects):
     """mu_r of the suspension the FCM model carries: 1 without stresslets (monopoles leave the flow
     rate unchanged), else 1 + 2.5 phi + 5.2 phi^2 (benchmarks/results/stress_balance.md: the
-    stresslet FCM channel matches it; at phi = 0.4 it gives the developed paper run's U_z 1.28
-    within 6%)."""
+    stresslet FCM channel's mu_r is within 1.5% of it at phi_B = 0.05; at phi_B = 0.4 it gives
+    U_z 1.36 against the developed paper run's 1.28)."""
     if "stresslets" not in effects and "lubrication" not in effects:
         return 1.0
     return 1.0 + 2.5 * phi + 5.2 * phi * phi
