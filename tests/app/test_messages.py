@@ -110,6 +110,18 @@ def test_a_log_gets_no_line_per_postfix():
     assert len(lines) == 2 and "0/200" in lines[0] and "200/200" in lines[1] and "step 199" in lines[1]
 
 
+def test_learn_logs_a_start_and_an_end_line_not_one_per_validation(tmp_path, capsys):
+    from continuum.sbm import SBMParams, solve_forward
+
+    data = tmp_path / "a.h5"
+    solve_forward(SBMParams(phi_B=0.4), y=np.linspace(0, 40, 41), gamma=np.linspace(20, 200, 8)).save(data)
+    code, out, err = run_cli(["learn", "mor", data, "-o", tmp_path / "m.pt", "--width", 8, "--depth", 2,
+                              "--steps", 60, "--validate-every", 2], capsys)
+    assert code == 0, err
+    bar = [ln for ln in err.splitlines() if ln.startswith("MOR-Physics")]
+    assert len(bar) == 2 and "0/60" in bar[0] and "60/60" in bar[1] and "validation=" in bar[1]
+
+
 class _FakeGNN:
     estimates = [2.14]
 
