@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 from continuum.settings import spec
 
+from .cli_text import DESCRIPTIONS, alias as _alias, cost_lines as _cost_lines, prefaced as _prefaced
+from .cli_text import record_spellings as _record_spellings, spelled as _spelled, version_text as _version
 from .params import add_flags, add_key_flags
 
 COMMANDS = ("run", "check", "forward", "simulate", "ensemble", "recover", "flux", "calibrate", "learn", "predict", "import",
@@ -27,7 +29,9 @@ class UsageError(Exception):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
-        raise UsageError(f"{self.prog}: {message}")
+        # main prints "suspflow: error: ", so a subcommand's message starts with the subcommand alone
+        command = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        raise UsageError(f"{command}: {message}" if command else message)
 
 
 def _floats(text, n=None, name="value"):
@@ -117,7 +121,7 @@ def _check_flags(opts, schema, flags=None):
         try:
             schema[key].check(value)
         except BadValue as exc:
-            flag = (flags or {}).get(key, "--" + key.replace("_", "-"))
+            flag = _spelled(key, (flags or {}).get(key, "--" + key.replace("_", "-")))
             shown = "x".join(str(v) for v in value) if isinstance(value, list) else fmt(value)
             allowed = str(exc)
             if isinstance(value, float) and not np.isfinite(value) and allowed.startswith("a number"):
@@ -132,7 +136,7 @@ def _finite_positive(v):
 
 
 def _check_imported(prof, args):
-    """An imported table's channel: H_y (from --H-y or the table's attributes line) within the
+    """An imported table's channel: H_y (from --h-y or the table's attributes line) within the
     [channel] key's bounds, and every y inside [0, H_y] (up to rounding)."""
     from .scenes import COMMON
     from .schema import BadValue, fmt
@@ -140,11 +144,11 @@ def _check_imported(prof, args):
     H = prof.attrs.get("H_y")
     if H is None:
         return
-    given = "--H-y" if args.H_y is not None else "the table's H_y attribute"
+    given = _spelled("H_y", "--h-y") if args.H_y is not None else "the table's H_y attribute"
     try:
         H = COMMON["channel"]["H_y"].check(H)
     except BadValue as exc:
-        flag = "--H-y" if args.H_y is not None else f"{args.table}: attribute H_y ="
+        flag = _spelled("H_y", "--h-y") if args.H_y is not None else f"{args.table}: attribute H_y ="
         raise UsageError(f"{flag} {fmt(H)}: allowed: {exc}") from None
     for key in ("f_D", "sigma_w"):
         v = prof.attrs.get(key)
@@ -157,12 +161,21 @@ def _check_imported(prof, args):
                          "allowed: y in [0, H_y]")
 
 
+def _load(path):
+    """Profiles of an input file; the error says what to do with a table or a trajectory."""
+    from .stages._inputs import load_profiles
+
+    return load_profiles(path)
+
+
 # ---------------------------------------------------------------------- commands
 def cmd_check(args):
     from .scenes import load_scene
 
     scene = load_scene(args.scene)
     print(f"{scene.path}: valid; stages: {', '.join(scene.stages)}")
+    for line in [] if args.quiet else _cost_lines(scene):
+        print(line)
     return 0
 
 
@@ -174,7 +187,8 @@ def cmd_run(args):
     out = Path(args.output) if args.output else Path("out") / scene.name
     check_run_outputs(scene, out, f"-o {out}" if args.output else f"the output folder {out}")
     t0 = time.perf_counter()
-    written = run_scene(scene, out, progress=not args.quiet)
+    with _prefaced([] if args.quiet else _cost_lines(scene)):
+        written = run_scene(scene, out, progress=not args.quiet)
     print(f"done in {time.perf_counter() - t0:.1f} s; results in {out}/")
     for p in written:
         print(f"  {p}")
@@ -209,9 +223,14 @@ def cmd_simulate(args):
     _check_flags({"strain": args.strain, "seed": args.seed}, SCHEMA)
     if args.seed is not None:
         scene["particles"]["seed"] = args.seed
+    # a resumed run's progress bar starts at its checkpoint: the estimate is of a run from the start
+    fresh = not (Path(args.output) / "checkpoint.h5").exists()
     # one run, whatever the scene's members: an ensemble's members are simulate processes
-    for line in run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
-                          steps=args.steps, strain=args.strain, single=True):
+    with _prefaced(_cost_lines(scene, steps=args.steps, strain=args.strain, members=1)
+                   if fresh and not args.quiet else []):
+        lines = run_stage(scene, "particles", Path(args.output), progress=not args.quiet,
+                          steps=args.steps, strain=args.strain, single=True)
+    for line in lines:
         print(line)
     return 0
 
@@ -257,8 +276,27 @@ def cmd_ensemble(args):
     return 0
 
 
+def _check_recover_fields(prof, args, opts):
+    """Data `recover` cannot use, with the command that makes what it lacks: flux from phi alone
+    (`suspflow flux --from phi`), and the boundary stress from the closure where there is no sigma22."""
+    default = ["large", "small"] if prof.bidisperse() else ["all"]
+    species = [sp for sp in (opts.get("species") or default) if sp in prof.species]
+    have = ", ".join(sorted({n for sp in prof.species for n in prof.fields.get(sp, {})})) or "none"
+    for sp in species:
+        if not prof.has("flux", sp) and prof.has("phi", sp):
+            out = Path(args.input).with_name(Path(args.input).stem + "_flux.h5")
+            raise UsageError(f"{args.input}: has phi but no flux ({sp}; fields: {have}); allowed: profiles with phi and "
+                             f"flux: make the flux from phi first, `suspflow flux {args.input} --from phi -o {out}`, "
+                             "then recover that file")
+    bs = opts.get("boundary_stress")
+    if bs in (None, "data") and species and not all(prof.has("sigma22", sp) for sp in species):
+        flag = "--boundary-stress data" if bs == "data" else "the default --boundary-stress data"
+        raise UsageError(f"{args.input}: has no sigma22 for {flag} (fields: {have}); allowed: --boundary-stress "
+                         "closure (the balance model's stress at y0 on the data's phi; --model-scene SCENE for a "
+                         "calibrated model), a number or a (gamma, g) table")
+
+
 def cmd_recover(args):
-    from continuum.profiles import Profiles
 
     from .stages.recover import recover_profiles, recovery_figure, report_lines
 
@@ -266,7 +304,7 @@ def cmd_recover(args):
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.input, args.reference, args.model, bs_table),
                     companions=(Path(args.output).with_suffix(".png"),)
                     + ((Path(args.output).with_suffix(".gnn.pt"),) if args.method == "gnn" else ()))
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     from .stages.recover import FE_FIELDS, FLAGS, GNN_FIELDS, SCHEMA
 
     opts = {k: getattr(args, k) for k in FE_FIELDS + GNN_FIELDS}
@@ -286,12 +324,13 @@ def cmd_recover(args):
             raise UsageError("--device cuda: no CUDA device is available here; allowed: cpu")
     if args.boundary_stress is not None:
         opts["boundary_stress"] = _series(args.boundary_stress, "--boundary-stress")
+    _check_recover_fields(prof, args, opts)
     opts["model"] = args.model or ""
     if args.model and not Path(args.model).is_file():
-        raise UsageError(f"--model {args.model}: no such scene file")
+        raise UsageError(f"{_spelled('model', '--model-scene')} {args.model}: no such scene file")
     reference = None
     if args.reference:
-        reference = Profiles.load(args.reference)
+        reference = _load(args.reference)
     res, report, sol = recover_profiles(prof, opts, progress=not args.quiet, reference=reference)
     res.save(out)
     if args.method == "gnn" and hasattr(sol, "save"):
@@ -306,7 +345,6 @@ def cmd_recover(args):
 
 
 def cmd_flux(args):
-    from continuum.profiles import Profiles
 
     from .stages.flux import flux_figure, flux_profiles
 
@@ -314,13 +352,13 @@ def cmd_flux(args):
     out = _out_path(args.output, (".h5", ".hdf5"),
                     inputs=(args.input, getattr(args, "model", None), getattr(args, "prior", None), *tables),
                     companions=(Path(args.output).with_suffix(".png"),))
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     if args.H_y is not None:
         from .scenes import COMMON
 
-        _check_flags({"H_y": args.H_y}, COMMON["channel"], {"H_y": "--H-y"})
+        _check_flags({"H_y": args.H_y}, COMMON["channel"], {"H_y": "--h-y"})
         prof.attrs["H_y"] = args.H_y
-    for flag, val in (("--model", args.model), ("--prior", args.prior)):
+    for flag, val in ((_spelled("model", "--model-scene"), args.model), ("--prior", args.prior)):
         if val and val not in ("none",) and not Path(val).is_file():
             raise UsageError(f"{flag} {val}: no such scene file")
     from .stages.flux import FLAG_KEYS, SCHEMA
@@ -347,7 +385,6 @@ def cmd_flux(args):
 
 
 def cmd_calibrate(args):
-    from continuum.profiles import Profiles
 
     from . import phi_route
     from continuum.profiles import atomic_write_text
@@ -355,12 +392,13 @@ def cmd_calibrate(args):
     from .stages.calibrate import calibrate_profiles, fitted_scene_text
 
     out = _out_path(args.output, (".toml",), inputs=(args.input, args.scene))
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     if args.scene:
         if not Path(args.scene).is_file():
             raise UsageError(f"--scene {args.scene}: no such scene file")
         if args.phi_B is not None:
-            raise UsageError(f"--phi-B {args.phi_B:g} with --scene {args.scene}: the scene's [suspension] phi_B is the "
+            raise UsageError(f"{_spelled('phi_B', '--phi-b')} {args.phi_B:g} with --scene {args.scene}: the scene's "
+                             "[suspension] phi_B is the "
                              "system's; allowed: one of the two")
         params = phi_route.params_from_scene(args.scene)
     else:
@@ -368,7 +406,7 @@ def cmd_calibrate(args):
         if args.phi_B is not None:
             from .scenes import COMMON
 
-            _check_flags({"phi_B": args.phi_B}, COMMON["suspension"], {"phi_B": "--phi-B"})
+            _check_flags({"phi_B": args.phi_B}, COMMON["suspension"], {"phi_B": "--phi-b"})
             over["phi_B"] = args.phi_B
         params = phi_route.params_from_profiles(prof, **over)
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
@@ -423,7 +461,7 @@ def cmd_predict(args):
     if not Path(args.model).is_file():
         raise UsageError(f"{args.model}: no such model file")
     model = MORModel.load(args.model)
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     y, gamma, iy, pred = model.predict_profiles(prof, name=args.input)
     ig = np.isin(prof.gamma, gamma)
     fields = {sp: {n: a[np.ix_(iy, ig)] for n, a in fs.items()} for sp, fs in prof.fields.items()}
@@ -450,7 +488,7 @@ def cmd_import(args):
     from .scenes import COMMON
 
     out = _out_path(args.output, (".h5", ".hdf5"), inputs=(args.table,))
-    _check_flags({"H_y": args.H_y, "f_D": args.f_D}, COMMON["channel"], {"H_y": "--H-y", "f_D": "--f-D"})
+    _check_flags({"H_y": args.H_y, "f_D": args.f_D}, COMMON["channel"], {"H_y": "--h-y", "f_D": "--f-d"})
     _check_flags({"lambda": args.radius_small}, COMMON["suspension"], {"lambda": "--radius-small"})
     attrs = {}
     if args.H_y is not None:
@@ -471,13 +509,12 @@ def cmd_import(args):
 
 
 def cmd_export(args):
-    from continuum.profiles import Profiles
 
     from continuum.profiles import xdmf_heavy_path
 
     out = _out_path(args.output, (".csv", ".xdmf"), inputs=(args.input,),
                     companions=(xdmf_heavy_path(args.output),) if args.output.lower().endswith(".xdmf") else ())
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     if out.suffix.lower() == ".csv":
         prof.to_csv(out)
     else:
@@ -558,7 +595,10 @@ def _torch_flags(s, what=""):
 def build_parser():
     from continuum.sbm import SBMNumerics
 
-    p = _Parser(prog="suspflow", description="Particle stress development in suspension Poiseuille flows.")
+    p = _Parser(prog="suspflow", description="Particle stress development in suspension Poiseuille flows.",
+                epilog="`suspflow COMMAND --help` describes a command; `suspflow check SCENE` validates a scene "
+                       "(cases/ holds examples, cases/quickstart.toml runs in seconds).")
+    p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
 
     s = sub.add_parser("run", help="run every stage a scene names")
@@ -569,6 +609,7 @@ def build_parser():
 
     s = sub.add_parser("check", help="validate a scene without running it")
     s.add_argument("scene", help="scene file (TOML)")
+    s.add_argument("-q", "--quiet", action="store_true", help="the verdict only (no cost estimate)")
     s.set_defaults(func=cmd_check)
 
     s = sub.add_parser("forward", help="suspension balance model of a scene's [sbm] stage")
@@ -617,9 +658,13 @@ def build_parser():
     s.add_argument("--species", help="species to recover, comma-separated (default: all or large,small)")
     s.add_argument("--boundary-stress", help="g(gamma) at y0: a number, a (gamma, g) table, 'data' (the data's "
                    "sigma22, default) or 'closure' (the model's stress on the data's phi)")
-    s.add_argument("--model", help="balance model scene for --boundary-stress closure (default: closure defaults)")
+    s.add_argument("--model-scene", dest="model", metavar="SCENE",
+                   help="balance model scene (e.g. calibrate's FIT.toml) whose closure parameters --boundary-stress "
+                        "closure uses (default: closure defaults)")
+    _alias(s, "--model-scene", "--model")
     s.add_argument("--reference", help="profiles (.h5) to judge the recovered stress against (e.g. a truth file)")
     add_flags(s, GNNSettings, spec(GNNSettings), FLAGS, sep={"quadrature": "x"})
+    _alias(s, FLAGS["width0"], "--width")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_recover)
 
@@ -629,15 +674,20 @@ def build_parser():
     s.add_argument("--from", dest="source", choices=("phi", "sigma22"), required=True, help="Eq. 22 from phi, or Eq. 11 from sigma22")
     from .stages import flux as flux_stage
 
-    add_key_flags(s, flux_stage.SCHEMA, flux_stage.FLAG_KEYS)
+    add_key_flags(s, flux_stage.SCHEMA, flux_stage.FLAG_KEYS, {"width0": "--first-basis-width"})
+    _alias(s, "--first-basis-width", "--width0")
     s.add_argument("--asymmetric", action="store_true", help="the flow is not symmetric: no centreplane anchor")
     s.add_argument("--bulk-velocity", default="auto",
                    help="U_z(gamma): a number, a (gamma, U_z) table, 'data' (the data's series), 'closure', or "
                         "'auto' (data if present, else closure)")
     s.add_argument("--flow-rate", help="measured flow rate int u_z dy (number, table or 'data') for the closure U_z")
-    s.add_argument("--model", help="balance model scene for 'closure' inputs (default: closure defaults)")
+    s.add_argument("--model-scene", dest="model", metavar="SCENE",
+                   help="balance model scene whose closure the 'closure' inputs use (default: closure defaults)")
+    _alias(s, "--model-scene", "--model")
     s.add_argument("--prior", help="model scene used as prior for phi and d phi/d gamma (model-regularised route)")
-    s.add_argument("--H-y", dest="H_y", type=float, help="channel gap (default: the data's attribute)")
+    s.add_argument("--h-y", dest="H_y", type=float, metavar="H_Y",
+                   help="channel gap H_y (default: the data's attribute)")
+    _alias(s, "--h-y", "--H-y")
     s.add_argument("--species", help="species, comma-separated (default: all or large,small)")
     s.add_argument("--replace", action="store_true", help="overwrite an existing flux field")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -650,8 +700,11 @@ def build_parser():
     from .stages import calibrate as calibrate_stage
 
     s.add_argument("--scene", help="scene whose [sbm] gives start values and fixed parameters")
-    s.add_argument("--phi-B", dest="phi_B", type=float, help="bulk volume fraction (default: the data's attribute)")
-    add_key_flags(s, calibrate_stage.SCHEMA, calibrate_stage.FLAG_KEYS)
+    s.add_argument("--phi-b", dest="phi_B", type=float, metavar="PHI_B",
+                   help="bulk volume fraction phi_B (default: the data's attribute)")
+    _alias(s, "--phi-b", "--phi-B")
+    add_key_flags(s, calibrate_stage.SCHEMA, calibrate_stage.FLAG_KEYS, {"model": "--closure"})
+    _alias(s, "--closure", "--model")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_calibrate)
 
@@ -662,7 +715,8 @@ def build_parser():
     s.add_argument("--test", nargs="+", help="profiles held out entirely (generalisation)")
     from inverse.mor_settings import MORSettings
 
-    add_flags(s, MORSettings, [n for n in spec(MORSettings) if n != "residual"])
+    add_flags(s, MORSettings, [n for n in spec(MORSettings) if n != "residual"], {"width": "--hidden-width"})
+    _alias(s, "--hidden-width", "--width")
     s.add_argument("--plain", action="store_true", help="a plain ELU stack instead of the residual form")
     _torch_flags(s)
     s.set_defaults(func=cmd_learn)
@@ -671,20 +725,29 @@ def build_parser():
     s.add_argument("model", help="model file (.pt) from `suspflow learn`")
     s.add_argument("input", help="profiles (.h5) with u_z")
     s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress or notes (this command shows none; its "
+                   "summary stays): accepted like every command's -q")
     s.set_defaults(func=cmd_predict)
 
     s = sub.add_parser("import", help="read a plain table (y, gamma, fields) into profiles")
     s.add_argument("table", help="CSV or whitespace table with a header line")
     s.add_argument("-o", "--output", required=True, help="output profiles (.h5)")
     s.add_argument("--species", default="all", choices=("all", "large", "small"), help="species of a table without a species column")
-    s.add_argument("--H-y", dest="H_y", type=float, help="channel gap, recorded with the data")
-    s.add_argument("--f-D", dest="f_D", type=float, help="driving force, recorded (sigma_w = f_D H_y / 2)")
+    s.add_argument("--h-y", dest="H_y", type=float, metavar="H_Y", help="channel gap H_y, recorded with the data")
+    s.add_argument("--f-d", dest="f_D", type=float, metavar="F_D",
+                   help="driving force f_D, recorded (sigma_w = f_D H_y / 2)")
+    _alias(s, "--h-y", "--H-y")
+    _alias(s, "--f-d", "--f-D")
     s.add_argument("--radius-small", type=float, help="small radius / large radius (bidisperse tables)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress or notes (this command shows none; its "
+                   "summary stays): accepted like every command's -q")
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("export", help="write profiles as CSV or XDMF")
     s.add_argument("input", help="profiles (.h5)")
     s.add_argument("-o", "--output", required=True, help="OUT.csv or OUT.xdmf")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress or notes (this command shows none; its "
+                   "summary stays): accepted like every command's -q")
     s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("plot", help="plot profile fields at several strains")
@@ -701,6 +764,8 @@ def build_parser():
     s.add_argument("--reference", help="second profiles file drawn dashed (each FIELD against its FIELD, or REF of "
                    "FIELD=REF), with an error panel per field")
     s.set_defaults(func=cmd_plot)
+    for name, parser in sub.choices.items():
+        parser.description = DESCRIPTIONS.get(name, parser.description)
     return p
 
 
@@ -784,12 +849,18 @@ class _HeldWarnings:
 
 def main(argv=None):
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:
+        # nothing asked: the help is the answer (exit 0, like --help); no input was bad
+        parser.print_help()
+        return 0
     held = _HeldWarnings()
     try:
         with held:
+            _record_spellings(parser, argv)
             args = parser.parse_args(argv)
             if not getattr(args, "func", None):
-                raise UsageError("suspflow: a command is needed; allowed: " + ", ".join(COMMANDS))
+                raise UsageError("a command is needed; allowed: " + ", ".join(COMMANDS))
             code = args.func(args)
         held.release()
         return code
