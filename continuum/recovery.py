@@ -159,7 +159,7 @@ class RecoveryProblem:
     @classmethod
     def from_profiles(cls, profiles, species=None, window=None, hindrance=None, alpha=_REC.alpha,
                       phi_m=_REC.phi_m, coupling=(_REC.eps_ab, _REC.eps_ba), C=_REC.C, boundary_stress=None,
-                      mu=1.0, phi_field=_REC.phi_field):
+                      mu=1.0, phi_field=_REC.phi_field, packing=(closures.PHI_MONO_C, closures.PACKING_C)):
         """Build the problem from Profiles data (phi and flux per species).
 
         species: None picks ("all",) for monodisperse data and ("large", "small")
@@ -170,6 +170,7 @@ class RecoveryProblem:
         y = y0, a number, or values on the data's strains (ng,) or (ns, ng); None
         takes it from the data's sigma22 at y0. phi_field: the volume fraction that
         sets k ("phi", "phi_smoothed", or "auto": the smoothed one when present).
+        packing: (phi_mono_c, c) of the Eq. 18 packing in the Shauly hindrance.
         """
         if species is None:
             species = ("large", "small") if profiles.bidisperse() else ("all",)
@@ -209,7 +210,8 @@ class RecoveryProblem:
             out = []
             for s in species:
                 if hindrance.startswith("shauly"):
-                    f = closures.hindrance(hindrance, phis[s], phi_L=phis["large"], phi_S=phis["small"], lam=lam)
+                    f = closures.hindrance_shauly(phis[s], phis["large"], phis["small"], lam,
+                                                  hindrance == "shauly-total", *packing)
                 else:
                     f = closures.hindrance(hindrance, phis[s], alpha=alpha, phi_m=phi_m)
                 out.append(closures.mobility_prefactor(radii[s], mu) * f)

@@ -586,9 +586,14 @@ def build_parser():
     s.add_argument("--species", help="species to recover, comma-separated (default: all or large,small)")
     s.add_argument("--boundary-stress", help="g(gamma) at y0: a number, a (gamma, g) table, 'data' (the data's "
                    "sigma22, default) or 'closure' (the model's stress on the data's phi)")
-    s.add_argument("--model", help="balance model scene for --boundary-stress closure (default: closure defaults)")
+    s.add_argument("--model", help="balance model scene (e.g. from `suspflow calibrate`): its hindrance, alpha, "
+                   "phi_m and coupling for the recovery (a flag overrides one) and its stress for --boundary-stress "
+                   "closure (default: closure defaults)")
     s.add_argument("--reference", help="profiles (.h5) to judge the recovered stress against (e.g. a truth file)")
     add_flags(s, GNNSettings, spec(GNNSettings), FLAGS, sep={"quadrature": "x"})
+    from .stages.recover import CLOSURE_FLAGS
+
+    s.set_defaults(**dict.fromkeys(CLOSURE_FLAGS))  # not given: the --model's value, else the default
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_recover)
 
@@ -604,7 +609,9 @@ def build_parser():
                    help="U_z(gamma): a number, a (gamma, U_z) table, 'data' (the data's series), 'closure', or "
                         "'auto' (data if present, else closure)")
     s.add_argument("--flow-rate", help="measured flow rate int u_z dy (number, table or 'data') for the closure U_z")
-    s.add_argument("--model", help="balance model scene for 'closure' inputs (default: closure defaults)")
+    s.add_argument("--model", help="balance model scene for 'closure' inputs and, --from sigma22, the hindrance "
+                   "(its hindrance, alpha, phi_m unless --hindrance/--alpha are given; default: closure defaults)")
+    s.set_defaults(**dict.fromkeys(flux_stage.CLOSURE_KEYS))  # not given: the --model's value, else the default
     s.add_argument("--prior", help="model scene used as prior for phi and d phi/d gamma (model-regularised route)")
     s.add_argument("--H-y", dest="H_y", type=float, help="channel gap (default: the data's attribute)")
     s.add_argument("--species", help="species, comma-separated (default: all or large,small)")

@@ -22,7 +22,7 @@ from continuum.momentum import FILLS
 from continuum.profiles import Profiles
 from continuum.smoothing import CRITERIA, NoiseModel
 
-from .. import phi_route
+from .. import named_model, phi_route
 from ..schema import Key
 
 SCHEMA = {
@@ -49,8 +49,9 @@ SCHEMA = {
     "flow_rate": Key(float, default=None, lo=0, lo_open=True, words=("data",), path=True,
                      doc="measured flow rate int u_z dy for the closure U_z (default: pressure-driven, f_D)"),
     "fill": Key(str, default="conserve", choices=FILLS, doc="phi in strips the data miss, for the closure U_z"),
-    "model": Key(str, default="", doc="balance model scene for 'closure' inputs; 'calibrated': the [calibrate] "
-                                      "stage's; empty: the data's system with closure defaults"),
+    "model": Key(str, default="", doc="balance model scene for 'closure' inputs and Eq. 11's hindrance (its "
+                                      "hindrance, alpha, phi_m unless the keys are given); 'calibrated': the "
+                                      "[calibrate] stage's; empty: the data's system with closure defaults"),
     "prior": Key(str, default="none", doc="model-regularised route: 'calibrated' or a model scene as prior "
                                           "for phi and its strain derivative; 'none' (data-driven)"),
     "max_bases": Key(int, default=6, lo=1, hi=10, doc="gnn: most bases of phi^GNN (stops at the noise level)"),
@@ -64,6 +65,8 @@ SCHEMA = {
     "alpha": Key(float, default=closures.ALPHA, lo=0, lo_open=True, doc="Eq. 11 hindrance exponent"),
 }
 
+#: Eq. 11 closure keys a named model supplies unless given (None: not given).
+CLOSURE_KEYS = ("hindrance", "alpha")
 #: Keys that are also ``suspflow flux`` flags (generated from these keys: one default, one bound).
 FLAG_KEYS = ("smoother", "anchor", "symmetrize", "selection", "lam", "strain_variable", "strain_scale", "noise",
              "noise_correlation", "fill", "max_bases", "width0", "epochs", "seed", "method", "degree", "hindrance",
@@ -98,13 +101,39 @@ def validate(scene):
         raise scene.error("flux", "smoother", f["smoother"], "the default (Eq. 11 uses 'method')")
 
 
-def _model(opts, prof, calibrated=None, key="model"):
+def _model_path(opts, calibrated=None, base_path=".", key="model"):
     v = opts.get(key) or ""
     if v in ("", "none"):
         return None
-    if v == "calibrated":
-        return phi_route.params_from_scene(calibrated)
-    return phi_route.model_params(prof, v)
+    return calibrated if v == "calibrated" else str(phi_route.resolve_path(base_path, v))
+
+
+def _model(opts, prof, calibrated=None, key="model", base_path="."):
+    path = _model_path(opts, calibrated, base_path, key)
+    if path is None:
+        return None
+    if opts.get(key) == "calibrated":
+        return phi_route.params_from_scene(path)
+    return phi_route.model_params(prof, path)
+
+
+def closure_parameters(prof, opts, calibrated=None, base_path=".", word="flag"):
+    """(values, sources) of Eq. 11's hindrance: the named model's (hindrance, alpha, phi_m, the Eq. 18
+    packing) unless the hindrance or alpha key is given (not None), else the defaults."""
+    from continuum.sbm import SBMParams
+
+    model = _model(opts, prof, calibrated, base_path=base_path)
+    if model is not None:
+        values, sources = named_model.model_values(model, _model_path(opts, calibrated, base_path),
+                                                   named_model.RECOVERY_KEYS)
+    else:
+        d = SBMParams(kind="bidisperse" if prof.bidisperse() else "monodisperse")
+        values = {k: getattr(d, k) for k in named_model.RECOVERY_KEYS}
+        values["alpha"] = SCHEMA["alpha"].default
+        if not prof.bidisperse():
+            values["hindrance"] = SCHEMA["hindrance"].default
+        sources = {k: "default" for k in values}
+    return named_model.resolve(values, sources, {k: opts.get(k) for k in CLOSURE_KEYS}, word)
 
 
 def model_prediction(params, prof, species):
@@ -117,8 +146,11 @@ def model_prediction(params, prof, species):
     return {s: (pred.field("phi", s), pred.field("flux", s)) for s in species}, pred
 
 
-def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
-    """Flux for every species of ``prof`` by the [flux] options; returns (Profiles, summary lines)."""
+def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", word="flag"):
+    """Flux for every species of ``prof`` by the [flux] options; returns (Profiles, summary lines).
+
+    A named model (opts["model"]) supplies the closure inputs and Eq. 11's hindrance, alpha and
+    phi_m; a hindrance or alpha that is not None overrides it (named ``word``: "flag" or "key")."""
     species = list(opts.get("species") or (["large", "small"] if prof.bidisperse() else ["all"]))
     for sp in species:
         if sp not in prof.species:
@@ -129,8 +161,9 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
     t0 = time.perf_counter()
     lines = []
     if opts.get("source", "phi") == "sigma22":
-        return _from_stress(prof, opts, species, float(H))
-    model = _model(opts, prof, calibrated)
+        return _from_stress(prof, opts, species, closure_parameters(prof, opts, calibrated, base_path, word))
+    model = _model(opts, prof, calibrated, base_path=base_path)
+    model_path = _model_path(opts, calibrated, base_path)
     phis = None
     spec = opts.get("bulk_velocity", "auto")
     if spec == "auto":
@@ -141,7 +174,7 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
     if isinstance(flow, str) and flow != "data":
         flow = str(phi_route.resolve_path(base_path, flow))
     prior_fields = None
-    prior_params = _model(opts, prof, calibrated, key="prior")
+    prior_params = _model(opts, prof, calibrated, key="prior", base_path=base_path)
     if prior_params is not None:
         prior_fields, _ = model_prediction(prior_params, prof, species)
     noise = None
@@ -163,6 +196,17 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
                                       symmetric=opts.get("symmetric", True), phis=phis)
     lines.append(f"bulk velocity U_z: {note}; {U[0]:.4g} at gamma = {prof.gamma[0]:g} ... "
                  f"{U[-1]:.4g} at {prof.gamma[-1]:g}")
+    used = None
+    if spec == "closure":
+        p = model or phi_route.params_from_profiles(prof)
+        sv, ss = named_model.model_values(p, model_path, named_model.STRESS_KEYS)
+        if model is None:
+            ss = {k: "default" for k in ss}
+        used = named_model.provenance(sv, ss, p.bidisperse, named_model.STRESS_KEYS)
+        lines.append(named_model.summary(sv, ss, p.bidisperse, named_model.STRESS_KEYS, "U_z closure")
+                     + (f" [model {model_path}]" if model_path else ""))
+    elif model_path:
+        lines.append(f"model {model_path}: not used (U_z from {note}; no closure input)")
     results = {}
     for sp, r in unit.items():
         base_flux = 0.0 if prior_fields is None else prior_fields[sp][1]
@@ -172,7 +216,10 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
     for sp, r in results.items():
         out = out.with_fields(sp, {"flux": r.flux, "phi_smoothed": r.phi})
     info = {sp: r.info for sp, r in results.items()}
-    out.attrs["flux_source"] = json.dumps({"equation": "Eq. 22 (phi only)", "species": info}, default=float)
+    src = {"equation": "Eq. 22 (phi only)", "species": info, "model": model_path}
+    if used is not None:
+        src["closure_parameters"] = used
+    out.attrs["flux_source"] = json.dumps(src, default=float)
     out.attrs["bulk_velocity"] = [float(u) for u in U]
     for sp, r in results.items():
         i = r.info
@@ -208,33 +255,45 @@ def _one(prof, sp, U, opts, common, noise, selection, prior_fields, progress):
                          selection=selection, noise=noise, prior=prior, **common)
 
 
-def _from_stress(prof, opts, species, H):
+def _from_stress(prof, opts, species, closure):
+    """Eq. 11 per species with the hindrance of ``closure`` = (values, sources)."""
     from continuum.derivatives import flux_from_stress
 
+    values, sources = closure
     new = {}
+    bi = prof.bidisperse() and all(sp in ("large", "small") for sp in species)
+    if not bi and values["hindrance"].startswith("shauly"):
+        raise FluxError(f"hindrance {values['hindrance']} ({sources['hindrance']}) needs the species large and "
+                        "small; allowed for one species: richardson-zaki or miller-morris")
     for sp in species:
         phi = prof.field("phi", sp)
-        if prof.bidisperse() and sp in ("large", "small"):
+        if bi and values["hindrance"].startswith("shauly"):
             lam = prof.radius("small") / prof.radius("large")
-            f = closures.hindrance("shauly", phi, phi_L=prof.field("phi", "large"),
-                                   phi_S=prof.field("phi", "small"), lam=lam)
+            f = closures.hindrance_shauly(phi, prof.field("phi", "large"), prof.field("phi", "small"), lam,
+                                          values["hindrance"] == "shauly-total", values["phi_mono_c"],
+                                          values["packing_c"])
         else:
-            f = closures.hindrance(opts.get("hindrance", "richardson-zaki"), phi, alpha=opts.get("alpha", closures.ALPHA))
+            f = closures.hindrance(values["hindrance"], phi, alpha=values["alpha"], phi_m=values["phi_m"])
         k = closures.mobility_prefactor(prof.radius(sp)) * f
         new[sp] = flux_from_stress(prof.y, prof.field("sigma22", sp), k, method=opts.get("method", "fe"),
                                    degree=opts.get("degree", 20))
     out = prof
     for sp, j in new.items():
         out = out.with_fields(sp, {"flux": j})
-    out.attrs["flux_source"] = f"sigma22 ({opts.get('method', 'fe')}, Eq. 11)"
-    return out, [f"flux from sigma22 (Eq. 11, {opts.get('method', 'fe')}) for species {', '.join(species)}"]
+    used = named_model.provenance(values, sources, bi)
+    out.attrs["flux_source"] = json.dumps({"equation": f"sigma22 ({opts.get('method', 'fe')}, Eq. 11)",
+                                           "model": opts.get("model") or None, "closure_parameters": used},
+                                          default=float)
+    return out, [f"flux from sigma22 (Eq. 11, {opts.get('method', 'fe')}) for species {', '.join(species)}",
+                 named_model.summary(values, sources, bi, label="hindrance")]
 
 
 def run(scene, out, progress=True, input_path=None, calibrated=None):
     f = dict(scene["flux"])
+    f.update(named_model.unset_defaults(scene, "flux", CLOSURE_KEYS))
     src = phi_route.resolve_path(scene.path, f["input"]) if f["input"] else input_path
     prof = Profiles.load(src)
-    res, lines = flux_profiles(prof, f, progress, calibrated=calibrated, base_path=scene.path)
+    res, lines = flux_profiles(prof, f, progress, calibrated=calibrated, base_path=scene.path, word="key")
     res.attrs["scene"] = scene.text
     out = Path(out)
     res.save(out)

@@ -19,7 +19,7 @@ from continuum.settings import spec
 from inverse.gnn_settings import GNNSettings
 from inverse.quadrature import VALIDATION_SHAPE
 
-from .. import phi_route
+from .. import named_model, phi_route
 from ..params import keys
 from ..schema import Key
 
@@ -28,6 +28,8 @@ FE_FIELDS = tuple(spec(RecoverySettings))
 GNN_FIELDS = tuple(spec(GNNSettings))
 #: Scene spellings of settings fields that differ in the command line (flags) only.
 FLAGS = {"n_bases": "--bases", "width0": "--width", "C": "-C"}
+#: Closure keys a named model supplies unless given (None: not given).
+CLOSURE_FLAGS = ("hindrance", "alpha", "phi_m", "eps_ab", "eps_ba")
 HINDRANCE_AUTO = dict(default="auto", choices=("auto",) + closures.HINDRANCES,
                       doc="hindrance function f(phi) of the flux; auto: richardson-zaki (mono), shauly (bi)")
 
@@ -38,8 +40,10 @@ SCHEMA = {
     "boundary_stress": Key(float, default=None, words=("data", "closure"), path=True,
                            doc="g(gamma) at y0: default the data's sigma22 ('data'); 'closure': the model's "
                                "Sigma_22 at y0 on the data's phi; a number; or a (gamma, g) table"),
-    "model": Key(str, default="", doc="balance model scene for boundary_stress = 'closure'; 'calibrated': the "
-                                      "[calibrate] stage's; empty: the data's system with closure defaults"),
+    "model": Key(str, default="", doc="balance model scene whose closure parameters (hindrance, alpha, phi_m, "
+                                      "eps; a key given here overrides one) the recovery uses and whose stress "
+                                      "gives boundary_stress = 'closure'; 'calibrated': the [calibrate] stage's; "
+                                      "empty: closure defaults"),
     "reference": Key(str, default="", doc="profiles to judge the recovery against ('truth': the [data] stage's "
                                           "noise-free truth; empty: the data's own sigma22 when present)"),
     **keys(GNNSettings),
@@ -136,38 +140,75 @@ def validate(scene):
     check_recovery_memory(r, 2 if scene.bidisperse else 1, fail)
 
 
-def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=None, base_path="."):
+def closure_parameters(profiles, opts, species, calibrated=None, base_path=".", word="flag"):
+    """(values, sources, model SBMParams or None, model path or None) of the recovery's closure
+    parameters (named_model.RECOVERY_KEYS): the named model's (opts["model"]: a scene file, or
+    "calibrated" for the ``calibrated`` scene), overridden by the CLOSURE_FLAGS in ``opts`` that are
+    not None (source ``word``), else the defaults."""
+    m = opts.get("model") or ""
+    model = path = None
+    if m:
+        path = calibrated if m == "calibrated" else str(phi_route.resolve_path(base_path, m))
+        model = (phi_route.params_from_scene(path) if m == "calibrated" else phi_route.model_params(profiles, path))
+        values, sources = named_model.model_values(model, path, named_model.RECOVERY_KEYS)
+    else:
+        values = {"hindrance": None, "alpha": _D.alpha, "phi_m": _D.phi_m, "eps_ab": _D.eps_ab,
+                  "eps_ba": _D.eps_ba, "phi_mono_c": closures.PHI_MONO_C, "packing_c": closures.PACKING_C}
+        sources = {k: "default" for k in values}
+    values, sources = named_model.resolve(values, sources, {k: opts.get(k) for k in CLOSURE_FLAGS}, word)
+    if values["hindrance"] is None:
+        values["hindrance"] = "shauly" if len(species) == 2 else "richardson-zaki"
+    return values, sources, model, path
+
+
+def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=None, base_path=".", word="flag"):
     """Recover sigma22 on ``profiles``; returns (output Profiles, report dict, solution).
 
-    opts: the [recover] keys (SCHEMA) plus optional "species". calibrated: the path of a
-    calibrated model scene (for model = "calibrated"); reference: Profiles to judge the
-    recovered stress against (else the data's own sigma22).
+    opts: the [recover] keys (SCHEMA) plus optional "species"; a closure key (CLOSURE_FLAGS)
+    that is None or absent comes from the named model (opts["model"]) or the default.
+    calibrated: the path of a calibrated model scene (for model = "calibrated"); reference:
+    Profiles to judge the recovered stress against (else the data's own sigma22). word: how
+    the report names a given closure key ("flag" or "key").
     """
     species = opts.get("species")
-    hindrance = None if opts.get("hindrance", "auto") == "auto" else opts["hindrance"]
     window = opts.get("window")
     sp_list = tuple(species or (("large", "small") if profiles.bidisperse() else ("all",)))
+    values, sources, model, model_path = closure_parameters(profiles, opts, sp_list, calibrated, base_path, word)
     bs = opts.get("boundary_stress")
     bs_note = "the data's sigma22 at y0" if bs is None else None
+    stress_params = None
     if isinstance(bs, str):
         y0 = (window or default_window(profiles))[0]
-        model = None
         if bs == "closure":
-            m = opts.get("model") or ""
-            model = (phi_route.params_from_scene(calibrated) if m == "calibrated"
-                     else phi_route.model_params(profiles, str(phi_route.resolve_path(base_path, m)) if m else None))
+            from dataclasses import replace
+
+            stress_params = replace(model or phi_route.params_from_profiles(profiles),
+                                    **named_model.overrides({k: opts.get(k) for k in CLOSURE_FLAGS}))
         spec = bs if bs in ("data", "closure") else str(phi_route.resolve_path(base_path, bs))
-        bs, bs_note = phi_route.boundary_stress(profiles, spec, y0, sp_list, params=model)
+        bs, bs_note = phi_route.boundary_stress(profiles, spec, y0, sp_list, params=stress_params)
     elif bs is not None:
         bs_note = f"g = {bs:g}"
     problem = RecoveryProblem.from_profiles(
-        profiles, species=species, window=window, hindrance=hindrance,
-        alpha=opts.get("alpha", _D.alpha), phi_m=opts.get("phi_m", _D.phi_m),
-        coupling=(opts.get("eps_ab", _D.eps_ab), opts.get("eps_ba", _D.eps_ba)), C=opts.get("C", _D.C),
+        profiles, species=species, window=window, hindrance=values["hindrance"],
+        alpha=values["alpha"], phi_m=values["phi_m"], coupling=(values["eps_ab"], values["eps_ba"]),
+        packing=(values["phi_mono_c"], values["packing_c"]), C=opts.get("C", _D.C),
         boundary_stress=bs, phi_field=opts.get("phi_field", _D.phi_field))
+    bi = len(problem.species) == 2
     report = {"method": opts.get("method", "fe"), "species": list(problem.species),
               "window": list(problem.window), "hindrance": problem.meta["hindrance"],
-              "boundary_stress": bs_note, "phi_field": problem.meta["phi_field"]}
+              "boundary_stress": bs_note, "phi_field": problem.meta["phi_field"],
+              "model": str(model_path) if model_path else None,
+              "closure_parameters": named_model.provenance(values, sources, bi),
+              "closure_summary": named_model.summary(values, sources, bi)}
+    if stress_params is not None:
+        sv, ss = named_model.model_values(stress_params, model_path if model is not None else None,
+                                          named_model.STRESS_KEYS)
+        if model is None:
+            ss = {k: "default" for k in ss}
+        ss.update({k: word for k in named_model.overrides({k: opts.get(k) for k in CLOSURE_FLAGS}) if k in ss})
+        report["boundary_stress_parameters"] = named_model.provenance(sv, ss, bi, named_model.STRESS_KEYS)
+        report["boundary_stress_summary"] = named_model.summary(sv, ss, bi, named_model.STRESS_KEYS,
+                                                                "boundary stress closure")
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -311,6 +352,10 @@ def report_lines(report):
              f"gamma in [{report['window'][2]:g}, {report['window'][3]:g}]  hindrance: {report['hindrance']}"]
     if report.get("boundary_stress"):
         lines.append(f"boundary stress: {report['boundary_stress']}; k from {report.get('phi_field', 'phi')}")
+    if report.get("closure_summary"):
+        lines.append(report["closure_summary"] + (f" [model {report['model']}]" if report.get("model") else ""))
+    if report.get("boundary_stress_summary"):
+        lines.append(report["boundary_stress_summary"])
     if report.get("judged_against") == "reference":
         lines.append("errors against the reference (truth) file")
     for key, val in report.items():
@@ -355,6 +400,7 @@ def compare_lines(res, report, sol, o_report, o_sol):
 def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None):
     """Run the [recover] stage; ``out`` is the output .h5 path. Returns summary lines."""
     r = dict(scene["recover"])
+    r.update(named_model.unset_defaults(scene, "recover", CLOSURE_FLAGS))
     src = r["input"] or input_path
     if r["input"] and not Path(src).is_file():
         src = scene.path.parent / r["input"]
@@ -364,7 +410,7 @@ def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None)
         reference = Profiles.load(truth)
     elif r["reference"]:
         reference = Profiles.load(phi_route.resolve_path(scene.path, r["reference"]))
-    kw = dict(calibrated=calibrated, reference=reference, base_path=scene.path)
+    kw = dict(calibrated=calibrated, reference=reference, base_path=scene.path, word="key")
     res, report, sol = recover_profiles(profiles, r, progress, **kw)
     out = Path(out)
     res.save(out)

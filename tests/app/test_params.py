@@ -91,10 +91,13 @@ def _flag_defaults(argv):
 
 
 def test_command_line_defaults_and_help_are_the_dataclasses():
+    from suspflow.stages.recover import CLOSURE_FLAGS
+
     rec = _flag_defaults(["recover", "in.h5", "-o", "out.h5"])
     for cls in (RecoverySettings, GNNSettings):
         for name, md in spec(cls).items():
-            want = "auto" if name == "hindrance" else md["default"]
+            # closure flags not given are None: the --model's value, else the dataclass's (shown in the help)
+            want = None if name in CLOSURE_FLAGS else md["default"]
             assert _same(rec[name], want), (name, rec[name], want)
     mor = _flag_defaults(["learn", "mor", "a.h5", "-o", "m.pt"])
     for name, md in spec(MORSettings).items():
@@ -127,7 +130,7 @@ def test_flux_and_calibrate_flags_are_their_stage_keys():
 
     got = _flag_defaults(["flux", "in.h5", "-o", "out.h5", "--from", "phi"])
     for k in flux.FLAG_KEYS:
-        assert _same(got[k], flux.SCHEMA[k].default), k
+        assert _same(got[k], None if k in flux.CLOSURE_KEYS else flux.SCHEMA[k].default), k
     got = _flag_defaults(["calibrate", "in.h5", "-o", "out.toml", "--fit", "alpha"])
     for k in calibrate.FLAG_KEYS:
         assert _same(got[k], calibrate.SCHEMA[k].default), k
