@@ -21,8 +21,12 @@ fractions (phi_m, phi_B, eps) linearly with bounds.
 
 Report: the fitted values with standard errors from the Gauss-Newton covariance
 s^2 (J^T J)^-1 of the whitened residuals, s^2 = max(1, reduced chi^2) (the noise model's
-variance, inflated when the model fits worse than the noise; so noise-free data report
-what the declared noise level would leave undetermined), the parameter correlation matrix, and a
+variance, inflated when the model fits worse than the noise: the usual scaling by the reduced
+chi^2, which treats the misfit as if it were noise; so noise-free data report what the declared
+noise level would leave undetermined). A reduced chi^2 above MISFIT (2) is reported as a misfit:
+the model does not describe the data to their noise, the error bars then include the misfit
+(scaled by sqrt(chi^2_red)) and the noise-only ones are given beside them. Then the parameter
+correlation matrix, and a
 warning for every pair whose correlation exceeds ``degenerate`` in magnitude (the data
 determine only a combination: phi alone pins the migration rate, ~ K_n f(phi), but not
 alpha and K_n apart) and for every parameter whose standard error exceeds half its value.
@@ -49,6 +53,8 @@ LINEAR = {"phi_m": (0.05, 0.95), "phi_mono_c": (0.05, 0.95), "phi_B": (1e-3, 0.9
           "eps_ab": (0.0, 1.0), "eps_ba": (0.0, 1.0)}
 FIELDS = ("phi", "flux", "sigma22")
 DEGENERATE = 0.99
+#: Reduced chi^2 above which the model is reported to misfit the data (residuals beyond the noise).
+MISFIT = 2.0
 
 
 class CalibrationError(ValueError):
@@ -73,6 +79,37 @@ class CalibrationResult:
     warnings: list = field(default_factory=list)
     noise: dict = field(default_factory=dict)
     message: str = ""
+    std_errors_noise: np.ndarray | None = None   # from the noise model alone (not scaled by the misfit)
+    noise_rms: dict = field(default_factory=dict)
+
+    @property
+    def error_scale(self):
+        """Factor sqrt(max(1, reduced chi^2)) of the standard errors over the noise-only ones."""
+        return float(np.sqrt(max(self.chi2_reduced, 1.0)))
+
+    @property
+    def misfit(self):
+        """The model misfits the data: reduced chi^2 above MISFIT."""
+        return bool(self.chi2_reduced > MISFIT)
+
+    def error_note(self):
+        """How the standard errors were made (one line)."""
+        if self.chi2_reduced <= 1.0:
+            return "standard errors from the noise model (reduced chi^2 <= 1)"
+        return (f"standard errors scaled by sqrt(reduced chi^2) = {self.error_scale:.3g} (the usual practice: "
+                "the misfit counted as noise)")
+
+    def misfit_note(self):
+        """The misfit warning, or None when the model fits to the noise."""
+        if not self.misfit:
+            return None
+        res = "; ".join(f"{k} rms residual {self.rmse[k]:.3g} against noise {self.noise_rms[k]:.3g}"
+                        for k in self.rmse if k in self.noise_rms)
+        noise_only = ", ".join(f"{n} +- {e:.3g}" for n, e in zip(self.names, self.std_errors_noise))
+        return (f"the model misfits these data: reduced chi^2 {self.chi2_reduced:.3g} > {MISFIT:g} (threshold)"
+                + (f" ({res})" if res else "") + f"; the error bars include the misfit (x {self.error_scale:.3g}; "
+                f"from the noise alone: {noise_only}) and describe the spread of a model that does not fit, "
+                "not the uncertainty of a model that does")
 
     def lines(self):
         out = [f"calibrated {', '.join(self.names)} ({self.params.closure}, {self.params.kind}) on {self.n_data} "
@@ -81,11 +118,15 @@ class CalibrationResult:
             out.append(f"  {n} = {v:.6g} +- {e:.3g} (start {self.start[n]:.6g})")
         for key, v in self.rmse.items():
             out.append(f"  rmse {key}: {v:.3g}")
-        out.append(f"  reduced chi^2 {self.chi2_reduced:.3g} (1 when the noise model is right)")
+        fits = f"above {MISFIT:g}: the model misfits" if self.misfit else f"at most {MISFIT:g}: fits to the noise"
+        out.append(f"  reduced chi^2 {self.chi2_reduced:.3g} ({fits}; 1 when the noise model is right)")
+        out.append(f"  {self.error_note()}")
         if len(self.names) > 1:
             out.append("  correlation: " + "; ".join(
                 f"{a}-{b} {self.correlation[i, j]:+.3f}" for i, a in enumerate(self.names)
                 for j, b in enumerate(self.names) if j > i))
+        if self.misfit:
+            out.append(f"warning: {self.misfit_note()}")
         out += [f"warning: {w}" for w in self.warnings]
         return out
 
@@ -305,10 +346,11 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
     chi2 = float(r @ r) / dof
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
     inv = np.where(sv > sv[0] * 1e-13, 1.0 / np.where(sv > 0, sv, 1.0) ** 2, 0.0)
-    cov_x = (Vt.T * inv) @ Vt * max(chi2, 1.0)  # the noise model's variance; inflated if the fit is worse
     dtheta = np.array([t if k == "log" else 1.0 for t, (k, _) in zip(theta, scale)])
-    cov = cov_x * np.outer(dtheta, dtheta)
+    cov_noise = (Vt.T * inv) @ Vt * np.outer(dtheta, dtheta)   # the noise model's variance alone
+    cov = cov_noise * max(chi2, 1.0)                            # inflated when the fit is worse than the noise
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    std_noise = np.sqrt(np.clip(np.diag(cov_noise), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
     corr = np.where(np.isfinite(corr), corr, 0.0)
@@ -328,4 +370,5 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
     return CalibrationResult(
         names, theta, std, corr, model.params(theta), dict(zip(names, theta0)), rmse, chi2, n_data,
         int(sol.nfev), int(sol.njev or 0), model.solves, time.perf_counter() - t0, warnings_,
-        {f"{k[1]}/{k[0]}": v[0].describe() for k, v in white.items()}, str(sol.message))
+        {f"{k[1]}/{k[0]}": v[0].describe() for k, v in white.items()}, str(sol.message), std_noise,
+        {f"{k[1]}/{k[0]}": float(v[0].rms) for k, v in white.items()})

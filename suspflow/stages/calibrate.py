@@ -1,9 +1,9 @@
 """[calibrate] stage: fit the balance model's closure parameters to the data (inverse.calibration).
 
 Used by ``suspflow run`` and ``suspflow calibrate``. Writes a scene (TOML) whose [sbm]
-section holds the fitted parameters, with the fit's report (values, standard errors,
-correlations, warnings for parameters the data cannot tell apart) in its comments, and
-a text report beside it.
+section holds the fitted parameters (each with its standard error), with the fit's report
+(values, standard errors and how they were scaled, correlations, warnings for parameters the
+data cannot tell apart and for a model that misfits the data) in its comments.
 """
 
 from __future__ import annotations
@@ -117,13 +117,19 @@ def fitted_scene_text(result, data_name, command, strain):
     p = result.params
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
     lines = [f"# Calibrated balance model ({stamp}): {command}", f"# data: {data_name}"]
+    from inverse.calibration import MISFIT
+
+    if result.misfit:
+        lines.append(f"# MISFIT: reduced chi^2 {result.chi2_reduced:.3g} > {MISFIT:g}: this model does not describe "
+                     "the data to their noise (see the warning below)")
     lines += [f"# {ln}" for ln in result.lines()]
     lines += ["", "[channel]", f"H_y = {fmt(float(p.H_y))}", f"f_D = {fmt(float(p.f_D))}", "",
               "[suspension]", f"kind = {fmt(p.kind)}", f"phi_B = {fmt(float(p.phi_B))}"]
     if p.bidisperse:
         lines += [f"lambda = {fmt(float(p.lam))}", f"beta = {fmt(float(p.beta))}"]
     lines += ["", "[sbm]"]
-    fitted = set(result.names)
+    errors = dict(zip(result.names, result.std_errors))
+    scaled = " (includes the misfit)" if result.misfit else ""
     for key in SBM_KEYS:
         if not p.bidisperse and key in ("phi_mono_c", "packing_c", "eps_ab", "eps_ba"):
             continue
@@ -134,7 +140,7 @@ def fitted_scene_text(result, data_name, command, strain):
             v = float(v)
             if not math.isfinite(v):
                 continue
-        note = "  # fitted" if key in fitted else ""
+        note = f"  # fitted, +- {errors[key]:.3g}{scaled}" if key in errors else ""
         lines.append(f"{key} = {fmt(v)}{note}")
     lines.append(f"strain = {fmt(float(strain))}")
     return "\n".join(lines) + "\n"

@@ -132,3 +132,21 @@ def test_scene_model_key_and_an_overriding_key(calibrated, tmp_path, capsys):
     rec5 = Profiles.load(tmp_path / "s5" / "recover.h5").attrs["recovery"]
     assert rec5["closure_parameters"]["alpha"] == {"value": 5.0, "from": "key"}
     assert rec5["boundary_stress_parameters"]["K_n"]["from"] == "model"
+
+
+def test_calibrate_says_when_the_model_misfits(tmp_path, capsys):
+    """Boyer data, Morris-Boulay fit: the printed result and the written model say misfit, and the
+    error bars in the model file are marked as including it."""
+    truth = sbm_measurement(SBMParams(closure="boyer", H_y=40.0, f_D=0.0288, phi_B=0.4), shape=(40, 24),
+                            window=(5.0, 35.0, 1.0, 200.0), tol=1e-6, n_y=64)
+    noisy_measurement(truth, ("phi",), 0.003, 0.0, seed=3).save(tmp_path / "boyer.h5")
+    code, out, err = run_cli(["calibrate", tmp_path / "boyer.h5", "--fit", "K_n,xi", "--noise", 0.003, "-o",
+                              tmp_path / "fit.toml", "-q", "--n-y", 64], capsys)
+    assert code == 0, err
+    assert "warning: the model misfits these data: reduced chi^2" in out
+    assert "standard errors scaled by sqrt(reduced chi^2)" in out
+    text = (tmp_path / "fit.toml").read_text()
+    assert "# MISFIT: reduced chi^2" in text and "# warning: the model misfits these data" in text
+    sbm = [ln for ln in text.splitlines() if ln.startswith(("K_n =", "xi ="))]
+    assert len(sbm) == 2 and all("# fitted, +- " in ln and "(includes the misfit)" in ln for ln in sbm)
+    assert tomllib.loads(text)["sbm"]["closure"] == "morris-boulay"  # still a scene that loads

@@ -177,3 +177,37 @@ def test_stress_data_enter_the_fit_where_present(sbm_truth):
     res = calibrate(data, ["K_n"], SBMParams(K_n=0.6), fields=("phi", "sigma22"), noise=noise, window=WINDOW)
     assert abs(res.values[0] / 0.75 - 1) < 0.01
     assert set(res.rmse) == {"all/phi", "all/sigma22"}
+
+
+SYSTEM = dict(H_y=40.0, f_D=0.0288, phi_B=0.4)
+
+
+def _measured(params, rms, seed):
+    from continuum.synthetic import noisy_measurement, sbm_measurement
+
+    truth = sbm_measurement(params, shape=(40, 24), window=(5.0, 35.0, 1.0, 200.0), tol=1e-6, n_y=64)
+    return noisy_measurement(truth, ("phi",), rms, 0.0, seed=seed)
+
+
+def test_misfit_is_reported_and_the_error_bars_include_it():
+    """Boyer data fitted with the Morris-Boulay closure: reduced chi^2 well above 2 is called a misfit,
+    and the standard errors are the noise-only ones scaled by sqrt(chi^2_red), said so."""
+    data = _measured(SBMParams(closure="boyer", **SYSTEM), 0.003, 3)
+    res = calibrate(data, ["K_n", "xi"], SBMParams(**SYSTEM), SBMNumerics(n_y=64), noise=NoiseModel(0.003, 0.0))
+    assert res.chi2_reduced > 2.5 and res.misfit
+    np.testing.assert_allclose(res.std_errors, np.sqrt(res.chi2_reduced) * res.std_errors_noise, rtol=1e-12)
+    text = "\n".join(res.lines())
+    assert "above 2: the model misfits" in text and "warning: the model misfits these data: reduced chi^2" in text
+    assert "> 2 (threshold)" in text and "rms residual" in text
+    assert f"standard errors scaled by sqrt(reduced chi^2) = {np.sqrt(res.chi2_reduced):.3g}" in text
+
+
+def test_fitted_closure_with_known_noise_fits_and_its_error_bars_cover_the_truth():
+    true = dict(K_n=1.2, xi=0.5)
+    data = _measured(SBMParams(**SYSTEM, **true), 0.003, 1)
+    res = calibrate(data, list(true), SBMParams(**SYSTEM), SBMNumerics(n_y=64), noise=NoiseModel(0.003, 0.0))
+    assert 0.8 < res.chi2_reduced < 1.25 and not res.misfit
+    assert not any("misfit" in ln for ln in res.lines())
+    for name, value, err in zip(res.names, res.values, res.std_errors):
+        assert abs(value - true[name]) < 3 * err, (name, value, err)
+        assert err < 0.2 * true[name]
