@@ -21,7 +21,7 @@ wall time of the paper's monodisperse run,
 against the issue's goals on one H100: >= 1e6 particle-steps/s without stresslets, the
 stresslet run within 24 hours. ``--budget`` (seconds) skips the measurements that would
 not fit (estimated from the smaller N), so the whole run ends in time on any machine;
-skipped rows say so. Writes benchmarks/results/backends_<machine>.md (or ``--out``) and
+skipped rows say so. Writes out/benchmarks/backends_<machine>.md (or ``--out``) and
 a JSON twin.
 """
 
@@ -40,12 +40,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_fcm_dynamics import PHASES, geometry  # noqa: E402
-from machine import machine  # noqa: E402
+from machine import machine, results_dir  # noqa: E402
 
 from particles.dynamics import SimConfig, State, Stepper, default_mobility  # noqa: E402
 from particles.initial import composition, random_start  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PAPER_STEPS = 600 * 20 / 1.28 / 4e-3
 GOAL_RATE = 1e6
 GOAL_SECONDS = 86400.0
@@ -214,7 +214,8 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=3.0, help="timing per measurement (after warm-up)")
     ap.add_argument("--budget", type=float, default=420.0, help="seconds for the whole run (skips what would not fit)")
     ap.add_argument("--backends", nargs="*", default=None, help="labels to run (default: all this machine has)")
-    ap.add_argument("--out", type=Path, default=None, help="results file (default: results/backends_<machine>.md)")
+    ap.add_argument("--out", type=Path, default=None, help="results file (default: backends_<machine>.md in out/benchmarks/, or "
+                    "benchmarks/results/ with --record)")
     ap.add_argument("--study-n", type=int, default=1000,
                     help="N of the work-precision study of one solve (0: none); runs first")
     args = ap.parse_args(argv)

@@ -1,6 +1,6 @@
 """Calibration of the balance model from volume fraction: accuracy, honesty of the error bars, cost.
 
-    python benchmarks/bench_calibration.py       # writes benchmarks/results/calibration.md (~10 min)
+    python benchmarks/bench_calibration.py       # writes out/benchmarks/calibration.md (~10 min)
 
 Data: the forward model of the paper's channel on the paper's 256 x 128 Gauss-Legendre grid of
 y in (5a, 35a), gamma in (1, 200) (truth: P3, 256 elements per half gap, tol 1e-7), phi only.
@@ -32,7 +32,9 @@ from continuum.smoothing import NoiseModel
 from continuum.synthetic import sampling_noise, sbm_measurement
 from inverse.calibration import calibrate
 
-OUT = Path(__file__).parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 OFF = dict(alpha=4.5, K_n=0.9, xi=0.6, phi_m=0.66)
 DEFAULT = dict(alpha=5.0, K_n=0.75, xi=1.0, phi_m=0.68)
 

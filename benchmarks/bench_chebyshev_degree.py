@@ -10,7 +10,7 @@ than the spectrum. This study steps the benchmark channel of bench_fcm_dynamics.
 walls, contact, stresslets at CG tol 1e-2, dt = 4e-3, from the same random start, two warm-up
 steps, then timed steps) with the degree fixed at each of ``--degrees`` and at the bound's ('bound'),
 in one run: GMRES iterations per step, the preconditioner's seconds per step, the FCM solves'
-seconds per step and particle-steps/s. Writes benchmarks/results/chebyshev_degree.md.
+seconds per step and particle-steps/s. Writes out/benchmarks/chebyshev_degree.md.
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ import time
 from pathlib import Path
 
 import bench_fcm_dynamics as B
-from machine import machine
+from machine import machine, results_dir
 import particles.lubrication as L
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def main(argv=None):

@@ -4,7 +4,7 @@
     python benchmarks/bench_fcm_core.py --quick    # smaller sizes, for a smoke run
     python benchmarks/bench_fcm_core.py --previous-only [--rounds 9]
 
-Writes benchmarks/results/fcm_core.md (and fcm_core.png). Timings are medians of
+Writes out/benchmarks/fcm_core.md (and fcm_core.png). Timings are medians of
 repeated solves after a Numba/FFTW warm-up; every ratio compares numbers measured in
 the same run on the same grid. The section "Monopole solve against the previous FCM
 core" times the FCM core of commit PREVIOUS (read with git, benchmarks/baseline.py)
@@ -25,11 +25,11 @@ import numba as nb
 import numpy as np
 
 from baseline import previous_fcm
-from machine import machine
+from machine import machine, results_dir
 from particles import Box, Mobility, fcm_kernels as K
 from particles.fcm_references import channel_reference, hasimoto
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PAPER_BOX = np.array([30.0, 40.0, 60.0])
 PAPER_N = 6875
 

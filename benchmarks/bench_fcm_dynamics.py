@@ -19,7 +19,7 @@ channel of --compare-n spheres is first run for 2 strain units (IMEX), then each
 contact scheme (explicit AB2 with the stiffness rule, IMEX SBDF2) continues from
 that same state for 0.5 strain units; reported are solves per strain, seconds per
 strain and their ratio, the Newton and CG work of the IMEX step and the closest
-approaches. Writes benchmarks/results/fcm_dynamics.md.
+approaches. Writes out/benchmarks/fcm_dynamics.md.
 
     python benchmarks/bench_fcm_dynamics.py --lubrication 95 300 1000
 
@@ -77,13 +77,13 @@ from pathlib import Path
 
 import numpy as np
 
-from machine import machine
+from machine import machine, results_dir
 from particles import Box
 from particles.dynamics import SimConfig, State, Stepper, default_mobility
 from particles.initial import composition, random_start
 from particles.planning import FFTW_FLAGS, isolated_wisdom, roundoff_provenance
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PLANNER_SECTION = "## FFTW planners"
 PHASES = {"spreading": ("weights", "spread"), "transforms": ("fft",),
           "y-solve": ("green", "wall_correction"), "interpolation": ("interpolate",)}

@@ -7,7 +7,7 @@ Runs (or resumes) the scene's [particles] stage into --out, then averages the
 volume fraction over strain windows of width W, symmetrised about the centreline,
 and reports the centreline value (|y - h| < 1 a), the wall layer (within 2 a of
 a wall), the outer halves of the half-channels (|y - h| > h/2) and, for bidisperse runs, the large-particle share phi_L / phi there.
-Writes benchmarks/results/fcm_migration_<scene>.md and .png.
+Writes out/benchmarks/fcm_migration_<scene>.md and .png.
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ import numpy as np
 from particles.averages import trajectory_profiles
 from suspflow.scenes import load_scene
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def window_means(prof, species, width):

@@ -14,7 +14,7 @@ each member's). For the ensemble average and, as the contrast, for member 0 alon
   +- std (the paper: GNN 0.0423 +- 0.0185, monodisperse), also / sigma_w; and the flux the
   recovered stress implies against the measured flux.
 
-Writes benchmarks/results/fcm_recovery_<name>.md and the Fig. 17 / Fig. 18 analogues
+Writes out/benchmarks/fcm_recovery_<name>.md and the Fig. 17 / Fig. 18 analogues
 fcm_recovery_<name>_fig17.png, fcm_recovery_<name>_fig18.png.
 """
 
@@ -27,7 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PAPER = {"flux11": (2.99e-4, 4.94e-5), "gnn_stress": (0.0423, 0.0185), "gnn_flux": (1.6e-4, 1.4e-4)}
 
 

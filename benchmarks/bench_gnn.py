@@ -1,6 +1,6 @@
 """Work-precision of the Galerkin neural network recovery, and FE versus GNN at equal error.
 
-    python benchmarks/bench_gnn.py            # writes benchmarks/results/gnn.md and gnn.png
+    python benchmarks/bench_gnn.py            # writes out/benchmarks/gnn.md and gnn.png
 
 On the manufactured problems (mono, coupled) it measures, in one run and on one machine:
 energy error (on a 96 x 48 validation rule, never the training rule) against training time
@@ -28,7 +28,9 @@ from inverse.gnn import recover_gnn
 from inverse.quadrature import tensor_gauss_legendre
 
 VALID = (96, 48)
-OUT = Path(__file__).parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def fe_energy_error(problem, fe, forms):

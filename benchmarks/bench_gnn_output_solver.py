@@ -8,7 +8,7 @@ it times, on the same features and in the same run: one forward-and-backward pas
 network on the training rule (what Adam needs each epoch), the least-squares output layer by
 Householder QR of the weighted feature matrix (the default, ``output_solver="qr"``) and by
 Cholesky of the normal equations (``"cholesky"``); medians of ``--repeat`` calls after a
-warm-up. Writes benchmarks/results/gnn_output_solver.md.
+warm-up. Writes out/benchmarks/gnn_output_solver.md.
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ from inverse.forms import RecoveryForms, Trace
 from inverse.gnn import BasisNetwork, _solve_lsq, _solve_spd, feature_trace
 from inverse.quadrature import parse_shape, tensor_gauss_legendre
 
-OUT = Path(__file__).parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def median_time(fn, repeat):

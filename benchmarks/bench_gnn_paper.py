@@ -11,7 +11,7 @@ does not give an epoch budget; the default here spends fewer epochs on the wide 
 few Adam steps) to fit a CPU: on a GPU pass ``--epochs 400`` and ``--device cuda``.
 Reported per basis: width, epochs, seconds, the estimate eta_i, the true energy error of
 sigma_{i-1}, their ratio, the energy error after the basis and the relative L2 error
-against the exact solution. Writes benchmarks/results/gnn_paper_<kinds>.md.
+against the exact solution. Writes out/benchmarks/gnn_paper_<kinds>.md.
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ import torch
 from continuum.manufactured import manufactured_problem
 from inverse.gnn import recover_gnn
 
-OUT = Path(__file__).parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 TARGETS = {"mono": 1e-3, "coupled": 3e-3, "bi": 3e-3}
 
 

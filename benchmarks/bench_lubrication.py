@@ -12,7 +12,7 @@
    error left is the table's (interpolation in log gap) alone: squeeze, sliding and counter-rotation
    of a pair, wall normal.
 
-Writes benchmarks/results/lubrication.md.
+Writes out/benchmarks/lubrication.md.
 """
 
 from __future__ import annotations
@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from machine import machine
+from machine import machine, results_dir
 from particles import Box, Mobility
 from particles.initial import composition, random_start
 from particles.lubrication import (GAP_TAPER, TABLE_GAPS, Correction, exact_table_data, fcm_table_data,
                                    tangential_modes)
 
-RESULTS = Path(__file__).parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 TOLS = (1e-2, 1e-3, 1e-4, 1e-6, 1e-8)
 
 

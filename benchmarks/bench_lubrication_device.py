@@ -13,7 +13,7 @@ torch sees a GPU, torch on CUDA (particles.torch_lubrication.TorchLubrication). 
 ``--repeat`` after one warm-up (torch-CUDA synchronised before each clock read). Each device
 row also gives the largest difference of its R_lub y and P y from the host's, relative to the
 host's largest entry (a check that the timed code computes the same thing). Writes
-benchmarks/results/lubrication_device.md (or ``--out``).
+out/benchmarks/lubrication_device.md (or ``--out``).
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from bench_fcm_dynamics import geometry
-from machine import machine
+from machine import machine, results_dir
 from particles.initial import composition, random_start
 from particles.lubrication import Correction, LubricationOperator
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def best(fn, repeat, sync=lambda: None):

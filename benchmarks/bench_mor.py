@@ -24,7 +24,7 @@ Parts:
               (the window of that channel with --fcm-window).
 Runs go --workers at a time in separate processes (one torch thread each). A default training
 (10000 steps) takes 6-9 min on one core of this machine; the file is rewritten after each part, and
-each finished training is appended to results/<name>.jsonl, from which a rerun of the same command
+each finished training is appended to <name>.jsonl in the results folder, from which a rerun of the same command
 takes it instead of training again (delete the .jsonl to start afresh).
 """
 
@@ -41,7 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
-OUT = Path(__file__).parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PAPER = {"mono": "0.0221 +- 0.005", "bi025": "L 0.027 +- 0.005, S 0.017 +- 0.002",
          "bi050": "L 0.022 +- 0.004, S 0.024 +- 0.003", "bi075": "L 0.015 +- 0.002, S 0.024 +- 0.003"}
 

@@ -9,7 +9,7 @@ SBDF2 problem (alpha d - h M0 F_c(Y + d) = rhs) is taken and solved afresh with 
 term eta (0: every correction's CG solved to its absolute floor). Reported per problem kind:
 Newton iterations, CG iterations, milliseconds per Newton solve (best of 3, after a warm-up) and
 the largest displacement difference from eta = 0, in units of the Newton tolerance (1e-8 a).
-Writes benchmarks/results/newton.md.
+Writes out/benchmarks/newton.md.
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from bench_backends import geometry, start
-from machine import machine
+from machine import machine, results_dir
 from particles.dynamics import SimConfig, State, Stepper, default_mobility, imex_newton
 
-RESULTS = Path(__file__).parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def problems(n, after):

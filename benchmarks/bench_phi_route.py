@@ -42,7 +42,9 @@ from continuum.sbm import ChannelSBM, SBMNumerics, SBMParams, to_profiles
 from continuum.synthetic import sampling_noise, sbm_measurement
 from inverse.calibration import calibrate
 
-OUT = Path(__file__).parent / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 WINDOW = (5.0, 35.0, 20.0, 200.0)
 GRIDS = ((64, 32), (128, 64), (256, 128))
 NOISES = (0.0, 0.003, 0.009, 0.02)

@@ -3,7 +3,7 @@
     python benchmarks/bench_recovery_fe.py            # full study (meshes 16x8 .. 1024x512)
     python benchmarks/bench_recovery_fe.py --quick    # up to 256x128
 
-Writes benchmarks/results/recovery_fe.md and recovery_fe.png.
+Writes out/benchmarks/recovery_fe.md and recovery_fe.png.
 """
 
 from __future__ import annotations
@@ -24,7 +24,9 @@ from continuum.derivatives import derivative_fe, derivative_polyfit  # noqa: E40
 from continuum.manufactured import dsigma_dy, manufactured_problem, sigma_exact  # noqa: E402
 from continuum.recovery import l2_error, recover_fe  # noqa: E402
 
-RESULTS = ROOT / "benchmarks" / "results"
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def work_precision(max_n, kinds=("mono", "coupled")):

@@ -15,7 +15,7 @@ reference (P3, 1024 elements, tol 1e-10) and reported.
    of 5 FE and 3 FV runs, the fastest kept); the ratio FV/FE is reported (>= 1: the FE solver
    is at least as fast at equal accuracy).
 
-    .venv/bin/python benchmarks/bench_sbm.py     # writes benchmarks/results/sbm.md and sbm.png (~10 min)
+    .venv/bin/python benchmarks/bench_sbm.py     # writes out/benchmarks/sbm.md and sbm.png (~10 min)
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from scipy.integrate import solve_ivp
 from continuum import closures
 from continuum.sbm import ChannelSBM, SBMNumerics, SBMParams
 
-from machine import machine  # noqa: E402  (benchmarks/machine.py)
+from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 STRAINS = np.array([0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 300.0, 400.0])
 PARAMS = SBMParams()
 Y = np.linspace(0.0, PARAMS.h, 401)

@@ -17,7 +17,7 @@ dilute: phi_B = 0.05, h = 10 a, 20 a x 20 a periodic, stresslets, --seeds random
 lubrication: the total shear stress of a short run with and without the lubrication effect.
 normal: bulk (more than 2 a from the walls) particle stresses of the stresslet part: Pi, sigma22,
         N1, N2; and of each --extra run folder (e.g. the medium bidisperse ensemble members).
-Writes benchmarks/results/stress_balance.md and stress_balance.png.
+Writes out/benchmarks/stress_balance.md and stress_balance.png.
 """
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from machine import machine  # noqa: E402  (benchmarks/machine.py)
+from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
 
 def shear_runs(out, develop, measure):

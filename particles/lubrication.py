@@ -16,9 +16,10 @@ is, for each close pair and each sphere near a wall, Delta R(gap) = R_exact(gap)
   GCB minus FCM is positive (its positive semi-definite part; it vanishes before TANGENTIAL_CUT).
 
 R_FCM is the same resistance of this project's FCM (monopoles and rigidity stresslets, support 4 s),
-tabulated per size ratio and grid spacing by ``python -m particles.lubrication --make-table``: the
-equal-sphere table for grid a/3 (particles/data/lubrication_fcm.npz) and lambda = 0.6 at a_L/3 are
-committed, others are made on first use into the cache directory. Between table gaps the
+tabulated per size ratio and grid spacing by ``python -m particles.lubrication --make-table`` (into
+the cache directory, or the file ``-o`` names): the equal-sphere table for grid a/3
+(particles/data/lubrication_fcm.npz) and lambda = 0.6 at a_L/3 are committed (rewritten only by
+``-o particles/data/NAME``), others are made on first use into the cache directory. Between table gaps the
 corrections are interpolated in log(gap) (cubic); the pair corrections are tapered to zero over
 [GAP_TAPER, GAP_CUT] = [0.75, 1] abar, where FCM is within 0.4 % (squeeze) and 0.5 % (sliding) of
 exact; below ``GAP_MIN`` = 1e-3 the gap is held at GAP_MIN (the regularisation that keeps the
@@ -155,8 +156,8 @@ def pair_relative_exact(a1, a2, gap):
 TABLE_VERSION = 2
 #: Pair kinds of a bidisperse suspension, indexed by the sum of the species (0 large, 1 small).
 PAIR_KINDS = ("large-large", "large-small", "small-small")
-#: Directory of tables made outside the source tree (``--make-table --cache``); the environment
-#: variable overrides it.
+#: Directory of tables made outside the source tree (``--make-table`` without ``-o``); the
+#: environment variable overrides it.
 CACHE_ENV = "SUSPFLOW_LUBRICATION_TABLES"
 
 
@@ -361,17 +362,26 @@ def make_command(lam, grid_spacing):
             "--cache")
 
 
-def make_table(lam=1.0, grid_spacing=1.0 / 3.0, directory=None):
+def make_table(lam=1.0, grid_spacing=1.0 / 3.0, directory=None, path=None):
     """Write the table (this FCM's and the exact resistances at TABLE_GAPS) for (lam, grid_spacing)
-    into ``directory`` (default: the package's data directory, for committing)."""
+    to ``path``, else into ``directory`` (default: the cache directory; the committed tables in
+    the package's data directory are rewritten only when named). Written whole or not at all."""
+    import os
+
     gaps = TABLE_GAPS
     data = fcm_table_data(gaps, lam, grid_spacing)
     data.update(exact_table_data(gaps, lam))
     radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
-    path = Path(directory or TABLE.parent) / table_name(lam, grid_spacing)
+    path = Path(path) if path is not None else Path(directory or cache_dir()) / table_name(lam, grid_spacing)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, gaps=gaps, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0, radii=np.array(radii),
-             version=TABLE_VERSION, **data)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, gaps=gaps, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0,
+                     radii=np.array(radii), version=TABLE_VERSION, **data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -921,23 +931,43 @@ class LubricationOperator:
 
 
 def main(argv=None):
+    """``python -m particles.lubrication --make-table [--lam L] [--grid-spacing DX] [-o FILE]``."""
     import argparse
 
-    ap = argparse.ArgumentParser(description="make the FCM lubrication table: equal spheres on a grid of a/3 "
-                                 "(particles/data/lubrication_fcm.npz), or another size ratio and grid")
-    ap.add_argument("--make-table", action="store_true")
+    prog = "python -m particles.lubrication"
+    ap = argparse.ArgumentParser(prog=prog, description="make the FCM lubrication table for a size ratio and grid "
+                                 f"spacing, into the cache directory ({cache_dir()}) or the file -o names; the "
+                                 "committed tables (particles/data/) are rewritten only when -o names them")
+    ap.add_argument("--make-table", action="store_true", help="compute and write the table")
     ap.add_argument("--lam", type=float, default=1.0, help="a_S / a_L (0 < lam <= 1; 1: one size)")
     ap.add_argument("--grid-spacing", type=float, default=1.0 / 3.0, help="FCM grid spacing in a_L")
-    ap.add_argument("--cache", action="store_true", help=f"write the table to {cache_dir()} "
-                    "(default: particles/data, for committing)")
+    ap.add_argument("-o", "--output", help="table file (.npz) to write (default: the cache directory); "
+                    f"-o {TABLE.relative_to(TABLE.parents[2])} rewrites the committed equal-sphere table")
+    ap.add_argument("--cache", action="store_true", help="write into the cache directory (the default)")
     args = ap.parse_args(argv)
+
+    def fail(msg):
+        print(f"{prog}: error: {msg}", file=sys.stderr)
+        return 2
+
     if not args.make_table:
         ap.print_help()
         return 0
     if not 0.0 < args.lam <= 1.0 or not 0.0 < args.grid_spacing <= 1.0:
-        ap.error(f"--lam {args.lam:g} --grid-spacing {args.grid_spacing:g}: allowed 0 < lam <= 1 and "
-                 "0 < grid spacing <= 1")
-    path = make_table(args.lam, args.grid_spacing, cache_dir() if args.cache else None)
+        return fail(f"--lam {args.lam:g} --grid-spacing {args.grid_spacing:g}: allowed 0 < lam <= 1 and "
+                    "0 < grid spacing <= 1")
+    out = None
+    if args.output is not None:
+        out = Path(args.output)
+        if args.cache:
+            return fail(f"-o {out} with --cache: allowed: one of the two")
+        if out.suffix != ".npz":
+            return fail(f"-o {out}: allowed: a file name ending in .npz")
+        if not out.parent.is_dir():
+            return fail(f"-o {out}: the folder {out.parent} does not exist; allowed: a file in an existing folder")
+        if out.is_dir():
+            return fail(f"-o {out}: is a folder; allowed: a file name ending in .npz")
+    path = make_table(args.lam, args.grid_spacing, path=out)
     t = np.load(path)
     kinds = PAIR_KINDS if args.lam < 1.0 else ("pair",)
     q = tangential_modes(t["gaps"])
