@@ -21,7 +21,7 @@ from pathlib import Path
 #: Closure parameters the recovery takes from a named model (k f(phi) and the Eq. 21 coupling).
 RECOVERY_KEYS = ("hindrance", "alpha", "phi_m", "phi_mono_c", "packing_c", "eps_ab", "eps_ba")
 #: Parameters of the closure's stress (for a boundary stress or bulk velocity from the model).
-STRESS_KEYS = ("closure", "phi_m", "K_n", "K_s", "xi", "lambda_2", "phi_mono_c", "packing_c")
+STRESS_KEYS = ("closure", "phi_m", "K_n", "K_s", "mu_1", "mu_2", "I_0", "xi", "lambda_2", "phi_mono_c", "packing_c")
 MODEL = "model"
 MODEL_DEFAULT = "model (its closure default)"
 
@@ -70,8 +70,9 @@ def overrides(given):
 
 
 def relevant(values, bidisperse, keys=RECOVERY_KEYS):
-    """The ``keys`` that act (alpha not under Shauly, phi_m for mono or Miller-Morris, the Eq. 18
-    packing under Shauly, the coupling only bidisperse)."""
+    """The ``keys`` that act. In the hindrance (RECOVERY_KEYS): alpha but under Shauly, phi_m for mono
+    or Miller-Morris, the Eq. 18 packing under Shauly. In the stress: phi_m for mono (bidisperse: the
+    Eq. 18 packing), Boyer's mu(J) for Boyer. The coupling only bidisperse."""
     shauly = str(values.get("hindrance") or "").startswith("shauly")
     out = []
     for k in keys:
@@ -82,6 +83,8 @@ def relevant(values, bidisperse, keys=RECOVERY_KEYS):
                 continue
             if k in ("phi_mono_c", "packing_c") and not shauly:
                 continue
+        elif k == "phi_m" and bidisperse or k in ("mu_1", "mu_2", "I_0") and values.get("closure") != "boyer":
+            continue
         if k in ("eps_ab", "eps_ba", "phi_mono_c", "packing_c") and not bidisperse:
             continue
         out.append(k)

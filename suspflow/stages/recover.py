@@ -161,6 +161,23 @@ def closure_parameters(profiles, opts, species, calibrated=None, base_path=".", 
     return values, sources, model, path
 
 
+def _stress_model(profiles, opts, model, model_path, word):
+    """SBMParams of boundary_stress = 'closure' (the named model, else the data's system with closure
+    defaults, with the given closure keys applied) and (provenance, summary line) of its stress."""
+    from dataclasses import replace
+
+    given = {k: opts.get(k) for k in CLOSURE_FLAGS}
+    base = model or phi_route.params_from_profiles(profiles)
+    values, sources = named_model.model_values(base, model_path, named_model.STRESS_KEYS)
+    if model is None:
+        sources = dict.fromkeys(sources, "default")
+    values, sources = named_model.resolve(values, sources, given, word)
+    bi = base.bidisperse
+    return replace(base, **named_model.overrides(given)), (
+        named_model.provenance(values, sources, bi, named_model.STRESS_KEYS),
+        named_model.summary(values, sources, bi, named_model.STRESS_KEYS, "boundary stress closure"))
+
+
 def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=None, base_path=".", word="flag"):
     """Recover sigma22 on ``profiles``; returns (output Profiles, report dict, solution).
 
@@ -176,14 +193,11 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
     values, sources, model, model_path = closure_parameters(profiles, opts, sp_list, calibrated, base_path, word)
     bs = opts.get("boundary_stress")
     bs_note = "the data's sigma22 at y0" if bs is None else None
-    stress_params = None
+    stress_params = stress_provenance = None
     if isinstance(bs, str):
         y0 = (window or default_window(profiles))[0]
         if bs == "closure":
-            from dataclasses import replace
-
-            stress_params = replace(model or phi_route.params_from_profiles(profiles),
-                                    **named_model.overrides({k: opts.get(k) for k in CLOSURE_FLAGS}))
+            stress_params, stress_provenance = _stress_model(profiles, opts, model, model_path, word)
         spec = bs if bs in ("data", "closure") else str(phi_route.resolve_path(base_path, bs))
         bs, bs_note = phi_route.boundary_stress(profiles, spec, y0, sp_list, params=stress_params)
     elif bs is not None:
@@ -200,15 +214,8 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
               "model": str(model_path) if model_path else None,
               "closure_parameters": named_model.provenance(values, sources, bi),
               "closure_summary": named_model.summary(values, sources, bi)}
-    if stress_params is not None:
-        sv, ss = named_model.model_values(stress_params, model_path if model is not None else None,
-                                          named_model.STRESS_KEYS)
-        if model is None:
-            ss = {k: "default" for k in ss}
-        ss.update({k: word for k in named_model.overrides({k: opts.get(k) for k in CLOSURE_FLAGS}) if k in ss})
-        report["boundary_stress_parameters"] = named_model.provenance(sv, ss, bi, named_model.STRESS_KEYS)
-        report["boundary_stress_summary"] = named_model.summary(sv, ss, bi, named_model.STRESS_KEYS,
-                                                                "boundary stress closure")
+    if stress_provenance is not None:
+        report["boundary_stress_parameters"], report["boundary_stress_summary"] = stress_provenance
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
