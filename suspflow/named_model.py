@@ -5,7 +5,7 @@ phi_m, K_n, K_s, xi, the Eq. 18 packing, the Eq. 21 coupling, ...), a flag or sc
 overrides one, and the rest keep the closure defaults. Each value keeps where it came from:
 
 - ``model``: the model file sets it;
-- ``model (its closure default)``: the model file leaves it at its closure's default;
+- ``model's closure default``: the model file leaves it at its closure's default;
 - ``flag`` / ``key``: given on the command line / in the scene section;
 - ``default``: no model named, nothing given.
 
@@ -23,7 +23,7 @@ RECOVERY_KEYS = ("hindrance", "alpha", "phi_m", "phi_mono_c", "packing_c", "eps_
 #: Parameters of the closure's stress (for a boundary stress or bulk velocity from the model).
 STRESS_KEYS = ("closure", "phi_m", "K_n", "K_s", "mu_1", "mu_2", "I_0", "xi", "lambda_2", "phi_mono_c", "packing_c")
 MODEL = "model"
-MODEL_DEFAULT = "model (its closure default)"
+MODEL_DEFAULT = "model's closure default"
 
 
 def model_keys(path):

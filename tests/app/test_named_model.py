@@ -150,3 +150,28 @@ def test_calibrate_says_when_the_model_misfits(tmp_path, capsys):
     sbm = [ln for ln in text.splitlines() if ln.startswith(("K_n =", "xi ="))]
     assert len(sbm) == 2 and all("# fitted, +- " in ln and "(includes the misfit)" in ln for ln in sbm)
     assert tomllib.loads(text)["sbm"]["closure"] == "morris-boulay"  # still a scene that loads
+
+
+def test_bidisperse_model_supplies_its_packing_and_coupling(tmp_path, capsys):
+    """Twin experiment: the balance model's own bidisperse phi, flux and sigma22 (Eq. 18 packing and
+    Eq. 21 coupling off their defaults); the recovery with --model of that system gives its sigma22
+    back, the one with the defaults does not."""
+    truth = sbm_measurement(SBMParams(kind="bidisperse", H_y=40.0, f_D=0.0288, phi_B=0.4, lam=0.6, beta=0.5,
+                                      packing_c=0.4, phi_mono_c=0.62, eps_ab=0.2, eps_ba=0.1),
+                            shape=(48, 32), window=(5.0, 35.0, 1.0, 200.0), tol=1e-6, n_y=64)
+    truth.save(tmp_path / "bi.h5")
+    (tmp_path / "bi.toml").write_text(
+        "[channel]\nH_y = 40.0\nf_D = 0.0288\n\n[suspension]\nkind = \"bidisperse\"\nphi_B = 0.4\nlambda = 0.6\n"
+        "beta = 0.5\n\n[sbm]\npacking_c = 0.4\nphi_mono_c = 0.62\neps_ab = 0.2\neps_ba = 0.1\n")
+    rel = {}
+    for name, extra in (("model", ["--model", tmp_path / "bi.toml"]), ("default", [])):
+        code, out, err = run_cli(["recover", tmp_path / "bi.h5", "-o", tmp_path / f"{name}.h5", "-q", *WINDOW,
+                                  *extra], capsys)
+        assert code == 0, err
+        rec = Profiles.load(tmp_path / f"{name}.h5").attrs["recovery"]
+        rel[name] = max(rec["rel_rms_sigma22_large"], rec["rel_rms_sigma22_small"])
+        if name == "model":
+            assert "packing_c = 0.4 (model)" in out and "eps_ab = 0.2 (model)" in out
+            assert "hindrance = shauly (model's closure default)" in out
+            assert rec["closure_parameters"]["phi_mono_c"] == {"value": 0.62, "from": "model"}
+    assert rel["model"] < 2e-3 and rel["default"] > 0.05
