@@ -256,18 +256,18 @@ def _one(prof, sp, U, opts, common, noise, selection, prior_fields, progress):
 
 
 def _from_stress(prof, opts, species, closure):
-    """Eq. 11 per species with the hindrance of ``closure`` = (values, sources)."""
+    """Eq. 11 per species with the hindrance of ``closure`` = (values, sources), and for bidisperse
+    data its Eq. 21 coupling of the other species' stress gradient."""
     from continuum.derivatives import flux_from_stress
 
     values, sources = closure
     new = {}
     bi = prof.bidisperse() and all(sp in ("large", "small") for sp in species)
-    if not bi and values["hindrance"].startswith("shauly"):
-        raise FluxError(f"hindrance {values['hindrance']} ({sources['hindrance']}) needs the species large and "
-                        "small; allowed for one species: richardson-zaki or miller-morris")
     for sp in species:
         phi = prof.field("phi", sp)
-        if bi and values["hindrance"].startswith("shauly"):
+        if values["hindrance"].startswith("shauly") and not (prof.bidisperse() and sp in ("large", "small")):
+            values, sources = dict(values, hindrance="richardson-zaki"), dict(sources, hindrance="default")
+        if values["hindrance"].startswith("shauly"):
             lam = prof.radius("small") / prof.radius("large")
             f = closures.hindrance_shauly(phi, prof.field("phi", "large"), prof.field("phi", "small"), lam,
                                           values["hindrance"] == "shauly-total", values["phi_mono_c"],
@@ -275,8 +275,15 @@ def _from_stress(prof, opts, species, closure):
         else:
             f = closures.hindrance(values["hindrance"], phi, alpha=values["alpha"], phi_m=values["phi_m"])
         k = closures.mobility_prefactor(prof.radius(sp)) * f
-        new[sp] = flux_from_stress(prof.y, prof.field("sigma22", sp), k, method=opts.get("method", "fe"),
-                                   degree=opts.get("degree", 20))
+        kw = dict(method=opts.get("method", "fe"), degree=opts.get("degree", 20))
+        new[sp] = flux_from_stress(prof.y, prof.field("sigma22", sp), k, **kw)
+        other = {"large": "small", "small": "large"}.get(sp) if prof.bidisperse() else None
+        key = "eps_ab" if sp == "large" else "eps_ba"
+        eps = values[key] if other else 0.0
+        if eps:  # Eq. 21: j_a = k_a f_a (d sigma_a/dy + eps_ab d sigma_b/dy)
+            if not prof.has("sigma22", other):
+                raise FluxError(f"the Eq. 21 coupling {key} = {eps:g} ({sources[key]}) needs {other}/sigma22")
+            new[sp] = new[sp] + eps * flux_from_stress(prof.y, prof.field("sigma22", other), k, **kw)
     out = prof
     for sp, j in new.items():
         out = out.with_fields(sp, {"flux": j})

@@ -175,3 +175,13 @@ def test_bidisperse_model_supplies_its_packing_and_coupling(tmp_path, capsys):
             assert "hindrance = shauly (model's closure default)" in out
             assert rec["closure_parameters"]["phi_mono_c"] == {"value": 0.62, "from": "model"}
     assert rel["model"] < 2e-3 and rel["default"] > 0.05
+    # Eq. 11 (flux from sigma22) with the model's hindrance and coupling gives the model's flux back
+    err = {}
+    for name, extra in (("model", ["--model", tmp_path / "bi.toml"]), ("default", [])):
+        code, out, e = run_cli(["flux", tmp_path / "bi.h5", "--from", "sigma22", "--replace", "-q", "-o",
+                                tmp_path / f"j_{name}.h5", *extra], capsys)
+        assert code == 0, e
+        j = Profiles.load(tmp_path / f"j_{name}.h5")
+        err[name] = max(np.linalg.norm((j.field("flux", s) - truth.field("flux", s))[5:-5, 5:])
+                        / np.linalg.norm(truth.field("flux", s)[5:-5, 5:]) for s in ("large", "small"))
+    assert err["model"] < 0.01 and err["default"] > 0.1
