@@ -659,12 +659,16 @@ def build_parser():
     s.add_argument("--boundary-stress", help="g(gamma) at y0: a number, a (gamma, g) table, 'data' (the data's "
                    "sigma22, default) or 'closure' (the model's stress on the data's phi)")
     s.add_argument("--model-scene", dest="model", metavar="SCENE",
-                   help="balance model scene (e.g. calibrate's FIT.toml) whose closure parameters --boundary-stress "
-                        "closure uses (default: closure defaults)")
+                   help="balance model scene (e.g. from `suspflow calibrate`): its hindrance, alpha, phi_m and "
+                        "coupling for the recovery (a flag overrides one) and its stress for --boundary-stress "
+                        "closure (default: closure defaults)")
     _alias(s, "--model-scene", "--model")
     s.add_argument("--reference", help="profiles (.h5) to judge the recovered stress against (e.g. a truth file)")
     add_flags(s, GNNSettings, spec(GNNSettings), FLAGS, sep={"quadrature": "x"})
     _alias(s, FLAGS["width0"], "--width")
+    from .stages.recover import CLOSURE_FLAGS
+
+    s.set_defaults(**dict.fromkeys(CLOSURE_FLAGS))  # not given: the --model's value, else the default
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_recover)
 
@@ -682,8 +686,10 @@ def build_parser():
                         "'auto' (data if present, else closure)")
     s.add_argument("--flow-rate", help="measured flow rate int u_z dy (number, table or 'data') for the closure U_z")
     s.add_argument("--model-scene", dest="model", metavar="SCENE",
-                   help="balance model scene whose closure the 'closure' inputs use (default: closure defaults)")
+                   help="balance model scene for 'closure' inputs and, --from sigma22, the hindrance "
+                        "(its hindrance, alpha, phi_m unless --hindrance/--alpha are given; default: closure defaults)")
     _alias(s, "--model-scene", "--model")
+    s.set_defaults(**dict.fromkeys(flux_stage.CLOSURE_KEYS))  # not given: the --model's value, else the default
     s.add_argument("--prior", help="model scene used as prior for phi and d phi/d gamma (model-regularised route)")
     s.add_argument("--h-y", dest="H_y", type=float, metavar="H_Y",
                    help="channel gap H_y (default: the data's attribute)")
