@@ -15,21 +15,20 @@ This module is the only code that knows the HDF5 layout. Layout (version 1)::
 Species are "all" (monodisperse) or "large", "small" and "all" (bidisperse).
 Fields are in simulation units a = 1, mu = 1; stresses are not divided by the
 wall shear stress sigma_w = f^D h, which is stored in the root attributes so a
-report can scale them.  Files are written atomically: a temporary file in the
-same folder, then ``os.replace``.
+report can scale them.  Files are written through ``continuum.files.atomic_path``
+(a fresh temporary beside the target, fsynced, then renamed).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .files import atomic_path, atomic_write_text
 from .settings import allowed as allowed_words, metadata, system_metadata, value_ok
 
 FORMAT = "suspflow-profiles"
@@ -154,7 +153,7 @@ class Profiles:
         import h5py
 
         path = Path(path)
-        with atomic_path(path) as tmp:
+        with atomic_path(path, size=self._nbytes()) as tmp:
             with h5py.File(tmp, "w") as f:
                 f.attrs["format"] = FORMAT
                 f.attrs["version"] = VERSION
@@ -192,6 +191,12 @@ class Profiles:
                         d.dims[0].label = "y"
                         d.dims[1].label = "gamma"
         return path
+
+    def _nbytes(self):
+        """A generous bound on the bytes of the saved file (arrays, attributes, HDF5 metadata)."""
+        arrays = sum(np.asarray(a).nbytes for fs in self.fields.values() for a in fs.values())
+        attrs = len(json.dumps({k: str(v) for k, v in self.attrs.items()}))
+        return 2 * (arrays + self.y.nbytes + self.gamma.nbytes + attrs) + 65536
 
     @classmethod
     def load(cls, path):
@@ -419,14 +424,12 @@ class Profiles:
                                  idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()])
         data = {f"{sp}_{n}": a.ravel() for sp, fs in self.fields.items() for n, a in fs.items()}
         heavy = xdmf_heavy_path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=path.parent) as tmp:
-            light = Path(tmp) / (path.name + ".xdmf")      # meshio names the heavy file light.with_suffix(".h5")
-            meshio.write(light, meshio.Mesh(points, [("quad", quads)], point_data=data), file_format="xdmf")
-            for f in (light, light.with_suffix(".h5")):
-                _honour_umask(f)
-            os.replace(light.with_suffix(".h5"), heavy)
-            os.replace(light, path)
+        nbytes = points.nbytes + quads.nbytes + sum(a.nbytes for a in data.values())
+        with atomic_path(path, heavy, size=2 * nbytes) as (light, heavy_tmp):
+            # meshio writes the heavy data to LIGHT.with_suffix(".h5") and refers to it by that name
+            mesh = meshio.Mesh(points, [("quad", quads)], point_data=data)
+            meshio.write(heavy_tmp.with_suffix(".xdmf"), mesh, file_format="xdmf")
+            os.replace(heavy_tmp.with_suffix(".xdmf"), light)
         return path
 
 
@@ -564,13 +567,6 @@ def xdmf_heavy_path(path):
     return path.with_name(path.name + ".h5")
 
 
-def _honour_umask(path):
-    """Give a file made by mkstemp (mode 0600) the mode a plain open() would: 0666 less the umask."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
-
-
 def _provenance():
     """Who wrote the file: package version, time, command line, Python and platform, and
     what determines the round-off of the numbers: versions of the numerical libraries
@@ -606,26 +602,3 @@ def _provenance():
             "machine": platform.machine(), "versions": versions, "threads": threads}
 
 
-@contextlib.contextmanager
-def atomic_path(path):
-    """A temporary file beside ``path`` to write; renamed onto ``path`` on success, removed on failure."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        if os.path.exists(tmp):
-            _honour_umask(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path, text):
-    """Write text atomically (``atomic_path``)."""
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(text)
-    return Path(path)

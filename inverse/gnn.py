@@ -37,6 +37,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from continuum.files import atomic_path
+
 from .checkpoint import plain
 from .forms import L2Forms, RecoveryForms, Trace
 from .gnn_settings import DEFAULT_EPOCHS, GNNSettings
@@ -389,11 +391,8 @@ class GNNResult:
             coefficients=self.coefficients, estimates=self.estimates, errors=self.errors,
             init=None if self.init is None else self.init.state(),
             report=plain(self.report))
-        tmp = f"{path}.tmp"
-        torch.save(state, tmp)
-        import os
-
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            torch.save(state, tmp)
 
     @classmethod
     def load(cls, path):

@@ -56,6 +56,8 @@ SPECIES = {1: ("all",), 2: ("large", "small")}
 DTYPES = {"float32": torch.float32, "float64": torch.float64}  # DTYPE_NAMES
 
 
+from continuum.files import atomic_path  # noqa: E402
+
 from .checkpoint import plain  # noqa: E402
 from .mor_settings import DTYPE_NAMES, INPUTS, MORError, MORSettings  # noqa: E402,F401
 
@@ -300,19 +302,12 @@ class MORModel:
         return yd, snaps.gamma, iy, out
 
     def save(self, path):
-        import os
-
+        """Write the model (torch.save) through ``continuum.files.atomic_path``."""
         state = dict(format=FORMAT, version=VERSION, settings=plain(asdict(self.settings)), species=list(self.species),
                      sigma_w=self.sigma_w, scaling=asdict(self.scaling), state=self.operator.state_dict(),
                      report=plain(self.report))
-        tmp = f"{path}.tmp"
-        try:
+        with atomic_path(path) as tmp:
             torch.save(state, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
         return path
 
     @classmethod

@@ -62,9 +62,11 @@ h = H_y / 2 (docs/physics.md section 1).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import pathlib
+import shutil
 import sys
 import time as _time
 from dataclasses import dataclass, field
@@ -85,6 +87,7 @@ IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets", "lubrication")
 
 from .errors import BackendError, RunError  # noqa: E402
 from .torch_fcm import BACKENDS, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: E402
+from continuum.files import NoRoom, locked  # noqa: E402
 from continuum.settings import REQUIRED, check_settings, setting, system_setting  # noqa: E402
 
 
@@ -786,6 +789,54 @@ def _check_distinct(a, key, config, ckpt_path):
                        f"allowed: distinct centres, {_AFRESH}")
 
 
+#: The smallest centre distance / (a_i + a_j), and centre-wall distance / a_i, a checkpoint may hold.
+#: The contact force allows shallow overlaps (a run of cases/small_mono_fcm.toml keeps both above 1.002,
+#: its checkpoint's closest pair at 1.0028, its closest wall at 1.0029); a deeper one is
+#: not a state a run wrote, and with lubrication the contact Newton cannot recover from it.
+MIN_SEPARATION = 0.9
+
+
+def _check_apart(a, radii, config, ckpt_path):
+    """No pair overlaps, no sphere sits inside another or in a wall, beyond MIN_SEPARATION."""
+    from scipy.spatial import cKDTree
+
+    lengths = np.asarray(config.lengths, dtype=np.float64)
+    periodic = np.array([True, not config.walls, True])
+    w = np.array(a, dtype=np.float64)
+    box = lengths.copy()
+    for k in range(3):
+        if periodic[k]:
+            w[:, k] = np.mod(w[:, k], lengths[k])
+            w[w[:, k] >= lengths[k], k] = 0.0   # round-off of mod at -0
+        else:
+            box[k] = 3.0 * lengths[k]           # no wrap across the walls
+    radii = np.asarray(radii, dtype=np.float64)
+    if config.walls:
+        gap = np.minimum(w[:, 1], lengths[1] - w[:, 1]) / radii
+        k = int(np.argmin(gap))
+        if gap[k] < MIN_SEPARATION:
+            wall = "lower" if w[k, 1] < 0.5 * lengths[1] else "upper"
+            raise RunError(f"{ckpt_path}: positions: particle {k} (y = {w[k, 1]:g}, radius {radii[k]:g}) reaches "
+                           f"{radii[k] * (1.0 - gap[k]):.4g} a_L into the {wall} wall; allowed: centre-wall distances "
+                           f"of at least {MIN_SEPARATION:g} a_i, {_AFRESH}")
+    pairs = cKDTree(w, boxsize=box).query_pairs(2.0 * MIN_SEPARATION * radii.max(), output_type="ndarray")
+    if pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        d = w[i] - w[j]
+        d -= np.where(periodic, lengths * np.rint(d / lengths), 0.0)
+        r = np.sqrt(np.sum(d * d, axis=1))
+        ratio = r / (radii[i] + radii[j])
+        worst = int(np.argmin(ratio))
+        if ratio[worst] < MIN_SEPARATION:
+            p, q, dist = int(i[worst]), int(j[worst]), float(r[worst])
+            big, small = (p, q) if radii[p] >= radii[q] else (q, p)
+            what = (f"particle {small} (radius {radii[small]:g}) lies inside particle {big} (radius {radii[big]:g})"
+                    if dist <= radii[big] - radii[small] else
+                    f"particles {p} and {q} overlap by {radii[p] + radii[q] - dist:.4g} a_L")
+            raise RunError(f"{ckpt_path}: positions: {what} (centre distance {dist:.4g}); allowed: centre distances "
+                           f"of at least {MIN_SEPARATION:g} (a_i + a_j), {_AFRESH}")
+
+
 def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     """Validate everything a resume reads from checkpoint ``arrays`` and ``scalars`` (and the
     trajectory's last counted frame, reading only) before anything is opened for writing; return
@@ -822,6 +873,7 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     pos = _ckpt_array(arrays, "positions", (n, 3), "f", ckpt_path, required=True, what=rows)
     _check_in_box(pos, "positions", config, ckpt_path)
     _check_distinct(pos, "positions", config, ckpt_path)
+    _check_apart(pos, comp.radii, config, ckpt_path)
     images = _ckpt_array(arrays, "images", (n, 3), "i", ckpt_path, required=True, what=rows)
     if config.walls and np.any(images[:, 1] != 0):
         raise RunError(f"{ckpt_path}: images has nonzero y image counts between walls; allowed: 0 in column y "
@@ -935,10 +987,37 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     out = pathlib.Path(out)
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: exists and is not a folder; allowed: a new or existing run folder")
+    made = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RunError(f"{out}: cannot make the run folder ({exc.strerror}); allowed: a writable place") from None
+    with hold_run_folder(out):
+        try:
+            return _simulate(config, out, steps, strain, progress, mobility_factory)
+        except NoRoom:
+            if not (out / CHECKPOINT).exists():    # nothing a resume could start from: leave no partial run
+                if made:
+                    shutil.rmtree(out, ignore_errors=True)
+                else:
+                    (out / TRAJECTORY).unlink(missing_ok=True)
+            raise
+
+
+@contextlib.contextmanager
+def hold_run_folder(out):
+    """Hold run folder ``out`` for this process: an exclusive flock on the folder itself (no file is
+    made; the kernel releases it when the process ends, killed or not). A second run there is refused."""
+    try:
+        with locked(out):
+            yield
+    except BlockingIOError:
+        raise RunError(f"{out}: another simulate is running in this folder; allowed: wait for it to end, "
+                       "or another output folder") from None
+
+
+def _simulate(config, out, steps, strain, progress, mobility_factory):
+    """The run of :func:`simulate` in the held folder ``out``."""
     ckpt_path, traj_path = out / CHECKPOINT, out / TRAJECTORY
     strain_target = config.strain if strain is None else float(strain)
     steps_target = math.inf if steps is None else int(steps)
@@ -1001,6 +1080,8 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
                                        config.walls, parameters,
                                        resume_frames=state.frames if resumed else None,
                                        provenance=dict(provenance, step=state.step))
+    except NoRoom:
+        raise
     except (OSError, KeyError) as exc:
         raise RunError(f"{traj_path}: cannot {'resume' if resumed else 'write'} the trajectory "
                        f"({type(exc).__name__}: {exc})") from None

@@ -32,9 +32,12 @@ know only physical ones. Each frame is followed by a flush, so a process
 killed between frames leaves a readable file; a resumed run truncates the file to
 the frames its checkpoint has counted.
 
-Checkpoints (``checkpoint.h5``) hold everything a restart needs and are written to
-a temporary file, fsynced and renamed over the previous one: at any instant the
-directory holds one complete checkpoint.
+Checkpoints (``checkpoint.h5``) hold everything a restart needs and are written through
+``continuum.files.atomic_path`` (a fresh temporary, fsynced and renamed over the previous
+one): at any instant the directory holds one complete checkpoint. The trajectory is the
+one file appended in place: before each frame the room for it is checked (``room_for``:
+HDF5 can crash when a write fails part-way), so a full disk stops the run between
+frames, and the resume cuts the file back to the frames of the last good checkpoint.
 """
 
 from __future__ import annotations
@@ -44,6 +47,8 @@ import os
 
 import h5py
 import numpy as np
+
+from continuum.files import atomic_path, room_for
 
 from .errors import RunError
 
@@ -72,9 +77,14 @@ class TrajectoryWriter:
         n = len(radii)
         #: round-off determinants in which this segment differs from the previous one
         self.roundoff_changes = []
-        if resume_frames is None:
-            self.f = h5py.File(self.path, "w")
-            self._create(n, radii, species, lengths, walls, parameters, version)
+        #: bytes one frame adds (every time element and observable)
+        self.frame_bytes = n * sum(8 * int(np.prod(shape)) for shape, _ in TIME_ELEMENTS.values()) + 8 * 8
+        room_for(self.path, 4 * self.frame_bytes + 65536, grows=resume_frames is not None)
+        if resume_frames is None:           # made whole beside the path and renamed: a link there is replaced
+            with atomic_path(self.path) as tmp:
+                with h5py.File(tmp, "w") as f:
+                    self._create(f, n, radii, species, lengths, walls, parameters, version)
+            self.f = h5py.File(self.path, "r+")
             self.frames = 0
         else:
             self.f = h5py.File(self.path, "r+")
@@ -97,8 +107,8 @@ class TrajectoryWriter:
             self.roundoff_changes = roundoff_differences(kept[-1], entry)
         par.attrs["provenance"] = json.dumps(kept + [entry])
 
-    def _create(self, n, radii, species, lengths, walls, parameters, version):
-        f = self.f
+    @staticmethod
+    def _create(f, n, radii, species, lengths, walls, parameters, version):
         h = f.create_group("h5md")
         h.attrs["version"] = np.array([1, 1], dtype=np.int32)
         h.create_group("author").attrs["name"] = "suspflow"
@@ -163,7 +173,8 @@ class TrajectoryWriter:
 
     def write(self, step, time, positions, images, velocities, stresslets, contact_stress,
               strain, bulk_velocity):
-        """Append one frame and flush it to disk."""
+        """Append one frame and flush it to disk (refused with ``NoRoom`` before any byte where the room is short)."""
+        room_for(self.path, 4 * self.frame_bytes, grows=True)
         k = self.frames
         values = dict(position=positions, image=images, velocity=velocities,
                       stresslet=stresslets, contact_stress=contact_stress)
@@ -267,24 +278,17 @@ def resume_frame(path, frames, n):
 
 
 def write_checkpoint(path, arrays, scalars, parameters):
-    """Atomically write a checkpoint: temporary file, fsync, rename."""
-    path = os.fspath(path)
-    tmp = path + ".tmp"
-    with h5py.File(tmp, "w") as f:
-        for key, value in arrays.items():
-            f.create_dataset(key, data=value)
-        for key, value in scalars.items():
-            f.attrs[key] = value
-        f.attrs["parameters"] = json.dumps(parameters)
-        f.flush()
-        fd = f.id.get_vfd_handle()
-        os.fsync(fd)
-    os.replace(tmp, path)
-    dfd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
+    """Write a checkpoint through ``continuum.files.atomic_path`` (fresh temporary, fsync, rename);
+    refused before any byte is written where the room is short (an HDF5 write that fails part-way
+    can crash the process), so the previous checkpoint stays."""
+    nbytes = sum(np.asarray(v).nbytes for v in arrays.values()) + len(json.dumps(parameters)) + 4096 * len(arrays)
+    with atomic_path(path, size=2 * nbytes) as tmp:
+        with h5py.File(tmp, "w") as f:
+            for key, value in arrays.items():
+                f.create_dataset(key, data=value)
+            for key, value in scalars.items():
+                f.attrs[key] = value
+            f.attrs["parameters"] = json.dumps(parameters)
 
 
 def read_checkpoint(path):

@@ -40,6 +40,8 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
+from continuum.files import atomic_path
+
 TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
 GAP_MIN = 1e-3
 GAP_CUT = 1.0
@@ -369,9 +371,10 @@ def make_table(lam=1.0, grid_spacing=1.0 / 3.0, directory=None):
     data.update(exact_table_data(gaps, lam))
     radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
     path = Path(directory or TABLE.parent) / table_name(lam, grid_spacing)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, gaps=gaps, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0, radii=np.array(radii),
-             version=TABLE_VERSION, **data)
+    nbytes = sum(np.asarray(v).nbytes for v in data.values()) + gaps.nbytes
+    with atomic_path(path, size=nbytes) as tmp:
+        np.savez(tmp, gaps=gaps, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0,
+                 radii=np.array(radii), version=TABLE_VERSION, **data)
     return path
 
 

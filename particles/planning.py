@@ -41,9 +41,10 @@ import os
 import pickle
 import platform
 import sys
-import tempfile
 from importlib import metadata
 from pathlib import Path
+
+from continuum.files import atomic_path, locked
 
 PLANNERS = ("wisdom", "estimate", "measure")
 #: FFTW planner flag of each planner.
@@ -142,18 +143,11 @@ def read_wisdom(path):
 
 
 def write_wisdom(path, wisdom):
-    """Store wisdom atomically (temporary file beside ``path``, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(pickle.dumps(tuple(wisdom)))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Store wisdom through ``continuum.files.atomic_path`` (fresh temporary beside ``path``, then rename)."""
+    data = pickle.dumps(tuple(wisdom))
+    with atomic_path(path, size=len(data)) as tmp:
+        with open(tmp, "xb") as fh:
+            fh.write(data)
 
 
 def wisdom_digest(wisdom) -> str | None:
@@ -166,20 +160,9 @@ def wisdom_digest(wisdom) -> str | None:
 
 @contextlib.contextmanager
 def file_lock(path):
-    """Exclusive lock on ``path + '.lock'`` (POSIX flock; no lock where unavailable)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
+    """Exclusive lock on ``path + '.lock'`` (``continuum.files.locked``: POSIX flock, waiting for it)."""
+    with locked(str(path) + ".lock", wait=True):
         yield
-        return
-    with open(str(path) + ".lock", "a+b") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 def plan(planner, build, run_wisdom=None, key="default"):

@@ -346,7 +346,7 @@ def cmd_calibrate(args):
     from continuum.profiles import Profiles
 
     from . import phi_route
-    from continuum.profiles import atomic_write_text
+    from continuum.files import atomic_write_text
 
     from .stages.calibrate import calibrate_profiles, fitted_scene_text
 
@@ -746,6 +746,10 @@ class _HeldWarnings:
 
 
 def main(argv=None):
+    import signal
+
+    if hasattr(signal, "SIGXFSZ"):  # past a file-size limit a write fails with EFBIG instead of killing the process
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     parser = build_parser()
     held = _HeldWarnings()
     try:
@@ -767,6 +771,13 @@ def main(argv=None):
               "smaller sizes (mesh, quadrature, grid, network)", file=sys.stderr)
         return 2
     except OSError as exc:  # a path the system refuses (missing folder, a file in the way, permissions, disk full)
+        import errno
+
+        from continuum.files import room_message
+
+        if exc.errno in (errno.ENOSPC, errno.EFBIG):
+            print(f"suspflow: error: {room_message(exc.errno, exc.filename)}", file=sys.stderr)
+            return 2
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"suspflow: error: {where}{exc.strerror or exc}; allowed: a writable path whose folders exist or "
               "can be made", file=sys.stderr)

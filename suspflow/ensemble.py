@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.files import atomic_write_text
+
 from .phi_route import STRAIN_SERIES_ATTRS
 
 MEMBER = "member_{k}"
@@ -55,7 +57,7 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     proc = subprocess.run(member_command(scene, out, seed, steps, strain), env=env, capture_output=True, text=True)
-    (out / "member.log").write_text(proc.stdout + proc.stderr)
+    atomic_write_text(out / "member.log", proc.stdout + proc.stderr)
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or proc.stdout.strip().splitlines() or [""])[-1]
         exc = EnsembleError(f"member {out.name} (seed {seed}) ended with status {proc.returncode}: {last}")
@@ -250,7 +252,7 @@ def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, s
                     separation={"strain": curves[0][0][:n].tolist(), "S": [c[1][:n].tolist() for c in curves]})
         rows = ["strain," + ",".join(d.name for d in dirs)]
         rows += [f"{curves[0][0][j]:.6g}," + ",".join(f"{c[1][j]:.6g}" for c in curves) for j in range(n)]
-        (out / "separation.csv").write_text("\n".join(rows) + "\n")
+        atomic_write_text(out / "separation.csv", "\n".join(rows) + "\n")
     avg = average(paths, info)
     path = out / PROFILES
     avg.save(path)

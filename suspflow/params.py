@@ -19,6 +19,7 @@ import re
 import sys
 from pathlib import Path
 
+from continuum.files import atomic_write_text
 from continuum.settings import REQUIRED as MISSING, spec
 
 from .schema import REQUIRED, Key, fmt
@@ -160,7 +161,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     readme = Path(__file__).resolve().parents[1] / "README.md"
     if args.write_readme:
-        readme.write_text(readme_with_tables(readme.read_text()))
+        atomic_write_text(readme, readme_with_tables(readme.read_text()))
         print(f"wrote {readme}")
     else:
         for name, schema in stage_schemas().items():

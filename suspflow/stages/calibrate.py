@@ -12,7 +12,7 @@ import math
 from datetime import datetime, timezone
 from pathlib import Path
 
-from continuum.profiles import atomic_write_text
+from continuum.files import atomic_write_text
 from continuum.sbm import SBMNumerics
 
 from .. import phi_route

@@ -77,6 +77,12 @@ CASES = [
     ("position_y_below", _replace("positions", lambda a: _at(a, (0, 1), -0.5)), r"positions has y = -0.5 .*allowed: 0 <= y"),
     ("position_x_outside", _replace("positions", lambda a: _at(a, (1, 0), 25.0)),
      r"positions has x = 25 \(particle 1\) outside the box; allowed: 0 <= x <= L_x = 10"),
+    ("pair_overlap", _replace("positions", lambda a: _at(a, 1, [(a[0, 0] + 0.6) % 10.0, a[0, 1], a[0, 2]])),
+     r"positions: particles 0 and 1 overlap by 1.4 a_L \(centre distance 0.6\); allowed: centre distances "
+     r"of at least 0.9 \(a_i \+ a_j\)"),
+    ("sphere_in_wall", _replace("positions", lambda a: _at(a, (3, 1), 0.5)),
+     r"positions: particle 3 \(y = 0.5, radius 1\) reaches 0.5 a_L into the lower wall; allowed: centre-wall "
+     r"distances of at least 0.9 a_i"),
     ("images_shape", _replace("images", lambda a: a[:, :2]), r"images of shape \(\d+, 2\); allowed: \(\d+, 3\)"),
     ("images_float", _replace("images", lambda a: a.astype(np.float64)), r"images of dtype float64; allowed: integer"),
     ("images_y", _replace("images", lambda a: _at(a, (0, 1), 2)), r"images has nonzero y image counts"),
@@ -197,7 +203,7 @@ def cli_folder(tmp_path_factory):
     return out
 
 
-CLI_CASES = [c for c in CASES if c[0] in ("position_nan", "positions_too_few", "positions_one_point", "position_y_far",
+CLI_CASES = [c for c in CASES if c[0] in ("pair_overlap", "sphere_in_wall", "position_nan", "positions_too_few", "positions_one_point", "position_y_far",
                                           "level_huge", "strain_missing", "strain_nan", "step_negative")]
 
 
@@ -214,6 +220,24 @@ def test_the_command_line_prints_one_line(cli_folder, tmp_path, capsys, case, da
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and str(folder / "checkpoint.h5") in err, err
     assert re.search(pattern, err), err
+    assert _files(folder) == before
+
+
+def test_a_small_sphere_inside_a_large_one_is_refused(tmp_path):
+    """Bidisperse: a small sphere moved into a large one's centre region is named as such."""
+    cfg = SimConfig(**{**FD_CONFIG, "kind": "bidisperse", "lam": 0.5, "beta": 0.5})
+    folder = tmp_path / "bi"
+    simulate(cfg, folder, steps=5, progress=False, mobility_factory=free_draining)
+    with h5py.File(folder / "checkpoint.h5", "r+") as f:
+        radii, pos = f["radii"][()], f["positions"][()]
+        big, small = int(np.flatnonzero(radii == 1.0)[0]), int(np.flatnonzero(radii == 0.5)[0])
+        pos[small] = pos[big] + [0.2, 0.0, 0.0]
+        pos[small, 0] %= cfg.L_x
+        f["positions"][...] = pos
+    before = _files(folder)
+    with pytest.raises(RunError, match=rf"positions: particle {small} \(radius 0.5\) lies inside particle {big} "
+                                       r"\(radius 1\) \(centre distance 0.2\); allowed"):
+        simulate(cfg, folder, steps=10, progress=False, mobility_factory=free_draining)
     assert _files(folder) == before
 
 
