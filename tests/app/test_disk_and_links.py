@@ -305,7 +305,7 @@ def full_disk(tmp_path):
             os.close(fd)
         yield mnt
     finally:
-        subprocess.run(["umount", str(mnt)], check=True)
+        subprocess.run(["umount", "-l", str(mnt)], check=True)
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
@@ -397,4 +397,4 @@ def test_a_run_that_fills_the_disk_resumes_bitwise_once_space_is_freed(inputs, t
         for key in ca[0]:
             np.testing.assert_array_equal(ca[0][key], cb[0][key], err_msg=key)
     finally:
-        subprocess.run(["umount", str(mnt)], check=True)
+        subprocess.run(["umount", "-l", str(mnt)], check=True)
