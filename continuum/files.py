@@ -29,7 +29,7 @@ import secrets
 import shutil
 from pathlib import Path
 
-#: Slack added to every estimate of the bytes a write needs (HDF5 metadata, B-tree nodes).
+#: Free space kept beyond twice the bytes a write needs (HDF5 metadata, B-tree nodes, other writers).
 MARGIN = 1 << 20
 #: How many names :func:`atomic_path` tries before giving up.
 TRIES = 64
@@ -67,19 +67,18 @@ def _fsize_limit():
 
 
 def room_for(path, nbytes, grows=False):
-    """Raise :class:`NoRoom` unless ``path``'s file system has 2 nbytes + MARGIN free and the
-    file-size limit lets the file reach nbytes + MARGIN (beyond its size now, where it ``grows``)."""
+    """Raise :class:`NoRoom` unless ``path``'s file system has 2 nbytes + MARGIN free, and the
+    file-size limit lets the file reach nbytes + 64 KiB (beyond its size now, where it ``grows``)."""
     path = Path(path)
-    need = int(nbytes) + MARGIN
     folder = path.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     st = os.statvfs(folder)
-    if st.f_bavail * st.f_frsize < 2 * need:
+    if st.f_bavail * st.f_frsize < 2 * int(nbytes) + MARGIN:
         raise NoRoom(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
     limit = _fsize_limit()
     base = path.stat().st_size if grows and path.exists() else 0
-    if limit is not None and base + need > limit:
+    if limit is not None and base + int(nbytes) + 65536 > limit:
         raise NoRoom(errno.EFBIG, os.strerror(errno.EFBIG), str(path))
 
 

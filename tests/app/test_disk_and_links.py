@@ -378,7 +378,7 @@ def test_a_run_that_fills_the_disk_resumes_bitwise_once_space_is_freed(inputs, t
         free = os.statvfs(mnt).f_bavail * os.statvfs(mnt).f_frsize
         # what room_for asks before a frame, plus room for about half the run's frames
         assert frames > 30
-        keep = 2 * (4 * frame + 65536 + MARGIN) + frames // 2 * frame
+        keep = 2 * (4 * frame + 65536) + MARGIN + frames // 2 * frame
         filler.write_bytes(b"\0" * int(free - keep))
         run = mnt / "b"
         code, out, err = run_cli([*args, "-o", run], capsys)
