@@ -746,10 +746,11 @@ class _HeldWarnings:
 
 
 def main(argv=None):
+    import contextlib
     import signal
 
-    if hasattr(signal, "SIGXFSZ"):  # past a file-size limit a write fails with EFBIG instead of killing the process
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    with contextlib.suppress(AttributeError, ValueError):  # past a file-size limit a write fails with EFBIG
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)          # instead of killing the process (main thread only)
     parser = build_parser()
     held = _HeldWarnings()
     try:

@@ -280,6 +280,7 @@ COMMANDS = {
     "learn": ["learn", "mor", "{i}/B.h5", "-o", "{o}/m.pt", *TINY_MOR, "-q"],
     "recover": ["recover", "{i}/B.h5", "-o", "{o}/r.h5", "-q"],
     "calibrate": ["calibrate", "{i}/B.h5", "-o", "{o}/fit.toml", "--fit", "K_n", "-q"],
+    "plot": ["plot", "{i}/B.h5", "-o", "{o}/b.png"],
 }
 
 
