@@ -165,9 +165,9 @@ def atomic_path(target, *others, size=None, names=None):
                 os.replace(tmp, t)
         _fsync(folder)
     except BaseException as exc:
-        code = _lack_of_room(exc, tmps[0])
+        code = None if isinstance(exc, NoRoom) else _lack_of_room(exc, tmps[0])
         shutil.rmtree(private, ignore_errors=True)
-        if code is not None:
+        if code is not None:          # (a NoRoom from within keeps the file it names)
             raise NoRoom(code, os.strerror(code), str(targets[0])) from None
         raise
     shutil.rmtree(private, ignore_errors=True)
@@ -189,7 +189,11 @@ def locked(path, wait=False):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except OSError as exc:
+            if exc.errno not in (errno.EOPNOTSUPP, errno.ENOLCK, errno.EINVAL):  # a file system without locks: go on
+                raise
         yield
     finally:
         os.close(fd)

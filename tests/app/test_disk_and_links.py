@@ -96,6 +96,13 @@ def test_lack_of_room_is_one_line_naming_the_target(tmp_path, exc, line):
     assert "\n" not in str(err.value) and list(tmp_path.iterdir()) == []
 
 
+def test_a_lack_of_room_from_within_keeps_the_file_it_names(tmp_path):
+    inner = tmp_path / "inner.h5"
+    with pytest.raises(NoRoom, match=f"^no space left on device while writing {inner};"):
+        with atomic_path(tmp_path / "outer.h5"):
+            raise NoRoom(errno.ENOSPC, "No space left on device", str(inner))
+
+
 # ------------------------------------------------------------------ the rule, in the source
 WRITERS = {"save", "savefig", "savez", "savez_compressed", "write_text", "write_bytes", "copyfile", "copy", "copy2",
            "replace", "rename", "mkstemp", "NamedTemporaryFile", "TemporaryDirectory", "mkdtemp", "tofile", "savetxt"}
