@@ -41,6 +41,8 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
+from continuum.files import atomic_path
+
 TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
 GAP_MIN = 1e-3
 GAP_CUT = 1.0
@@ -366,22 +368,16 @@ def make_table(lam=1.0, grid_spacing=1.0 / 3.0, directory=None, path=None):
     """Write the table (this FCM's and the exact resistances at TABLE_GAPS) for (lam, grid_spacing)
     to ``path``, else into ``directory`` (default: the cache directory; the committed tables in
     the package's data directory are rewritten only when named). Written whole or not at all."""
-    import os
-
     gaps = TABLE_GAPS
     data = fcm_table_data(gaps, lam, grid_spacing)
     data.update(exact_table_data(gaps, lam))
     radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
     path = Path(path) if path is not None else Path(directory or cache_dir()) / table_name(lam, grid_spacing)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, gaps=gaps, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0,
-                     radii=np.array(radii), version=TABLE_VERSION, **data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    nbytes = sum(np.asarray(v).nbytes for v in data.values()) + gaps.nbytes
+    with atomic_path(path, size=nbytes) as tmp:
+        np.savez(tmp, gaps=gaps, lam=float(lam), grid_spacing=float(grid_spacing), support=4.0,
+                 radii=np.array(radii), version=TABLE_VERSION, **data)
     return path
 
 

@@ -387,7 +387,7 @@ def cmd_flux(args):
 def cmd_calibrate(args):
 
     from . import phi_route
-    from continuum.profiles import atomic_write_text
+    from continuum.files import atomic_write_text
 
     from .stages.calibrate import calibrate_profiles, fitted_scene_text
 
@@ -854,6 +854,11 @@ class _HeldWarnings:
 
 
 def main(argv=None):
+    import contextlib
+    import signal
+
+    with contextlib.suppress(AttributeError, ValueError):  # past a file-size limit a write fails with EFBIG
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)          # instead of killing the process (main thread only)
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv:
@@ -881,6 +886,13 @@ def main(argv=None):
               "smaller sizes (mesh, quadrature, grid, network)", file=sys.stderr)
         return 2
     except OSError as exc:  # a path the system refuses (missing folder, a file in the way, permissions, disk full)
+        import errno
+
+        from continuum.files import room_message
+
+        if exc.errno in (errno.ENOSPC, errno.EFBIG):
+            print(f"suspflow: error: {room_message(exc.errno, exc.filename)}", file=sys.stderr)
+            return 2
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"suspflow: error: {where}{exc.strerror or exc}; allowed: a writable path whose folders exist or "
               "can be made", file=sys.stderr)
