@@ -249,10 +249,14 @@ def cmd_ensemble(args):
                              "one above it")
     if (args.reseed_from or args.jiggle) and args.reseed_at is None:
         raise UsageError("--reseed-from and --jiggle need --reseed-at")
+    if args.connect_timeout is not None and not (_finite_positive(args.connect_timeout) and args.connect_timeout <= 3600):
+        raise UsageError(f"--connect-timeout {args.connect_timeout}: allowed: seconds in (0, 3600]")
     path = run_ensemble(scene, out, args.members, scheduler=args.scheduler, workers=args.workers,
                         threads=args.threads, steps=args.steps, strain=args.strain, sequential=args.sequential,
                         reseed_at=args.reseed_at, reseed_from=args.reseed_from, reseed_length=args.reseed_length,
-                        jiggle_rms=args.jiggle)
+                        jiggle_rms=args.jiggle, connect_timeout=args.connect_timeout, dashboard=args.dashboard,
+                        verbose=args.verbose, progress=(lambda m: None) if args.quiet else
+                        (lambda m: print(m, flush=True)))
     print(f"wrote {path} (mean and standard error over {args.members} members)")
     return 0
 
@@ -570,6 +574,12 @@ def build_parser():
     s.add_argument("--reseed-from", help="run folder of the original (default: run here into DIR/original)")
     s.add_argument("--reseed-length", type=float, default=10.0, help="strain units each reseeded member runs (default 10)")
     s.add_argument("--jiggle", type=float, help="rms x-y displacement of the jiggle, in a (default 0.0077, the paper's S(0))")
+    s.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for --scheduler's answer and "
+                   "for its first worker (default 30)")
+    s.add_argument("--dashboard", action="store_true", help="the LocalCluster's Dask dashboard, on a free port "
+                   "(default: none)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    s.add_argument("-v", "--verbose", action="store_true", help="Dask's own logs and warnings on stderr")
     s.set_defaults(func=cmd_ensemble)
 
     s = sub.add_parser("recover", help="recover sigma22 from flux and volume fraction (least squares)")

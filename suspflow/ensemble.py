@@ -15,13 +15,23 @@ the command resumes every member that had not finished.
 The averaged profiles (``DIR/profiles.h5``) hold, per species and field, the mean over members
 and ``<field>_stderr``, the standard error of that mean (sample standard deviation, ddof = 1,
 over sqrt(M)); attribute ``ensemble`` records members, seeds, threads and where they ran.
+
+While it runs, the command prints the worker count and the dashboard address (none unless asked
+for: the LocalCluster does not take port 8787) and a progress line (members done / running, the
+strain the members' checkpoints reached, an ETA); Dask's own logs and warnings stay off the
+terminal unless ``verbose``. A run holds its folder (``hold_folder``): a second run on the same
+folder refuses. Members die with the command (PR_SET_PDEATHSIG on Linux): a killed ensemble
+leaves no processes behind, and the same command resumes it.
 """
 
 from __future__ import annotations
 
+import errno
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,14 +41,71 @@ from .phi_route import STRAIN_SERIES_ATTRS
 MEMBER = "member_{k}"
 PROFILES = "profiles.h5"
 THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+LOCK = ".suspflow.lock"
+#: Seconds to wait for a scheduler's answer and for its first worker (``--connect-timeout``).
+CONNECT_TIMEOUT = 30.0
+#: Files of a single `suspflow simulate` run; an ensemble folder holds them only in member_k/.
+RUN_FILES = ("trajectory.h5", "checkpoint.h5")
+# A member dies with the process that started it (Linux: PR_SET_PDEATHSIG = 1; it checks that this
+# parent is still alive after setting it, else the parent died in between).
+_LAUNCH = ("import os, sys\n"
+           "if sys.platform.startswith('linux'):\n"
+           "    import ctypes, signal\n"
+           "    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))\n"
+           "    if os.getppid() != int(sys.argv[1]):\n"
+           "        os._exit(1)\n"
+           "from suspflow.cli import main\n"
+           "sys.exit(main(sys.argv[2:]))\n")
 
 
 class EnsembleError(RuntimeError):
     """An ensemble that cannot run or be averaged; one-line message."""
 
 
+def hold_folder(folder, what="ensemble"):
+    """Make ``folder`` and hold its lock file (fcntl.flock, exclusive) for as long as the returned
+    descriptor is open; the kernel drops the lock when the process ends, killed or not. Raises
+    EnsembleError when another run holds it."""
+    import fcntl
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / LOCK, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise EnsembleError(f"-o {folder}: another `suspflow {what}` is running in this folder (it holds "
+                            f"{folder / LOCK}); allowed: one run per folder at a time (wait for it to end, or "
+                            "another folder)") from None
+    return fd
+
+
+def check_folder(out):
+    """Refuse an output folder that holds something else than an ensemble (a single run's files,
+    profiles that are not an ensemble's average): the ensemble would replace them."""
+    out = Path(out)
+    for name in RUN_FILES:
+        if (out / name).exists():
+            raise EnsembleError(f"-o {out}: holds a single `suspflow simulate` run ({name}); allowed: a new "
+                                "folder or an ensemble's folder")
+    prof = out / PROFILES
+    if prof.exists():
+        import h5py
+
+        try:
+            with h5py.File(prof, "r") as f:
+                mine = "ensemble" in f.attrs
+        except OSError:
+            mine = False
+        if not mine:
+            raise EnsembleError(f"-o {out}: its {PROFILES} is not an ensemble's average; allowed: a new folder "
+                                "or an ensemble's folder")
+
+
 def member_command(scene, out, seed, steps=None, strain=None):
-    cmd = [sys.executable, "-m", "suspflow.cli", "simulate", str(scene), "-o", str(out), "--seed", str(seed), "-q"]
+    cmd = [sys.executable, "-c", _LAUNCH, str(os.getpid()), "simulate", str(scene), "-o", str(out),
+           "--seed", str(seed), "-q"]
     if steps is not None:
         cmd += ["--steps", str(int(steps))]
     if strain is not None:
@@ -53,11 +120,20 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
     then retries it; the retry resumes from the member's checkpoint)."""
     env = dict(os.environ, **{k: str(int(threads)) for k in THREAD_ENV})
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run(member_command(scene, out, seed, steps, strain), env=env, capture_output=True, text=True)
-    (out / "member.log").write_text(proc.stdout + proc.stderr)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "member.log", "w") as log:      # streamed: the member's own record while it runs
+            proc = subprocess.run(member_command(scene, out, seed, steps, strain), env=env, stdout=log,
+                                  stderr=subprocess.STDOUT, text=True)
+        text = (out / "member.log").read_text(errors="replace")
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            raise _no_space(out, seed) from None
+        raise
     if proc.returncode != 0:
-        last = (proc.stderr.strip().splitlines() or proc.stdout.strip().splitlines() or [""])[-1]
+        if "No space left" in text or "errno = 28" in text or "[Errno 28]" in text:
+            raise _no_space(out, seed)
+        last = (text.strip().splitlines() or [""])[-1]
         exc = EnsembleError(f"member {out.name} (seed {seed}) ended with status {proc.returncode}: {last}")
         exc.final = proc.returncode == 2          # the member's one-line input error: a retry would repeat it
         raise exc
@@ -67,6 +143,13 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
         exc.final = True
         raise exc
     return str(prof)
+
+
+def _no_space(out, seed):
+    exc = EnsembleError(f"no space left on the device of {out} (member {out.name}, seed {seed}); allowed: free "
+                        "space there, then the same command resumes every member from its last checkpoint")
+    exc.final = True
+    return exc
 
 
 def _member_task(*args):
@@ -157,8 +240,6 @@ def _prepare_reseeded(scene, out, dirs, seed0, threads, end, original, length, r
     original = Path(original)
     cfg = config_from_scene(scene)
     start = end - length
-    if start < 0:
-        raise EnsembleError(f"reseeding at strain {end:g} - {length:g} < 0; allowed: a strain past the length")
     info = {"original": original, "rms": rms, "jiggle_seeds": [], "S0": []}
     for k, d in enumerate(dirs):
         js = seed0 + 1000 + k
@@ -182,16 +263,263 @@ def _final_strain(run):
     return float(s[-1]) if s.size else -1.0
 
 
+def check_reseed(reseed_at, length, original=None):
+    """Refuse, before anything is written, a reseeding the members cannot start: the snapshot strain
+    ``reseed_at - length`` below 0, or (given the original run) outside its frames."""
+    if length > reseed_at:
+        raise EnsembleError(f"--reseed-length {length:g} is longer than --reseed-at {reseed_at:g} (the members "
+                            f"would start from the snapshot at strain {reseed_at - length:g} < 0); allowed: a length "
+                            f"of at most {reseed_at:g}")
+    if original is not None:
+        from particles.reseed import snapshot
+
+        try:
+            snapshot(Path(original) / "trajectory.h5", reseed_at - length)
+        except (OSError, KeyError, ValueError) as exc:
+            raise EnsembleError(f"--reseed-from {original}: its trajectory.h5 is not readable ({exc}); allowed: "
+                                "the folder of a run to reseed") from None
+
+
+class _Quiet:
+    """Dask's logs and warnings off the terminal (unless ``verbose``): this command's one-line errors
+    and progress lines stay its own."""
+
+    LOGGERS = ("distributed", "tornado", "bokeh", "asyncio")
+
+    def __init__(self, verbose):
+        self.verbose = verbose
+
+    def __enter__(self):
+        import logging
+        import warnings
+
+        if self.verbose:
+            return self
+        self._warn = warnings.catch_warnings()
+        self._warn.__enter__()
+        warnings.simplefilter("ignore")
+        self._levels = {name: logging.getLogger(name).level for name in self.LOGGERS}
+        for name in self.LOGGERS:
+            logging.getLogger(name).setLevel(logging.CRITICAL + 10)
+        return self
+
+    def __exit__(self, *exc):
+        import logging
+
+        if not self.verbose:
+            for name, level in self._levels.items():
+                logging.getLogger(name).setLevel(level)
+            self._warn.__exit__(*exc)
+        return False
+
+
+def _probe(address, timeout):
+    """None when a Dask scheduler answers at ``address`` within ``timeout`` s, else why not (Dask's
+    own connect waits for ever on a server that accepts and never answers)."""
+    import asyncio
+
+    async def ask():
+        from distributed.comm import connect
+
+        comm = await asyncio.wait_for(connect(address, timeout=timeout), timeout)
+        try:
+            await asyncio.wait_for(comm.write({"op": "identity"}), timeout)
+            return await asyncio.wait_for(comm.read(), timeout)
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(ask())
+    except (asyncio.TimeoutError, TimeoutError):
+        return f"no answer within {timeout:g} s"
+    except MemoryError:
+        return "its reply is not Dask's protocol"
+    except Exception as exc:  # noqa: BLE001 - any failure to talk to it is the same one-line error
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        return "it answered, but not as a Dask scheduler"
+    return None
+
+
+def _unreachable(address, why):
+    return EnsembleError(f"cannot reach the Dask scheduler {address!r} ({why}); allowed: the address of a running "
+                         "scheduler (e.g. tcp://host:8786) with workers, a longer --connect-timeout, or none for a "
+                         "LocalCluster")
+
+
+def connect(scheduler=None, workers=None, members=1, timeout=CONNECT_TIMEOUT, dashboard=False, verbose=False):
+    """(client, cluster or None, where, dashboard address or None): a Client of ``scheduler`` that has
+    at least one worker within ``timeout`` s, or of a new LocalCluster (dashboard on a free port when
+    asked, else none; port 8787 is never claimed)."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        why = _probe(scheduler, timeout)
+        if why:
+            raise _unreachable(scheduler, why)
+        try:
+            client = Client(scheduler, timeout=f"{timeout}s")
+        except Exception as exc:  # noqa: BLE001
+            raise _unreachable(scheduler, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+        try:
+            client.wait_for_workers(1, timeout=timeout)
+        except (TimeoutError, OSError):
+            client.close()
+            raise EnsembleError(f"the Dask scheduler {scheduler!r} has no workers (waited {timeout:g} s, "
+                                "--connect-timeout); allowed: a scheduler with workers started "
+                                "(`dask worker ADDRESS`), or none for a LocalCluster") from None
+        try:
+            n = len(client.scheduler_info(n_workers=-1)["workers"])
+        except TypeError:
+            n = len(client.scheduler_info()["workers"])
+        link = client.dashboard_link if dashboard else None
+        return client, None, f"scheduler {scheduler}", n, link
+    import logging
+
+    n = workers or max(1, min(members, os.cpu_count() or 1))
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=":0", scheduler_kwargs={"dashboard": bool(dashboard)},
+                           silence_logs=logging.WARNING if verbose else logging.CRITICAL + 10)
+    client = Client(cluster)
+    return client, cluster, "LocalCluster", n, (cluster.dashboard_link if dashboard else None)
+
+
+class Monitor:
+    """Progress lines of a running ensemble: members done / running, the strain their checkpoints
+    reached (mean over members, against the target), and an ETA from the rate of this run."""
+
+    def __init__(self, dirs, strain_target, steps_target=None, progress=print, every=10.0):
+        self.dirs, self.target, self.steps = dirs, float(strain_target), steps_target
+        self.progress, self.every = progress, every
+        self.t0 = time.time()
+        self.start = [self._reached(d) for d in dirs]
+        self.last, self.shown = 0.0, None
+        self.done = [False] * len(dirs)
+
+    @staticmethod
+    def _reached(d):
+        import h5py
+
+        try:
+            with h5py.File(d / "checkpoint.h5", "r") as f:
+                return float(f.attrs["strain"]), int(f.attrs["step"])
+        except (OSError, KeyError, ValueError):
+            return 0.0, 0
+
+    def _fraction(self, reached):
+        strain, step = reached
+        f = strain / self.target if self.target > 0 else 0.0
+        if self.steps:
+            f = max(f, step / self.steps)
+        return min(f, 1.0)
+
+    def running(self):
+        """Members whose process started in this run (their log was rewritten) and are not done."""
+        out = 0
+        for d, done in zip(self.dirs, self.done):
+            try:
+                out += (not done) and (d / "member.log").stat().st_mtime >= self.t0 - 1.0
+            except OSError:
+                pass
+        return out
+
+    def _counts(self):
+        return f"members: {sum(self.done)} done, {self.running()} running, {len(self.dirs)} in all"
+
+    def tick(self, force=False):
+        now, counts = time.time(), self._counts()
+        if not (force or counts != self.shown or now - self.last >= self.every):
+            return
+        reached = [self._reached(d) for d in self.dirs]
+        frac = [1.0 if done else self._fraction(r) for r, done in zip(reached, self.done)]
+        gained = sum(frac) - sum(self._fraction(r) for r in self.start)
+        left = len(frac) - sum(frac)
+        eta = "ETA --"
+        if gained > 1e-9 and left > 0:
+            eta = f"ETA {_duration((now - self.t0) * left / gained)}"
+        elif left <= 1e-12:
+            eta = "ETA 0 s"
+        strain = sum(r[0] for r in reached) / len(reached)
+        where = (f"step {sum(r[1] for r in reached) / len(reached):.0f} of {self.steps}, strain {strain:.4g}"
+                 if self.steps else f"strain {strain:.4g} of {self.target:.4g}")
+        self.progress(f"{counts}; {where} (mean of the members' checkpoints); {eta}")
+        self.shown, self.last = counts, now
+
+
+def _duration(s):
+    s = int(round(s))
+    if s < 120:
+        return f"{s} s"
+    if s < 7200:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+def _watch(futures, monitor, names, progress, poll=0.5):
+    """Wait for the futures (Dask's or concurrent.futures'), raising the first member's failure,
+    with the monitor's progress lines; returns their results."""
+    while True:
+        changed = False
+        for k, fut in enumerate(futures):
+            if monitor.done[k] or not fut.done():
+                continue
+            res = fut.result()
+            if isinstance(res, EnsembleFailure):
+                raise EnsembleError(str(res))
+            monitor.done[k] = changed = True
+            progress(f"member {names[k]} done")
+        monitor.tick(force=changed)
+        if all(monitor.done):
+            return [f.result() for f in futures]
+        time.sleep(poll)
+
+
 def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, steps=None, strain=None,
                  sequential=False, retries=3, progress=print, reseed_at=None, reseed_from=None, reseed_length=10.0,
-                 jiggle_rms=None):
+                 jiggle_rms=None, connect_timeout=CONNECT_TIMEOUT, dashboard=False, verbose=False):
     """Run ``members`` members of ``scene`` (validated, with [particles]) into ``out``; returns the
     averaged profiles' path. ``scheduler``: a Dask scheduler address (default: a LocalCluster of
     ``workers`` processes, by default one per core up to ``members``); ``sequential``: no Dask,
-    the members one after another (the reference the cluster run equals bitwise)."""
+    the members one after another (the reference the cluster run equals bitwise). Everything that
+    can be refused is refused before the folder is made; ``out`` is held (hold_folder) while it runs."""
     out = Path(out)
     seed0 = int(scene["particles"]["seed"])
     dirs = [out / MEMBER.format(k=k) for k in range(members)]
+    if out.exists() and not out.is_dir():
+        raise EnsembleError(f"-o {out}: exists and is not a folder; allowed: a new or existing ensemble folder")
+    check_folder(out)
+    if reseed_at is not None:
+        check_reseed(float(reseed_at), float(reseed_length), reseed_from)
+    made = not out.exists()
+    with _Quiet(verbose):
+        lock = hold_folder(out)
+        client = cluster = None
+        try:
+            if sequential:
+                where, n, link = "sequential", 1, None
+            else:
+                client, cluster, where, n, link = connect(scheduler, workers, members, connect_timeout, dashboard,
+                                                          verbose)
+            return _run(scene, out, dirs, members, seed0, client, where, n, link, threads, steps, strain,
+                        retries, progress, reseed_at, reseed_from, reseed_length, jiggle_rms)
+        except BaseException:
+            if made and out.is_dir() and not any(p.name != LOCK for p in out.iterdir()):
+                (out / LOCK).unlink(missing_ok=True)
+                out.rmdir()
+            raise
+        finally:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+            os.close(lock)
+
+
+def _run(scene, out, dirs, members, seed0, client, where, n, link, threads, steps, strain, retries, progress,
+         reseed_at, reseed_from, reseed_length, jiggle_rms):
+    progress(f"ensemble of {members} members in {out}: " + (where if client is None else f"{where}, {n} workers")
+             + (f"; dashboard {link}" if link else "; no dashboard" + ("" if client is None else " (--dashboard)")))
     reseed = None
     if reseed_at is not None:
         reseed = _prepare_reseeded(scene, out, dirs, seed0, threads, float(reseed_at), reseed_from,
@@ -201,44 +529,38 @@ def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, s
     else:
         seeds = [seed0 + k for k in range(members)]
     args = [(str(scene.path), str(d), s, threads, steps, strain) for d, s in zip(dirs, seeds)]
-    where = "sequential"
-    if sequential:
-        paths = []
-        for a in args:
-            paths.append(run_member(*a))
-            progress(f"member {Path(a[1]).name} (seed {a[2]}) done")
-    else:
-        from dask.distributed import Client, LocalCluster, as_completed
+    target = float(scene["particles"]["strain"]) if strain is None else float(strain)
+    monitor = Monitor(dirs, target, steps, progress)
+    names = [d.name for d in dirs]
+    if client is None:
+        import concurrent.futures
+        import threading
 
-        cluster = None
-        if scheduler:
-            try:
-                client = Client(scheduler, timeout="30s")
-            except (OSError, ValueError, TypeError) as exc:
-                raise EnsembleError(f"cannot reach the Dask scheduler {scheduler!r} ({type(exc).__name__}: "
-                                    f"{str(exc).splitlines()[0] if str(exc) else 'no answer'}); allowed: the address "
-                                    "of a running scheduler (e.g. tcp://host:8786), or none for a LocalCluster") from None
-            where = f"scheduler {scheduler}"
-        else:
-            n = workers or max(1, min(members, os.cpu_count() or 1))
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=40)
-            client = Client(cluster)
-            where = f"LocalCluster({n} workers)"
-        try:
-            futures = [client.submit(_member_task, *a, key=f"{out.name}-{Path(a[1]).name}", retries=retries,
-                                     pure=False) for a in args]
-            for fut in as_completed(futures):
+        futures = [concurrent.futures.Future() for _ in args]
+
+        def one_after_another():
+            for a, fut in zip(args, futures):
+                try:
+                    fut.set_result(_member_task(*a))
+                except BaseException as exc:  # noqa: BLE001 - handed to the watching thread
+                    fut.set_exception(exc)
+                    for rest in futures:
+                        if not rest.done():
+                            rest.cancel()
+                    return
                 if isinstance(fut.result(), EnsembleFailure):
-                    raise EnsembleError(str(fut.result()))
-                progress(f"{fut.key} done")
-            paths = [f.result() for f in futures]
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+                    return
+
+        # a daemon thread: the member dies with this process (its death signal), never waited for
+        threading.Thread(target=one_after_another, daemon=True).start()
+        paths = _watch(futures, monitor, names, progress)
+    else:
+        futures = [client.submit(_member_task, *a, key=f"{out.name}-{Path(a[1]).name}", retries=retries,
+                                 pure=False) for a in args]
+        paths = _watch(futures, monitor, names, progress)
     every = float(scene["particles"]["output_every"])
-    info = dict(kind="independent seeds", seeds=seeds, threads=int(threads), ran_on=where,
+    info = dict(kind="independent seeds", seeds=seeds, threads=int(threads),
+                ran_on=where if client is None else f"{where}({n} workers)",
                 member_dirs=[d.name for d in dirs], output_every=every)
     if reseed is not None:
         from particles.reseed import separation
