@@ -26,6 +26,7 @@ leaves no processes behind, and the same command resumes it.
 
 from __future__ import annotations
 
+import collections
 import errno
 import os
 import signal
@@ -122,14 +123,28 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        with open(out / "member.log", "w") as log:      # streamed: the member's own record while it runs
-            proc = subprocess.run(member_command(scene, out, seed, steps, strain), env=env, stdout=log,
-                                  stderr=subprocess.STDOUT, text=True)
-        text = (out / "member.log").read_text(errors="replace")
+        log = open(out / "member.log", "w")
     except OSError as exc:
         if exc.errno == errno.ENOSPC:
             raise _no_space(out, seed) from None
         raise
+    tail, full = collections.deque(maxlen=200), False
+    with subprocess.Popen(member_command(scene, out, seed, steps, strain), env=env, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True, errors="replace") as proc:
+        for line in proc.stdout:            # streamed to the log (the member's record while it runs)
+            tail.append(line)
+            try:
+                log.write(line)
+                log.flush()
+            except OSError as exc:
+                full = full or exc.errno == errno.ENOSPC
+    try:
+        log.close()
+    except OSError as exc:
+        full = full or exc.errno == errno.ENOSPC
+    text = "".join(tail)
+    if proc.returncode != 0 and (full or _nearly_full(out)):
+        raise _no_space(out, seed)
     if proc.returncode != 0:
         if "No space left" in text or "errno = 28" in text or "[Errno 28]" in text:
             raise _no_space(out, seed)
@@ -143,6 +158,14 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
         exc.final = True
         raise exc
     return str(prof)
+
+
+def _nearly_full(folder):
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return False
+    return st.f_bavail * st.f_frsize < 64 * 1024
 
 
 def _no_space(out, seed):
