@@ -178,7 +178,7 @@ def test_a_scheduler_without_workers_is_one_line_within_the_timeout(scene, tmp_p
 # 4. killed ensembles -------------------------------------------------------------------------------
 
 def _start_and_kill(scene, out, sig, extra):
-    proc = subprocess.Popen(_cli("ensemble", scene, "-o", out, "--members", "2", "--steps", "100", *extra),
+    proc = subprocess.Popen(_cli("ensemble", scene, "-o", out, "--members", "2", "--steps", str(STEPS), *extra),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
     deadline = time.time() + 50
     while time.time() < deadline and proc.poll() is None:
@@ -189,10 +189,13 @@ def _start_and_kill(scene, out, sig, extra):
     assert _members(out), "no member process to orphan"
     os.kill(proc.pid, sig)
     proc.wait(timeout=30)
-    deadline = time.time() + 15
+    deadline = time.time() + 5                  # an orphan would run on for many seconds
     while time.time() < deadline and _processes_under(out):
         time.sleep(0.1)
     assert not _processes_under(out), "member processes outlived the ensemble"
+
+
+STEPS = 400
 
 
 def _members(out):
@@ -202,9 +205,9 @@ def _members(out):
 @pytest.mark.slow
 def test_sigkill_of_a_cluster_ensemble_leaves_no_member_and_the_rerun_ends_bitwise(scene, tmp_path, capsys):
     assert main([str(a) for a in ["ensemble", scene, "-o", tmp_path / "ref", "--members", "2", "--sequential",
-                                  "--steps", "100", "-q"]]) == 0
+                                  "--steps", STEPS, "-q"]]) == 0
     _start_and_kill(scene, tmp_path / "run", signal.SIGKILL, ["--workers", "2"])
-    code, out, err = run_cli(["ensemble", scene, "-o", tmp_path / "run", "--members", "2", "--steps", "100",
+    code, out, err = run_cli(["ensemble", scene, "-o", tmp_path / "run", "--members", "2", "--steps", STEPS,
                               "--sequential", "-q"], capsys)
     assert code == 0, err
     assert any("resumed" in (tmp_path / "run" / f"member_{k}" / "member.log").read_text() for k in range(2))
@@ -212,9 +215,9 @@ def test_sigkill_of_a_cluster_ensemble_leaves_no_member_and_the_rerun_ends_bitwi
 
 
 def test_sigterm_of_an_ensemble_leaves_no_member_and_no_stuck_lock(scene, tmp_path):
+    _start_and_kill(scene, tmp_path / "run", signal.SIGTERM, ["--sequential"])
     from suspflow.ensemble import hold_folder
 
-    _start_and_kill(scene, tmp_path / "run", signal.SIGTERM, ["--sequential"])
     os.close(hold_folder(tmp_path / "run"))
 
 
