@@ -114,6 +114,10 @@ def member_command(scene, out, seed, steps=None, strain=None):
     return cmd
 
 
+#: Members this process started and that still run (stopped when a sequential ensemble is interrupted).
+_LIVE = set()
+
+
 def run_member(scene, out, seed, threads, steps=None, strain=None):
     """Run (or resume) one member in a process of its own; returns its profiles path.
 
@@ -131,13 +135,17 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
     tail, full = collections.deque(maxlen=200), False
     with subprocess.Popen(member_command(scene, out, seed, steps, strain), env=env, stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, text=True, errors="replace") as proc:
-        for line in proc.stdout:            # streamed to the log (the member's record while it runs)
-            tail.append(line)
-            try:
-                log.write(line)
-                log.flush()
-            except OSError as exc:
-                full = full or exc.errno == errno.ENOSPC
+        _LIVE.add(proc)
+        try:
+            for line in proc.stdout:            # streamed to the log (the member's record while it runs)
+                tail.append(line)
+                try:
+                    log.write(line)
+                    log.flush()
+                except OSError as exc:
+                    full = full or exc.errno == errno.ENOSPC
+        finally:
+            _LIVE.discard(proc)
     try:
         log.close()
     except OSError as exc:
@@ -527,6 +535,8 @@ def run_ensemble(scene, out, members, scheduler=None, workers=None, threads=1, s
             return _run(scene, out, dirs, members, seed0, client, where, n, link, threads, steps, strain,
                         retries, progress, reseed_at, reseed_from, reseed_length, jiggle_rms)
         except BaseException:
+            for proc in list(_LIVE):
+                proc.kill()
             if made and out.is_dir() and not any(p.name != LOCK for p in out.iterdir()):
                 (out / LOCK).unlink(missing_ok=True)
                 out.rmdir()
@@ -578,7 +588,10 @@ def _run(scene, out, dirs, members, seed0, client, where, n, link, threads, step
         threading.Thread(target=one_after_another, daemon=True).start()
         paths = _watch(futures, monitor, names, progress)
     else:
-        futures = [client.submit(_member_task, *a, key=f"{out.name}-{Path(a[1]).name}", retries=retries,
+        import uuid
+
+        tag = uuid.uuid4().hex[:8]                 # two ensembles' folders of one name on one scheduler
+        futures = [client.submit(_member_task, *a, key=f"{out.name}-{Path(a[1]).name}-{tag}", retries=retries,
                                  pure=False) for a in args]
         paths = _watch(futures, monitor, names, progress)
     every = float(scene["particles"]["output_every"])

@@ -180,19 +180,44 @@ def test_a_scheduler_without_workers_is_one_line_within_the_timeout(scene, tmp_p
 def _start_and_kill(scene, out, sig, extra):
     proc = subprocess.Popen(_cli("ensemble", scene, "-o", out, "--members", "2", "--steps", str(STEPS), *extra),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
-    deadline = time.time() + 50
+    deadline = time.time() + 90                   # a LocalCluster starts slowly on a loaded machine
     while time.time() < deadline and proc.poll() is None:
         if any((out / f"member_{k}" / "checkpoint.h5").exists() for k in range(2)) and _members(out):
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the ensemble ended before it could be killed"
     assert _members(out), "no member process to orphan"
+    family = _descendants(proc.pid)                # Dask's workers and resource tracker, the members
     os.kill(proc.pid, sig)
     proc.wait(timeout=30)
     deadline = time.time() + 5                  # an orphan would run on for many seconds
-    while time.time() < deadline and _processes_under(out):
+    while time.time() < deadline and (_processes_under(out) or _alive(family)):
         time.sleep(0.1)
     assert not _processes_under(out), "member processes outlived the ensemble"
+    assert not _alive(family), "processes of the ensemble outlived it"
+
+
+def _descendants(pid):
+    found = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids = [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue
+        for kid in kids:
+            found += [kid] + _descendants(kid)
+    return found
+
+
+def _alive(pids):
+    alive = []
+    for pid in pids:
+        try:
+            if Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z":
+                alive.append(pid)
+        except (OSError, IndexError):
+            pass
+    return alive
 
 
 STEPS = 400
