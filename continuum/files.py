@@ -16,8 +16,10 @@ one-line message names the target. ``room_for`` checks the room before a write t
 must not fail half-way (HDF5 can crash when its writes fail): a generous estimate of
 the bytes against the free space and the process's file-size limit.
 
-Files appended in place (particle trajectories) are the one exception: their checkpoint,
-written by this helper, counts the last good frame, and a resume truncates the file to it.
+Files appended in place are the two exceptions: particle trajectories (their checkpoint,
+written by this helper, counts the last good frame, and a resume truncates the file to it) and
+live logs (:func:`open_log`: a record of a process while it runs, never an input or a result,
+opened without following a link at its name).
 """
 
 from __future__ import annotations
@@ -197,6 +199,22 @@ def locked(path, wait=False):
         yield
     finally:
         os.close(fd)
+
+
+def open_log(path):
+    """A live log at ``path``, open for writing text line by line (a member's output while it runs).
+
+    A link at the name is removed and never followed (its target is left alone); a plain file
+    there is truncated. The one writer besides :func:`atomic_path` and the trajectories."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW | os.O_CLOEXEC
+    try:
+        fd = os.open(path, flags, 0o666)
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        os.unlink(path)
+        fd = os.open(path, flags | os.O_EXCL, 0o666)
+    return os.fdopen(fd, "w")
 
 
 def atomic_write_text(path, text):

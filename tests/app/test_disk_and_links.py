@@ -108,7 +108,8 @@ WRITERS = {"save", "savefig", "savez", "savez_compressed", "write_text", "write_
            "replace", "rename", "mkstemp", "NamedTemporaryFile", "TemporaryDirectory", "mkdtemp", "tofile", "savetxt"}
 #: (file, function) that write outside the helper, and why: the trajectory is appended in place (its checkpoint
 #: counts the last good frame and a resume truncates to it); the helper itself.
-EXCEPTIONS = {("particles/h5md.py", "__init__"), ("continuum/files.py", "atomic_path")}
+EXCEPTIONS = {("particles/h5md.py", "__init__"), ("continuum/files.py", "atomic_path"),
+              ("continuum/files.py", "open_log")}
 
 
 def _mode(call, pos):
@@ -182,6 +183,18 @@ def test_every_file_is_written_through_atomic_path():
     ``with atomic_path(...) as tmp`` block (on its temporary) is a violation."""
     bad = [v for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py")) for v in _violations(p)]
     assert bad == []
+
+
+def test_a_live_log_never_writes_through_a_link_at_its_name(tmp_path):
+    from continuum.files import open_log
+
+    victim = tmp_path / "unrelated.dat"
+    victim.write_bytes(b"precious")
+    (tmp_path / "member.log").symlink_to(victim)
+    with open_log(tmp_path / "member.log") as fh:
+        fh.write("line\n")
+    assert victim.read_bytes() == b"precious"
+    assert not (tmp_path / "member.log").is_symlink() and (tmp_path / "member.log").read_text() == "line\n"
 
 
 def test_the_scan_finds_a_write_by_a_fixed_name(tmp_path):
