@@ -243,7 +243,7 @@ def test_sigterm_of_an_ensemble_leaves_no_member_and_no_stuck_lock(scene, tmp_pa
     _start_and_kill(scene, tmp_path / "run", signal.SIGTERM, ["--sequential"])
     from suspflow.ensemble import hold_folder
 
-    os.close(hold_folder(tmp_path / "run"))
+    hold_folder(tmp_path / "run").release()
 
 
 # 5. reseeding that cannot start ----------------------------------------------------------------------
@@ -282,7 +282,7 @@ def test_a_folder_of_a_single_run_is_refused_in_one_line(scene, tmp_path, capsys
 def test_a_second_run_on_a_held_folder_refuses_and_a_killed_holder_leaves_no_stuck_lock(scene, tmp_path, capsys):
     out = tmp_path / "e"
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from suspflow.ensemble import hold_folder; "
-                               "hold_folder(sys.argv[1]); print('held', flush=True); time.sleep(120)", str(out)],
+                               "h = hold_folder(sys.argv[1]); print('held', flush=True); time.sleep(120)", str(out)],
                               stdout=subprocess.PIPE, text=True, env=ENV)
     try:
         assert holder.stdout.readline().strip() == "held"
@@ -296,7 +296,7 @@ def test_a_second_run_on_a_held_folder_refuses_and_a_killed_holder_leaves_no_stu
         holder.wait()
     from suspflow.ensemble import hold_folder
 
-    os.close(hold_folder(out))                    # the killed holder's lock went with it
+    hold_folder(out).release()                    # the killed holder's lock went with it
 
 
 @pytest.mark.slow
