@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .h5format import FILE_OPTIONS, as_str, damage, dataset_options, superblock_version, text
 from .settings import allowed as allowed_words, metadata, system_metadata, value_ok
 
 FORMAT = "suspflow-profiles"
@@ -155,8 +156,8 @@ class Profiles:
 
         path = Path(path)
         with atomic_path(path) as tmp:
-            with h5py.File(tmp, "w") as f:
-                f.attrs["format"] = FORMAT
+            with h5py.File(tmp, "w", **FILE_OPTIONS) as f:
+                f.attrs["format"] = text(FORMAT)
                 f.attrs["version"] = VERSION
                 attrs = dict(self.attrs)
                 if "provenance" in attrs:  # data from an earlier step: keep its record in the history
@@ -164,29 +165,29 @@ class Profiles:
                 attrs["provenance"] = _provenance()
                 for key, val in attrs.items():
                     if isinstance(val, (dict, list, tuple)):
-                        f.attrs[key] = json.dumps(val)
+                        f.attrs[key] = text(json.dumps(val))
                     elif val is None:
                         continue
                     else:
-                        f.attrs[key] = val
+                        f.attrs[key] = text(val) if isinstance(val, str) else val
                 g = f.create_group("grid")
-                dy = g.create_dataset("y", data=self.y)
-                dy.attrs["units"] = "a"
-                dy.attrs["description"] = "wall-normal position, lower wall at y = 0"
-                dg = g.create_dataset("gamma", data=self.gamma)
-                dg.attrs["units"] = "1"
-                dg.attrs["description"] = "accumulated strain"
+                dy = g.create_dataset("y", data=self.y, **dataset_options(self.y.shape))
+                dy.attrs["units"] = text("a")
+                dy.attrs["description"] = text("wall-normal position, lower wall at y = 0")
+                dg = g.create_dataset("gamma", data=self.gamma, **dataset_options(self.gamma.shape))
+                dg.attrs["units"] = text("1")
+                dg.attrs["description"] = text("accumulated strain")
                 dy.make_scale("y")
                 dg.make_scale("gamma")
                 for sp, fs in self.fields.items():
                     gs = f.create_group(f"species/{sp}")
                     for name, arr in fs.items():
-                        d = gs.create_dataset(name, data=arr)
+                        d = gs.create_dataset(name, data=arr, **dataset_options(arr.shape))
                         units, desc = FIELDS.get(name) or EXTRA_FIELDS[name]
-                        d.attrs["units"] = units
-                        d.attrs["description"] = desc
-                        d.attrs["scaling"] = ("divide by root attribute sigma_w for stresses in wall-shear units"
-                                              if units == "mu/time" else "none")
+                        d.attrs["units"] = text(units)
+                        d.attrs["description"] = text(desc)
+                        d.attrs["scaling"] = text("divide by root attribute sigma_w for stresses in wall-shear units"
+                                                  if units == "mu/time" else "none")
                         d.dims[0].attach_scale(dy)
                         d.dims[1].attach_scale(dg)
                         d.dims[0].label = "y"
@@ -200,13 +201,16 @@ class Profiles:
         path = Path(path)
         if not path.is_file():
             raise ProfilesError(f"{path}: no such file")
+        problem = damage(path) if superblock_version(path) is not None else None
+        if problem:
+            raise ProfilesError(f"{path}: {problem}; allowed: a profiles file as suspflow writes it")
         try:
             f = h5py.File(path, "r")
         except OSError:
             raise ProfilesError(f"{path}: not an HDF5 file") from None
         try:
             with f:
-                if f.attrs.get("format") != FORMAT:
+                if as_str(f.attrs.get("format")) != FORMAT:
                     raise ProfilesError(f"{path}: not a suspflow profiles file (root attribute format != {FORMAT!r})")
                 if int(f.attrs.get("version", -1)) != VERSION:
                     raise ProfilesError(f"{path}: profiles version {f.attrs.get('version')} not supported (allowed: {VERSION})")

@@ -45,6 +45,8 @@ import os
 import h5py
 import numpy as np
 
+from continuum.h5format import FILE_OPTIONS, damage, dataset_options, text
+
 from .errors import RunError
 
 #: The units of every stored quantity (the simulation's own; H5MD ``unit`` attributes are not used).
@@ -73,7 +75,7 @@ class TrajectoryWriter:
         #: round-off determinants in which this segment differs from the previous one
         self.roundoff_changes = []
         if resume_frames is None:
-            self.f = h5py.File(self.path, "w")
+            self.f = h5py.File(self.path, "w", **FILE_OPTIONS)
             self._create(n, radii, species, lengths, walls, parameters, version)
             self.frames = 0
         else:
@@ -95,16 +97,16 @@ class TrajectoryWriter:
         kept = [e for e in old if e.get("step", 0) < step]
         if kept:
             self.roundoff_changes = roundoff_differences(kept[-1], entry)
-        par.attrs["provenance"] = json.dumps(kept + [entry])
+        par.attrs["provenance"] = text(json.dumps(kept + [entry]))
 
     def _create(self, n, radii, species, lengths, walls, parameters, version):
         f = self.f
         h = f.create_group("h5md")
         h.attrs["version"] = np.array([1, 1], dtype=np.int32)
-        h.create_group("author").attrs["name"] = "suspflow"
+        h.create_group("author").attrs["name"] = text("suspflow")
         c = h.create_group("creator")
-        c.attrs["name"] = "suspflow particles"
-        c.attrs["version"] = version
+        c.attrs["name"] = text("suspflow particles")
+        c.attrs["version"] = text(version)
         g = f.create_group("particles/all")
         box = g.create_group("box")
         box.attrs["dimension"] = np.int32(3)
@@ -112,34 +114,35 @@ class TrajectoryWriter:
             [b.encode() for b in ("periodic", "none" if walls else "periodic", "periodic")],
             dtype="S8")
         edges = box.create_group("edges")
-        g.create_dataset("species", data=np.asarray(species, dtype=np.int64))
-        g.create_dataset("radius", data=np.asarray(radii, dtype=np.float64))
+        g.create_dataset("species", data=np.asarray(species, dtype=np.int64), **dataset_options(np.shape(species)))
+        g.create_dataset("radius", data=np.asarray(radii, dtype=np.float64), **dataset_options(np.shape(radii)))
         pos = g.create_group("position")
         step = pos.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64,
-                                  chunks=(256,))
+                                  chunks=(256,), **dataset_options((0,), extendable=True))
         time = pos.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64,
-                                  chunks=(256,))
+                                  chunks=(256,), **dataset_options((0,), extendable=True))
         edges["step"] = step
         edges["time"] = time
-        edges.create_dataset("value", shape=(0, 3), maxshape=(None, 3), dtype=np.float64, chunks=(256, 3))
+        edges.create_dataset("value", shape=(0, 3), maxshape=(None, 3), dtype=np.float64, chunks=(256, 3),
+                             **dataset_options((0, 3), extendable=True))
         for name, (shape, dtype) in TIME_ELEMENTS.items():
             grp = pos if name == "position" else g.create_group(name)
             if name != "position":
                 grp["step"] = step
                 grp["time"] = time
             grp.create_dataset("value", shape=(0, n) + shape, maxshape=(None, n) + shape,
-                               dtype=dtype, chunks=(1, n) + shape)
+                               dtype=dtype, chunks=(1, n) + shape, **dataset_options((0, n) + shape, extendable=True))
         obs = f.create_group("observables")
         for name in OBSERVABLES:
             grp = obs.create_group(name)
             grp["step"] = step
             grp["time"] = time
             grp.create_dataset("value", shape=(0,), maxshape=(None,), dtype=np.float64,
-                               chunks=(256,))
+                               chunks=(256,), **dataset_options((0,), extendable=True))
         par = f.create_group("parameters")
         for key, value in parameters.items():
-            par.attrs[key] = json.dumps(value)
-        par.attrs["units"] = json.dumps(UNITS)
+            par.attrs[key] = text(json.dumps(value))
+        par.attrs["units"] = text(json.dumps(UNITS))
 
     def _datasets(self):
         g = self.f["particles/all"]
@@ -221,6 +224,9 @@ def resume_frame(path, frames, n):
     path = os.fspath(path)
     allowed = ("allowed: the trajectory the run wrote here, with the frames its checkpoint counts "
                "(or remove the checkpoint to start afresh)")
+    problem = damage(path)
+    if problem:
+        raise RunError(f"{path}: {problem}; {allowed}")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -254,6 +260,15 @@ def resume_frame(path, frames, n):
             if not (isinstance(prov, list) and all(isinstance(e, dict) and isinstance(e.get("step", 0), int)
                                                   for e in prov)):
                 raise RunError(f"{path}: parameters/provenance is not a JSON list of segment entries; {allowed}")
+        try:  # every block the resume keeps: the Fletcher-32 checksums are verified as they are read
+            for name in names:
+                ds = f[name]
+                step = max(1, (1 << 26) // max(1, ds.dtype.itemsize * int(np.prod(ds.shape[1:], dtype=np.int64))))
+                for k0 in range(0, frames, step):
+                    ds[k0:min(frames, k0 + step)]
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise RunError(f"{path}: damaged HDF5 ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                           f"{allowed}") from None
         if frames == 0:
             return None
         k = frames - 1
@@ -270,12 +285,12 @@ def write_checkpoint(path, arrays, scalars, parameters):
     """Atomically write a checkpoint: temporary file, fsync, rename."""
     path = os.fspath(path)
     tmp = path + ".tmp"
-    with h5py.File(tmp, "w") as f:
+    with h5py.File(tmp, "w", **FILE_OPTIONS) as f:
         for key, value in arrays.items():
-            f.create_dataset(key, data=value)
+            f.create_dataset(key, data=value, **dataset_options(np.shape(value)))
         for key, value in scalars.items():
             f.attrs[key] = value
-        f.attrs["parameters"] = json.dumps(parameters)
+        f.attrs["parameters"] = text(json.dumps(parameters))
         f.flush()
         fd = f.id.get_vfd_handle()
         os.fsync(fd)
@@ -288,7 +303,10 @@ def write_checkpoint(path, arrays, scalars, parameters):
 
 
 def read_checkpoint(path):
-    """(arrays, scalars, parameters) from a checkpoint file."""
+    """(arrays, scalars, parameters) from a checkpoint file; ValueError (one line) for a damaged one."""
+    problem = damage(path)
+    if problem:
+        raise ValueError(problem)
     with h5py.File(path, "r") as f:
         arrays = {key: f[key][()] for key in f.keys()}
         scalars = {key: f.attrs[key] for key in f.attrs.keys() if key != "parameters"}

@@ -27,8 +27,8 @@ def test_hdf5_roundtrip_and_layout(tmp_path):
         d = f["species/all/phi"]
         assert d.dims[0].label == "y" and d.dims[1].label == "gamma"
         np.testing.assert_array_equal(d.dims[0][0][()], p.y)
-        assert d.attrs["units"] == "1" and f["grid/y"].attrs["units"] == "a"
-        assert f.attrs["format"] == "suspflow-profiles"
+        assert d.attrs["units"] == b"1" and f["grid/y"].attrs["units"] == b"a"  # fixed-length UTF-8
+        assert f.attrs["format"] == b"suspflow-profiles"
     assert [x.name for x in tmp_path.iterdir()] == ["p.h5"]  # no temporary left behind
 
 
