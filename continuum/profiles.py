@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .h5format import FILE_OPTIONS, as_str, damage, dataset_options, superblock_version, text
-from .settings import allowed as allowed_words, metadata, system_metadata, value_ok
+from .settings import SYSTEM, allowed as allowed_words, metadata, system_metadata, value_ok
 
 FORMAT = "suspflow-profiles"
 VERSION = 1
@@ -288,10 +288,15 @@ class Profiles:
 
         Columns: y, gamma and any of the fields (phi, flux, u_z, sigma11 ... sigma23,
         pressure). Rows must cover a tensor grid (every y with every gamma, any
-        order, uniform or not) exactly once. An optional ``species`` column holds
+        order, uniform or not) exactly once, with y in [0, H_y] (H_y at most the
+        largest channel, 1e6) and strains gamma >= 0. An optional ``species`` column holds
         the species of each row; otherwise all rows belong to ``species``. A
         column left empty for every row of a species means that field is absent
-        for that species (as ``to_csv`` writes bidisperse data).
+        for that species (as ``to_csv`` writes bidisperse data). Columns named
+        after the channel attributes (TABLE_ATTRS, as ``to_csv`` writes them) give
+        those attributes: one value in every row, or for the series over the
+        strains (bulk_velocity, flow_rate) one value per strain. An older
+        ``# suspflow-attrs: {...}`` comment line is read too.
         """
         path = Path(path)
         if not path.is_file():
@@ -310,7 +315,7 @@ class Profiles:
             raise ProfilesError(f"{path}: needs a header line and at least one data row")
         sep = "," if "," in lines[0] else None
         header = [h.strip() for h in lines[0].split(sep)]
-        allowed = ["species", "y", "gamma", *FIELDS, *EXTRA_FIELDS]
+        allowed = ["species", "y", "gamma", *FIELDS, *EXTRA_FIELDS, *TABLE_ATTRS]
         for h in header:
             if h not in allowed:
                 raise ProfilesError(f"{path}: unknown column {h!r}; allowed: {', '.join(allowed)}")
@@ -319,6 +324,9 @@ class Profiles:
         for req in ("y", "gamma"):
             if req not in header:
                 raise ProfilesError(f"{path}: missing column {req!r} (a table needs y and gamma)")
+        if not any(h in FIELDS or h in EXTRA_FIELDS for h in header):
+            raise ProfilesError(f"{path}: no field column (only {', '.join(header)}); allowed: y, gamma and at least "
+                                f"one of {', '.join(FIELDS)}")
         rows = []
         for i, ln in enumerate(lines[1:], start=2):
             parts = [p.strip() for p in ln.split(sep)]
@@ -341,6 +349,7 @@ class Profiles:
                 raise ProfilesError(f"{path}: row {i}: empty y or gamma")
             by_species.setdefault(sp, []).append((vals, [v == "" for v in raw]))
         fields = {}
+        columns = {}                       # attribute columns: name -> (gamma, value) of every row
         y_ref = g_ref = None
         for sp, rows_sp in by_species.items():
             arr = np.array([r[0] for r in rows_sp])
@@ -349,6 +358,12 @@ class Profiles:
                 bad = np.argwhere(~np.isfinite(arr))[0]
                 raise ProfilesError(f"{path}: NaN or inf in column {num_cols[bad[1]]!r} (species {sp})")
             yc, gc = arr[:, num_cols.index("y")], arr[:, num_cols.index("gamma")]
+            if yc.min() < 0 or yc.max() > Y_MAX:
+                raise ProfilesError(f"{path}: y from {yc.min():.6g} to {yc.max():.6g} (species {sp}) leaves every "
+                                    f"channel; allowed: y in [0, H_y] (lower wall at y = 0, H_y <= {Y_MAX:g})")
+            if gc.min() < 0:
+                raise ProfilesError(f"{path}: gamma = {gc.min():.6g} (species {sp}); allowed: accumulated strains "
+                                    "gamma >= 0")
             ys, yi = np.unique(yc, return_inverse=True)
             gs, gi = np.unique(gc, return_inverse=True)
             if ys.size < 2 or gs.size < 2:
@@ -366,6 +381,13 @@ class Profiles:
                 raise ProfilesError(f"{path}: species {sp} is on a different grid from the others")
             fields[sp] = {}
             for c, name in enumerate(num_cols):
+                if name in TABLE_ATTRS:
+                    if empty[:, c].any():
+                        raise ProfilesError(f"{path}: column {name!r} has empty cells (species {sp}); allowed: a "
+                                            "value in every row")
+                    g_old, v_old = columns.get(name, (np.empty(0), np.empty(0)))
+                    columns[name] = (np.concatenate([g_old, gc]), np.concatenate([v_old, arr[:, c]]))
+                    continue
                 if name in ("y", "gamma") or empty[:, c].all():
                     continue  # a column left empty for a whole species: that field is absent there
                 if empty[:, c].any():
@@ -373,6 +395,8 @@ class Profiles:
                 grid = np.empty(ys.size * gs.size)
                 grid[flat] = arr[:, c]
                 fields[sp][name] = grid.reshape(ys.size, gs.size)
+        for name, (gc, vals) in columns.items():
+            table_attrs[name] = _column_attr(path, name, gc, vals, g_ref)
         meta = {"source": f"table {path.name}", **table_attrs}
         meta.update(attrs or {})
         bv = meta.get("bulk_velocity")
@@ -387,20 +411,29 @@ class Profiles:
         return prof
 
     def to_csv(self, path):
-        """Write a CSV with header species, y, gamma, then every field present (atomic)."""
+        """Write a CSV (atomic): one header line species, y, gamma, every field present, then the
+        channel attributes present (TABLE_ATTRS) as columns: a constant in every row, or for a
+        series over the strains its value at the row's strain. No comment lines, so that
+        ``pandas.read_csv(path)`` and spreadsheets read it as it is; ``from_table`` reads it back
+        with the attributes."""
         path = Path(path)
         order = list(FIELDS) + list(EXTRA_FIELDS)
         names = sorted({n for fs in self.fields.values() for n in fs}, key=order.index)
         Y, G = np.meshgrid(self.y, self.gamma, indexing="ij")
-        keep = {k: _plain_attr(self.attrs[k]) for k in TABLE_ATTRS if self.attrs.get(k) is not None}
-        lines = [ATTRS_COMMENT + " " + json.dumps(keep)] if keep else []
-        lines.append(",".join(["species", "y", "gamma", *names]))
+        keep = {}
+        for k in TABLE_ATTRS:
+            if self.attrs.get(k) is None:
+                continue
+            v = np.asarray(_plain_attr(self.attrs[k]), dtype=float)
+            keep[k] = np.broadcast_to(v, self.gamma.shape) if v.ndim == 0 else v
+        lines = [",".join(["species", "y", "gamma", *names, *keep])]
         for sp, fs in self.fields.items():
             cols = [fs.get(n, np.full(self.shape, np.nan)) for n in names]
             for i in range(self.y.size):
                 for k in range(self.gamma.size):
                     vals = [repr(float(Y[i, k])), repr(float(G[i, k]))]
                     vals += ["" if np.isnan(c[i, k]) else repr(float(c[i, k])) for c in cols]
+                    vals += [repr(float(a[k])) for a in keep.values()]
                     lines.append(",".join([sp, *vals]))
         atomic_write_text(path, "\n".join(lines) + "\n")
         return path
@@ -434,9 +467,33 @@ class Profiles:
         return path
 
 
-#: The channel data a table keeps in its first line (``to_csv``) and ``from_table`` reads back.
+#: The channel data a table keeps in columns of those names (``to_csv``) and ``from_table`` reads back.
 TABLE_ATTRS = ("H_y", "f_D", "sigma_w", "radius_large", "radius_small", "bulk_velocity", "flow_rate")
+#: The comment line of attributes in tables of earlier versions (still read by ``from_table``).
 ATTRS_COMMENT = "# suspflow-attrs:"
+#: Largest wall-normal position of a table: the largest channel (continuum.settings.SYSTEM H_y).
+Y_MAX = float(SYSTEM["H_y"]["hi"])
+
+
+def _column_attr(path, name, gamma, values, strains):
+    """The attribute of a table's column ``name``: its one value, or (a series over the strains,
+    SERIES_ATTRS) one value per strain of ``strains`` (a number where they are all equal)."""
+    if not np.all(np.isfinite(values)):
+        raise ProfilesError(f"{path}: column {name!r} has NaN or inf; allowed: finite numbers")
+    tol = 1e-12 * max(1.0, float(np.max(np.abs(values))))
+    if name in SERIES_ATTRS:
+        per = []
+        for g in strains:
+            v = values[gamma == g]
+            if np.ptp(v) > tol:
+                raise ProfilesError(f"{path}: column {name!r} differs between rows of strain {g:g}; allowed: one "
+                                    "value per strain")
+            per.append(float(v[0]))
+        return per[0] if np.ptp(per) <= tol else per
+    if np.ptp(values) > tol:
+        raise ProfilesError(f"{path}: column {name!r} is not the same in every row (from {values.min():.6g} to "
+                            f"{values.max():.6g}); allowed: one value, a channel attribute")
+    return float(values[0])
 
 
 def _attr_spec(doc, **bounds):
@@ -544,8 +601,9 @@ def _table_attrs(path, text):
     """The JSON object of a ``# suspflow-attrs:`` line: numbers (or lists of numbers) for TABLE_ATTRS."""
     try:
         obj = json.loads(text)
-    except ValueError:
-        raise ProfilesError(f"{path}: the {ATTRS_COMMENT} line is not a JSON object") from None
+    except (ValueError, RecursionError):
+        raise ProfilesError(f"{path}: the {ATTRS_COMMENT} line is not a JSON object; allowed: "
+                            f"{{\"key\": number or list of numbers}} with keys from {', '.join(TABLE_ATTRS)}") from None
     if not isinstance(obj, dict):
         raise ProfilesError(f"{path}: the {ATTRS_COMMENT} line is not a JSON object")
     out = {}

@@ -28,7 +28,13 @@ Trajectory layout (``trajectory.h5``, readable by standard H5MD readers)::
 other element of the same cadence. Units are the simulation's (a_L = 1, mu = 1; time in
 a_L mu / f_D-scaled forces as given) and recorded in ``parameters.attrs["units"]``; no
 element carries an H5MD ``unit`` attribute, since readers that convert units (MDAnalysis)
-know only physical ones. Each frame is followed by a flush, so a process
+know only physical ones. MDAnalysis opens a trajectory (its ``.h5`` name gives no format to guess,
+and it needs its unit conversion off) with the line::
+
+    u = mda.Universe(path, format="H5MD", topology_format="MINIMAL", n_atoms=h5py.File(path, "r")["particles/all/position/value"].shape[1], convert_units=False)
+
+or ``u = particles.h5md.mdanalysis_universe(path)``, which runs it; ``u.trajectory`` then holds
+every frame's positions, velocities, box and time in the units above. Each frame is followed by a flush, so a process
 killed between frames leaves a readable file; a resumed run truncates the file to
 the frames its checkpoint has counted.
 
@@ -193,6 +199,16 @@ class TrajectoryWriter:
     def close(self):
         if self.f.id.valid:
             self.f.close()
+
+
+def mdanalysis_universe(path):
+    """An MDAnalysis Universe of trajectory ``path`` (the module docstring's line; MDAnalysis needed)."""
+    import MDAnalysis as mda
+
+    path = os.fspath(path)
+    with h5py.File(path, "r", locking=False) as f:
+        n = f["particles/all/position/value"].shape[1]
+    return mda.Universe(path, format="H5MD", topology_format="MINIMAL", n_atoms=n, convert_units=False)
 
 
 def read_trajectory(path):

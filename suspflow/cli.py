@@ -653,7 +653,10 @@ def build_parser():
 
     s = sub.add_parser("export", help="write profiles as CSV or XDMF")
     s.add_argument("input", help="profiles (.h5)")
-    s.add_argument("-o", "--output", required=True, help="OUT.csv or OUT.xdmf")
+    s.add_argument("-o", "--output", required=True,
+                   help="OUT.csv (one header line, a row per species, y, gamma: the fields, then the channel "
+                        "attributes H_y, f_D, sigma_w, radii and bulk_velocity as columns; pandas.read_csv and "
+                        "spreadsheets open it, `suspflow import` reads it back) or OUT.xdmf (ParaView)")
     s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("plot", help="plot profile fields at several strains")

@@ -30,9 +30,9 @@ def test_table_through_command_line_recovers_manufactured_solution(tmp_path, cap
     assert rel <= 1e-4
     assert r.attrs["recovery"]["rel_rms_sigma22_all"] == pytest.approx(rel, rel=1e-6)
     code, out, err = run_cli(["export", tmp_path / "r.h5", "-o", tmp_path / "r.csv"], capsys)
-    first, header = (tmp_path / "r.csv").read_text().split("\n")[:2]
-    assert code == 0 and first.startswith("# suspflow-attrs: {") and '"H_y": 40.0' in first
-    assert header == "species,y,gamma,phi,flux,sigma22,sigma22_recovered,flux_recovered"
+    header, first = (tmp_path / "r.csv").read_text().split("\n")[:2]
+    assert code == 0 and header.startswith("species,y,gamma,phi,flux,sigma22,sigma22_recovered,flux_recovered,H_y,")
+    assert dict(zip(header.split(","), first.split(",")))["H_y"] == "40.0"    # channel data as columns
 
 
 def test_bidisperse_coupled_command_line(tmp_path, capsys):

@@ -128,8 +128,10 @@ def test_profiles_larger_than_memory_are_refused_before_reading(mono, tmp_path, 
 def test_table_attributes_are_checked(tmp_path):
     path = tmp_path / "t.csv"
     manufactured_profiles("mono", ny=6, ng=4).to_csv(path)
-    text = path.read_text().replace('"H_y": 40.0', '"H_y": -1.0')
-    assert '"H_y": -1.0' in text
+    header, *rows = path.read_text().splitlines()
+    col = header.split(",").index("H_y")                           # the channel attributes are columns
+    rows = [",".join("-1.0" if i == col else v for i, v in enumerate(r.split(","))) for r in rows]
+    text = "\n".join([header, *rows]) + "\n"
     path.write_text(text)
     with pytest.raises(ProfilesError) as exc:
         Profiles.from_table(path)

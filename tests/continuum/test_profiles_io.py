@@ -143,7 +143,8 @@ def test_csv_round_trip_keeps_the_channel_data(tmp_path):
         assert back.attrs[key] == prof.attrs[key]
     np.testing.assert_array_equal(back.attrs["bulk_velocity"], prof.attrs["bulk_velocity"])
     assert Profiles.from_table(tmp_path / "t.csv", attrs={"H_y": 20.0}).attrs["H_y"] == 20.0  # flags win
-    text = (tmp_path / "t.csv").read_text().split("\n", 1)[1]
+    bare = Profiles(prof.y, prof.gamma, prof.fields, {})           # no attribute columns: the older comment line
+    text = bare.to_csv(tmp_path / "bare.csv").read_text()
     for line, msg in (('# suspflow-attrs: {"H_y": "wide"}', "not a number"),
                       ('# suspflow-attrs: {"colour": 1}', "allowed: H_y"),
                       ("# suspflow-attrs: [1, 2]", "not a JSON object"),
