@@ -206,7 +206,7 @@ def mdanalysis_universe(path):
     import MDAnalysis as mda
 
     path = os.fspath(path)
-    with h5py.File(path, "r", locking=False) as f:
+    with h5py.File(path, "r") as f:
         n = f["particles/all/position/value"].shape[1]
     return mda.Universe(path, format="H5MD", topology_format="MINIMAL", n_atoms=n, convert_units=False)
 
