@@ -7,6 +7,11 @@ dataset is chunked with the Fletcher-32 checksum filter, so that damaged data bl
 error on reading rather than wrong numbers. Readers of HDF5 1.10 and later (h5py >= 2.9,
 MDAnalysis, ParaView) open these files.
 
+String attributes are fixed-length UTF-8 (``text``; h5py returns them as bytes, ``as_str``
+decodes): variable-length strings live in the global heap, which has no checksum. Only the
+dimension-scale attributes HDF5 itself writes (DIMENSION_LIST, DIMENSION_LABELS) stay
+variable-length; no suspflow reader reads them, and ``damage`` skips them.
+
 Files of the older format (superblock version 0 or 1, as suspflow wrote before) carry no
 checksums; ``probe`` reads such a file in a short-lived child process with a time limit, since
 the HDF5 library can loop forever on some damaged old-format metadata.

@@ -290,3 +290,61 @@ def test_every_file_damaged_at_twenty_offsets(made, tmp_path):
     errors = _catalogue(made, tmp_path, 20, ["profiles", "trajectory", "checkpoint", "mor"], list(PROFILE_COMMANDS))
     assert sum(1 for e in errors.values() if e) >= 0.7 * len(errors)
     _gnn_catalogue(made, 20)
+
+
+# ------------------------------------------------------------------------------ the format itself
+def test_every_file_written_is_checksummed(made):
+    """Profiles, trajectory and checkpoint: HDF5 1.10 format versions (superblock 3, checksummed
+    metadata), every non-scalar data set with Fletcher-32 (continuum.h5format), no variable-length
+    string attributes (the global heap has no checksum)."""
+    from continuum import h5format
+
+    d, _ = made
+    for path in (d / "profiles.h5", d / "run" / "trajectory.h5", d / "run" / "checkpoint.h5",
+                 d / "run" / "profiles.h5"):
+        assert h5format.superblock_version(path) == 3, path
+        with h5py.File(path, "r") as f:
+            objects, strings = [f], []
+            f.visititems(lambda name, obj: objects.append(obj))
+            datasets = [obj for obj in objects if isinstance(obj, h5py.Dataset)]
+            for obj in objects:
+                strings += [k for k in obj.attrs if h5py.check_string_dtype(obj.attrs.get_id(k).dtype)
+                            and h5py.check_vlen_dtype(obj.attrs.get_id(k).dtype) is not None]
+            assert datasets and all(ds.fletcher32 for ds in datasets if ds.shape and ds.size), path
+            assert set(strings) <= {"DIMENSION_LABELS"}, (path, strings)   # the dimension scales' own (not read)
+
+
+def _old_format_profiles(path, monkeypatch):
+    """Profiles as suspflow wrote them before: default (earliest) format, no checksums, strings in the heap."""
+    import continuum.profiles as P
+
+    with monkeypatch.context() as m:
+        m.setattr(P, "FILE_OPTIONS", {})
+        m.setattr(P, "dataset_options", lambda shape: {})
+        m.setattr(P, "text", lambda v: v)
+        from continuum.manufactured import manufactured_profiles
+
+        manufactured_profiles("mono", ny=21, ng=9).save(path)
+    return path
+
+
+def test_old_format_files_still_load_and_a_damaged_one_ends_in_one_line(tmp_path, monkeypatch, capsys):
+    """A file in the earlier, unchecksummed format loads as before; damaged where the HDF5 library
+    loops on it (a zeroed block over the strings' global heap), it is read in a child process with a
+    time limit (continuum.h5format.probe), so export ends in one line instead of hanging."""
+    from app_cli import run_cli
+
+    from continuum import h5format
+    from continuum.profiles import Profiles
+
+    path = _old_format_profiles(tmp_path / "old.h5", monkeypatch)
+    assert h5format.superblock_version(path) == 0
+    assert Profiles.load(path).shape == (21, 9)
+    raw = bytearray(path.read_bytes())
+    raw[3004:3004 + BLOCK] = bytes(min(BLOCK, len(raw) - 3004))
+    (tmp_path / "bad").mkdir()
+    bad = tmp_path / "bad" / "old.h5"
+    bad.write_bytes(bytes(raw))
+    sound = _content(path)
+    err = check_case(["export", bad, "-o", tmp_path / "bad" / "o.csv"], tmp_path / "bad", sound, bad)
+    assert "old.h5: " in err and ("did not finish within" in err or "damaged" in err), err
