@@ -109,8 +109,12 @@ def damage(path):
     line). A checksummed file is read here (every object header, group index and attribute but the
     variable-length ones, the dimension-scale lists), which verifies each metadata checksum; its
     data blocks are verified by the Fletcher-32 filter as they are read. An old-format file is read
-    in a child process with a time limit (``probe``)."""
-    if not checksummed(path):
+    in a child process with a time limit (``probe``). A file without the HDF5 signature gives None:
+    opening it says what it is."""
+    version = superblock_version(path)
+    if version is None:
+        return None                 # not HDF5 at all: opening it says so
+    if version < 2:
         return probe(path)
     import h5py
 

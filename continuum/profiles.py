@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .h5format import FILE_OPTIONS, as_str, damage, dataset_options, superblock_version, text
+from .h5format import FILE_OPTIONS, as_str, damage, dataset_options, text
 from .settings import SYSTEM, allowed as allowed_words, metadata, system_metadata, value_ok
 
 FORMAT = "suspflow-profiles"
@@ -201,7 +201,7 @@ class Profiles:
         path = Path(path)
         if not path.is_file():
             raise ProfilesError(f"{path}: no such file")
-        problem = damage(path) if superblock_version(path) is not None else None
+        problem = damage(path)
         if problem:
             raise ProfilesError(f"{path}: {problem}; allowed: a profiles file as suspflow writes it")
         try:
