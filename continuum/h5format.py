@@ -1,8 +1,9 @@
 """The HDF5 file format of every file the project writes (profiles, trajectories, checkpoints).
 
 Files are written with the file-format versions of HDF5 1.10 (``libver = LIBVER``: superblock
-version 3, version-2 object headers, checksummed B-trees, heaps and chunk indices), so that the
-library notices damaged metadata instead of reading (or looping in) it, and every non-empty
+version 3, version-2 object headers, checksummed B-trees, heaps and chunk indices; trajectories,
+appended to in place, with those of 1.8: ``APPEND_OPTIONS``), so that the library notices
+damaged metadata instead of reading (or looping in) it, and every non-empty
 dataset is chunked with the Fletcher-32 checksum filter, so that damaged data blocks are an
 error on reading rather than wrong numbers. Readers of HDF5 1.10 and later (h5py >= 2.9,
 MDAnalysis, ParaView) open these files.
@@ -27,8 +28,14 @@ import numpy as np
 
 #: h5py's ``libver`` (low, high) of every file the project writes.
 LIBVER = ("v110", "v110")
-#: Keyword arguments of ``h5py.File`` for writing.
+#: Keyword arguments of ``h5py.File`` for writing a file that is closed before anyone reads it
+#: (profiles and checkpoints: a temporary, closed, then renamed).
 FILE_OPTIONS = {"libver": LIBVER}
+#: Keyword arguments of ``h5py.File`` for a file appended to in place (trajectories): the HDF5 1.8
+#: versions (superblock 2, checksummed object headers, groups and attributes; the chunk index is
+#: the older unchecksummed B-tree, the chunks keep their Fletcher-32). Superblock 3 records "open
+#: for writing" in the file, so a writer killed mid-run would leave a file that no one can open.
+APPEND_OPTIONS = {"libver": ("v108", "v108")}
 #: How long the child process of ``probe`` may take to read an old-format file's metadata (s).
 PROBE_TIMEOUT_S = 5.0
 

@@ -51,7 +51,7 @@ import os
 import h5py
 import numpy as np
 
-from continuum.h5format import FILE_OPTIONS, damage, dataset_options, text
+from continuum.h5format import APPEND_OPTIONS, FILE_OPTIONS, damage, dataset_options, text
 
 from .errors import RunError
 
@@ -81,7 +81,7 @@ class TrajectoryWriter:
         #: round-off determinants in which this segment differs from the previous one
         self.roundoff_changes = []
         if resume_frames is None:
-            self.f = h5py.File(self.path, "w", **FILE_OPTIONS)
+            self.f = h5py.File(self.path, "w", **APPEND_OPTIONS)
             self._create(n, radii, species, lengths, walls, parameters, version)
             self.frames = 0
         else:

@@ -294,15 +294,16 @@ def test_every_file_damaged_at_twenty_offsets(made, tmp_path):
 
 # ------------------------------------------------------------------------------ the format itself
 def test_every_file_written_is_checksummed(made):
-    """Profiles, trajectory and checkpoint: HDF5 1.10 format versions (superblock 3, checksummed
-    metadata), every non-scalar data set with Fletcher-32 (continuum.h5format), no variable-length
+    """Profiles, trajectory and checkpoint: checksummed metadata (HDF5 1.10 format versions, the
+    trajectory 1.8's), every non-scalar data set with Fletcher-32 (continuum.h5format), no variable-length
     string attributes (the global heap has no checksum)."""
     from continuum import h5format
 
     d, _ = made
     for path in (d / "profiles.h5", d / "run" / "trajectory.h5", d / "run" / "checkpoint.h5",
                  d / "run" / "profiles.h5"):
-        assert h5format.superblock_version(path) == 3, path
+        # superblock 3 (HDF5 1.10); the trajectory, appended to in place, 2 (1.8: openable after a kill)
+        assert h5format.superblock_version(path) == (2 if path.name == "trajectory.h5" else 3), path
         with h5py.File(path, "r") as f:
             objects, strings = [f], []
             f.visititems(lambda name, obj: objects.append(obj))
