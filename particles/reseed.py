@@ -23,6 +23,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from continuum.h5format import text
+
 from . import h5md
 from .errors import RunError
 
@@ -106,10 +108,10 @@ def write_reseeded_run(original, out, config, strain, rms, seed):
     with h5py.File(out / TRAJECTORY, "r+") as f:
         par = f["parameters"].attrs
         before = json.loads(par["config"]) if "config" in par else None
-        par["reseeded"] = json.dumps(dict(original=str(original), strain=g, frame=i, rms=float(rms), seed=int(seed),
-                                          S0=s0, original_config=before))
+        par["reseeded"] = text(json.dumps(dict(original=str(original), strain=g, frame=i, rms=float(rms),
+                                               seed=int(seed), S0=s0, original_config=before)))
         # the frames from here on are the member's: its configuration (its effects may differ)
-        par["config"] = json.dumps(config.to_dict())
+        par["config"] = text(json.dumps(config.to_dict()))
     arrays = dict(positions=new, images=img, radii=np.asarray(t["radius"]), species=np.asarray(t["species"]))
     # frames stay on the nominal strains k output_every of the original (written at the first step past each)
     nominal = round(g / config.output_every) * config.output_every
