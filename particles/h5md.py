@@ -28,7 +28,13 @@ Trajectory layout (``trajectory.h5``, readable by standard H5MD readers)::
 other element of the same cadence. Units are the simulation's (a_L = 1, mu = 1; time in
 a_L mu / f_D-scaled forces as given) and recorded in ``parameters.attrs["units"]``; no
 element carries an H5MD ``unit`` attribute, since readers that convert units (MDAnalysis)
-know only physical ones. Each frame is followed by a flush, so a process
+know only physical ones. MDAnalysis opens a trajectory (its ``.h5`` name gives no format to guess,
+and it needs its unit conversion off) with the line::
+
+    u = mda.Universe(path, format="H5MD", topology_format="MINIMAL", n_atoms=h5py.File(path, "r")["particles/all/position/value"].shape[1], convert_units=False)
+
+or ``u = particles.h5md.mdanalysis_universe(path)``, which runs it; ``u.trajectory`` then holds
+every frame's positions, velocities, box and time in the units above. Each frame is followed by a flush, so a process
 killed between frames leaves a readable file; a resumed run truncates the file to
 the frames its checkpoint has counted.
 
@@ -49,6 +55,7 @@ import h5py
 import numpy as np
 
 from continuum.files import atomic_path, room_for
+from continuum.h5format import APPEND_OPTIONS, FILE_OPTIONS, damage, dataset_options, text
 
 from .errors import RunError
 
@@ -82,12 +89,12 @@ class TrajectoryWriter:
         room_for(self.path, 4 * self.frame_bytes + 65536, grows=resume_frames is not None)
         if resume_frames is None:           # made whole beside the path and renamed: a link there is replaced
             with atomic_path(self.path) as tmp:
-                with h5py.File(tmp, "w") as f:
+                with h5py.File(tmp, "w", **APPEND_OPTIONS) as f:
                     self._create(f, n, radii, species, lengths, walls, parameters, version)
-            self.f = h5py.File(self.path, "r+")
+            self.f = h5py.File(self.path, "r+", **APPEND_OPTIONS)
             self.frames = 0
         else:
-            self.f = h5py.File(self.path, "r+")
+            self.f = h5py.File(self.path, "r+", **APPEND_OPTIONS)
             self.frames = int(resume_frames)
             self._truncate(self.frames)
         if provenance is not None:
@@ -105,16 +112,16 @@ class TrajectoryWriter:
         kept = [e for e in old if e.get("step", 0) < step]
         if kept:
             self.roundoff_changes = roundoff_differences(kept[-1], entry)
-        par.attrs["provenance"] = json.dumps(kept + [entry])
+        par.attrs["provenance"] = text(json.dumps(kept + [entry]))
 
     @staticmethod
     def _create(f, n, radii, species, lengths, walls, parameters, version):
         h = f.create_group("h5md")
         h.attrs["version"] = np.array([1, 1], dtype=np.int32)
-        h.create_group("author").attrs["name"] = "suspflow"
+        h.create_group("author").attrs["name"] = text("suspflow")
         c = h.create_group("creator")
-        c.attrs["name"] = "suspflow particles"
-        c.attrs["version"] = version
+        c.attrs["name"] = text("suspflow particles")
+        c.attrs["version"] = text(version)
         g = f.create_group("particles/all")
         box = g.create_group("box")
         box.attrs["dimension"] = np.int32(3)
@@ -122,34 +129,35 @@ class TrajectoryWriter:
             [b.encode() for b in ("periodic", "none" if walls else "periodic", "periodic")],
             dtype="S8")
         edges = box.create_group("edges")
-        g.create_dataset("species", data=np.asarray(species, dtype=np.int64))
-        g.create_dataset("radius", data=np.asarray(radii, dtype=np.float64))
+        g.create_dataset("species", data=np.asarray(species, dtype=np.int64), **dataset_options(np.shape(species)))
+        g.create_dataset("radius", data=np.asarray(radii, dtype=np.float64), **dataset_options(np.shape(radii)))
         pos = g.create_group("position")
         step = pos.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64,
-                                  chunks=(256,))
+                                  chunks=(256,), **dataset_options((0,), extendable=True))
         time = pos.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64,
-                                  chunks=(256,))
+                                  chunks=(256,), **dataset_options((0,), extendable=True))
         edges["step"] = step
         edges["time"] = time
-        edges.create_dataset("value", shape=(0, 3), maxshape=(None, 3), dtype=np.float64, chunks=(256, 3))
+        edges.create_dataset("value", shape=(0, 3), maxshape=(None, 3), dtype=np.float64, chunks=(256, 3),
+                             **dataset_options((0, 3), extendable=True))
         for name, (shape, dtype) in TIME_ELEMENTS.items():
             grp = pos if name == "position" else g.create_group(name)
             if name != "position":
                 grp["step"] = step
                 grp["time"] = time
             grp.create_dataset("value", shape=(0, n) + shape, maxshape=(None, n) + shape,
-                               dtype=dtype, chunks=(1, n) + shape)
+                               dtype=dtype, chunks=(1, n) + shape, **dataset_options((0, n) + shape, extendable=True))
         obs = f.create_group("observables")
         for name in OBSERVABLES:
             grp = obs.create_group(name)
             grp["step"] = step
             grp["time"] = time
             grp.create_dataset("value", shape=(0,), maxshape=(None,), dtype=np.float64,
-                               chunks=(256,))
+                               chunks=(256,), **dataset_options((0,), extendable=True))
         par = f.create_group("parameters")
         for key, value in parameters.items():
-            par.attrs[key] = json.dumps(value)
-        par.attrs["units"] = json.dumps(UNITS)
+            par.attrs[key] = text(json.dumps(value))
+        par.attrs["units"] = text(json.dumps(UNITS))
 
     def _datasets(self):
         g = self.f["particles/all"]
@@ -203,6 +211,16 @@ class TrajectoryWriter:
             self.f.close()
 
 
+def mdanalysis_universe(path):
+    """An MDAnalysis Universe of trajectory ``path`` (the module docstring's line; MDAnalysis needed)."""
+    import MDAnalysis as mda
+
+    path = os.fspath(path)
+    with h5py.File(path, "r") as f:
+        n = f["particles/all/position/value"].shape[1]
+    return mda.Universe(path, format="H5MD", topology_format="MINIMAL", n_atoms=n, convert_units=False)
+
+
 def read_trajectory(path):
     """Dict of numpy arrays from a trajectory: step, time, strain, bulk_velocity,
     position, image, velocity, stresslet, contact_stress, radius, species, edges, walls.
@@ -232,6 +250,9 @@ def resume_frame(path, frames, n):
     path = os.fspath(path)
     allowed = ("allowed: the trajectory the run wrote here, with the frames its checkpoint counts "
                "(or remove the checkpoint to start afresh)")
+    problem = damage(path)
+    if problem:
+        raise RunError(f"{path}: {problem}; {allowed}")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -265,6 +286,15 @@ def resume_frame(path, frames, n):
             if not (isinstance(prov, list) and all(isinstance(e, dict) and isinstance(e.get("step", 0), int)
                                                   for e in prov)):
                 raise RunError(f"{path}: parameters/provenance is not a JSON list of segment entries; {allowed}")
+        try:  # every block the resume keeps: the Fletcher-32 checksums are verified as they are read
+            for name in names:
+                ds = f[name]
+                step = max(1, (1 << 26) // max(1, ds.dtype.itemsize * int(np.prod(ds.shape[1:], dtype=np.int64))))
+                for k0 in range(0, frames, step):
+                    ds[k0:min(frames, k0 + step)]
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise RunError(f"{path}: damaged HDF5 ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                           f"{allowed}") from None
         if frames == 0:
             return None
         k = frames - 1
@@ -280,19 +310,22 @@ def resume_frame(path, frames, n):
 def write_checkpoint(path, arrays, scalars, parameters):
     """Write a checkpoint through ``continuum.files.atomic_path`` (fresh temporary, fsync, rename);
     refused before any byte is written where the room is short (an HDF5 write that fails part-way
-    can crash the process), so the previous checkpoint stays."""
+    can crash the process), so the previous checkpoint stays. Checksummed (continuum.h5format)."""
     nbytes = sum(np.asarray(v).nbytes for v in arrays.values()) + len(json.dumps(parameters)) + 4096 * len(arrays)
     with atomic_path(path, size=2 * nbytes) as tmp:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", **FILE_OPTIONS) as f:
             for key, value in arrays.items():
-                f.create_dataset(key, data=value)
+                f.create_dataset(key, data=value, **dataset_options(np.shape(value)))
             for key, value in scalars.items():
                 f.attrs[key] = value
-            f.attrs["parameters"] = json.dumps(parameters)
+            f.attrs["parameters"] = text(json.dumps(parameters))
 
 
 def read_checkpoint(path):
-    """(arrays, scalars, parameters) from a checkpoint file."""
+    """(arrays, scalars, parameters) from a checkpoint file; ValueError (one line) for a damaged one."""
+    problem = damage(path)
+    if problem:
+        raise ValueError(problem)
     with h5py.File(path, "r") as f:
         arrays = {key: f[key][()] for key in f.keys()}
         scalars = {key: f.attrs[key] for key in f.attrs.keys() if key != "parameters"}

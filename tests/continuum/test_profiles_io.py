@@ -27,8 +27,8 @@ def test_hdf5_roundtrip_and_layout(tmp_path):
         d = f["species/all/phi"]
         assert d.dims[0].label == "y" and d.dims[1].label == "gamma"
         np.testing.assert_array_equal(d.dims[0][0][()], p.y)
-        assert d.attrs["units"] == "1" and f["grid/y"].attrs["units"] == "a"
-        assert f.attrs["format"] == "suspflow-profiles"
+        assert d.attrs["units"] == b"1" and f["grid/y"].attrs["units"] == b"a"  # fixed-length UTF-8
+        assert f.attrs["format"] == b"suspflow-profiles"
     assert [x.name for x in tmp_path.iterdir()] == ["p.h5"]  # no temporary left behind
 
 
@@ -143,7 +143,8 @@ def test_csv_round_trip_keeps_the_channel_data(tmp_path):
         assert back.attrs[key] == prof.attrs[key]
     np.testing.assert_array_equal(back.attrs["bulk_velocity"], prof.attrs["bulk_velocity"])
     assert Profiles.from_table(tmp_path / "t.csv", attrs={"H_y": 20.0}).attrs["H_y"] == 20.0  # flags win
-    text = (tmp_path / "t.csv").read_text().split("\n", 1)[1]
+    bare = Profiles(prof.y, prof.gamma, prof.fields, {})           # no attribute columns: the older comment line
+    text = bare.to_csv(tmp_path / "bare.csv").read_text()
     for line, msg in (('# suspflow-attrs: {"H_y": "wide"}', "not a number"),
                       ('# suspflow-attrs: {"colour": 1}', "allowed: H_y"),
                       ("# suspflow-attrs: [1, 2]", "not a JSON object"),
