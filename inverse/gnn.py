@@ -397,9 +397,18 @@ class GNNResult:
 
     @classmethod
     def load(cls, path):
-        """Rebuild a saved result; evaluation needs no retraining (CPU)."""
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        if state.get("format") != FORMAT:
+        """Rebuild a saved result; evaluation needs no retraining (CPU). The archive's sizes are checked
+        before anything is inflated (inverse.archive); a file that is not one is a one-line ValueError."""
+        from .archive import archive_problem
+
+        problem = archive_problem(path)
+        if problem:
+            raise ValueError(f"{path}: not a readable suspflow GNN file: {problem}")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise ValueError(f"{path}: not a readable suspflow GNN file ({str(exc).splitlines()[0][:200]})") from None
+        if not isinstance(state, dict) or state.get("format") != FORMAT:
             raise ValueError(f"{path}: not a suspflow GNN file")
         nets = []
         for entry in state["networks"]:

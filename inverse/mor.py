@@ -317,6 +317,13 @@ class MORModel:
 
     @classmethod
     def load(cls, path):
+        """The model saved at ``path``: its archive's sizes checked before anything is inflated
+        (inverse.archive), then every entry against the settings; a one-line MORError otherwise."""
+        from .archive import archive_problem
+
+        problem = archive_problem(path)
+        if problem:
+            raise MORError(f"{path}: not a readable MOR-Physics model file: {problem}")
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception:

@@ -1,0 +1,142 @@
+"""Files that lie (issue 32): model archives that inflate to far more than they hold, lubrication
+table caches that are not tables, scenes built to exhaust the parser, and inputs that contradict
+each other. Each is refused in one line, exit 2, inputs byte-identical, nothing written, within 60 s
+and bounded memory (``expect_refused`` of the bad-input catalogue)."""
+
+from __future__ import annotations
+
+import resource
+import struct
+import zipfile
+import zlib
+
+import numpy as np
+import pytest
+import torch
+from app_cli import run_cli
+from test_bad_input_catalogue import GIB, expect_refused
+
+from continuum.manufactured import manufactured_profiles
+
+SYSTEM = "[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n"
+
+
+# ------------------------------------------------------------------------------ zip bombs
+def _zip(entries, dst):
+    """Write a zip archive by hand: ``entries`` are (name, crc, declared size, method, payload chunks);
+    the chunks are written one by one, so a huge stream costs no memory (sizes past 4 GiB in a ZIP64
+    extra field)."""
+    central = []
+    with open(dst, "wb") as out:
+        for name, crc, size, method, chunks in entries:
+            off, raw = out.tell(), name.encode()
+            big = size >= 1 << 32
+            out.write(b"\0" * (30 + len(raw) + (20 if big else 0)))
+            n = sum(out.write(c) for c in chunks)
+            end = out.tell()
+            extra = struct.pack("<HHQQ", 1, 16, size, n) if big else b""
+            s32, n32, version = (0xFFFFFFFF, 0xFFFFFFFF, 45) if big else (size, n, 20)
+            out.seek(off)
+            out.write(struct.pack("<4sHHHHHIIIHH", b"PK\x03\x04", version, 0, method, 0, 0x21, crc, n32, s32,
+                                  len(raw), len(extra)) + raw + extra)
+            out.seek(end)
+            central.append(struct.pack("<4sHHHHHHIIIHHHHHII", b"PK\x01\x02", version, version, 0, method, 0, 0x21,
+                                       crc, n32, s32, len(raw), len(extra), 0, 0, 0, 0, off) + raw + extra)
+        cd = out.tell()
+        for c in central:
+            out.write(c)
+        out.write(struct.pack("<4sHHHHIIH", b"PK\x05\x06", 0, 0, len(central), len(central), out.tell() - cd, cd, 0))
+
+
+def _zeros_stream(mib):
+    """A raw deflate stream of ``mib`` MiB of zeros: one full-flush block of 1 MiB (about 1 KiB) repeated."""
+    block = zlib.compressobj(9, zlib.DEFLATED, -15)
+    one = block.compress(bytes(1 << 20)) + block.flush(zlib.Z_FULL_FLUSH)
+    yield from (one for _ in range(mib))
+    yield zlib.compressobj(9, zlib.DEFLATED, -15).flush()
+
+
+def _zeros_crc(mib):
+    z, crc = bytes(1 << 24), 0
+    for _ in range(mib // 16):
+        crc = zlib.crc32(z, crc)
+    return crc
+
+
+BOMB_MIB = 4352  # 4.25 GiB inflated, 4.4 MB on disk
+
+
+@pytest.fixture(scope="module")
+def bomb_crc():
+    return _zeros_crc(BOMB_MIB)
+
+
+def bomb_of(src, dst, crc, mib=BOMB_MIB, declared=None):
+    """``src`` (a torch.save archive) with its first tensor record replaced by ``mib`` MiB of deflated zeros
+    (declared as ``declared`` bytes; default the true size)."""
+    with zipfile.ZipFile(src) as zf:
+        entries = []
+        for info in zf.infolist():
+            if info.filename.endswith("/data/0"):
+                entries.append((info.filename, crc, (mib << 20) if declared is None else declared,
+                                zipfile.ZIP_DEFLATED, _zeros_stream(mib)))
+            else:
+                data = zf.read(info)
+                entries.append((info.filename, zlib.crc32(data), len(data), zipfile.ZIP_STORED, [data]))
+    _zip(entries, dst)
+    return dst
+
+
+@pytest.fixture
+def mor_files(tmp_path):
+    from inverse.mor import FORMAT, VERSION
+
+    manufactured_profiles("mono", ny=21, ng=9).save(tmp_path / "data.h5")
+    torch.save(dict(format=FORMAT, version=VERSION, settings={}, species=["all"], sigma_w=1.0, scaling={},
+                    state={"h.inp.weight": torch.zeros(4, 3)}), tmp_path / "plain.pt")
+    return tmp_path
+
+
+def test_a_mor_zip_bomb_is_refused_before_inflating(mor_files, capsys, bomb_crc):
+    bomb = bomb_of(mor_files / "plain.pt", mor_files / "bomb.pt", bomb_crc)
+    assert bomb.stat().st_size < 8 << 20
+    (mor_files / "plain.pt").unlink()
+    err = expect_refused(["predict", bomb, mor_files / "data.h5", "-o", mor_files / "p.h5"], capsys, mor_files,
+                         "would inflate to 4.25 GiB from 4.")
+    assert str(bomb) in err and "zip bomb" in err and "allowed: a model file as suspflow writes it" in err
+
+
+def test_a_model_entry_whose_stream_is_longer_than_declared_is_refused(mor_files, capsys, bomb_crc):
+    bomb = bomb_of(mor_files / "plain.pt", mor_files / "liar.pt", 0, mib=2, declared=48)
+    expect_refused(["predict", bomb, mor_files / "data.h5", "-o", mor_files / "p.h5"], capsys, mor_files,
+                   "archive entry 'plain/data/0' cannot be inflated (Bad CRC-32")
+
+
+def test_archive_limits(mor_files, tmp_path):
+    """The cap on the inflated total, entries past the end of the file, and streams that inflate to
+    another size than declared: each a reason naming the entry."""
+    from inverse.archive import archive_problem
+
+    plain = mor_files / "plain.pt"
+    assert archive_problem(plain) is None
+    assert "inflate to" in archive_problem(plain, max_inflated=100) and "in all" in archive_problem(plain, 100)
+    cut = tmp_path / "cut.pt"
+    raw = plain.read_bytes()
+    cut.write_bytes(raw[: len(raw) // 2])
+    assert "not a zip archive" in archive_problem(cut)
+    # a compressed entry whose stream holds 1 MiB but declares 1 MiB + 1 byte
+    short = bomb_of(plain, tmp_path / "short.pt", _zeros_crc(16), mib=1, declared=(1 << 20) + 1)
+    assert "'plain/data/0' cannot be inflated" in archive_problem(short) or "inflates to" in archive_problem(short)
+
+
+def test_a_gnn_zip_bomb_is_one_line_before_inflating(tmp_path, bomb_crc):
+    from inverse.gnn import FORMAT, GNNResult
+
+    torch.save(dict(format=FORMAT, networks=[{"state": {"w": torch.zeros(3)}}]), tmp_path / "g.pt")
+    bomb = bomb_of(tmp_path / "g.pt", tmp_path / "bomb.gnn.pt", bomb_crc)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    with pytest.raises(ValueError) as exc:
+        GNNResult.load(bomb)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0 < GIB
+    msg = str(exc.value)
+    assert "\n" not in msg and str(bomb) in msg and "would inflate to 4.25 GiB" in msg
