@@ -13,6 +13,10 @@ from dataclasses import dataclass
 from typing import Any
 
 REQUIRED = object()
+#: Most characters of a string value (a path: the system's PATH_MAX), and most entries of a list
+#: without a fixed length (output strains: as many as ``n_strains`` allows).
+MAX_STRING = 4096
+MAX_LIST = 100_001
 
 
 class SceneError(Exception):
@@ -86,6 +90,8 @@ class Key:
         elif typ is str:
             if not isinstance(value, str):
                 raise BadValue(self.allowed())
+            if self.choices is None and len(value) > MAX_STRING:
+                raise BadValue(f"{self.allowed()} of at most {MAX_STRING} characters (this one has {len(value)})")
         if typ in (int, float):
             if self.lo is not None and (value < self.lo or (self.lo_open and value == self.lo)):
                 raise BadValue(self.allowed())
@@ -100,11 +106,16 @@ class Key:
                 raise BadValue(self.allowed())
             if self.length is not None and len(value) != self.length:
                 raise BadValue(self.allowed())
+            if len(value) > MAX_LIST:
+                raise BadValue(f"{self.allowed()}, at most {MAX_LIST} of them (this one has {len(value)})")
             out = [self._scalar(v, self.item) if self.item else v for v in value]
             if self.choices is not None and any(v not in self.choices for v in out):
                 raise BadValue(self.allowed())
             return out
         if isinstance(value, str) and self.type is not str and (self.words or self.path):
+            if len(value) > MAX_STRING:
+                raise BadValue(f"{self.allowed()} (a path of at most {MAX_STRING} characters; this one has "
+                               f"{len(value)})")
             if value in (self.words or ()) or (self.path and value.strip()):
                 return value
             raise BadValue(self.allowed())
@@ -121,3 +132,19 @@ def fmt(value) -> str:
     if isinstance(value, str):
         return repr(value).replace("'", '"')
     return repr(value)
+
+
+def brief(value, limit=80) -> str:
+    """``fmt(value)`` for a message: a long value cut to ``limit`` characters, with its length (so a
+    message stays one short line)."""
+    cut = isinstance(value, (list, dict)) and len(value) > 64
+    if cut:
+        text = fmt(value[:64] if isinstance(value, list) else dict(list(value.items())[:64]))
+    else:
+        text = fmt(value)
+    if isinstance(value, (list, dict)):
+        text = " ".join(text.split())
+    if len(text) <= limit and not cut:
+        return text
+    n = f"{len(value)} entries" if isinstance(value, (list, dict)) else f"{len(value if isinstance(value, str) else text)} characters"
+    return f"{text[:limit - 24]}... ({n})"

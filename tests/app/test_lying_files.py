@@ -140,3 +140,75 @@ def test_a_gnn_zip_bomb_is_one_line_before_inflating(tmp_path, bomb_crc):
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0 < GIB
     msg = str(exc.value)
     assert "\n" not in msg and str(bomb) in msg and "would inflate to 4.25 GiB" in msg
+
+
+# ------------------------------------------------------------------------------ scenes built to exhaust the parser
+def _scene(tmp_path, text, name="bad.toml"):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("body,needle", [
+    ("[sbm]\nstrains = " + "[" * 5000 + "]" * 5000 + "\n", "line 6: [sbm] strains: arrays or inline tables nested "
+                                                            "more than 16 deep; allowed: values nested at most 16"),
+    ("[sbm]\nxi = " + "{a = " * 5000 + "1" + "}" * 5000 + "\n", "line 6: [sbm] xi: arrays or inline tables nested"),
+    ("[sbm]\nplot_strains = [\n" + "[\n" * 3000 + "]\n" * 3000 + "]\n", "line 22: [sbm] plot_strains: arrays"),
+], ids=["arrays", "inline-tables", "multiline"])
+def test_deeply_nested_values_are_one_line(tmp_path, capsys, body, needle):
+    scene = _scene(tmp_path, SYSTEM + body)
+    expect_refused(["run", scene, "-o", tmp_path / "out"], capsys, tmp_path, needle)
+
+
+def test_brackets_inside_strings_and_comments_are_not_nesting(tmp_path, capsys):
+    scene = _scene(tmp_path, SYSTEM + "# [[[[[[[[[[[[[[[[[[[[[[[[[[\n[data]\n[flux]\nmodel = '" + "[" * 40 + "'\n"
+                   "prior = \"\"\"{{{{{{{{{{{{{{{{{{{{{{{{{\n[[[[[[[[[[[[[[[[[[[[[[[[\"\"\"\n")
+    err = expect_refused(["check", scene], capsys, tmp_path, "[flux] model = \"[[[[")
+    assert "nested" not in err
+
+
+def test_a_huge_scene_file_is_refused_by_its_size(tmp_path, capsys):
+    scene = _scene(tmp_path, SYSTEM + "[sbm]\nstrains = [" + "1.0, " * 900_000 + "]\n")
+    expect_refused(["forward", scene, "-o", tmp_path / "o.h5"], capsys, tmp_path,
+                   "a scene file of 4500065 bytes (4.29 MiB); allowed: a scene of at most 4 MiB (4194304 bytes)")
+
+
+def test_a_long_strains_list_is_refused_before_forward_runs(tmp_path, capsys):
+    strains = ", ".join(f"{0.001 * i:g}" for i in range(150_000))
+    scene = _scene(tmp_path, SYSTEM + f"[sbm]\nny_out = 2\nn_y = 8\nstrains = [{strains}]\n")
+    err = expect_refused(["forward", scene, "-o", tmp_path / "o.h5"], capsys, tmp_path,
+                         "(150000 entries): allowed a list of numbers, at most 100001 of them (this one has 150000)")
+    assert "[sbm] strains = [0, 0.001, 0.002" in err and len(err) < 300
+
+
+@pytest.mark.parametrize("body,needle", [
+    ("[sbm]\n" + "k" * 100_000 + " = 1\n", "[sbm] a key name of 100000 characters (kkkkkkkkkkkkkkkkkkkkkkkk... "
+                                           "(100000 characters)); allowed: names of at most 64 characters"),
+    ("[sbm]\n[" + "s" * 100_000 + "]\n", "a section name of 100000 characters"),
+    ("[data]\n[flux]\nmodel = '" + "p" * 100_000 + "'\n", "[flux] model = \"ppppp"),
+    ("[sbm]\nclosure = '" + "c" * 100_000 + "'\n", "(100000 characters): allowed one of \"morris-boulay\", \"boyer\""),
+    ("[sbm]\nstrain = '" + "c" * 100_000 + "'\n", "(100000 characters): allowed a number > 0"),
+    ("[sbm]\nn_y = " + "1" * 5000 + "\n", "value has 5000 digits; allowed: numbers of at most 4300 digits"),
+], ids=["key", "section", "string", "choice", "number", "digits"])
+def test_long_names_and_values_are_named_in_a_short_line(tmp_path, capsys, body, needle):
+    scene = _scene(tmp_path, SYSTEM + body)
+    err = expect_refused(["check", scene], capsys, tmp_path, needle)
+    assert len(err) < 400, err
+
+
+def test_a_long_string_names_its_limit(tmp_path, capsys):
+    scene = _scene(tmp_path, SYSTEM + "[data]\n[flux]\nmodel = '" + "p" * 5000 + "'\n")
+    expect_refused(["check", scene], capsys, tmp_path,
+                   "allowed a string of at most 4096 characters (this one has 5000)")
+
+
+@pytest.mark.parametrize("body,needle", [
+    ("[sbm]\n[s\u00e9ction]\n", "line 6, column 3: '\u00e9' (U+00E9) in a section or key name; allowed: names of "
+                                "ASCII letters, digits, '_' and '-'"),
+    ("[sbm]\ncl\u00f6sure = 1\n", "line 6, column 3: '\u00f6' (U+00F6) in a section or key name"),
+    ("[sbm]\n[\"s\u00e9ction\"]\n", "unknown section [s\u00e9ction]; allowed: [channel]"),
+    ("[sbm]\n[\"a\\nb\\u202e\"]\n", "unknown section [a\\nb\\u202e]; allowed"),
+], ids=["bare-section", "bare-key", "quoted-section", "control-characters"])
+def test_non_ascii_names_are_named(tmp_path, capsys, body, needle):
+    scene = _scene(tmp_path, SYSTEM + body)
+    expect_refused(["check", scene], capsys, tmp_path, needle)
