@@ -340,9 +340,78 @@ def table_name(lam, grid_spacing):
     return f"lubrication_fcm_lam{lam:.4f}_dx{grid_spacing:.4f}.npz"
 
 
+#: Most bytes a table's arrays may inflate to (a table is about 30 kB).
+TABLE_MAX_BYTES = 64 << 20
+
+
+def _remedy(path):
+    path = Path(path)
+    if path.parent == TABLE.parent:
+        return ("restore it from the repository (git checkout particles/data) or make it again with "
+                "`python -m particles.lubrication --make-table`" + ("" if path.name == TABLE.name else
+                                                                     " and this table's --lam and --grid-spacing"))
+    return "delete it and the next run that needs it makes it again"
+
+
+def read_table(path):
+    """The arrays of the table file ``path`` (gaps in units of abar; K pair kinds, S species, G gaps),
+    each checked for presence, numeric type, shape and finite values before use; format 1 tables
+    (no ``version``) read as version 1. A file that is not such a table is a one-line ValueError naming
+    it, what is wrong and how to have it made again."""
+    import zipfile
+    import zlib
+
+    def bad(what):
+        raise ValueError(f"lubrication: {path}: not a usable table ({what}); {_remedy(path)}")
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            size = sum(i.file_size for i in zf.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        bad(f"not an .npz archive: {exc}")
+    if size > TABLE_MAX_BYTES:
+        bad(f"its arrays would inflate to {size} bytes; allowed: at most {TABLE_MAX_BYTES}")
+    out = {}
+    try:
+        with np.load(path, allow_pickle=False) as t:
+            for name in t.files:
+                out[name] = t[name]
+    except ValueError as exc:
+        bad("holds object arrays, which are not read" if "allow_pickle" in str(exc) else str(exc).splitlines()[0])
+    except (OSError, EOFError, KeyError, MemoryError, zipfile.BadZipFile, zlib.error) as exc:
+        bad(f"cannot be read: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+    version = out.get("version", np.array(1))
+    if version.shape != () or version.dtype.kind not in "iu":
+        bad(f"version has shape {list(version.shape)} and type {version.dtype}; allowed: an integer")
+    out["version"] = version
+    if int(version) < TABLE_VERSION:
+        return out  # an older format, made again by Correction.for_radii
+    radii = out.get("radii")
+    n_sizes = radii.size if isinstance(radii, np.ndarray) and radii.ndim == 1 and radii.size in (1, 2) else 1
+    G = out["gaps"].size if isinstance(out.get("gaps"), np.ndarray) and out["gaps"].ndim == 1 else 0
+    K, S = (1, 1) if n_sizes == 1 else (3, 2)
+    shapes = {"gaps": (G,), "lam": (), "grid_spacing": (), "radii": (n_sizes,), "pair_fcm": (K, G),
+              "pair_exact": (K, G), "pair_tangential_fcm": (K, G, 4, 4), "pair_tangential_exact": (K, G, 4, 4),
+              "wall_fcm": (S, G), "wall_exact": (G,), "wall_tangential_fcm": (S, G, 2, 2)}
+    for name, shape in shapes.items():
+        a = out.get(name)
+        if a is None:
+            bad(f"no array {name!r}; allowed: a table as `python -m particles.lubrication --make-table` writes it")
+        if a.dtype.kind not in "fiu" or a.shape != shape:
+            bad(f"{name} has shape {list(a.shape)} and type {a.dtype}; allowed: numbers of shape {list(shape)}")
+        if not np.all(np.isfinite(a)):
+            bad(f"{name} holds values that are not finite")
+    gaps = out["gaps"]
+    if G < 4 or gaps[0] <= 0 or np.any(np.diff(gaps) <= 0):
+        bad("gaps are not at least 4 increasing positive values")
+    if not (0 < float(out["lam"]) <= 1 and 0 < float(out["grid_spacing"]) <= 1):
+        bad(f"lam = {float(out['lam']):g}, grid_spacing = {float(out['grid_spacing']):g}; allowed: both in (0, 1]")
+    return out
+
+
 def _table_matches(path, lam, grid_spacing):
-    t = np.load(path)
-    return (int(t["version"]) if "version" in t else 1) >= TABLE_VERSION and \
+    t = read_table(path)
+    return int(t["version"]) >= TABLE_VERSION and \
         abs(float(t["lam"]) - lam) < 1e-6 and abs(float(t["grid_spacing"]) - grid_spacing) < 1e-6
 
 
@@ -393,9 +462,9 @@ class Correction:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: the lubrication table is missing; make it with "
                                     "`python -m particles.lubrication --make-table`")
-        t = np.load(path)
-        if (int(t["version"]) if "version" in t else 1) < TABLE_VERSION:
-            raise ValueError(f"{path}: lubrication table of format {int(t['version']) if 'version' in t else 1}; "
+        t = read_table(path)
+        if int(t["version"]) < TABLE_VERSION:
+            raise ValueError(f"{path}: lubrication table of format {int(t['version'])}; "
                              f"allowed: format {TABLE_VERSION} (make it again with `python -m particles.lubrication "
                              "--make-table`)")
         gaps = t["gaps"]
