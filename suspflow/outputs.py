@@ -21,12 +21,31 @@ def same_file(a, b):
     try:
         if a.resolve() == b.resolve():
             return True
-    except OSError:
+    except (OSError, RuntimeError):  # RuntimeError: a symbolic link loop (Python < 3.13)
         return False
     try:
         return a.exists() and b.exists() and os.path.samefile(a, b)
     except OSError:
         return False
+
+
+def link_loop(path):
+    """``a -> b -> a`` when ``path`` runs into a loop of symbolic links (ELOOP), else None."""
+    import errno
+
+    try:
+        os.stat(path)
+        return None
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            return None
+    chain, p = [os.path.normpath(path)], Path(path)
+    while p.is_symlink() and len(chain) < 6:
+        p = p.parent / os.readlink(p)
+        chain.append(os.path.normpath(p))
+        if chain[-1] in chain[:-1]:
+            return " -> ".join(chain)
+    return " -> ".join(chain) + (" -> ..." if p.is_symlink() else "")
 
 
 def writable_folder(path, label):
@@ -50,6 +69,10 @@ def check_written(written, inputs, label):
     """
     for path, what in written:
         p = Path(path)
+        loop = link_loop(p)
+        if loop:
+            raise OutputPathError(f"{label}: {p} ({what}) runs into a loop of symbolic links ({loop}); allowed: a new "
+                                  "path, a file or a link to one")
         if p.is_dir():
             raise OutputPathError(f"{label}: {p} ({what}) is a directory; allowed: a file path")
         if p.exists() and not p.is_file():
@@ -57,6 +80,11 @@ def check_written(written, inputs, label):
         writable_folder(p, label)
         if p.is_file() and not os.access(p, os.W_OK) and not os.access(p.parent, os.W_OK | os.X_OK):
             raise OutputPathError(f"{label}: {p} ({what}) is not writable")
+    for src, src_what in inputs:
+        loop = src and link_loop(src)
+        if loop:
+            raise OutputPathError(f"{src} ({src_what or 'an input'}) runs into a loop of symbolic links ({loop}); "
+                                  "allowed: an existing file or a link to one")
     for path, what in written:
         for src, src_what in inputs:
             if src and same_file(path, src):

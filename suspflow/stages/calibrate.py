@@ -88,6 +88,12 @@ def calibrate_profiles(prof, fit, params, opts, progress=False):
 
     if opts.get("model", "auto") != "auto":
         params = model_of(opts["model"], params)
+    twice = sorted({n for n in fit if list(fit).count(n) > 1})
+    if twice:
+        from inverse.calibration import CalibrationError, fittable
+
+        raise CalibrationError(f"--fit {','.join(fit)}: {', '.join(twice)} named more than once; allowed: each "
+                               f"parameter once, from {', '.join(fittable(params))}")
     noise = None
     if opts.get("noise") is not None:
         noise = NoiseModel(float(opts["noise"]), float(opts.get("noise_correlation") or 0.0), "given")

@@ -126,6 +126,9 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
     H = prof.attrs.get("H_y")
     if H is None:
         raise FluxError("the data do not record H_y; give --H-y (or import with --H-y)")
+    _check_gap(prof, float(H))
+    for key, name in (("bulk_velocity", "bulk velocity"), ("flow_rate", "flow rate")):
+        _check_positive_table(opts.get(key), name, base_path)
     t0 = time.perf_counter()
     lines = []
     if opts.get("source", "phi") == "sigma22":
@@ -161,6 +164,11 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
         phis = np.stack([unit[s].phi for s in msp])
     U, note = phi_route.bulk_velocity(prof, spec, model, flow_rate=flow, fill=opts.get("fill", "conserve"),
                                       symmetric=opts.get("symmetric", True), phis=phis)
+    U = np.asarray(U, dtype=float)
+    if not np.all(np.isfinite(U) & (U > 0)):
+        i = int(np.argmin(np.where(np.isfinite(U), U, -np.inf)))
+        raise FluxError(f"bulk velocity U_z ({note}) = {U[i]:g} at gamma = {prof.gamma[i]:g}; allowed: U_z > 0 at "
+                        "every strain of the data (the mean streamwise velocity)")
     lines.append(f"bulk velocity U_z: {note}; {U[0]:.4g} at gamma = {prof.gamma[0]:g} ... "
                  f"{U[-1]:.4g} at {prof.gamma[-1]:g}")
     results = {}
@@ -187,6 +195,33 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path="."):
         lines.append("; ".join(desc))
     lines.append(f"flux from phi in {time.perf_counter() - t0:.1f} s")
     return out, lines
+
+
+def _check_gap(prof, H):
+    """The channel H_y (a flag or the data's attribute) must hold the data: every y in [0, H_y]."""
+    tol = 1e-6 * max(1.0, H)
+    lo, hi = float(np.min(prof.y)), float(np.max(prof.y))
+    if lo < -tol or hi > H + tol:
+        raise FluxError(f"H_y = {H:g} (--H-y or the data's attribute) is smaller than the data's extent, y from {lo:g} "
+                        f"to {hi:g}; allowed: H_y >= {hi:g} (a channel that holds every y of the data)")
+
+
+def _check_positive_table(spec, name, base_path):
+    """A (gamma, value) table of U_z or the flow rate: every value a finite number > 0."""
+    if not isinstance(spec, str) or spec in ("auto", "data", "closure"):
+        return
+    from continuum.series import SeriesError, read_series
+
+    path = phi_route.resolve_path(base_path, spec)
+    try:
+        g, v = (np.asarray(a, dtype=float) for a in read_series(str(path), name))
+    except SeriesError as exc:
+        raise FluxError(str(exc)) from None
+    bad = ~(np.isfinite(v) & (v > 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise FluxError(f"{name} table {spec}: {v[i]:g} at gamma = {g[i]:g}; allowed: values > 0 at every strain "
+                        f"(a {name} of the pressure-driven flow)")
 
 
 def _one(prof, sp, U, opts, common, noise, selection, prior_fields, progress):

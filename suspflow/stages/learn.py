@@ -72,13 +72,22 @@ def validate(scene):
     from inverse.mor_settings import MORError
 
     l = scene["learn"]
+    systems = {}
     for key in ("input", "test"):
         for path in l[key]:
             if not phi_route.resolve_path(scene.path, path).is_file():
                 raise scene.error("learn", key, l[key], "a list of existing profiles files")
             from ._inputs import load_input
 
-            load_input(scene, "learn", key, l[key], phi_route.resolve_path(scene.path, path))
+            prof = load_input(scene, "learn", key, l[key], phi_route.resolve_path(scene.path, path))
+            systems.setdefault(key, []).append((path, system_of(prof)))
+    if systems.get("input"):
+        like = systems["input"][0][1]
+        for key, found in systems.items():
+            for path, got in found:
+                if not same_system(got, like):
+                    raise scene.error("learn", key, l[key], f"files of the training data's system ({_describe(like)}; "
+                                      f"{path}: {_describe(got)})")
     if not l["input"] and not any(s in scene.stages for s in ("data", "sbm", "particles")):
         raise scene.error("learn", "input", l["input"], "profiles files, or a [data], [sbm] or [particles] stage before it")
     try:
@@ -93,15 +102,43 @@ def validate(scene):
     check_learn_memory(l, fail)
 
 
-def load_snapshots(paths, settings, species=None):
+def system_of(prof):
+    """What one operator is learned for: the suspension's kind, a_S / a_L (bidisperse) and the
+    wall shear stress sigma_w of the channel."""
+    bi = prof.bidisperse()
+    ratio = prof.radius("small") / prof.radius("large") if bi else None
+    return ("bidisperse" if bi else "monodisperse"), ratio, float(prof.attrs.get("sigma_w") or 1.0)
+
+
+def same_system(a, b):
+    """Whether two system_of values agree (kind exactly, a_S / a_L and sigma_w to rounding)."""
+    close = lambda x, y: abs(x - y) <= 1e-9 * max(abs(x), abs(y), 1e-300)  # noqa: E731
+    return a[0] == b[0] and (a[1] is None or close(a[1], b[1])) and close(a[2], b[2])
+
+
+def _describe(system):
+    kind, ratio, sw = system
+    return kind + (f", a_S/a_L = {ratio:g}" if ratio is not None else "") + f", sigma_w = {sw:g}"
+
+
+def load_snapshots(paths, settings, species=None, like=None, held_out=False):
+    """(Snapshots, system_of) of the profiles files ``paths``: every file of one system, that of the
+    first file or ``like`` (held-out data: the training data's kind, size ratio and channel)."""
     from continuum.profiles import Profiles
-    from inverse.mor import concatenate, snapshots_for
+    from inverse.mor import MORError, concatenate, snapshots_for
 
     parts = []
     for p in paths:
         prof = Profiles.load(p)
+        if like is not None:
+            got = system_of(prof)
+            if not same_system(got, like):
+                raise MORError(f"{p}{' (held-out data)' if held_out else ''}: another system ({_describe(got)}); "
+                               f"allowed: data of the training data's system ({_describe(like)})")
         parts.append(snapshots_for(prof, settings, species, name=str(p)))
-    return concatenate(parts)
+        if like is None:
+            like = system_of(prof)
+    return concatenate(parts), like
 
 
 def learn(paths, opts, test_paths=(), progress=False, out=None):
@@ -113,8 +150,8 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
     from inverse.mor import train
 
     settings = settings_from(opts).validate()
-    snaps = load_snapshots(paths, settings)
-    test = load_snapshots(test_paths, settings, snaps.species) if test_paths else None
+    snaps, system = load_snapshots(paths, settings)
+    test = load_snapshots(test_paths, settings, snaps.species, like=system, held_out=True)[0] if test_paths else None
     threads = torch.get_num_threads()
     torch.set_num_threads(int(opts.get("threads") or 1))
     bar = None

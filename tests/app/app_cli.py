@@ -35,6 +35,9 @@ def snapshot(root):
             out[os.path.join(dirpath, d)] = "dir"
         for f in filenames:
             p = os.path.join(dirpath, f)
+            if os.path.islink(p) and not os.path.exists(p):  # a dangling link or a loop: its target's name
+                out[p] = "link " + os.readlink(p)
+                continue
             with open(p, "rb") as fh:
                 out[p] = hashlib.sha256(fh.read()).hexdigest()
     return out

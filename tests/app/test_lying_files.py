@@ -212,3 +212,181 @@ def test_a_long_string_names_its_limit(tmp_path, capsys):
 def test_non_ascii_names_are_named(tmp_path, capsys, body, needle):
     scene = _scene(tmp_path, SYSTEM + body)
     expect_refused(["check", scene], capsys, tmp_path, needle)
+
+
+# ------------------------------------------------------------------------------ lubrication table caches
+BI_FCM = ("[channel]\nH_y = 8.0\nL_x = 8.0\nL_z = 8.0\n[suspension]\nkind = 'bidisperse'\nphi_B = 0.3\nlambda = 0.5\n"
+          "beta = 0.5\n[particles]\nstrain = 0.01\noutput_every = 0.01\ncheckpoint_every = 0.01\ninflation_steps = 2\n"
+          "effects = ['walls', 'contact', 'lubrication']\n")
+
+
+def _table_arrays():
+    from particles.lubrication import TABLE
+
+    with np.load(TABLE.parent / "lubrication_fcm_lam0.6000_dx0.3333.npz") as t:
+        arrays = {k: t[k] for k in t.files}
+    arrays["lam"] = np.array(0.5)
+    return arrays
+
+
+def _broken_tables():
+    def without(name):
+        return lambda a: a.pop(name)
+
+    def setting(name, value):
+        return lambda a: a.__setitem__(name, value)
+
+    return {
+        "missing": (without("pair_fcm"), "no array 'pair_fcm'"),
+        "object": (setting("gaps", np.array([1.0, "x"], dtype=object)), "holds object arrays, which are not read"),
+        "shape": (setting("pair_fcm", np.zeros((3, 5))), "pair_fcm has shape [3, 5] and type float64; allowed: "
+                                                         "numbers of shape [3, 33]"),
+        "nan": (setting("wall_exact", np.full(33, np.nan)), "wall_exact holds values that are not finite"),
+        "text": (setting("radii", np.array(["a", "b"])), "radii has shape [2] and type <U1"),
+        "gaps": (setting("gaps", np.linspace(1.0, 0.1, 33)), "gaps are not at least 4 increasing positive values"),
+    }
+
+
+def _write_table(cache, kind):
+    from particles.lubrication import table_name
+
+    path = cache / table_name(0.5, 1 / 3)
+    cache.mkdir(exist_ok=True)
+    if kind == "garbage":
+        path.write_bytes(b"not a table\n" * 10)
+    elif kind == "truncated":
+        arrays = _table_arrays()
+        np.savez(path, **arrays)
+        path.write_bytes(path.read_bytes()[:5000])
+    else:
+        arrays = _table_arrays()
+        _broken_tables()[kind][0](arrays)
+        np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize("kind,needle", [("garbage", "not an .npz archive"), ("truncated", "not an .npz archive"),
+                                         ("object", "holds object arrays")])
+def test_simulate_refuses_a_broken_cached_table_naming_it(tmp_path, capsys, monkeypatch, kind, needle):
+    from particles.lubrication import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
+    table = _write_table(tmp_path / "cache", kind)
+    scene = _scene(tmp_path, BI_FCM, "bi.toml")
+    err = expect_refused(["simulate", scene, "-o", tmp_path / "run"], capsys, tmp_path, needle)
+    assert f"lubrication: {table}: not a usable table (" in err
+    assert err.rstrip().endswith("delete it and the next run that needs it makes it again")
+
+
+@pytest.mark.parametrize("kind", sorted(_broken_tables()))
+def test_a_cached_table_that_lies_is_one_line(tmp_path, monkeypatch, kind):
+    from particles.lubrication import CACHE_ENV, Correction, find_table
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    path = _write_table(tmp_path, kind)
+    before = path.read_bytes()
+    for attempt in (lambda: find_table(0.5, 1 / 3), lambda: Correction(path),
+                    lambda: Correction.for_radii([1.0, 0.5], 1 / 3)):
+        with pytest.raises(ValueError) as exc:
+            attempt()
+        msg = str(exc.value)
+        assert "\n" not in msg and str(path) in msg and _broken_tables()[kind][1] in msg, msg
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def test_a_sound_cached_table_still_loads(tmp_path, monkeypatch):
+    from particles.lubrication import CACHE_ENV, Correction, table_name
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    np.savez(tmp_path / table_name(0.5, 1 / 3), **_table_arrays())
+    corr = Correction.for_radii([1.0, 0.5], 1 / 3)
+    assert corr.path.parent == tmp_path and corr.lam == 0.5 and np.isfinite(corr.pair(0.05, kind=1))
+
+
+# ------------------------------------------------------------------------------ inputs that contradict each other
+@pytest.fixture
+def data(tmp_path):
+    manufactured_profiles("mono", ny=21, ng=9).save(tmp_path / "good.h5")   # y in [0, 40], H_y = 40
+    return tmp_path
+
+
+@pytest.mark.parametrize("fit,twice", [("K_n,K_n", "K_n"), ("alpha,xi,alpha,xi", "alpha, xi")])
+def test_calibrate_refuses_a_parameter_named_twice(data, capsys, fit, twice):
+    expect_refused(["calibrate", data / "good.h5", "-o", data / "fit.toml", "--fit", fit], capsys, data,
+                   f"--fit {fit}: {twice} named more than once; allowed: each parameter once, from K_n, ")
+
+
+@pytest.mark.parametrize("source", ["sigma22", "phi"])
+def test_flux_refuses_a_gap_smaller_than_the_data(data, capsys, source):
+    expect_refused(["flux", data / "good.h5", "--from", source, "--replace", "-o", data / "o.h5", "--H-y", "39.5"],
+                   capsys, data, "H_y = 39.5 (--H-y or the data's attribute) is smaller than the data's extent, y from "
+                                 "0 to 40; allowed: H_y >= 40")
+
+
+@pytest.mark.parametrize("values,shown", [("0.5\n100,-1\n300,1", "-1 at gamma = 100"),
+                                          ("0.5\n100,0\n300,1", "0 at gamma = 100"),
+                                          ("-0.5\n300,1", "-0.5 at gamma = 0")])
+@pytest.mark.parametrize("flag,name", [("--bulk-velocity", "bulk velocity"), ("--flow-rate", "flow rate")])
+def test_flux_refuses_tables_of_zero_or_negative_velocity(data, capsys, values, shown, flag, name):
+    table = data / "u.csv"
+    table.write_text("gamma,U\n0," + values + "\n")
+    expect_refused(["flux", data / "good.h5", "--from", "phi", "--replace", "-o", data / "o.h5", flag, table],
+                   capsys, data, f"{name} table {table}: {shown}; allowed: values > 0 at every strain")
+
+
+@pytest.fixture(scope="module")
+def sbm_data(tmp_path_factory):
+    from continuum.sbm import SBMParams, solve_forward
+
+    d = tmp_path_factory.mktemp("learn_systems")
+    y, g = np.linspace(0, 40, 81), np.linspace(20, 200, 16)
+    solve_forward(SBMParams(), y=y, gamma=g).save(d / "mono.h5")
+    solve_forward(SBMParams(phi_B=0.3), y=y, gamma=g).save(d / "mono03.h5")
+    solve_forward(SBMParams(kind="bidisperse", lam=0.5, beta=0.5), y=y, gamma=g).save(d / "bi.h5")
+    solve_forward(SBMParams(H_y=45.0), y=np.linspace(0, 45, 81), gamma=g).save(d / "wide.h5")
+    return d
+
+
+@pytest.mark.parametrize("train,test,needle", [
+    ("mono.h5", "bi.h5", "bi.h5 (held-out data): another system (bidisperse, a_S/a_L = 0.5, sigma_w = 0.576); "
+                         "allowed: data of the training data's system (monodisperse, sigma_w = 0.576)"),
+    ("bi.h5", "mono.h5", "mono.h5 (held-out data): another system (monodisperse, sigma_w = 0.576)"),
+    ("mono.h5", "wide.h5", "wide.h5 (held-out data): another system (monodisperse, sigma_w = 0.648)"),
+])
+def test_learn_refuses_held_out_data_of_another_system(sbm_data, capsys, train, test, needle):
+    expect_refused(["learn", "mor", sbm_data / train, "--test", sbm_data / test, "-o", sbm_data / "m.pt",
+                    "--steps", "2", "--width", "4", "--depth", "1"], capsys, sbm_data, needle)
+
+
+def test_learn_takes_held_out_data_of_the_same_system(sbm_data, tmp_path, capsys):
+    code, out, err = run_cli(["learn", "mor", sbm_data / "mono.h5", "--test", sbm_data / "mono03.h5", "-o",
+                              tmp_path / "m.pt", "--steps", "2", "--width", "4", "--depth", "1", "-q"], capsys)
+    assert code == 0, err
+    assert "held out" in out and (tmp_path / "m.pt").is_file()
+
+
+def test_a_learn_scene_with_held_out_data_of_another_system_is_refused_by_check(sbm_data, tmp_path, capsys):
+    scene = _scene(tmp_path, SYSTEM + f"[learn]\ninput = ['{sbm_data / 'mono.h5'}']\ntest = ['{sbm_data / 'bi.h5'}']\n")
+    expect_refused(["check", scene], capsys, tmp_path,
+                   "allowed files of the training data's system (monodisperse, sigma_w = 0.576; ")
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["flux", "{d}/loop.h5", "--from", "sigma22", "-o", "{d}/o.h5"],
+     "{d}/loop.h5 (an input) runs into a loop of symbolic links ({d}/loop.h5 -> {d}/pool.h5 -> {d}/loop.h5); "
+     "allowed: an existing file or a link to one"),
+    (["recover", "{d}/loop.h5", "-o", "{d}/o.h5"], "{d}/loop.h5 (an input) runs into a loop"),
+    (["export", "{d}/good.h5", "-o", "{d}/loop.csv"],
+     "-o {d}/loop.csv: {d}/loop.csv (the output) runs into a loop of symbolic links ({d}/loop.csv -> {d}/pool.csv -> "
+     "{d}/loop.csv); allowed: a new path, a file or a link to one"),
+    (["export", "{d}/good.h5", "-o", "{d}/loop.xdmf"], "{d}/loop.xdmf (the output) runs into a loop"),
+    (["export", "{d}/good.h5", "-o", "{d}/self/o.csv"], "{d}/self/o.csv (the output) runs into a loop"),
+    (["flux", "{d}/good.h5", "--from", "sigma22", "--replace", "-o", "{d}/loop.h5"], "(the output) runs into a loop"),
+], ids=["flux-input", "recover-input", "export-csv", "export-xdmf", "export-folder", "flux-output"])
+def test_symbolic_link_loops_are_named(data, capsys, args, needle):
+    for a, b in (("loop", "pool"), ("pool", "loop")):
+        for ext in (".h5", ".csv", ".xdmf"):
+            (data / f"{a}{ext}").symlink_to(data / f"{b}{ext}")
+    (data / "self").symlink_to(data / "self")
+    args = [a.replace("{d}", str(data)) for a in args]
+    expect_refused(args, capsys, data, needle.replace("{d}", str(data)))
