@@ -121,24 +121,32 @@ def _describe(system):
     return kind + (f", a_S/a_L = {ratio:g}" if ratio is not None else "") + f", sigma_w = {sw:g}"
 
 
-def load_snapshots(paths, settings, species=None, like=None, held_out=False):
-    """(Snapshots, system_of) of the profiles files ``paths``: every file of one system, that of the
-    first file or ``like`` (held-out data: the training data's kind, size ratio and channel)."""
+def check_systems(paths, test_paths=()):
+    """Every training file (``paths``) and held-out file (``test_paths``) of the first file's system
+    (system_of); else a one-line MORError naming the file and both systems."""
     from continuum.profiles import Profiles
-    from inverse.mor import MORError, concatenate, snapshots_for
+    from inverse.mor import MORError
+
+    like = None
+    for held_out, group in ((False, paths), (True, test_paths)):
+        for p in group:
+            got = system_of(Profiles.load(p))
+            if like is None:
+                like = got
+            elif not same_system(got, like):
+                raise MORError(f"{p}{' (held-out data)' if held_out else ''}: another system ({_describe(got)}); "
+                               f"allowed: data of the training data's system ({_describe(like)})")
+
+
+def load_snapshots(paths, settings, species=None):
+    from continuum.profiles import Profiles
+    from inverse.mor import concatenate, snapshots_for
 
     parts = []
     for p in paths:
         prof = Profiles.load(p)
-        if like is not None:
-            got = system_of(prof)
-            if not same_system(got, like):
-                raise MORError(f"{p}{' (held-out data)' if held_out else ''}: another system ({_describe(got)}); "
-                               f"allowed: data of the training data's system ({_describe(like)})")
         parts.append(snapshots_for(prof, settings, species, name=str(p)))
-        if like is None:
-            like = system_of(prof)
-    return concatenate(parts), like
+    return concatenate(parts)
 
 
 def learn(paths, opts, test_paths=(), progress=False, out=None):
@@ -150,8 +158,9 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
     from inverse.mor import train
 
     settings = settings_from(opts).validate()
-    snaps, system = load_snapshots(paths, settings)
-    test = load_snapshots(test_paths, settings, snaps.species, like=system, held_out=True)[0] if test_paths else None
+    check_systems(paths, test_paths)
+    snaps = load_snapshots(paths, settings)
+    test = load_snapshots(test_paths, settings, snaps.species) if test_paths else None
     threads = torch.get_num_threads()
     torch.set_num_threads(int(opts.get("threads") or 1))
     bar = None
