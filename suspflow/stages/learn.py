@@ -102,42 +102,6 @@ def validate(scene):
     check_learn_memory(l, fail)
 
 
-def system_of(prof):
-    """What one operator is learned for: the suspension's kind, a_S / a_L (bidisperse) and the
-    wall shear stress sigma_w of the channel."""
-    bi = prof.bidisperse()
-    ratio = prof.radius("small") / prof.radius("large") if bi else None
-    return ("bidisperse" if bi else "monodisperse"), ratio, float(prof.attrs.get("sigma_w") or 1.0)
-
-
-def same_system(a, b):
-    """Whether two system_of values agree (kind exactly, a_S / a_L and sigma_w to rounding)."""
-    close = lambda x, y: abs(x - y) <= 1e-9 * max(abs(x), abs(y), 1e-300)  # noqa: E731
-    return a[0] == b[0] and (a[1] is None or close(a[1], b[1])) and close(a[2], b[2])
-
-
-def _describe(system):
-    kind, ratio, sw = system
-    return kind + (f", a_S/a_L = {ratio:g}" if ratio is not None else "") + f", sigma_w = {sw:g}"
-
-
-def check_systems(paths, test_paths=()):
-    """Every training file (``paths``) and held-out file (``test_paths``) of the first file's system
-    (system_of); else a one-line MORError naming the file and both systems."""
-    from continuum.profiles import Profiles
-    from inverse.mor import MORError
-
-    like = None
-    for held_out, group in ((False, paths), (True, test_paths)):
-        for p in group:
-            got = system_of(Profiles.load(p))
-            if like is None:
-                like = got
-            elif not same_system(got, like):
-                raise MORError(f"{p}{' (held-out data)' if held_out else ''}: another system ({_describe(got)}); "
-                               f"allowed: data of the training data's system ({_describe(like)})")
-
-
 def load_snapshots(paths, settings, species=None):
     from continuum.profiles import Profiles
     from inverse.mor import concatenate, snapshots_for
@@ -215,3 +179,39 @@ def run(scene, out, progress=True, input_path=None, **_):
     tests = [phi_route.resolve_path(scene.path, p) for p in l["test"]]
     _, lines = learn(paths, l, tests, progress, out)
     return lines
+
+
+def system_of(prof):
+    """What one operator is learned for: the suspension's kind, a_S / a_L (bidisperse) and the
+    wall shear stress sigma_w of the channel."""
+    bi = prof.bidisperse()
+    ratio = prof.radius("small") / prof.radius("large") if bi else None
+    return ("bidisperse" if bi else "monodisperse"), ratio, float(prof.attrs.get("sigma_w") or 1.0)
+
+
+def same_system(a, b):
+    """Whether two system_of values agree (kind exactly, a_S / a_L and sigma_w to rounding)."""
+    close = lambda x, y: abs(x - y) <= 1e-9 * max(abs(x), abs(y), 1e-300)  # noqa: E731
+    return a[0] == b[0] and (a[1] is None or close(a[1], b[1])) and close(a[2], b[2])
+
+
+def _describe(system):
+    kind, ratio, sw = system
+    return kind + (f", a_S/a_L = {ratio:g}" if ratio is not None else "") + f", sigma_w = {sw:g}"
+
+
+def check_systems(paths, test_paths=()):
+    """Every training file (``paths``) and held-out file (``test_paths``) of the first file's system
+    (system_of); else a one-line MORError naming the file and both systems."""
+    from continuum.profiles import Profiles
+    from inverse.mor import MORError
+
+    like = None
+    for held_out, group in ((False, paths), (True, test_paths)):
+        for p in group:
+            got = system_of(Profiles.load(p))
+            if like is None:
+                like = got
+            elif not same_system(got, like):
+                raise MORError(f"{p}{' (held-out data)' if held_out else ''}: another system ({_describe(got)}); "
+                               f"allowed: data of the training data's system ({_describe(like)})")
