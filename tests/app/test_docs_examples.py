@@ -387,7 +387,8 @@ def _help(cmd, w):
 
 
 def _check_flags(s, w, where):
-    if s.help_of and s.flags:
+    """A mapped command's --help runs (the command exists) and lists every flag the example shows."""
+    if s.help_of:
         text = _help(s.help_of, w)
         for f in s.flags:
             assert re.search(rf"(?<![\w-]){re.escape(f)}(?![\w-])", text), \

@@ -139,12 +139,16 @@ def test_qr_and_cholesky_output_layers_agree_when_well_conditioned():
         recover_gnn(problem, n_bases=1, epochs=1, output_solver="svd")
 
 
+@pytest.mark.slow
 def test_wide_bases_stay_sharp_below_the_normal_equations_floor():
     """Six bases (widths up to 640): the estimate stays within a factor 2 of the energy error on
     every basis and the error goes below 1.5e-8 of the initial one. With the Glorot first layer
     the error stalled at 4e-7 and the wide bases' ratios fell to 0.15; with the Cholesky output
     layer (normal equations, error resolved only to about sqrt(machine eps)) at 4e-8 with ratios
-    0.5-0.7 (docs/gnn.md)."""
+    0.5-0.7 (docs/gnn.md). Slow (about a CPU-minute): the default suite checks the factor-2 bound
+    on three bases (test_estimate_is_a_lower_bound_within_factor_two), the fall of the error on
+    every basis (test_error_falls_with_every_basis_and_meets_target) and the output layers
+    (test_qr_and_cholesky_output_layers_agree_when_well_conditioned)."""
     res = recover_gnn(manufactured_problem("mono"), tol=0.0, n_bases=6, quadrature=(64, 32),
                       epochs=[200, 200, 200, 150, 100, 60], validation=None)
     ratios = [r["ratio"] for r in res.report["bases"]]

@@ -128,8 +128,13 @@ def _check_killed_files(out, cfg_every):
         assert traj["strain"][-1] - scalars["strain"] <= cfg_every + 0.004 + 1e-12
 
 
-@pytest.mark.parametrize("effects,steps", [(MONO, 400), (STRESSLETS, 600)], ids=["monopoles", "stresslets"])
+@pytest.mark.parametrize("effects,steps", [pytest.param(MONO, 400, marks=pytest.mark.slow), (STRESSLETS, 600)],
+                         ids=["monopoles", "stresslets"])
 def test_sigkill_at_random_moments_resumed_in_new_processes(tmp_path, effects, steps):
+    """Ten kills, each resumed in a new process, equal one uninterrupted run bitwise. The monopole
+    case is slow (twelve processes, 25 CPU-seconds): the stresslet case checks the same kills and
+    resumes with more state to restore (the stresslet CG's warm starts), and
+    tests/particles/test_dyn_restart.py kills and resumes free-draining runs in the default suite."""
     scene = write_scene(tmp_path, effects)      # default planner ("wisdom")
     env = fresh_env(tmp_path)
     ref = tmp_path / "uninterrupted"
