@@ -22,8 +22,10 @@ def measured(tmp_path_factory):
     meas = noisy_measurement(truth, ("phi",), 0.009, 0.0, seed=5)
     meas.save(d / "phi.h5")
     meas.to_csv(d / "phi.csv")
-    # a user's own table: the same numbers without the channel-data line that export writes
-    (d / "phi_bare.csv").write_text((d / "phi.csv").read_text().split("\n", 1)[1])
+    # a user's own table: the same numbers without the channel-data columns that export writes
+    rows = [line.split(",") for line in (d / "phi.csv").read_text().splitlines()]
+    keep = [i for i, name in enumerate(rows[0]) if name in ("y", "gamma", "phi")]
+    (d / "phi_bare.csv").write_text("".join(",".join(r[i] for i in keep) + "\n" for r in rows))
     return d, truth
 
 
