@@ -92,9 +92,34 @@ def check_run_outputs(scene, outdir, label=None):
 
 
 def run_scene(scene, outdir, progress=True):
-    """Run every stage the scene names; returns the paths written."""
+    """Run every stage the scene names; returns the paths written. The run holds ``outdir``
+    (continuum.files.locked, the lock of a simulate or ensemble folder) while it runs: a second
+    ``suspflow run`` on the same folder is refused in one line, and a killed run leaves no lock."""
+    from continuum.files import locked
+
+    from .outputs import OutputPathError
+
     outdir = Path(outdir)
     check_run_outputs(scene, outdir)
+    made = not outdir.exists()
+    outdir.mkdir(parents=True, exist_ok=True)
+    holder = locked(outdir)
+    try:
+        holder.__enter__()
+    except BlockingIOError:
+        raise OutputPathError(f"{outdir}: another `suspflow run` is running in this folder; allowed: wait for it "
+                              "to end, or another output folder") from None
+    try:
+        return _run_stages(scene, outdir, progress)
+    except BaseException:
+        if made and not any(outdir.iterdir()):
+            outdir.rmdir()
+        raise
+    finally:
+        holder.__exit__(None, None, None)
+
+
+def _run_stages(scene, outdir, progress):
     written = []
     last_profiles = None
     calibrated = truth = None

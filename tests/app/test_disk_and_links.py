@@ -267,6 +267,23 @@ def test_a_second_simulate_on_a_held_folder_is_refused_in_one_line(inputs, tmp_p
     assert snapshot(tmp_path) == before
 
 
+def test_a_second_run_on_a_held_folder_is_refused_in_one_line(tmp_path, capsys):
+    """`suspflow run` holds its output folder like simulate and ensemble: a second run started while
+    the first holds it is one line and changes nothing; the released folder runs."""
+    out = tmp_path / "out"
+    out.mkdir()
+    with locked(out):                          # what a running `suspflow run` holds
+        before = snapshot(tmp_path)
+        code, _, err = run_cli(["run", ROOT / "cases" / "quickstart.toml", "-o", out, "-q"], capsys)
+        assert code == 2 and err.count("\n") == 1, err
+        assert err == (f"suspflow: error: {out}: another `suspflow run` is running in this folder; allowed: wait "
+                       "for it to end, or another output folder\n")
+        assert snapshot(tmp_path) == before
+    code, _, err = run_cli(["run", ROOT / "cases" / "quickstart.toml", "-o", out, "-q"], capsys)
+    assert code == 0, err
+    assert (out / "recover.h5").is_file()
+
+
 def test_two_simulates_started_together_one_refuses_and_a_killed_run_leaves_no_stuck_lock(inputs, tmp_path):
     run = tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
