@@ -540,12 +540,11 @@ def _plot_fields(text):
 
 
 def cmd_plot(args):
-    from continuum.profiles import Profiles
 
     from .plots import plot_comparison, plot_profiles, same_quantity, split_name
 
     out = _out_path(args.output, (".png",), inputs=(args.input, args.reference))
-    prof = Profiles.load(args.input)
+    prof = _load(args.input)
     strains = _strains_flag(args.strains, prof.gamma)
     pairs = _plot_fields(args.fields)
     fields = [f for f, _ in pairs]
@@ -564,7 +563,7 @@ def cmd_plot(args):
         print(f"wrote {out}")
         return 0
     # compared: FIELD with the reference's FIELD, FIELD=OTHER with OTHER (of the input itself without --reference)
-    reference = Profiles.load(args.reference) if args.reference else prof
+    reference = _load(args.reference) if args.reference else prof
     where = f"the reference {args.reference}" if args.reference else args.input
     compared = []
     for f, r in pairs:
@@ -782,6 +781,8 @@ def build_parser():
                    "(the nearest strains of the data, labelled with their values)")
     s.add_argument("--reference", help="second profiles file drawn dashed (each FIELD against its FIELD, or REF of "
                    "FIELD=REF), with an error panel per field")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress or notes (this command shows none; its "
+                   "summary stays): accepted like every command's -q")
     s.set_defaults(func=cmd_plot)
     for name, parser in sub.choices.items():
         parser.description = DESCRIPTIONS.get(name, parser.description)

@@ -45,7 +45,7 @@ def params_from_profiles(prof, **overrides):
     # the model that made the data (if any) is not assumed: closure defaults unless a scene says otherwise
     kw.update({k: v for k, v in overrides.items() if v is not None})
     if "H_y" not in kw:
-        raise RouteError("the data do not record the channel height H_y; give it (import --H-y, or a model scene)")
+        raise RouteError("the data do not record the channel height H_y; give it (import --h-y, or a model scene)")
     try:
         return SBMParams(**kw).validate()
     except SBMError as exc:

@@ -157,7 +157,7 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", wo
             raise FluxError(f"species {sp}: allowed: {', '.join(prof.species)}")
     H = prof.attrs.get("H_y")
     if H is None:
-        raise FluxError("the data do not record H_y; give --H-y (or import with --H-y)")
+        raise FluxError("the data do not record H_y; give --h-y (or import with --h-y)")
     _check_gap(prof, float(H))
     for key, name in (("bulk_velocity", "bulk velocity"), ("flow_rate", "flow rate")):
         _check_positive_table(opts.get(key), name, base_path)
@@ -249,7 +249,7 @@ def _check_gap(prof, H):
     tol = 1e-6 * max(1.0, H)
     lo, hi = float(np.min(prof.y)), float(np.max(prof.y))
     if lo < -tol or hi > H + tol:
-        raise FluxError(f"H_y = {H:g} (--H-y or the data's attribute) is smaller than the data's extent, y from {lo:g} "
+        raise FluxError(f"H_y = {H:g} (--h-y or the data's attribute) is smaller than the data's extent, y from {lo:g} "
                         f"to {hi:g}; allowed: H_y >= {hi:g} (a channel that holds every y of the data)")
 
 

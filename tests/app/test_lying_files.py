@@ -319,7 +319,7 @@ def test_calibrate_refuses_a_parameter_named_twice(data, capsys, fit, twice):
 @pytest.mark.parametrize("source", ["sigma22", "phi"])
 def test_flux_refuses_a_gap_smaller_than_the_data(data, capsys, source):
     expect_refused(["flux", data / "good.h5", "--from", source, "--replace", "-o", data / "o.h5", "--H-y", "39.5"],
-                   capsys, data, "H_y = 39.5 (--H-y or the data's attribute) is smaller than the data's extent, y from "
+                   capsys, data, "H_y = 39.5 (--h-y or the data's attribute) is smaller than the data's extent, y from "
                                  "0 to 40; allowed: H_y >= 40")
 
 

@@ -298,8 +298,14 @@ def test_every_command_has_a_description_and_q(capsys):
     for name, parser in sub.items():
         text = parser.format_help()
         assert parser.description and len(parser.description) > 60, name
-        if name not in ("ensemble", "plot"):     # those two belong to their own work
-            assert "-q, --quiet" in text, name
+        assert "-q, --quiet" in text, name
+
+
+def test_plot_of_a_table_or_a_trajectory_says_what_to_use(tmp_path, capsys):
+    (tmp_path / "t.csv").write_text("y,gamma,phi\n0,0,0.4\n1,0,0.4\n0,1,0.4\n1,1,0.4\n")
+    code, _, err = run_cli(["plot", tmp_path / "t.csv", "-o", tmp_path / "p.png"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "suspflow import" in err, err
+    assert not (tmp_path / "p.png").exists()
 
 
 def test_q_on_check_leaves_the_verdict_only(capsys):
