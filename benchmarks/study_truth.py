@@ -4,6 +4,7 @@
                                             [--workers 2] [--strain 20] [--nice 19]
     python benchmarks/study_truth.py report --out DIR [--window 5,20] [--record]
     python benchmarks/study_truth.py status --out DIR
+    python benchmarks/study_truth.py cost   --out DIR [--variants ...] [--steps 300] [--rounds 2]
 
 ``run`` writes each variant's scene (cases/gap_mono_fcm.toml with the variant's keys changed) to
 DIR/scenes/ and runs it as ``suspflow ensemble DIR/scenes/V.toml -o DIR/V --strain S``, one
@@ -12,7 +13,12 @@ variant after another; rerunning the same command resumes every member from its 
 members reached the window with the reference (``ref``): per field the Welch statistic and its
 p-value, the verdict, and the cost per strain unit; it prints the table and, with ``--record``,
 writes it to benchmarks/results/truth_study.{md,json} (else to DIR/truth_study.{md,json}).
-``status`` prints each member's strain.
+``status`` prints each member's strain. ``cost`` measures each variant's particle-steps/s on one
+thread in one process sequence (``suspflow simulate --steps S`` from the variant's random start, the
+variants alternating over ``--rounds``; the median), so that the costs compare as ratios measured
+in the same run; ``report`` then takes the seconds per strain unit from DIR/costs.json (N x steps
+per strain unit / rate, the steps per strain unit h / (U_z dt) from the variant's own members, else
+the reference's) instead of the members' own summaries, which depend on the load they ran under.
 """
 
 from __future__ import annotations
@@ -40,15 +46,25 @@ def _members(out, name):
     return sorted((out / name).glob("member_*"), key=lambda p: int(p.name.split("_")[1]))
 
 
-def _strain(member):
+def _checkpoint(member):
+    """(step, strain) of a member's checkpoint, (0, 0.0) where it has none."""
     import h5py
 
-    ck = member / "checkpoint.h5"
     try:
-        with h5py.File(ck, "r") as f:
-            return float(f.attrs["strain"])
+        with h5py.File(member / "checkpoint.h5", "r") as f:
+            return int(f.attrs["step"]), float(f.attrs["strain"])
     except (OSError, KeyError):
-        return 0.0
+        return 0, 0.0
+
+
+def _strain(member):
+    return _checkpoint(member)[1]
+
+
+def _steps_per_strain(out, name):
+    """Mean steps per strain unit of a variant's members (h / (U_z dt) as they ran), or None."""
+    vals = [st / g for st, g in map(_checkpoint, _members(out, name)) if g > 0]
+    return float(np.mean(vals)) if vals else None
 
 
 def cmd_run(a):
@@ -103,6 +119,8 @@ def cmd_report(a):
               "allowed: at least 2", file=sys.stderr)
         return 2
     ref = ts.ensemble_profile(ref_samples)
+    costs_measured = (json.loads((out / "costs.json").read_text())["variants"] if (out / "costs.json").is_file()
+                      else {})
     rows, records = [], []
     for v in ts.VARIANTS:
         samples, costs, _, frames = _load_members(out, v.name, window, a.bin)
@@ -112,6 +130,9 @@ def cmd_report(a):
         cmp = ts.compare(ens, ref) if v.name != "ref" else {}
         verdict = ts.verdict(cmp) if cmp else "reference"
         cost = float(np.mean(costs)) if costs else float("nan")
+        if v.name in costs_measured:
+            sps = _steps_per_strain(out, v.name) or _steps_per_strain(out, "ref")
+            cost = costs_measured[v.name]["N"] * sps / costs_measured[v.name]["rate"]
         records.append(dict(variant=v.name, why=v.why, members=len(samples), frames=frames, verdict=verdict,
                             seconds_per_strain=cost, fields=cmp))
         worst = min(cmp.items(), key=lambda kv: kv[1]["p"]) if cmp else None
@@ -121,6 +142,9 @@ def cmd_report(a):
     head = [f"Truth study, window gamma in [{window[0]:g}, {window[1]:g}], bins of {a.bin:g} a, folded about "
             "the centreplane; T = mean over bins of the Welch t^2 (E[T] = nu/(nu-2) under the null), p its "
             "Monte Carlo p-value; verdict at 5 % / 0.1 % family-wise (Bonferroni over fields).", "",
+            "Cost: seconds per strain unit of one member on one thread"
+            + (" (particle-steps/s measured by `study_truth.py cost`, all variants in one run)" if costs_measured
+               else " (from the members' own run summaries, under whatever load they ran)") + ".", "",
             "| variant | members | s per strain (1 thread) | verdict | least compatible field |",
             "|---|---|---|---|---|"]
     text = "\n".join(head + rows) + "\n"
@@ -142,6 +166,44 @@ def cmd_status(a):
     return 0
 
 
+def cmd_cost(a):
+    import re
+    import statistics
+    import tempfile
+
+    out = Path(a.out)
+    (out / "scenes").mkdir(parents=True, exist_ok=True)
+    base = tomllib.loads(BASE.read_text())
+    names = a.variants.split(",")
+    rates = {n: [] for n in names}
+    sizes = {}
+    env = dict(os.environ, **{k: "1" for k in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")})
+    for r in range(a.rounds):
+        for name in names:
+            v = ts.variant(name)
+            scene = out / "scenes" / f"cost_{name}.toml"
+            scene.write_text(ts.scene_text(base, v.changes, header=f"cost of variant {name}"))
+            with tempfile.TemporaryDirectory(dir=out) as run:
+                proc = subprocess.run([sys.executable, "-m", "suspflow.cli", "simulate", str(scene), "-o",
+                                       str(Path(run) / "r"), "--steps", str(a.steps), "-q"], cwd=REPO, env=env,
+                                      capture_output=True, text=True)
+            c = ts.member_cost(proc.stdout)
+            if proc.returncode or c is None:
+                print(f"study_truth.py: cost of {name} failed: {(proc.stderr or proc.stdout).strip()[-300:]}",
+                      file=sys.stderr)
+                return 2
+            sizes[name] = c[0]
+            rates[name].append(c[1])
+            print(f"round {r + 1}: {name}: N = {c[0]}, {c[1]:.0f} particle-steps/s", flush=True)
+    res = {n: dict(N=sizes[n], rate=statistics.median(rates[n]), rates=rates[n]) for n in names}
+    from machine import machine
+
+    (out / "costs.json").write_text(json.dumps(dict(machine=machine(), steps=a.steps, rounds=a.rounds,
+                                                    variants=res), indent=1))
+    print(f"wrote {out / 'costs.json'}")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="study_truth.py", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -159,8 +221,13 @@ def main(argv=None):
     p.add_argument("--record", action="store_true")
     s = sub.add_parser("status")
     s.add_argument("--out", required=True)
+    c = sub.add_parser("cost")
+    c.add_argument("--out", required=True)
+    c.add_argument("--variants", default=",".join(v.name for v in ts.VARIANTS))
+    c.add_argument("--steps", type=int, default=300)
+    c.add_argument("--rounds", type=int, default=2)
     a = ap.parse_args(argv)
-    return {"run": cmd_run, "report": cmd_report, "status": cmd_status}[a.cmd](a)
+    return {"run": cmd_run, "report": cmd_report, "status": cmd_status, "cost": cmd_cost}[a.cmd](a)
 
 
 if __name__ == "__main__":
