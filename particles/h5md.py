@@ -132,13 +132,16 @@ class TrajectoryWriter:
         g.create_dataset("species", data=np.asarray(species, dtype=np.int64), **dataset_options(np.shape(species)))
         g.create_dataset("radius", data=np.asarray(radii, dtype=np.float64), **dataset_options(np.shape(radii)))
         pos = g.create_group("position")
+        # one frame per chunk everywhere: an appended frame only adds chunks, never rewrites (and
+        # re-checksums) a chunk holding counted frames, so a run killed mid-append leaves every frame
+        # its checkpoint counts intact
         step = pos.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64,
-                                  chunks=(256,), **dataset_options((0,), extendable=True))
+                                  chunks=(1,), **dataset_options((0,), extendable=True))
         time = pos.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64,
-                                  chunks=(256,), **dataset_options((0,), extendable=True))
+                                  chunks=(1,), **dataset_options((0,), extendable=True))
         edges["step"] = step
         edges["time"] = time
-        edges.create_dataset("value", shape=(0, 3), maxshape=(None, 3), dtype=np.float64, chunks=(256, 3),
+        edges.create_dataset("value", shape=(0, 3), maxshape=(None, 3), dtype=np.float64, chunks=(1, 3),
                              **dataset_options((0, 3), extendable=True))
         for name, (shape, dtype) in TIME_ELEMENTS.items():
             grp = pos if name == "position" else g.create_group(name)
@@ -153,7 +156,7 @@ class TrajectoryWriter:
             grp["step"] = step
             grp["time"] = time
             grp.create_dataset("value", shape=(0,), maxshape=(None,), dtype=np.float64,
-                               chunks=(256,), **dataset_options((0,), extendable=True))
+                               chunks=(1,), **dataset_options((0,), extendable=True))
         par = f.create_group("parameters")
         for key, value in parameters.items():
             par.attrs[key] = text(json.dumps(value))

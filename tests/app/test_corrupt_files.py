@@ -315,6 +315,19 @@ def test_every_file_written_is_checksummed(made):
             assert set(strings) <= {"DIMENSION_LABELS"}, (path, strings)   # the dimension scales' own (not read)
 
 
+def test_a_trajectory_frame_never_shares_a_checksummed_chunk_with_earlier_frames(made):
+    """Every data set of the trajectory that grows by frames holds one frame per chunk: an appended frame
+    only adds chunks, so a run killed mid-append cannot leave a chunk of frames its checkpoint counts
+    half rewritten (with 256 frames a chunk, 2 of 28 SIGKILLs left such a chunk failing its checksum and
+    the run unresumable)."""
+    d, _ = made
+    with h5py.File(d / "run" / "trajectory.h5", "r") as f:
+        grown = []
+        f.visititems(lambda name, obj: grown.append((name, obj.chunks)) if isinstance(obj, h5py.Dataset)
+                     and obj.maxshape and obj.maxshape[0] is None else None)
+    assert grown and all(chunks[0] == 1 for _, chunks in grown), grown
+
+
 def _old_format_profiles(path, monkeypatch):
     """Profiles as suspflow wrote them before: default (earliest) format, no checksums, strings in the heap."""
     import continuum.profiles as P
