@@ -17,6 +17,8 @@ from continuum.settings import spec
 
 from .cli_text import DESCRIPTIONS, alias as _alias, cost_lines as _cost_lines, prefaced as _prefaced
 from .cli_text import record_spellings as _record_spellings, spelled as _spelled, version_text as _version
+from continuum.files import atomic_path
+
 from .params import add_flags, add_key_flags
 
 COMMANDS = ("run", "check", "forward", "simulate", "ensemble", "recover", "flux", "calibrate", "learn", "predict", "import",
@@ -281,23 +283,12 @@ def cmd_ensemble(args):
 
 
 def _check_recover_fields(prof, args, opts):
-    """Data `recover` cannot use, with the command that makes what it lacks: flux from phi alone
-    (`suspflow flux --from phi`), and the boundary stress from the closure where there is no sigma22."""
-    default = ["large", "small"] if prof.bidisperse() else ["all"]
-    species = [sp for sp in (opts.get("species") or default) if sp in prof.species]
-    have = ", ".join(sorted({n for sp in prof.species for n in prof.fields.get(sp, {})})) or "none"
-    for sp in species:
-        if not prof.has("flux", sp) and prof.has("phi", sp):
-            out = Path(args.input).with_name(Path(args.input).stem + "_flux.h5")
-            raise UsageError(f"{args.input}: has phi but no flux ({sp}; fields: {have}); allowed: profiles with phi and "
-                             f"flux: make the flux from phi first, `suspflow flux {args.input} --from phi -o {out}`, "
-                             "then recover that file")
-    bs = opts.get("boundary_stress")
-    if bs in (None, "data") and species and not all(prof.has("sigma22", sp) for sp in species):
-        flag = "--boundary-stress data" if bs == "data" else "the default --boundary-stress data"
-        raise UsageError(f"{args.input}: has no sigma22 for {flag} (fields: {have}); allowed: --boundary-stress "
-                         "closure (the balance model's stress at y0 on the data's phi; --model-scene SCENE for a "
-                         "calibrated model), a number or a (gamma, g) table")
+    """Data `recover` cannot use, with the command that makes what they lack (stages.recover.input_problem)."""
+    from .stages.recover import input_problem
+
+    problem = input_problem(prof, args.input, opts.get("species"), opts.get("boundary_stress"))
+    if problem:
+        raise UsageError(problem)
 
 
 def cmd_recover(args):
@@ -336,12 +327,14 @@ def cmd_recover(args):
     if args.reference:
         reference = _load(args.reference)
     res, report, sol = recover_profiles(prof, opts, progress=not args.quiet, reference=reference)
-    res.save(out)
-    if args.method == "gnn" and hasattr(sol, "save"):
-        bases = out.with_suffix(".gnn.pt")
-        sol.save(bases)
+    png, bases = out.with_suffix(".png"), out.with_suffix(".gnn.pt")
+    with atomic_path(out, png, bases) as (tmp, tmp_png, tmp_bases):   # all of them or none
+        res.save(tmp)
+        if args.method == "gnn" and hasattr(sol, "save"):
+            sol.save(tmp_bases)
+        recovery_figure(res, report, tmp_png)
+    if bases.exists() and args.method == "gnn" and hasattr(sol, "save"):
         print(f"trained bases: {bases}")
-    png = recovery_figure(res, report, out.with_suffix(".png"))
     for line in report_lines(report):
         print(line)
     print(f"wrote {out} and {png}")
@@ -380,8 +373,10 @@ def cmd_flux(args):
         if prof.has("flux", sp) and not args.replace:
             raise UsageError(f"{args.input}: already has {sp}/flux; pass --replace to overwrite it")
     res, lines = flux_profiles(prof, opts, progress=not args.quiet)
-    res.save(out)
-    png = flux_figure(res, species, out.with_suffix(".png"))
+    png = out.with_suffix(".png")
+    with atomic_path(out, png) as (tmp, tmp_png):                     # both or neither
+        res.save(tmp)
+        flux_figure(res, species, tmp_png)
     for line in lines:
         print(line)
     print(f"wrote {out} and {png}")
@@ -775,7 +770,7 @@ def build_parser():
                    help="fields, comma-separated (default phi,sigma22); FIELD=REF compares FIELD (solid) with the "
                         "reference's field REF (dashed) and draws FIELD - REF under it, e.g. "
                         "sigma22_recovered=sigma22 with --reference truth.h5, or "
-                        "sigma22_recovered=sigma22_reference within one file (no --reference)")
+                        "sigma22_recovered=sigma22_reference within a file that `recover --reference` wrote (no --reference here)")
     s.add_argument("--species", help="species, comma-separated (default: all present)")
     s.add_argument("--strains", default="5", help="strains shown: a count, 1 to 50 (default 5), or values g1,g2,... "
                    "(the nearest strains of the data, labelled with their values)")

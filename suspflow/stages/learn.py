@@ -175,17 +175,20 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
              f"best validation at step {r['best_step']}; training {r['seconds']:.1f} s "
              f"({time.perf_counter() - t0:.1f} s in all, {r['threads']} thread(s), {r['device']})"]
     if out is not None:
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        model.save(out)
-        png = out.with_suffix(".png")
+        from continuum.files import atomic_path
+
         from ..plots import plot_operator
 
+        out = Path(out)
+        png = out.with_suffix(".png")
         held = test if test is not None else None
         figsnaps = held if held is not None else snaps
         idx = np.arange(figsnaps.x.shape[0]) if held is not None else np.asarray(
             [i for i, g in enumerate(snaps.gamma) if g in set(r["test_gamma"])])
-        plot_operator(model, figsnaps, idx, png, title="held-out data" if held is not None else "test snapshots")
+        with atomic_path(out, png) as (tmp, tmp_png):                 # the model and its figure, or neither
+            model.save(tmp)
+            plot_operator(model, figsnaps, idx, tmp_png,
+                          title="held-out data" if held is not None else "test snapshots")
         lines.append(f"wrote {out} and {png}")
     return model, lines
 

@@ -276,8 +276,8 @@ def test_a_second_run_on_a_held_folder_is_refused_in_one_line(tmp_path, capsys):
         before = snapshot(tmp_path)
         code, _, err = run_cli(["run", ROOT / "cases" / "quickstart.toml", "-o", out, "-q"], capsys)
         assert code == 2 and err.count("\n") == 1, err
-        assert err == (f"suspflow: error: {out}: another `suspflow run` is running in this folder; allowed: wait "
-                       "for it to end, or another output folder\n")
+        assert err == (f"suspflow: error: {out}: another suspflow command (run, simulate or ensemble) is running "
+                       "in this folder; allowed: wait for it to end, or another output folder\n")
         assert snapshot(tmp_path) == before
     code, _, err = run_cli(["run", ROOT / "cases" / "quickstart.toml", "-o", out, "-q"], capsys)
     assert code == 0, err
@@ -323,6 +323,29 @@ COMMANDS = {
 
 def _args(name, i, o):
     return [a.format(i=i, o=o) for a in COMMANDS[name]]
+
+
+#: Where the figure each command writes beside its main output is drawn (patched to fail).
+FIGURES = {"recover": ("suspflow.stages.recover", "recovery_figure"), "flux": ("suspflow.stages.flux", "flux_figure"),
+           "learn": ("suspflow.plots", "plot_operator")}
+
+
+@pytest.mark.parametrize("name", sorted(FIGURES))
+def test_a_figure_that_cannot_be_written_leaves_no_main_output(name, inputs, tmp_path, capsys, monkeypatch):
+    """The main output and its figure are written together (one atomic_path): when the figure's write
+    fails for lack of room, the data file is not left behind either."""
+    import importlib
+
+    module, func = FIGURES[name]
+
+    def no_room(*args, **kw):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "figure.png"))
+
+    monkeypatch.setattr(importlib.import_module(module), func, no_room)
+    before = snapshot(tmp_path)
+    code, _, err = run_cli(_args(name, inputs, tmp_path), capsys)
+    assert code == 2 and err.count("\n") == 1 and "no space left" in err.lower(), err
+    assert snapshot(tmp_path) == before
 
 
 @pytest.fixture
@@ -436,3 +459,15 @@ def test_a_run_that_fills_the_disk_resumes_bitwise_once_space_is_freed(inputs, t
             np.testing.assert_array_equal(ca[0][key], cb[0][key], err_msg=key)
     finally:
         subprocess.run(["umount", "-l", str(mnt)], check=True)
+
+
+def test_lack_of_room_is_read_from_a_members_one_line():
+    """The ensemble reads a member's full disk from the member's own line (room_message's wording, any
+    case) as the library messages: one reader, continuum.files.lack_of_room_in."""
+    from continuum.files import lack_of_room_in, room_message
+
+    assert lack_of_room_in("suspflow: error: " + room_message(errno.ENOSPC, "e/member_0/x.h5")) == errno.ENOSPC
+    assert lack_of_room_in("suspflow: error: " + room_message(errno.EFBIG, "e/member_0/x.h5")) == errno.EFBIG
+    assert lack_of_room_in("OSError: [Errno 28] No space left on device") == errno.ENOSPC
+    assert lack_of_room_in("HDF5 error: ... errno = 28, error message = 'No space left on device'") == errno.ENOSPC
+    assert lack_of_room_in("member ended: a different failure") is None
