@@ -92,16 +92,25 @@ def _chain(exc):
     return seen
 
 
+def lack_of_room_in(text):
+    """ENOSPC or EFBIG when a message (a library's, or a child process's one line: room_message's
+    wording) says the write failed for lack of room; None otherwise."""
+    low = str(text).lower()
+    if "no space left" in low or "errno = 28" in low or "[errno 28]" in low:
+        return errno.ENOSPC
+    if "file too large" in low or "file size limit exceeded" in low or "errno = 27" in low or "[errno 27]" in low:
+        return errno.EFBIG
+    return None
+
+
 def _lack_of_room(exc, tmp):
     """ENOSPC or EFBIG when the failure was for lack of room (also where a library kept only the text)."""
     for e in _chain(exc):
         if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EFBIG):
             return e.errno
-        text = str(e)
-        if "No space left" in text or "errno = 28" in text:
-            return errno.ENOSPC
-        if "File too large" in text or "errno = 27" in text:
-            return errno.EFBIG
+        code = lack_of_room_in(e)
+        if code is not None:
+            return code
     if not isinstance(exc, Exception):
         return None
     limit = _fsize_limit()

@@ -29,7 +29,6 @@ from __future__ import annotations
 import collections
 import errno
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -37,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.files import atomic_write_text, locked, open_log
+from continuum.files import atomic_write_text, lack_of_room_in, locked, open_log
 
 from .phi_route import STRAIN_SERIES_ATTRS
 
@@ -153,7 +152,7 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
     if proc.returncode != 0 and (full or _nearly_full(out)):
         raise _no_space(out, seed)
     if proc.returncode != 0:
-        if "No space left" in text or "errno = 28" in text or "[Errno 28]" in text:
+        if lack_of_room_in(text) == errno.ENOSPC:   # the member's own line (continuum.files.room_message)
             raise _no_space(out, seed)
         last = (text.strip().splitlines() or [""])[-1]
         exc = EnsembleError(f"member {out.name} (seed {seed}) ended with status {proc.returncode}: {last}")
