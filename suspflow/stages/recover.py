@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from continuum import closures
-from continuum.profiles import Profiles
+from continuum.profiles import Profiles, ProfilesError
 from continuum.recovery import RecoverySettings, RecoveryProblem, default_window, recover_fe, rmse, window_problem
 from continuum.settings import spec
 from inverse.gnn_settings import GNNSettings
@@ -441,6 +441,33 @@ def _gnn_stop(report):
     return f"relative energy error {st['rel_energy_error']:.3g} after {st['bases']} of {st['of']} bases ({why})"
 
 
+def input_problem(prof, path, species=None, boundary_stress=None, word="flag"):
+    """Why `recover` cannot use these data, with what makes what they lack, or None: flux from phi
+    alone (`suspflow flux --from phi`), and the boundary stress from the closure where there is no
+    sigma22. ``word``: "flag" names command-line flags, "key" the [recover] keys."""
+    default = ["large", "small"] if prof.bidisperse() else ["all"]
+    species = [sp for sp in (species or default) if sp in prof.species]
+    have = ", ".join(sorted({n for sp in prof.species for n in prof.fields.get(sp, {})})) or "none"
+    for sp in species:
+        if not prof.has("flux", sp) and prof.has("phi", sp):
+            out = Path(path).with_name(Path(path).stem + "_flux.h5")
+            return (f"{path}: has phi but no flux ({sp}; fields: {have}); allowed: profiles with phi and flux: make "
+                    f"the flux from phi first, `suspflow flux {path} --from phi -o {out}`"
+                    + (", then recover that file" if word == "flag" else
+                       " (or a [flux] stage with source = 'phi' before [recover])"))
+    bs = boundary_stress
+    if bs in (None, "data") and species and not all(prof.has("sigma22", sp) for sp in species):
+        if word == "flag":
+            what = "--boundary-stress data" if bs == "data" else "the default --boundary-stress data"
+            alt = "--boundary-stress closure (the balance model's stress at y0 on the data's phi; --model-scene SCENE"
+        else:
+            what = "[recover] boundary_stress = 'data'" if bs == "data" else "the default [recover] boundary_stress"
+            alt = "boundary_stress = 'closure' (the balance model's stress at y0 on the data's phi; model = SCENE"
+        return (f"{path}: has no sigma22 for {what} (fields: {have}); allowed: {alt} for a calibrated model), a "
+                "number or a (gamma, g) table")
+    return None
+
+
 def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None):
     """Run the [recover] stage; ``out`` is the output .h5 path. Returns summary lines."""
     r = dict(scene["recover"])
@@ -449,6 +476,9 @@ def run(scene, out, progress=True, input_path=None, calibrated=None, truth=None)
     if r["input"] and not Path(src).is_file():
         src = scene.path.parent / r["input"]
     profiles = Profiles.load(src)
+    problem = input_problem(profiles, src, r.get("species"), r.get("boundary_stress"), word="key")
+    if problem:
+        raise ProfilesError(problem)
     reference = None
     if r["reference"] == "truth":
         reference = Profiles.load(truth)

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from app_cli import ROOT, run_cli
+from app_cli import ROOT, run_cli, snapshot
 
 
 # ----------------------------------------------------------------------------- cost up front
@@ -233,6 +233,19 @@ def test_recover_on_phi_only_data_names_flux_from_phi_and_the_file(files, tmp_pa
     assert err == (f"suspflow: error: {files / 'phi.h5'}: has phi but no flux (all; fields: phi); allowed: profiles "
                    f"with phi and flux: make the flux from phi first, `suspflow flux {files / 'phi.h5'} --from phi -o "
                    f"{files / 'phi_flux.h5'}`, then recover that file")
+
+
+def test_a_scenes_recover_stage_on_phi_only_data_says_the_same(files, tmp_path, capsys):
+    """The scene path gives the command line's message, in the scene's words (not 'no field all/flux')."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'[channel]\nH_y = 40.0\n[suspension]\nphi_B = 0.4\n[recover]\ninput = "{files / "phi.h5"}"\n')
+    before = snapshot(tmp_path)
+    code, _, err = run_cli(["run", scene, "-o", tmp_path / "out", "-q"], capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and err.startswith("suspflow: error: "), err
+    assert f"{files / 'phi.h5'}: has phi but no flux (all; fields: phi)" in err
+    assert f"`suspflow flux {files / 'phi.h5'} --from phi -o {files / 'phi_flux.h5'}`" in err
+    assert "[flux] stage with source = 'phi'" in err
+    assert snapshot(tmp_path) == before
 
 
 def test_recover_without_stress_data_offers_the_closure(files, tmp_path, capsys):
