@@ -91,7 +91,6 @@ def cmd_run(a):
 
 def _load_members(out, name, window, bin_width):
     from continuum.profiles import Profiles
-    from particles.averages import trajectory_profiles
 
     samples, costs, centres, frames = [], [], None, 0
     for m in _members(out, name):
@@ -167,7 +166,6 @@ def cmd_status(a):
 
 
 def cmd_cost(a):
-    import re
     import statistics
     import tempfile
 

@@ -564,8 +564,8 @@ class Stepper:
         for key, value in (getattr(res, "timings", None) or {}).items():
             self.mobility_timings[key] = self.mobility_timings.get(key, 0.0) + float(value)
         stresslets = getattr(res, "stresslets", None)
-        if stresslets is None:
-            stresslets = np.zeros((n, 3, 3))
+        if stresslets is None:                     # monopole FCM: no stresslet
+            stresslets = np.zeros((len(pos), 3, 3))
         lub = getattr(res, "lubrication_stress", None)
         if lub is not None:
             # the hydrodynamic stresslet written with the frames: FCM's plus the lubrication's

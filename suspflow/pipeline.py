@@ -107,8 +107,8 @@ def run_scene(scene, outdir, progress=True):
     try:
         holder.__enter__()
     except BlockingIOError:
-        raise OutputPathError(f"{outdir}: another `suspflow run` is running in this folder; allowed: wait for it "
-                              "to end, or another output folder") from None
+        raise OutputPathError(f"{outdir}: another suspflow command (run, simulate or ensemble) is running in this "
+                              "folder; allowed: wait for it to end, or another output folder") from None
     try:
         return _run_stages(scene, outdir, progress)
     except BaseException:
