@@ -1,7 +1,7 @@
 """Cell lists and Verlet neighbour lists with a skin, for the short-range forces.
 
 The box has edges ``lengths = (L_x, L_y, L_z)``; each axis is either periodic
-(minimum image) or bounded (walls, coordinates in [0, L]). Particles are binned in
+(minimum image, particles.box.min_image) or bounded (walls, coordinates in [0, L]). Particles are binned in
 cells of edge >= cutoff + skin, so a build costs O(N). The list holds every pair
 i < j closer than cutoff + skin; it stays valid until some particle has moved
 more than skin / 2 since the build, which :meth:`NeighbourList.update` checks.
@@ -17,18 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-
-@numba.njit(cache=True, inline="always")
-def min_image(a, i, b, j, lengths, periodic, d):
-    """d = a[i] - b[j], minimum image along the periodic axes; returns |d|^2."""
-    r2 = 0.0
-    for k in range(3):
-        dk = a[i, k] - b[j, k]
-        if periodic[k]:
-            dk -= lengths[k] * np.rint(dk / lengths[k])
-        d[k] = dk
-        r2 += dk * dk
-    return r2
+from .box import min_image  # noqa: F401  (the Box's minimum image; re-exported for the kernels)
 
 
 @numba.njit(cache=True)

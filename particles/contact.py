@@ -25,7 +25,7 @@ import math
 import numba
 import numpy as np
 
-from .cells import min_image
+from .box import min_image
 
 F_REF = 100.0
 R_REF_FACTOR = 2.01

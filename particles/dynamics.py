@@ -76,7 +76,8 @@ import numba
 import numpy as np
 
 from . import h5md, planning
-from .cells import NeighbourList, max_displacement, min_image
+from .box import Box, min_image
+from .cells import NeighbourList, max_displacement
 from .contact import F_REF, R_REF_FACTOR
 from .initial import composition, random_start
 
@@ -155,6 +156,11 @@ class SimConfig:
         return np.array([self.L_x, self.H_y, self.L_z], dtype=np.float64)
 
     @property
+    def box(self):
+        """The run's particles.Box (its periodic flags and minimum image)."""
+        return Box.from_lengths(self.lengths, self.walls)
+
+    @property
     def half_height(self):
         return 0.5 * self.H_y
 
@@ -185,7 +191,7 @@ def default_mobility(config, radii, fftw_flag=None):
     wisdom: :func:`simulate` plans through ``planning.plan``)."""
     import particles
 
-    box = particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls)
+    box = config.box
     flag = fftw_flag or planning.FFTW_FLAGS[config.planner]
     # the lubrication GMRES's default 1e-8 is out of float32's reach: ask it for the float32 floor
     kw = {"lubrication_tol": FLOAT32_TOL_FLOOR} if config.precision == "float32" else {}
@@ -202,14 +208,12 @@ def check_run_backend(config, radii=None):
     check_backend(config.backend, config.device, config.precision,
                   tols=[("tol", config.tol if "stresslets" in config.effects else None)])
     if config.backend == "torch":
-        import particles
-
         from .torch_fcm import preflight
 
         if radii is None:
             radii = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind, config.lam,
                                 config.beta).radii
-        preflight(particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls), radii,
+        preflight(config.box, radii,
                   config.grid_spacing, device=config.device, precision=config.precision,
                   lubrication="lubrication" in config.effects)
 
@@ -223,7 +227,7 @@ def mobility_plan_key(config, radii):
     """Name of the FFTW problems of :func:`default_mobility` (grid, walls, FFTW threads)."""
     import particles
 
-    box = particles.Box(config.L_x, config.H_y, config.L_z, walls=config.walls)
+    box = config.box
     return particles.Mobility.plan_key(box, radii, grid_spacing=config.grid_spacing)
 
 
@@ -475,7 +479,7 @@ class Stepper:
         self.radii = np.ascontiguousarray(radii, dtype=np.float64)
         self.mobility = mobility
         self.lengths = config.lengths
-        self.periodic = np.array([True, not config.walls, True])
+        self.periodic = config.box.periodic
         self.nlist = NeighbourList(self.lengths, self.periodic,
                                    R_REF_FACTOR * self.radii.max(), config.skin,
                                    capacity=4 * len(radii) + 16)
@@ -776,7 +780,7 @@ def _check_in_box(a, key, config, ckpt_path):
 def _check_distinct(a, key, config, ckpt_path):
     """No two centres coincide (periodic axes taken modulo the box: the contact law divides by r)."""
     w = np.array(a, dtype=np.float64)
-    periodic = np.array([True, not config.walls, True])
+    periodic = config.box.periodic
     for k in range(3):
         if periodic[k]:
             w[:, k] = np.mod(w[:, k], config.lengths[k])
@@ -801,7 +805,7 @@ def _check_apart(a, radii, config, ckpt_path):
     from scipy.spatial import cKDTree
 
     lengths = np.asarray(config.lengths, dtype=np.float64)
-    periodic = np.array([True, not config.walls, True])
+    periodic = config.box.periodic
     w = np.array(a, dtype=np.float64)
     box = lengths.copy()
     for k in range(3):
@@ -822,8 +826,7 @@ def _check_apart(a, radii, config, ckpt_path):
     pairs = cKDTree(w, boxsize=box).query_pairs(2.0 * MIN_SEPARATION * radii.max(), output_type="ndarray")
     if pairs.size:
         i, j = pairs[:, 0], pairs[:, 1]
-        d = w[i] - w[j]
-        d -= np.where(periodic, lengths * np.rint(d / lengths), 0.0)
+        d = config.box.minimum_image(w[i] - w[j], copy=False)
         r = np.sqrt(np.sum(d * d, axis=1))
         ratio = r / (radii[i] + radii[j])
         worst = int(np.argmin(ratio))

@@ -23,7 +23,7 @@ import math
 import numba
 import numpy as np
 
-from .cells import min_image
+from .box import Box, image_component, min_image
 from .contact import R_REF_FACTOR, contact_force_stiffness, pair_contact_forces, wall_contact_forces
 
 __all__ = ["Stiffness", "PairContact", "WallContact", "build_force_effects"]
@@ -95,9 +95,7 @@ def _guard_pairs(pos, disp, radii, lengths, periodic, pairs, npairs, width_pair,
         r2 = 0.0
         rn2 = 0.0
         for k in range(3):
-            dk = pos[i, k] - pos[j, k]
-            if periodic[k]:
-                dk -= lengths[k] * np.rint(dk / lengths[k])
+            dk = image_component(pos[i, k] - pos[j, k], lengths[k], periodic[k])
             dn = dk + disp[i, k] - disp[j, k]
             r2 += dk * dk
             rn2 += dn * dn
@@ -141,7 +139,8 @@ class PairContact:
     name = "contact"
 
     def __init__(self, radii, lengths, periodic, nlist, f_ref, guard_fraction=1.0):
-        self.radii, self.lengths, self.periodic = radii, lengths, periodic
+        self.box = Box.from_lengths(lengths, walls=not periodic[1])
+        self.radii, self.lengths, self.periodic = radii, lengths, self.box.periodic
         self.nlist, self.f_ref, self.guard_fraction = nlist, f_ref, guard_fraction
 
     def __call__(self, pos, forces, stress):
@@ -183,9 +182,8 @@ def build_force_effects(config, radii, nlist):
     """The force effects a scene names, in a fixed order."""
     effects = []
     if "contact" in config.effects:
-        periodic = np.array([True, not config.walls, True])
         gf = getattr(config, "guard_fraction", 1.0)
-        effects.append(PairContact(radii, config.lengths, periodic, nlist, config.f_ref, gf))
+        effects.append(PairContact(radii, config.lengths, config.box.periodic, nlist, config.f_ref, gf))
         if config.walls:
             effects.append(WallContact(radii, config.H_y, config.f_ref, gf))
     return effects

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .cells import NeighbourList, min_image
+from .box import Box, min_image
+from .cells import NeighbourList
 from .contact import R_REF_FACTOR
 
 SPECIES_NAMES = ("large", "small")
@@ -129,7 +130,7 @@ def random_start(comp, lengths, walls, seed, inflation_steps=1000, start_scale=0
     overlap (with R_ref as contact distance) within ``max_relax`` sweeps.
     """
     lengths = np.asarray(lengths, dtype=np.float64)
-    periodic = np.array([True, not walls, True])
+    periodic = Box.from_lengths(lengths, walls).periodic
     radii = comp.radii
     rng = np.random.default_rng(seed)
     n = radii.size
@@ -157,14 +158,13 @@ def random_start(comp, lengths, walls, seed, inflation_steps=1000, start_scale=0
 def minimum_gaps(pos, radii, lengths, walls):
     """(min r_ij / (2 abar_ij), min d_i / a_i) over all pairs and walls (O(N) with cells)."""
     lengths = np.asarray(lengths, dtype=np.float64)
-    periodic = np.array([True, not walls, True])
-    nl = NeighbourList(lengths, periodic, 2.0 * radii.max(), skin=0.5, capacity=8 * len(radii))
+    box = Box.from_lengths(lengths, walls)
+    nl = NeighbourList(lengths, box.periodic, 2.0 * radii.max(), skin=0.5, capacity=8 * len(radii))
     nl.build(pos)
     p = nl.active_pairs()
     pair_min = np.inf
     if len(p):
-        d = pos[p[:, 0]] - pos[p[:, 1]]
-        d -= lengths * np.rint(d / lengths) * periodic
+        d = box.minimum_image(pos[p[:, 0]] - pos[p[:, 1]], copy=False)
         r = np.linalg.norm(d, axis=1)
         pair_min = float(np.min(r / (radii[p[:, 0]] + radii[p[:, 1]])))
     wall_min = np.inf

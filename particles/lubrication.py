@@ -43,6 +43,8 @@ import numpy as np
 
 from continuum.files import atomic_path
 
+from .box import Box
+
 TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
 GAP_MIN = 1e-3
 GAP_CUT = 1.0
@@ -277,7 +279,6 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
     wall_fcm (S, G): the wall-normal resistance, units 6 pi mu a, gaps in units of a, per species;
     wall_tangential_fcm (S, G, 2, 2): the block of ``wall_tangential_gcb``'s coordinates, units mu a;
     wall_parallel_fcm (S, G): translation without rotation, units 6 pi mu a."""
-    from .box import Box
     from .mobility import Mobility
 
     radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
@@ -669,7 +670,7 @@ def candidate_pairs(positions, a_max, lengths, walls):
 
     pos = np.asarray(positions, dtype=float)
     lengths = np.asarray(lengths, dtype=float)
-    periodic = np.array([True, not walls, True])
+    periodic = Box.from_lengths(lengths, walls).periodic
     box = np.where(periodic, lengths, 10.0 * lengths.max() + 10.0)
     tree = cKDTree(np.where(periodic, pos % np.where(periodic, lengths, np.inf), pos), boxsize=box)
     pairs = tree.query_pairs((2.0 + GAP_CUT) * a_max, output_type="ndarray").astype(np.int64).reshape(-1, 2)
@@ -757,12 +758,8 @@ class LubricationOperator:
         a_max, species = species_of(radii, corr)
         pos = np.asarray(positions, dtype=float)
         lengths = np.asarray(lengths, dtype=float)
-        periodic = np.array([True, not walls, True])
         pairs = candidate_pairs(pos, a_max, lengths, walls)
-        d = pos[pairs[:, 0]] - pos[pairs[:, 1]]
-        for k in range(3):
-            if periodic[k]:
-                d[:, k] -= lengths[k] * np.rint(d[:, k] / lengths[k])
+        d = Box.from_lengths(lengths, walls).minimum_image(pos[pairs[:, 0]] - pos[pairs[:, 1]], copy=False)
         r = np.linalg.norm(d, axis=1)
         ai, aj = radii[pairs[:, 0]], radii[pairs[:, 1]]
         abar = 0.5 * (ai + aj)

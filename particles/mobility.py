@@ -644,8 +644,7 @@ class Mobility:
 
     def _moved(self, pos):
         """The largest minimum-image displacement from ``pos`` to the current positions, in smallest radii."""
-        periodic = np.array([True, not self.box.walls, True])
-        return float(max_displacement(self._pos, pos, self.box.lengths, periodic)) / float(np.min(self.radii))
+        return float(max_displacement(self._pos, pos, self.box.lengths, self.box.periodic)) / float(np.min(self.radii))
 
     def _fused_cg(self, x0, strain0, age, v, grad, wall, warm_tol, fallback):
         """The stresslet CG from x0 after one Stokes solve of the forces and x0 (v, grad, wall):

@@ -27,17 +27,15 @@ from continuum.files import atomic_path
 from continuum.h5format import text
 
 from . import h5md
+from .box import Box
 from .errors import RunError
 
 #: The paper's mean separation just after reseeding (Sec. 2.1), in units of a.
 PAPER_RMS = 0.0077
 
 
-def _distances_from(pos, i, lengths, periodic):
-    d = pos - pos[i]
-    for k in range(3):
-        if periodic[k]:
-            d[:, k] -= lengths[k] * np.rint(d[:, k] / lengths[k])
+def _distances_from(pos, i, box):
+    d = box.minimum_image(pos - pos[i], copy=False)
     r = np.sqrt(np.einsum("ij,ij->i", d, d))
     r[i] = np.inf
     return r
@@ -49,12 +47,12 @@ def jiggle(positions, radii, lengths, walls, rms, rng, tries=30):
     than min(a_i, its distance before)."""
     pos = np.array(positions, dtype=np.float64)
     lengths = np.asarray(lengths, dtype=np.float64)
-    periodic = np.array([True, not walls, True])
+    box = Box.from_lengths(lengths, walls)
     radii = np.asarray(radii, dtype=np.float64)
     sigma = float(rms) / np.sqrt(2.0)           # per axis: rms in the x-y plane is ``rms``
     out = pos.copy()
     for i in range(pos.shape[0]):
-        allowed = np.minimum(radii + radii[i], _distances_from(pos, i, lengths, periodic))
+        allowed = np.minimum(radii + radii[i], _distances_from(pos, i, box))
         wall_old = min(pos[i, 1], lengths[1] - pos[i, 1])
         scale = 1.0
         for _ in range(tries):
@@ -64,13 +62,10 @@ def jiggle(positions, radii, lengths, walls, rms, rng, tries=30):
                 continue
             keep = out[i].copy()
             out[i] = trial
-            if np.all(_distances_from(out, i, lengths, periodic) >= allowed - 1e-12):
+            if np.all(_distances_from(out, i, box) >= allowed - 1e-12):
                 break
             out[i] = keep
-    for k in range(3):
-        if periodic[k]:
-            out[:, k] %= lengths[k]
-    return out
+    return box.wrap(out)
 
 
 def snapshot(trajectory, strain):
@@ -99,9 +94,8 @@ def write_reseeded_run(original, out, config, strain, rms, seed):
     rng = np.random.default_rng([int(seed), 0x5EED])
     new = jiggle(pos, t["radius"], t["edges"], bool(t["walls"]), rms, rng)
     lengths = np.asarray(t["edges"], dtype=np.float64)
-    d = new - pos
-    for k in (0, 2):
-        d[:, k] -= lengths[k] * np.rint(d[:, k] / lengths[k])
+    # x and z folded (as the image counts below): the snapshot's y is taken as between walls
+    d = Box.from_lengths(lengths, walls=True).minimum_image(new - pos, copy=False)
     s0 = float(np.sqrt(np.mean(d[:, 0] ** 2 + d[:, 1] ** 2)))
     img = np.array(img, dtype=np.int64) + np.floor_divide(pos + d, lengths).astype(np.int64) * [1, 0, 1]
     out.mkdir(parents=True, exist_ok=True)

@@ -83,9 +83,7 @@ class TorchPairContact(_DeviceEffect):
 
     def __init__(self, effect, device):
         super().__init__(effect, device)
-        torch = _torch()
-        self.lengths = torch.as_tensor(np.asarray(effect.lengths, np.float64), device=device)
-        self.periodic = [bool(p) for p in effect.periodic]
+        self.box = effect.box
         self._build = None
 
     def _pairs(self):
@@ -101,12 +99,8 @@ class TorchPairContact(_DeviceEffect):
         return self._i, self._j, self._abar
 
     def _separation(self, a, i, j):
-        """a[i] - a[j], minimum image along the periodic axes (np.rint: round half to even, as torch.round)."""
-        d = a[i] - a[j]
-        for k, per in enumerate(self.periodic):
-            if per:
-                d[:, k] -= self.lengths[k] * (d[:, k] / self.lengths[k]).round()
-        return d
+        """a[i] - a[j], minimum image along the periodic axes (particles.Box.minimum_image)."""
+        return self.box.minimum_image(a[i] - a[j], copy=False)
 
     def __call__(self, pos, forces, stress):
         i, j, abar = self._pairs()

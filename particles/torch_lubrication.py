@@ -29,6 +29,7 @@ import warnings
 
 import numpy as np
 
+from .box import Box
 from .lubrication import (GAP_CUT, GAP_MIN, GAP_TAPER, PRECONDITION_ACCURACY, TANGENTIAL_CUT, candidate_pairs,
                           chebyshev_degree, chebyshev_solve, gcb_entries, multigrid_preconditioner,
                           preconditioner_kind, species_of)
@@ -242,10 +243,7 @@ class TorchLubrication:
         pos, radii = torch.as_tensor(pos_np, **f64), torch.as_tensor(radii_np, **f64)
         species = torch.as_tensor(species_np, device=device)
         i, j = pairs[:, 0], pairs[:, 1]
-        d = pos[i] - pos[j]
-        for k, per in enumerate((True, not walls, True)):
-            if per:
-                d[:, k] -= lengths[k] * (d[:, k] / lengths[k]).round()
+        d = Box.from_lengths(lengths, walls).minimum_image(pos[i] - pos[j], copy=False)
         r = d.square().sum(1).sqrt()
         ai, aj = radii[i], radii[j]
         abar = 0.5 * (ai + aj)
