@@ -31,29 +31,30 @@ F_REF = 100.0
 R_REF_FACTOR = 2.01
 
 
-@numba.njit(cache=True, inline="always")
-def contact_force_magnitude(r, abar, f_ref, r_ref_factor):
-    """Eq. 1 magnitude (repulsive, >= 0) at centre distance r for mean radius abar."""
+def contact_law(r, abar, f_ref, r_ref_factor):
+    """Eq. 1: (|F|, -d|F|/dr) at centre distance r for mean radius abar, both zero at and beyond
+    R_ref = r_ref_factor abar: the one definition of the law, for both backends. Plain arithmetic,
+    the cutoff made by the positive part (g + |g|) / 2 of g = R_ref^2 - r^2 (exactly g inside,
+    +0 outside), so the same source runs on Numba scalars (:func:`contact_force_stiffness`) and on
+    torch tensors (particles.torch_effects)."""
     r_ref = r_ref_factor * abar
-    if r >= r_ref:
-        return 0.0
-    x = (r_ref * r_ref - r * r) / (r_ref * r_ref - 4.0 * abar * abar)
-    x2 = x * x
-    return 6.0 * math.pi * abar * f_ref * x2 * x2 * x2
-
-
-@numba.njit(cache=True, inline="always")
-def contact_force_stiffness(r, abar, f_ref, r_ref_factor):
-    """(|F|, -d|F|/dr) of Eq. 1 at centre distance r (both zero beyond R_ref): the force
-    and the normal stiffness that the IMEX step and the guard's stability rule use."""
-    r_ref = r_ref_factor * abar
-    if r >= r_ref:
-        return 0.0, 0.0
     den = r_ref * r_ref - 4.0 * abar * abar
-    x = (r_ref * r_ref - r * r) / den
+    g = r_ref * r_ref - r * r
+    x = 0.5 * (g + abs(g)) / den
     x2 = x * x
     c = 6.0 * math.pi * abar * f_ref
     return c * x2 * x2 * x2, c * 6.0 * x2 * x2 * x * 2.0 * r / den
+
+
+#: (|F|, -d|F|/dr) of Eq. 1 (:func:`contact_law`) for the Numba kernels: the force and the normal
+#: stiffness that the IMEX step and the guard's stability rule use.
+contact_force_stiffness = numba.njit(cache=True, inline="always")(contact_law)
+
+
+@numba.njit(cache=True, inline="always")
+def contact_force_magnitude(r, abar, f_ref, r_ref_factor):
+    """Eq. 1 magnitude (repulsive, >= 0) at centre distance r for mean radius abar."""
+    return contact_force_stiffness(r, abar, f_ref, r_ref_factor)[0]
 
 
 @numba.njit(cache=True)

@@ -4,7 +4,8 @@ With the torch backend the whole per-step work runs on the backend's device (doc
 the FCM solve (particles.torch_fcm) and, here, the contact forces of Eq. 1 and their stress, the
 normal stiffness, the step guard, the closest approaches and the IMEX Newton step with its
 block-Jacobi preconditioned, inexact CG. The arithmetic is that of the Numba effects
-(particles.effects, particles.dynamics), written as whole-array operations over the pair list:
+(particles.effects, particles.dynamics): the same law (particles.contact.contact_law, applied here to
+tensors) and minimum image (particles.Box.minimum_image), written as whole-array operations over the pair list:
 per-pair quantities in one pass, the forces on the particles by ``index_add_`` (atomic on
 CUDA, so the last bits may change from run to run there; deterministic on the CPU).
 
@@ -25,7 +26,7 @@ import math
 
 import numpy as np
 
-from .contact import R_REF_FACTOR
+from .contact import R_REF_FACTOR, contact_law
 
 __all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "device_effects", "imex_newton_torch"]
 
@@ -34,20 +35,6 @@ def _torch():
     import torch
 
     return torch
-
-
-def _force_stiffness(r, abar, f_ref, r_ref_factor):
-    """Eq. 1 (|F|, -d|F|/dr) at centre distances r (tensors), zero beyond R_ref (contact.py)."""
-    torch = _torch()
-    r_ref = r_ref_factor * abar
-    den = r_ref * r_ref - 4.0 * abar * abar
-    x = (r_ref * r_ref - r * r) / den
-    x2 = x * x
-    c = 6.0 * math.pi * abar * f_ref
-    inside = r < r_ref
-    zero = torch.zeros_like(r)
-    return (torch.where(inside, c * x2 * x2 * x2, zero),
-            torch.where(inside, c * 6.0 * x2 * x2 * x * 2.0 * r / den, zero))
 
 
 class TorchStiffness:
@@ -106,7 +93,7 @@ class TorchPairContact(_DeviceEffect):
         i, j, abar = self._pairs()
         d = self._separation(pos, i, j)
         r = d.square().sum(1).sqrt()
-        fmag, _ = _force_stiffness(r, abar, self.f_ref, R_REF_FACTOR)
+        fmag, _ = contact_law(r, abar, self.f_ref, R_REF_FACTOR)
         active = fmag > 0
         if not bool(active.any()):
             return 0
@@ -126,7 +113,7 @@ class TorchPairContact(_DeviceEffect):
             return
         d = self._separation(y, i, j)
         r = d.square().sum(1).sqrt()
-        f, kn = _force_stiffness(r, abar, self.f_ref, R_REF_FACTOR)
+        f, kn = contact_law(r, abar, self.f_ref, R_REF_FACTOR)
         unit = d / r[:, None]           # used only where kn > 0 (the Newton CG skips the others)
         stiff.unit[: i.shape[0]] = unit
         stiff.kn[: i.shape[0]] = kn
@@ -147,7 +134,7 @@ class TorchPairContact(_DeviceEffect):
         approach = (r2.sqrt() - rn2.sqrt()) / (self.guard_fraction * width * abar)
         worst = torch.where(rn2 < r_ref2, approach, torch.zeros_like(approach)).max()
         rmin2 = torch.minimum(r2, rn2)
-        _, dfdr = _force_stiffness(rmin2.sqrt(), abar, self.f_ref, 2.0 + width)
+        _, dfdr = contact_law(rmin2.sqrt(), abar, self.f_ref, 2.0 + width)
         k_rel = dfdr * (1.0 / self.radii[i] + 1.0 / self.radii[j]) / (6.0 * math.pi)
         worst = torch.maximum(worst, (h * mobility * k_rel).max())
         return max(float(worst), 0.0)
@@ -171,7 +158,7 @@ class TorchWallContact(_DeviceEffect):
         self.ly = float(effect.ly)
 
     def _wall(self, dist):
-        f, k = _force_stiffness(2.0 * dist, self.radii, self.f_ref, R_REF_FACTOR)
+        f, k = contact_law(2.0 * dist, self.radii, self.f_ref, R_REF_FACTOR)
         return f, 2.0 * k
 
     def __call__(self, pos, forces, stress):

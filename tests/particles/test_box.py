@@ -1,10 +1,14 @@
-"""particles.Box owns the periodic flags and the minimum image."""
+"""particles.Box owns the periodic flags and the minimum image; Eq. 1 has one definition for both backends."""
+
+import math
 
 import numpy as np
 import pytest
 
 from particles import Box
 from particles.box import min_image
+from particles.contact import (R_REF_FACTOR, contact_force_magnitude, contact_force_stiffness,
+                               contact_law)
 
 
 def _old_minimum_image(d, lengths, periodic):
@@ -69,3 +73,43 @@ def test_minimum_image_on_torch_tensors_is_the_same(walls):
     t = box.minimum_image(torch.tensor(d))
     assert t.dtype == torch.float64
     assert np.array_equal(_bits(t.numpy()), _bits(box.minimum_image(d)))
+
+
+def _old_numba_law(r, abar, f_ref, r_ref_factor):
+    """contact.py's two laws before they became one (the ``if`` cutoff), in plain Python."""
+    r_ref = r_ref_factor * abar
+    if r >= r_ref:
+        return 0.0, 0.0
+    den = r_ref * r_ref - 4.0 * abar * abar
+    x = (r_ref * r_ref - r * r) / den
+    x2 = x * x
+    c = 6.0 * math.pi * abar * f_ref
+    return c * x2 * x2 * x2, c * 6.0 * x2 * x2 * x * 2.0 * r / den
+
+
+def _grid(abar):
+    """r / abar from deep overlap through contact (2) and the cutoff (2.01, and its neighbours in
+    floating point) to beyond it."""
+    r_ref = R_REF_FACTOR * abar
+    r = list(np.linspace(1.5, 2.2, 1401) * abar)
+    r += [2.0 * abar, r_ref, np.nextafter(r_ref, 0.0), np.nextafter(r_ref, 10.0), 3.0 * abar, 10.0 * abar]
+    return np.array(r)
+
+
+@pytest.mark.parametrize("abar", [1.0, 0.8, 0.5 * (1.0 + 0.6)])
+def test_torch_and_numba_contact_laws_are_one_function(abar):
+    torch = pytest.importorskip("torch")
+    f_ref = 100.0
+    r = _grid(abar)
+    numba_f = np.array([contact_force_stiffness(float(x), abar, f_ref, R_REF_FACTOR) for x in r])
+    numba_mag = np.array([contact_force_magnitude(float(x), abar, f_ref, R_REF_FACTOR) for x in r])
+    old = np.array([_old_numba_law(float(x), abar, f_ref, R_REF_FACTOR) for x in r])
+    tf, tk = contact_law(torch.tensor(r), torch.full((r.size,), abar, dtype=torch.float64), f_ref, R_REF_FACTOR)
+    assert np.array_equal(_bits(numba_f), _bits(old))
+    assert np.array_equal(_bits(numba_mag), _bits(old[:, 0]))
+    assert np.array_equal(_bits(tf.numpy()), _bits(old[:, 0]))
+    assert np.array_equal(_bits(tk.numpy()), _bits(old[:, 1]))
+    inside = r < R_REF_FACTOR * abar
+    assert np.all(old[inside, 0] > 0.0) and np.all(old[~inside] == 0.0)
+    assert np.all(np.signbit(tf.numpy()[~inside]) == 0) and np.all(np.signbit(tk.numpy()[~inside]) == 0)
+    assert contact_force_magnitude(2.0 * abar, abar, f_ref, R_REF_FACTOR) == pytest.approx(6 * math.pi * abar * f_ref)
