@@ -8,14 +8,16 @@ it times, on the same features and in the same run: one forward-and-backward pas
 network on the training rule (what Adam needs each epoch), the least-squares output layer by
 Householder QR of the weighted feature matrix (the default, ``output_solver="qr"``) and by
 Cholesky of the normal equations (``"cholesky"``); medians of ``--repeat`` calls after a
-warm-up. Writes out/benchmarks/gnn_output_solver.md.
+warm-up. Writes out/benchmarks/gnn_output_solver.md and gnn_output_solver.json (harness.record);
+its ratios, per problem and width: the Cholesky solve's time over the QR solve's (the default's cost
+against the cheaper solve; larger is better for the default).
 """
 
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -26,7 +28,8 @@ from inverse.forms import RecoveryForms, Trace
 from inverse.gnn import BasisNetwork, _solve_lsq, _solve_spd, feature_trace
 from inverse.quadrature import parse_shape, tensor_gauss_legendre
 
-from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+from harness import record  # noqa: E402  (benchmarks/harness.py)
+from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
@@ -73,7 +76,7 @@ def main(argv=None):
     cmd = "python benchmarks/bench_gnn_output_solver.py " + " ".join(
         f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items())
     lines = ["# GNN output layer: QR against Cholesky", "", f"Command: `{cmd}`", "",
-             f"Machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
+             f"Date: {time.strftime('%Y-%m-%d %H:%M')}; {machine()}; torch {torch.__version__}, "
              f"{args.threads} thread(s), float64, training rule {args.quadrature}. Medians of "
              f"{args.repeat} calls after a warm-up, all in one run. 'epoch' is one forward and backward "
              "pass of the basis network (no output solve).", "",
@@ -82,9 +85,11 @@ def main(argv=None):
     for kind, w, te, tq, tc in rows:
         lines.append(f"| {kind} | {w} | {te:.3f} | {tq:.3f} | {tc:.3f} | {tq / tc:.1f} | "
                      f"{(te + tq) / (te + tc):.2f} |")
-    OUT.mkdir(exist_ok=True)
-    (OUT / "gnn_output_solver.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    record("gnn_output_solver", ratios={f"{kind}, width {w}: Cholesky time / QR time": tc / tq
+                                        for kind, w, te, tq, tc in rows},
+           values={"rows": [dict(problem=k, width=w, epoch=te, qr=tq, cholesky=tc) for k, w, te, tq, tc in rows]},
+           markdown="\n".join(lines), results=OUT, argv=sys.argv[1:] if argv is None else argv)
 
 
 if __name__ == "__main__":

@@ -7,9 +7,10 @@ The Newton problems are those of real runs: the channel at phi_B = 0.4 with wall
 from its random start with the default scheme; after each of ``--steps`` steps the next step's
 SBDF2 problem (alpha d - h M0 F_c(Y + d) = rhs) is taken and solved afresh with each CG forcing
 term eta (0: every correction's CG solved to its absolute floor). Reported per problem kind:
-Newton iterations, CG iterations, milliseconds per Newton solve (best of 3, after a warm-up) and
-the largest displacement difference from eta = 0, in units of the Newton tolerance (1e-8 a).
-Writes out/benchmarks/newton.md.
+Newton iterations, CG iterations, milliseconds per Newton solve (best of 9, the etas interleaved,
+after a warm-up) and the largest displacement difference from eta = 0, in units of the Newton tolerance (1e-8 a).
+Writes out/benchmarks/newton.md and newton.json (harness.record); its ratios, per problem: the
+milliseconds per solve at eta = 0 over those at the default eta = 1e-2 (what the inexact CG buys).
 """
 
 from __future__ import annotations
@@ -21,10 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from bench_backends import geometry, start
+from harness import record
 from machine import machine, results_dir
 from particles.dynamics import SimConfig, State, Stepper, default_mobility, imex_newton
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+REPEAT = 9  # timed solves per eta, after a warm-up; the best is kept
 
 
 def problems(n, after):
@@ -51,26 +54,26 @@ def problems(n, after):
     return out
 
 
-def study(label, st, pos, rhs, alpha, radii, etas, lines):
+def study(label, st, pos, rhs, alpha, radii, etas, lines, rows):
     tol = st.NEWTON_TOL * radii.min()
     nl = st.nlist
-    sols = {}
-    for eta in etas:
-        run = lambda: imex_newton(st.force_effects, pos, rhs, alpha, st.config.dt, radii, nl.pairs,  # noqa: E731
+    run = lambda eta: imex_newton(st.force_effects, pos, rhs, alpha, st.config.dt, radii, nl.pairs,  # noqa: E731
                                   nl.npairs, tol, st.NEWTON_MAX, st.CG_MAX, eta)
-        run()
-        best = np.inf
-        for _ in range(3):
+    sols = {eta: (*run(eta), np.inf) for eta in etas}
+    for _ in range(REPEAT):  # the etas interleaved, so that a change of the machine's load hits them alike
+        for eta in etas:
             t = time.perf_counter()
-            d, its, cgs, ok = run()
-            best = min(best, time.perf_counter() - t)
-        sols[eta] = (d, its, cgs, ok, best)
+            run(eta)
+            d, its, cgs, ok, best = sols[eta]
+            sols[eta] = (d, its, cgs, ok, min(best, time.perf_counter() - t))
     ref = sols[min(etas)][0]
     for eta in etas:
         d, its, cgs, ok, best = sols[eta]
         lines.append(f"| {label} | {eta:g} | {its} | {cgs} | {cgs / its:.1f} | {best * 1e3:.1f} | "
                      f"{np.abs(d - ref).max() / tol:.1e} | {'yes' if ok else 'no'} |")
         print(lines[-1], flush=True)
+        rows.append(dict(problem=label, eta=eta, newton=int(its), cg=int(cgs), ms=best * 1e3,
+                         difference=float(np.abs(d - ref).max() / tol), converged=bool(ok)))
 
 
 def main(argv=None):
@@ -88,16 +91,21 @@ def main(argv=None):
              "step's SBDF2 problem after the given steps, solved afresh for each eta (the CG of each Newton "
              "correction stops at eta times the Newton residual, or at its absolute floor; block-Jacobi "
              "preconditioned). 'difference': the largest |d - d(eta = 0)| over the Newton tolerance 1e-8 a; "
-             "ms: best of 3 solves after a warm-up. The default is eta = 1e-2 (Stepper.NEWTON_ETA).", "",
+             f"ms: best of {REPEAT} solves after a warm-up, the etas interleaved. The default is eta = 1e-2 "
+             "(Stepper.NEWTON_ETA).", "",
              "| problem | eta | Newton its | CG its | CG / Newton | ms per solve | difference / tol | converged |",
              "|---|---|---|---|---|---|---|---|"]
+    rows, ratios = [], {}
     for n in args.sizes:
         for label, st, pos, rhs, alpha, radii in problems(n, args.steps):
-            study(label, st, pos, rhs, alpha, radii, args.etas, lines)
+            study(label, st, pos, rhs, alpha, radii, args.etas, lines, rows)
+            ms = {r["eta"]: r["ms"] for r in rows if r["problem"] == label}
+            if 0.0 in ms and 1e-2 in ms:
+                short = f"N = {n}, after {label.split('after ')[1].split(' steps')[0]} steps"
+                ratios[f"{short}: ms at eta 0 / eta 1e-2"] = ms[0.0] / ms[1e-2]
     lines += ["", f"Whole run: {time.perf_counter() - t0:.0f} s.", ""]
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "newton.md").write_text("\n".join(lines))
-    print(f"wrote {RESULTS / 'newton.md'}")
+    record("newton", ratios=ratios, values={"rows": rows}, markdown="\n".join(lines), results=RESULTS,
+           argv=argv if argv is not None else None)
 
 
 if __name__ == "__main__":

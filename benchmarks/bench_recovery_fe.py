@@ -3,13 +3,14 @@
     python benchmarks/bench_recovery_fe.py            # full study (meshes 16x8 .. 1024x512)
     python benchmarks/bench_recovery_fe.py --quick    # up to 256x128
 
-Writes out/benchmarks/recovery_fe.md and recovery_fe.png.
+Writes out/benchmarks/recovery_fe.md, recovery_fe.png and recovery_fe.json (harness.record); its
+ratios: Q1 time over Q2 time to the same error (mono, where both curves reach it) and the Eq. 11
+derivative's polyfit time over the FE smoothing's (all noises and trials together).
 """
 
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 import time
 from pathlib import Path
@@ -24,7 +25,8 @@ from continuum.derivatives import derivative_fe, derivative_polyfit  # noqa: E40
 from continuum.manufactured import dsigma_dy, manufactured_problem, sigma_exact  # noqa: E402
 from continuum.recovery import l2_error, recover_fe  # noqa: E402
 
-from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+from harness import record  # noqa: E402  (benchmarks/harness.py)
+from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 
@@ -95,8 +97,8 @@ def write(rows, drows, cmd):
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     lines = ["# Finite-element stress recovery: work-precision", "",
-             f"Command: `{cmd}`  ", f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
-             f"python {platform.python_version()}; best of two runs for meshes up to 256x128.", "",
+             f"Command: `{cmd}`  ", f"Date: {time.strftime('%Y-%m-%d %H:%M')}; {machine()}; "
+             "best of two runs for meshes up to 256x128.", "",
              "Manufactured problems of `continuum/manufactured.py` (relative L2 error against the closed form, "
              "160x80 Gauss points). Times in seconds; `solve` is SuperLU with a symmetric minimum-degree ordering up to 20000 dofs, above that CG preconditioned by the gamma-lumped banded operator (`continuum.recovery.solve_system`).", "",
              "| problem | element | mesh | dofs | rel. L2 error | assemble | solve | total |",
@@ -116,6 +118,7 @@ def write(rows, drows, cmd):
     # equal-error comparison Q1 vs Q2
     lines += ["", "Time to reach a given error (interpolated along each curve, mono):", "",
               "| target error | Q1 time (s) | Q2 time (s) | Q1/Q2 |", "|---:|---:|---:|---:|"]
+    ratios = {}
     for target in (1e-4, 1e-5, 1e-6):
         ts = []
         for order in (1, 2):
@@ -127,6 +130,8 @@ def write(rows, drows, cmd):
             else:
                 ts.append(float(np.exp(np.interp(-np.log(target), -e, t))))
         ratio = ts[0] / ts[1] if np.all(np.isfinite(ts)) else float("nan")
+        if np.isfinite(ratio):
+            ratios[f"mono, error {target:.0e}: Q1 time / Q2 time"] = ratio
         lines.append(f"| {target:.0e} | {ts[0]:.3g} | {ts[1]:.3g} | {ratio:.3g} |")
     lines += ["", "## Eq. 11: flux from a noisy sigma22", "",
               "Paper's grid: 75 points in y in [5, 20], 58 strains in [5, 120]; Gaussian noise of the given fraction "
@@ -137,7 +142,10 @@ def write(rows, drows, cmd):
     for r in drows:
         lines.append(f"| {r['noise']:.3f} | {r['poly']:.3e} +- {r['poly_sd']:.1e} | {r['fe']:.3e} +- {r['fe_sd']:.1e} "
                      f"| {r['fe'] / r['poly']:.3f} | {r['t_poly']:.4f} | {r['t_fe']:.4f} |")
-    (RESULTS / "recovery_fe.md").write_text("\n".join(lines) + "\n")
+    t_poly, t_fe = sum(r["t_poly"] for r in drows), sum(r["t_fe"] for r in drows)
+    ratios["Eq. 11 derivative: polyfit time / FE smoothing time"] = t_poly / t_fe
+    record("recovery_fe", ratios=ratios, values={"work_precision": rows, "derivative": drows},
+           markdown="\n".join(lines), results=RESULTS)
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for kind, ls in (("mono", "-"), ("coupled", "--")):
@@ -156,7 +164,6 @@ def write(rows, drows, cmd):
     ax[1].grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(RESULTS / "recovery_fe.png", dpi=110)
-    print(f"wrote {RESULTS / 'recovery_fe.md'}")
 
 
 def main(argv=None):

@@ -1,0 +1,165 @@
+"""The benchmark harness (issue 31, "a benchmark suite with a runner"): each study writes its ratios as
+JSON beside its Markdown (benchmarks/harness.record), and ``run.py --check NAME`` fails (exit 1, the
+ratio named) when a ratio fell by more than the margin, as on a deliberately slowed kernel."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BENCH = ROOT / "benchmarks"
+RATIO = "loop: reference time / kernel time"
+
+# A synthetic study: the kernel under test and a reference doing the same work, timed interleaved,
+# best of 9; TOY_SLOW (this test's own variable) makes the kernel that many times slower.
+TOY = textwrap.dedent(f"""
+    import os, sys, time
+    sys.path.insert(0, {str(BENCH)!r})
+    from harness import record
+    from machine import results_dir
+
+    RESULTS = results_dir()
+
+    def work(n):
+        s = 0
+        for i in range(n):
+            s += i * i
+        return s
+
+    def kernel(n):
+        for _ in range(int(os.environ.get("TOY_SLOW", "1"))):
+            work(n)
+
+    best = {{"kernel": 1e9, "reference": 1e9}}
+    for _ in range(9):
+        for label, fn in (("kernel", kernel), ("reference", work)):
+            t = time.perf_counter()
+            fn(20000)
+            best[label] = min(best[label], time.perf_counter() - t)
+    record("toy", ratios={{{RATIO!r}: best["reference"] / best["kernel"]}}, values=best,
+           markdown="# toy\\n", results=RESULTS)
+""")
+
+
+def _harness():
+    sys.path.insert(0, str(BENCH))
+    try:
+        import harness
+    finally:
+        sys.path.remove(str(BENCH))
+    return harness
+
+
+@pytest.fixture
+def toy(tmp_path, monkeypatch):
+    scripts, records = tmp_path / "scripts", tmp_path / "records"
+    scripts.mkdir()
+    (scripts / "bench_toy.py").write_text(TOY)
+    monkeypatch.delenv("TOY_SLOW", raising=False)
+    h = _harness()
+    assert h.run_study("toy", [], records, scripts=scripts) is not None  # the committed record, unslowed
+    return h, scripts, records
+
+
+def test_record_writes_json_beside_the_markdown(toy):
+    h, scripts, records = toy
+    got = json.loads((records / "toy.json").read_text())
+    assert (records / "toy.md").read_text() == "# toy\n" and got["markdown"] == "toy.md"
+    assert got["study"] == "toy" and got["args"] == [] and got["command"] == "python benchmarks/bench_toy.py"
+    assert "core CPU" in got["machine"] and got["date"].endswith("UTC")
+    assert set(got["ratios"]) == {RATIO} and 0.3 < got["ratios"][RATIO] < 3
+    assert set(got["values"]) == {"kernel", "reference"}
+
+
+def test_check_passes_unslowed_and_fails_on_a_slowed_kernel(toy, monkeypatch, capsys):
+    h, scripts, records = toy
+    assert h.check(["toy"], records=records, scripts=scripts, repeat=2) == 0
+    out = capsys.readouterr().out
+    assert f"| {RATIO} |" in out and "| ok |" in out and "toy: ok" in out
+
+    monkeypatch.setenv("TOY_SLOW", "4")  # the kernel 4x slower: the ratio falls by about 75 %
+    assert h.check(["toy"], records=records, scripts=scripts) == 1
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if line.startswith(f"| {RATIO} |"))
+    assert row.endswith("| REGRESSED |") and "toy: REGRESSED" in out
+    change = int(row.split("|")[4].strip().rstrip("%"))
+    assert -90 < change < -50
+
+
+def test_compare_margin_missing_and_new_ratios():
+    h = _harness()
+    rec = {"ratios": {"a": 2.0, "b": 1.0, "c": 3.0}}
+    rows, bad = h.compare(rec, [{"ratios": {"a": 1.6, "b": 0.7, "d": 5.0}}, {"ratios": {"a": 1.4, "b": 0.74}}])
+    status = {r[0]: r[4] for r in rows}
+    assert status == {"a": "ok", "b": "REGRESSED", "c": "MISSING", "d": "new"} and bad  # a: 1.6 >= 0.75 x 2
+    rows, bad = h.compare(rec, [{"ratios": {"a": 2.0, "b": 1.0}}], same_args=False)
+    assert {r[0]: r[4] for r in rows}["c"] == "not measured" and not bad
+    rows, bad = h.compare({"ratios": {"a": 1.0}}, [{"ratios": {"a": float("nan")}}])
+    assert rows[0][4] == "REGRESSED" and bad
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--check"], "--check needs the NAME of at least one study"),
+    (["--check", "newton", "--margin", "2"], "--margin must lie in (0, 1), not 2"),
+    (["--check", "newton", "--repeat", "x"], "--repeat needs a whole number"),
+    (["newton", "--margin", "0.1"], "--margin and --repeat go with --check"),
+    (["--check", "--record", "newton"], "--check and --record exclude each other"),
+    (["--check", "nosuch"], "unknown benchmark 'nosuch'; allowed: "),
+    (["--bogus"], "unknown option '--bogus'"),
+])
+def test_run_py_bad_arguments_are_one_line(argv, message):
+    got = subprocess.run([sys.executable, str(BENCH / "run.py"), *argv], capture_output=True, text=True, timeout=60)
+    assert got.returncode == 2 and got.stdout == ""
+    lines = got.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("benchmarks/run.py: error: ") and message in lines[0]
+
+
+def test_check_without_a_record_says_how_to_make_one(tmp_path, capsys):
+    h = _harness()
+    assert h.check(["toy"], records=tmp_path) == 2
+    err = capsys.readouterr().err
+    assert f"no record {tmp_path / 'toy.json'}" in err and "run.py --record toy" in err
+
+
+def test_converted_studies_call_the_one_recorder():
+    for name in ("newton", "recovery_fe", "gnn_output_solver"):
+        text = (BENCH / f"bench_{name}.py").read_text()
+        assert "from harness import record" in text and f'record("{name}"' in text, name
+        assert ".write_text(" not in text, name
+
+
+# A launcher that replaces a real kernel before the study imports it: continuum.derivatives.derivative_fe
+# (the Eq. 11 FE smoothing) made 4x slower by repeating it; the study is bench_recovery_fe.py --quick.
+SLOW_FE = textwrap.dedent("""
+    import runpy, sys
+    import continuum.derivatives as d
+    fast = d.derivative_fe
+    def slowed(*a, **k):
+        for _ in range(3):
+            fast(*a, **k)
+        return fast(*a, **k)
+    d.derivative_fe = slowed
+    sys.argv = sys.argv[1:]
+    runpy.run_path(sys.argv[0], run_name="__main__")
+""")
+
+
+@pytest.mark.slow
+def test_check_fails_on_a_slowed_real_kernel(tmp_path, capsys):
+    """bench_recovery_fe --quick recorded, then checked with derivative_fe slowed: its ratio regresses."""
+    h = _harness()
+    launcher = tmp_path / "slow_fe.py"
+    launcher.write_text(SLOW_FE)
+    records = tmp_path / "records"
+    assert h.run_study("recovery_fe", ["--quick"], records) is not None
+    ratio = "Eq. 11 derivative: polyfit time / FE smoothing time"
+    assert ratio in json.loads((records / "recovery_fe.json").read_text())["ratios"]
+    env = os.environ.get("PYTHONPATH")
+    assert h.check(["recovery_fe"], records=records, python=[sys.executable, str(launcher)]) == 1, env
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith(f"| {ratio} |"))
+    assert row.endswith("| REGRESSED |")
