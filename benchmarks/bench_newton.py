@@ -9,8 +9,9 @@ SBDF2 problem (alpha d - h M0 F_c(Y + d) = rhs) is taken and solved afresh with 
 term eta (0: every correction's CG solved to its absolute floor). Reported per problem kind:
 Newton iterations, CG iterations, milliseconds per Newton solve (best of 9, the etas interleaved,
 after a warm-up) and the largest displacement difference from eta = 0, in units of the Newton tolerance (1e-8 a).
-Writes out/benchmarks/newton.md and newton.json (harness.record); its ratios, per problem: the
-milliseconds per solve at eta = 0 over those at the default eta = 1e-2 (what the inexact CG buys).
+Writes out/benchmarks/newton.md and newton.json (harness.record); its ratios, per problem up to
+N = 1000: the milliseconds per solve at eta = 0 over those at the default eta = 1e-2 (what the
+inexact CG buys); the larger problems' times are in its values.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from particles.dynamics import SimConfig, State, Stepper, default_mobility, imex
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 REPEAT = 9  # timed solves per eta, after a warm-up; the best is kept
+RATIO_MAX_N = 1000  # larger problems' ratios moved by 40 % between runs under load (benchmarks/README.md)
 
 
 def problems(n, after):
@@ -100,7 +102,7 @@ def main(argv=None):
         for label, st, pos, rhs, alpha, radii in problems(n, args.steps):
             study(label, st, pos, rhs, alpha, radii, args.etas, lines, rows)
             ms = {r["eta"]: r["ms"] for r in rows if r["problem"] == label}
-            if 0.0 in ms and 1e-2 in ms:
+            if 0.0 in ms and 1e-2 in ms and n <= RATIO_MAX_N:
                 short = f"N = {n}, after {label.split('after ')[1].split(' steps')[0]} steps"
                 ratios[f"{short}: ms at eta 0 / eta 1e-2"] = ms[0.0] / ms[1e-2]
     lines += ["", f"Whole run: {time.perf_counter() - t0:.0f} s.", ""]

@@ -161,7 +161,7 @@ def check(names, margin=MARGIN, repeat=1, args=None, records=RECORDS, scripts=HE
         rows, bad = compare(recorded, runs, margin, same_args=use == recorded["args"])
         print(table(name, rows, margin))
         print(f"{name}: {'REGRESSED' if bad else 'ok'} (recorded {recorded['date']} on {recorded['machine']}; "
-              f"now {runs[-1]['machine']}; best of {repeat} run(s) with `{shlex.join(use)}`)", flush=True)
+              f"now {runs[-1]['machine']}; best of {repeat} run(s) of `{shlex.join(['python', f'benchmarks/bench_{name}.py', *use])}`)", flush=True)
         if bad:
             worst = max(worst, 1)
     return worst
