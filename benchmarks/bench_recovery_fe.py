@@ -4,8 +4,9 @@
     python benchmarks/bench_recovery_fe.py --quick    # up to 256x128
 
 Writes out/benchmarks/recovery_fe.md, recovery_fe.png and recovery_fe.json (harness.record); its
-ratios: Q1 time over Q2 time to the same error (mono, where both curves reach it) and the Eq. 11
-derivative's polyfit time over the FE smoothing's (all noises and trials together).
+ratio: the Eq. 11 derivative's polyfit time over the FE smoothing's (each noise's fastest trial,
+summed over noises). The Q1 / Q2 times to the same error are values, not ratios: they moved by
+50 % between runs under load (single runs of the large meshes, interpolated).
 """
 
 from __future__ import annotations
@@ -70,19 +71,23 @@ def derivative_study(noises=(0.0, 0.005, 0.01, 0.02, 0.05), trials=5):
     for noise in noises:
         res = {"polyfit": [], "fe": []}
         times = {"polyfit": 0.0, "fe": 0.0}
+        best = {"polyfit": np.inf, "fe": np.inf}
         for _ in range(trials):
             data = sig + noise * np.abs(sig).mean() * rng.standard_normal(sig.shape)
             t0 = time.perf_counter()
             _, d = derivative_polyfit(y, data, 20)
             times["polyfit"] += time.perf_counter() - t0
+            best["polyfit"] = min(best["polyfit"], time.perf_counter() - t0)
             res["polyfit"].append(np.sqrt(np.mean((k * d - j_exact) ** 2)))
             t0 = time.perf_counter()
             _, d, _ = derivative_fe(y, data)
             times["fe"] += time.perf_counter() - t0
+            best["fe"] = min(best["fe"], time.perf_counter() - t0)
             res["fe"].append(np.sqrt(np.mean((k * d - j_exact) ** 2)))
         rows.append(dict(noise=noise, poly=np.mean(res["polyfit"]), poly_sd=np.std(res["polyfit"]),
                          fe=np.mean(res["fe"]), fe_sd=np.std(res["fe"]), t_poly=times["polyfit"] / trials,
-                         t_fe=times["fe"] / trials, jscale=np.sqrt(np.mean(j_exact**2))))
+                         t_fe=times["fe"] / trials, best_poly=best["polyfit"], best_fe=best["fe"],
+                         jscale=np.sqrt(np.mean(j_exact**2))))
         r = rows[-1]
         print(f"noise {noise:.3f}: flux RMSE polyfit {r['poly']:.3e} FE {r['fe']:.3e} "
               f"(time {r['t_poly']:.3f}s vs {r['t_fe']:.3f}s)", flush=True)
@@ -118,7 +123,7 @@ def write(rows, drows, cmd):
     # equal-error comparison Q1 vs Q2
     lines += ["", "Time to reach a given error (interpolated along each curve, mono):", "",
               "| target error | Q1 time (s) | Q2 time (s) | Q1/Q2 |", "|---:|---:|---:|---:|"]
-    ratios = {}
+    ratios, q1_over_q2 = {}, {}
     for target in (1e-4, 1e-5, 1e-6):
         ts = []
         for order in (1, 2):
@@ -130,8 +135,7 @@ def write(rows, drows, cmd):
             else:
                 ts.append(float(np.exp(np.interp(-np.log(target), -e, t))))
         ratio = ts[0] / ts[1] if np.all(np.isfinite(ts)) else float("nan")
-        if np.isfinite(ratio):
-            ratios[f"mono, error {target:.0e}: Q1 time / Q2 time"] = ratio
+        q1_over_q2[f"{target:.0e}"] = ratio if np.isfinite(ratio) else None
         lines.append(f"| {target:.0e} | {ts[0]:.3g} | {ts[1]:.3g} | {ratio:.3g} |")
     lines += ["", "## Eq. 11: flux from a noisy sigma22", "",
               "Paper's grid: 75 points in y in [5, 20], 58 strains in [5, 120]; Gaussian noise of the given fraction "
@@ -142,9 +146,10 @@ def write(rows, drows, cmd):
     for r in drows:
         lines.append(f"| {r['noise']:.3f} | {r['poly']:.3e} +- {r['poly_sd']:.1e} | {r['fe']:.3e} +- {r['fe_sd']:.1e} "
                      f"| {r['fe'] / r['poly']:.3f} | {r['t_poly']:.4f} | {r['t_fe']:.4f} |")
-    t_poly, t_fe = sum(r["t_poly"] for r in drows), sum(r["t_fe"] for r in drows)
+    t_poly, t_fe = sum(r["best_poly"] for r in drows), sum(r["best_fe"] for r in drows)
     ratios["Eq. 11 derivative: polyfit time / FE smoothing time"] = t_poly / t_fe
-    record("recovery_fe", ratios=ratios, values={"work_precision": rows, "derivative": drows},
+    record("recovery_fe", ratios=ratios, values={"work_precision": rows, "derivative": drows,
+                                                     "q1_over_q2_time_to_error": q1_over_q2},
            markdown="\n".join(lines), results=RESULTS)
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))

@@ -3,7 +3,6 @@ JSON beside its Markdown (benchmarks/harness.record), and ``run.py --check NAME`
 ratio named) when a ratio fell by more than the margin, as on a deliberately slowed kernel."""
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -135,8 +134,9 @@ def test_converted_studies_call_the_one_recorder():
 
 # A launcher that replaces a real kernel before the study imports it: continuum.derivatives.derivative_fe
 # (the Eq. 11 FE smoothing) made 4x slower by repeating it; the study is bench_recovery_fe.py --quick.
-SLOW_FE = textwrap.dedent("""
+SLOW_FE = textwrap.dedent(f"""
     import runpy, sys
+    sys.path[:0] = [{str(ROOT)!r}, {str(BENCH)!r}]
     import continuum.derivatives as d
     fast = d.derivative_fe
     def slowed(*a, **k):
@@ -159,7 +159,6 @@ def test_check_fails_on_a_slowed_real_kernel(tmp_path, capsys):
     assert h.run_study("recovery_fe", ["--quick"], records) is not None
     ratio = "Eq. 11 derivative: polyfit time / FE smoothing time"
     assert ratio in json.loads((records / "recovery_fe.json").read_text())["ratios"]
-    env = os.environ.get("PYTHONPATH")
-    assert h.check(["recovery_fe"], records=records, python=[sys.executable, str(launcher)]) == 1, env
+    assert h.check(["recovery_fe"], records=records, python=[sys.executable, str(launcher)]) == 1
     row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith(f"| {ratio} |"))
     assert row.endswith("| REGRESSED |")
