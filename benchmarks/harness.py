@@ -18,10 +18,10 @@ the path under test (an independent solver, the exact variant, numpy against the
 one that fell by more than the margin (default 25 %: new < 0.75 x recorded) regresses, as does one
 the record has and the rerun, with the record's arguments, no longer measures. It prints a table and
 exits 1 on a regression, 2 when a study has no record, 0 otherwise. The margin: on this 2-core
-container shared with other work, same-run ratios of the converted studies moved by up to 16 %
-between runs (benchmarks/README.md), so 25 % is outside that noise while a kernel made 1.5x slower on
-the timed path (a third less ratio) still fails; ``--repeat N`` keeps the best of N runs per ratio
-for a study whose ratios are noisier.
+container shared with other work, the same-run ratios of newton and recovery_fe moved by up to
+about 20 % between runs (gnn_output_solver's by up to 50 %; benchmarks/README.md), so 25 % is just
+outside that noise while a kernel made 1.5x slower on the timed path (a third less ratio) still
+fails; ``--repeat N`` keeps the best of N reruns per ratio, for the noisier studies.
 """
 
 from __future__ import annotations
