@@ -146,7 +146,14 @@ def cmd_report(a):
                else " (from the members' own run summaries, under whatever load they ran)") + ".", "",
             "| variant | members | s per strain (1 thread) | verdict | least compatible field |",
             "|---|---|---|---|---|"]
-    text = "\n".join(head + rows) + "\n"
+    detail = ["", "Per field: rms difference from the reference in reference standard errors (p of T).", "",
+              "| variant | " + " | ".join(ts.STUDY_FIELDS) + " |", "|---|" + "---|" * len(ts.STUDY_FIELDS)]
+    for rec in records:
+        if rec["fields"]:
+            detail.append(f"| {rec['variant']} | " + " | ".join(
+                f"{rec['fields'][f]['rms_diff_over_se']:.1f} ({rec['fields'][f]['p']:.1g})" if f in rec["fields"]
+                else "-" for f in ts.STUDY_FIELDS) + " |")
+    text = "\n".join(head + rows + detail) + "\n"
     print(text)
     dest = HERE / "results" if a.record else out
     dest.mkdir(parents=True, exist_ok=True)
