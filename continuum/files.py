@@ -210,6 +210,18 @@ def locked(path, wait=False):
         os.close(fd)
 
 
+def hold(folder):
+    """Make ``folder`` if need be and hold it with :func:`locked` (nothing written in it) until the
+    returned holder's ``release()``: the one folder lock of run, simulate and ensemble. Raises
+    BlockingIOError while another process holds it; the kernel releases it when a holder is killed."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    holder = locked(folder)
+    holder.__enter__()
+    holder.release = lambda: holder.__exit__(None, None, None)
+    return holder
+
+
 def open_log(path):
     """A live log at ``path``, open for writing text line by line (a member's output while it runs).
 

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.files import atomic_write_text, lack_of_room_in, locked, open_log
+from continuum.files import atomic_write_text, hold, lack_of_room_in, open_log
 
 from .phi_route import STRAIN_SERIES_ATTRS
 
@@ -68,16 +68,11 @@ def hold_folder(folder, what="ensemble"):
     the same lock as a ``simulate`` run folder's; nothing is written) until the returned holder's
     ``release()``; the kernel drops the lock when the process ends, killed or not. Raises
     EnsembleError when another run holds it."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    holder = locked(folder)
     try:
-        holder.__enter__()
+        return hold(folder)
     except BlockingIOError:
         raise EnsembleError(f"-o {folder}: another `suspflow {what}` is running in this folder; allowed: one "
                             "run per folder at a time (wait for it to end, or another folder)") from None
-    holder.release = lambda: holder.__exit__(None, None, None)
-    return holder
 
 
 def check_folder(out):

@@ -95,17 +95,15 @@ def run_scene(scene, outdir, progress=True):
     """Run every stage the scene names; returns the paths written. The run holds ``outdir``
     (continuum.files.locked, the lock of a simulate or ensemble folder) while it runs: a second
     ``suspflow run`` on the same folder is refused in one line, and a killed run leaves no lock."""
-    from continuum.files import locked
+    from continuum.files import hold
 
     from .outputs import OutputPathError
 
     outdir = Path(outdir)
     check_run_outputs(scene, outdir)
     made = not outdir.exists()
-    outdir.mkdir(parents=True, exist_ok=True)
-    holder = locked(outdir)
     try:
-        holder.__enter__()
+        holder = hold(outdir)
     except BlockingIOError:
         raise OutputPathError(f"{outdir}: another suspflow command (run, simulate or ensemble) is running in this "
                               "folder; allowed: wait for it to end, or another output folder") from None
@@ -116,7 +114,7 @@ def run_scene(scene, outdir, progress=True):
             outdir.rmdir()
         raise
     finally:
-        holder.__exit__(None, None, None)
+        holder.release()
 
 
 def _run_stages(scene, outdir, progress):
