@@ -8,12 +8,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from continuum import h5format
 
 #: Stages that leave profiles for the stages after them, and whose grid is the one they were given.
 _PASS_ON = ("flux",)
 
 
-HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 TABLE_SUFFIXES = (".csv", ".txt", ".dat", ".tsv", ".tab")
 
 
@@ -27,7 +27,7 @@ def profiles_hint(path, message=""):
             head = fh.read(512)
     except OSError:
         return ""
-    if not head.startswith(HDF5_SIGNATURE):
+    if h5format.superblock_version(path) is None:           # no HDF5 signature where the format puts one
         text = b"\0" not in head and (head.strip()[:1].isalpha() or head.startswith(b"#") or b"," in head)
         if path.suffix.lower() in TABLE_SUFFIXES or text:
             return (f"it is a table, not profiles (.h5); allowed: profiles (.h5): read the table in with "
