@@ -87,6 +87,12 @@ def check_folder(out):
     if prof.exists():
         import h5py
 
+        from continuum.h5format import damage
+
+        bad = damage(prof)           # read-checked (an old-format file in a child with a time limit): no hang
+        if bad:
+            raise EnsembleError(f"-o {out}: its {PROFILES} is damaged ({bad}); allowed: a new folder or an "
+                                "ensemble's folder (remove the damaged profiles.h5: the ensemble writes it again)")
         try:
             with h5py.File(prof, "r") as f:
                 mine = "ensemble" in f.attrs

@@ -338,3 +338,24 @@ def test_a_full_disk_mid_run_is_one_line_and_the_same_command_resumes_bitwise(sc
     code, out, err = run_cli(cmd + ["-o", small_disk / "e"], capsys)
     assert code == 0, err
     _same_run(tmp_path / "ref", small_disk / "e")
+
+
+def test_a_damaged_ensemble_profiles_file_is_one_line_not_a_hang(scene, tmp_path, capsys):
+    """The folder check reads DIR/profiles.h5 through continuum.h5format.damage (checksums; an old-format
+    file in a child process with a time limit) before it trusts its attributes."""
+    from continuum.manufactured import manufactured_profiles
+
+    out = tmp_path / "e"
+    out.mkdir()
+    prof = manufactured_profiles("mono", ny=21, ng=9)
+    prof.attrs["ensemble"] = {"members": 2}
+    prof.save(out / "profiles.h5")
+    data = bytearray((out / "profiles.h5").read_bytes())
+    data[2048:2048 + 4096] = bytes(min(4096, len(data) - 2048))
+    (out / "profiles.h5").write_bytes(bytes(data))
+    before = snapshot(tmp_path)
+    t0 = time.monotonic()
+    code, _, err = run_cli(["ensemble", scene, "-o", out, "--members", "2", "--sequential", "--steps", "5"], capsys)
+    _one_line(code, err)
+    assert f"-o {out}: its profiles.h5 is damaged" in err and time.monotonic() - t0 < 10
+    assert snapshot(tmp_path) == before
