@@ -128,14 +128,18 @@ def cmd_report(a):
         ens = ts.ensemble_profile(samples)
         cmp = ts.compare(ens, ref) if v.name != "ref" else {}
         verdict = ts.verdict(cmp) if cmp else "reference"
+        paired = ts.compare_paired(samples, ref_samples) if v.name != "ref" else {}
+        paired_verdict = ts.verdict(paired) if paired else "-"
         cost = float(np.mean(costs)) if costs else float("nan")
         if v.name in costs_measured:
             sps = _steps_per_strain(out, v.name) or _steps_per_strain(out, "ref")
             cost = costs_measured[v.name]["N"] * sps / costs_measured[v.name]["rate"]
         records.append(dict(variant=v.name, why=v.why, members=len(samples), frames=frames, verdict=verdict,
-                            seconds_per_strain=cost, fields=cmp))
+                            paired_verdict=paired_verdict, seconds_per_strain=cost, fields=cmp, paired=paired))
         worst = min(cmp.items(), key=lambda kv: kv[1]["p"]) if cmp else None
-        rows.append(f"| {v.name} | {len(samples)} | {cost:.0f} | {verdict} | "
+        pw = min(paired.items(), key=lambda kv: kv[1]["p"]) if paired else None
+        rows.append(f"| {v.name} | {len(samples)} | {cost:.0f} | {verdict} | {paired_verdict}"
+                    + (f" ({pw[0]}, p {pw[1]['p']:.1e})" if pw else "") + " | "
                     + (f"{worst[0]} (T {worst[1]['T']:.2f}, p {worst[1]['p']:.1e}, rms diff "
                        f"{worst[1]['rms_diff_over_se']:.1f} se)" if worst else "-") + " |")
     head = [f"Truth study, window gamma in [{window[0]:g}, {window[1]:g}], bins of {a.bin:g} a, folded about "
@@ -144,8 +148,12 @@ def cmd_report(a):
             "Cost: seconds per strain unit of one member on one thread"
             + (" (particle-steps/s measured by `study_truth.py cost`, all variants in one run)" if costs_measured
                else " (from the members' own run summaries, under whatever load they ran)") + ".", "",
-            "| variant | members | s per strain (1 thread) | verdict | least compatible field |",
-            "|---|---|---|---|---|"]
+            "Paired: member k against the reference's member k (the same seed and random start); over a short "
+            "span the two are correlated, which the independent test ignores (its p then comes out near 1), "
+            "so the paired verdict is the one to read for variants of the same seeds.", "",
+            "| variant | members | s per strain (1 thread) | verdict (independent) | verdict (paired) | "
+            "least compatible field (independent) |",
+            "|---|---|---|---|---|---|"]
     detail = ["", "Per field: rms difference from the reference in reference standard errors (p of T).", "",
               "| variant | " + " | ".join(ts.STUDY_FIELDS) + " |", "|---|" + "---|" * len(ts.STUDY_FIELDS)]
     for rec in records:
@@ -153,7 +161,14 @@ def cmd_report(a):
             detail.append(f"| {rec['variant']} | " + " | ".join(
                 f"{rec['fields'][f]['rms_diff_over_se']:.1f} ({rec['fields'][f]['p']:.1g})" if f in rec["fields"]
                 else "-" for f in ts.STUDY_FIELDS) + " |")
-    text = "\n".join(head + rows + detail) + "\n"
+    import time as _time
+
+    from machine import machine
+
+    prov = ["", f"Made by `python benchmarks/study_truth.py report --out DIR --window {a.window} --bin {a.bin:g}`"
+            f"{' --record' if a.record else ''} on {_time.strftime('%Y-%m-%d %H:%M UTC', _time.gmtime())}; "
+            f"members ran on {machine()}; the members' data: benchmarks/results/truth_study/ (docs/truth_study.md)."]
+    text = "\n".join(head + rows + detail + prov) + "\n"
     print(text)
     dest = HERE / "results" if a.record else out
     dest.mkdir(parents=True, exist_ok=True)

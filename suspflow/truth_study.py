@@ -210,6 +210,35 @@ def compare(test, ref, draws=20000):
     return out
 
 
+def paired_null_pvalue(stat, nbins, m, draws=20000, seed=12345):
+    """P(T >= stat) for T = mean over bins of the paired t^2 of m member differences with zero mean."""
+    rng = np.random.default_rng(seed)
+    d = rng.standard_normal((draws, nbins, m))
+    t2 = d.mean(axis=2) ** 2 / (d.var(axis=2, ddof=1) / m)
+    return float((np.count_nonzero(t2.mean(axis=1) >= stat) + 1) / (draws + 1))
+
+
+def compare_paired(test_members, ref_members, draws=20000):
+    """Per field, the paired comparison of members of the same seeds (member k of the variant against
+    member k of the reference: the same random start, so over a short span their profiles are
+    correlated and the independent-ensembles test of :func:`compare` loses its null): t per bin from
+    the member differences d_k, T = mean t^2 and its Monte Carlo p-value (t with m - 1 degrees of
+    freedom), and the rms mean difference in units of its standard error."""
+    m = min(len(test_members), len(ref_members))
+    out = {}
+    for name in ref_members[0]:
+        d = np.stack([test_members[k][name] - ref_members[k][name] for k in range(m)])
+        se = d.std(axis=0, ddof=1) / np.sqrt(m)
+        ok = se > 0
+        t = d.mean(axis=0)[ok] / se[ok]
+        stat = float(np.mean(t**2)) if ok.any() else float("nan")
+        p = paired_null_pvalue(stat, int(ok.sum()), m, draws) if ok.any() and m > 1 else float("nan")
+        out[name] = {"T": stat, "max_abs_t": float(np.max(np.abs(t))) if ok.any() else float("nan"), "p": p,
+                     "rms_diff_over_se": float(np.sqrt(np.mean(t**2))) if ok.any() else float("nan"),
+                     "bins": int(ok.sum())}
+    return out
+
+
 def verdict(fields_cmp):
     """'indistinguishable', 'different' or 'inconclusive' from the per-field p-values (Bonferroni)."""
     ps = [c["p"] for c in fields_cmp.values() if math.isfinite(c["p"])]

@@ -124,3 +124,15 @@ def test_every_variant_is_a_valid_scene(v, tmp_path):
     for section, keys in v.changes.items():
         for k, val in keys.items():
             assert scene[section][k] == val
+
+
+def test_paired_comparison_sees_a_shift_the_member_noise_hides():
+    """Members of the same seeds share most of their noise: the paired test finds a shift of a tenth of
+    the member scatter that the independent test cannot, and keeps its null when there is none."""
+    rng = np.random.default_rng(7)
+    ref = [{"x": rng.standard_normal(20)} for _ in range(4)]
+    twin = [{"x": r["x"] + 0.01 * rng.standard_normal(20)} for r in ref]
+    shifted = [{"x": r["x"] + 0.1 + 0.01 * rng.standard_normal(20)} for r in ref]
+    assert ts.verdict(ts.compare_paired(twin, ref, draws=4000)) == "indistinguishable"
+    assert ts.verdict(ts.compare_paired(shifted, ref, draws=4000)) == "different"
+    assert ts.verdict(ts.compare(ts.ensemble_profile(shifted), ts.ensemble_profile(ref), draws=4000)) != "different"
