@@ -36,6 +36,7 @@ import json
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -250,6 +251,80 @@ def verdict(fields_cmp):
     if min(ps) > SIGNIFICANCE / n:
         return "indistinguishable"
     return "inconclusive"
+
+
+# ---------------------------------------------------------------- stress bookkeeping
+
+def running_mean(y, f, width):
+    """Mean of ``f`` (ny, ...) over [y - width/2, y + width/2] at each node whose window lies inside
+    the grid (nan elsewhere): the exact integral of the piecewise-linear interpolant of ``f``, so
+    any grid, uniform or not, and exact for profiles linear between nodes."""
+    y = np.asarray(y, float)
+    f_in = np.asarray(f, float)
+    f = f_in.reshape(y.size, -1)
+    dy = np.diff(y)[:, None]
+    cum = np.concatenate([np.zeros((1, f.shape[1])), np.cumsum(0.5 * (f[1:] + f[:-1]) * dy, axis=0)])
+
+    def integral(x):                       # int from y_0 to x of the interpolant, x inside the grid
+        k = np.clip(np.searchsorted(y, x, side="right") - 1, 0, y.size - 2)
+        t = (x - y[k])[:, None]
+        return cum[k] + f[k] * t + 0.5 * (f[k + 1] - f[k]) / dy[k] * t * t
+
+    lo, hi = y - 0.5 * width, y + 0.5 * width
+    inside = (lo >= y[0] - 1e-12) & (hi <= y[-1] + 1e-12)
+    out = np.full(f.shape, np.nan)
+    out[inside] = (integral(np.clip(hi[inside], y[0], y[-1]))
+                   - integral(np.clip(lo[inside], y[0], y[-1]))) / width
+    return out.reshape(f_in.shape)
+
+
+def balance_deviation(y, totals, expected, sigma_w, height, width=1.0, margin=2.5):
+    """The shear stress balance of an ensemble, judged outside ``margin`` (in a) from both walls.
+
+    ``totals`` (M, ny): each member's time-averaged fluid + particle shear stress, ``expected``
+    sigma_w (1 - y/h). The phasic particle stress (every sphere's cross section) and the fluid's
+    stress (FCM's Gaussian envelopes) spread a sphere's stress differently over distances below a
+    radius, which in the layered wall region makes sub-radius wiggles of opposite sign in the two
+    parts; both sides are therefore compared as running means over ``width`` (default 1a, the
+    study's bins). Returns a dict: ``max`` max |mean - expected| / sigma_w, ``where`` its y,
+    ``stderr`` the members' standard error / sigma_w there, ``profile`` (mean - expected) / sigma_w,
+    ``raw_max`` the same maximum without the running mean."""
+    y = np.asarray(y, float)
+    totals = np.atleast_2d(np.asarray(totals, float))
+    m = totals.shape[0]
+    dev = (totals - np.asarray(expected, float)) / sigma_w          # (M, ny)
+    smooth = running_mean(y, dev.T, width).T if width > 0 else dev
+    mean = smooth.mean(axis=0)
+    se = smooth.std(axis=0, ddof=1) / np.sqrt(m) if m > 1 else np.full(y.size, np.nan)
+    sel = (y > margin) & (y < height - margin) & np.isfinite(mean)
+    if not sel.any():
+        raise ValueError(f"no profile point more than {margin:g} a from both walls of a {height:g} a gap")
+    k = np.flatnonzero(sel)[np.argmax(np.abs(mean[sel]))]
+    raw = dev.mean(axis=0)
+    return {"max": float(abs(mean[k])), "where": float(y[k]), "stderr": float(se[k]), "profile": mean,
+            "raw_max": float(np.max(np.abs(raw[sel]))), "members": m, "width": width, "margin": margin}
+
+
+def shear_bookkeeping(member_dirs, window, width=1.0, margin=2.5, dy=0.25):
+    """:func:`balance_deviation` of an ensemble's members (their ``trajectory.h5``) over the frames
+    in the strain ``window`` (particles.stress_balance.shear_balance: the fluid's mu dU/dy solved
+    again at each frame, plus the written particle stress, antisymmetric part)."""
+    from particles.h5md import read_trajectory
+    from particles.stress_balance import shear_balance
+
+    g0, g1 = window
+    totals, bal = [], None
+    for d in member_dirs:
+        path = Path(d) / "trajectory.h5"
+        strain = np.asarray(read_trajectory(path)["strain"])
+        frames = np.flatnonzero((strain >= g0 - 1e-9) & (strain <= g1 + 1e-9))
+        if frames.size == 0:
+            raise ValueError(f"{path}: no frame in the strain window [{g0:g}, {g1:g}]")
+        bal = shear_balance(path, frames=frames, dy=dy)
+        totals.append(bal["antisymmetric"])
+    res = balance_deviation(bal["y"], totals, bal["expected"], bal["sigma_w"], 2.0 * bal["h"], width, margin)
+    res.update(y=bal["y"], sigma_w=bal["sigma_w"], window=tuple(window))
+    return res
 
 
 # ---------------------------------------------------------------- cost

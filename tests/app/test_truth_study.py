@@ -136,3 +136,34 @@ def test_paired_comparison_sees_a_shift_the_member_noise_hides():
     assert ts.verdict(ts.compare_paired(twin, ref, draws=4000)) == "indistinguishable"
     assert ts.verdict(ts.compare_paired(shifted, ref, draws=4000)) == "different"
     assert ts.verdict(ts.compare(ts.ensemble_profile(shifted), ts.ensemble_profile(ref), draws=4000)) != "different"
+
+
+def test_running_mean_is_exact_for_linear_profiles_on_non_uniform_grids_and_removes_sub_width_wiggles():
+    rng = np.random.default_rng(3)
+    y = np.sort(np.concatenate([[0.0, H], rng.uniform(0, H, 300)]))
+    lin = 0.7 - 0.02 * y
+    m = ts.running_mean(y, lin, 1.0)
+    ok = np.isfinite(m)
+    assert ok.sum() > 250 and not ok[0] and not ok[-1]          # no window past the walls
+    np.testing.assert_allclose(m[ok], lin[ok], atol=1e-13)
+    u = np.linspace(0.0, H, 161)                               # window ends on nodes: exact
+    np.testing.assert_allclose(ts.running_mean(u, 0.7 - 0.02 * u, 1.0)[4:-4], (0.7 - 0.02 * u)[4:-4], atol=1e-14)
+    wiggle = np.cos(2 * np.pi * u / 1.0)                       # period = window: averages to ~0
+    assert np.nanmax(np.abs(ts.running_mean(u, wiggle, 1.0))) < 2e-3
+
+
+def test_balance_deviation_sees_a_real_imbalance_and_not_the_sub_radius_wiggles():
+    u = np.linspace(0.0, H, 161)
+    sw, h = 0.576, H / 2
+    expected = sw * (1 - u / h)
+    rng = np.random.default_rng(0)
+    wiggle = 0.07 * sw * np.cos(2 * np.pi * u / 0.5)           # layering-scale mismatch, 7 % of sigma_w
+    members = expected + wiggle + 0.002 * sw * rng.standard_normal((4, u.size))
+    res = ts.balance_deviation(u, members, expected, sw, H)
+    assert res["raw_max"] > 0.06 and res["max"] < 0.005 and res["members"] == 4
+    shifted = members + 0.05 * sw * np.exp(-((u - 10.0) / 2.0) ** 2)   # a 5 % imbalance at y = 10a
+    res = ts.balance_deviation(u, shifted, expected, sw, H)
+    assert res["max"] == pytest.approx(0.05, abs=0.004) and abs(res["where"] - 10.0) < 0.3
+    assert 0 < res["stderr"] < 0.002
+    with pytest.raises(ValueError, match="more than 30"):
+        ts.balance_deviation(u, members, expected, sw, H, margin=30.0)
