@@ -134,6 +134,25 @@ def _fsync(path, flags=os.O_RDONLY):
         os.close(fd)
 
 
+def _missing_folders(folder):
+    """The folders ``folder.mkdir(parents=True)`` would make, deepest first."""
+    missing = []
+    folder = Path(folder)
+    while not folder.exists() and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
+def _remove_empty(folders):
+    """Remove the folders a failed write made (deepest first), where they are still empty."""
+    for f in folders:
+        try:
+            f.rmdir()
+        except OSError:
+            return
+
+
 @contextlib.contextmanager
 def atomic_path(target, *others, size=None, names=None):
     """Yield a fresh temporary path for ``target`` (a tuple, one per target, with ``others``:
@@ -145,9 +164,10 @@ def atomic_path(target, *others, size=None, names=None):
     folder = targets[0].parent
     if any(t.parent != folder for t in targets):
         raise ValueError("atomic_path: every target must be in the same folder")
-    folder.mkdir(parents=True, exist_ok=True)
     if size is not None:
         room_for(targets[0], size)
+    made = _missing_folders(folder)
+    folder.mkdir(parents=True, exist_ok=True)
     names = iter(temporary_names(targets[0]) if names is None else names)
     for _ in range(TRIES):
         private = Path(next(names))
@@ -157,10 +177,12 @@ def atomic_path(target, *others, size=None, names=None):
         except FileExistsError:
             continue
         except OSError as exc:
+            _remove_empty(made)
             if exc.errno in (errno.ENOSPC, errno.EFBIG):
                 raise NoRoom(exc.errno, exc.strerror, str(targets[0])) from None
             raise
     else:
+        _remove_empty(made)
         raise FileExistsError(errno.EEXIST, f"no free temporary name after {TRIES} tries", str(targets[0]))
     tmps = [private / t.name for t in targets]
     try:
@@ -178,6 +200,7 @@ def atomic_path(target, *others, size=None, names=None):
     except BaseException as exc:
         code = None if isinstance(exc, NoRoom) else _lack_of_room(exc, tmps[0])
         shutil.rmtree(private, ignore_errors=True)
+        _remove_empty(made)
         if code is not None:          # (a NoRoom from within keeps the file it names)
             raise NoRoom(code, os.strerror(code), str(targets[0])) from None
         raise

@@ -471,3 +471,26 @@ def test_lack_of_room_is_read_from_a_members_one_line():
     assert lack_of_room_in("OSError: [Errno 28] No space left on device") == errno.ENOSPC
     assert lack_of_room_in("HDF5 error: ... errno = 28, error message = 'No space left on device'") == errno.ENOSPC
     assert lack_of_room_in("member ended: a different failure") is None
+
+
+def test_a_failed_write_into_new_folders_leaves_no_empty_folder_behind(tmp_path):
+    """The room check comes before any folder is made, and the folders a failed write made go again."""
+    target = tmp_path / "a" / "b" / "out.h5"
+    with pytest.raises(NoRoom):
+        with atomic_path(target, size=1 << 62):        # more than any disk: refused before mkdir
+            pass
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match="half way"):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise ValueError("half way")
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "keep.txt").write_text("mine\n")
+    with pytest.raises(ValueError):
+        with atomic_path(target) as tmp:
+            raise ValueError("again")
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["keep.txt"]
+    with atomic_path(target) as tmp:
+        tmp.write_text("done\n")
+    assert target.read_text() == "done\n"
