@@ -201,6 +201,7 @@ class Profiles:
 
     @classmethod
     def load(cls, path):
+        """Read a profiles file (the layout above); every problem is one ProfilesError line naming the file."""
         import h5py
 
         path = Path(path)
@@ -215,63 +216,15 @@ class Profiles:
             raise ProfilesError(f"{path}: not an HDF5 file") from None
         try:
             with f:
-                if as_str(f.attrs.get("format")) != FORMAT:
-                    raise ProfilesError(f"{path}: not a suspflow profiles file (root attribute format != {FORMAT!r})")
-                if int(f.attrs.get("version", -1)) != VERSION:
-                    raise ProfilesError(f"{path}: profiles version {f.attrs.get('version')} not supported (allowed: {VERSION})")
-                for name in ("grid/y", "grid/gamma"):
-                    obj = f.get(name)
-                    if obj is None:
-                        raise ProfilesError(f"{path}: missing grid/y or grid/gamma")
-                    if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
-                        raise ProfilesError(f"{path}: {name} is not a numeric dataset")
-                    if obj.ndim != 1:
-                        raise ProfilesError(f"{path}: {name} has shape {obj.shape}; allowed: a 1-D dataset "
-                                            "(at least 2 points)")
-                grid_shape = (f["grid/y"].shape[0], f["grid/gamma"].shape[0])
-                species = f.get("species", {})
-                if not isinstance(species, (h5py.Group, dict)):
-                    raise ProfilesError(f"{path}: /species is not a group")
-                # every dataset's declared shape is checked before anything is read: a sparse or
-                # compressed file can declare far more data than it holds (or than this machine has)
-                datasets = {}
-                for sp in species:
-                    if not isinstance(species[sp], h5py.Group):
-                        raise ProfilesError(f"{path}: /species/{sp} is not a group of fields")
-                    for name, obj in species[sp].items():
-                        if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
-                            what = "a group" if isinstance(obj, h5py.Group) else f"of type {getattr(obj, 'dtype', '?')}"
-                            raise ProfilesError(f"{path}: field {sp}/{name} is {what}; allowed: a numeric (ny, ngamma) "
-                                                "dataset")
-                        if obj.shape != grid_shape:
-                            raise ProfilesError(f"{path}: field {sp}/{name} has shape {obj.shape}; allowed: the grid's "
-                                                f"(ny, ngamma) = {grid_shape}")
-                        datasets[(sp, name)] = obj
-                need = 8 * (sum(grid_shape) + len(datasets) * grid_shape[0] * grid_shape[1])  # float64 in memory
-                have = machine_memory()
-                if need > have:
-                    raise ProfilesError(f"{path}: grid {grid_shape[0]} y x {grid_shape[1]} gamma with {len(datasets)} "
-                                        f"field(s) would need about {need / 2**30:.3g} GiB, more than this machine's "
-                                        f"{have / 2**30:.3g} GiB; allowed: profiles that fit in memory")
+                grid_shape = _checked_grid(path, f)
+                species, datasets = _field_datasets(path, f, grid_shape)
+                _check_memory(path, grid_shape, len(datasets))
                 y = f["grid/y"][()]
                 gamma = f["grid/gamma"][()]
                 fields = {sp: {} for sp in species}
                 for (sp, name), obj in datasets.items():
                     fields[sp][name] = obj[()]
-                attrs = {}
-                for key, val in f.attrs.items():
-                    if key in ("format", "version"):
-                        continue
-                    if isinstance(val, bytes):
-                        val = val.decode()
-                    if isinstance(val, np.generic):
-                        val = val.item()
-                    if isinstance(val, str) and val[:1] in "[{":
-                        try:
-                            val = json.loads(val)
-                        except ValueError:
-                            pass
-                    attrs[key] = val
+                attrs = _root_attrs(f)
             try:
                 check_attrs(attrs, gamma.size if np.ndim(gamma) == 1 else None)
                 prof = cls(y, gamma, fields, attrs)
@@ -279,14 +232,14 @@ class Profiles:
                 return prof
             except ProfilesError as exc:
                 raise ProfilesError(f"{path}: {exc}") from None
-
-        # ------------------------------------------------------------------ tables
         except ProfilesError:
             raise
         except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
             msg = str(exc).splitlines()[0] if str(exc) else ""
             raise ProfilesError(f"{path}: damaged or unreadable HDF5 ({type(exc).__name__}: {msg}); allowed: a "
                                 "profiles file as suspflow writes it") from None
+
+    # ------------------------------------------------------------------ tables
     @classmethod
     def from_table(cls, path, species="all", attrs=None):
         """Read a whitespace- or comma-separated table with a header naming its columns.
@@ -304,102 +257,21 @@ class Profiles:
         ``# suspflow-attrs: {...}`` comment line is read too.
         """
         path = Path(path)
-        if not path.is_file():
-            raise ProfilesError(f"{path}: no such file")
-        try:
-            text = path.read_text(encoding="utf-8")
-        except UnicodeDecodeError as exc:
-            raise ProfilesError(f"{path}: not UTF-8 text (byte {exc.start}); allowed: a CSV or whitespace table "
-                                "with a header line") from None
-        table_attrs = {}
-        for ln in text.splitlines():
-            if ln.startswith(ATTRS_COMMENT):
-                table_attrs.update(_table_attrs(path, ln[len(ATTRS_COMMENT):]))
-        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-        if len(lines) < 2:
-            raise ProfilesError(f"{path}: needs a header line and at least one data row")
-        sep = "," if "," in lines[0] else None
-        header = [h.strip() for h in lines[0].split(sep)]
-        allowed = ["species", "y", "gamma", *FIELDS, *EXTRA_FIELDS, *TABLE_ATTRS]
-        for h in header:
-            if h not in allowed:
-                raise ProfilesError(f"{path}: unknown column {h!r}; allowed: {', '.join(allowed)}")
-        if len(set(header)) != len(header):
-            raise ProfilesError(f"{path}: duplicate column names in header")
-        for req in ("y", "gamma"):
-            if req not in header:
-                raise ProfilesError(f"{path}: missing column {req!r} (a table needs y and gamma)")
-        if not any(h in FIELDS or h in EXTRA_FIELDS for h in header):
-            raise ProfilesError(f"{path}: no field column (only {', '.join(header)}); allowed: y, gamma and at least "
-                                f"one of {', '.join(FIELDS)}")
-        rows = []
-        for i, ln in enumerate(lines[1:], start=2):
-            parts = [p.strip() for p in ln.split(sep)]
-            if len(parts) != len(header):
-                raise ProfilesError(f"{path}: data row {i} has {len(parts)} values, header has {len(header)}")
-            rows.append(parts)
-        sp_col = header.index("species") if "species" in header else None
-        num_cols = [h for h in header if h != "species"]
-        by_species = {}
-        for i, parts in enumerate(rows, start=2):
-            sp = parts[sp_col] if sp_col is not None else species
-            if sp not in SPECIES:
-                raise ProfilesError(f"{path}: row {i}: unknown species {sp!r}; allowed: {', '.join(SPECIES)}")
-            raw = [parts[header.index(h)] for h in num_cols]
-            try:
-                vals = [float(v) if v != "" else 0.0 for v in raw]
-            except ValueError:
-                raise ProfilesError(f"{path}: row {i}: non-numeric value") from None
-            if raw[num_cols.index("y")] == "" or raw[num_cols.index("gamma")] == "":
-                raise ProfilesError(f"{path}: row {i}: empty y or gamma")
-            by_species.setdefault(sp, []).append((vals, [v == "" for v in raw]))
+        header, rows, table_attrs = _table_rows(path, _table_text(path))
+        num_cols, by_species = _rows_by_species(path, header, rows, species)
         fields = {}
         columns = {}                       # attribute columns: name -> (gamma, value) of every row
         y_ref = g_ref = None
         for sp, rows_sp in by_species.items():
             arr = np.array([r[0] for r in rows_sp])
             empty = np.array([r[1] for r in rows_sp])
-            if not np.all(np.isfinite(arr)):
-                bad = np.argwhere(~np.isfinite(arr))[0]
-                raise ProfilesError(f"{path}: NaN or inf in column {num_cols[bad[1]]!r} (species {sp})")
-            yc, gc = arr[:, num_cols.index("y")], arr[:, num_cols.index("gamma")]
-            if yc.min() < 0 or yc.max() > Y_MAX:
-                raise ProfilesError(f"{path}: y from {yc.min():.6g} to {yc.max():.6g} (species {sp}) leaves every "
-                                    f"channel; allowed: y in [0, H_y] (lower wall at y = 0, H_y <= {Y_MAX:g})")
-            if gc.min() < 0:
-                raise ProfilesError(f"{path}: gamma = {gc.min():.6g} (species {sp}); allowed: accumulated strains "
-                                    "gamma >= 0")
-            ys, yi = np.unique(yc, return_inverse=True)
-            gs, gi = np.unique(gc, return_inverse=True)
-            if ys.size < 2 or gs.size < 2:
-                raise ProfilesError(f"{path}: needs at least 2 distinct y and 2 distinct gamma values")
-            flat = yi * gs.size + gi
-            if np.unique(flat).size != flat.size:
-                raise ProfilesError(f"{path}: duplicate (y, gamma) points (species {sp})")
-            if flat.size != ys.size * gs.size:
-                raise ProfilesError(
-                    f"{path}: not a tensor grid: {flat.size} rows for {ys.size} y x {gs.size} gamma values (species {sp})")
+            ys, gs, flat = _species_grid(path, sp, arr, num_cols)
             if y_ref is None:
                 y_ref, g_ref = ys, gs
             elif ys.shape != y_ref.shape or gs.shape != g_ref.shape or not (
                     np.allclose(ys, y_ref) and np.allclose(gs, g_ref)):
                 raise ProfilesError(f"{path}: species {sp} is on a different grid from the others")
-            fields[sp] = {}
-            for c, name in enumerate(num_cols):
-                if name in TABLE_ATTRS:
-                    if empty[:, c].any():
-                        raise ProfilesError(f"{path}: column {name!r} has empty cells (species {sp}); allowed: a "
-                                            "value in every row")
-                    g_old, v_old = columns.get(name, (np.empty(0), np.empty(0)))
-                    columns[name] = (np.concatenate([g_old, gc]), np.concatenate([v_old, arr[:, c]]))
-                    continue
-                if name in ("y", "gamma") or empty[:, c].all():
-                    continue  # a column left empty for a whole species: that field is absent there
-                if empty[:, c].any():
-                    raise ProfilesError(f"{path}: column {name!r} has empty cells (species {sp})")
-                grid = np.empty(ys.size * gs.size)
-                grid[flat] = arr[:, c]
-                fields[sp][name] = grid.reshape(ys.size, gs.size)
+            fields[sp] = _species_fields(path, sp, arr, empty, num_cols, (ys, gs, flat), columns)
         for name, (gc, vals) in columns.items():
             table_attrs[name] = _column_attr(path, name, gc, vals, g_ref)
         meta = {"source": f"table {path.name}", **table_attrs}
@@ -497,6 +369,191 @@ def _column_attr(path, name, gamma, values, strains):
         raise ProfilesError(f"{path}: column {name!r} is not the same in every row (from {values.min():.6g} to "
                             f"{values.max():.6g}); allowed: one value, a channel attribute")
     return float(values[0])
+
+def _checked_grid(path, f):
+    """(ny, ngamma) of an open profiles file after checking its format, version and grid datasets."""
+    import h5py
+
+    if as_str(f.attrs.get("format")) != FORMAT:
+        raise ProfilesError(f"{path}: not a suspflow profiles file (root attribute format != {FORMAT!r})")
+    if int(f.attrs.get("version", -1)) != VERSION:
+        raise ProfilesError(f"{path}: profiles version {f.attrs.get('version')} not supported (allowed: {VERSION})")
+    for name in ("grid/y", "grid/gamma"):
+        obj = f.get(name)
+        if obj is None:
+            raise ProfilesError(f"{path}: missing grid/y or grid/gamma")
+        if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+            raise ProfilesError(f"{path}: {name} is not a numeric dataset")
+        if obj.ndim != 1:
+            raise ProfilesError(f"{path}: {name} has shape {obj.shape}; allowed: a 1-D dataset "
+                                "(at least 2 points)")
+    return (f["grid/y"].shape[0], f["grid/gamma"].shape[0])
+
+
+def _field_datasets(path, f, grid_shape):
+    """The species groups of an open profiles file and its field datasets, {(species, name): dataset}.
+
+    Every dataset's declared shape is checked before anything is read: a sparse or compressed
+    file can declare far more data than it holds (or than this machine has)."""
+    import h5py
+
+    species = f.get("species", {})
+    if not isinstance(species, (h5py.Group, dict)):
+        raise ProfilesError(f"{path}: /species is not a group")
+    datasets = {}
+    for sp in species:
+        if not isinstance(species[sp], h5py.Group):
+            raise ProfilesError(f"{path}: /species/{sp} is not a group of fields")
+        for name, obj in species[sp].items():
+            if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                what = "a group" if isinstance(obj, h5py.Group) else f"of type {getattr(obj, 'dtype', '?')}"
+                raise ProfilesError(f"{path}: field {sp}/{name} is {what}; allowed: a numeric (ny, ngamma) "
+                                    "dataset")
+            if obj.shape != grid_shape:
+                raise ProfilesError(f"{path}: field {sp}/{name} has shape {obj.shape}; allowed: the grid's "
+                                    f"(ny, ngamma) = {grid_shape}")
+            datasets[(sp, name)] = obj
+    return list(species), datasets
+
+
+def _check_memory(path, grid_shape, n_fields):
+    """ProfilesError when the grid's fields (float64 in memory) would not fit in this machine's memory."""
+    need = 8 * (sum(grid_shape) + n_fields * grid_shape[0] * grid_shape[1])
+    have = machine_memory()
+    if need > have:
+        raise ProfilesError(f"{path}: grid {grid_shape[0]} y x {grid_shape[1]} gamma with {n_fields} "
+                            f"field(s) would need about {need / 2**30:.3g} GiB, more than this machine's "
+                            f"{have / 2**30:.3g} GiB; allowed: profiles that fit in memory")
+
+
+def _root_attrs(f):
+    """The root attributes of an open profiles file as Python values (JSON text decoded)."""
+    attrs = {}
+    for key, val in f.attrs.items():
+        if key in ("format", "version"):
+            continue
+        if isinstance(val, bytes):
+            val = val.decode()
+        if isinstance(val, np.generic):
+            val = val.item()
+        if isinstance(val, str) and val[:1] in "[{":
+            try:
+                val = json.loads(val)
+            except ValueError:
+                pass
+        attrs[key] = val
+    return attrs
+
+
+def _table_text(path):
+    """The text of a table file (UTF-8)."""
+    if not path.is_file():
+        raise ProfilesError(f"{path}: no such file")
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ProfilesError(f"{path}: not UTF-8 text (byte {exc.start}); allowed: a CSV or whitespace table "
+                            "with a header line") from None
+
+
+def _table_rows(path, text):
+    """(header, rows of cell strings, attributes of ``# suspflow-attrs:`` lines) of a table's text."""
+    table_attrs = {}
+    for ln in text.splitlines():
+        if ln.startswith(ATTRS_COMMENT):
+            table_attrs.update(_table_attrs(path, ln[len(ATTRS_COMMENT):]))
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(lines) < 2:
+        raise ProfilesError(f"{path}: needs a header line and at least one data row")
+    sep = "," if "," in lines[0] else None
+    header = [h.strip() for h in lines[0].split(sep)]
+    allowed = ["species", "y", "gamma", *FIELDS, *EXTRA_FIELDS, *TABLE_ATTRS]
+    for h in header:
+        if h not in allowed:
+            raise ProfilesError(f"{path}: unknown column {h!r}; allowed: {', '.join(allowed)}")
+    if len(set(header)) != len(header):
+        raise ProfilesError(f"{path}: duplicate column names in header")
+    for req in ("y", "gamma"):
+        if req not in header:
+            raise ProfilesError(f"{path}: missing column {req!r} (a table needs y and gamma)")
+    if not any(h in FIELDS or h in EXTRA_FIELDS for h in header):
+        raise ProfilesError(f"{path}: no field column (only {', '.join(header)}); allowed: y, gamma and at least "
+                            f"one of {', '.join(FIELDS)}")
+    rows = []
+    for i, ln in enumerate(lines[1:], start=2):
+        parts = [p.strip() for p in ln.split(sep)]
+        if len(parts) != len(header):
+            raise ProfilesError(f"{path}: data row {i} has {len(parts)} values, header has {len(header)}")
+        rows.append(parts)
+    return header, rows, table_attrs
+
+
+def _rows_by_species(path, header, rows, species):
+    """The numeric columns and, per species, its rows as (values, which cells were empty)."""
+    sp_col = header.index("species") if "species" in header else None
+    num_cols = [h for h in header if h != "species"]
+    by_species = {}
+    for i, parts in enumerate(rows, start=2):
+        sp = parts[sp_col] if sp_col is not None else species
+        if sp not in SPECIES:
+            raise ProfilesError(f"{path}: row {i}: unknown species {sp!r}; allowed: {', '.join(SPECIES)}")
+        raw = [parts[header.index(h)] for h in num_cols]
+        try:
+            vals = [float(v) if v != "" else 0.0 for v in raw]
+        except ValueError:
+            raise ProfilesError(f"{path}: row {i}: non-numeric value") from None
+        if raw[num_cols.index("y")] == "" or raw[num_cols.index("gamma")] == "":
+            raise ProfilesError(f"{path}: row {i}: empty y or gamma")
+        by_species.setdefault(sp, []).append((vals, [v == "" for v in raw]))
+    return num_cols, by_species
+
+
+def _species_grid(path, sp, arr, num_cols):
+    """(y values, gamma values, flat grid index of each row) of one species' rows, checked to be a tensor grid."""
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ProfilesError(f"{path}: NaN or inf in column {num_cols[bad[1]]!r} (species {sp})")
+    yc, gc = arr[:, num_cols.index("y")], arr[:, num_cols.index("gamma")]
+    if yc.min() < 0 or yc.max() > Y_MAX:
+        raise ProfilesError(f"{path}: y from {yc.min():.6g} to {yc.max():.6g} (species {sp}) leaves every "
+                            f"channel; allowed: y in [0, H_y] (lower wall at y = 0, H_y <= {Y_MAX:g})")
+    if gc.min() < 0:
+        raise ProfilesError(f"{path}: gamma = {gc.min():.6g} (species {sp}); allowed: accumulated strains "
+                            "gamma >= 0")
+    ys, yi = np.unique(yc, return_inverse=True)
+    gs, gi = np.unique(gc, return_inverse=True)
+    if ys.size < 2 or gs.size < 2:
+        raise ProfilesError(f"{path}: needs at least 2 distinct y and 2 distinct gamma values")
+    flat = yi * gs.size + gi
+    if np.unique(flat).size != flat.size:
+        raise ProfilesError(f"{path}: duplicate (y, gamma) points (species {sp})")
+    if flat.size != ys.size * gs.size:
+        raise ProfilesError(
+            f"{path}: not a tensor grid: {flat.size} rows for {ys.size} y x {gs.size} gamma values (species {sp})")
+    return ys, gs, flat
+
+
+def _species_fields(path, sp, arr, empty, num_cols, grid, columns):
+    """The fields of one species on its grid (ys, gs, flat); attribute columns go to ``columns``."""
+    ys, gs, flat = grid
+    gc = arr[:, num_cols.index("gamma")]
+    fields = {}
+    for c, name in enumerate(num_cols):
+        if name in TABLE_ATTRS:
+            if empty[:, c].any():
+                raise ProfilesError(f"{path}: column {name!r} has empty cells (species {sp}); allowed: a "
+                                    "value in every row")
+            g_old, v_old = columns.get(name, (np.empty(0), np.empty(0)))
+            columns[name] = (np.concatenate([g_old, gc]), np.concatenate([v_old, arr[:, c]]))
+            continue
+        if name in ("y", "gamma") or empty[:, c].all():
+            continue  # a column left empty for a whole species: that field is absent there
+        if empty[:, c].any():
+            raise ProfilesError(f"{path}: column {name!r} has empty cells (species {sp})")
+        out = np.empty(ys.size * gs.size)
+        out[flat] = arr[:, c]
+        fields[name] = out.reshape(ys.size, gs.size)
+    return fields
 
 
 def _attr_spec(doc, **bounds):
