@@ -185,35 +185,11 @@ def flux_from_phi(y, gamma, phi, *, H_y, bulk_velocity, anchor="auto", symmetric
     selection: "gcv" (default), "reml", "discrepancy" or a number (a fixed lam). prior: None or (phi_model,
     flux_model) arrays on the same grid (the model-regularised route).
     """
-    y = np.asarray(y, dtype=float)
-    gamma = np.asarray(gamma, dtype=float)
-    phi = np.asarray(phi, dtype=float)
-    if phi.shape != (y.size, gamma.size):
-        raise FluxError(f"phi has shape {phi.shape}, the grid needs {(y.size, gamma.size)}")
-    if not np.all(np.isfinite(phi)):
-        raise FluxError("phi has NaN or inf values")
-    if gamma.size < 4:
-        raise FluxError(f"flux from volume fraction needs at least 4 strains, got {gamma.size}")
-    if y.size < 4:
-        raise FluxError(f"flux from volume fraction needs at least 4 points in y, got {y.size}")
-    if smoother not in SMOOTHERS:
-        raise FluxError(f"smoother {smoother!r}; allowed: {', '.join(SMOOTHERS)} (and 'gnn' through inverse.phi_fit)")
-    if not (isinstance(selection, (int, float)) and not isinstance(selection, bool)) and selection not in CRITERIA:
-        raise FluxError(f"selection {selection!r}; allowed: {', '.join(CRITERIA)} or a number (fixed lam)")
-    U = np.broadcast_to(np.asarray(bulk_velocity, dtype=float), gamma.shape)
-    if not (np.all(np.isfinite(U)) and np.all(U > 0)):
-        raise FluxError("bulk velocity U_z must be positive and finite at every strain")
+    y, gamma, phi, U = _checked_data(y, gamma, phi, bulk_velocity, smoother, selection)
     H = float(H_y)
     h = 0.5 * H
     anchor = resolve_anchor(y, H, anchor, symmetric, wall_reach)
-    Sym = mirror_operator(y, H) if symmetric else None
-    if symmetrize is None:
-        symmetrize = anchor == "symmetry" and Sym is not None
-    if symmetrize and Sym is None:
-        raise FluxError(f"symmetrize: the mirror image of data y in [{y[0]:.4g}, {y[-1]:.4g}] about y = {h:g} "
-                        "leaves the data; allowed: a window symmetric about the centreplane, or symmetrize = false")
-    if symmetrize and not symmetric:
-        raise FluxError("symmetrize needs a symmetric flow (symmetric = false was given)")
+    Sym, symmetrize = _mirror(y, H, anchor, symmetric, symmetrize)
     base_phi = base_flux = 0.0
     if prior is not None:
         base_phi, base_flux = (np.asarray(a, dtype=float) for a in prior)
@@ -245,24 +221,67 @@ def flux_from_phi(y, gamma, phi, *, H_y, bulk_velocity, anchor="auto", symmetric
             dM = W @ dphi
         else:
             model = noise if isinstance(noise, NoiseModel) else estimate_noise(y, gamma, phi - base_phi)
-            info["noise"] = model.describe()
-            info["noise_rms"] = model.rms
-            info["noise_correlation_length"] = model.correlation_length
-            M = W @ D
-            sm = PenalizedSpline(s, correlation_length=model.correlation_length, correlation_x=gamma)
-            # white-in-y noise of rms sigma gives M_i a standard deviation sigma |row i of W Sym|
             WS = W @ Sym if symmetrize else W
-            sig_rows = model.rms * np.sqrt(np.sum(WS**2, axis=1))
-            crit = selection if isinstance(selection, str) else "gcv"
-            lam = None if isinstance(selection, str) else float(selection)
-            fit = sm.fit(M.T, criterion=crit, lam=lam, noise=sig_rows)
-            dM = fit(s, 1).T * ds[None, :]
-            info.update(lam=fit.lam, dof=fit.dof, selection=fit.criterion)
-            phi_s = smooth_field(y, gamma, D, model, s, crit)
+            dM, phi_s = _smoothed_derivative(y, gamma, D, W, WS, (s, ds), model, selection, info)
     except SmoothingError as exc:
         raise FluxError(str(exc)) from None
     flux = (U / h)[None, :] * dM + base_flux
     return PhiFlux(flux, phi_s + base_phi, info)
+
+
+def _checked_data(y, gamma, phi, bulk_velocity, smoother, selection):
+    """(y, gamma, phi, U_z per strain) as float arrays, or FluxError naming what is wrong."""
+    y = np.asarray(y, dtype=float)
+    gamma = np.asarray(gamma, dtype=float)
+    phi = np.asarray(phi, dtype=float)
+    if phi.shape != (y.size, gamma.size):
+        raise FluxError(f"phi has shape {phi.shape}, the grid needs {(y.size, gamma.size)}")
+    if not np.all(np.isfinite(phi)):
+        raise FluxError("phi has NaN or inf values")
+    if gamma.size < 4:
+        raise FluxError(f"flux from volume fraction needs at least 4 strains, got {gamma.size}")
+    if y.size < 4:
+        raise FluxError(f"flux from volume fraction needs at least 4 points in y, got {y.size}")
+    if smoother not in SMOOTHERS:
+        raise FluxError(f"smoother {smoother!r}; allowed: {', '.join(SMOOTHERS)} (and 'gnn' through inverse.phi_fit)")
+    if not (isinstance(selection, (int, float)) and not isinstance(selection, bool)) and selection not in CRITERIA:
+        raise FluxError(f"selection {selection!r}; allowed: {', '.join(CRITERIA)} or a number (fixed lam)")
+    U = np.broadcast_to(np.asarray(bulk_velocity, dtype=float), gamma.shape)
+    if not (np.all(np.isfinite(U)) and np.all(U > 0)):
+        raise FluxError("bulk velocity U_z must be positive and finite at every strain")
+    return y, gamma, phi, U
+
+
+def _mirror(y, H, anchor, symmetric, symmetrize):
+    """(mirror operator or None, whether to symmetrize the data) for data on y in a channel of height H."""
+    Sym = mirror_operator(y, H) if symmetric else None
+    if symmetrize is None:
+        symmetrize = anchor == "symmetry" and Sym is not None
+    if symmetrize and Sym is None:
+        raise FluxError(f"symmetrize: the mirror image of data y in [{y[0]:.4g}, {y[-1]:.4g}] about y = {0.5 * H:g} "
+                        "leaves the data; allowed: a window symmetric about the centreplane, or symmetrize = false")
+    if symmetrize and not symmetric:
+        raise FluxError("symmetrize needs a symmetric flow (symmetric = false was given)")
+    return Sym, symmetrize
+
+
+def _smoothed_derivative(y, gamma, D, W, WS, strain, model, selection, info):
+    """(dM/dgamma, smoothed phi) of the ``fe`` smoother: M = W D smoothed along s = strain[0] by a
+    penalised spline weighted by the noise of each row; records the noise and the fit in ``info``."""
+    s, ds = strain
+    info["noise"] = model.describe()
+    info["noise_rms"] = model.rms
+    info["noise_correlation_length"] = model.correlation_length
+    M = W @ D
+    sm = PenalizedSpline(s, correlation_length=model.correlation_length, correlation_x=gamma)
+    # white-in-y noise of rms sigma gives M_i a standard deviation sigma |row i of W Sym|
+    sig_rows = model.rms * np.sqrt(np.sum(WS**2, axis=1))
+    crit = selection if isinstance(selection, str) else "gcv"
+    lam = None if isinstance(selection, str) else float(selection)
+    fit = sm.fit(M.T, criterion=crit, lam=lam, noise=sig_rows)
+    dM = fit(s, 1).T * ds[None, :]
+    info.update(lam=fit.lam, dof=fit.dof, selection=fit.criterion)
+    return dM, smooth_field(y, gamma, D, model, s, crit)
 
 
 def smooth_field(y, gamma, values, noise, s=None, criterion="gcv"):
