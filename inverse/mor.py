@@ -343,24 +343,41 @@ def _checked_state(path, state):
     range, and the saved tensors' shapes against what the settings and species build) before any network is made."""
     from continuum.profiles import SPECIES
 
-    def bad(key, value, allowed):
-        text = repr(value)
-        text = text if len(text) <= 60 else text[:57] + "..."
-        raise MORError(f"{path}: model {key} = {text}; allowed: {allowed}")
-
     for key in ("settings", "species", "sigma_w", "scaling", "state"):
         if key not in state:
             raise MORError(f"{path}: model file has no {key!r} entry; allowed: a model file as suspflow learn writes "
                            "it (format, version, settings, species, sigma_w, scaling, state)")
-    st = state["settings"]
+    settings = _checked_settings(path, state["settings"])
+    species = state["species"]
+    if (not isinstance(species, (list, tuple)) or not species or any(s not in SPECIES for s in species)
+            or len(set(species)) != len(species)):
+        _bad(path, "species", species, f"a list of distinct species from {', '.join(SPECIES)}")
+    species = tuple(species)
+    sigma_w = state["sigma_w"]
+    if isinstance(sigma_w, bool) or not isinstance(sigma_w, (int, float)) or not math.isfinite(sigma_w) \
+            or sigma_w <= 0:
+        _bad(path, "sigma_w", sigma_w, "a finite number > 0 (the wall shear stress of the training data)")
+    scaling = _checked_scaling(path, state["scaling"], len(species), n_inputs(settings, len(species)))
+    tensors = _checked_tensors(path, state["state"], settings, species)
+    return settings, species, float(sigma_w), scaling, tensors
+
+
+def _bad(path, key, value, allowed):
+    text = repr(value)
+    text = text if len(text) <= 60 else text[:57] + "..."
+    raise MORError(f"{path}: model {key} = {text}; allowed: {allowed}")
+
+
+def _checked_settings(path, st):
+    """The MORSettings of a model file's ``settings`` entry (validated)."""
     if not isinstance(st, dict):
-        bad("settings", st, "a dict of the [learn] settings")
+        _bad(path, "settings", st, "a dict of the [learn] settings")
     known = {f.name for f in fields(MORSettings)}
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in st.items() if k in known}
     if "inputs" not in st:
         kw["inputs"] = ("u",)  # models saved before the inputs setting took u_z only
     try:
-        settings = MORSettings(**kw).validate()
+        return MORSettings(**kw).validate()
     except MORError as exc:
         msg = str(exc)
         raise MORError(f"{path}: model settings.{msg[len('mor: '):] if msg.startswith('mor: ') else msg}") from None
@@ -368,22 +385,12 @@ def _checked_state(path, state):
         raise MORError(f"{path}: model settings are malformed ({str(exc).splitlines()[0]}); allowed: the [learn] "
                        "settings as suspflow learn writes them") from None
 
-    species = state["species"]
-    if (not isinstance(species, (list, tuple)) or not species or any(s not in SPECIES for s in species)
-            or len(set(species)) != len(species)):
-        bad("species", species, f"a list of distinct species from {', '.join(SPECIES)}")
-    species = tuple(species)
-    ns, n_in = len(species), n_inputs(settings, len(species))
 
-    sigma_w = state["sigma_w"]
-    if isinstance(sigma_w, bool) or not isinstance(sigma_w, (int, float)) or not math.isfinite(sigma_w) \
-            or sigma_w <= 0:
-        bad("sigma_w", sigma_w, "a finite number > 0 (the wall shear stress of the training data)")
-
-    sc = state["scaling"]
+def _checked_scaling(path, sc, ns, n_in):
+    """The Scaling of a model file's ``scaling`` entry: n_in input channels, ns species."""
     names = [f.name for f in fields(Scaling)]
     if not isinstance(sc, dict) or set(sc) != set(names):
-        bad("scaling", sc if not isinstance(sc, dict) else sorted(sc), f"a dict of {', '.join(names)}")
+        _bad(path, "scaling", sc if not isinstance(sc, dict) else sorted(sc), f"a dict of {', '.join(names)}")
     for key, n, positive in (("u_mean", n_in, False), ("u_std", n_in, True), ("s_mean", ns, False),
                              ("s_std", ns, True)):
         v = sc[key]
@@ -392,22 +399,25 @@ def _checked_state(path, state):
             for x in v)
         if not ok:
             what = "input channel: settings.inputs per species" if key.startswith("u") else "species"
-            bad(f"scaling.{key}", v, f"a list of {n} finite numbers{' > 0' if positive else ''} (one per {what})")
+            _bad(path, f"scaling.{key}", v,
+                 f"a list of {n} finite numbers{' > 0' if positive else ''} (one per {what})")
     for key in ("t_min", "t_max"):
         v = sc[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            bad(f"scaling.{key}", v, "a finite number")
+            _bad(path, f"scaling.{key}", v, "a finite number")
     if not sc["t_max"] > sc["t_min"]:
-        bad("scaling.t_max", sc["t_max"], f"a number > scaling.t_min = {sc['t_min']!r}")
-    scaling = Scaling(**{k: (list(sc[k]) if isinstance(sc[k], tuple) else sc[k]) for k in names})
+        _bad(path, "scaling.t_max", sc["t_max"], f"a number > scaling.t_min = {sc['t_min']!r}")
+    return Scaling(**{k: (list(sc[k]) if isinstance(sc[k], tuple) else sc[k]) for k in names})
 
-    tensors = state["state"]
+
+def _checked_tensors(path, tensors, settings, species):
+    """A model file's weight tensors, their names and shapes those that ``settings`` and ``species`` build."""
     if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
-        bad("state", type(tensors).__name__, "a dict of the operator's weight tensors")
+        _bad(path, "state", type(tensors).__name__, "a dict of the operator's weight tensors")
     with torch.device("meta"):  # the shapes the settings and species build, without allocating them
-        want = {k: tuple(v.shape) for k, v in MOROperator(ns, settings.n_y, settings.width, settings.depth,
+        want = {k: tuple(v.shape) for k, v in MOROperator(len(species), settings.n_y, settings.width, settings.depth,
                                                             settings.residual, DTYPES[settings.dtype],
-                                                            n_in=n_in).state_dict().items()}
+                                                            n_in=n_inputs(settings, len(species))).state_dict().items()}
     have = {k: tuple(v.shape) for k, v in tensors.items()}
     described = (f"settings width = {settings.width}, depth = {settings.depth}, residual = {settings.residual}, "
                  f"n_y = {settings.n_y}, inputs = {list(settings.inputs)} and species = {list(species)}")
@@ -424,7 +434,7 @@ def _checked_state(path, state):
         t = tensors[k]
         if not t.is_floating_point() or not bool(torch.isfinite(t).all()):
             raise MORError(f"{path}: model state {k} is not finite floating point ({t.dtype}); allowed: finite weights")
-    return settings, species, float(sigma_w), scaling, tensors
+    return tensors
 
 
 def rmse(a, b, sigma_w):
