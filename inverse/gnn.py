@@ -31,7 +31,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -422,15 +422,71 @@ class GNNResult:
 
 
 # --------------------------------------------------------------------------- the solver
-def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, widths=None,
-                            epochs=DEFAULT_EPOCHS, lr=DEFAULT_LR, lr_final=0.1, lsq_output=True,
-                            first_layer_std=DEFAULT_FIRST_LAYER_STD, output_solver=DEFAULT_OUTPUT_SOLVER,
-                            seed=0, init=None, progress=None, stop=None,
-                            species=("all",), kind="recovery", validation=None, exact=None):
+@dataclass(frozen=True)
+class Schedule:
+    """The training schedule of :func:`galerkin_neural_network`: how many bases, their widths
+    (``widths``, else width0 * 2^(i-1)), the Adam epochs per basis (an int or one per basis),
+    learning rate ``lr`` decayed to ``lr * lr_final``, the output layer by least squares
+    (``lsq_output``, with ``output_solver``), the first layer's initial standard deviation, the seed."""
+
+    n_bases: int = 7
+    width0: int = 20
+    widths: tuple | None = None
+    epochs: int | tuple = DEFAULT_EPOCHS
+    lr: float = DEFAULT_LR
+    lr_final: float = 0.1
+    lsq_output: bool = True
+    first_layer_std: float = DEFAULT_FIRST_LAYER_STD
+    output_solver: str = DEFAULT_OUTPUT_SOLVER
+    seed: int = 0
+
+    def per_basis(self):
+        """(widths, epochs), one per basis, or ValueError naming what does not fit."""
+        if self.output_solver not in OUTPUT_SOLVERS:
+            raise ValueError(f"output_solver {self.output_solver!r}: choose one of {', '.join(OUTPUT_SOLVERS)}")
+        n_bases = self.n_bases
+        widths = list(self.widths) if self.widths is not None else [self.width0 * 2 ** i for i in range(n_bases)]
+        if len(widths) != n_bases:
+            raise ValueError(f"{len(widths)} widths given for {n_bases} bases")
+        epochs = [int(self.epochs)] * n_bases if np.ndim(self.epochs) == 0 else [int(e) for e in self.epochs]
+        if len(epochs) != n_bases:
+            raise ValueError(f"{len(epochs)} epoch budgets given for {n_bases} bases")
+        return widths, epochs
+
+
+class _Errors:
+    """Energy errors of sums of traces on some forms, and relative L2 errors against ``exact`` on the
+    validation nodes (NaN where there is nothing to measure on)."""
+
+    def __init__(self, validation, exact, n_out):
+        self.vq = None if validation is None else validation.quadrature
+        self.exact = None
+        if exact is not None and self.vq is not None:
+            self.exact = np.asarray(exact(self.vq.y, self.vq.gamma), dtype=float).reshape(n_out, -1)
+        self.n_out = n_out
+
+    @staticmethod
+    def energy(ts, cs, fm):
+        if fm is None:
+            return float("nan")
+        cur = _sum_traces(ts, cs) if ts else None
+        return float(fm.energy_error(cur))
+
+    def rel_l2(self, res):
+        if self.exact is None:
+            return float("nan")
+        s = res.evaluate(self.vq.y, self.vq.gamma).reshape(self.n_out, -1)
+        w = self.vq.weights
+        return float(np.sqrt(np.sum(w * (s - self.exact) ** 2) / np.sum(w * self.exact ** 2)))
+
+
+def galerkin_neural_network(forms, window, n_out, schedule=None, *, init=None, progress=None, stop=None,
+                            species=("all",), kind="recovery", validation=None, exact=None, **fields):
     """Basis-by-basis GNN on any least-squares forms (RecoveryForms, L2Forms).
 
-    ``widths`` overrides width0 * 2^(i-1); ``epochs`` is an int or one per basis;
-    ``init`` a SplineField sigma_0 or None (sigma_0 = 0); ``validation`` optional forms on a
+    ``schedule``: a :class:`Schedule` (default: its defaults); keywords of its fields (n_bases,
+    width0, widths, epochs, lr, lr_final, lsq_output, first_layer_std, output_solver, seed) replace
+    its values. ``init`` a SplineField sigma_0 or None (sigma_0 = 0); ``validation`` optional forms on a
     finer quadrature on which the energy error of each sigma_i is also measured; ``exact``
     optional exact-solution callable (y, gamma) -> (ns, *shape) for relative L2 errors on the
     validation nodes. ``progress(info)`` is called after each basis with a dict.
@@ -439,14 +495,8 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
     ``output_solver``: "qr" (least squares on the weighted feature matrix, default) or
     "cholesky" (normal equations with a 1e-12 ridge) for the output layer with ``lsq_output``.
     """
-    if output_solver not in OUTPUT_SOLVERS:
-        raise ValueError(f"output_solver {output_solver!r}: choose one of {', '.join(OUTPUT_SOLVERS)}")
-    widths = list(widths) if widths is not None else [width0 * 2 ** i for i in range(n_bases)]
-    if len(widths) != n_bases:
-        raise ValueError(f"{len(widths)} widths given for {n_bases} bases")
-    epochs = [int(epochs)] * n_bases if np.ndim(epochs) == 0 else [int(e) for e in epochs]
-    if len(epochs) != n_bases:
-        raise ValueError(f"{len(epochs)} epoch budgets given for {n_bases} bases")
+    sched = replace(schedule or Schedule(), **fields)
+    widths, epochs = sched.per_basis()
     traces, vtraces, nets = [], [], []
     if init is not None:
         traces.append(function_trace(forms, init))
@@ -456,47 +506,24 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
                  None if forms.data.boundary is None else torch.zeros_like(forms.data.boundary))
     coeffs = galerkin_solve(forms, traces) if traces else torch.zeros(0, dtype=forms.dtype)
     current = _sum_traces(traces, coeffs) if traces else zero
-
-    def measure(ts, cs, fm):
-        if fm is None:
-            return float("nan")
-        cur = _sum_traces(ts, cs) if ts else None
-        return float(fm.energy_error(cur))
-
-    vq = None if validation is None else validation.quadrature
-    exact_v = None
-    if exact is not None and vq is not None:
-        exact_v = np.asarray(exact(vq.y, vq.gamma), dtype=float).reshape(n_out, -1)
-
-    def rel_l2(res):
-        if exact_v is None:
-            return float("nan")
-        s = res.evaluate(vq.y, vq.gamma).reshape(n_out, -1)
-        w = vq.weights
-        return float(np.sqrt(np.sum(w * (s - exact_v) ** 2) / np.sum(w * exact_v ** 2)))
-
+    check = _Errors(validation, exact, n_out)
     records = []
-    errors = [measure(traces, coeffs, forms)]
-    verrors = [measure(vtraces, coeffs, validation)]
+    errors = [check.energy(traces, coeffs, forms)]
+    verrors = [check.energy(vtraces, coeffs, validation)]
     t_start = time.perf_counter()
     stopped = None
     for i, width in enumerate(widths):
         t0 = time.perf_counter()
-        net, eta, hist = train_basis(forms, current, width, n_out, window, epochs=epochs[i], lr=lr,
-                                     lr_final=lr_final, lsq_output=lsq_output,
-                                     first_layer_std=first_layer_std, output_solver=output_solver,
-                                     seed=int(seed) * 1000 + i)
-        with torch.no_grad():
-            ft = feature_trace(forms, net, need_grad=False)
-            traces.append(forms.combine(net.coefficients(), ft))
-            if validation is not None:
-                vtraces.append(validation.combine(net.coefficients(),
-                                                  feature_trace(validation, net, need_grad=False)))
+        net, eta, hist = train_basis(forms, current, width, n_out, window, epochs=epochs[i], lr=sched.lr,
+                                     lr_final=sched.lr_final, lsq_output=sched.lsq_output,
+                                     first_layer_std=sched.first_layer_std, output_solver=sched.output_solver,
+                                     seed=int(sched.seed) * 1000 + i)
+        _append_basis(forms, validation, net, traces, vtraces)
         nets.append(net.cpu())
         coeffs = galerkin_solve(forms, traces)
         current = _sum_traces(traces, coeffs)
-        errors.append(measure(traces, coeffs, forms))
-        verrors.append(measure(vtraces, coeffs, validation))
+        errors.append(check.energy(traces, coeffs, forms))
+        verrors.append(check.energy(vtraces, coeffs, validation))
         seconds = time.perf_counter() - t0
         partial = GNNResult(nets, coeffs, species=species, window=window, init=init, kind=kind)
         rec = dict(basis=i + 1, width=int(width), epochs=epochs[i], estimate=eta,
@@ -504,24 +531,40 @@ def galerkin_neural_network(forms, window, n_out, *, n_bases=7, width0=20, width
                    error_before_validation=verrors[i], error_after_validation=verrors[i + 1],
                    ratio=eta / errors[i] if errors[i] > 0 else float("nan"),
                    rel_energy_error=errors[i + 1] / errors[0] if errors[0] > 0 else float("nan"),
-                   rel_l2=rel_l2(partial), seconds=seconds, history=hist)
+                   rel_l2=check.rel_l2(partial), seconds=seconds, history=hist)
         records.append(rec)
         if progress is not None:
-            progress(dict(rec, n_bases=n_bases))
+            progress(dict(rec, n_bases=sched.n_bases))
         if stop is not None and stop(rec):
             stopped = i + 1
             break
-    report = dict(bases=records, stopped=dict(
-        bases=len(records), of=n_bases, early=stopped is not None and stopped < n_bases,
-        rel_energy_error=records[-1]["rel_energy_error"] if records else float("nan")), settings=dict(
-        n_bases=n_bases, widths=widths, epochs=epochs, lr=lr, lr_final=lr_final,
-        lsq_output=lsq_output, first_layer_std=first_layer_std, output_solver=output_solver, seed=seed,
-        device=str(forms.device), quadrature=list(forms.quadrature.shape or ()),
-        validation=list(vq.shape or ()) if vq is not None else None),
-        errors_validation=verrors, seconds=time.perf_counter() - t_start)
+    report = _report(sched, widths, epochs, forms, check.vq, records, stopped)
+    report.update(errors_validation=verrors, seconds=time.perf_counter() - t_start)
     return GNNResult(nets, coeffs, species=species, window=window, init=init,
                      estimates=[r["estimate"] for r in records], errors=errors, report=report,
                      kind=kind)
+
+
+def _append_basis(forms, validation, net, traces, vtraces):
+    """Append the trace of a trained basis ``net`` on the forms (and on the validation forms)."""
+    with torch.no_grad():
+        ft = feature_trace(forms, net, need_grad=False)
+        traces.append(forms.combine(net.coefficients(), ft))
+        if validation is not None:
+            vtraces.append(validation.combine(net.coefficients(),
+                                              feature_trace(validation, net, need_grad=False)))
+
+
+def _report(sched, widths, epochs, forms, vq, records, stopped):
+    """The report of a training: the per-basis records, where it stopped, the settings."""
+    n_bases = sched.n_bases
+    return dict(bases=records, stopped=dict(
+        bases=len(records), of=n_bases, early=stopped is not None and stopped < n_bases,
+        rel_energy_error=records[-1]["rel_energy_error"] if records else float("nan")), settings=dict(
+        n_bases=n_bases, widths=widths, epochs=epochs, lr=sched.lr, lr_final=sched.lr_final,
+        lsq_output=sched.lsq_output, first_layer_std=sched.first_layer_std, output_solver=sched.output_solver,
+        seed=sched.seed, device=str(forms.device), quadrature=list(forms.quadrature.shape or ()),
+        validation=list(vq.shape or ()) if vq is not None else None))
 
 
 def _device(device):
@@ -565,11 +608,11 @@ def recover_gnn(problem, n_bases=_GNN.n_bases, width0=_GNN.width0, quadrature=_G
         vforms = RecoveryForms(problem, tensor_gauss_legendre(window, parse_shape(validation)), dev)
     spline = _as_spline(init, window, ns)
     exact = getattr(problem, "exact", None)
+    schedule = Schedule(n_bases=n_bases, width0=width0, widths=widths, epochs=epochs, lr=lr, lr_final=lr_final,
+                        lsq_output=lsq_output, first_layer_std=first_layer_std, output_solver=output_solver,
+                        seed=seed)
     return galerkin_neural_network(
-        forms, window, ns, n_bases=n_bases, width0=width0, widths=widths, epochs=epochs, lr=lr,
-        lr_final=lr_final, lsq_output=lsq_output, first_layer_std=first_layer_std,
-        output_solver=output_solver, seed=seed,
-        init=spline, progress=progress, species=problem.species, kind="recovery",
+        forms, window, ns, schedule, init=spline, progress=progress, species=problem.species, kind="recovery",
         validation=vforms, exact=exact if callable(exact) else None, stop=relative_energy_stop(tol))
 
 
