@@ -30,6 +30,7 @@ import numpy as np
 
 from .files import atomic_path, atomic_write_text
 from .h5format import FILE_OPTIONS, as_str, damage, dataset_options, text
+from .memory import machine_memory, profiles_bytes
 from .settings import SYSTEM, allowed as allowed_words, metadata, system_metadata, value_ok
 
 FORMAT = "suspflow-profiles"
@@ -418,7 +419,7 @@ def _field_datasets(path, f, grid_shape):
 
 def _check_memory(path, grid_shape, n_fields):
     """ProfilesError when the grid's fields (float64 in memory) would not fit in this machine's memory."""
-    need = 8 * (sum(grid_shape) + n_fields * grid_shape[0] * grid_shape[1])
+    need = profiles_bytes(grid_shape[0], grid_shape[1], n_fields)
     have = machine_memory()
     if need > have:
         raise ProfilesError(f"{path}: grid {grid_shape[0]} y x {grid_shape[1]} gamma with {n_fields} "
@@ -637,20 +638,6 @@ def check_field_ranges(prof):
             if name.endswith("_stderr") and arr.size and float(arr.min()) < 0:
                 raise ProfilesError(f"field {sp}/{name} has negative values (min {float(arr.min()):.4g}); "
                                     "allowed: a standard error >= 0")
-
-
-def machine_memory():
-    """Physical memory of this machine in bytes (or of its cgroup, when that is smaller)."""
-    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    for name in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
-        try:
-            with open(name) as fh:
-                v = fh.read().strip()
-        except OSError:
-            continue
-        if v.isdigit():
-            total = min(total, int(v))
-    return total
 
 
 def _plain_attr(value):

@@ -3,17 +3,7 @@ with a one-line error naming the estimate (instead of allocating until the machi
 
 from __future__ import annotations
 
-from continuum.profiles import machine_memory  # noqa: F401  (one copy, in the engine that reads data files)
-
-
-def memory_problem(need, what, allowed):
-    """The one-line reason when ``need`` bytes (``what``: how they come about) exceed this machine's
-    memory, naming what is ``allowed``; None when they fit."""
-    have = machine_memory()
-    if need > have:
-        return (f"would need about {need / 2**30:.3g} GiB ({what}), more than this machine's "
-                f"{have / 2**30:.3g} GiB; allowed: {allowed}")
-    return None
+from continuum.memory import machine_memory, memory_problem  # noqa: F401  (one copy, continuum.memory)
 
 
 def check_memory(scene, section, need, what, allowed):

@@ -46,17 +46,16 @@ def settings_from(opts):
 def memory_estimate(opts):
     """(bytes, what) training a MOR-Physics operator with these [learn] options needs at least: the
     two pointwise networks h and g (depth hidden width x width layers each) as weights, gradients and
-    the two Adam moments, and the activations of a batch (kept for the backward pass)."""
+    the two Adam moments, and the activations of a batch (inverse.memory.mor_bytes)."""
+    from inverse.memory import mor_bytes
+
     d = MORSettings()
     width = int(opts.get("width") or d.width)
     depth = int(opts.get("depth") if opts.get("depth") is not None else d.depth)
     n_y = int(opts.get("n_y") or d.n_y)
     batch = int(opts.get("batch") if opts.get("batch") is not None else d.batch) or 1
-    item = 8 if (opts.get("dtype") or d.dtype) == "float64" else 4
-    params = 2 * ((depth + 2) * (width * width + width) + depth)
-    activations = 2 * depth * width * batch * n_y * 4
-    return (item * (4 * params + activations) + 200 * 2**20,
-            f"{params:.3g} weights (width {width}, depth {depth}, {opts.get('dtype') or d.dtype})")
+    need, params = mor_bytes(width, depth, n_y, batch, opts.get("dtype") or d.dtype)
+    return need, f"{params:.3g} weights (width {width}, depth {depth}, {opts.get('dtype') or d.dtype})"
 
 
 def check_learn_memory(opts, fail):

@@ -49,26 +49,11 @@ def config_from_scene(scene):
         **{k: (tuple(p[k]) if k == "effects" else p[k]) for k in RUN_FIELDS})
 
 
-#: Rough upper bounds of the memory per Stokes grid point (velocity, force and spectra, FFTW work
-#: arrays, the wall solver) and per particle (kernel weights of the spreading and neighbour lists).
-BYTES_PER_GRID_POINT = 512
-BYTES_PER_PARTICLE = 64 * 1024
-
-
 def memory_estimate(cfg):
-    """(bytes, particles, grid points) a run of ``cfg`` needs, from the box alone (before allocating)."""
-    import math
+    """(bytes, particles, grid points) a run of ``cfg`` needs, from the box alone (particles.memory)."""
+    from particles.memory import run_bytes
 
-    vol = cfg.L_x * cfg.H_y * cfg.L_z
-    unit = 4.0 / 3.0 * math.pi
-    if cfg.kind == "bidisperse":
-        lam, beta = cfg.lam, cfg.beta
-        n = cfg.phi_B * vol / unit * ((1 - beta) + beta / lam**3)
-    else:
-        n = cfg.phi_B * vol / unit
-    h = cfg.grid_spacing
-    n_grid = (cfg.L_x / h) * (cfg.H_y / h + 8) * (cfg.L_z / h)
-    return n_grid * BYTES_PER_GRID_POINT + n * BYTES_PER_PARTICLE, n, n_grid
+    return run_bytes(cfg)
 
 
 def validate(scene):

@@ -54,31 +54,21 @@ SCHEMA = {
 _D = RecoverySettings()
 _G = GNNSettings()
 
-#: Upper bounds of the memory of a recovery. FE: bytes per unknown (per species coupled) and per
-#: element (matrix, assembly temporaries, the solver's work arrays), fitted to the peak resident
-#: memory of `suspflow recover` (one species) at meshes 256^2 to 1024^2 (Q1: 2.2 kB per unknown and
-#: element together; Q2: 1.77 kB per unknown + 0.46 kB per element; linear in the mesh, the large
-#: systems use preconditioned CG) with a safety factor of 1.5, plus the interpreter and libraries.
-#: GNN bytes per (quadrature point x width of the widest basis) (two hidden layers, their gradients
-#: and the least-squares features).
-BYTES_FE_DOF = 2700
-BYTES_FE_ELEMENT = 700
-BYTES_BASE = 200 * 2**20
-BYTES_GNN = 32
-
-
 def memory_estimate(opts, ns=1):
-    """(bytes, what) a recovery with these [recover] options would need at least."""
+    """(bytes, what) a recovery with these [recover] options would need at least (continuum.memory,
+    inverse.memory)."""
+    from continuum.memory import fe_recovery_bytes
+    from inverse.memory import gnn_bytes
+
     method = opts.get("method", "fe")
     if method == "gnn":
         qy, qg = opts.get("quadrature") or _G.quadrature
-        w = int(opts.get("width0") or _G.width0) * 2 ** (int(opts.get("n_bases") or _G.n_bases) - 1)
         pts = qy * qg + VALIDATION_SHAPE[0] * VALIDATION_SHAPE[1]
-        return pts * w * BYTES_GNN * ns, f"{qy} x {qg} quadrature points, widest basis {w}"
+        need, w = gnn_bytes(pts, opts.get("width0") or _G.width0, opts.get("n_bases") or _G.n_bases, ns)
+        return need, f"{qy} x {qg} quadrature points, widest basis {w}"
     my, mg = opts.get("mesh") or _D.mesh
     k = int(opts.get("order") or _D.order)
-    dofs = ns * (k * my + 1) * (k * mg + 1)
-    need = BYTES_BASE + ns * (dofs * BYTES_FE_DOF + my * mg * BYTES_FE_ELEMENT)
+    need, dofs = fe_recovery_bytes((my, mg), k, ns)
     return need, f"{dofs:.3g} unknowns (Q{k} on {my} x {mg})"
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from continuum import closures
+from continuum.memory import sbm_bytes
 from continuum.sbm import SBMError, SBMNumerics, SBMParams, ChannelSBM, to_profiles
 
 from ..resources import check_memory
@@ -81,8 +82,7 @@ def validate(scene):
         raise scene.error("sbm", "plot_strains", s["plot_strains"], f"strains in [{lo:g}, {hi:g}] (the output strains)")
     n_out = (len(s["strains"]) if s["strains"] is not None else s["n_strains"])
     n_sp = 2 if scene.bidisperse else 1
-    # output fields (phi, flux, u_z, six stresses, pressure, shear rate, ...) per species, and the states
-    need = 8 * n_out * (16 * n_sp * s["ny_out"] + 2 * n_sp * (s["order"] * s["n_y"] + 1) * 2)
+    need = sbm_bytes(n_out, s["ny_out"], s["n_y"], s["order"], n_sp)
     check_memory(scene, "sbm", need, f"{n_out} strains x {s['ny_out']} points out, {s['n_y']} elements",
                  "fewer n_strains, ny_out or n_y")
     try:
