@@ -7,11 +7,15 @@
    inverse imports only continuum; particles imports only continuum's data layer
    (:data:`PARTICLES_MAY_IMPORT`); no engine imports the application layer (suspflow);
    continuum never imports torch or numba; particles imports torch only in its torch backend
-   modules (a module whose dotted name has a part starting with ``torch``), and ``import
-   particles`` loads none of them.
+   modules (a module whose dotted name has a part starting with ``torch``, e.g. ``torch_fcm``),
+   and ``import particles`` loads none of them.
 3. No function or method in the engines is longer than :data:`MAX_LINES` lines (``def`` line to
    its last line) unless its docstring says why: it contains :data:`LONG_MARKER` followed by
-   the reason.
+   the reason (three words at least).
+
+A failure lists exactly what breaks a rule, with the file and line of each import or function.
+The file lives in tests/architecture/, not in tests/ (tests/README.md: a test file in tests/ puts
+that folder on sys.path, where continuum/, inverse/ and particles/ would shadow the packages).
 """
 
 import ast
