@@ -26,7 +26,10 @@ the logs) after masking dates, wall times and the records' own paths, figures (.
 only (matplotlib metadata vary). It prints one line per file and a summary; exit 0 when every file
 is identical (or within the stated --rtol/--atol, printed with --reason), 1 otherwise, 2 on bad
 input. Run to run, the reduced runs are bitwise reproducible on one machine (FCM: planner
-"wisdom", the machine's FFTW plans, benchmarks/README.md), so no field carries a tolerance.
+"wisdom", the machine's FFTW plans, particles/planning.py), so no field carries a tolerance; the
+one file whose bytes vary is a run's FFTW wisdom (``fftw_wisdom.pkl``), compared as the set of its
+entries (:func:`compare_wisdom`: the run that measured a grid's plans lists them in another order
+than the later runs that import them).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import fnmatch
 import json
 import math
 import os
+import pickle
 import re
 import subprocess
 import sys
@@ -226,7 +230,8 @@ def record(out, scenes_glob, src, python, timeout, label=""):
     for name, (text, changes, mode) in reduced.items():
         (out / "_scenes" / f"{name}.toml").write_text(text)
     manifest = {"src": str(src), "out": str(out), "python": python, "env": THREADS, "suspflow": imported,
-                "label": label, "commit": _git_commit(src), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "label": label, "commit": _git_commit(src),
+                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "scenes": {}}
     for name in chosen:
         _, changes, mode = reduced[name]
@@ -421,7 +426,8 @@ def _attr_detail(na, nb, tol):
     if na[0] == nb[0] == "scalar" and na[1] == nb[1]:
         return compare_arrays(np.frombuffer(na[2], na[1]), np.frombuffer(nb[2], nb[1]), tol)
     if na[0] == nb[0] == "array" and len(na) == 4 and na[1] == nb[1]:
-        return compare_arrays(np.frombuffer(na[3], na[1]).reshape(na[2]), np.frombuffer(nb[3], nb[1]).reshape(nb[2]), tol)
+        va, vb = (np.frombuffer(n[3], n[1]).reshape(n[2]) for n in (na, nb))
+        return compare_arrays(va, vb, tol)
     if na[0] == nb[0] == "json":
         return "differs", _first_diff(na[1], nb[1])
     return "differs", _first_diff(str(na[-1]), str(nb[-1]))
@@ -508,6 +514,36 @@ def compare_torch(pa, pb, tol, roots_a, roots_b):
     return items
 
 
+class _DataUnpickler(pickle.Unpickler):
+    """Plain data only (FFTW wisdom is a tuple of bytes): a pickle naming a class is refused."""
+
+    def find_class(self, module, name):
+        raise pickle.UnpicklingError(f"names {module}.{name}")
+
+
+def compare_wisdom(pa, pb):
+    """FFTW wisdom (``fftw_wisdom.pkl``: one text per precision) as the set of its entries: FFTW exports
+    its hash table in insertion order, so the run that measured a grid's plans and a later one that
+    imported them from the machine file list the same entries in different orders."""
+    def entries(p):
+        with open(p, "rb") as fh:
+            obj = _DataUnpickler(fh).load()
+        if not (isinstance(obj, tuple) and all(isinstance(x, bytes) for x in obj)):
+            raise pickle.UnpicklingError("not a tuple of bytes")
+        return [sorted(x.decode("ascii", "replace").splitlines()) for x in obj]
+
+    try:
+        ea, eb = entries(pa), entries(pb)
+    except (pickle.UnpicklingError, EOFError, ValueError):
+        same = pa.read_bytes() == pb.read_bytes()
+        return [("", "identical" if same else "differs", "" if same else "bytes")]
+    if ea == eb:
+        order = "" if pa.read_bytes() == pb.read_bytes() else "same entries in another order"
+        return [("", "identical", order)]
+    n = sum(len(set(x) ^ set(y)) for x, y in zip(ea, eb)) + abs(len(ea) - len(eb))
+    return [("", "differs", f"{n} wisdom entries differ (other FFTW plans)")]
+
+
 TEXT = {".toml", ".json", ".csv", ".txt", ".dat", ".md", ".xdmf", ".xmf", ".stdout", ".stderr", ".log"}
 EXISTENCE_ONLY = {".png", ".pdf", ".svg", ".lock"}
 
@@ -516,7 +552,7 @@ def compare_file(pa, pb, tol, roots_a, roots_b):
     """(status, [(item, status, detail)]) of one file present in both records."""
     suffix = pa.suffix.lower()
     if suffix in EXISTENCE_ONLY:
-        return "identical", [("", "identical", "exists (contents not compared)")]
+        return "identical", [("", "identical", "exists; contents not compared")]
     if suffix in (".h5", ".hdf5", ".h5md"):
         items = compare_h5(pa, pb, tol, roots_a, roots_b)
     elif suffix in (".npy", ".npz"):
@@ -525,6 +561,8 @@ def compare_file(pa, pb, tol, roots_a, roots_b):
         items = compare_torch(pa, pb, tol, roots_a, roots_b)
     elif suffix in TEXT:
         items = compare_text(pa, pb, roots_a, roots_b)
+    elif suffix == ".pkl":
+        items = compare_wisdom(pa, pb)
     else:
         same = pa.read_bytes() == pb.read_bytes()
         items = [("", "identical" if same else "differs", "" if same else "bytes")]
@@ -574,11 +612,12 @@ def compare(base, new, tol, verbose=False):
         counts[status] += 1
         n_items = len(items)
         if status == "identical":
-            print(f"{rel}: identical" + (f" ({n_items} items)" if n_items > 1 else ""))
+            note = f" ({n_items} items)" if n_items > 1 else (f" ({items[0][2]})" if items[0][2] else "")
+            print(f"{rel}: identical{note}")
         else:
             print(f"{rel}: {status}")
         for item, st, detail in items:
-            if st != "identical" or verbose:
+            if st != "identical" or (verbose and n_items > 1):
                 print(f"    {item or '(file)'}: {st}" + (f": {detail}" if detail else ""))
     _compare_manifests(base, new, counts)
     total = sum(counts.values())

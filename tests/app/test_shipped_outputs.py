@@ -160,3 +160,20 @@ def test_bad_input_is_one_line(tmp_path, capsys):
         so.main(["compare", str(tmp_path), str(tmp_path), "--rtol", "-1"])
     assert exc.value.code == 2
     assert capsys.readouterr().err == "shipped_outputs: error: argument --rtol: '-1'; allowed: a finite number >= 0\n"
+
+
+def test_fftw_wisdom_is_compared_as_a_set_of_entries(tmp_path, capsys):
+    """A run that measured its plans and one that imported them export the same wisdom in another order."""
+    import pickle
+
+    a, b = _record(tmp_path / "base"), _record(tmp_path / "new")
+    lines = ["(fftw-3.3.5 fftw_wisdom #x1 #x2 #x3 #x4", "  (fftw_codelet_r2cb_4 2 #x10bdd #x10bdd #x0 #xc1)",
+             "  (fftw_dft_nop_register 0 #x10bdd #x10bdd #x0 #xd6)", ")"]
+    wisdom = lambda ls: pickle.dumps(("\n".join(ls).encode(), b"", b""))  # noqa: E731
+    (a / "sbm_case" / "fftw_wisdom.pkl").write_bytes(wisdom(lines))
+    (b / "sbm_case" / "fftw_wisdom.pkl").write_bytes(wisdom([lines[0], lines[2], lines[1], lines[3]]))
+    code, out, _ = _compare(capsys, a, b)
+    assert code == 0 and "sbm_case/fftw_wisdom.pkl: identical (same entries in another order)" in out
+    (b / "sbm_case" / "fftw_wisdom.pkl").write_bytes(wisdom([lines[0], lines[1], "  (fftw_other 0 #x1)", lines[3]]))
+    code, out, _ = _compare(capsys, a, b)
+    assert code == 1 and "    (file): differs: 2 wisdom entries differ (other FFTW plans)" in out
