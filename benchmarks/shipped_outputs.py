@@ -2,7 +2,7 @@
 scenes are unchanged, bitwise where the arithmetic is unchanged").
 
     python benchmarks/shipped_outputs.py record --out DIR [--scenes GLOB] [--src TREE]
-    python benchmarks/shipped_outputs.py compare BASE NEW [--rtol R --atol A --reason TEXT]
+    python benchmarks/shipped_outputs.py compare BASE NEW [--scenes GLOB] [--rtol R --atol A --reason TEXT]
 
 ``record`` copies every scene of ``TREE/cases`` (default: this checkout) into ``DIR/_scenes`` in a
 reduced form and runs the matching ones, one at a time, through ``suspflow run SCENE -o
@@ -583,18 +583,27 @@ def _roots(record_dir):
     return [r for r in dict.fromkeys(roots) if r]
 
 
-def _files(record_dir):
-    return sorted(str(p.relative_to(record_dir)) for p in record_dir.rglob("*")
-                  if p.is_file() and p.name != "manifest.json")
+def _scene_of(rel):
+    """The scene a record's file belongs to (DIR/<scene>/..., _logs/<scene>.*, _scenes/<scene>.toml)."""
+    parts = Path(rel).parts
+    return parts[1].split(".")[0] if parts[0] in ("_logs", "_scenes") and len(parts) > 1 else parts[0]
 
 
-def compare(base, new, tol, verbose=False):
+def _files(record_dir, scenes="*"):
+    return sorted(rel for rel in (str(p.relative_to(record_dir)) for p in record_dir.rglob("*")
+                                  if p.is_file() and p.name != "manifest.json")
+                  if fnmatch.fnmatch(_scene_of(rel), scenes))
+
+
+def compare(base, new, tol, verbose=False, scenes="*"):
     base, new = Path(base), Path(new)
     for label, p in (("BASE", base), ("NEW", new)):
         if not p.is_dir():
             raise Bad(f"{label} {p}: not a folder; allowed: a folder written by `shipped_outputs.py record`")
     roots_a, roots_b = _roots(base), _roots(new)
-    fa, fb = _files(base), _files(new)
+    fa, fb = _files(base, scenes), _files(new, scenes)
+    if not fa and not fb:
+        raise Bad(f"--scenes {scenes!r} matches no file of {base} or {new}; allowed: a glob of recorded scene names")
     counts = {"identical": 0, "within": 0, "differs": 0, "missing": 0, "extra": 0}
     for rel in sorted(set(fa) | set(fb)):
         if rel not in fb:
@@ -619,7 +628,7 @@ def compare(base, new, tol, verbose=False):
         for item, st, detail in items:
             if st != "identical" or (verbose and n_items > 1):
                 print(f"    {item or '(file)'}: {st}" + (f": {detail}" if detail else ""))
-    _compare_manifests(base, new, counts)
+    _compare_manifests(base, new, counts, scenes)
     total = sum(counts.values())
     note = f" (tolerance rtol {tol.rtol:g}, atol {tol.atol:g}: {tol.reason})" if not tol.bitwise else ""
     ok = counts["differs"] == counts["missing"] == counts["extra"] == 0
@@ -628,7 +637,7 @@ def compare(base, new, tol, verbose=False):
     return 0 if ok else 1
 
 
-def _compare_manifests(base, new, counts):
+def _compare_manifests(base, new, counts, scenes="*"):
     ma, mb = (base / "manifest.json", new / "manifest.json")
     if not (ma.is_file() and mb.is_file()):
         if ma.is_file() != mb.is_file():
@@ -641,8 +650,8 @@ def _compare_manifests(base, new, counts):
         print(f"manifest.json: differs: unreadable ({exc})")
         counts["differs"] += 1
         return
-    pick = {n: {k: e.get(k) for k in MANIFEST_SCENE_KEYS} for n, e in sa.items()}
-    pick_b = {n: {k: e.get(k) for k in MANIFEST_SCENE_KEYS} for n, e in sb.items()}
+    pick, pick_b = ({n: {k: e.get(k) for k in MANIFEST_SCENE_KEYS} for n, e in m.items() if fnmatch.fnmatch(n, scenes)}
+                    for m in (sa, sb))
     if pick == pick_b:
         print("manifest.json: identical (scenes, reductions, exit codes)")
         counts["identical"] += 1
@@ -695,6 +704,7 @@ def build_parser():
     c.add_argument("--rtol", type=_nonneg, default=0.0, help="accepted relative difference (default 0: bitwise)")
     c.add_argument("--atol", type=_nonneg, default=0.0, help="accepted absolute difference (default 0)")
     c.add_argument("--reason", default="", help="why the tolerance is right (required with --rtol/--atol)")
+    c.add_argument("--scenes", default="*", help="glob of the scene names compared (default all)")
     c.add_argument("-v", "--verbose", action="store_true", help="list identical items too")
     return p
 
@@ -706,7 +716,8 @@ def main(argv=None):
             return record(args.out, args.scenes, args.src, args.python, args.timeout, args.label)
         if (args.rtol or args.atol) and not args.reason.strip():
             raise Bad("--rtol/--atol need --reason; allowed: a sentence saying why the arithmetic changed")
-        return compare(args.base, args.new, Tolerance(args.rtol, args.atol, args.reason), args.verbose)
+        return compare(args.base, args.new, Tolerance(args.rtol, args.atol, args.reason), args.verbose,
+                       args.scenes)
     except Bad as exc:
         print(f"shipped_outputs: error: {exc}", file=sys.stderr)
         return 2

@@ -177,3 +177,14 @@ def test_fftw_wisdom_is_compared_as_a_set_of_entries(tmp_path, capsys):
     (b / "sbm_case" / "fftw_wisdom.pkl").write_bytes(wisdom([lines[0], lines[1], "  (fftw_other 0 #x1)", lines[3]]))
     code, out, _ = _compare(capsys, a, b)
     assert code == 1 and "    (file): differs: 2 wisdom entries differ (other FFTW plans)" in out
+
+
+def test_compare_one_scene_of_a_record(tmp_path, capsys):
+    a, b = _record(tmp_path / "base"), _record(tmp_path / "new")
+    (b / "other_case").mkdir()
+    (b / "other_case" / "x.txt").write_text("1\n")
+    code, out, _ = _compare(capsys, a, b, "--scenes", "sbm_*")
+    assert code == 0 and "other_case" not in out
+    assert out.strip().splitlines()[-1].startswith("SAME: 4 files, 4 identical")
+    code, out, err = _compare(capsys, a, b, "--scenes", "none_*")
+    assert code == 2 and err.startswith("shipped_outputs: error: --scenes 'none_*' matches no file of")
