@@ -1,0 +1,72 @@
+"""One module per subcommand (issue 31): suspflow.commands finds them, a new one is one new file."""
+
+import subprocess
+import sys
+
+from app_cli import ROOT
+
+NEW = '''
+NAME = "hello"
+RANK = 25
+HELP = "say hello"
+DESCRIPTION = "Say hello to a name, a command that exists only in this test's folder of commands."
+
+
+def add_arguments(s):
+    s.add_argument("who")
+    s.add_argument("-q", "--quiet", action="store_true")
+
+
+def run(args):
+    if args.who == "nobody":
+        from suspflow.commands._common import UsageError
+
+        raise UsageError("hello nobody: allowed: a name")
+    print(f"hello {args.who}")
+    return 0
+'''
+
+RUN = """
+import sys
+import suspflow.commands as c
+c.__path__.append(sys.argv[1])
+from suspflow.cli import COMMANDS, main
+print(",".join(COMMANDS))
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_every_module_is_a_command_in_the_help_order():
+    from suspflow import cli
+    from suspflow.commands import registered
+
+    assert cli.COMMANDS == ("run", "check", "forward", "simulate", "ensemble", "recover", "flux", "calibrate",
+                            "learn", "predict", "import", "export", "plot")
+    for name, mod in registered().items():
+        assert getattr(cli, f"cmd_{name}") is mod.run and len(mod.DESCRIPTION) > 60
+
+
+def test_a_new_command_is_one_new_file(tmp_path):
+    (tmp_path / "hello.py").write_text(NEW)
+    p = subprocess.run([sys.executable, "-c", RUN, str(tmp_path), "hello", "world"], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    names, said = p.stdout.splitlines()
+    assert names.split(",")[:4] == ["run", "check", "hello", "forward"] and said == "hello world"
+    p = subprocess.run([sys.executable, "-c", RUN, str(tmp_path), "hello", "nobody"], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and p.stderr == "suspflow: error: hello nobody: allowed: a name\n"
+    p = subprocess.run([sys.executable, "-c", RUN, str(tmp_path), "hello", "--help"], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0 and "Say hello to a name" in p.stdout
+
+
+def test_the_readme_lists_every_command():
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("## Command line"):]
+    block = block[:block.index("```", block.index("```") + 3)]
+    from suspflow.cli import COMMANDS
+
+    for name in COMMANDS:
+        assert f"\nsuspflow {name} " in block, name
+
