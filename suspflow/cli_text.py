@@ -52,7 +52,7 @@ def cost_lines(scene, steps=None, strain=None, members=None):
         return []
     from particles.planning import estimate_cost
 
-    from .stages.particles import config_from_scene
+    from .particle_config import config_from_scene
 
     lines = estimate_cost(config_from_scene(scene), steps=steps, strain=strain).lines()
     members = int(scene["particles"]["members"]) if members is None else members

@@ -259,7 +259,7 @@ def _prepare_reseeded(scene, out, dirs, seed0, threads, end, original, length, r
     jiggled snapshot at ``end - length`` (members that already started are left to resume)."""
     from particles.reseed import PAPER_RMS, write_reseeded_run
 
-    from .stages.particles import config_from_scene
+    from .particle_config import config_from_scene
 
     rms = PAPER_RMS if rms is None else float(rms)
     if original is None:

@@ -20,31 +20,10 @@ import sys
 from pathlib import Path
 
 from continuum.files import atomic_write_text
-from continuum.settings import REQUIRED as MISSING, spec
+from continuum.settings import spec
 
-from .schema import REQUIRED, Key, fmt
-
-
-def key_of(md, **override):
-    """The scene Key of one setting's metadata (``override`` replaces fields, e.g. a stage-level default)."""
-    kw = dict(type=md["kind"], default=md["default"], lo=md["lo"], hi=md["hi"], lo_open=md["lo_open"],
-              hi_open=md["hi_open"], choices=md["choices"], item=md["item"], length=md["length"],
-              doc=_doc(md))
-    if isinstance(kw["default"], tuple):
-        kw["default"] = list(kw["default"])
-    if kw["default"] is MISSING:
-        kw["default"] = REQUIRED
-    kw.update(override)
-    return Key(**kw)
-
-
-def _doc(md):
-    doc = md["doc"]
-    if md["units"]:
-        doc += f" [{md['units']}]"
-    if md["default"] is None and md["none"]:
-        doc += f"; default: {md['none']}"
-    return doc
+from . import scenes
+from .schema import REQUIRED, fmt, key_of, setting_doc as _doc
 
 
 def keys(cls, names=None, rename=None, **overrides):
@@ -149,8 +128,6 @@ def key_table(schema):
 
 def stage_schemas():
     """{section: SCHEMA} of every section a scene may have, in the README's order."""
-    from . import scenes
-
     return scenes.section_schemas()
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from continuum.settings import system_setting
 
-from .schema import REQUIRED, BadValue, SceneError, brief
+from .schema import REQUIRED, BadValue, SceneError, brief, key_of
 
 STAGE_ORDER = ("data", "particles", "sbm", "calibrate", "flux", "recover", "learn")
 
@@ -30,8 +30,6 @@ MAX_NAME = 64
 
 def _system(name, **override):
     """The scene Key of a system quantity: the metadata of its settings field, with scene changes."""
-    from .params import key_of
-
     f = system_setting(name)
     return key_of(dict(f.metadata, default=f.default), **override)
 

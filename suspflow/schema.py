@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from continuum.settings import REQUIRED as MISSING
+
 REQUIRED = object()
 #: Most characters of a string value (a path: the system's PATH_MAX), and most entries of a list
 #: without a fixed length (output strains: as many as ``n_strains`` allows).
@@ -123,6 +125,30 @@ class Key:
         if self.choices is not None and value not in self.choices:
             raise BadValue(self.allowed())
         return value
+
+
+def key_of(md, **override):
+    """The scene Key of one settings field's metadata (continuum.settings.setting); ``override``
+    replaces fields (e.g. a stage-level default)."""
+    kw = dict(type=md["kind"], default=md["default"], lo=md["lo"], hi=md["hi"], lo_open=md["lo_open"],
+              hi_open=md["hi_open"], choices=md["choices"], item=md["item"], length=md["length"],
+              doc=setting_doc(md))
+    if isinstance(kw["default"], tuple):
+        kw["default"] = list(kw["default"])
+    if kw["default"] is MISSING:
+        kw["default"] = REQUIRED
+    kw.update(override)
+    return Key(**kw)
+
+
+def setting_doc(md):
+    """A settings field's doc with its units and what a None default means."""
+    doc = md["doc"]
+    if md["units"]:
+        doc += f" [{md['units']}]"
+    if md["default"] is None and md["none"]:
+        doc += f"; default: {md['none']}"
+    return doc
 
 
 def fmt(value) -> str:

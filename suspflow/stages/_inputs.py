@@ -53,6 +53,12 @@ def profiles_hint(path, message=""):
     return f"it is {kind}; allowed: profiles (.h5): use {where}"
 
 
+def scene_file(scene, path):
+    """A file a scene names: absolute, in the working folder if it is there, else in the scene's folder."""
+    p = Path(path)
+    return p if p.is_absolute() or p.is_file() else scene.path.parent / p
+
+
 def load_profiles(path):
     """Profiles.load, whose one-line error says what to do with a table or a trajectory."""
     from continuum.profiles import Profiles, ProfilesError
@@ -110,9 +116,7 @@ def input_grid(scene, stage):
 
                 return np.linspace(0.0, H_Y, d["ny"]), np.linspace(WINDOW[2], WINDOW[3], d["ngamma"])
             if d["source"] == "file":
-                from .data import _resolve
-
-                return _grid_of(load_input(scene, "data", "path", d["path"], _resolve(scene, d["path"])))
+                return _grid_of(load_input(scene, "data", "path", d["path"], scene_file(scene, d["path"])))
             return None
         if name == "particles":
             return None

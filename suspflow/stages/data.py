@@ -21,6 +21,7 @@ from continuum.profiles import FIELDS, Profiles
 from continuum.synthetic import GRIDS, noisy_measurement, sbm_measurement
 
 from ..schema import Key
+from ._inputs import load_input, scene_file
 
 SCHEMA = {
     "source": Key(str, default="manufactured", choices=("manufactured", "file", "sbm")),
@@ -64,11 +65,9 @@ def validate(scene):
     elif d["source"] == "file":
         if not d["path"]:
             raise scene.error("data", "path", d["path"], "a profiles or table file when source = \"file\"")
-        if not _resolve(scene, d["path"]).is_file():
+        if not scene_file(scene, d["path"]).is_file():
             raise scene.error("data", "path", d["path"], "an existing file")
-        from ._inputs import load_input
-
-        load_input(scene, "data", "path", d["path"], _resolve(scene, d["path"]))
+        load_input(scene, "data", "path", d["path"], scene_file(scene, d["path"]))
     else:
         if not scene.channel["walls"]:
             raise scene.error("channel", "walls", False, "true for [data] source = \"sbm\"")
@@ -77,7 +76,7 @@ def validate(scene):
         if not (0 <= y0 < y1 <= H and 0 <= g0 < g1):
             raise scene.error("data", "window", d["window"], f"[y0, y1, gamma0, gamma1] with 0 <= y0 < y1 <= {H:g} "
                               "and 0 <= gamma0 < gamma1")
-        if d["truth"] and not _resolve(scene, d["truth"]).is_file():
+        if d["truth"] and not scene_file(scene, d["truth"]).is_file():
             raise scene.error("data", "truth", d["truth"], "an existing scene file with an [sbm] section")
         if "phi" not in d["fields"]:
             raise scene.error("data", "fields", d["fields"], "a list that includes \"phi\"")
@@ -90,11 +89,6 @@ def _window(scene):
     return tuple(d["window"]) if d["window"] is not None else (5.0, H - 5.0, 1.0, 200.0)
 
 
-def _resolve(scene, path):
-    p = Path(path)
-    return p if p.is_absolute() or p.is_file() else scene.path.parent / p
-
-
 def _truth_params(scene):
     from continuum.sbm import SBMError, SBMParams
 
@@ -104,7 +98,7 @@ def _truth_params(scene):
     d, ch, su = scene["data"], scene.channel, scene.suspension
     if d["truth"]:
         try:
-            p = params_from_scene(_resolve(scene, d["truth"]))
+            p = params_from_scene(scene_file(scene, d["truth"]))
         except (RouteError, SceneError) as exc:
             raise scene.error("data", "truth", d["truth"], f"a usable model scene ({exc})") from None
         if p.kind != su["kind"] or abs(p.H_y - ch["H_y"]) > 1e-12:
@@ -140,7 +134,7 @@ def load(scene):
         return manufactured_profiles(d["kind"], ny=d["ny"], ng=d["ngamma"], noise=d["noise"], seed=d["seed"])
     if d["source"] == "sbm":
         return synthetic(scene)[0]
-    path = _resolve(scene, d["path"])
+    path = scene_file(scene, d["path"])
     if path.suffix in (".h5", ".hdf5"):
         return Profiles.load(path)
     return Profiles.from_table(path)

@@ -12,21 +12,18 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from continuum.settings import spec
 from particles.dynamics import IMPLEMENTED_EFFECTS, SimConfig, max_dt, simulate
 
-from ..resources import check_memory
+from ..ensemble import run_ensemble
 from ..params import keys
+from ..particle_config import RUN_FIELDS, config_from_scene
+from ..resources import check_memory
 from ..schema import Key, SceneError
 
 PROFILES = "profiles.h5"
 PACKING_LIMIT = 0.55
 #: Most members of an ensemble (the scene key and `suspflow ensemble --members`).
 MAX_MEMBERS = 10000
-
-#: Keys of SimConfig that come from [channel] and [suspension], not from [particles].
-SYSTEM_FIELDS = ("L_x", "H_y", "L_z", "walls", "f_D", "kind", "phi_B", "lam", "beta")
-RUN_FIELDS = tuple(f for f in spec(SimConfig) if f not in SYSTEM_FIELDS)
 
 SCHEMA = {
     **keys(SimConfig, RUN_FIELDS),
@@ -36,17 +33,6 @@ SCHEMA = {
     "scheduler": Key(str, default="", doc="Dask scheduler address of the members (default: a LocalCluster on this "
                      "machine)"),
 }
-
-
-def config_from_scene(scene):
-    """The SimConfig of a validated scene."""
-    ch, sus, p = scene.channel, scene.suspension, scene["particles"]
-    bi = sus["kind"] == "bidisperse"
-    return SimConfig(
-        L_x=float(ch["L_x"]), H_y=float(ch["H_y"]), L_z=float(ch["L_z"]), walls=bool(ch["walls"]),
-        f_D=float(ch["f_D"]), kind=sus["kind"], phi_B=float(sus["phi_B"]),
-        lam=float(sus["lambda"]) if bi else 1.0, beta=float(sus["beta"]) if bi else 0.0,
-        **{k: (tuple(p[k]) if k == "effects" else p[k]) for k in RUN_FIELDS})
 
 
 #: Rough upper bounds of the memory per Stokes grid point (velocity, force and spectra, FFTW work
@@ -151,8 +137,6 @@ def run(scene, out, progress=True, steps=None, strain=None, single=False):
     out = Path(out)
     members = int(scene["particles"]["members"])
     if members > 1 and not single:
-        from ..ensemble import run_ensemble
-
         lines = []
         path = run_ensemble(scene, out, members, scheduler=scene["particles"]["scheduler"] or None, steps=steps,
                             strain=strain, progress=(lambda m: print(m, flush=True)) if progress else (lambda m: None))
