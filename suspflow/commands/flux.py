@@ -76,7 +76,8 @@ def run(args):
     for sp in species:
         if prof.has("flux", sp) and not args.replace:
             raise UsageError(f"{args.input}: already has {sp}/flux; pass --replace to overwrite it")
-    res, lines = flux_profiles(prof, opts, progress=not args.quiet)
+    res, lines = flux_profiles(prof, opts, progress=not args.quiet,
+                               gap_from=spelled("H_y", "--h-y") if args.H_y is not None else None)
     png = out.with_suffix(".png")
     with atomic_path(out, png) as (tmp, tmp_png):                     # both or neither
         res.save(tmp)

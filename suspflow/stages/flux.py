@@ -146,11 +146,13 @@ def model_prediction(params, prof, species):
     return {s: (pred.field("phi", s), pred.field("flux", s)) for s in species}, pred
 
 
-def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", word="flag"):
+def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", word="flag", gap_from=None):
     """Flux for every species of ``prof`` by the [flux] options; returns (Profiles, summary lines).
 
     A named model (opts["model"]) supplies the closure inputs and Eq. 11's hindrance, alpha and
-    phi_m; a hindrance or alpha that is not None overrides it (named ``word``: "flag" or "key")."""
+    phi_m; a hindrance or alpha that is not None overrides it (named ``word``: "flag" or "key").
+    gap_from: where the data's H_y came from, as a message names it (e.g. the flag as typed;
+    default: the data's attribute)."""
     species = list(opts.get("species") or (["large", "small"] if prof.bidisperse() else ["all"]))
     for sp in species:
         if sp not in prof.species:
@@ -158,7 +160,7 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", wo
     H = prof.attrs.get("H_y")
     if H is None:
         raise FluxError("the data do not record H_y; give --h-y (or import with --h-y)")
-    _check_gap(prof, float(H))
+    _check_gap(prof, float(H), gap_from or "the data's attribute")
     for key, name in (("bulk_velocity", "bulk velocity"), ("flow_rate", "flow rate")):
         _check_positive_table(opts.get(key), name, base_path)
     t0 = time.perf_counter()
@@ -244,12 +246,12 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", wo
     return out, lines
 
 
-def _check_gap(prof, H):
-    """The channel H_y (a flag or the data's attribute) must hold the data: every y in [0, H_y]."""
+def _check_gap(prof, H, source):
+    """The channel H_y (from ``source``: a flag or the data's attribute) holds every y of the data."""
     tol = 1e-6 * max(1.0, H)
     lo, hi = float(np.min(prof.y)), float(np.max(prof.y))
     if lo < -tol or hi > H + tol:
-        raise FluxError(f"H_y = {H:g} (--h-y or the data's attribute) is smaller than the data's extent, y from {lo:g} "
+        raise FluxError(f"H_y = {H:g} ({source}) is smaller than the data's extent, y from {lo:g} "
                         f"to {hi:g}; allowed: H_y >= {hi:g} (a channel that holds every y of the data)")
 
 

@@ -316,10 +316,12 @@ def test_calibrate_refuses_a_parameter_named_twice(data, capsys, fit, twice):
                    f"--fit {fit}: {twice} named more than once; allowed: each parameter once, from K_n, ")
 
 
+@pytest.mark.parametrize("flag", ["--H-y", "--h-y"])
 @pytest.mark.parametrize("source", ["sigma22", "phi"])
-def test_flux_refuses_a_gap_smaller_than_the_data(data, capsys, source):
-    expect_refused(["flux", data / "good.h5", "--from", source, "--replace", "-o", data / "o.h5", "--H-y", "39.5"],
-                   capsys, data, "H_y = 39.5 (--h-y or the data's attribute) is smaller than the data's extent, y from "
+def test_flux_refuses_a_gap_smaller_than_the_data(data, capsys, source, flag):
+    """The message names the flag as typed (the old spelling --H-y too, issue 31)."""
+    expect_refused(["flux", data / "good.h5", "--from", source, "--replace", "-o", data / "o.h5", flag, "39.5"],
+                   capsys, data, f"H_y = 39.5 ({flag}) is smaller than the data's extent, y from "
                                  "0 to 40; allowed: H_y >= 40")
 
 
