@@ -23,3 +23,22 @@ def check_memory(scene, section, need, what, allowed):
     problem = memory_problem(need, what, allowed)
     if problem:
         raise SceneError(f"{scene.path}: [{section}] {problem}")
+
+
+def device_problem(device):
+    """Why torch ``device`` cannot be used here ("cuda" without a CUDA device), else None: one check for
+    a scene's key and a command's --device, made before any work."""
+    if device != "cuda":
+        return None
+    import torch
+
+    return None if torch.cuda.is_available() else "no CUDA device is available here"
+
+
+def check_device(scene, section, device):
+    """Raise the scene's one-line error when ``device`` cannot be used here."""
+    from .schema import SceneError, fmt
+
+    problem = device_problem(device)
+    if problem:
+        raise SceneError(f"{scene.path}: [{section}] device = {fmt(device)}: {problem}; allowed: \"cpu\"")

@@ -8,6 +8,7 @@ from continuum.settings import spec
 
 from ..cli_text import alias
 from ..params import add_flags
+from ..resources import device_problem
 from ._common import UsageError, check_flags, out_path, torch_flags
 
 NAME = "learn"
@@ -46,11 +47,8 @@ def run(args):
     from ..stages.learn import SCHEMA, check_learn_memory
 
     check_flags({k: opts[k] for k in ("device", "threads")}, SCHEMA)
-    if args.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: no CUDA device is available here; allowed: cpu")
+    if device_problem(args.device):
+        raise UsageError(f"--device {args.device}: {device_problem(args.device)}; allowed: cpu")
 
     def too_big(msg):
         raise UsageError(f"learn: {msg}")

@@ -9,6 +9,7 @@ from continuum.settings import spec
 
 from ..cli_text import alias, spelled
 from ..params import add_flags
+from ..resources import device_problem
 from ._common import UsageError, check_flags, load, out_path, series
 
 NAME = "recover"
@@ -69,11 +70,8 @@ def run(args):
     check_recovery_memory(opts, 2 if prof.bidisperse() else 1, too_big)
     if args.species:
         opts["species"] = [s.strip() for s in args.species.split(",")]
-    if args.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: no CUDA device is available here; allowed: cpu")
+    if device_problem(args.device):
+        raise UsageError(f"--device {args.device}: {device_problem(args.device)}; allowed: cpu")
     if args.boundary_stress is not None:
         opts["boundary_stress"] = series(args.boundary_stress, "--boundary-stress")
     _check_recover_fields(prof, args, opts)

@@ -20,6 +20,7 @@ from .. import phi_route
 from inverse.mor_settings import MORSettings
 
 from ..params import keys
+from ..resources import check_device
 from ..schema import Key
 
 
@@ -72,6 +73,7 @@ def validate(scene):
     from inverse.mor_settings import MORError
 
     l = scene["learn"]
+    check_device(scene, "learn", l["device"])
     systems = {}
     for key in ("input", "test"):
         for path in l[key]:

@@ -21,6 +21,7 @@ from inverse.quadrature import VALIDATION_SHAPE
 
 from .. import named_model, phi_route
 from ..params import keys
+from ..resources import check_device
 from ..schema import Key
 
 #: Keys that are fields of continuum.recovery.RecoverySettings and inverse.gnn_settings.GNNSettings.
@@ -93,6 +94,7 @@ def check_recovery_memory(opts, ns, fail):
 
 def validate(scene):
     r = scene["recover"]
+    check_device(scene, "recover", r["device"])
     if r["eps_ab"] * r["eps_ba"] == 1.0:
         raise scene.error("recover", "eps_ba", r["eps_ba"], "eps_ab * eps_ba != 1 (the coupled problem is singular)")
     if (r["eps_ab"] or r["eps_ba"]) and not scene.bidisperse:

@@ -70,3 +70,40 @@ def test_the_readme_lists_every_command():
     for name in COMMANDS:
         assert f"\nsuspflow {name} " in block, name
 
+
+SCENE = """[channel]
+H_y = 40.0
+
+[suspension]
+kind = "monodisperse"
+phi_B = 0.4
+
+[data]
+source = "manufactured"
+kind = "mono"
+ny = 21
+ngamma = 11
+
+[recover]
+method = "gnn"
+device = "cuda"
+"""
+
+
+def test_a_scene_on_cuda_without_a_cuda_device_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    """Issue 31: the CUDA check was made for --device only; a scene failed late, in the GNN."""
+    import torch
+
+    from app_cli import run_cli
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    (tmp_path / "s.toml").write_text(SCENE)
+    code, out, err = run_cli(["check", tmp_path / "s.toml"], capsys)
+    assert code == 2 and err == (f"suspflow: error: {tmp_path / 's.toml'}: [recover] device = \"cuda\": no CUDA "
+                                 "device is available here; allowed: \"cpu\"\n")
+    (tmp_path / "l.toml").write_text(SCENE.replace("[recover]\nmethod = \"gnn\"", "[learn]"))
+    code, out, err = run_cli(["run", tmp_path / "l.toml", "-o", tmp_path / "out"], capsys)
+    assert code == 2 and "[learn] device = \"cuda\": no CUDA device is available here" in err
+    assert not (tmp_path / "out").exists()
+    code, out, err = run_cli(["learn", "mor", tmp_path / "s.toml", "-o", tmp_path / "m.pt", "--device", "cuda"], capsys)
+    assert code == 2 and err == "suspflow: error: --device cuda: no CUDA device is available here; allowed: cpu\n"
