@@ -151,6 +151,13 @@ def setting_doc(md):
     return doc
 
 
+def with_defaults(schema, opts, unset=()):
+    """``opts`` with every key of ``schema`` it lacks at the key's default (the one place a stage's
+    defaults come from), the keys ``unset`` at None (not given: e.g. a named model supplies them)."""
+    filled = {k: (None if k in unset else key.default) for k, key in schema.items() if not key.required}
+    return {**filled, **opts}
+
+
 def fmt(value) -> str:
     """Show a value as it would appear in TOML."""
     if isinstance(value, bool):

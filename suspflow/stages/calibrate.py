@@ -16,7 +16,7 @@ from continuum.files import atomic_write_text
 from continuum.sbm import SBMNumerics
 
 from .. import phi_route
-from ..schema import Key, fmt
+from ..schema import Key, fmt, with_defaults
 
 SCHEMA = {
     "fit": Key(list, default=["alpha", "K_n", "xi", "phi_m"], item=str, doc="parameters to fit"),
@@ -86,7 +86,8 @@ def calibrate_profiles(prof, fit, params, opts, progress=False):
     from continuum.smoothing import NoiseModel
     from inverse.calibration import calibrate, model_of
 
-    if opts.get("model", "auto") != "auto":
+    opts = with_defaults(SCHEMA, opts)
+    if opts["model"] != "auto":
         params = model_of(opts["model"], params)
     twice = sorted({n for n in fit if list(fit).count(n) > 1})
     if twice:
@@ -95,9 +96,9 @@ def calibrate_profiles(prof, fit, params, opts, progress=False):
         raise CalibrationError(f"--fit {','.join(fit)}: {', '.join(twice)} named more than once; allowed: each "
                                f"parameter once, from {', '.join(fittable(params))}")
     noise = None
-    if opts.get("noise") is not None:
-        noise = NoiseModel(float(opts["noise"]), float(opts.get("noise_correlation") or 0.0), "given")
-    numerics = SBMNumerics(n_y=opts.get("n_y", SBMNumerics.n_y), tol=opts.get("tol", SBMNumerics.tol))
+    if opts["noise"] is not None:
+        noise = NoiseModel(float(opts["noise"]), float(opts["noise_correlation"] or 0.0), "given")
+    numerics = SBMNumerics(n_y=opts["n_y"], tol=opts["tol"])
     report = None
     if progress:
         import sys
@@ -109,8 +110,8 @@ def calibrate_profiles(prof, fit, params, opts, progress=False):
             if line not in seen:
                 seen.add(line)
                 print(line, file=sys.stderr)
-    return calibrate(prof, fit, params, numerics, window=opts.get("window"), fields=tuple(opts.get("fields", ("phi",))),
-                     noise=noise, max_nfev=opts.get("max_runs", 60), degenerate=opts.get("degenerate", 0.99),
+    return calibrate(prof, fit, params, numerics, window=opts["window"], fields=tuple(opts["fields"]),
+                     noise=noise, max_nfev=opts["max_runs"], degenerate=opts["degenerate"],
                      progress=report)
 
 

@@ -23,7 +23,7 @@ from continuum.profiles import Profiles
 from continuum.smoothing import CRITERIA, NoiseModel
 
 from .. import named_model, phi_route
-from ..schema import Key
+from ..schema import Key, with_defaults
 
 SCHEMA = {
     "source": Key(str, default="phi", choices=("phi", "sigma22"), doc="Eq. 22 (volume fraction) or Eq. 11 (stress)"),
@@ -153,6 +153,7 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", wo
     phi_m; a hindrance or alpha that is not None overrides it (named ``word``: "flag" or "key").
     gap_from: where the data's H_y came from, as a message names it (e.g. the flag as typed;
     default: the data's attribute)."""
+    opts = with_defaults(SCHEMA, opts, CLOSURE_KEYS)
     species = list(opts.get("species") or (["large", "small"] if prof.bidisperse() else ["all"]))
     for sp in species:
         if sp not in prof.species:
@@ -165,12 +166,12 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", wo
         _check_positive_table(opts.get(key), name, base_path)
     t0 = time.perf_counter()
     lines = []
-    if opts.get("source", "phi") == "sigma22":
+    if opts["source"] == "sigma22":
         return _from_stress(prof, opts, species, closure_parameters(prof, opts, calibrated, base_path, word))
     model = _model(opts, prof, calibrated, base_path=base_path)
     model_path = _model_path(opts, calibrated, base_path)
     phis = None
-    spec = opts.get("bulk_velocity", "auto")
+    spec = opts["bulk_velocity"]
     if spec == "auto":
         spec = "data" if "bulk_velocity" in prof.attrs else "closure"
     if isinstance(spec, str) and spec not in ("data", "closure"):
@@ -183,12 +184,11 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", wo
     if prior_params is not None:
         prior_fields, _ = model_prediction(prior_params, prof, species)
     noise = None
-    if opts.get("noise") is not None:
-        noise = NoiseModel(float(opts["noise"]), float(opts.get("noise_correlation") or 0.0), "given")
-    selection = opts.get("lam") if opts.get("lam") is not None else opts.get("selection", "gcv")
-    common = dict(H_y=float(H), anchor=opts.get("anchor", "auto"), symmetric=opts.get("symmetric", True),
-                  symmetrize=opts.get("symmetrize"), strain_variable=opts.get("strain_variable", "log"),
-                  strain_scale=opts.get("strain_scale", STRAIN_SCALE))
+    if opts["noise"] is not None:
+        noise = NoiseModel(float(opts["noise"]), float(opts["noise_correlation"] or 0.0), "given")
+    selection = opts["lam"] if opts["lam"] is not None else opts["selection"]
+    common = dict(H_y=float(H), anchor=opts["anchor"], symmetric=opts["symmetric"], symmetrize=opts["symmetrize"],
+                  strain_variable=opts["strain_variable"], strain_scale=opts["strain_scale"])
     # Eq. 22 is linear in U_z: solve with U_z = 1, then scale by the resolved U_z(gamma)
     unit = {sp: _one(prof, sp, 1.0, opts, common, noise, selection, prior_fields, progress) for sp in species}
     msp = (model or phi_route.params_from_profiles(prof)).species if spec == "closure" else species
@@ -197,8 +197,8 @@ def flux_profiles(prof, opts, progress=False, calibrated=None, base_path=".", wo
             raise FluxError(f"bulk velocity 'closure' needs phi of species {', '.join(msp)} (flux species "
                             f"{', '.join(species)})")
         phis = np.stack([unit[s].phi for s in msp])
-    U, note = phi_route.bulk_velocity(prof, spec, model, flow_rate=flow, fill=opts.get("fill", "conserve"),
-                                      symmetric=opts.get("symmetric", True), phis=phis)
+    U, note = phi_route.bulk_velocity(prof, spec, model, flow_rate=flow, fill=opts["fill"],
+                                      symmetric=opts["symmetric"], phis=phis)
     U = np.asarray(U, dtype=float)
     if not np.all(np.isfinite(U) & (U > 0)):
         i = int(np.argmin(np.where(np.isfinite(U), U, -np.inf)))
@@ -276,7 +276,7 @@ def _check_positive_table(spec, name, base_path):
 def _one(prof, sp, U, opts, common, noise, selection, prior_fields, progress):
     prior = None if prior_fields is None else prior_fields[sp]
     phi = prof.field("phi", sp)
-    if opts.get("smoother", "fe") == "gnn":
+    if opts["smoother"] == "gnn":
         from inverse.phi_fit import flux_from_phi_gnn
         import torch
 
@@ -284,11 +284,11 @@ def _one(prof, sp, U, opts, common, noise, selection, prior_fields, progress):
         torch.set_num_threads(1)
         try:
             return flux_from_phi_gnn(prof.y, prof.gamma, phi, bulk_velocity=U, noise=noise, prior=prior,
-                                     max_bases=opts.get("max_bases", 6), width0=opts.get("width0", 20),
-                                     epochs=opts.get("epochs", 300), seed=opts.get("seed", 0), **common)
+                                     max_bases=opts["max_bases"], width0=opts["width0"], epochs=opts["epochs"],
+                                     seed=opts["seed"], **common)
         finally:
             torch.set_num_threads(threads)
-    return flux_from_phi(prof.y, prof.gamma, phi, bulk_velocity=U, smoother=opts.get("smoother", "fe"),
+    return flux_from_phi(prof.y, prof.gamma, phi, bulk_velocity=U, smoother=opts["smoother"],
                          selection=selection, noise=noise, prior=prior, **common)
 
 
@@ -312,7 +312,7 @@ def _from_stress(prof, opts, species, closure):
         else:
             f = closures.hindrance(values["hindrance"], phi, alpha=values["alpha"], phi_m=values["phi_m"])
         k = closures.mobility_prefactor(prof.radius(sp)) * f
-        kw = dict(method=opts.get("method", "fe"), degree=opts.get("degree", 20))
+        kw = dict(method=opts["method"], degree=opts["degree"])
         new[sp] = flux_from_stress(prof.y, prof.field("sigma22", sp), k, **kw)
         other = {"large": "small", "small": "large"}.get(sp) if prof.bidisperse() else None
         key = "eps_ab" if sp == "large" else "eps_ba"
@@ -325,10 +325,10 @@ def _from_stress(prof, opts, species, closure):
     for sp, j in new.items():
         out = out.with_fields(sp, {"flux": j})
     used = named_model.provenance(values, sources, bi)
-    out.attrs["flux_source"] = json.dumps({"equation": f"sigma22 ({opts.get('method', 'fe')}, Eq. 11)",
+    out.attrs["flux_source"] = json.dumps({"equation": f"sigma22 ({opts['method']}, Eq. 11)",
                                            "model": opts.get("model") or None, "closure_parameters": used},
                                           default=float)
-    return out, [f"flux from sigma22 (Eq. 11, {opts.get('method', 'fe')}) for species {', '.join(species)}",
+    return out, [f"flux from sigma22 (Eq. 11, {opts['method']}) for species {', '.join(species)}",
                  named_model.summary(values, sources, bi, label="hindrance")]
 
 

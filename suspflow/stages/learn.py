@@ -21,7 +21,7 @@ from inverse.mor_settings import MORSettings
 
 from ..params import keys
 from ..resources import check_device
-from ..schema import Key
+from ..schema import Key, with_defaults
 
 
 SCHEMA = {
@@ -48,16 +48,14 @@ def memory_estimate(opts):
     """(bytes, what) training a MOR-Physics operator with these [learn] options needs at least: the
     two pointwise networks h and g (depth hidden width x width layers each) as weights, gradients and
     the two Adam moments, and the activations of a batch (kept for the backward pass)."""
-    d = MORSettings()
-    width = int(opts.get("width") or d.width)
-    depth = int(opts.get("depth") if opts.get("depth") is not None else d.depth)
-    n_y = int(opts.get("n_y") or d.n_y)
-    batch = int(opts.get("batch") if opts.get("batch") is not None else d.batch) or 1
-    item = 8 if (opts.get("dtype") or d.dtype) == "float64" else 4
+    opts = with_defaults(SCHEMA, opts)
+    width, depth, n_y, batch = (int(opts[k]) for k in ("width", "depth", "n_y", "batch"))
+    batch = batch or 1
+    item = 8 if opts["dtype"] == "float64" else 4
     params = 2 * ((depth + 2) * (width * width + width) + depth)
     activations = 2 * depth * width * batch * n_y * 4
     return (item * (4 * params + activations) + 200 * 2**20,
-            f"{params:.3g} weights (width {width}, depth {depth}, {opts.get('dtype') or d.dtype})")
+            f"{params:.3g} weights (width {width}, depth {depth}, {opts['dtype']})")
 
 
 def check_learn_memory(opts, fail):
@@ -140,12 +138,13 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
 
     from inverse.mor import train
 
+    opts = with_defaults(SCHEMA, opts)
     settings = settings_from(opts).validate()
     check_systems(paths, test_paths)
     snaps = load_snapshots(paths, settings)
     test = load_snapshots(test_paths, settings, snaps.species) if test_paths else None
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(opts.get("threads") or 1))
+    torch.set_num_threads(int(opts["threads"]))
     bar = None
     if progress:
         from continuum.progress import progress_bar
@@ -159,7 +158,7 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
             bar.set_postfix(loss=f"{info['loss']:.2e}", validation=f"{info['validation']:.2e}")
     t0 = time.perf_counter()
     try:
-        model = train(snaps, settings, test=test, device=opts.get("device", "cpu"), progress=step)
+        model = train(snaps, settings, test=test, device=opts["device"], progress=step)
     finally:
         torch.set_num_threads(threads)
         if bar is not None:

@@ -22,7 +22,7 @@ from inverse.quadrature import VALIDATION_SHAPE
 from .. import named_model, phi_route
 from ..params import keys
 from ..resources import check_device
-from ..schema import Key
+from ..schema import Key, with_defaults
 
 #: Keys that are fields of continuum.recovery.RecoverySettings and inverse.gnn_settings.GNNSettings.
 FE_FIELDS = tuple(spec(RecoverySettings))
@@ -70,14 +70,14 @@ BYTES_GNN = 32
 
 def memory_estimate(opts, ns=1):
     """(bytes, what) a recovery with these [recover] options would need at least."""
-    method = opts.get("method", "fe")
-    if method == "gnn":
-        qy, qg = opts.get("quadrature") or _G.quadrature
-        w = int(opts.get("width0") or _G.width0) * 2 ** (int(opts.get("n_bases") or _G.n_bases) - 1)
+    opts = with_defaults(SCHEMA, opts, CLOSURE_FLAGS)
+    if opts["method"] == "gnn":
+        qy, qg = opts["quadrature"]
+        w = int(opts["width0"]) * 2 ** (int(opts["n_bases"]) - 1)
         pts = qy * qg + VALIDATION_SHAPE[0] * VALIDATION_SHAPE[1]
         return pts * w * BYTES_GNN * ns, f"{qy} x {qg} quadrature points, widest basis {w}"
-    my, mg = opts.get("mesh") or _D.mesh
-    k = int(opts.get("order") or _D.order)
+    my, mg = opts["mesh"]
+    k = int(opts["order"])
     dofs = ns * (k * my + 1) * (k * mg + 1)
     need = BYTES_BASE + ns * (dofs * BYTES_FE_DOF + my * mg * BYTES_FE_ELEMENT)
     return need, f"{dofs:.3g} unknowns (Q{k} on {my} x {mg})"
@@ -189,6 +189,7 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
     Profiles to judge the recovered stress against (else the data's own sigma22). word: how
     the report names a given closure key ("flag" or "key").
     """
+    opts = with_defaults(SCHEMA, opts, CLOSURE_FLAGS)
     species = opts.get("species")
     window = opts.get("window")
     sp_list = tuple(species or (("large", "small") if profiles.bidisperse() else ("all",)))
@@ -207,10 +208,10 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
     problem = RecoveryProblem.from_profiles(
         profiles, species=species, window=window, hindrance=values["hindrance"],
         alpha=values["alpha"], phi_m=values["phi_m"], coupling=(values["eps_ab"], values["eps_ba"]),
-        packing=(values["phi_mono_c"], values["packing_c"]), C=opts.get("C", _D.C),
-        boundary_stress=bs, phi_field=opts.get("phi_field", _D.phi_field))
+        packing=(values["phi_mono_c"], values["packing_c"]), C=opts["C"],
+        boundary_stress=bs, phi_field=opts["phi_field"])
     bi = len(problem.species) == 2
-    report = {"method": opts.get("method", "fe"), "species": list(problem.species),
+    report = {"method": opts["method"], "species": list(problem.species),
               "window": list(problem.window), "hindrance": problem.meta["hindrance"],
               "boundary_stress": bs_note, "phi_field": problem.meta["phi_field"],
               "model": str(model_path) if model_path else None,
@@ -221,16 +222,15 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        if opts.get("method", "fe") == "gnn":
+        if opts["method"] == "gnn":
             sol = _recover_gnn(problem, opts, progress)
             report["estimates"] = [float(e) for e in sol.estimates]
             report["n_bases"] = len(sol.estimates)
             report["gnn_stopped"] = sol.report.get("stopped")
             report["rel_energy_errors"] = [float(b["rel_energy_error"]) for b in sol.report.get("bases", [])]
-            report["tol"] = float(opts.get("tol", GNNSettings().tol))
+            report["tol"] = float(opts["tol"])
         else:
-            d = RecoverySettings()
-            sol = recover_fe(problem, shape=tuple(opts.get("mesh", d.mesh)), order=opts.get("order", d.order))
+            sol = recover_fe(problem, shape=tuple(opts["mesh"]), order=opts["order"])
             report["timings"] = sol.timings
             report["dofs"] = int(sol.ndofs)
     report["warnings"] = [str(w.message) for w in caught]
@@ -314,11 +314,11 @@ def projected_seconds(done, widths):
 def _recover_gnn(problem, opts, progress):
     from inverse.gnn import recover_gnn
 
-    d = GNNSettings()
-    kw = {k: opts.get(k, getattr(d, k)) for k in ("n_bases", "width0", "epochs", "tol", "seed", "device")}
-    kw["quadrature"] = tuple(opts.get("quadrature", d.quadrature))
+    opts = with_defaults(SCHEMA, opts, CLOSURE_FLAGS)
+    kw = {k: opts[k] for k in ("n_bases", "width0", "epochs", "tol", "seed", "device")}
+    kw["quadrature"] = tuple(opts["quadrature"])
     if kw["epochs"] is None:
-        kw["epochs"] = d.epochs
+        kw["epochs"] = _G.epochs
     widths = [kw["width0"] * 2 ** i for i in range(kw["n_bases"])]
     done = []
     if progress:
