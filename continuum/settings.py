@@ -64,16 +64,18 @@ def spec(cls):
     return out
 
 
-def allowed(md):
-    """The allowed values of a setting, in words (as the one-line errors print them)."""
+def allowed(md, show=str):
+    """The allowed values of a setting, in words (as the one-line errors print them); ``show``
+    writes a choice (suspflow's scene keys quote them as TOML does)."""
     kind = md["kind"]
     if md["choices"] is not None:
-        return ("a list of " if kind is list else "one of ") + ", ".join(str(c) for c in md["choices"])
-    names = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
-    base = names.get(kind, "a list")
+        return ("a list of " if kind is list else "one of ") + ", ".join(show(c) for c in md["choices"])
+    names = {float: "a number", int: "an integer", str: "a string", bool: "true or false", list: "a list"}
+    base = names.get(kind, getattr(kind, "__name__", "a list"))
     if kind is list and md["item"] is not None:
         count = f"{md['length']} " if md["length"] else ""
-        base = f"a list of {count}{ {float: 'numbers', int: 'integers', str: 'strings'}[md['item']] }"
+        items = {float: "numbers", int: "integers", str: "strings", bool: "booleans"}
+        base = f"a list of {count}{items.get(md['item'], md['item'].__name__)}"
     rng = []
     if md["lo"] is not None:
         rng.append(f"{'>' if md['lo_open'] else '>='} {md['lo']:g}")

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from continuum.settings import REQUIRED as MISSING
+from continuum.settings import REQUIRED as MISSING, allowed
 
 REQUIRED = object()
 #: Most characters of a string value (a path: the system's PATH_MAX), and most entries of a list
@@ -27,10 +27,6 @@ class SceneError(Exception):
 
 class BadValue(ValueError):
     """Raised by Key.check with the 'allowed' text."""
-
-
-_ITEM_NAMES = {float: "numbers", int: "integers", str: "strings", bool: "booleans"}
-_TYPE_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true or false", list: "a list"}
 
 
 @dataclass(frozen=True)
@@ -61,19 +57,7 @@ class Key:
         return self._plain_allowed()
 
     def _plain_allowed(self) -> str:
-        if self.choices is not None:
-            prefix = "a list of " if self.type is list else "one of "
-            return prefix + ", ".join(fmt(c) for c in self.choices)
-        base = _TYPE_NAMES.get(self.type, self.type.__name__)
-        if self.type is list and self.item is not None:
-            count = f"{self.length} " if self.length else ""
-            base = f"a list of {count}{_ITEM_NAMES.get(self.item, self.item.__name__)}"
-        rng = []
-        if self.lo is not None:
-            rng.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
-        if self.hi is not None:
-            rng.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
-        return base + (" " + " and ".join(rng) if rng else "")
+        return allowed(vars(self) | {"kind": self.type}, show=fmt)
 
     def _scalar(self, value, typ):
         if typ is bool:

@@ -40,3 +40,17 @@ def test_partial_options_cost_what_the_scene_defaults_cost():
     assert recover.memory_estimate({}) == recover.memory_estimate(scene)
     assert recover.memory_estimate({"method": "gnn"}) == recover.memory_estimate(dict(scene, method="gnn"))
     assert learn.memory_estimate({}) == learn.memory_estimate(with_defaults(learn.SCHEMA, {}))
+
+
+def test_one_wording_of_what_is_allowed():
+    """Scene keys and engine settings say what is allowed in one function (continuum.settings.allowed;
+    scene keys quote their choices as TOML does)."""
+    from continuum.recovery import RecoverySettings
+    from continuum.settings import allowed, spec
+    from suspflow.schema import fmt, key_of
+
+    for md in spec(RecoverySettings).values():
+        assert key_of(md).allowed() == allowed(md, show=fmt)
+    hind = next(m for m in spec(RecoverySettings).values() if m["choices"])
+    assert allowed(hind) == "one of " + ", ".join(hind["choices"])
+    assert key_of(hind).allowed() == "one of " + ", ".join(f'"{c}"' for c in hind["choices"])
