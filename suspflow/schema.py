@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from continuum.settings import REQUIRED as MISSING, allowed
+
 REQUIRED = object()
 #: Most characters of a string value (a path: the system's PATH_MAX), and most entries of a list
 #: without a fixed length (output strains: as many as ``n_strains`` allows).
@@ -25,10 +27,6 @@ class SceneError(Exception):
 
 class BadValue(ValueError):
     """Raised by Key.check with the 'allowed' text."""
-
-
-_ITEM_NAMES = {float: "numbers", int: "integers", str: "strings", bool: "booleans"}
-_TYPE_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true or false", list: "a list"}
 
 
 @dataclass(frozen=True)
@@ -59,19 +57,7 @@ class Key:
         return self._plain_allowed()
 
     def _plain_allowed(self) -> str:
-        if self.choices is not None:
-            prefix = "a list of " if self.type is list else "one of "
-            return prefix + ", ".join(fmt(c) for c in self.choices)
-        base = _TYPE_NAMES.get(self.type, self.type.__name__)
-        if self.type is list and self.item is not None:
-            count = f"{self.length} " if self.length else ""
-            base = f"a list of {count}{_ITEM_NAMES.get(self.item, self.item.__name__)}"
-        rng = []
-        if self.lo is not None:
-            rng.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
-        if self.hi is not None:
-            rng.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
-        return base + (" " + " and ".join(rng) if rng else "")
+        return allowed(vars(self) | {"kind": self.type}, show=fmt)
 
     def _scalar(self, value, typ):
         if typ is bool:
@@ -123,6 +109,37 @@ class Key:
         if self.choices is not None and value not in self.choices:
             raise BadValue(self.allowed())
         return value
+
+
+def key_of(md, **override):
+    """The scene Key of one settings field's metadata (continuum.settings.setting); ``override``
+    replaces fields (e.g. a stage-level default)."""
+    kw = dict(type=md["kind"], default=md["default"], lo=md["lo"], hi=md["hi"], lo_open=md["lo_open"],
+              hi_open=md["hi_open"], choices=md["choices"], item=md["item"], length=md["length"],
+              doc=setting_doc(md))
+    if isinstance(kw["default"], tuple):
+        kw["default"] = list(kw["default"])
+    if kw["default"] is MISSING:
+        kw["default"] = REQUIRED
+    kw.update(override)
+    return Key(**kw)
+
+
+def setting_doc(md):
+    """A settings field's doc with its units and what a None default means."""
+    doc = md["doc"]
+    if md["units"]:
+        doc += f" [{md['units']}]"
+    if md["default"] is None and md["none"]:
+        doc += f"; default: {md['none']}"
+    return doc
+
+
+def with_defaults(schema, opts, unset=()):
+    """``opts`` with every key of ``schema`` it lacks at the key's default (the one place a stage's
+    defaults come from), the keys ``unset`` at None (not given: e.g. a named model supplies them)."""
+    filled = {k: (None if k in unset else key.default) for k, key in schema.items() if not key.required}
+    return {**filled, **opts}
 
 
 def fmt(value) -> str:

@@ -20,7 +20,8 @@ from .. import phi_route
 from inverse.mor_settings import MORSettings
 
 from ..params import keys
-from ..schema import Key
+from ..resources import check_device
+from ..schema import Key, with_defaults
 
 
 SCHEMA = {
@@ -49,13 +50,10 @@ def memory_estimate(opts):
     the two Adam moments, and the activations of a batch (inverse.memory.mor_bytes)."""
     from inverse.memory import mor_bytes
 
-    d = MORSettings()
-    width = int(opts.get("width") or d.width)
-    depth = int(opts.get("depth") if opts.get("depth") is not None else d.depth)
-    n_y = int(opts.get("n_y") or d.n_y)
-    batch = int(opts.get("batch") if opts.get("batch") is not None else d.batch) or 1
-    need, params = mor_bytes(width, depth, n_y, batch, opts.get("dtype") or d.dtype)
-    return need, f"{params:.3g} weights (width {width}, depth {depth}, {opts.get('dtype') or d.dtype})"
+    opts = with_defaults(SCHEMA, opts)
+    width, depth, n_y, batch = (int(opts[k]) for k in ("width", "depth", "n_y", "batch"))
+    need, params = mor_bytes(width, depth, n_y, batch or 1, opts["dtype"])
+    return need, f"{params:.3g} weights (width {width}, depth {depth}, {opts['dtype']})"
 
 
 def check_learn_memory(opts, fail):
@@ -71,6 +69,7 @@ def validate(scene):
     from inverse.mor_settings import MORError
 
     l = scene["learn"]
+    check_device(scene, "learn", l["device"])
     systems = {}
     for key in ("input", "test"):
         for path in l[key]:
@@ -137,12 +136,13 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
 
     from inverse.mor import train
 
+    opts = with_defaults(SCHEMA, opts)
     settings = settings_from(opts).validate()
     check_systems(paths, test_paths)
     snaps = load_snapshots(paths, settings)
     test = load_snapshots(test_paths, settings, snaps.species) if test_paths else None
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(opts.get("threads") or 1))
+    torch.set_num_threads(int(opts["threads"]))
     bar = None
     if progress:
         from continuum.progress import progress_bar
@@ -156,7 +156,7 @@ def learn(paths, opts, test_paths=(), progress=False, out=None):
             bar.set_postfix(loss=f"{info['loss']:.2e}", validation=f"{info['validation']:.2e}")
     t0 = time.perf_counter()
     try:
-        model = train(snaps, settings, test=test, device=opts.get("device", "cpu"), progress=step)
+        model = train(snaps, settings, test=test, device=opts["device"], progress=step)
     finally:
         torch.set_num_threads(threads)
         if bar is not None:

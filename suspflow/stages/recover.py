@@ -21,7 +21,8 @@ from inverse.quadrature import VALIDATION_SHAPE
 
 from .. import named_model, phi_route
 from ..params import keys
-from ..schema import Key
+from ..resources import check_device
+from ..schema import Key, with_defaults
 
 #: Keys that are fields of continuum.recovery.RecoverySettings and inverse.gnn_settings.GNNSettings.
 FE_FIELDS = tuple(spec(RecoverySettings))
@@ -60,14 +61,14 @@ def memory_estimate(opts, ns=1):
     from continuum.memory import fe_recovery_bytes
     from inverse.memory import gnn_bytes
 
-    method = opts.get("method", "fe")
-    if method == "gnn":
-        qy, qg = opts.get("quadrature") or _G.quadrature
+    opts = with_defaults(SCHEMA, opts, CLOSURE_FLAGS)
+    if opts["method"] == "gnn":
+        qy, qg = opts["quadrature"]
         pts = qy * qg + VALIDATION_SHAPE[0] * VALIDATION_SHAPE[1]
-        need, w = gnn_bytes(pts, opts.get("width0") or _G.width0, opts.get("n_bases") or _G.n_bases, ns)
+        need, w = gnn_bytes(pts, int(opts["width0"]), int(opts["n_bases"]), ns)
         return need, f"{qy} x {qg} quadrature points, widest basis {w}"
-    my, mg = opts.get("mesh") or _D.mesh
-    k = int(opts.get("order") or _D.order)
+    my, mg = opts["mesh"]
+    k = int(opts["order"])
     need, dofs = fe_recovery_bytes((my, mg), k, ns)
     return need, f"{dofs:.3g} unknowns (Q{k} on {my} x {mg})"
 
@@ -83,6 +84,7 @@ def check_recovery_memory(opts, ns, fail):
 
 def validate(scene):
     r = scene["recover"]
+    check_device(scene, "recover", r["device"])
     if r["eps_ab"] * r["eps_ba"] == 1.0:
         raise scene.error("recover", "eps_ba", r["eps_ba"], "eps_ab * eps_ba != 1 (the coupled problem is singular)")
     if (r["eps_ab"] or r["eps_ba"]) and not scene.bidisperse:
@@ -177,6 +179,7 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
     Profiles to judge the recovered stress against (else the data's own sigma22). word: how
     the report names a given closure key ("flag" or "key").
     """
+    opts = with_defaults(SCHEMA, opts, CLOSURE_FLAGS)
     species = opts.get("species")
     window = opts.get("window")
     sp_list = tuple(species or (("large", "small") if profiles.bidisperse() else ("all",)))
@@ -195,10 +198,10 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
     problem = RecoveryProblem.from_profiles(
         profiles, species=species, window=window, hindrance=values["hindrance"],
         alpha=values["alpha"], phi_m=values["phi_m"], coupling=(values["eps_ab"], values["eps_ba"]),
-        packing=(values["phi_mono_c"], values["packing_c"]), C=opts.get("C", _D.C),
-        boundary_stress=bs, phi_field=opts.get("phi_field", _D.phi_field))
+        packing=(values["phi_mono_c"], values["packing_c"]), C=opts["C"],
+        boundary_stress=bs, phi_field=opts["phi_field"])
     bi = len(problem.species) == 2
-    report = {"method": opts.get("method", "fe"), "species": list(problem.species),
+    report = {"method": opts["method"], "species": list(problem.species),
               "window": list(problem.window), "hindrance": problem.meta["hindrance"],
               "boundary_stress": bs_note, "phi_field": problem.meta["phi_field"],
               "model": str(model_path) if model_path else None,
@@ -209,16 +212,15 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        if opts.get("method", "fe") == "gnn":
+        if opts["method"] == "gnn":
             sol = _recover_gnn(problem, opts, progress)
             report["estimates"] = [float(e) for e in sol.estimates]
             report["n_bases"] = len(sol.estimates)
             report["gnn_stopped"] = sol.report.get("stopped")
             report["rel_energy_errors"] = [float(b["rel_energy_error"]) for b in sol.report.get("bases", [])]
-            report["tol"] = float(opts.get("tol", GNNSettings().tol))
+            report["tol"] = float(opts["tol"])
         else:
-            d = RecoverySettings()
-            sol = recover_fe(problem, shape=tuple(opts.get("mesh", d.mesh)), order=opts.get("order", d.order))
+            sol = recover_fe(problem, shape=tuple(opts["mesh"]), order=opts["order"])
             report["timings"] = sol.timings
             report["dofs"] = int(sol.ndofs)
     report["warnings"] = [str(w.message) for w in caught]
@@ -302,11 +304,11 @@ def projected_seconds(done, widths):
 def _recover_gnn(problem, opts, progress):
     from inverse.gnn import recover_gnn
 
-    d = GNNSettings()
-    kw = {k: opts.get(k, getattr(d, k)) for k in ("n_bases", "width0", "epochs", "tol", "seed", "device")}
-    kw["quadrature"] = tuple(opts.get("quadrature", d.quadrature))
+    opts = with_defaults(SCHEMA, opts, CLOSURE_FLAGS)
+    kw = {k: opts[k] for k in ("n_bases", "width0", "epochs", "tol", "seed", "device")}
+    kw["quadrature"] = tuple(opts["quadrature"])
     if kw["epochs"] is None:
-        kw["epochs"] = d.epochs
+        kw["epochs"] = _G.epochs
     widths = [kw["width0"] * 2 ** i for i in range(kw["n_bases"])]
     done = []
     if progress:
