@@ -41,6 +41,16 @@ MONOPOLE_WIDTH = 1.0 / SQRT_PI                  # s / a
 DIPOLE_WIDTH = 1.0 / (6.0 * SQRT_PI) ** (1.0 / 3.0)  # s' / a
 
 
+
+def grid_setup(radii, grid_spacing, support):
+    """(grid spacing, padding = largest envelope truncation radius support * s_max) of the Stokes grid
+    for particles of ``radii`` (grid spacing None: a/3 of the smallest), units of a."""
+    if grid_spacing is None:
+        grid_spacing = radii.min() / 3.0 if radii.size else 1.0 / 3.0
+    rmax = float(support * (radii * MONOPOLE_WIDTH).max()) if radii.size else 0.0
+    return grid_spacing, rmax
+
+
 @nb.njit(cache=True, inline="always")
 def _gaussian_nodes(out, dc, h, s2, half):
     """out[w] = exp(-x_w^2 / (2 s2)) at x_w = dc + (w - half) h, w = 0 .. 2 half.

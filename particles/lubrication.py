@@ -44,6 +44,7 @@ import numpy as np
 from continuum.files import atomic_path
 
 from .box import Box
+from .fcm_mobility import FCMMobility
 
 TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
 GAP_MIN = 1e-3
@@ -279,8 +280,6 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
     wall_fcm (S, G): the wall-normal resistance, units 6 pi mu a, gaps in units of a, per species;
     wall_tangential_fcm (S, G, 2, 2): the block of ``wall_tangential_gcb``'s coordinates, units mu a;
     wall_parallel_fcm (S, G): translation without rotation, units 6 pi mu a."""
-    from .mobility import Mobility
-
     radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
     kinds = ((0, 0),) if lam == 1.0 else ((0, 0), (0, 1), (1, 1))
     kw = dict(grid_spacing=grid_spacing, stresslets=True, tol=1e-8, planner="FFTW_ESTIMATE")
@@ -292,7 +291,7 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
     for kind, (s, t) in enumerate(kinds):
         a1, a2 = radii[s], radii[t]
         abar = 0.5 * (a1 + a2)
-        mob = Mobility(Box(box, box, box, walls=False), [a1, a2], **kw)
+        mob = FCMMobility(Box(box, box, box, walls=False), [a1, a2], **kw)
         for k, g in enumerate(gaps):
             h = g * abar
             x = np.array([c - [a1 + 0.5 * h, 0, 0], c + [a2 + 0.5 * h, 0, 0]])
@@ -300,7 +299,7 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
             out["pair_fcm"][kind, k] = 2.0 / (6 * np.pi * abar * (res.velocities[0, 0] - res.velocities[1, 0]))
             out["pair_tangential_fcm"][kind, k] = pair_tangential_resistance(mob, x, (0.0, 1.0, 0.0))
     for s, a in enumerate(radii):
-        mob = Mobility(Box(box, height, box, walls=True), [a], **kw)
+        mob = FCMMobility(Box(box, height, box, walls=True), [a], **kw)
         for k, g in enumerate(gaps):
             x = np.array([[0.5 * box, a * (1.0 + g), 0.5 * box]])
             res = mob.solve(x, np.array([[0.0, -1.0, 0.0]]))

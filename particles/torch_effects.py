@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from .contact import R_REF_FACTOR, contact_law
+from .newton import newton_loop
 
 __all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "device_effects", "imex_newton_torch"]
 
@@ -287,8 +288,6 @@ def imex_newton_torch(effects, pos, rhs, alpha, h, radii, tol, newton_max, cg_ma
     """particles.dynamics.imex_newton on the device effects: Newton for  alpha d - h M0 F_c(pos + d)
     = rhs. ``pos``, ``rhs``, ``radii``: float64 tensors on the effects' device. Returns (d, Newton
     iterations, CG iterations, converged)."""
-    from .dynamics import newton_loop
-
     drag = 6.0 * math.pi * radii
     pair = next((e for e in effects if isinstance(e, TorchPairContact)), None)
     pairs = None

@@ -34,20 +34,12 @@ import math
 
 import numpy as np
 
+from .backends import BACKENDS, DEVICES, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: F401
 from .errors import BackendError
 from .stokes import _wall_system_inverse, _wavenumbers
 
-__all__ = ["BACKENDS", "DEVICES", "PRECISIONS", "FLOAT32_TOL_FLOOR", "TorchFCM", "check_backend", "preflight",
-           "resolve_device"]
+__all__ = ["BACKENDS", "DEVICES", "PRECISIONS", "FLOAT32_TOL_FLOOR", "TorchFCM", "check_backend", "resolve_device"]
 
-BACKENDS = ("numba", "torch")
-DEVICES = ("cpu", "cuda", "cuda:N")
-PRECISIONS = ("float64", "float32")
-#: Smallest relative tolerance of the stresslet CG (and the lubrication GMRES) accepted in
-#: float32: the true strain-rate residual of a float32 solve stalls near 4e-7 (N = 30,
-#: measured against the float64 operator; tests/particles/test_torch_backend.py), and the
-#: float32 round-off of the FFTs grows with the grid, so 1e-5 keeps a factor 25 in hand.
-FLOAT32_TOL_FLOOR = 1e-5
 #: Stencil entries (particles x w^3) handled at once by spreading and interpolation.
 CHUNK = {"cpu": 1 << 21, "cuda": 1 << 24}
 #: Up to this many stencil entries, the flat grid indices (int64) are kept from set_positions
@@ -61,32 +53,6 @@ def _torch():
     import torch
 
     return torch
-
-
-def check_backend(backend, device, precision, tols=()):
-    """One-line BackendError for a backend / device / precision combination that cannot run.
-
-    ``tols``: (name, value) pairs of relative tolerances the solve must reach.
-    """
-    if backend not in BACKENDS:
-        raise BackendError(f"backend {backend!r}: allowed {', '.join(map(repr, BACKENDS))}")
-    if precision not in PRECISIONS:
-        raise BackendError(f"precision {precision!r}: allowed {', '.join(map(repr, PRECISIONS))}")
-    if not isinstance(device, str) or not (device == "cpu" or device == "cuda" or (
-            device.startswith("cuda:") and device[5:].isdigit())):
-        raise BackendError(f"device {device!r}: allowed 'cpu', 'cuda' or 'cuda:N'")
-    if backend == "numba" and device != "cpu":
-        raise BackendError(f"device {device!r} needs backend 'torch' (the Numba kernels run on the CPU); "
-                           "allowed: backend 'torch', or device 'cpu'")
-    if backend == "numba" and precision != "float64":
-        raise BackendError(f"precision {precision!r} needs backend 'torch' (the Numba kernels are float64); "
-                           "allowed: backend 'torch', or precision 'float64'")
-    if precision == "float32":
-        for name, value in tols:
-            if value is not None and value < FLOAT32_TOL_FLOOR:
-                raise BackendError(f"{name} {value:g} cannot be reached in float32 (its solves stall near 4e-7 "
-                                   f"relative); allowed: {name} >= {FLOAT32_TOL_FLOOR:g} with precision 'float32', "
-                                   "or precision 'float64'")
 
 
 def resolve_device(device):
@@ -139,30 +105,6 @@ def check_memory(need, free, device):
         raise BackendError(f"device {device}: this FCM problem needs about {need / 2**30:.2f} GiB, "
                            f"{free / 2**30:.2f} GiB are free; allowed: a coarser grid_spacing, a smaller box, "
                            "precision 'float32', or device 'cpu'")
-
-
-def preflight(box, radii, grid_spacing=None, support=4.0, device="cpu", precision="float64", chunk=None,
-              lubrication=False):
-    """Check, before anything is allocated or written, that a torch-backend Mobility of these
-    arguments can run on ``device``: the device exists and has the memory (one-line BackendError);
-    with ``lubrication`` also for the lubrication operator at PLANNED_PAIRS_PER_SPHERE pairs per
-    sphere (particles.torch_lubrication; each step checks its actual pairs again)."""
-    from .mobility import Mobility
-    from .stokes import StokesGrid
-
-    dev = resolve_device(device)
-    radii = np.atleast_1d(np.asarray(radii, dtype=np.float64))
-    spacing, rmax = Mobility._grid_setup(radii, grid_spacing, float(support))
-    g = StokesGrid(box, spacing, rmax)
-    half = int(max(np.ceil(rmax / h - 1e-12) for h in g.spacing))
-    need = memory_estimate(g, radii.size, 2 * half + 1, precision, dev.type, chunk)
-    free = device_free_bytes(dev)
-    check_memory(need, free, dev)
-    if lubrication:
-        from .torch_lubrication import PLANNED_PAIRS_PER_SPHERE, check_lubrication_memory
-
-        check_lubrication_memory(radii.size, PLANNED_PAIRS_PER_SPHERE * radii.size, dev,
-                                 None if free is None else max(free - need, 0))
 
 
 class TorchFCM:

@@ -29,7 +29,9 @@ import warnings
 
 import numpy as np
 
+from . import torch_fcm
 from .box import Box
+from .errors import BackendError
 from .lubrication import (GAP_CUT, GAP_MIN, GAP_TAPER, PRECONDITION_ACCURACY, TANGENTIAL_CUT, candidate_pairs,
                           chebyshev_degree, chebyshev_solve, gcb_entries, multigrid_preconditioner,
                           preconditioner_kind, species_of)
@@ -100,13 +102,9 @@ def lubrication_bytes(n, pairs):
 def check_lubrication_memory(n, pairs, device, free=None):
     """One-line BackendError when the operator of ``n`` spheres and ``pairs`` pairs would not fit in
     the free memory of a CUDA device (nothing is checked on the CPU, as for the FCM solve)."""
-    from .torch_fcm import MEMORY_FRACTION, device_free_bytes
-
-    free = device_free_bytes(device) if free is None else free
+    free = torch_fcm.device_free_bytes(device) if free is None else free
     need = lubrication_bytes(n, pairs)
-    if free is not None and need > MEMORY_FRACTION * free:
-        from .errors import BackendError
-
+    if free is not None and need > torch_fcm.MEMORY_FRACTION * free:
         raise BackendError(f"device {device}: the lubrication operator of {n} spheres and {pairs} close pairs needs "
                            f"about {need / 2**30:.2f} GiB, {free / 2**30:.2f} GiB are free; allowed: a smaller "
                            "box, backend 'numba', or device 'cpu'")
@@ -228,10 +226,7 @@ class TorchLubrication:
         try:
             self._build(pos_np, radii_np, species_np, pairs_np, lengths, walls, dc, kind, accuracy)
         except torch.cuda.OutOfMemoryError:
-            from .errors import BackendError
-            from .torch_fcm import device_free_bytes
-
-            free = device_free_bytes(device)
+            free = torch_fcm.device_free_bytes(device)
             raise BackendError(f"device {device}: out of memory in the lubrication operator ({free / 2**30:.2f} GiB "
                                "free now); allowed: a smaller box, backend 'numba', or device 'cpu'") from None
 

@@ -198,7 +198,7 @@ def test_warm_start_fused_into_the_force_solve(monkeypatch, walls):
     trajectory (two species) the true relative residual, ||E left|| against ||e0|| of a solve
     without stresslets, stays at tol to 1e-3 of it, as the unfused solves' does; the answers of
     the two agree to the tolerance."""
-    import particles.mobility as M
+    import particles.fcm_mobility as M
 
     rng = np.random.default_rng(8)
     box = Box(9.0, 10.0, 9.0, walls=walls)
@@ -241,7 +241,7 @@ def test_fused_start_not_taken_after_a_large_move():
     more than FUSED_START_MOVE smallest radii: the start is not fused (2 + CG iterations Stokes solves,
     as an unfused warm start) and the residual relative to the exact ||e0|| is at tol; a move within
     the bound (minimum image across the periodic x boundary included) is fused (1 + iterations)."""
-    import particles.mobility as M
+    import particles.fcm_mobility as M
 
     rng = np.random.default_rng(11)
     box = Box(9.0, 10.0, 9.0, walls=True)

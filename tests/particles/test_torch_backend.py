@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import particles.torch_fcm as T
+import particles.torch_preflight as P
 from particles import Box, Mobility
 from particles.dynamics import SimConfig, simulate
 from particles.errors import BackendError, RunError
@@ -153,7 +154,7 @@ def test_out_of_memory_refused_before_allocation(monkeypatch):
     box = Box(120.0, 120.0, 120.0)
     monkeypatch.setattr(T, "device_free_bytes", lambda device: 1 << 30)
     with pytest.raises(BackendError, match=r"needs about \d+\.\d\d GiB, 1\.00 GiB are free; allowed: a coarser"):
-        T.preflight(box, np.ones(10), 1 / 3, device="cpu")
+        P.preflight(box, np.ones(10), 1 / 3, device="cpu")
     with pytest.raises(BackendError, match="GiB are free"):
         Mobility(box, np.ones(10), backend="torch")
     need = T.memory_estimate(Mobility(Box(8.0, 7.0, 9.0), np.ones(4), backend="numba").grid, 4, 15, "float64")

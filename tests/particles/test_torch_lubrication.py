@@ -201,6 +201,7 @@ def test_too_little_device_memory_is_one_line_before_allocation(monkeypatch):
     PLANNED_PAIRS_PER_SPHERE pairs per sphere (preflight with lubrication); the free-memory query is
     replaced, as if the CPU were a small GPU."""
     import particles.torch_fcm as T
+    import particles.torch_preflight as P
     from particles import Box, Mobility
     from particles.errors import BackendError
 
@@ -216,6 +217,6 @@ def test_too_little_device_memory_is_one_line_before_allocation(monkeypatch):
     g = Mobility(box, radii[:4], grid_spacing=1 / 3, backend="numba").grid
     need = T.memory_estimate(g, radii.size, 13, "float64")
     monkeypatch.setattr(T, "device_free_bytes", lambda device: int(need / T.MEMORY_FRACTION) + (16 << 20))
-    T.preflight(box, radii, 1 / 3, device="cpu")                       # the FCM alone fits
+    P.preflight(box, radii, 1 / 3, device="cpu")                       # the FCM alone fits
     with pytest.raises(BackendError, match=r"lubrication operator of 1500 spheres and 15000 close pairs"):
-        T.preflight(box, radii, 1 / 3, device="cpu", lubrication=True)
+        P.preflight(box, radii, 1 / 3, device="cpu", lubrication=True)
