@@ -62,8 +62,10 @@ h = H_y / 2 (docs/physics.md section 1).
 
 from __future__ import annotations
 
+import collections.abc
 import contextlib
 import dataclasses
+import types
 import math
 import pathlib
 import shutil
@@ -75,15 +77,35 @@ import h5py
 import numba
 import numpy as np
 
+from . import effects as effects_registry
 from . import h5md, planning
 from .box import Box, min_image
 from .cells import NeighbourList, max_displacement
 from .contact import F_REF, R_REF_FACTOR
 from .initial import composition, random_start
 
-EFFECTS = ("walls", "contact", "stresslets", "lubrication")
 CONTACT_SCHEMES = ("imex", "explicit")
-IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets", "lubrication")
+
+
+class _EffectNames(collections.abc.Sequence):
+    """The scene effects a run may name, read live from the registry: 'walls', the registered force
+    effects (particles.effects.FORCE_EFFECTS), 'stresslets' and 'lubrication'."""
+
+    def _names(self):
+        return ("walls", *effects_registry.FORCE_EFFECTS, "stresslets", "lubrication")
+
+    def __getitem__(self, i):
+        return self._names()[i]
+
+    def __len__(self):
+        return len(self._names())
+
+    def __repr__(self):
+        return repr(self._names())
+
+
+#: The scene's allowed ``effects`` (the registry's, live; the SimConfig field's choices follow it).
+EFFECTS = IMPLEMENTED_EFFECTS = _EffectNames()
 
 
 from .errors import BackendError, RunError  # noqa: E402
@@ -114,7 +136,7 @@ class SimConfig:
     beta: float = system_setting("beta", default=0.0)
     effects: tuple = setting(("walls", "contact", "stresslets"),
                              "effects composed into the step; 'walls' must match [channel] walls",
-                             item=str, choices=EFFECTS)
+                             item=str, choices=tuple(EFFECTS))
     dt: float = setting(2e-3, "time step (code units: mu = a_L = 1)", lo=0, lo_open=True)
     strain: float = setting(10.0, "accumulated strain to reach", lo=0, lo_open=True)
     grid_spacing: float = setting(1.0 / 3.0, "FCM grid spacing", lo=0, lo_open=True, hi=1.0, units="a_L")
@@ -163,6 +185,16 @@ class SimConfig:
     @property
     def half_height(self):
         return 0.5 * self.H_y
+
+
+def _refresh_effect_choices():
+    """The SimConfig ``effects`` field allows what the registry holds now (an effect registered after
+    this module was imported, e.g. in a test, is then a valid SimConfig effect)."""
+    f = SimConfig.__dataclass_fields__["effects"]
+    f.metadata = types.MappingProxyType(dict(f.metadata, choices=tuple(EFFECTS)))
+
+
+effects_registry._ON_REGISTER.append(_refresh_effect_choices)
 
 
 def max_dt(config):

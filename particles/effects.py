@@ -1,4 +1,4 @@
-"""Force effects of the FCM dynamics: each one object with everything the step needs of it.
+"""Force effects of the FCM dynamics: each one registered class with everything the step needs of it.
 
 An effect supplies, for the positions it is given,
 
@@ -6,14 +6,25 @@ An effect supplies, for the positions it is given,
   stress (into ``stress``) for the velocity evaluation;
 - ``linearise(y, stiff)``: its forces at ``y`` into ``stiff.forces`` and its normal stiffness
   B = -dF/dY into ``stiff`` (``Stiffness``: per listed pair a unit vector and a stiffness, per
-  particle a wall-normal stiffness), which the IMEX Newton step of ``particles.dynamics`` solves
+  particle a wall-normal stiffness), which the IMEX Newton step of ``particles.newton`` solves
   with;
 - ``guard(pos, disp, h, mobility) -> ratio``: its term of the step guard (> 1 refuses the step):
   how far a displacement moves particles into its force range against what the step may, and
-  h k m against the AB2 stability bound (m = ``mobility``; 0 with the IMEX scheme).
+  h k m against the AB2 stability bound (m = ``mobility``; 0 with the IMEX scheme);
+- ``on_device(device)``: its torch counterpart (the same three duties on tensors), for
+  ``backend = "torch"``.
 
-The step sums the effects it was given (in a fixed order: pair contact, then wall contact), so a
-new effect is a new class here, not an edit of the guard, the Newton step and the evaluation.
+The registry: a class decorated with :func:`register` names the scene ``effects = [...]`` key it
+answers to (``name``) and the SimConfig fields it reads (``parameters``), and builds its objects
+for a run (``build``). The scene's list of allowed effects (particles.dynamics.EFFECTS) and the
+step's sum come from the registry, in the order of registration (pair contact, then wall contact,
+then the rest), so a new effect is one class, not an edit of the guard, the Newton step, the
+evaluation or the validation.
+
+:class:`OneBodyEffect` is the base of a force on each particle alone (a body force, a soft wall):
+one plain-arithmetic law ``law(x, y, z, a, p) -> (f_x, f_y, f_z, k_y)`` (k_y = -dF_y/dy), compiled
+by Numba for the CPU kernels and evaluated on tensors by particles.torch_effects, as
+particles.contact.contact_law is for the contacts.
 """
 
 from __future__ import annotations
@@ -25,23 +36,64 @@ import numpy as np
 
 from .box import Box, image_component, min_image
 from .contact import R_REF_FACTOR, contact_force_stiffness, pair_contact_forces, wall_contact_forces
+from .errors import BackendError
+from .newton import Stiffness
 
-__all__ = ["Stiffness", "PairContact", "WallContact", "build_force_effects"]
+__all__ = ["Stiffness", "ForceEffect", "OneBodyEffect", "PairContact", "WallContact", "FORCE_EFFECTS", "register",
+           "unregister", "build_force_effects"]
+
+#: Scene effect name -> its registered ForceEffect class, in the order the step sums them.
+FORCE_EFFECTS = {}
+#: Called after each registration (particles.dynamics refreshes the allowed scene effects).
+_ON_REGISTER = []
 
 
-class Stiffness:
-    """Forces and the linearised normal stiffness of the effects at one set of positions."""
+def register(cls):
+    """Class decorator: add a ForceEffect subclass to the registry under its scene name ``cls.name``."""
+    name = getattr(cls, "name", None)
+    if not (isinstance(name, str) and name.isidentifier()):
+        raise ValueError(f"effect class {cls.__name__}: name {name!r}; allowed: an identifier (the scene key)")
+    if name in FORCE_EFFECTS and FORCE_EFFECTS[name] is not cls:
+        raise ValueError(f"effect {name!r} is registered already ({FORCE_EFFECTS[name].__name__})")
+    FORCE_EFFECTS[name] = cls
+    for hook in _ON_REGISTER:
+        hook()
+    return cls
 
-    def __init__(self, n, npairs):
-        self.forces = np.zeros((n, 3))
-        self.unit = np.zeros((max(npairs, 1), 3))
-        self.kn = np.zeros(max(npairs, 1))
-        self.kw = np.zeros(n)
 
-    def reset(self):
-        self.forces[:] = 0.0
-        self.kn[:] = 0.0
-        self.kw[:] = 0.0
+def unregister(name):
+    """Take effect ``name`` out of the registry again (a test's own effect)."""
+    FORCE_EFFECTS.pop(name, None)
+    for hook in _ON_REGISTER:
+        hook()
+
+
+def parameter_values(cls, config):
+    """{name: value} of the class's ``parameters``: the config's field of that name, else the class default."""
+    return {k: getattr(config, k, default) for k, default in cls.parameters.items()}
+
+
+class ForceEffect:
+    """Base of a registered force effect (see the module docstring): ``name`` (the scene key),
+    ``parameters`` ({SimConfig field: default}) and ``build``; instances do ``__call__``, ``linearise``,
+    ``guard`` and ``on_device``."""
+
+    name = None
+    parameters = {}
+
+    @classmethod
+    def build(cls, config, radii, nlist):
+        """The effect's objects for a run of ``config`` (default: one, made from its parameters)."""
+        return [cls(radii, **parameter_values(cls, config))]
+
+    def on_device(self, device):
+        raise BackendError(f"effect {self.name!r} has no torch implementation (allowed with backend 'torch': "
+                           f"{', '.join(torch_effect_names())}; or backend 'numba')")
+
+
+def torch_effect_names():
+    """The registered effects that run on the torch backend."""
+    return [n for n, c in FORCE_EFFECTS.items() if c.on_device is not ForceEffect.on_device]
 
 
 @numba.njit(cache=True)
@@ -133,10 +185,21 @@ def _guard_walls(pos, disp, radii, ly, width_pair, frac, h, f_ref, mobility):
     return worst
 
 
-class PairContact:
-    """Eq. 1 between all pairs of the neighbour list (``nlist``, shared with the step)."""
+@register
+class PairContact(ForceEffect):
+    """Eq. 1 between all pairs of the neighbour list (``nlist``, shared with the step); with walls, the
+    scene's ``contact`` also makes the mirror-image :class:`WallContact`."""
 
     name = "contact"
+    parameters = {"f_ref": None, "guard_fraction": 1.0}
+
+    @classmethod
+    def build(cls, config, radii, nlist):
+        gf = getattr(config, "guard_fraction", 1.0)
+        out = [cls(radii, config.lengths, config.box.periodic, nlist, config.f_ref, gf)]
+        if config.walls:
+            out.append(WallContact(radii, config.H_y, config.f_ref, gf))
+        return out
 
     def __init__(self, radii, lengths, periodic, nlist, f_ref, guard_fraction=1.0):
         self.box = Box.from_lengths(lengths, walls=not periodic[1])
@@ -158,9 +221,14 @@ class PairContact:
         return _guard_pairs(pos, disp, self.radii, self.lengths, self.periodic, nl.pairs, nl.npairs,
                             R_REF_FACTOR - 2.0, self.guard_fraction, h, self.f_ref, mobility)
 
+    def on_device(self, device):
+        from .torch_effects import TorchPairContact
 
-class WallContact:
-    """Eq. 1 with the mirror image in the walls y = 0 and y = H_y."""
+        return TorchPairContact(self, device)
+
+
+class WallContact(ForceEffect):
+    """Eq. 1 with the mirror image in the walls y = 0 and y = H_y (made by the scene's ``contact``)."""
 
     name = "wall_contact"
 
@@ -177,13 +245,90 @@ class WallContact:
         return _guard_walls(pos, disp, self.radii, self.ly, R_REF_FACTOR - 2.0, self.guard_fraction, h,
                             self.f_ref, mobility)
 
+    def on_device(self, device):
+        from .torch_effects import TorchWallContact
+
+        return TorchWallContact(self, device)
+
+
+_ONE_BODY_KERNELS = {}
+
+
+def _one_body_kernels(law_py):
+    """(forces, linearise, guard) Numba kernels of a one-body law (compiled once per law and process)."""
+    if law_py in _ONE_BODY_KERNELS:
+        return _ONE_BODY_KERNELS[law_py]
+    law = numba.njit(inline="always")(law_py)
+
+    @numba.njit
+    def forces_kernel(pos, radii, p, forces):
+        for i in range(pos.shape[0]):
+            fx, fy, fz, _ = law(pos[i, 0], pos[i, 1], pos[i, 2], radii[i], p)
+            forces[i, 0] += fx
+            forces[i, 1] += fy
+            forces[i, 2] += fz
+
+    @numba.njit
+    def linearise_kernel(y, radii, p, forces, kw):
+        for i in range(y.shape[0]):
+            fx, fy, fz, k = law(y[i, 0], y[i, 1], y[i, 2], radii[i], p)
+            forces[i, 0] += fx
+            forces[i, 1] += fy
+            forces[i, 2] += fz
+            kw[i] += k
+
+    @numba.njit
+    def guard_kernel(pos, disp, radii, p, h, mobility):
+        worst = 0.0
+        for i in range(pos.shape[0]):
+            k0 = law(pos[i, 0], pos[i, 1], pos[i, 2], radii[i], p)[3]
+            k1 = law(pos[i, 0] + disp[i, 0], pos[i, 1] + disp[i, 1], pos[i, 2] + disp[i, 2], radii[i], p)[3]
+            worst = max(worst, h * max(k0, k1) / (6.0 * math.pi * radii[i]) * mobility)
+        return worst
+
+    _ONE_BODY_KERNELS[law_py] = out = (forces_kernel, linearise_kernel, guard_kernel)
+    return out
+
+
+class OneBodyEffect(ForceEffect):
+    """A force on each particle alone, from one law: subclasses set ``name``, ``parameters`` (in the
+    order of the law's ``p``) and the static method ``law(x, y, z, a, p) -> (f_x, f_y, f_z, k_y)``:
+    the force on a particle of radius a centred at (x, y, z) and its wall-normal stiffness
+    k_y = -dF_y/dy (>= 0 for a restoring force; the IMEX Newton step takes it implicitly, the
+    explicit scheme's guard bounds h k_y m / (6 pi a) by 1). Plain arithmetic (no branches, no math
+    module: write a cut-off as (g + |g|) / 2), so that the same source runs on Numba scalars (the
+    CPU kernels) and on torch tensors (particles.torch_effects.TorchOneBody). No contact stress, no
+    contacts counted."""
+
+    @staticmethod
+    def law(x, y, z, a, p):
+        raise NotImplementedError
+
+    def __init__(self, radii, **params):
+        self.radii = np.ascontiguousarray(radii, dtype=np.float64)
+        self.params = tuple(float(params[k]) for k in self.parameters)
+        self._kernels = _one_body_kernels(type(self).law)
+
+    def __call__(self, pos, forces, stress):
+        self._kernels[0](pos, self.radii, self.params, forces)
+        return 0
+
+    def linearise(self, y, stiff):
+        self._kernels[1](y, self.radii, self.params, stiff.forces, stiff.kw)
+
+    def guard(self, pos, disp, h, mobility):
+        return self._kernels[2](pos, disp, self.radii, self.params, h, mobility)
+
+    def on_device(self, device):
+        from .torch_effects import TorchOneBody
+
+        return TorchOneBody(self, device)
+
 
 def build_force_effects(config, radii, nlist):
-    """The force effects a scene names, in a fixed order."""
+    """The force effects a scene names, in the registry's order."""
     effects = []
-    if "contact" in config.effects:
-        gf = getattr(config, "guard_fraction", 1.0)
-        effects.append(PairContact(radii, config.lengths, config.box.periodic, nlist, config.f_ref, gf))
-        if config.walls:
-            effects.append(WallContact(radii, config.H_y, config.f_ref, gf))
+    for name, cls in FORCE_EFFECTS.items():
+        if name in config.effects:
+            effects.extend(cls.build(config, radii, nlist))
     return effects

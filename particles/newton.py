@@ -14,9 +14,22 @@ import math
 import numba
 import numpy as np
 
-from .effects import Stiffness
+__all__ = ["Stiffness", "newton_loop", "imex_newton"]
 
-__all__ = ["newton_loop", "imex_newton"]
+
+class Stiffness:
+    """Forces and the linearised normal stiffness of the effects at one set of positions."""
+
+    def __init__(self, n, npairs):
+        self.forces = np.zeros((n, 3))
+        self.unit = np.zeros((max(npairs, 1), 3))
+        self.kn = np.zeros(max(npairs, 1))
+        self.kw = np.zeros(n)
+
+    def reset(self):
+        self.forces[:] = 0.0
+        self.kn[:] = 0.0
+        self.kw[:] = 0.0
 
 
 @numba.njit(cache=True)

@@ -4,7 +4,7 @@ With the torch backend the whole per-step work runs on the backend's device (doc
 the FCM solve (particles.torch_fcm) and, here, the contact forces of Eq. 1 and their stress, the
 normal stiffness, the step guard, the closest approaches and the IMEX Newton step with its
 block-Jacobi preconditioned, inexact CG. The arithmetic is that of the Numba effects
-(particles.effects, particles.dynamics): the same law (particles.contact.contact_law, applied here to
+(particles.effects, particles.newton): the same law (particles.contact.contact_law, applied here to
 tensors) and minimum image (particles.Box.minimum_image), written as whole-array operations over the pair list:
 per-pair quantities in one pass, the forces on the particles by ``index_add_`` (atomic on
 CUDA, so the last bits may change from run to run there; deterministic on the CPU).
@@ -15,8 +15,8 @@ subdivision). Per step the host and the device exchange only (N, 3) arrays: posi
 displacements. Contacts always run in float64, also with ``precision = "float32"``: the Newton
 tolerance is 1e-8 a, out of float32's reach.
 
-Each effect of particles.effects has its device counterpart here (:func:`device_effects`), with
-the same three duties on tensors: ``__call__(pos, forces, stress) -> active``,
+Each effect of particles.effects has its device counterpart here (``effect.on_device``,
+:func:`device_effects`; :class:`TorchOneBody` for every one-body law), with the same three duties on tensors: ``__call__(pos, forces, stress) -> active``,
 ``linearise(y, stiff)``, ``guard(pos, disp, h, mobility) -> ratio``, and ``min_gap(pos)``.
 """
 
@@ -29,7 +29,8 @@ import numpy as np
 from .contact import R_REF_FACTOR, contact_law
 from .newton import newton_loop
 
-__all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "device_effects", "imex_newton_torch"]
+__all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "TorchOneBody", "device_effects",
+           "imex_newton_torch"]
 
 
 def _torch():
@@ -198,32 +199,47 @@ class TorchWallContact(_DeviceEffect):
         return float((_torch().minimum(y, self.ly - y) / self.radii).min())
 
 
-def _counterparts():
-    """Host effect class -> its device counterpart (every force effect a scene can name has one)."""
-    from .effects import PairContact, WallContact
+class TorchOneBody:
+    """particles.effects.OneBodyEffect on torch: the effect's own ``law`` evaluated on tensors."""
 
-    return {PairContact: TorchPairContact, WallContact: TorchWallContact}
+    def __init__(self, effect, device):
+        self.effect, self.device, self.name = effect, device, effect.name
+        self.radii = _torch().as_tensor(np.asarray(effect.radii, np.float64), device=device)
+        self.law, self.params = type(effect).law, effect.params
+
+    def _law(self, pos):
+        """(f_x, f_y, f_z, k_y) of the law at ``pos``, each an (N,) tensor."""
+        out = self.law(pos[:, 0], pos[:, 1], pos[:, 2], self.radii, self.params)
+        torch = _torch()
+        return [v if torch.is_tensor(v) else torch.full_like(self.radii, float(v)) for v in out]
+
+    def __call__(self, pos, forces, stress):
+        fx, fy, fz, _ = self._law(pos)
+        forces += _torch().stack((fx, fy, fz), 1)
+        return 0
+
+    def linearise(self, y, stiff):
+        fx, fy, fz, k = self._law(y)
+        stiff.forces += _torch().stack((fx, fy, fz), 1)
+        stiff.kw += k
+
+    def guard(self, pos, disp, h, mobility):
+        torch = _torch()
+        k = torch.maximum(self._law(pos)[3], self._law(pos + disp)[3])
+        return max(float((h * k / (6.0 * math.pi * self.radii) * mobility).max()), 0.0)
+
+    def min_gap(self, pos):
+        return math.inf
 
 
 def device_effects(effects, device):
-    """The torch counterparts of particles.effects' effects, in the same order. An effect without
-    one is a one-line BackendError before work, naming the backend that runs it."""
-    from .errors import BackendError
-
-    table = _counterparts()
-    out = []
-    for e in effects:
-        cls = table.get(type(e))
-        if cls is None:
-            raise BackendError(f"effect {e.name!r} has no torch implementation "
-                               f"(allowed with backend 'torch': {', '.join(c.name for c in table.values())}; "
-                               "or backend 'numba')")
-        out.append(cls(e, device))
-    return out
+    """The torch counterparts of particles.effects' effects (``effect.on_device``), in the same order.
+    An effect without one is a one-line BackendError before work, naming the backend that runs it."""
+    return [e.on_device(device) for e in effects]
 
 
 def _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta):
-    """particles.dynamics._newton_correction on tensors: one block-Jacobi preconditioned, inexact
+    """particles.newton._newton_correction on tensors: one block-Jacobi preconditioned, inexact
     CG correction of  alpha d - h M0 F_c(pos + d) = rhs, added to d. Returns (largest |correction|,
     CG iterations)."""
     torch = _torch()
@@ -285,7 +301,7 @@ def _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta):
 
 
 def imex_newton_torch(effects, pos, rhs, alpha, h, radii, tol, newton_max, cg_max, eta=1e-2):
-    """particles.dynamics.imex_newton on the device effects: Newton for  alpha d - h M0 F_c(pos + d)
+    """particles.newton.imex_newton on the device effects: Newton for  alpha d - h M0 F_c(pos + d)
     = rhs. ``pos``, ``rhs``, ``radii``: float64 tensors on the effects' device. Returns (d, Newton
     iterations, CG iterations, converged)."""
     drag = 6.0 * math.pi * radii

@@ -223,9 +223,11 @@ def test_every_scene_effect_has_a_device_counterpart():
         effects = build_force_effects(cfg, np.ones(3), nlist)
         assert [e.name for e in device_effects(effects, torch.device("cpu"))] == [e.name for e in effects]
 
-    class Magnetic:
+    from particles.effects import ForceEffect
+
+    class Magnetic(ForceEffect):
         name = "magnetic"
 
     with pytest.raises(BackendError, match=r"^effect 'magnetic' has no torch implementation \(allowed with "
-                                           r"backend 'torch': contact, wall_contact; or backend 'numba'\)$"):
+                                           r"backend 'torch': contact; or backend 'numba'\)$"):
         device_effects([Magnetic()], torch.device("cpu"))
