@@ -694,9 +694,17 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     (State, extras) with extras the validated warm starts (nlist_reference, stresslet_guess,
     lubrication_guess, lubrication_start, warm_references; absent keys absent). One-line
     RunErrors name the key, what is wrong and what is allowed."""
-    n = comp.n
-    rows = f", one row per particle of the scene ({n})"
-    # --- attributes: present, of their type, in range
+    vals = _checkpoint_counters(scalars, config, ckpt_path)
+    pos, images, v_prev, disp_prev = _checkpoint_positions(arrays, comp, config, ckpt_path, float(vals["dt_prev"]))
+    extras = _checkpoint_warm_starts(arrays, comp.n, config, ckpt_path)
+    _check_against_trajectory(vals, config, ckpt_path, traj_path, comp.n)
+    state = State(positions=pos, images=images, v_prev=v_prev, disp_prev=disp_prev,
+                  **{k: vals[k] for k in _CKPT_INTS + _CKPT_REALS})
+    return state, extras
+
+
+def _checkpoint_counters(scalars, config, ckpt_path):
+    """The checkpoint's attributes (_CKPT_INTS, _CKPT_REALS): present, of their type, in range."""
     vals = {}
     for key in _CKPT_INTS + _CKPT_REALS:
         if key not in scalars:
@@ -710,7 +718,7 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
             raise RunError(f"{ckpt_path}: attribute {key} = {v!r}; allowed: a finite real number, {_AFRESH}")
         vals[key] = v
     step, frames, level = vals["step"], vals["frames"], vals["level"]
-    time, strain, dt_prev = float(vals["time"]), float(vals["strain"]), float(vals["dt_prev"])
+    time = float(vals["time"])
     if level > config.max_subdivisions:
         raise RunError(f"{ckpt_path}: attribute level = {level}; allowed: an integer from 0 to max_subdivisions = "
                        f"{config.max_subdivisions}, {_AFRESH}")
@@ -720,7 +728,14 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     if frames > step + 1:
         raise RunError(f"{ckpt_path}: attribute frames = {frames} at step {step}; allowed: at most step + 1 = "
                        f"{step + 1} (one frame a step at most), {_AFRESH}")
-    # --- arrays: present where needed, dtype, shape against the scene's composition, finite, in the box
+    return vals
+
+
+def _checkpoint_positions(arrays, comp, config, ckpt_path, dt_prev):
+    """(positions, images, v_prev, disp_prev) of the checkpoint: present where needed, dtype, shape
+    against the scene's composition, finite, in the box, apart; the radii and species the scene's."""
+    n = comp.n
+    rows = f", one row per particle of the scene ({n})"
     pos = _ckpt_array(arrays, "positions", (n, 3), "f", ckpt_path, required=True, what=rows)
     _check_in_box(pos, "positions", config, ckpt_path)
     _check_distinct(pos, "positions", config, ckpt_path)
@@ -744,6 +759,12 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
         raise RunError(f"{ckpt_path}: attribute dt_prev = {dt_prev!r}{' with v_prev' if v_prev is not None else ''}; "
                        f"allowed: a step length in {'(0' if v_prev is not None else '[0'}, dt = {config.dt:g}], "
                        f"{_AFRESH}")
+    return pos, images, v_prev, disp_prev
+
+
+def _checkpoint_warm_starts(arrays, n, config, ckpt_path):
+    """The checkpoint's warm starts (``_resume_state``'s extras), each checked."""
+    rows = f", one row per particle of the scene ({n})"
     extras = {}
     ref = _ckpt_array(arrays, "nlist_reference", (n, 3), "f", ckpt_path, what=rows)
     if ref is not None:
@@ -768,7 +789,13 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
         extras["lubrication_start"] = ls.astype(np.float64)
     if "warm_reference_stresslets" in arrays:
         extras["warm_references"] = _warm_references(arrays, n, ckpt_path)
-    # --- counters against each other and against the trajectory's last counted frame
+    return extras
+
+
+def _check_against_trajectory(vals, config, ckpt_path, traj_path, n):
+    """The checkpoint's counters against each other and against the trajectory's last counted frame."""
+    step, frames = vals["step"], vals["frames"]
+    time, strain = float(vals["time"]), float(vals["strain"])
     if not (traj_path.is_file() and h5py.is_hdf5(traj_path)):
         raise RunError(f"{traj_path}: missing or not HDF5, but {ckpt_path.name} expects its frames; allowed: the "
                        "trajectory the run wrote here (or remove the checkpoint to start afresh)")
@@ -794,9 +821,6 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     if not strain < next_ckpt <= strain + 2.0 * ckpt_every:
         raise RunError(f"{ckpt_path}: attribute next_checkpoint = {next_ckpt!r} at strain {strain:.6g}; allowed: "
                        f"above the strain by at most checkpoint_every = {ckpt_every:g} (twice that at most), {_AFRESH}")
-    state = State(positions=pos, images=images, v_prev=v_prev, disp_prev=disp_prev,
-                  **{k: vals[k] for k in _CKPT_INTS + _CKPT_REALS})
-    return state, extras
 
 
 def _resume_view(params):
@@ -878,49 +902,18 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
     t_start = _time.perf_counter()
     resumed = ckpt_path.exists()
     if resumed:
-        try:
-            arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
-        except (OSError, KeyError, ValueError, TypeError) as exc:
-            raise RunError(f"{ckpt_path}: not a readable checkpoint ({type(exc).__name__}: {exc}); allowed: the "
-                           "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)") from None
-        if not isinstance(saved, dict):
-            raise RunError(f"{ckpt_path}: its parameters are not a JSON object; allowed: {_AFRESH}")
-        if not _same_run(saved, params):
-            a, b = _resume_view(saved), _resume_view(params)
-            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-            raise RunError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)}); allowed: the "
-                           "same scene, or a new output folder")
         # every check before anything is written (the plans' wisdom, the trajectory, the checkpoint)
-        state, extras = _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path)
+        state, extras = _resume_checked(config, comp, params, ckpt_path, traj_path)
         init_seconds = 0.0
     else:
         pos = random_start(comp, config.lengths, config.walls, config.seed,
                            config.inflation_steps)
-        state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
+        state, extras = State(positions=pos, images=np.zeros(pos.shape, np.int64)), {}
         init_seconds = _time.perf_counter() - t_start
-    if mobility_factory is None and config.backend == "torch":
-        try:
-            mobility, plan_info = default_mobility(config, comp.radii), {"planner": None}
-        except BackendError as exc:
-            raise RunError(str(exc)) from None
-    elif mobility_factory is None:
-        mobility, plan_info = planning.plan(config.planner,
-                                            lambda flag: default_mobility(config, comp.radii, flag),
-                                            run_wisdom=out / WISDOM, key=mobility_plan_key(config, comp.radii))
-    else:
-        mobility, plan_info = mobility_factory(config, comp.radii), {"planner": None}
+    mobility, plan_info = _run_mobility(config, comp, out, mobility_factory)
     provenance = planning.roundoff_provenance(mobility, plan_info)
     stepper = Stepper(config, comp.radii, mobility)
-    if resumed and "nlist_reference" in extras:
-        stepper.nlist.build(extras["nlist_reference"])
-    if resumed and "stresslet_guess" in extras:
-        stepper.guess = extras["stresslet_guess"]
-    if resumed and "lubrication_guess" in extras and hasattr(mobility, "lubrication_guesses"):
-        mobility.lubrication_guesses = extras["lubrication_guess"]
-    if resumed and "lubrication_start" in extras and hasattr(mobility, "lubrication_start"):
-        mobility.lubrication_start = extras["lubrication_start"]
-    if resumed and "warm_references" in extras and hasattr(mobility, "warm_references"):
-        mobility.warm_references = extras["warm_references"]
+    _restore_warm_starts(stepper, mobility, extras)
     parameters = dict(config=params, composition=comp.report(),
                       n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
     t_dyn = _time.perf_counter()
@@ -936,14 +929,70 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
     except (OSError, KeyError) as exc:
         raise RunError(f"{traj_path}: cannot {'resume' if resumed else 'write'} the trajectory "
                        f"({type(exc).__name__}: {exc})") from None
+    step0, sub0, strain0 = state.step, state.substeps, state.strain
+    ev = _run_steps(config, state, stepper, writer, ev, comp, ckpt_path, strain_target, steps_target, progress,
+                    t_dyn)
+    wall = _time.perf_counter() - t_dyn
+    start = (f"resumed at step {step0}, strain {strain0:.4f}" if resumed else
+             f"random start, inflation over {config.inflation_steps} steps in {init_seconds:.1f} s")
+    return _summary(config, comp, state, stepper, writer, ev, start, step0, sub0, wall, ckpt_path, traj_path)
+
+
+def _resume_checked(config, comp, params, ckpt_path, traj_path):
+    """(State, extras) of the run's checkpoint, read and checked against the run (``_resume_state``)."""
+    try:
+        arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise RunError(f"{ckpt_path}: not a readable checkpoint ({type(exc).__name__}: {exc}); allowed: the "
+                       "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)") from None
+    if not isinstance(saved, dict):
+        raise RunError(f"{ckpt_path}: its parameters are not a JSON object; allowed: {_AFRESH}")
+    if not _same_run(saved, params):
+        a, b = _resume_view(saved), _resume_view(params)
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        raise RunError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)}); allowed: the "
+                       "same scene, or a new output folder")
+    return _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path)
+
+
+def _run_mobility(config, comp, out, mobility_factory):
+    """(mobility, plan info) of the run: the factory's, the torch backend's, or planned through the
+    run's wisdom (planning.plan)."""
+    if mobility_factory is None and config.backend == "torch":
+        try:
+            return default_mobility(config, comp.radii), {"planner": None}
+        except BackendError as exc:
+            raise RunError(str(exc)) from None
+    if mobility_factory is None:
+        return planning.plan(config.planner, lambda flag: default_mobility(config, comp.radii, flag),
+                             run_wisdom=out / WISDOM, key=mobility_plan_key(config, comp.radii))
+    return mobility_factory(config, comp.radii), {"planner": None}
+
+
+def _restore_warm_starts(stepper, mobility, extras):
+    """A resumed run's warm starts (``_resume_state``'s extras) back into the stepper and the mobility."""
+    if "nlist_reference" in extras:
+        stepper.nlist.build(extras["nlist_reference"])
+    if "stresslet_guess" in extras:
+        stepper.guess = extras["stresslet_guess"]
+    if "lubrication_guess" in extras and hasattr(mobility, "lubrication_guesses"):
+        mobility.lubrication_guesses = extras["lubrication_guess"]
+    if "lubrication_start" in extras and hasattr(mobility, "lubrication_start"):
+        mobility.lubrication_start = extras["lubrication_start"]
+    if "warm_references" in extras and hasattr(mobility, "warm_references"):
+        mobility.warm_references = extras["warm_references"]
+
+
+def _run_steps(config, state, stepper, writer, ev, comp, ckpt_path, strain_target, steps_target, progress, t_dyn):
+    """Step until ``steps_target`` or ``strain_target``, writing frames and checkpoints at their
+    cadences (and a last checkpoint); returns the last evaluation."""
     bar = None
     if progress:
         from continuum.progress import progress_bar
 
         bar = progress_bar(round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
                            bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
-    step0, sub0 = state.step, state.substeps
-    strain0 = state.strain
+    step0 = state.step
     last_bar = t_dyn
     try:
         while True:
@@ -975,14 +1024,17 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
         writer.close()
         if bar is not None:
             bar.close()
-    wall = _time.perf_counter() - t_dyn
+    return ev
+
+
+def _summary(config, comp, state, stepper, writer, ev, start, step0, sub0, wall, ckpt_path, traj_path):
+    """The summary lines of a run (``start``: how it started)."""
     nsteps = state.step - step0
     rate = comp.n * nsteps / wall if wall > 0 else 0.0
     u_z = float(np.mean(ev.velocities[:, 2]))
     lines = [
         f"particles: {comp.report()}",
-        (f"resumed at step {step0}, strain {strain0:.4f}" if resumed else
-         f"random start, inflation over {config.inflation_steps} steps in {init_seconds:.1f} s"),
+        start,
         f"steps: {state.step} (this run {nsteps}, substeps {state.substeps - sub0}), "
         f"time {state.time:.4f}, strain {state.strain:.4f}, U_z {u_z:.4f}",
         f"min pair distance / 2 abar: {stepper.min_pair:.5f}, "
@@ -998,4 +1050,3 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
                      "segment's (trajectory provenance): the continuation need not be bitwise that of "
                      "an uninterrupted run")
     return lines
-

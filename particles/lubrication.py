@@ -772,31 +772,8 @@ class LubricationOperator:
         # the table's sphere 1 is the large one: n from sphere 1 to sphere 2
         swap = species[pairs[:, 0]] > species[pairs[:, 1]]          # i small, j large: sphere 1 is j
         n12 = np.where(swap[:, None], self.nvec, -self.nvec)
-        npair = len(gap)
-
-        def pair_blocks(fcm):
-            """(P, 4, 4, 3, 3) blocks, slots (U_i, U_j, W_i, W_j): the lubrication's, or (fcm) FCM's own
-            resistance above free draining in the same modes (the preconditioner's model)."""
-            out = np.zeros((npair, 4, 4, 3, 3))
-            if not npair:
-                return out
-            nn = np.einsum("pi,pj->pij", self.nvec, self.nvec)
-            if fcm:
-                c = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(gap, kinds)
-                c = np.maximum(c - 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj), 0.0)   # above free draining
-            else:
-                c = self.cpair
-            for a_, b_, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
-                out[:, a_, b_] = sign * c[:, None, None] * nn
-            q = tangential_modes(gap)
-            perm = np.where(swap[:, None], np.array([[1, 0, 3, 2]]), np.array([[0, 1, 2, 3]]))
-            core = corr.pair_tangential_fcm(gap, kinds) if fcm else corr.pair_tangential(gap, kinds)
-            # (1, 2) slots -> (i, j) slots
-            _add_tangential_blocks(out, np.ascontiguousarray(np.einsum("pki,pij,plj->pkl", q, core, q)),
-                                   np.ascontiguousarray(n12), np.ascontiguousarray(abar), self.mu, perm)
-            return out
-
-        blocks = pair_blocks(False)
+        self._pair_data = (corr, abar, ai, aj, gap, kinds, swap, n12)
+        blocks = self._pair_blocks(False)
         self.pair_blocks = blocks
         # the spheres within GAP_CUT of a wall, and their blocks: lower, upper wall; slots (U, W)
         if walls and n:
@@ -808,38 +785,64 @@ class LubricationOperator:
         self.dwall = np.zeros((2, m))
         if m:
             self.dwall[:] = dist[:, self.wall_idx]
-
-        def wall_blocks(fcm):
-            """(2, M, 2, 2, 3, 3) blocks of the spheres ``wall_idx`` at the lower and upper wall, slots (U, W):
-            the lubrication's, or (fcm) FCM's own resistance above free draining (the preconditioner's)."""
-            out = np.zeros((2, m, 2, 2, 3, 3))
-            if not m:
-                return out
-            a, sp_ = radii[self.wall_idx], species[self.wall_idx]
-            drag = 6 * np.pi * self.mu * a
-            ey = np.zeros((m, 3))
-            ey[:, 1] = 1.0
-            eyy = np.einsum("pi,pj->pij", ey, ey)
-            for side, sign in ((0, -1.0), (1, 1.0)):               # n towards the wall: -e_y below, +e_y above
-                g = self.dwall[side] / a - 1.0
-                if fcm:
-                    normal = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, sp_) - 1.0, 0.0), 0.0)
-                    tangential = corr.wall_tangential_fcm(g, sp_)
-                else:
-                    normal, tangential = corr.wall(g, sp_), corr.wall_tangential(g, sp_)
-                out[side, :, 0, 0] = (drag * normal)[:, None, None] * eyy
-                _add_tangential_blocks(out[side], np.ascontiguousarray(tangential), sign * ey, a, self.mu,
-                                       np.zeros((m, 2), dtype=np.int64) + np.arange(2))
-            return out
-
-        self.wall_blocks = wall_blocks(False)
+        self._wall_data = (corr, species)
+        self.wall_blocks = self._wall_blocks(False)
         self._has_walls = bool(np.any(self.wall_blocks))
         self._pattern_cache = None
         self.matrix = self._assemble(blocks, self.wall_blocks)
         self._active = bool(np.any(self.matrix.data))
         # FCM's own near-field blocks, made when a preconditioner first asks (a coupled solve that keeps
         # its start needs none): the model R~ of near_field
-        self._model_blocks = lambda: (pair_blocks(True), wall_blocks(True))
+        self._model_blocks = lambda: (self._pair_blocks(True), self._wall_blocks(True))
+
+    def _pair_blocks(self, fcm):
+        """(P, 4, 4, 3, 3) blocks, slots (U_i, U_j, W_i, W_j): the lubrication's, or (fcm) FCM's own
+        resistance above free draining in the same modes (the preconditioner's model)."""
+        corr, abar, ai, aj, gap, kinds, swap, n12 = self._pair_data
+        npair = len(gap)
+        out = np.zeros((npair, 4, 4, 3, 3))
+        if not npair:
+            return out
+        nn = np.einsum("pi,pj->pij", self.nvec, self.nvec)
+        if fcm:
+            c = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(gap, kinds)
+            c = np.maximum(c - 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj), 0.0)   # above free draining
+        else:
+            c = self.cpair
+        for a_, b_, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
+            out[:, a_, b_] = sign * c[:, None, None] * nn
+        q = tangential_modes(gap)
+        perm = np.where(swap[:, None], np.array([[1, 0, 3, 2]]), np.array([[0, 1, 2, 3]]))
+        core = corr.pair_tangential_fcm(gap, kinds) if fcm else corr.pair_tangential(gap, kinds)
+        # (1, 2) slots -> (i, j) slots
+        _add_tangential_blocks(out, np.ascontiguousarray(np.einsum("pki,pij,plj->pkl", q, core, q)),
+                               np.ascontiguousarray(n12), np.ascontiguousarray(abar), self.mu, perm)
+        return out
+
+    def _wall_blocks(self, fcm):
+        """(2, M, 2, 2, 3, 3) blocks of the spheres ``wall_idx`` at the lower and upper wall, slots (U, W):
+        the lubrication's, or (fcm) FCM's own resistance above free draining (the preconditioner's)."""
+        corr, species = self._wall_data
+        m = len(self.wall_idx)
+        out = np.zeros((2, m, 2, 2, 3, 3))
+        if not m:
+            return out
+        a, sp_ = self.radii[self.wall_idx], species[self.wall_idx]
+        drag = 6 * np.pi * self.mu * a
+        ey = np.zeros((m, 3))
+        ey[:, 1] = 1.0
+        eyy = np.einsum("pi,pj->pij", ey, ey)
+        for side, sign in ((0, -1.0), (1, 1.0)):               # n towards the wall: -e_y below, +e_y above
+            g = self.dwall[side] / a - 1.0
+            if fcm:
+                normal = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, sp_) - 1.0, 0.0), 0.0)
+                tangential = corr.wall_tangential_fcm(g, sp_)
+            else:
+                normal, tangential = corr.wall(g, sp_), corr.wall_tangential(g, sp_)
+            out[side, :, 0, 0] = (drag * normal)[:, None, None] * eyy
+            _add_tangential_blocks(out[side], np.ascontiguousarray(tangential), sign * ey, a, self.mu,
+                                   np.zeros((m, 2), dtype=np.int64) + np.arange(2))
+        return out
 
     def _pattern(self):
         """The 3 x 3 block structure shared by R_lub, R~ and R~ + R_lub (block rows and columns

@@ -217,6 +217,12 @@ def _add_wall_correction(gk, gkf, kx, kz, minv, ny, dy, height, dwall):
     both exponentials are below NEGLIGIBLE_DECAY (1e-18) get nothing: the term would be below
     1e-18 H of the mode's wall coefficients, far under the round-off of the field (on the
     paper's grid two thirds of the (mode, node) pairs).
+
+    Longer than 80 lines on purpose: one parallel loop over kx whose thread computes a row's
+    per-mode coefficients (``lin``, ``decay``: small work arrays it keeps in cache) and then adds
+    them to that row's nodes. Split into two kernels, the coefficients of all rows would be held
+    in memory between two parallel passes; split into helper functions, the helpers would return
+    the arrays that are now filled in place (an allocation per row and mode).
     """
     nx, nyp, nzr = gk.shape[1], gk.shape[2], gk.shape[3]
     top = ny - 1

@@ -232,11 +232,37 @@ class TorchLubrication:
 
     def _build(self, pos_np, radii_np, species_np, pairs_np, lengths, walls, dc, kind, accuracy):
         torch = _torch()
-        device, n = self.device, self.n
+        device, n, mu = self.device, self.n, self.mu
         f64 = dict(dtype=torch.float64, device=device)
-        pairs = torch.as_tensor(pairs_np, device=device)
         pos, radii = torch.as_tensor(pos_np, **f64), torch.as_tensor(radii_np, **f64)
         species = torch.as_tensor(species_np, device=device)
+        blocks, fcm_blocks = self._pair_blocks(pos, radii, species, pairs_np, lengths, walls, dc)
+        self.pair_blocks = blocks
+        widx, wall_fcm = self._wall_blocks(pos, radii, species, lengths, walls, dc)
+        self._pattern(widx)
+        self._free = torch.cat([(6 * math.pi * mu * radii).repeat_interleave(3),
+                                (8 * math.pi * mu * radii ** 3).repeat_interleave(3)])
+        lub = self._values(blocks, self.wall_blocks)
+        self._active = bool(lub.abs().max() > 0) if lub.numel() else False
+        self._matrix = _csr(self._crow, self._col, lub, 6 * n)
+        self._model_values = self._values(fcm_blocks, wall_fcm, self._free)
+        self._full_values = self._model_values + lub
+        self.kind = preconditioner_kind(kind)
+        if self.kind == "chebyshev" and self._active:
+            self._chebyshev_parts(accuracy)
+            self.precondition = self._chebyshev
+        elif self.kind == "multigrid" and self._active:
+            self.precondition = multigrid_preconditioner(*self.near_field())
+        else:
+            self.precondition = lambda y: y
+
+    def _pair_blocks(self, pos, radii, species, pairs_np, lengths, walls, dc):
+        """(P, 4, 4, 3, 3) blocks of the pairs within GAP_CUT, slots (U_i, U_j, W_i, W_j): the
+        lubrication's and FCM's own above free draining (the preconditioner's model)."""
+        torch = _torch()
+        device = self.device
+        f64 = dict(dtype=torch.float64, device=device)
+        pairs = torch.as_tensor(pairs_np, device=device)
         i, j = pairs[:, 0], pairs[:, 1]
         d = Box.from_lengths(lengths, walls).minimum_image(pos[i] - pos[j], copy=False)
         r = d.square().sum(1).sqrt()
@@ -273,7 +299,15 @@ class TorchLubrication:
         for target, core in ((blocks, dc.pair_tangential(gap, kinds)), (fcm_blocks, dc.pair_tangential_fcm(gap, kinds))):
             tb = _tangential_blocks(torch.einsum("pki,pij,plj->pkl", q, core, q), n12, abar, mu)
             target += tb[p, perm[:, :, None], perm[:, None, :]]
-        self.pair_blocks = blocks
+        return blocks, fcm_blocks
+
+    def _wall_blocks(self, pos, radii, species, lengths, walls, dc):
+        """The spheres within GAP_CUT of a wall (``wall_idx``, distances ``dwall``) and their blocks
+        (2 sides, M, 2, 2, 3, 3) on slots (U, W): ``wall_blocks`` the lubrication's; returns (wall_idx,
+        FCM's own above free draining)."""
+        torch = _torch()
+        device, n, mu = self.device, self.n, self.mu
+        f64 = dict(dtype=torch.float64, device=device)
         # walls: the spheres within GAP_CUT of one, blocks (2 sides, M, 2, 2, 3, 3) on slots (U, W)
         if walls and n:
             dist = torch.stack([pos[:, 1], lengths[1] - pos[:, 1]])
@@ -297,22 +331,7 @@ class TorchLubrication:
                 near = torch.where(g < GAP_CUT, (dc.wall_fcm(g, sp_) - 1.0).clamp(min=0.0), torch.zeros_like(g))
                 wall_fcm[side, :, 0, 0] = (drag * near)[:, None, None] * eyy
                 wall_fcm[side] += _tangential_blocks(dc.wall_tangential_fcm(g, sp_), sgn * ey, a, mu)
-        self._pattern(widx)
-        self._free = torch.cat([(6 * math.pi * mu * radii).repeat_interleave(3),
-                                (8 * math.pi * mu * radii ** 3).repeat_interleave(3)])
-        lub = self._values(blocks, self.wall_blocks)
-        self._active = bool(lub.abs().max() > 0) if lub.numel() else False
-        self._matrix = _csr(self._crow, self._col, lub, 6 * n)
-        self._model_values = self._values(fcm_blocks, wall_fcm, self._free)
-        self._full_values = self._model_values + lub
-        self.kind = preconditioner_kind(kind)
-        if self.kind == "chebyshev" and self._active:
-            self._chebyshev_parts(accuracy)
-            self.precondition = self._chebyshev
-        elif self.kind == "multigrid" and self._active:
-            self.precondition = multigrid_preconditioner(*self.near_field())
-        else:
-            self.precondition = lambda y: y
+        return widx, wall_fcm
 
     # -------------------------------------------------------------- assembly
     def _pattern(self, widx):
