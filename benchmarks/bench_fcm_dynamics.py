@@ -450,7 +450,7 @@ def run_fused(sizes, argv, rounds=2):
     """Stresslet steps with the warm start fused into the force solve (FUSED_START_AGE, the default)
     against unfused (FUSED_START_AGE = 0, the code before 2026-12-24), same start, alternating."""
     load0 = os.getloadavg()[0]
-    import particles.mobility as M
+    import particles.fcm_mobility as M
 
     default_age = M.FUSED_START_AGE
     rows = []
@@ -475,7 +475,7 @@ def run_fused(sizes, argv, rounds=2):
              "steps timed after two warm-up steps. 'fused': a stresslet CG started from the stresslets the "
              "previous solve returned takes the forces and the start in one Stokes solve and estimates ||e0|| "
              f"from the previous solve's A s0, recomputed after {default_age} estimates in a row "
-             f"(particles.mobility.FUSED_START_AGE = {default_age}, the default); 'unfused': FUSED_START_AGE = 0, "
+             f"(particles.fcm_mobility.FUSED_START_AGE = {default_age}, the default); 'unfused': FUSED_START_AGE = 0, "
              "a separate Stokes solve applies the start (the code before 2026-12-24). The two alternate, "
              f"{rounds} rounds each, best round each; the Stokes solves (stokes/step) and CG iterations are those "
              "of the best round's timed steps. Random-start steps take more CG iterations than later steps (section "
