@@ -44,6 +44,8 @@ __all__ = ["Stiffness", "ForceEffect", "OneBodyEffect", "PairContact", "WallCont
 
 #: Scene effect name -> its registered ForceEffect class, in the order the step sums them.
 FORCE_EFFECTS = {}
+#: Scene effects that are no force effect (the walls of the box, the FCM solve's stresslets and lubrication).
+STRUCTURAL_EFFECTS = ("walls", "stresslets", "lubrication")
 #: Called after each registration (particles.dynamics refreshes the allowed scene effects).
 _ON_REGISTER = []
 
@@ -53,6 +55,8 @@ def register(cls):
     name = getattr(cls, "name", None)
     if not (isinstance(name, str) and name.isidentifier()):
         raise ValueError(f"effect class {cls.__name__}: name {name!r}; allowed: an identifier (the scene key)")
+    if name in STRUCTURAL_EFFECTS:
+        raise ValueError(f"effect {name!r} is a scene effect of the solve, not a force effect; allowed: another name")
     if name in FORCE_EFFECTS and FORCE_EFFECTS[name] is not cls:
         raise ValueError(f"effect {name!r} is registered already ({FORCE_EFFECTS[name].__name__})")
     FORCE_EFFECTS[name] = cls

@@ -82,6 +82,10 @@ def test_register_refuses_a_taken_name():
 
     with pytest.raises(ValueError, match=r"^effect 'contact' is registered already \(PairContact\)$"):
         register(Other)
+    Other.name = "walls"
+    with pytest.raises(ValueError, match=r"^effect 'walls' is a scene effect of the solve, not a force effect"):
+        register(Other)
+    assert list(FORCE_EFFECTS) == ["contact"]
 
 
 def test_body_force_moves_a_sphere_at_its_mobility_numba(registered):
