@@ -62,8 +62,10 @@ h = H_y / 2 (docs/physics.md section 1).
 
 from __future__ import annotations
 
+import collections.abc
 import contextlib
 import dataclasses
+import types
 import math
 import pathlib
 import shutil
@@ -75,19 +77,39 @@ import h5py
 import numba
 import numpy as np
 
+from . import effects as effects_registry
 from . import h5md, planning
 from .box import Box, min_image
 from .cells import NeighbourList, max_displacement
 from .contact import F_REF, R_REF_FACTOR
 from .initial import composition, random_start
 
-EFFECTS = ("walls", "contact", "stresslets", "lubrication")
 CONTACT_SCHEMES = ("imex", "explicit")
-IMPLEMENTED_EFFECTS = ("walls", "contact", "stresslets", "lubrication")
+
+
+class _EffectNames(collections.abc.Sequence):
+    """The scene effects a run may name, read live from the registry: 'walls', the registered force
+    effects (particles.effects.FORCE_EFFECTS), 'stresslets' and 'lubrication'."""
+
+    def _names(self):
+        return ("walls", *effects_registry.FORCE_EFFECTS, "stresslets", "lubrication")
+
+    def __getitem__(self, i):
+        return self._names()[i]
+
+    def __len__(self):
+        return len(self._names())
+
+    def __repr__(self):
+        return repr(self._names())
+
+
+#: The scene's allowed ``effects`` (the registry's, live; the SimConfig field's choices follow it).
+EFFECTS = IMPLEMENTED_EFFECTS = _EffectNames()
 
 
 from .errors import BackendError, RunError  # noqa: E402
-from .torch_fcm import BACKENDS, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: E402
+from .backends import BACKENDS, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: E402
 from continuum.files import NoRoom, locked  # noqa: E402
 from continuum.settings import REQUIRED, check_settings, setting, system_setting  # noqa: E402
 
@@ -114,7 +136,7 @@ class SimConfig:
     beta: float = system_setting("beta", default=0.0)
     effects: tuple = setting(("walls", "contact", "stresslets"),
                              "effects composed into the step; 'walls' must match [channel] walls",
-                             item=str, choices=EFFECTS)
+                             item=str, choices=tuple(EFFECTS))
     dt: float = setting(2e-3, "time step (code units: mu = a_L = 1)", lo=0, lo_open=True)
     strain: float = setting(10.0, "accumulated strain to reach", lo=0, lo_open=True)
     grid_spacing: float = setting(1.0 / 3.0, "FCM grid spacing", lo=0, lo_open=True, hi=1.0, units="a_L")
@@ -165,6 +187,16 @@ class SimConfig:
         return 0.5 * self.H_y
 
 
+def _refresh_effect_choices():
+    """The SimConfig ``effects`` field allows what the registry holds now (an effect registered after
+    this module was imported, e.g. in a test, is then a valid SimConfig effect)."""
+    f = SimConfig.__dataclass_fields__["effects"]
+    f.metadata = types.MappingProxyType(dict(f.metadata, choices=tuple(EFFECTS)))
+
+
+effects_registry._ON_REGISTER.append(_refresh_effect_choices)
+
+
 def max_dt(config):
     """Largest time step the contact law allows (docs/physics.md section 8).
 
@@ -183,6 +215,7 @@ def max_dt(config):
 # --------------------------------------------------------------------------- effects
 
 from .effects import PairContact, Stiffness, WallContact, build_force_effects  # noqa: E402,F401
+from .newton import _newton_correction, imex_newton, newton_loop  # noqa: E402,F401
 
 
 def default_mobility(config, radii, fftw_flag=None):
@@ -208,7 +241,7 @@ def check_run_backend(config, radii=None):
     check_backend(config.backend, config.device, config.precision,
                   tols=[("tol", config.tol if "stresslets" in config.effects else None)])
     if config.backend == "torch":
-        from .torch_fcm import preflight
+        from .torch_preflight import preflight
 
         if radii is None:
             radii = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind, config.lam,
@@ -275,191 +308,6 @@ def _min_gaps(pos, radii, lengths, periodic, pairs, npairs, walls):
         for i in range(pos.shape[0]):
             best_wall = min(best_wall, min(pos[i, 1], lengths[1] - pos[i, 1]) / radii[i])
     return best_pair, best_wall
-
-
-@numba.njit(cache=True)
-def _apply(x, diag, h, pairs, npairs, unit, kn, kw, out):
-    """out = (diag + h B) x for x of shape (N, 3), over the listed (active) pairs."""
-    n = x.shape[0]
-    for i in range(n):
-        for k in range(3):
-            out[i, k] = diag[i] * x[i, k]
-        out[i, 1] += h * kw[i] * x[i, 1]
-    for p in range(npairs):
-        i = pairs[p, 0]
-        j = pairs[p, 1]
-        s = 0.0
-        for k in range(3):
-            s += unit[p, k] * (x[i, k] - x[j, k])
-        s *= h * kn[p]
-        for k in range(3):
-            out[i, k] += s * unit[p, k]
-            out[j, k] -= s * unit[p, k]
-
-
-@numba.njit(cache=True, inline="always")
-def _block_solve(pinv, i, r, z):
-    """z[i] = pinv[i] r[i] (the 3 x 3 block of particle i)."""
-    r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
-    for k in range(3):
-        z[i, k] = pinv[i, k, 0] * r0 + pinv[i, k, 1] * r1 + pinv[i, k, 2] * r2
-
-
-@numba.njit(cache=True)
-def _newton_correction(d, rhs, alpha, h, drag, forces, pairs, npairs, unit, kn, kw, tol, cg_max, eta):
-    """One Newton correction of  alpha d - h M0 F_c(pos + d) = rhs  (M0 = 1 / (6 pi a_i)) with the
-    effects' forces and stiffness at pos + d, by block-Jacobi preconditioned CG on the SPD system
-    (alpha M0^-1 + h B); adds it to d. Returns (largest |correction|, CG iterations).
-
-    The preconditioner is each particle's 3 x 3 diagonal block of the system (its drag, the wall
-    stiffness and the sum of its contacts' h k_n u u^T), inverted. The CG is inexact (Eisenstat &
-    Walker's forcing term): it stops when the residual is ``eta`` times the Newton residual |g|,
-    or at the absolute floor 1e-3 tol alpha min(drag) that a tight solve reaches.
-    """
-    n = d.shape[0]
-    diag_m = alpha * drag
-    # the pairs in contact (kn != 0), in list order: the CG's pair loop visits only these
-    m = 0
-    for p in range(npairs):
-        if kn[p] != 0.0:
-            m += 1
-    act_pairs = np.empty((m, 2), dtype=pairs.dtype)
-    act_unit = np.empty((m, 3))
-    act_kn = np.empty(m)
-    m = 0
-    for p in range(npairs):
-        if kn[p] != 0.0:
-            act_pairs[m, 0] = pairs[p, 0]
-            act_pairs[m, 1] = pairs[p, 1]
-            for k in range(3):
-                act_unit[m, k] = unit[p, k]
-            act_kn[m] = kn[p]
-            m += 1
-    blk = np.zeros((n, 3, 3))
-    r = np.empty((n, 3))
-    for i in range(n):
-        for k in range(3):
-            r[i, k] = h * forces[i, k] - drag[i] * (alpha * d[i, k] - rhs[i, k])   # -g
-            blk[i, k, k] = diag_m[i]
-        blk[i, 1, 1] += h * kw[i]
-    for p in range(m):
-        i = act_pairs[p, 0]
-        j = act_pairs[p, 1]
-        for k in range(3):
-            for l in range(3):
-                c = h * act_kn[p] * act_unit[p, k] * act_unit[p, l]
-                blk[i, k, l] += c
-                blk[j, k, l] += c
-    pinv = np.empty((n, 3, 3))
-    for i in range(n):
-        a = blk[i]
-        c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
-        c01 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
-        c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
-        inv_det = 1.0 / (a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02)
-        pinv[i, 0, 0] = c00 * inv_det
-        pinv[i, 1, 0] = c01 * inv_det
-        pinv[i, 2, 0] = c02 * inv_det
-        pinv[i, 0, 1] = (a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]) * inv_det
-        pinv[i, 1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) * inv_det
-        pinv[i, 2, 1] = (a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]) * inv_det
-        pinv[i, 0, 2] = (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) * inv_det
-        pinv[i, 1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) * inv_det
-        pinv[i, 2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * inv_det
-    # CG for (diag + h B) x = -g from x = 0
-    x = np.zeros((n, 3))
-    z = np.empty((n, 3))
-    q = np.empty((n, 3))
-    ap = np.empty((n, 3))
-    rr = 0.0
-    rz = 0.0
-    for i in range(n):
-        _block_solve(pinv, i, r, z)
-        for k in range(3):
-            q[i, k] = z[i, k]
-            rr += r[i, k] * r[i, k]
-            rz += r[i, k] * z[i, k]
-    target = max((1e-3 * tol * alpha * drag.min()) ** 2, eta * eta * rr)
-    cg_total = 0
-    for cg in range(cg_max):
-        if rr <= target:
-            break
-        _apply(q, diag_m, h, act_pairs, m, act_unit, act_kn, kw, ap)
-        qap = 0.0
-        for i in range(n):
-            for k in range(3):
-                qap += q[i, k] * ap[i, k]
-        step = rz / qap
-        rr = 0.0
-        rz_new = 0.0
-        for i in range(n):
-            for k in range(3):
-                x[i, k] += step * q[i, k]
-                r[i, k] -= step * ap[i, k]
-            _block_solve(pinv, i, r, z)
-            for k in range(3):
-                rr += r[i, k] * r[i, k]
-                rz_new += r[i, k] * z[i, k]
-        beta = rz_new / rz
-        rz = rz_new
-        for i in range(n):
-            for k in range(3):
-                q[i, k] = z[i, k] + beta * q[i, k]
-        cg_total += 1
-    worst = 0.0
-    for i in range(n):
-        for k in range(3):
-            d[i, k] += x[i, k]
-            worst = max(worst, abs(x[i, k]))
-    return worst, cg_total
-
-
-@numba.njit(cache=True)
-def _initial_displacement(rhs, alpha, h, drag, forces):
-    """d = (rhs + h M0 F_c(pos)) / alpha: the explicit predictor of the Newton iteration."""
-    n = rhs.shape[0]
-    d = np.empty((n, 3))
-    for i in range(n):
-        for k in range(3):
-            d[i, k] = (rhs[i, k] + h * forces[i, k] / drag[i]) / alpha
-    return d
-
-
-def newton_loop(effects, pos, stiff, predictor, correct, tol, newton_max):
-    """Newton's loop of the IMEX step, for either array kind (NumPy here, torch in
-    particles.torch_effects): ``stiff`` holds the effects' forces and stiffness, ``predictor(stiff)``
-    the first displacement from those at ``pos``, ``correct(d, stiff)`` adds one correction to d and
-    returns (largest |correction|, CG iterations). Returns (d, Newton iterations, CG iterations,
-    converged: the largest correction at most ``tol``)."""
-    for e in effects:
-        e.linearise(pos, stiff)
-    d = predictor(stiff)
-    cg_total = 0
-    for it in range(newton_max):
-        stiff.reset()
-        for e in effects:
-            e.linearise(pos + d, stiff)
-        worst, cgs = correct(d, stiff)
-        cg_total += cgs
-        if not np.isfinite(worst):
-            return d, it + 1, cg_total, False
-        if worst <= tol:
-            return d, it + 1, cg_total, True
-    return d, newton_max, cg_total, False
-
-
-def imex_newton(effects, pos, rhs, alpha, h, radii, pairs, npairs, tol, newton_max, cg_max, eta=1e-2):
-    """Newton for  alpha d - h M0 F_c(pos + d) = rhs, F_c and its stiffness from the effects'
-    ``linearise``; each correction's CG stops at ``eta`` times the Newton residual (inexact
-    Newton). Converged when the largest correction is at most ``tol``. Returns (d, Newton
-    iterations, CG iterations, converged)."""
-    drag = 6.0 * math.pi * radii
-    return newton_loop(
-        effects, pos, Stiffness(pos.shape[0], npairs),
-        lambda stiff: _initial_displacement(rhs, alpha, h, drag, stiff.forces),
-        lambda d, stiff: _newton_correction(d, rhs, alpha, h, drag, stiff.forces, pairs, npairs, stiff.unit,
-                                            stiff.kn, stiff.kw, tol, cg_max, eta),
-        tol, newton_max)
 
 
 class Stepper:
@@ -846,9 +694,17 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     (State, extras) with extras the validated warm starts (nlist_reference, stresslet_guess,
     lubrication_guess, lubrication_start, warm_references; absent keys absent). One-line
     RunErrors name the key, what is wrong and what is allowed."""
-    n = comp.n
-    rows = f", one row per particle of the scene ({n})"
-    # --- attributes: present, of their type, in range
+    vals = _checkpoint_counters(scalars, config, ckpt_path)
+    pos, images, v_prev, disp_prev = _checkpoint_positions(arrays, comp, config, ckpt_path, float(vals["dt_prev"]))
+    extras = _checkpoint_warm_starts(arrays, comp.n, config, ckpt_path)
+    _check_against_trajectory(vals, config, ckpt_path, traj_path, comp.n)
+    state = State(positions=pos, images=images, v_prev=v_prev, disp_prev=disp_prev,
+                  **{k: vals[k] for k in _CKPT_INTS + _CKPT_REALS})
+    return state, extras
+
+
+def _checkpoint_counters(scalars, config, ckpt_path):
+    """The checkpoint's attributes (_CKPT_INTS, _CKPT_REALS): present, of their type, in range."""
     vals = {}
     for key in _CKPT_INTS + _CKPT_REALS:
         if key not in scalars:
@@ -862,7 +718,7 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
             raise RunError(f"{ckpt_path}: attribute {key} = {v!r}; allowed: a finite real number, {_AFRESH}")
         vals[key] = v
     step, frames, level = vals["step"], vals["frames"], vals["level"]
-    time, strain, dt_prev = float(vals["time"]), float(vals["strain"]), float(vals["dt_prev"])
+    time = float(vals["time"])
     if level > config.max_subdivisions:
         raise RunError(f"{ckpt_path}: attribute level = {level}; allowed: an integer from 0 to max_subdivisions = "
                        f"{config.max_subdivisions}, {_AFRESH}")
@@ -872,7 +728,14 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     if frames > step + 1:
         raise RunError(f"{ckpt_path}: attribute frames = {frames} at step {step}; allowed: at most step + 1 = "
                        f"{step + 1} (one frame a step at most), {_AFRESH}")
-    # --- arrays: present where needed, dtype, shape against the scene's composition, finite, in the box
+    return vals
+
+
+def _checkpoint_positions(arrays, comp, config, ckpt_path, dt_prev):
+    """(positions, images, v_prev, disp_prev) of the checkpoint: present where needed, dtype, shape
+    against the scene's composition, finite, in the box, apart; the radii and species the scene's."""
+    n = comp.n
+    rows = f", one row per particle of the scene ({n})"
     pos = _ckpt_array(arrays, "positions", (n, 3), "f", ckpt_path, required=True, what=rows)
     _check_in_box(pos, "positions", config, ckpt_path)
     _check_distinct(pos, "positions", config, ckpt_path)
@@ -896,6 +759,12 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
         raise RunError(f"{ckpt_path}: attribute dt_prev = {dt_prev!r}{' with v_prev' if v_prev is not None else ''}; "
                        f"allowed: a step length in {'(0' if v_prev is not None else '[0'}, dt = {config.dt:g}], "
                        f"{_AFRESH}")
+    return pos, images, v_prev, disp_prev
+
+
+def _checkpoint_warm_starts(arrays, n, config, ckpt_path):
+    """The checkpoint's warm starts (``_resume_state``'s extras), each checked."""
+    rows = f", one row per particle of the scene ({n})"
     extras = {}
     ref = _ckpt_array(arrays, "nlist_reference", (n, 3), "f", ckpt_path, what=rows)
     if ref is not None:
@@ -920,7 +789,13 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
         extras["lubrication_start"] = ls.astype(np.float64)
     if "warm_reference_stresslets" in arrays:
         extras["warm_references"] = _warm_references(arrays, n, ckpt_path)
-    # --- counters against each other and against the trajectory's last counted frame
+    return extras
+
+
+def _check_against_trajectory(vals, config, ckpt_path, traj_path, n):
+    """The checkpoint's counters against each other and against the trajectory's last counted frame."""
+    step, frames = vals["step"], vals["frames"]
+    time, strain = float(vals["time"]), float(vals["strain"])
     if not (traj_path.is_file() and h5py.is_hdf5(traj_path)):
         raise RunError(f"{traj_path}: missing or not HDF5, but {ckpt_path.name} expects its frames; allowed: the "
                        "trajectory the run wrote here (or remove the checkpoint to start afresh)")
@@ -946,9 +821,6 @@ def _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path):
     if not strain < next_ckpt <= strain + 2.0 * ckpt_every:
         raise RunError(f"{ckpt_path}: attribute next_checkpoint = {next_ckpt!r} at strain {strain:.6g}; allowed: "
                        f"above the strain by at most checkpoint_every = {ckpt_every:g} (twice that at most), {_AFRESH}")
-    state = State(positions=pos, images=images, v_prev=v_prev, disp_prev=disp_prev,
-                  **{k: vals[k] for k in _CKPT_INTS + _CKPT_REALS})
-    return state, extras
 
 
 def _resume_view(params):
@@ -1030,49 +902,18 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
     t_start = _time.perf_counter()
     resumed = ckpt_path.exists()
     if resumed:
-        try:
-            arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
-        except (OSError, KeyError, ValueError, TypeError) as exc:
-            raise RunError(f"{ckpt_path}: not a readable checkpoint ({type(exc).__name__}: {exc}); allowed: the "
-                           "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)") from None
-        if not isinstance(saved, dict):
-            raise RunError(f"{ckpt_path}: its parameters are not a JSON object; allowed: {_AFRESH}")
-        if not _same_run(saved, params):
-            a, b = _resume_view(saved), _resume_view(params)
-            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-            raise RunError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)}); allowed: the "
-                           "same scene, or a new output folder")
         # every check before anything is written (the plans' wisdom, the trajectory, the checkpoint)
-        state, extras = _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path)
+        state, extras = _resume_checked(config, comp, params, ckpt_path, traj_path)
         init_seconds = 0.0
     else:
         pos = random_start(comp, config.lengths, config.walls, config.seed,
                            config.inflation_steps)
-        state = State(positions=pos, images=np.zeros(pos.shape, np.int64))
+        state, extras = State(positions=pos, images=np.zeros(pos.shape, np.int64)), {}
         init_seconds = _time.perf_counter() - t_start
-    if mobility_factory is None and config.backend == "torch":
-        try:
-            mobility, plan_info = default_mobility(config, comp.radii), {"planner": None}
-        except BackendError as exc:
-            raise RunError(str(exc)) from None
-    elif mobility_factory is None:
-        mobility, plan_info = planning.plan(config.planner,
-                                            lambda flag: default_mobility(config, comp.radii, flag),
-                                            run_wisdom=out / WISDOM, key=mobility_plan_key(config, comp.radii))
-    else:
-        mobility, plan_info = mobility_factory(config, comp.radii), {"planner": None}
+    mobility, plan_info = _run_mobility(config, comp, out, mobility_factory)
     provenance = planning.roundoff_provenance(mobility, plan_info)
     stepper = Stepper(config, comp.radii, mobility)
-    if resumed and "nlist_reference" in extras:
-        stepper.nlist.build(extras["nlist_reference"])
-    if resumed and "stresslet_guess" in extras:
-        stepper.guess = extras["stresslet_guess"]
-    if resumed and "lubrication_guess" in extras and hasattr(mobility, "lubrication_guesses"):
-        mobility.lubrication_guesses = extras["lubrication_guess"]
-    if resumed and "lubrication_start" in extras and hasattr(mobility, "lubrication_start"):
-        mobility.lubrication_start = extras["lubrication_start"]
-    if resumed and "warm_references" in extras and hasattr(mobility, "warm_references"):
-        mobility.warm_references = extras["warm_references"]
+    _restore_warm_starts(stepper, mobility, extras)
     parameters = dict(config=params, composition=comp.report(),
                       n_large=comp.n_large, n_small=comp.n_small, phi=comp.phi)
     t_dyn = _time.perf_counter()
@@ -1088,14 +929,70 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
     except (OSError, KeyError) as exc:
         raise RunError(f"{traj_path}: cannot {'resume' if resumed else 'write'} the trajectory "
                        f"({type(exc).__name__}: {exc})") from None
+    step0, sub0, strain0 = state.step, state.substeps, state.strain
+    ev = _run_steps(config, state, stepper, writer, ev, comp, ckpt_path, strain_target, steps_target, progress,
+                    t_dyn)
+    wall = _time.perf_counter() - t_dyn
+    start = (f"resumed at step {step0}, strain {strain0:.4f}" if resumed else
+             f"random start, inflation over {config.inflation_steps} steps in {init_seconds:.1f} s")
+    return _summary(config, comp, state, stepper, writer, ev, start, step0, sub0, wall, ckpt_path, traj_path)
+
+
+def _resume_checked(config, comp, params, ckpt_path, traj_path):
+    """(State, extras) of the run's checkpoint, read and checked against the run (``_resume_state``)."""
+    try:
+        arrays, scalars, saved = h5md.read_checkpoint(ckpt_path)
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise RunError(f"{ckpt_path}: not a readable checkpoint ({type(exc).__name__}: {exc}); allowed: the "
+                       "checkpoint a run wrote here (remove the folder's checkpoint.h5 to start afresh)") from None
+    if not isinstance(saved, dict):
+        raise RunError(f"{ckpt_path}: its parameters are not a JSON object; allowed: {_AFRESH}")
+    if not _same_run(saved, params):
+        a, b = _resume_view(saved), _resume_view(params)
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        raise RunError(f"{ckpt_path} belongs to a different run (differs in {', '.join(diff)}); allowed: the "
+                       "same scene, or a new output folder")
+    return _resume_state(arrays, scalars, comp, config, ckpt_path, traj_path)
+
+
+def _run_mobility(config, comp, out, mobility_factory):
+    """(mobility, plan info) of the run: the factory's, the torch backend's, or planned through the
+    run's wisdom (planning.plan)."""
+    if mobility_factory is None and config.backend == "torch":
+        try:
+            return default_mobility(config, comp.radii), {"planner": None}
+        except BackendError as exc:
+            raise RunError(str(exc)) from None
+    if mobility_factory is None:
+        return planning.plan(config.planner, lambda flag: default_mobility(config, comp.radii, flag),
+                             run_wisdom=out / WISDOM, key=mobility_plan_key(config, comp.radii))
+    return mobility_factory(config, comp.radii), {"planner": None}
+
+
+def _restore_warm_starts(stepper, mobility, extras):
+    """A resumed run's warm starts (``_resume_state``'s extras) back into the stepper and the mobility."""
+    if "nlist_reference" in extras:
+        stepper.nlist.build(extras["nlist_reference"])
+    if "stresslet_guess" in extras:
+        stepper.guess = extras["stresslet_guess"]
+    if "lubrication_guess" in extras and hasattr(mobility, "lubrication_guesses"):
+        mobility.lubrication_guesses = extras["lubrication_guess"]
+    if "lubrication_start" in extras and hasattr(mobility, "lubrication_start"):
+        mobility.lubrication_start = extras["lubrication_start"]
+    if "warm_references" in extras and hasattr(mobility, "warm_references"):
+        mobility.warm_references = extras["warm_references"]
+
+
+def _run_steps(config, state, stepper, writer, ev, comp, ckpt_path, strain_target, steps_target, progress, t_dyn):
+    """Step until ``steps_target`` or ``strain_target``, writing frames and checkpoints at their
+    cadences (and a last checkpoint); returns the last evaluation."""
     bar = None
     if progress:
         from continuum.progress import progress_bar
 
         bar = progress_bar(round(strain_target, 6), initial=round(state.strain, 6), unit="strain",
                            bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} strain [{elapsed}<{remaining}{postfix}]")
-    step0, sub0 = state.step, state.substeps
-    strain0 = state.strain
+    step0 = state.step
     last_bar = t_dyn
     try:
         while True:
@@ -1127,14 +1024,17 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
         writer.close()
         if bar is not None:
             bar.close()
-    wall = _time.perf_counter() - t_dyn
+    return ev
+
+
+def _summary(config, comp, state, stepper, writer, ev, start, step0, sub0, wall, ckpt_path, traj_path):
+    """The summary lines of a run (``start``: how it started)."""
     nsteps = state.step - step0
     rate = comp.n * nsteps / wall if wall > 0 else 0.0
     u_z = float(np.mean(ev.velocities[:, 2]))
     lines = [
         f"particles: {comp.report()}",
-        (f"resumed at step {step0}, strain {strain0:.4f}" if resumed else
-         f"random start, inflation over {config.inflation_steps} steps in {init_seconds:.1f} s"),
+        start,
         f"steps: {state.step} (this run {nsteps}, substeps {state.substeps - sub0}), "
         f"time {state.time:.4f}, strain {state.strain:.4f}, U_z {u_z:.4f}",
         f"min pair distance / 2 abar: {stepper.min_pair:.5f}, "
@@ -1150,4 +1050,3 @@ def _simulate(config, out, steps, strain, progress, mobility_factory):
                      "segment's (trajectory provenance): the continuation need not be bitwise that of "
                      "an uninterrupted run")
     return lines
-

@@ -44,6 +44,7 @@ import numpy as np
 from continuum.files import atomic_path
 
 from .box import Box
+from .fcm_mobility import FCMMobility
 
 TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
 GAP_MIN = 1e-3
@@ -279,8 +280,6 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
     wall_fcm (S, G): the wall-normal resistance, units 6 pi mu a, gaps in units of a, per species;
     wall_tangential_fcm (S, G, 2, 2): the block of ``wall_tangential_gcb``'s coordinates, units mu a;
     wall_parallel_fcm (S, G): translation without rotation, units 6 pi mu a."""
-    from .mobility import Mobility
-
     radii = (1.0,) if lam == 1.0 else (1.0, float(lam))
     kinds = ((0, 0),) if lam == 1.0 else ((0, 0), (0, 1), (1, 1))
     kw = dict(grid_spacing=grid_spacing, stresslets=True, tol=1e-8, planner="FFTW_ESTIMATE")
@@ -292,7 +291,7 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
     for kind, (s, t) in enumerate(kinds):
         a1, a2 = radii[s], radii[t]
         abar = 0.5 * (a1 + a2)
-        mob = Mobility(Box(box, box, box, walls=False), [a1, a2], **kw)
+        mob = FCMMobility(Box(box, box, box, walls=False), [a1, a2], **kw)
         for k, g in enumerate(gaps):
             h = g * abar
             x = np.array([c - [a1 + 0.5 * h, 0, 0], c + [a2 + 0.5 * h, 0, 0]])
@@ -300,7 +299,7 @@ def fcm_table_data(gaps, lam=1.0, grid_spacing=1.0 / 3.0, box=16.0, height=24.0)
             out["pair_fcm"][kind, k] = 2.0 / (6 * np.pi * abar * (res.velocities[0, 0] - res.velocities[1, 0]))
             out["pair_tangential_fcm"][kind, k] = pair_tangential_resistance(mob, x, (0.0, 1.0, 0.0))
     for s, a in enumerate(radii):
-        mob = Mobility(Box(box, height, box, walls=True), [a], **kw)
+        mob = FCMMobility(Box(box, height, box, walls=True), [a], **kw)
         for k, g in enumerate(gaps):
             x = np.array([[0.5 * box, a * (1.0 + g), 0.5 * box]])
             res = mob.solve(x, np.array([[0.0, -1.0, 0.0]]))
@@ -773,31 +772,8 @@ class LubricationOperator:
         # the table's sphere 1 is the large one: n from sphere 1 to sphere 2
         swap = species[pairs[:, 0]] > species[pairs[:, 1]]          # i small, j large: sphere 1 is j
         n12 = np.where(swap[:, None], self.nvec, -self.nvec)
-        npair = len(gap)
-
-        def pair_blocks(fcm):
-            """(P, 4, 4, 3, 3) blocks, slots (U_i, U_j, W_i, W_j): the lubrication's, or (fcm) FCM's own
-            resistance above free draining in the same modes (the preconditioner's model)."""
-            out = np.zeros((npair, 4, 4, 3, 3))
-            if not npair:
-                return out
-            nn = np.einsum("pi,pj->pij", self.nvec, self.nvec)
-            if fcm:
-                c = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(gap, kinds)
-                c = np.maximum(c - 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj), 0.0)   # above free draining
-            else:
-                c = self.cpair
-            for a_, b_, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
-                out[:, a_, b_] = sign * c[:, None, None] * nn
-            q = tangential_modes(gap)
-            perm = np.where(swap[:, None], np.array([[1, 0, 3, 2]]), np.array([[0, 1, 2, 3]]))
-            core = corr.pair_tangential_fcm(gap, kinds) if fcm else corr.pair_tangential(gap, kinds)
-            # (1, 2) slots -> (i, j) slots
-            _add_tangential_blocks(out, np.ascontiguousarray(np.einsum("pki,pij,plj->pkl", q, core, q)),
-                                   np.ascontiguousarray(n12), np.ascontiguousarray(abar), self.mu, perm)
-            return out
-
-        blocks = pair_blocks(False)
+        self._pair_data = (corr, abar, ai, aj, gap, kinds, swap, n12)
+        blocks = self._pair_blocks(False)
         self.pair_blocks = blocks
         # the spheres within GAP_CUT of a wall, and their blocks: lower, upper wall; slots (U, W)
         if walls and n:
@@ -809,38 +785,64 @@ class LubricationOperator:
         self.dwall = np.zeros((2, m))
         if m:
             self.dwall[:] = dist[:, self.wall_idx]
-
-        def wall_blocks(fcm):
-            """(2, M, 2, 2, 3, 3) blocks of the spheres ``wall_idx`` at the lower and upper wall, slots (U, W):
-            the lubrication's, or (fcm) FCM's own resistance above free draining (the preconditioner's)."""
-            out = np.zeros((2, m, 2, 2, 3, 3))
-            if not m:
-                return out
-            a, sp_ = radii[self.wall_idx], species[self.wall_idx]
-            drag = 6 * np.pi * self.mu * a
-            ey = np.zeros((m, 3))
-            ey[:, 1] = 1.0
-            eyy = np.einsum("pi,pj->pij", ey, ey)
-            for side, sign in ((0, -1.0), (1, 1.0)):               # n towards the wall: -e_y below, +e_y above
-                g = self.dwall[side] / a - 1.0
-                if fcm:
-                    normal = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, sp_) - 1.0, 0.0), 0.0)
-                    tangential = corr.wall_tangential_fcm(g, sp_)
-                else:
-                    normal, tangential = corr.wall(g, sp_), corr.wall_tangential(g, sp_)
-                out[side, :, 0, 0] = (drag * normal)[:, None, None] * eyy
-                _add_tangential_blocks(out[side], np.ascontiguousarray(tangential), sign * ey, a, self.mu,
-                                       np.zeros((m, 2), dtype=np.int64) + np.arange(2))
-            return out
-
-        self.wall_blocks = wall_blocks(False)
+        self._wall_data = (corr, species)
+        self.wall_blocks = self._wall_blocks(False)
         self._has_walls = bool(np.any(self.wall_blocks))
         self._pattern_cache = None
         self.matrix = self._assemble(blocks, self.wall_blocks)
         self._active = bool(np.any(self.matrix.data))
         # FCM's own near-field blocks, made when a preconditioner first asks (a coupled solve that keeps
         # its start needs none): the model R~ of near_field
-        self._model_blocks = lambda: (pair_blocks(True), wall_blocks(True))
+        self._model_blocks = lambda: (self._pair_blocks(True), self._wall_blocks(True))
+
+    def _pair_blocks(self, fcm):
+        """(P, 4, 4, 3, 3) blocks, slots (U_i, U_j, W_i, W_j): the lubrication's, or (fcm) FCM's own
+        resistance above free draining in the same modes (the preconditioner's model)."""
+        corr, abar, ai, aj, gap, kinds, swap, n12 = self._pair_data
+        npair = len(gap)
+        out = np.zeros((npair, 4, 4, 3, 3))
+        if not npair:
+            return out
+        nn = np.einsum("pi,pj->pij", self.nvec, self.nvec)
+        if fcm:
+            c = 6 * np.pi * self.mu * abar * 0.5 * corr.pair_fcm(gap, kinds)
+            c = np.maximum(c - 6 * np.pi * self.mu / (1.0 / ai + 1.0 / aj), 0.0)   # above free draining
+        else:
+            c = self.cpair
+        for a_, b_, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
+            out[:, a_, b_] = sign * c[:, None, None] * nn
+        q = tangential_modes(gap)
+        perm = np.where(swap[:, None], np.array([[1, 0, 3, 2]]), np.array([[0, 1, 2, 3]]))
+        core = corr.pair_tangential_fcm(gap, kinds) if fcm else corr.pair_tangential(gap, kinds)
+        # (1, 2) slots -> (i, j) slots
+        _add_tangential_blocks(out, np.ascontiguousarray(np.einsum("pki,pij,plj->pkl", q, core, q)),
+                               np.ascontiguousarray(n12), np.ascontiguousarray(abar), self.mu, perm)
+        return out
+
+    def _wall_blocks(self, fcm):
+        """(2, M, 2, 2, 3, 3) blocks of the spheres ``wall_idx`` at the lower and upper wall, slots (U, W):
+        the lubrication's, or (fcm) FCM's own resistance above free draining (the preconditioner's)."""
+        corr, species = self._wall_data
+        m = len(self.wall_idx)
+        out = np.zeros((2, m, 2, 2, 3, 3))
+        if not m:
+            return out
+        a, sp_ = self.radii[self.wall_idx], species[self.wall_idx]
+        drag = 6 * np.pi * self.mu * a
+        ey = np.zeros((m, 3))
+        ey[:, 1] = 1.0
+        eyy = np.einsum("pi,pj->pij", ey, ey)
+        for side, sign in ((0, -1.0), (1, 1.0)):               # n towards the wall: -e_y below, +e_y above
+            g = self.dwall[side] / a - 1.0
+            if fcm:
+                normal = np.where(g < GAP_CUT, np.maximum(corr.wall_fcm(g, sp_) - 1.0, 0.0), 0.0)
+                tangential = corr.wall_tangential_fcm(g, sp_)
+            else:
+                normal, tangential = corr.wall(g, sp_), corr.wall_tangential(g, sp_)
+            out[side, :, 0, 0] = (drag * normal)[:, None, None] * eyy
+            _add_tangential_blocks(out[side], np.ascontiguousarray(tangential), sign * ey, a, self.mu,
+                                   np.zeros((m, 2), dtype=np.int64) + np.arange(2))
+        return out
 
     def _pattern(self):
         """The 3 x 3 block structure shared by R_lub, R~ and R~ + R_lub (block rows and columns
