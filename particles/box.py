@@ -8,7 +8,6 @@ in units of the particle radius a; the names are the paper's (and the scenes').
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numba
 import numpy as np
@@ -34,11 +33,19 @@ def min_image(a, i, b, j, lengths, periodic, d):
     return r2
 
 
-@lru_cache(maxsize=32)
-def _device_edges(lengths, device, dtype):
-    import torch
+_EDGES = {}
 
-    return torch.tensor(lengths, dtype=dtype, device=device)
+
+def _device_edges(lengths, like):
+    """The box edges as a tensor of ``like``'s dtype and device (kept: a transfer per call would
+    cost more than the fold); made with ``like.new_tensor``, so this module never imports torch."""
+    key = (lengths, like.device, like.dtype)
+    edges = _EDGES.get(key)
+    if edges is None:
+        if len(_EDGES) >= 32:
+            _EDGES.clear()
+        edges = _EDGES[key] = like.new_tensor(lengths)
+    return edges
 
 
 @dataclass(frozen=True)
@@ -82,7 +89,7 @@ class Box:
             edges = np.asarray(self.lengths, dtype=np.float64)
         else:
             d = d.clone() if copy else d
-            edges = _device_edges((float(self.L_x), float(self.H_y), float(self.L_z)), d.device, d.dtype)
+            edges = _device_edges((float(self.L_x), float(self.H_y), float(self.L_z)), d)
         for k, periodic in enumerate(self.periodic):
             if periodic:
                 d[..., k] -= edges[k] * (d[..., k] / edges[k]).round()

@@ -357,23 +357,19 @@ class Stepper:
 
     def _dev(self, a):
         """float64 tensor of ``a`` on the backend's device."""
-        import torch
+        from .torch_effects import to_device
 
-        return torch.as_tensor(np.ascontiguousarray(a, dtype=np.float64), device=self.device)
+        return to_device(a, self.device)
 
     def effect_forces(self, pos, p=None):
         """(forces (N, 3), their stress (N, 3, 3), active contacts) of the force effects at ``pos``
         (``p``: ``pos`` already on the backend's device)."""
         n = pos.shape[0]
         if self.device_effects is not None:
-            import torch
+            from .torch_effects import device_effect_forces
 
             self.nlist.update(pos)
-            p = self._dev(pos) if p is None else p
-            forces = torch.zeros((n, 3), dtype=torch.float64, device=self.device)
-            stress = torch.zeros((n, 3, 3), dtype=torch.float64, device=self.device)
-            contacts = sum(effect(p, forces, stress) for effect in self.device_effects)
-            return forces.cpu().numpy(), stress.cpu().numpy(), contacts
+            return device_effect_forces(self.device_effects, self._dev(pos) if p is None else p, self.device)
         forces = np.zeros((n, 3))
         stress = np.zeros((n, 3, 3))
         contacts = 0

@@ -272,14 +272,13 @@ def roundoff_provenance(mobility=None, plan_info=None):
         prov["backend"] = "cpu: numba kernels + pyfftw (FFTW)"
         prov["grid"] = [int(g.nx), int(g.nyp), int(g.nz)]
     elif getattr(mobility, "backend", None) == "torch":
-        import torch
+        from .torch_device import device_description
 
         g = mobility.grid
         dev = mobility._torch.device
-        name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else _cpu_model()
+        name, threads["torch"] = device_description(dev, _cpu_model())
         prov["backend"] = f"torch on {dev} ({name}), {mobility.precision}"
         prov["grid"] = [int(g.nx), int(g.nyp), int(g.nz)]
-        threads["torch"] = int(torch.get_num_threads())
     elif mobility is not None:
         prov["backend"] = f"{type(mobility).__module__}.{type(mobility).__qualname__}"
     prov.update(plan_info or {})

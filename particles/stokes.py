@@ -218,7 +218,7 @@ def _add_wall_correction(gk, gkf, kx, kz, minv, ny, dy, height, dwall):
     1e-18 H of the mode's wall coefficients, far under the round-off of the field (on the
     paper's grid two thirds of the (mode, node) pairs).
 
-    Longer than 80 lines on purpose: one parallel loop over kx whose thread computes a row's
+    Long because: one parallel loop over kx whose thread computes a row's
     per-mode coefficients (``lin``, ``decay``: small work arrays it keeps in cache) and then adds
     them to that row's nodes. Split into two kernels, the coefficients of all rows would be held
     in memory between two parallel passes; split into helper functions, the helpers would return

@@ -30,7 +30,7 @@ from .contact import R_REF_FACTOR, contact_law
 from .newton import newton_loop
 
 __all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "TorchOneBody", "device_effects",
-           "imex_newton_torch"]
+           "to_device", "device_effect_forces", "imex_newton_torch"]
 
 
 def _torch():
@@ -230,6 +230,22 @@ class TorchOneBody:
 
     def min_gap(self, pos):
         return math.inf
+
+
+def to_device(a, device):
+    """float64 tensor of the array ``a`` on ``device``."""
+    return _torch().as_tensor(np.ascontiguousarray(a, dtype=np.float64), device=device)
+
+
+def device_effect_forces(effects, p, device):
+    """(forces (N, 3), their stress (N, 3, 3) as NumPy arrays, active contacts) of the device
+    ``effects`` at the positions ``p`` (a tensor on ``device``)."""
+    torch = _torch()
+    n = p.shape[0]
+    forces = torch.zeros((n, 3), dtype=torch.float64, device=device)
+    stress = torch.zeros((n, 3, 3), dtype=torch.float64, device=device)
+    contacts = sum(effect(p, forces, stress) for effect in effects)
+    return forces.cpu().numpy(), stress.cpu().numpy(), contacts
 
 
 def device_effects(effects, device):
