@@ -21,14 +21,13 @@ wall time of the paper's monodisperse run,
 against the issue's goals on one H100: >= 1e6 particle-steps/s without stresslets, the
 stresslet run within 24 hours. ``--budget`` (seconds) skips the measurements that would
 not fit (estimated from the smaller N), so the whole run ends in time on any machine;
-skipped rows say so. Writes out/benchmarks/backends_<machine>.md (or ``--out``) and
-a JSON twin.
+skipped rows say so. Writes out/benchmarks/backends_<machine>.md (or ``--out``) and its JSON
+beside it (harness.record: the rows as values); its ratios, per N, effects and backend other than
+numba-cpu: that backend's particle-steps/s over numba-cpu's in the same run ('vs numba-cpu').
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import os
 import platform
@@ -40,12 +39,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_fcm_dynamics import PHASES, geometry  # noqa: E402
+from harness import parser, record  # noqa: E402
 from machine import machine, results_dir  # noqa: E402
 
 from particles.dynamics import SimConfig, State, Stepper, default_mobility  # noqa: E402
 from particles.initial import composition, random_start  # noqa: E402
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--sizes", "300", "--gpu-large", "--seconds", "0.5", "--study-n", "0"]
 PAPER_STEPS = 600 * 20 / 1.28 / 4e-3
 GOAL_RATE = 1e6
 GOAL_SECONDS = 86400.0
@@ -193,6 +194,14 @@ def table(rows):
     return out
 
 
+def ratios(rows):
+    """{label: particle-steps/s of a backend over numba-cpu's at the same N and effects} (the 'vs numba-cpu' column)."""
+    base = {(r["n"], r["stresslets"]): r["rate"] for r in rows if r["label"] == "numba-cpu" and "rate" in r}
+    return {f"N = {r['n']}, stresslets {'yes' if r['stresslets'] else 'no'}: {r['label']} / numba-cpu particle-steps/s":
+            r["rate"] / base[r["n"], r["stresslets"]] for r in rows
+            if r["label"] != "numba-cpu" and "rate" in r and (r["n"], r["stresslets"]) in base}
+
+
 def projections(rows):
     out = []
     for r in rows:
@@ -207,7 +216,7 @@ def projections(rows):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000, 6875])
     ap.add_argument("--gpu-large", type=int, nargs="*", default=[27500],
                     help="larger N measured on the GPU backends only")
@@ -231,7 +240,8 @@ def main(argv=None):
     name = "gpu" if gpu else "cpu"
     out = args.out or RESULTS / f"backends_{name}.md"
     threads = {"numba": int(__import__("numba").config.NUMBA_NUM_THREADS), "torch": torch.get_num_threads()}
-    command = " ".join(argv if argv is not None else sys.argv[1:])
+    argv = sys.argv[1:] if argv is None else argv
+    command = " ".join(argv)
     study_kinds = kinds + [(f"{label}-f32", b, d, "float32") for label, b, d, p in kinds
                            if b == "torch" and d == "cpu" and p == "float64"]
     study = precision_study(args.study_n, study_kinds) if args.study_n else []
@@ -250,9 +260,8 @@ def main(argv=None):
                  f"600 strains x (h / U_z = 20 / 1.28) / dt = {PAPER_STEPS:.3g} steps x (s/step above):", "",
                  *(projections(rows) or ["- N = 6875 not measured in this run"]),
                  *([""] + study_table(args.study_n, study) if study else [])]
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text("\n".join(lines) + "\n")
-        out.with_suffix(".json").write_text(json.dumps(rows, indent=1))
+        record(out.stem, ratios=ratios(rows), values={"rows": rows, "precision": study}, markdown="\n".join(lines),
+               results=out.parent, argv=argv, study="backends")
         return lines
 
     for n, st, (label, backend, device, precision) in plan:

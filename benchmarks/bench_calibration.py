@@ -1,6 +1,8 @@
 """Calibration of the balance model from volume fraction: accuracy, honesty of the error bars, cost.
 
     python benchmarks/bench_calibration.py       # writes out/benchmarks/calibration.md (~10 min)
+    python benchmarks/bench_calibration.py --seeds 1   # one noise seed per case (smoke run, ~1 min)
+    (and calibration.json, harness.record: fits, walls and coverage as values; no speed ratio)
 
 Data: the forward model of the paper's channel on the paper's 256 x 128 Gauss-Legendre grid of
 y in (5a, 35a), gamma in (1, 200) (truth: P3, 256 elements per half gap, tol 1e-7), phi only.
@@ -32,9 +34,11 @@ from continuum.smoothing import NoiseModel
 from continuum.synthetic import sampling_noise, sbm_measurement
 from inverse.calibration import calibrate
 
+from harness import command, parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--seeds", "1"]
 OFF = dict(alpha=4.5, K_n=0.9, xi=0.6, phi_m=0.66)
 DEFAULT = dict(alpha=5.0, K_n=0.75, xi=1.0, phi_m=0.68)
 
@@ -44,11 +48,11 @@ def noisy(truth, rms, seed, ell=0.0):
         truth.shape, truth.gamma, rms, ell, seed)}}, dict(truth.attrs))
 
 
-def coverage_rows(truth, names, ell, noise_model, lines, label):
+def coverage_rows(truth, names, ell, noise_model, lines, label, seeds=10):
     z = {n: [] for n in names}
     walls = []
     warn = set()
-    for seed in range(200, 210):
+    for seed in range(200, 200 + seeds):
         res = calibrate(noisy(truth, 0.009, seed, ell), names, SBMParams(K_n=0.6, xi=1.4, phi_m=0.7, alpha=5.4)
                         if "alpha" in names else SBMParams(K_n=0.6, xi=1.4, phi_m=0.7), noise=noise_model)
         walls.append(res.wall)
@@ -93,11 +97,14 @@ def linearised_coverage(truth, names=("K_n", "xi", "phi_m"), seeds=range(200, 40
             f"max {max(batches):.2f} (seeds 200-209, the batch of the tables above: {batches[0]:.2f}).", ""]
 
 
-def main():
-    OUT.mkdir(parents=True, exist_ok=True)
+def main(argv=None):
+    ap = parser(__doc__)
+    ap.add_argument("--seeds", type=int, default=10, help="noise seeds per coverage case (200, 201, ...)")
+    args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     t_all = time.perf_counter()
     lines = ["# Calibration of the balance model from phi", "",
-             f"Command: `python benchmarks/bench_calibration.py`; machine: {platform.machine()} CPU, 2 cores (shared "
+             f"Command: `{command('calibration', argv)}`; machine: {platform.machine()} CPU, 2 cores (shared "
              "container), one process.", "", __doc__.split("\n\n", 2)[2].strip(), ""]
     off = sbm_measurement(SBMParams(**OFF))
     res = calibrate(off, list(OFF), SBMParams(), noise=NoiseModel(0.009))
@@ -118,7 +125,7 @@ def main():
                                   (["K_n", "xi", "phi_m"], 5.0, NoiseModel(0.009, 0.0), "3 par., corr. 5, assumed white")):
         lines += [f"## {label}", "", "| case | seed | " + " | ".join(names) + " | reduced chi^2 | wall [s] |",
                   "|---|---|" + "---|" * len(names) + "---|---|"]
-        summaries.append(coverage_rows(truth, names, ell, nm, lines, label))
+        summaries.append(coverage_rows(truth, names, ell, nm, lines, label, args.seeds))
         lines += ["", summaries[-1], ""]
     lines += linearised_coverage(truth)
     deg = calibrate(truth, ["K_n", "lambda_2"], SBMParams(), noise=NoiseModel(0.009))
@@ -126,7 +133,11 @@ def main():
               f"product K_n lambda_2 = {deg.values[0] * deg.values[1]:.5f} (truth 0.6); warnings: "
               + "; ".join(deg.warnings), "", "## Summary", ""] + [f"- {s}" for s in summaries]
     lines += ["", f"Total {time.perf_counter() - t_all:.0f} s."]
-    (OUT / "calibration.md").write_text("\n".join(lines) + "\n")
+    values = {"four_parameters": {"names": list(res.names), "values": list(res.values), "truth": OFF,
+                                  "wall": res.wall, "forward_solves": res.solves},
+              "coverage": summaries, "degenerate_correlation": float(deg.correlation[0, 1]),
+              "seconds": time.perf_counter() - t_all}
+    record("calibration", values=values, markdown="\n".join(lines), results=OUT, argv=argv)
     print("\n".join(lines[-8:]))
     return 0
 

@@ -10,33 +10,38 @@ than the spectrum. This study steps the benchmark channel of bench_fcm_dynamics.
 walls, contact, stresslets at CG tol 1e-2, dt = 4e-3, from the same random start, two warm-up
 steps, then timed steps) with the degree fixed at each of ``--degrees`` and at the bound's ('bound'),
 in one run: GMRES iterations per step, the preconditioner's seconds per step, the FCM solves'
-seconds per step and particle-steps/s. Writes out/benchmarks/chebyshev_degree.md.
+seconds per step and particle-steps/s. Writes out/benchmarks/chebyshev_degree.md and
+chebyshev_degree.json (harness.record: the rows as values; no speed ratio, the degrees' costs are
+the result, not a regression check).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
 from pathlib import Path
 
 import bench_fcm_dynamics as B
+from harness import parser, record
 from machine import machine, results_dir
 import particles.lubrication as L
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--sizes", "300", "--degrees", "8"]
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--sizes", type=int, nargs="*", default=[300, 1000, 6875])
     ap.add_argument("--degrees", type=int, nargs="*", default=[8, 16, 24, 32])
-    ap.add_argument("--out", type=Path, default=RESULTS / "chebyshev_degree.md")
+    ap.add_argument("--out", type=Path, default=RESULTS / "chebyshev_degree.md",
+                    help="the table (its JSON beside it)")
     args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     bound = L.chebyshev_degree
     command = " ".join([f"NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}", "python",
-                        "benchmarks/bench_chebyshev_degree.py"] + sys.argv[1:])
+                        "benchmarks/bench_chebyshev_degree.py"] + argv)
     lines = ["# Chebyshev preconditioner: degree against GMRES iterations", "",
              f"Command: `{command}`; {machine()}; "
              f"{time.strftime('%Y-%m-%d %H:%M')}.", "",
@@ -45,6 +50,7 @@ def main(argv=None):
              "warm-up steps then timed steps, one row per fixed degree ('bound': the A-norm bound's degree at "
              "PRECONDITION_ACCURACY = 0.1). Seconds per step.", "",
              "| N | degree | GMRES it/step | precond. [s] | FCM [s] | particle-steps/s |", "|---|---|---|---|---|---|"]
+    rows = []
     for n in args.sizes:
         steps = 5 if n <= 1000 else 1
         for degree in [None] + args.degrees:
@@ -66,9 +72,9 @@ def main(argv=None):
                     f"{sp['fcm']:.3f} | {r['rate']:.1f} |")
             print(line, flush=True)
             lines.append(line)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.out}")
+            rows.append(dict(n=r["n"], degree=label, gmres=r["gmres"], split=sp, rate=r["rate"]))
+    record(args.out.stem, values={"rows": rows}, markdown="\n".join(lines), results=args.out.parent,
+           argv=argv, study="chebyshev_degree")
 
 
 if __name__ == "__main__":

@@ -9,12 +9,13 @@ repeated solves after a Numba/FFTW warm-up; every ratio compares numbers measure
 the same run on the same grid. The section "Monopole solve against the previous FCM
 core" times the FCM core of commit PREVIOUS (read with git, benchmarks/baseline.py)
 and today's in alternating rounds of one process; --previous-only runs just that and
-replaces its section of the results file.
+replaces its section of the results file. Beside the table, fcm_core.json (harness.record); its
+ratios, per thread count: the previous core's solve time over today's (V only, and V + grad V),
+medians of the per-round ratios; the other tables' numbers are values.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import sys
@@ -25,6 +26,7 @@ import numba as nb
 import numpy as np
 
 from baseline import previous_fcm
+from harness import parser, record
 from machine import machine, results_dir
 from particles import Box, Mobility, fcm_kernels as K
 from particles.fcm_references import channel_reference, hasimoto
@@ -32,6 +34,7 @@ from particles.fcm_references import channel_reference, hasimoto
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PAPER_BOX = np.array([30.0, 40.0, 60.0])
 PAPER_N = 6875
+SMALLEST = ["--quick", "--previous-only", "--rounds", "3"]
 
 
 def median_time(fn, repeats):
@@ -160,12 +163,13 @@ PREVIOUS = "e40f95a"     # the FCM core when issue 13 was filed
 SCALAR = "0430af0"       # the last core with scalar z rows (before the padded, vectorised rows)
 
 
-def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS, rev2=SCALAR):
+def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS, rev2=SCALAR, ratios=None):
     """Monopole solve of the FCM core at commits ``rev`` and ``rev2`` (benchmarks/baseline.py)
     against today's, in alternating rounds of one process: the previous paths (``rev``: V and
     grad V interpolated; ``rev2``: V only, as the dynamics asks), today's with rotations=False
     and today's full solve. Its own random scene (seed 2024), the same with or without the other
-    sections."""
+    sections. ``ratios`` (a dict) receives the previous core's solve time over today's per path."""
+    ratios = {} if ratios is None else ratios
     rng = np.random.default_rng(2024)
     old = previous_fcm(rev)
     if old is None:
@@ -221,7 +225,7 @@ def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS, rev2=SCALAR):
                                           stokes=tm["fft"] + tm.get("green", 0) + tm.get("wall_correction", 0)))
         prev = samples[rev]
 
-        def ratios(rows, base):
+        def ratios_of(rows, base):
             if base is None:
                 return "-", "-"
             return (f'{np.median([(r["spread"] + r["interp"]) / (p["spread"] + p["interp"]) for r, p in zip(rows, base)]):.2f}',
@@ -229,9 +233,12 @@ def bench_previous(n, rounds, lines, threads_list, rev=PREVIOUS, rev2=SCALAR):
 
         for name, rows in samples.items():
             med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
-            ratio_sum, ratio_solve = ratios(rows, prev)
+            ratio_sum, ratio_solve = ratios_of(rows, prev)
             same = f"{rev2}, " + name.split(", ", 1)[1] if name.startswith("now") else None
-            vs_sum, vs_solve = ratios(rows, samples.get(same))
+            vs_sum, vs_solve = ratios_of(rows, samples.get(same))
+            if name.startswith("now"):
+                ratios[f"N = {n}, {threads} threads: {rev} solve time / {name} solve time"] = 1.0 / float(
+                    np.median([r["total"] / p["total"] for r, p in zip(rows, prev)]))
             per_set = np.median([r["total"] / r["fft"] for r in rows])
             stokes_set = np.median([r["stokes"] / r["fft"] for r in rows])
             lines.append(f"| {threads} | {name} | {med['spread']:.2f} | {med['interp']:.2f} | "
@@ -374,15 +381,18 @@ def replace_section(text, heading, block):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
-    parser.add_argument("--threads", type=int, default=nb.config.NUMBA_NUM_THREADS)
-    parser.add_argument("--previous-only", action="store_true",
-                        help=f"only the comparison with {PREVIOUS}: replace its section of the results file")
-    parser.add_argument("--rounds", type=int, default=9, help="rounds of the comparison with the previous core")
-    args = parser.parse_args(argv)
+    ap = parser(__doc__)
+    ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
+    ap.add_argument("--threads", type=int, default=nb.config.NUMBA_NUM_THREADS)
+    ap.add_argument("--previous-only", action="store_true",
+                    help=f"only the comparison with {PREVIOUS}: replace its section of the results file")
+    ap.add_argument("--rounds", type=int, default=9, help="rounds of the comparison with the previous core")
+    args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     rng = np.random.default_rng(2024)
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    ratios = {}
+    name = "fcm_core_quick" if args.quick else "fcm_core"
+    out = RESULTS / f"{name}.md"
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
     # warm up the Numba kernels (compilation or cache load) and FFTW
@@ -393,13 +403,13 @@ def main(argv=None):
     repeats = 2 if args.quick else 3
     if args.previous_only:
         lines = []
-        bench_previous(big, args.rounds, lines, (1, 2))
+        bench_previous(big, args.rounds, lines, (1, 2), ratios=ratios)
         lines[2:2] = [f"Command: `python benchmarks/bench_fcm_core.py --previous-only --rounds {args.rounds}` "
                       f"({time.strftime('%Y-%m-%d %H:%M')}; {machine()}; {nb.config.NUMBA_NUM_THREADS} Numba threads; "
                       f"load average at start {load0:.1f}, at the end {os.getloadavg()[0]:.1f}).", ""]
-        out = RESULTS / ("fcm_core_quick.md" if args.quick else "fcm_core.md")
         text = out.read_text() if out.exists() else "# FCM core benchmarks (particles.Mobility)\n"
-        out.write_text(replace_section(text, lines[0], lines))
+        record(name, ratios=ratios, values={"previous": lines}, markdown=replace_section(text, lines[0], lines),
+               results=RESULTS, argv=argv, study="fcm_core")
         print("\n".join(lines))
         return
     lines = ["# FCM core benchmarks (particles.Mobility)", "",
@@ -414,7 +424,7 @@ def main(argv=None):
     rows = bench_solves(sizes, repeats, rng, lines, args.threads)
     bench_grid((0.5, 1 / 3, 0.25) if not args.quick else (0.5, 1 / 3), repeats, rng, lines, args.threads)
     bench_kernels(big, repeats, rng, lines, (1, 2))
-    bench_previous(big, 3 if args.quick else args.rounds, lines, (1, 2))
+    bench_previous(big, 3 if args.quick else args.rounds, lines, (1, 2), ratios=ratios)
     bench_threads(big, repeats, rng, lines)
     bench_tolerance(1000 if not args.quick else 300, rng, lines, args.threads)
     accuracy_hasimoto(lines)
@@ -422,11 +432,10 @@ def main(argv=None):
     accuracy_wall((0.5, 1 / 3, 0.25) if not args.quick else (0.5, 1 / 3), lines)
     lines.append(f"Total benchmark time: {time.perf_counter() - t0:.0f} s; load average at the end "
                  f"{os.getloadavg()[0]:.1f}.")
-    text = "\n".join(lines) + "\n"
-    out = RESULTS / ("fcm_core_quick.md" if args.quick else "fcm_core.md")
-    out.write_text(text)
+    record(name, ratios=ratios, values={"solves": [dict(n=n, stresslets=st, seconds=t, fft_seconds=f, solves=k)
+                                                    for n, st, t, f, k in rows], "lines": lines},
+           markdown="\n".join(lines), results=RESULTS, argv=argv, study="fcm_core")
     plot(rows, out.with_suffix(".png"))
-    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

@@ -65,18 +65,24 @@ alternating rounds (best round per planner); also the planning times (ESTIMATE,
 MEASURE from scratch, MEASURE from imported wisdom) and the bare FFTs of one Stokes
 solve. It replaces the section "## FFTW planners" of the results file and keeps the
 rest; the full benchmark keeps that section too.
+
+Each run also writes its JSON (harness.record): fcm_dynamics.json for the full benchmark (its ratio:
+explicit over IMEX seconds per strain on the developed state), fcm_dynamics_<option>.json for a
+section option (--fused: fused over unfused particle-steps/s per N; --velocity-start: from the
+previous answer over from M f; the others' numbers as values), all beside fcm_dynamics.md.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from harness import parser, record
 from machine import machine, results_dir
 from particles import Box
 from particles.dynamics import SimConfig, State, Stepper, default_mobility
@@ -85,6 +91,8 @@ from particles.planning import FFTW_FLAGS, isolated_wisdom, roundoff_provenance
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PLANNER_SECTION = "## FFTW planners"
+SMALLEST = ["--fused", "300"]
+RATIOS = {}  # the speed ratios a section measured (harness.record)
 PHASES = {"spreading": ("weights", "spread"), "transforms": ("fft",),
           "y-solve": ("green", "wall_correction"), "interpolation": ("interpolate",)}
 
@@ -469,6 +477,8 @@ def run_fused(sizes, argv, rounds=2):
             f, u = best[default_age], best[0]
             print(f"N={n:5d} lubrication={lub!s:5} fused {f['rate']:9.1f} unfused {u['rate']:9.1f} particle-steps/s "
                   f"ratio {f['rate'] / u['rate']:.2f}", flush=True)
+            RATIOS[f"N = {f['n']}, lubrication {'yes' if lub else 'no'}: fused / unfused particle-steps/s"] = (
+                f["rate"] / u["rate"])
     lines = [FUSED_SECTION, "", command_line(argv, load0),
              "",
              "phi_B = 0.4, walls, contact, stresslets (CG tol 1e-2), dt = 4e-3, IMEX, from the same random start, "
@@ -518,6 +528,8 @@ def run_velocity_start(sizes, argv, rounds=2, accuracy_n=300):
         rows.append((n, steps, best))
         print(f"N={n:5d} from the previous answer {best[True]['rate']:9.1f}, from M f {best[False]['rate']:9.1f} "
               f"particle-steps/s, ratio {best[True]['rate'] / best[False]['rate']:.2f}", flush=True)
+        RATIOS[f"N = {best[True]['n']}: started from the previous answer / from M f particle-steps/s"] = (
+            best[True]["rate"] / best[False]["rate"])
     errors = {}
     if accuracy:
         lx, ly, lz = geometry(accuracy_n)
@@ -638,8 +650,8 @@ def run_planners(sizes, argv):
     return planner_section(rows, command)
 
 
-def main():
-    ap = argparse.ArgumentParser()
+def main(argv=None):
+    ap = parser(__doc__)
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000, 6875])
     ap.add_argument("--compare-n", type=int, default=300)
     ap.add_argument("--planners", type=int, nargs="*", default=[],
@@ -659,28 +671,29 @@ def main():
     ap.add_argument("--developed", type=int, nargs="*", default=None,
                     help="only steps after the start-up transient (200 untimed steps) at these N, with the paper "
                          "run's projection at N = 6875: replace its section")
-    args = ap.parse_args()
-    import sys
-
+    args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     out = RESULTS / "fcm_dynamics.md"
     # the options that each measure one section and replace it in the results file
-    for sizes, run, default, heading in ((args.fused, run_fused, [300, 1000], FUSED_SECTION),
-                                         (args.velocity_start, run_velocity_start, [300, 1000, 6875],
-                                          VELOCITY_START_SECTION),
-                                         (args.developed, run_developed, [300, 1000, 6875], DEVELOPED_SECTION),
-                                         (args.previous, run_previous, [6875], None),
-                                         (args.lubrication, run_lubrication, [95, 300], LUBRICATION_SECTION)):
+    for sizes, run, default, heading, option in (
+            (args.fused, run_fused, [300, 1000], FUSED_SECTION, "fused"),
+            (args.velocity_start, run_velocity_start, [300, 1000, 6875], VELOCITY_START_SECTION, "velocity_start"),
+            (args.developed, run_developed, [300, 1000, 6875], DEVELOPED_SECTION, "developed"),
+            (args.previous, run_previous, [6875], None, "previous"),
+            (args.lubrication, run_lubrication, [95, 300], LUBRICATION_SECTION, "lubrication")):
         if sizes is not None:
-            block = run(sizes or default, sys.argv[1:])
+            block = run(sizes or default, argv)
             text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
-            out.write_text(replace_section(text, heading or previous_heading(), block))
+            record(f"fcm_dynamics_{option}", ratios=RATIOS, values={"section": block}, results=RESULTS, argv=argv,
+                   markdown=replace_section(text, heading or previous_heading(), block), md=out.name,
+                   study="fcm_dynamics")
             print("\n".join(block))
             return
-    planners = run_planners(args.planners, sys.argv[1:]) if args.planners else existing_section(out, PLANNER_SECTION)
+    planners = run_planners(args.planners, argv) if args.planners else existing_section(out, PLANNER_SECTION)
     if args.planners_only:
-        RESULTS.mkdir(exist_ok=True)
         text = out.read_text() if out.exists() else "# FCM dynamics throughput\n"
-        out.write_text(replace_section(text, PLANNER_SECTION, planners or []))
+        record("fcm_dynamics_planners", values={"section": planners or []}, results=RESULTS, argv=argv,
+               markdown=replace_section(text, PLANNER_SECTION, planners or []), md=out.name, study="fcm_dynamics")
         print("\n".join(planners or []))
         return
     n_cmp, cmp = compare_schemes(args.compare_n)
@@ -743,8 +756,9 @@ def main():
         kept = existing_section(out, heading)
         if kept:
             lines += [""] + kept
-    RESULTS.mkdir(exist_ok=True)
-    out.write_text("\n".join(lines) + "\n")
+    RATIOS[f"N = {n_cmp}, developed state: explicit / IMEX seconds per strain"] = ex["s_per_strain"] / im["s_per_strain"]
+    record("fcm_dynamics", ratios=RATIOS, values={"rows": rows, "schemes": cmp}, markdown="\n".join(lines),
+           results=RESULTS, argv=argv)
     print("\n".join(lines))
 
 

@@ -7,12 +7,13 @@ Runs (or resumes) the scene's [particles] stage into --out, then averages the
 volume fraction over strain windows of width W, symmetrised about the centreline,
 and reports the centreline value (|y - h| < 1 a), the wall layer (within 2 a of
 a wall), the outer halves of the half-channels (|y - h| > h/2) and, for bidisperse runs, the large-particle share phi_L / phi there.
-Writes out/benchmarks/fcm_migration_<scene>.md and .png.
+Writes out/benchmarks/fcm_migration_<scene>.md, .png and .json (harness.record: the window means
+as values; no speed ratio, the physics is the result).
 """
 
 from __future__ import annotations
 
-import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +21,12 @@ import numpy as np
 from particles.averages import trajectory_profiles
 from suspflow.scenes import load_scene
 
+from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--scene", "cases/small_mono_fcm.toml", "--out", "out/benchmarks/fcm_migration_smallest",
+            "--strain", "0.02", "--window", "0.01"]
 
 
 def window_means(prof, species, width):
@@ -38,14 +42,15 @@ def window_means(prof, species, width):
     return out
 
 
-def main():
-    ap = argparse.ArgumentParser()
+def main(argv=None):
+    ap = parser(__doc__)
     ap.add_argument("--scene", default="cases/small_mono_fcm.toml")
     ap.add_argument("--out", default=None)
     ap.add_argument("--strain", type=float, default=None)
     ap.add_argument("--analyse-only", action="store_true")
     ap.add_argument("--window", type=float, default=5.0)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     scene = load_scene(args.scene)
     out = Path(args.out or f"out/{scene.name}")
     if not args.analyse_only:
@@ -80,6 +85,7 @@ def main():
         lines[4:4] = ["Run summary:", "", "```", *summary, "```", ""]
     wins = window_means(prof, "all", args.window)
     large = window_means(prof, "large", args.window) if bi else None
+    values = []
     for k, (lo, hi, phi, nf) in enumerate(wins):
         row = (f"| {lo:g}-{hi:g} | {nf} | {phi[centre].mean():.4f} | {phi[wall].mean():.4f} "
                f"| {phi[outer].mean():.4f} | {phi.mean():.4f} |")
@@ -87,7 +93,9 @@ def main():
             pl = large[k][2]
             row += f" {pl[centre].mean() / phi[centre].mean():.4f} | {pl[wall].mean() / phi[wall].mean():.4f} |"
         lines.append(row)
-    RESULTS.mkdir(exist_ok=True)
+        values.append(dict(window=[lo, hi], frames=nf, centre=phi[centre].mean(), wall=phi[wall].mean(),
+                           outer=phi[outer].mean(), mean=phi.mean()))
+    RESULTS.mkdir(parents=True, exist_ok=True)
     md = RESULTS / f"fcm_migration_{scene.name}.md"
     png = md.with_suffix(".png")
     import matplotlib
@@ -110,7 +118,8 @@ def main():
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     lines += ["", f"![profiles]({png.name})"]
-    md.write_text("\n".join(lines) + "\n")
+    record(md.stem, values={"windows": values, "summary": summary}, markdown="\n".join(lines), results=RESULTS,
+           argv=argv, study="fcm_migration")
     print("\n".join(lines))
 
 

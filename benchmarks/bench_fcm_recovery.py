@@ -15,21 +15,25 @@ each member's). For the ensemble average and, as the contrast, for member 0 alon
   recovered stress implies against the measured flux.
 
 Writes out/benchmarks/fcm_recovery_<name>.md and the Fig. 17 / Fig. 18 analogues
-fcm_recovery_<name>_fig17.png, fcm_recovery_<name>_fig18.png.
+fcm_recovery_<name>_fig17.png, fcm_recovery_<name>_fig18.png, and fcm_recovery_<name>.json
+(harness.record: the RMSEs as values; no speed ratio, the accuracy is the result).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from harness import command, parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+# the committed truth-study ensemble (h = 20 a, to strain 20), read only; FE only
+SMALLEST = ["--ensemble", "benchmarks/results/truth_study/no_stresslets", "--window", "5,20,5,20",
+            "--name", "smallest", "--no-gnn"]
 PAPER = {"flux11": (2.99e-4, 4.94e-5), "gnn_stress": (0.0423, 0.0185), "gnn_flux": (1.6e-4, 1.4e-4)}
 
 
@@ -170,10 +174,10 @@ def fig18(outs, path, title):
     plt.close(fig)
 
 
-def main():
+def main(argv=None):
     from continuum.profiles import Profiles
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--ensemble", required=True, help="a `suspflow ensemble` output folder")
     ap.add_argument("--window", default="1,5,5,25", help="y0,y1,gamma0,gamma1 (default 1,5,5,25: the lower "
                     "half channel of the symmetrised data, 1 a off the wall)")
@@ -184,7 +188,8 @@ def main():
     ap.add_argument("--gnn-epochs", type=int, default=200)
     ap.add_argument("--gnn-tol", type=float, default=1e-3)
     ap.add_argument("--no-gnn", action="store_true")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     ens = Path(args.ensemble)
     window = tuple(float(v) for v in args.window.split(","))
     qy, qg = (int(v) for v in args.gnn_quadrature.split("x"))
@@ -195,7 +200,8 @@ def main():
     avg = data["ensemble"]
     info = avg.attrs.get("ensemble", {})
     sw = float(avg.attrs.get("sigma_w"))
-    cmd = "python benchmarks/bench_fcm_recovery.py " + " ".join(sys.argv[1:])
+    cmd = command("fcm_recovery", argv)
+    values = {"eq11": [], "recovery": []}
     lines = [f"# FCM -> stress recovery: {args.name}", "",
              f"Command: `{cmd}`; machine: x86_64 CPU, 2 cores (shared container), one thread per solver; "
              f"{time.strftime('%Y-%m-%d %H:%M')}.", "",
@@ -219,6 +225,7 @@ def main():
     for dname, prof in data.items():
         for method in ("polyfit", "fe"):
             for sp, (m, s, _, ref) in eq11(prof, window, method).items():
+                values["eq11"].append(dict(data=dname, species=sp, method=method, rmse=m, std=s, rms_flux=ref))
                 lines.append(f"| {dname} | {sp} | {method}{' (degree 20)' if method == 'polyfit' else ''} | "
                              f"{m:.3g} +- {s:.2g} | {m / ref:.3f} | {PAPER['flux11'][0]:.3g} +- {PAPER['flux11'][1]:.2g} |")
     lines += ["", "## Recovery of sigma22 from phi and the flux", "",
@@ -240,6 +247,8 @@ def main():
                 note = f" ({report.get('n_bases')} bases)" if method == "gnn" else ""
                 for sp, r in res.items():
                     m, s, _ = r["stress"]
+                    values["recovery"].append(dict(data=dname, flux=route, method=method, species=sp, rmse=m, std=s,
+                                                   rel=r["rel"], sign=r["sign"], flux_rmse=r["flux"][:2], seconds=secs))
                     lines.append(f"| {dname} | {route} | {method}{note} | {sp} | {m:.4g} +- {s:.2g} | "
                                  f"{m / sw:.4f} +- {s / sw:.3f} | {r['rel']:.3f} | {r['sign']} | "
                                  f"{r['flux'][0]:.3g} +- {r['flux'][1]:.2g} | {secs:.0f} |")
@@ -253,7 +262,7 @@ def main():
     fig18(figs, RESULTS / f"{stem}_fig18.png", title + " (Fig. 18 analogue)")
     lines += [f"![Fig. 17 analogue]({stem}_fig17.png)", "", f"![Fig. 18 analogue]({stem}_fig18.png)", ""]
     text = "\n".join(lines) + "\n"
-    (RESULTS / f"{stem}.md").write_text(text)
+    record(stem, values=values, markdown=text, results=RESULTS, argv=argv, study="fcm_recovery")
     print(text)
 
 

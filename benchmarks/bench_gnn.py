@@ -1,6 +1,7 @@
 """Work-precision of the Galerkin neural network recovery, and FE versus GNN at equal error.
 
     python benchmarks/bench_gnn.py            # writes out/benchmarks/gnn.md and gnn.png
+    python benchmarks/bench_gnn.py --epochs 5   # smoke run (a minute)
 
 On the manufactured problems (mono, coupled) it measures, in one run and on one machine:
 energy error (on a 96 x 48 validation rule, never the training rule) against training time
@@ -8,12 +9,13 @@ for the number of bases, the width of the first basis and the training quadratur
 least-squares output layer on and off, solved by QR (default) or by Cholesky of the normal
 equations; a small first-layer scale; the estimator quality eta_i / ||sigma - sigma_{i-1}||_a;
 and the time FE (Q2, scikit-fem) needs to reach the GNN's final error, as a ratio.
-CPU, float64, torch threads = 2 unless --threads says otherwise.
+CPU, float64, torch threads = 2 unless --threads says otherwise. Also writes gnn.json
+(harness.record: the tables as values). No speed ratio: the GNN/FE time ratio at equal error
+depends on which FE mesh first reaches the GNN's error (meshes 4x apart in cost), so it jumps.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -28,9 +30,11 @@ from inverse.gnn import recover_gnn
 from inverse.quadrature import tensor_gauss_legendre
 
 VALID = (96, 48)
+from harness import command, parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--epochs", "5"]
 
 
 def fe_energy_error(problem, fe, forms):
@@ -50,7 +54,7 @@ def gnn_curve(problem, forms_v, **kw):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--epochs", type=int, default=200)
     args = ap.parse_args(argv)
@@ -113,12 +117,11 @@ def main(argv=None):
                 ratio = f"GNN/FE time at the FE's best = {gnn_time / t:.1f}"
             rows.append((kind, f"FE-vs-GNN ({label.split(',')[0]})",
                          f"GNN {target / zero:.2e} in {gnn_time:.1f} s", fe_txt, ratio))
-    write(rows, est_rows, fe_rows, curves, args)
+    write(rows, est_rows, fe_rows, curves, args, sys.argv[1:] if argv is None else argv)
 
 
-def write(rows, est_rows, fe_rows, curves, args):
-    OUT.mkdir(parents=True, exist_ok=True)
-    cmd = "python benchmarks/bench_gnn.py " + " ".join(sys.argv[1:])
+def write(rows, est_rows, fe_rows, curves, args, argv):
+    cmd = command("gnn", argv)
     lines = ["# GNN stress recovery: work-precision", "",
              f"Command: `{cmd.strip()}` (torch threads {args.threads}, float64, CPU: "
              f"{torch.get_num_threads()} threads, {args.epochs} epochs per basis).", "",
@@ -138,7 +141,8 @@ def write(rows, est_rows, fe_rows, curves, args):
     lines += ["", "## FE sweep (Q2)", "", "| problem | mesh | dofs | relative energy error | time (s) |",
               "| --- | --- | --- | --- | --- |"]
     lines += [f"| {k} | {m} | {n} | {e:.2e} | {t:.3f} |" for k, m, n, e, t in fe_rows]
-    (OUT / "gnn.md").write_text("\n".join(lines) + "\n")
+    record("gnn", values={"rows": rows, "estimator": est_rows, "fe": fe_rows}, markdown="\n".join(lines),
+           results=OUT, argv=argv)
     try:
         import matplotlib
 

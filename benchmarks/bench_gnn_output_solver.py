@@ -15,7 +15,6 @@ against the cheaper solve; larger is better for the default).
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import time
@@ -28,10 +27,11 @@ from inverse.forms import RecoveryForms, Trace
 from inverse.gnn import BasisNetwork, _solve_lsq, _solve_spd, feature_trace
 from inverse.quadrature import parse_shape, tensor_gauss_legendre
 
-from harness import record  # noqa: E402  (benchmarks/harness.py)
+from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--widths", "160", "--quadrature", "64x32", "--repeat", "1"]
 
 
 def median_time(fn, repeat):
@@ -45,7 +45,7 @@ def median_time(fn, repeat):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--widths", type=int, nargs="+", default=[160, 320, 640, 1280])
     ap.add_argument("--quadrature", default="256x128")
     ap.add_argument("--threads", type=int, default=1)

@@ -11,12 +11,12 @@ does not give an epoch budget; the default here spends fewer epochs on the wide 
 few Adam steps) to fit a CPU: on a GPU pass ``--epochs 400`` and ``--device cuda``.
 Reported per basis: width, epochs, seconds, the estimate eta_i, the true energy error of
 sigma_{i-1}, their ratio, the energy error after the basis and the relative L2 error
-against the exact solution. Writes out/benchmarks/gnn_paper_<kinds>.md.
+against the exact solution. Writes out/benchmarks/gnn_paper_<kinds>.md and its JSON beside it
+(harness.record: the per-basis rows as values; no speed ratio, the accuracy is the result).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import time
@@ -27,21 +27,24 @@ import torch
 from continuum.manufactured import manufactured_problem
 from inverse.gnn import recover_gnn
 
+from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--kinds", "mono", "--epochs", "1"]
 TARGETS = {"mono": 1e-3, "coupled": 3e-3, "bi": 3e-3}
 
 
-def main():
-    ap = argparse.ArgumentParser()
+def main(argv=None):
+    ap = parser(__doc__)
     ap.add_argument("--kinds", nargs="+", default=["mono", "coupled"], choices=sorted(TARGETS))
     ap.add_argument("--epochs", type=int, nargs="+", default=[200, 200, 200, 200, 100, 50, 25])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    values = {}
     epochs = args.epochs if len(args.epochs) > 1 else args.epochs * 7
     lines = ["# GNN at the paper's settings", "",
              f"Command: `python benchmarks/bench_gnn_paper.py --kinds {' '.join(args.kinds)} "
@@ -81,8 +84,9 @@ def main():
                   f"({'meets' if final <= TARGETS[kind] else 'misses'} {TARGETS[kind]:g}); "
                   f"energy error falls every basis: {falls}; estimate a lower bound every basis: {lower}; "
                   f"ratios {min(b['ratio'] for b in bases):.3f}-{max(b['ratio'] for b in bases):.3f}.", ""]
-        OUT.mkdir(exist_ok=True)
-        (OUT / f"gnn_paper_{'_'.join(args.kinds)}.md").write_text("\n".join(lines) + "\n")
+        values[kind] = {"bases": bases, "seconds": total, "final_rel_l2": final}
+        record(f"gnn_paper_{'_'.join(args.kinds)}", values=values, markdown="\n".join(lines), results=OUT,
+               argv=argv, study="gnn_paper")
     print("\n".join(lines))
 
 

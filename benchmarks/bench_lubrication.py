@@ -12,18 +12,20 @@
    error left is the table's (interpolation in log gap) alone: squeeze, sliding and counter-rotation
    of a pair, wall normal.
 
-Writes out/benchmarks/lubrication.md.
+Writes out/benchmarks/lubrication.md and lubrication.json (harness.record); its ratios, per N: the
+dynamics setting's seconds per solve with the plain GMRES over those preconditioned (what the
+near-field preconditioner buys, both timed in the same run).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from harness import command, parser, record
 from machine import machine, results_dir
 from particles import Box, Mobility
 from particles.initial import composition, random_start
@@ -31,6 +33,7 @@ from particles.lubrication import (GAP_TAPER, TABLE_GAPS, Correction, exact_tabl
                                    tangential_modes)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--quick"]
 TOLS = (1e-2, 1e-3, 1e-4, 1e-6, 1e-8)
 
 
@@ -54,7 +57,7 @@ def solve(box, radii, pos, forces, cg_tol, gmres_tol, preconditioned=True, repea
     return res, best
 
 
-def work_precision(sizes, lines):
+def work_precision(sizes, lines, rows):
     lines += ["## Work-precision of the coupled solve", "",
               "Dense random start (phi_B = 0.4, walls, grid a/3, stresslets), random unit-variance forces plus the "
               "driving force; reference: GMRES and stresslet CG at 1e-10. 'GMRES tol' rows: stresslet CG at 1e-9, "
@@ -79,6 +82,8 @@ def work_precision(sizes, lines):
                 ew = np.abs(res.rotations - ref.rotations).max() / wmax
                 lines.append(f"| {len(radii)} | {npairs} | {label} | {'yes' if pc else 'no'} | "
                              f"{res.lubrication_iterations} | {sec:.3f} | {ev:.1e} | {ew:.1e} |")
+                rows.append(dict(n=len(radii), pairs=npairs, setting=label, preconditioned=pc,
+                                 gmres=int(res.lubrication_iterations), seconds=sec, velocity_error=ev, rotation_error=ew))
                 print(lines[-1], flush=True)
     lines.append("")
 
@@ -113,20 +118,24 @@ def tabulation(lines, lam=1.0):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--sizes", type=int, nargs="*", default=[95, 300])
     ap.add_argument("--quick", action="store_true", help="N = 95 only")
     args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     sizes = [95] if args.quick else args.sizes
     lines = ["# Lubrication: work-precision and tabulation", "",
-             f"Command: `{' '.join(['python benchmarks/bench_lubrication.py'] + sys.argv[1:])}`; {machine()}, "
+             f"Command: `{command('lubrication', argv)}`; {machine()}, "
              f"{time.strftime('%Y-%m-%d %H:%M')}.", ""]
     tabulation(lines)
-    work_precision(sizes, lines)
+    rows = []
+    work_precision(sizes, lines, rows)
     text = "\n".join(lines) + "\n"
     print(text)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "lubrication.md").write_text(text)
+    dyn = {(r["n"], r["preconditioned"]): r["seconds"] for r in rows if r["setting"].startswith("dynamics")}
+    ratios = {f"N = {n}, dynamics setting: plain GMRES s / preconditioned s": dyn[n, False] / dyn[n, True]
+              for n, pc in dyn if pc and (n, False) in dyn}
+    record("lubrication", ratios=ratios, values={"rows": rows}, markdown=text, results=RESULTS, argv=argv)
 
 
 if __name__ == "__main__":

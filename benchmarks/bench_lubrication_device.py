@@ -13,12 +13,12 @@ torch sees a GPU, torch on CUDA (particles.torch_lubrication.TorchLubrication). 
 ``--repeat`` after one warm-up (torch-CUDA synchronised before each clock read). Each device
 row also gives the largest difference of its R_lub y and P y from the host's, relative to the
 host's largest entry (a check that the timed code computes the same thing). Writes
-out/benchmarks/lubrication_device.md (or ``--out``).
+out/benchmarks/lubrication_device.md (or ``--out``) and its JSON beside it (harness.record); its
+ratios, per N and device: the host's build time over the device's ('x host').
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -26,11 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from bench_fcm_dynamics import geometry
+from harness import command, parser, record
 from machine import machine, results_dir
 from particles.initial import composition, random_start
 from particles.lubrication import Correction, LubricationOperator
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--sizes", "300", "--repeat", "1"]
 
 
 def best(fn, repeat, sync=lambda: None):
@@ -89,12 +91,14 @@ def measure(n, devices, repeat, host_max):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--sizes", type=int, nargs="*", default=[300, 1000, 6875])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--host-max", type=int, default=30000, help="largest N also built on the host")
-    ap.add_argument("--out", type=Path, default=RESULTS / "lubrication_device.md")
+    ap.add_argument("--out", type=Path, default=RESULTS / "lubrication_device.md",
+                    help="the table (its JSON beside it)")
     args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     try:
         import torch
 
@@ -104,7 +108,7 @@ def main(argv=None):
     except ImportError:
         devices, gpu = [], "none (torch missing)"
     lines = ["# Lubrication operator: host against torch device", "",
-             f"Command: `{' '.join(['python benchmarks/bench_lubrication_device.py'] + sys.argv[1:])}`; {machine()}; "
+             f"Command: `{command('lubrication_device', argv)}`; {machine()}; "
              f"GPU: {gpu}; {time.strftime('%Y-%m-%d %H:%M')}.", "",
              "Dense random start, phi_B = 0.4, walls, grid a/3. 'build': the whole operator with its Chebyshev "
              "preconditioner (candidate pairs on the host's k-d tree in every row), once per step; 'R_lub y' and "
@@ -113,8 +117,10 @@ def main(argv=None):
              "largest |R_lub y, P y| difference from the host's, relative.", "",
              "| N | pairs | wall spheres | degree | backend | build s | x host | R_lub y ms | P y ms | difference |",
              "|---|---|---|---|---|---|---|---|---|---|"]
+    every, ratios = [], {}
     for n in args.sizes:
         rows = measure(n, devices, args.repeat, args.host_max)
+        every += rows
         host = rows[0]["build"] if rows[0]["backend"].startswith("host") else None
         for r in rows:
             ratio = f"{host / r['build']:.2f}" if host else "-"
@@ -123,10 +129,10 @@ def main(argv=None):
                     f"{ratio} | {1e3 * r['resistance']:.2f} | {1e3 * r['precondition']:.2f} | {err} |")
             print(line, flush=True)
             lines.append(line)
-    text = "\n".join(lines) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    print(f"wrote {args.out}")
+            if host and not r["backend"].startswith("host"):
+                ratios[f"N = {r['n']}, {r['backend']}: host build time / device build time"] = host / r["build"]
+    record(args.out.stem, ratios=ratios, values={"rows": every}, markdown="\n".join(lines), results=args.out.parent,
+           argv=argv, study="lubrication_device")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@
     python benchmarks/bench_mor.py --parts seeds --seeds 2 --workers 1    # fewer seeds, one process
     python benchmarks/bench_mor.py --parts seeds --first-seed 2 --seeds 3   # seeds 2, 3, 4 only
     python benchmarks/bench_mor.py --parts fcm --fcm out/medium_bi/profiles.h5 --fcm-window 1,9,10,80
+    python benchmarks/bench_mor.py --parts seeds --seeds 1 --workers 1 --steps 20   # smoke run
 
 Data: the forward balance model (continuum.sbm, closure defaults) of the paper's channel
 (h = 20a, phi_B = 0.4) on 201 points across the gap and 181 strains in [20, 200]: monodisperse,
@@ -25,12 +26,12 @@ Parts:
 Runs go --workers at a time in separate processes (one torch thread each). A default training
 (10000 steps) takes 6-9 min on one core of this machine; the file is rewritten after each part, and
 each finished training is appended to <name>.jsonl in the results folder, from which a rerun of the same command
-takes it instead of training again (delete the .jsonl to start afresh).
+takes it instead of training again (delete the .jsonl to start afresh). Beside <name>.md,
+<name>.json (harness.record: the trainings as values; no speed ratio, the accuracy is the result).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -41,9 +42,12 @@ from pathlib import Path
 
 import numpy as np
 
+from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--parts", "seeds", "--seeds", "1", "--workers", "1", "--steps", "20"]
+STEPS = 0  # --steps: the training steps of every training (0: each its own)
 PAPER = {"mono": "0.0221 +- 0.005", "bi025": "L 0.027 +- 0.005, S 0.017 +- 0.002",
          "bi050": "L 0.022 +- 0.004, S 0.024 +- 0.003", "bi075": "L 0.015 +- 0.002, S 0.024 +- 0.003"}
 
@@ -89,10 +93,14 @@ def fmt(v):
 
 
 REUSED = 0  # trainings taken from the journal instead of run
+TRAININGS = []  # every training's result, in the order of the tables (harness.record)
 JOURNAL = None  # set by main: one JSON line per finished training, so a killed run resumes where it stopped
 
 
 def run_jobs(specs, workers):
+    if STEPS:
+        specs = [(f"{label} ({STEPS} steps)", names, held, dict(kw, steps=STEPS), n, fcm)
+                 for label, names, held, kw, n, fcm in specs]
     done = {}
     if JOURNAL is not None and JOURNAL.is_file():
         for line in JOURNAL.read_text().splitlines():
@@ -113,6 +121,7 @@ def run_jobs(specs, workers):
                     f.write(json.dumps(res, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)) + "\n")
             done[res["label"]] = res
     for s in specs:
+        TRAININGS.append(done[s[0]])
         yield done[s[0]]
 
 
@@ -189,7 +198,7 @@ def part_fcm(lines, workers, path, seeds=3, window=None):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--parts", default="seeds,generalise,cost")
     ap.add_argument("--fcm", default="", help="FCM profiles file for the fcm part")
     ap.add_argument("--workers", type=int, default=2)
@@ -198,12 +207,16 @@ def main(argv=None):
     ap.add_argument("--fcm-window", default="", help="y0,y1,gamma0,gamma1 for the fcm part (its channel's own)")
     ap.add_argument("--cost-steps", type=int, default=2000, help="training steps of the cost variants")
     ap.add_argument("--no-contrast", action="store_true", help="generalise: skip the u-only contrast runs")
+    ap.add_argument("--steps", type=int, default=0, help="training steps of every training (smoke runs; 0: each its own)")
     args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    global STEPS
+    STEPS = args.steps
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     parts = [p.strip() for p in args.parts.split(",")]
     lines = ["# MOR-Physics operator learning: accuracy, generalisation, cost", "",
-             f"Command: `python benchmarks/bench_mor.py {' '.join(argv if argv is not None else sys.argv[1:])}`; "
+             f"Command: `python benchmarks/bench_mor.py {' '.join(argv)}`; "
              f"machine: {platform.machine()} CPU, {os.cpu_count()} cores (shared container), {args.workers} "
              "run(s) at a time, one torch thread each; no GPU was available.", "",
              " ".join(next(p for p in __doc__.split("\n\n") if p.startswith("Data:")).split()), ""]
@@ -224,14 +237,15 @@ def main(argv=None):
             part_fcm(lines, args.workers, args.fcm, window=win, **k)
         else:
             {"seeds": part_seeds, "generalise": part_generalise, "cost": part_cost}[p](lines, args.workers, **k)
-        (OUT / f"{name}.md").write_text("\n".join(lines + [f"(after part {p}, {time.perf_counter() - t0:.0f} s)"]) + "\n")
+        record(name, values={"parts": parts[:parts.index(p) + 1], "trainings": TRAININGS}, results=OUT, argv=argv,
+               markdown="\n".join(lines + [f"(after part {p}, {time.perf_counter() - t0:.0f} s)"]), study="mor")
     lines.append(f"Total {time.perf_counter() - t0:.0f} s.")
     if REUSED:
         lines.append(f"{REUSED} training(s) were taken from the journal {JOURNAL.relative_to(OUT.parent.parent)} "
                      "(written by earlier runs of this script, e.g. with --first-seed; a default training is "
                      "deterministic on one machine and thread count); their times are those of the runs that made them.")
-    (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {OUT / (name + '.md')}")
+    record(name, values={"parts": parts, "trainings": TRAININGS, "seconds": time.perf_counter() - t0}, results=OUT,
+           argv=argv, markdown="\n".join(lines), study="mor")
     return 0
 
 

@@ -16,18 +16,18 @@ inexact CG buys); the larger problems' times are in its values.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 
 from bench_backends import geometry, start
-from harness import record
+from harness import parser, record
 from machine import machine, results_dir
 from particles.dynamics import SimConfig, State, Stepper, default_mobility, imex_newton
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--sizes", "1000", "--steps", "3", "--etas", "0", "0.01"]
 REPEAT = 9  # timed solves per eta, after a warm-up; the best is kept
 RATIO_MAX_N = 1000  # larger problems' ratios moved by 40 % between runs under load (benchmarks/README.md)
 
@@ -79,7 +79,7 @@ def study(label, st, pos, rhs, alpha, radii, etas, lines, rows):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 6875])
     ap.add_argument("--steps", type=int, nargs="+", default=[3, 60], help="steps from the random start")
     ap.add_argument("--etas", type=float, nargs="+", default=[0.0, 1e-3, 1e-2, 1e-1])

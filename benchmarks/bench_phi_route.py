@@ -2,6 +2,7 @@
 
     python benchmarks/bench_phi_route.py                 # all parts (~30 min on 2 cores)
     python benchmarks/bench_phi_route.py --parts sweep   # one part: sweep, seeds, bi, gnn
+    python benchmarks/bench_phi_route.py --parts sweep --quick   # the 64 x 32 grid, noise 0 and 0.009 only
 
 Truth: the forward balance model of the paper's channel (h = 20a, phi_B = 0.4, closure
 defaults; P3, 256 elements per half gap, tol 1e-7) sampled on Gauss-Legendre grids of the
@@ -23,11 +24,12 @@ Parts: ``sweep`` (error against noise level and grid for fe, prior, rows), ``see
 seeds, white and correlated noise, both routes, FE and GNN recovery), ``bi`` (Howard
 bidisperse, beta = 0.5, both routes), ``gnn`` (phi^GNN against fe at two grids).
 Times: wall seconds of the smoother (and of the calibration for prior) on this machine.
+Beside phi_route.md, phi_route.json (harness.record: the sweep's rows as values; no speed ratio,
+the accuracy is the result).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -42,9 +44,11 @@ from continuum.sbm import ChannelSBM, SBMNumerics, SBMParams, to_profiles
 from continuum.synthetic import sampling_noise, sbm_measurement
 from inverse.calibration import calibrate
 
+from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--parts", "sweep", "--quick"]
 WINDOW = (5.0, 35.0, 20.0, 200.0)
 GRIDS = ((64, 32), (128, 64), (256, 128))
 NOISES = (0.0, 0.003, 0.009, 0.02)
@@ -248,9 +252,14 @@ def plot(rows_out):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--parts", default="sweep,seeds,bi,gnn")
+    ap.add_argument("--quick", action="store_true", help="sweep: the 64 x 32 grid and noise 0, 0.009 only")
     args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    if args.quick:
+        global GRIDS, NOISES
+        GRIDS, NOISES = GRIDS[:1], (0.0, 0.009)
     parts = [p.strip() for p in args.parts.split(",")]
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -258,7 +267,7 @@ def main(argv=None):
     import platform
 
     lines = ["# Stress from volume fraction alone (Eq. 22): work-precision", "",
-             f"Command: `python benchmarks/bench_phi_route.py --parts {args.parts}`; machine: {platform.machine()} CPU, "
+             f"Command: `python benchmarks/bench_phi_route.py --parts {args.parts}{' --quick' if args.quick else ''}`; machine: {platform.machine()} CPU, "
              f"{os.cpu_count()} cores (shared container), one thread per solver.", "",
              " ".join(__doc__.split("\n\n")[2].split()), ""]
     rows_out = []
@@ -267,10 +276,11 @@ def main(argv=None):
          "bi": lambda: part_bi(lines), "gnn": lambda: part_gnn(lines)}[p]()
     lines.append(f"Total {time.perf_counter() - t0:.0f} s.")
     name = "phi_route" if parts == ["sweep", "seeds", "bi", "gnn"] else "phi_route_" + "_".join(parts)
-    (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
+    values = {"sweep": [dict(grid=list(shape), noise=rms, smoother=sm, rel_l2=e, seconds=sec)
+                        for shape, rms, sm, e, sec in rows_out], "seconds": time.perf_counter() - t0}
+    record(name, values=values, markdown="\n".join(lines), results=OUT, argv=argv, study="phi_route")
     if rows_out:
         plot(rows_out)
-    print(f"wrote {OUT / (name + '.md')}")
     return 0
 
 

@@ -11,7 +11,6 @@ summed over noises). The Q1 / Q2 times to the same error are values, not ratios:
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -26,10 +25,11 @@ from continuum.derivatives import derivative_fe, derivative_polyfit  # noqa: E40
 from continuum.manufactured import dsigma_dy, manufactured_problem, sigma_exact  # noqa: E402
 from continuum.recovery import l2_error, recover_fe  # noqa: E402
 
-from harness import record  # noqa: E402  (benchmarks/harness.py)
+from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--quick"]
 
 
 def work_precision(max_n, kinds=("mono", "coupled")):
@@ -172,7 +172,7 @@ def write(rows, drows, cmd):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args(argv)
     rows = work_precision(256 if args.quick else 1024)

@@ -16,6 +16,10 @@ reference (P3, 1024 elements, tol 1e-10) and reported.
    is at least as fast at equal accuracy).
 
     .venv/bin/python benchmarks/bench_sbm.py     # writes out/benchmarks/sbm.md and sbm.png (~10 min)
+    .venv/bin/python benchmarks/bench_sbm.py --quick   # coarse reference, short sweeps, target 1e-4 only
+
+Also writes sbm.json (harness.record); its ratios, per target: the FV-BDF time over the FE time at
+equal accuracy (both timed again, interleaved, in the same run).
 """
 
 from __future__ import annotations
@@ -31,9 +35,11 @@ from scipy.integrate import solve_ivp
 from continuum import closures
 from continuum.sbm import ChannelSBM, SBMNumerics, SBMParams
 
+from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--quick"]
 STRAINS = np.array([0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 300.0, 400.0])
 PARAMS = SBMParams()
 Y = np.linspace(0.0, PARAMS.h, 401)
@@ -122,8 +128,21 @@ def run_fv(n, rtol, repeat=1):
     return phi, best, sol.nfev
 
 
-def main():
-    RESULTS.mkdir(parents=True, exist_ok=True)
+def quick():
+    """The --quick settings: a coarser reference, the first FE and FV settings, target 1e-4 only."""
+    global REFERENCE, REFERENCE_CHECK, FE_SWEEP, FV_SWEEP, TARGETS
+    REFERENCE, REFERENCE_CHECK = dict(order=3, n_y=256, tol=1e-8), dict(order=3, n_y=128, tol=1e-8)
+    FE_SWEEP = [(2, (64, 96), (1e-4,), "esdirk3"), (3, (32, 64), (1e-4, 5e-5), "esdirk3")]
+    FV_SWEEP = [(1024, (1e-4, 1e-5)), (1448, (1e-4,))]
+    TARGETS = (1e-4,)
+
+
+def main(argv=None):
+    ap = parser(__doc__)
+    ap.add_argument("--quick", action="store_true", help="coarse reference and short sweeps (smoke run)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        quick()
     t_all = time.perf_counter()
     ref, tref, _ = run_fe(**REFERENCE)
     chk, tchk, _ = run_fe(**REFERENCE_CHECK)
@@ -157,7 +176,7 @@ def main():
         verdicts.append(compare(target, fe_rows, fv_rows))
         print(_verdict(verdicts[-1]))
     total = time.perf_counter() - t_all
-    _write(fe_rows, fv_rows, verdicts, (err_d, wall_d, st_d), ref_err, tref, total)
+    _write(fe_rows, fv_rows, verdicts, (err_d, wall_d, st_d), ref_err, tref, total, args.quick)
 
 
 def compare(target, fe_rows, fv_rows, n_candidates=3):
@@ -206,7 +225,7 @@ def _verdict(v):
                 f"ratio FV/FE = {v['ratio']:.1f}")
 
 
-def _write(fe_rows, fv_rows, verdicts, default, ref_err, tref, total):
+def _write(fe_rows, fv_rows, verdicts, default, ref_err, tref, total, quick=False):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -226,7 +245,8 @@ def _write(fe_rows, fv_rows, verdicts, default, ref_err, tref, total):
              f"Machine: {machine()}. Times are best of 3 (sweep, tol >= 1e-5) or single runs (finer FE, FV); "
              "for the comparison the three cheapest settings of each method under the target are timed again, "
              "interleaved in the same run (best of 5 FE, 3 FV runs), and the fastest of each is kept.",
-             f"Command: `.venv/bin/python benchmarks/bench_sbm.py` (whole benchmark {total / 60:.1f} min).", "",
+             f"Command: `.venv/bin/python benchmarks/bench_sbm.py{' --quick' if quick else ''}` "
+             f"(whole benchmark {total / 60:.1f} min).", "",
              "## Equal accuracy", "", "| target | FE setting | FE error | FE [s] | FV-BDF setting | FV error | FV [s] "
              "| FV/FE |", "|---|---|---|---|---|---|---|---|"]
     for v in verdicts:
@@ -252,7 +272,11 @@ def _write(fe_rows, fv_rows, verdicts, default, ref_err, tref, total):
               "| cells | rtol | wall [s] | error | rhs evaluations |", "|---|---|---|---|---|"]
     for r in fv_rows:
         lines.append(f"| {r['cells']} | {r['rtol']:.0e} | {r['wall']:.3f} | {r['err']:.2e} | {r['nfev']} |")
-    (RESULTS / "sbm.md").write_text("\n".join(lines) + "\n")
+    ratios = {f"target {v['target']:.0e}: FV-BDF time / FE time at equal accuracy": v["ratio"]
+              for v in verdicts if v["ratio"] is not None}
+    record("sbm", ratios=ratios, values={"fe": fe_rows, "fv": fv_rows, "verdicts": verdicts,
+                                         "default": {"error": err_d, "wall": wall_d}, "reference_error": ref_err},
+           markdown="\n".join(lines), results=RESULTS, argv=["--quick"] if quick else [])
 
     fig, ax = plt.subplots(figsize=(7.0, 5.0))
     for order, method, mk, c in ((1, "esdirk3", "o", "C0"), (2, "esdirk3", "s", "C1"), (3, "esdirk3", "^", "C2"),
@@ -277,7 +301,7 @@ def _write(fe_rows, fv_rows, verdicts, default, ref_err, tref, total):
     ax.set_title("SBM paper channel to gamma = 400 (stars/plus: cheapest FE/FV at each target)", fontsize=9)
     fig.tight_layout()
     fig.savefig(RESULTS / "sbm.png", dpi=110)
-    print(f"wrote {RESULTS / 'sbm.md'} and {RESULTS / 'sbm.png'}")
+    print(f"wrote {RESULTS / 'sbm.png'}")
 
 
 if __name__ == "__main__":

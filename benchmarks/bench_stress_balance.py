@@ -17,21 +17,23 @@ dilute: phi_B = 0.05, h = 10 a, 20 a x 20 a periodic, stresslets, --seeds random
 lubrication: the total shear stress of a short run with and without the lubrication effect.
 normal: bulk (more than 2 a from the walls) particle stresses of the stresslet part: Pi, sigma22,
         N1, N2; and of each --extra run folder (e.g. the medium bidisperse ensemble members).
-Writes out/benchmarks/stress_balance.md and stress_balance.png.
+Writes out/benchmarks/stress_balance.md, stress_balance.png and stress_balance.json (harness.record:
+the tables' lines as values; no speed ratio, the bookkeeping is the result).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from harness import command, parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import machine, results_dir  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
+SMALLEST = ["--parts", "dilute", "--seeds", "1", "--out", "out/benchmarks/stress_balance_smallest"]
 
 
 def shear_runs(out, develop, measure):
@@ -234,8 +236,8 @@ def plot(figs, path):
     fig.savefig(path, dpi=110)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv=None):
+    ap = parser(__doc__)
     ap.add_argument("--out", default="out/stress_balance")
     ap.add_argument("--parts", default="shear,dilute,lubrication,normal")
     ap.add_argument("--develop", type=float, default=20.0)
@@ -243,12 +245,12 @@ def main():
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--extra", nargs="*", default=[], help="run folders whose bulk normal stresses to add")
     ap.add_argument("--extra-from", type=float, default=10.0, help="first strain of the --extra frames")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     parts = set(args.parts.split(","))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cmd = "python benchmarks/bench_stress_balance.py " + " ".join(
-        a for a in sys.argv[1:])
+    cmd = command("stress_balance", argv)
     lines = ["# Stress bookkeeping of the FCM truth", "",
              f"Command: `{cmd.strip()}`; machine: {machine()}, "
              f"{time.strftime('%Y-%m-%d %H:%M')}.", ""]
@@ -272,14 +274,15 @@ def main():
         normal_part(normal_runs, lines)
     text = "\n".join(lines) + "\n"
     print(text)
-    RESULTS.mkdir(exist_ok=True)
     target = RESULTS / "stress_balance.md"
+    values = {"parts": sorted(parts), "lines": lines}
     if parts >= {"shear", "dilute", "lubrication", "normal"} or not target.is_file():
-        target.write_text(text)
+        record("stress_balance", values=values, markdown=text, results=RESULTS, argv=argv)
         plot(figs, RESULTS / "stress_balance.png")
     else:
         # a partial run replaces its own sections of the record and says when and how it was made
-        target.write_text(merge_sections(target.read_text(), lines[4:], lines[2]))
+        record("stress_balance", values=values, markdown=merge_sections(target.read_text(), lines[4:], lines[2]),
+               results=RESULTS, argv=argv)
 
 
 def merge_sections(old, new_lines, command):

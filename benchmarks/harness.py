@@ -26,6 +26,7 @@ fails; ``--repeat N`` keeps the best of N reruns per ratio, for the noisier stud
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import shlex
@@ -42,20 +43,38 @@ MARGIN = 0.25
 SCHEMA = 1
 
 
-def record(name, ratios=None, values=None, markdown=None, results=None, argv=None):
+def parser(doc):
+    """The argument parser of a study: its description the first line of the script's docstring, the
+    rest of the docstring (the study's commands and what it measures) after the options in --help."""
+    head, _, rest = doc.strip().partition("\n")
+    return argparse.ArgumentParser(description=head, epilog=rest.strip() or None,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+def command(study, argv=None):
+    """The command line of a study run, ``python benchmarks/bench_STUDY.py ARGS`` (default ``sys.argv[1:]``)."""
+    args = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--record"]
+    return shlex.join(["python", f"benchmarks/bench_{study}.py", *args])
+
+
+def record(name, ratios=None, values=None, markdown=None, results=None, argv=None, study=None, md=None):
     """Write NAME.md (``markdown``, if given) and NAME.json into ``results`` (the study's folder).
 
     ``ratios``: {label: speed ratio, larger is better}; ``values``: other measured numbers
-    (JSON-serialisable); ``argv``: the study's arguments (default ``sys.argv[1:]``, --record removed).
-    Returns the JSON path.
+    (JSON-serialisable); ``argv``: the study's arguments (default ``sys.argv[1:]``, --record removed);
+    ``study``: the script bench_STUDY.py when NAME is one of its several records (default NAME, e.g.
+    ``backends_cpu`` of ``backends``); ``md``: the Markdown's file name when not NAME.md (a study that
+    writes one section of a shared table). Returns the JSON path.
     """
     results = Path(results) if results is not None else results_dir([])
     results.mkdir(parents=True, exist_ok=True)
     args = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--record"]
+    study = study or name
     payload = {
         "schema": SCHEMA,
-        "study": name,
-        "command": shlex.join(["python", f"benchmarks/bench_{name}.py", *args]),
+        "study": study,
+        **({"record": name} if name != study else {}),
+        "command": command(study, args),
         "args": args,
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": machine(),
@@ -63,8 +82,9 @@ def record(name, ratios=None, values=None, markdown=None, results=None, argv=Non
         "values": values or {},
     }
     if markdown is not None:
-        _write(results / f"{name}.md", markdown if markdown.endswith("\n") else markdown + "\n")
-        payload["markdown"] = f"{name}.md"
+        md = md or f"{name}.md"
+        _write(results / md, markdown if markdown.endswith("\n") else markdown + "\n")
+        payload["markdown"] = md
     path = results / f"{name}.json"
     _write(path, json.dumps(payload, indent=1, default=_plain) + "\n")
     print(f"wrote {path}", flush=True)
@@ -72,10 +92,12 @@ def record(name, ratios=None, values=None, markdown=None, results=None, argv=Non
 
 
 def _plain(v):
-    """numpy scalars and arrays as JSON numbers and lists."""
+    """numpy scalars and arrays as JSON numbers and lists; sets as lists; paths and other objects as text."""
     if hasattr(v, "tolist"):
         return v.tolist()
-    raise TypeError(f"not JSON-serialisable: {type(v).__name__}")
+    if isinstance(v, (set, frozenset)):
+        return sorted(v, key=str)
+    return str(v)
 
 
 def _write(path, text):
@@ -87,17 +109,28 @@ def _write(path, text):
         tmp.unlink(missing_ok=True)
 
 
-def run_study(name, args, out, scripts=HERE, python=None):
+def smallest(name, scripts=HERE):
+    """The study's smallest arguments: its module-level ``SMALLEST`` list, read without running it."""
+    import ast
+
+    tree = ast.parse((Path(scripts) / f"bench_{name}.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "SMALLEST" for t in node.targets):
+            return [str(a) for a in ast.literal_eval(node.value)]
+    return None
+
+
+def run_study(name, args, out, scripts=HERE, python=None, record=None):
     """Run bench_NAME.py with ``args`` writing into ``out``; the JSON it recorded (None if it failed).
 
     ``python``: the command that runs a script (default [sys.executable]); tests pass a launcher
-    that replaces a kernel before the study imports it.
+    that replaces a kernel before the study imports it. ``record``: the JSON's name when not NAME.
     """
     env = {k: v for k, v in os.environ.items() if k != RECORD_ENV}
     env[OUT_ENV] = str(out)
     cmd = [*(python or [sys.executable]), str(Path(scripts) / f"bench_{name}.py"), *args]
     rc = subprocess.call(cmd, env=env, cwd=HERE.parent)
-    path = Path(out) / f"{name}.json"
+    path = Path(out) / f"{record or name}.json"
     if rc or not path.exists():
         print(f"benchmarks: {name}: the study failed (exit {rc}) or wrote no {path.name}", file=sys.stderr)
         return None
@@ -139,29 +172,48 @@ def table(name, rows, margin):
     return "\n".join(lines)
 
 
+def records_of(name, records=RECORDS):
+    """The committed records of study NAME: NAME.json and every other JSON whose "study" is NAME
+    (backends_cpu.json of backends), those with ratios first; [(path, record)]."""
+    found = []
+    for path in sorted(Path(records).glob("*.json")):
+        try:
+            got = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(got, dict) and got.get("study") == name and "ratios" in got:
+            found.append((path, got))
+    return sorted(found, key=lambda pr: (not pr[1]["ratios"], pr[0].stem != name))
+
+
 def check(names, margin=MARGIN, repeat=1, args=None, records=RECORDS, scripts=HERE, python=None):
-    """Rerun each study and compare its ratios with its record; exit status 0, 1 (regressed), 2 (no record)."""
+    """Rerun each study and compare its ratios with its records; exit status 0, 1 (regressed), 2 (no record)."""
     worst = 0
     for name in names:
-        path = Path(records) / f"{name}.json"
-        if not path.exists():
-            print(f"benchmarks/run.py: error: no record {path}; make one with "
+        found = [(p, r) for p, r in records_of(name, records) if r["ratios"]]
+        if not found:
+            path = Path(records) / f"{name}.json"
+            what = "no record with ratios" if records_of(name, records) else "no record"
+            print(f"benchmarks/run.py: error: {what} {path}; make one with "
                   f"`python benchmarks/run.py --record {name}`", file=sys.stderr)
             worst = max(worst, 2)
             continue
-        recorded = json.loads(path.read_text())
-        use = recorded["args"] if args is None else list(args)
-        runs = []
-        with tempfile.TemporaryDirectory(prefix=f"bench-check-{name}-") as out:
-            for _ in range(repeat):
-                got = run_study(name, use, out, scripts=scripts, python=python)
-                if got is None:
-                    return 1
-                runs.append(got)
-        rows, bad = compare(recorded, runs, margin, same_args=use == recorded["args"])
-        print(table(name, rows, margin))
-        print(f"{name}: {'REGRESSED' if bad else 'ok'} (recorded {recorded['date']} on {recorded['machine']}; "
-              f"now {runs[-1]['machine']}; best of {repeat} run(s) of `{shlex.join(['python', f'benchmarks/bench_{name}.py', *use])}`)", flush=True)
-        if bad:
-            worst = max(worst, 1)
+        for path, recorded in found:
+            worst = max(worst, _check_one(name, path.stem, recorded, margin, repeat, args, scripts, python))
     return worst
+
+
+def _check_one(name, stem, recorded, margin, repeat, args, scripts, python):
+    use = recorded["args"] if args is None else list(args)
+    runs = []
+    with tempfile.TemporaryDirectory(prefix=f"bench-check-{name}-") as out:
+        for _ in range(repeat):
+            got = run_study(name, use, out, scripts=scripts, python=python, record=stem)
+            if got is None:
+                return 1
+            runs.append(got)
+    rows, bad = compare(recorded, runs, margin, same_args=use == recorded["args"])
+    print(table(stem, rows, margin))
+    print(f"{stem}: {'REGRESSED' if bad else 'ok'} (recorded {recorded['date']} on {recorded['machine']}; "
+          f"now {runs[-1]['machine']}; best of {repeat} run(s) of `{command(name, use)}`)", flush=True)
+    return 1 if bad else 0

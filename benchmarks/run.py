@@ -1,13 +1,15 @@
 """Run the benchmarks, or check them against their records.
 
     python benchmarks/run.py [--record] [NAME ...] [-- ARGS]
+    python benchmarks/run.py --smallest [NAME ...]      # each with its smallest arguments (SMALLEST)
     python benchmarks/run.py --check NAME [NAME ...] [--margin 0.25] [--repeat N] [-- ARGS]
 
 NAME is a script benchmarks/bench_NAME.py (all of them when none is given); each prints its table
 and writes it (NAME.md, with a plot, and for the studies that call harness.record the measured
 numbers as NAME.json) to out/benchmarks/ (ignored by git), or with --record to the committed
-records in benchmarks/results/ (machine.py). --check reruns each study with its record's arguments
-and fails (exit 1) when one of its speed ratios fell by more than the margin (harness.py).
+records in benchmarks/results/ (machine.py). --smallest runs each with the arguments its script
+declares as its smallest run (``SMALLEST``: a smoke run of the study, into out/benchmarks/).
+--check reruns each study with its record's arguments and fails (exit 1) when one of its speed ratios fell by more than the margin (harness.py).
 """
 
 import os
@@ -17,9 +19,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+from harness import smallest  # noqa: E402
 from machine import RECORD_ENV, RECORD_FLAG, results_dir  # noqa: E402
 
-USAGE = "usage: run.py [--record] [NAME ...] [-- ARGS] | run.py --check NAME [...] [--margin F] [--repeat N] [-- ARGS]"
+USAGE = "usage: run.py [--record | --smallest] [NAME ...] [-- ARGS] | run.py --check NAME [...] [--margin F] [--repeat N] [-- ARGS]"
 
 
 def _option(argv, flag, kind, default):
@@ -43,7 +46,8 @@ def main(argv):
     argv = list(argv)
     given = set(argv)
     check = "--check" in argv
-    argv = [a for a in argv if a != "--check"]
+    small = "--smallest" in argv
+    argv = [a for a in argv if a not in ("--check", "--smallest")]
     margin, err = _option(argv, "--margin", float, 0.25)
     repeat, err2 = _option(argv, "--repeat", int, 1)
     err = err or err2
@@ -55,6 +59,8 @@ def main(argv):
         err = "--margin and --repeat go with --check"
     if not err and check and RECORD_FLAG in argv:
         err = "--check and --record exclude each other"
+    if not err and small and (check or RECORD_FLAG in argv or extra is not None):
+        err = "--smallest goes with neither --check, --record nor -- ARGS (it uses each study's own)"
     if not err and check and not [a for a in argv if a != RECORD_FLAG]:
         err = "--check needs the NAME of at least one study"
     if not err and [a for a in argv if a.startswith("-") and a != RECORD_FLAG]:
@@ -73,12 +79,13 @@ def main(argv):
             print(f"benchmarks/run.py: error: unknown benchmark {n!r}; allowed: {', '.join(available)}", file=sys.stderr)
             return 2
     if check:
-        from harness import check as run_check
+        from harness import check as run_check  # noqa: E402
 
         return run_check(names, margin=margin, repeat=repeat, args=extra)
     for n in names:
-        print(f"== {n} (results in {results_dir([], env)})", flush=True)
-        rc = subprocess.call([sys.executable, str(HERE / f"bench_{n}.py"), *(extra or [])], env=env)
+        args = smallest(n) or [] if small else extra or []
+        print(f"== {n} {' '.join(args)} (results in {results_dir([], env)})", flush=True)
+        rc = subprocess.call([sys.executable, str(HERE / f"bench_{n}.py"), *args], env=env)
         if rc:
             return rc
     return 0

@@ -2,6 +2,7 @@
 JSON beside its Markdown (benchmarks/harness.record), and ``run.py --check NAME`` fails (exit 1, the
 ratio named) when a ratio fell by more than the margin, as on a deliberately slowed kernel."""
 
+import ast
 import json
 import subprocess
 import sys
@@ -87,7 +88,7 @@ def test_check_passes_unslowed_and_fails_on_a_slowed_kernel(toy, monkeypatch, ca
     row = next(line for line in out.splitlines() if line.startswith(f"| {RATIO} |"))
     assert row.endswith("| REGRESSED |") and "toy: REGRESSED" in out
     change = int(row.split("|")[4].strip().rstrip("%"))
-    assert -90 < change < -50
+    assert -98 < change < -50  # about -75 %; a loaded machine (load 10 on 2 cores) moved it to -94 %
 
 
 def test_compare_margin_missing_and_new_ratios():
@@ -110,6 +111,8 @@ def test_compare_margin_missing_and_new_ratios():
     (["--check", "--record", "newton"], "--check and --record exclude each other"),
     (["--check", "nosuch"], "unknown benchmark 'nosuch'; allowed: "),
     (["--bogus"], "unknown option '--bogus'"),
+    (["--smallest", "--check", "newton"], "--smallest goes with neither --check, --record nor -- ARGS"),
+    (["--smallest", "newton", "--", "--sizes", "300"], "--smallest goes with neither"),
 ])
 def test_run_py_bad_arguments_are_one_line(argv, message):
     got = subprocess.run([sys.executable, str(BENCH / "run.py"), *argv], capture_output=True, text=True, timeout=60)
@@ -125,11 +128,91 @@ def test_check_without_a_record_says_how_to_make_one(tmp_path, capsys):
     assert f"no record {tmp_path / 'toy.json'}" in err and "run.py --record toy" in err
 
 
-def test_converted_studies_call_the_one_recorder():
-    for name in ("newton", "recovery_fe", "gnn_output_solver"):
-        text = (BENCH / f"bench_{name}.py").read_text()
-        assert "from harness import record" in text and f'record("{name}"' in text, name
-        assert ".write_text(" not in text, name
+def _flags(tree):
+    """The option strings of a script's add_argument calls."""
+    return {a.value for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "add_argument"
+            for a in n.args if isinstance(a, ast.Constant) and isinstance(a.value, str)}
+
+
+STUDIES = sorted(p.stem[len("bench_"):] for p in BENCH.glob("bench_*.py"))
+# the studies whose records carry speed ratios, so that `run.py --check NAME` compares something
+WITH_RATIOS = {"backends", "fcm_core", "fcm_dynamics", "gnn_output_solver", "lubrication", "lubrication_device",
+               "newton", "recovery_fe", "sbm"}
+
+
+@pytest.mark.parametrize("name", STUDIES)
+def test_every_study_runs_through_the_harness(name):
+    """Each bench_NAME.py, read without running it: it parses its flags with harness.parser, records
+    through harness.record (no writer of its own), is a script with main(argv), and declares its smallest
+    arguments (SMALLEST, what `run.py --smallest NAME` passes) with flags it defines and inputs that exist."""
+    h = _harness()
+    script = BENCH / f"bench_{name}.py"
+    tree = ast.parse(script.read_text())
+    imported = {a.name for n in tree.body if isinstance(n, ast.ImportFrom) and n.module == "harness" for a in n.names}
+    assert {"parser", "record"} <= imported, name
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") in ("record", "parser")]
+    assert {c.func.id for c in calls} == {"record", "parser"}, name
+    for c in calls:
+        if c.func.id == "record":
+            study = next((k.value.value for k in c.keywords if k.arg == "study"), None)
+            first = c.args[0]
+            assert study == name or (isinstance(first, ast.Constant) and first.value == name), name
+    assert ".write_text(" not in script.read_text(), name
+    main = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "main")
+    assert [a.arg for a in main.args.args] == ["argv"], name
+    assert any(isinstance(n, ast.If) and "__main__" in ast.unparse(n.test) for n in tree.body), name
+    small = h.smallest(name)
+    assert isinstance(small, list) and small, name
+    defined = _flags(tree)
+    assert {a for a in small if a.startswith("--")} <= defined, (name, small, sorted(defined))
+    for a in small:
+        if "/" in a and not a.startswith("out/"):
+            assert (ROOT / a).exists(), (name, a)
+
+
+def test_committed_records_name_their_study_and_its_flags():
+    """Every harness record in benchmarks/results/ names a study, arguments that study defines, and its
+    Markdown beside it; the studies with speed ratios are the ones `run.py --check` can check."""
+    h = _harness()
+    with_ratios = set()
+    for path in sorted((BENCH / "results").glob("*.json")):
+        got = json.loads(path.read_text())
+        if not (isinstance(got, dict) and "schema" in got):
+            continue  # another tool's data (truth_study.json)
+        name = got["study"]
+        assert name in STUDIES, path.name
+        assert got.get("record", name) == path.stem, path.name
+        flags = _flags(ast.parse((BENCH / f"bench_{name}.py").read_text()))
+        assert {a for a in got["args"] if a.startswith("--")} <= flags, (path.name, got["args"])
+        assert got["command"] == h.command(name, got["args"]), path.name
+        assert (BENCH / "results" / got["markdown"]).is_file(), path.name
+        assert got["machine"] and got["date"], path.name
+        if got["ratios"]:
+            with_ratios.add(name)
+            assert all(v > 0 for v in got["ratios"].values()), path.name
+    assert with_ratios == WITH_RATIOS
+    assert [p.name for p, _ in h.records_of("backends")] == ["backends_cpu.json"]
+
+
+def test_check_fails_on_a_regressed_ratio_of_a_converted_study(tmp_path, capsys):
+    """bench_lubrication_device.py (converted to harness.record) rerun by --check against a fake record
+    whose ratio is 1000 times what this machine measures: exit 1, that ratio REGRESSED; the same record at
+    a thousandth of it passes (the rerun measured the ratio, about 0.1-10, and compared it)."""
+    h = _harness()
+    ratio = "N = 300, torch (cpu): host build time / device build time"
+    fake = {"schema": 1, "study": "lubrication_device", "command": "", "args": h.smallest("lubrication_device"),
+            "date": "2026-12-24 00:00 UTC", "machine": "fake", "ratios": {ratio: 1000.0}, "values": {}}
+    (tmp_path / "lubrication_device.json").write_text(json.dumps(fake))
+    assert h.check(["lubrication_device"], records=tmp_path) == 1
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if line.startswith(f"| {ratio} |"))
+    assert row.endswith("| REGRESSED |") and "lubrication_device: REGRESSED" in out
+    now = float(row.split("|")[3])
+    assert 0.01 < now < 100
+    fake["ratios"] = {ratio: now / 1000}
+    (tmp_path / "lubrication_device.json").write_text(json.dumps(fake))
+    rows, bad = h.compare(fake, [{"ratios": {ratio: now}}])
+    assert rows[0][4] == "ok" and not bad
 
 
 # A launcher that replaces a real kernel before the study imports it: continuum.derivatives.derivative_fe
