@@ -57,7 +57,7 @@ def solve(box, radii, pos, forces, cg_tol, gmres_tol, preconditioned=True, repea
     return res, best
 
 
-def work_precision(sizes, lines, rows):
+def work_precision(sizes, lines, measured):
     lines += ["## Work-precision of the coupled solve", "",
               "Dense random start (phi_B = 0.4, walls, grid a/3, stresslets), random unit-variance forces plus the "
               "driving force; reference: GMRES and stresslet CG at 1e-10. 'GMRES tol' rows: stresslet CG at 1e-9, "
@@ -82,7 +82,7 @@ def work_precision(sizes, lines, rows):
                 ew = np.abs(res.rotations - ref.rotations).max() / wmax
                 lines.append(f"| {len(radii)} | {npairs} | {label} | {'yes' if pc else 'no'} | "
                              f"{res.lubrication_iterations} | {sec:.3f} | {ev:.1e} | {ew:.1e} |")
-                rows.append(dict(n=len(radii), pairs=npairs, setting=label, preconditioned=pc,
+                measured.append(dict(n=len(radii), pairs=npairs, setting=label, preconditioned=pc,
                                  gmres=int(res.lubrication_iterations), seconds=sec, velocity_error=ev, rotation_error=ew))
                 print(lines[-1], flush=True)
     lines.append("")
