@@ -46,11 +46,14 @@ def scene(n_target, seed=3):
 
 
 def solve(box, radii, pos, forces, cg_tol, gmres_tol, preconditioned=True, repeat=2):
-    mob = Mobility(box, radii, grid_spacing=1 / 3, stresslets=True, tol=cg_tol, lubrication=True,
-                   lubrication_tol=gmres_tol, lubrication_preconditioner=preconditioned, planner="FFTW_ESTIMATE",
-                   max_iter=400)
+    """The coupled solve, best of ``repeat``, each on a fresh mobility: a mobility keeps its last answer
+    and starts the next solve from it (lubrication_velocity_start, the warm inner CGs), so a second solve
+    of the same positions on the same object would time a solve that is already converged."""
     best = np.inf
     for _ in range(repeat):
+        mob = Mobility(box, radii, grid_spacing=1 / 3, stresslets=True, tol=cg_tol, lubrication=True,
+                       lubrication_tol=gmres_tol, lubrication_preconditioner=preconditioned, planner="FFTW_ESTIMATE",
+                       max_iter=400)
         t = time.perf_counter()
         res = mob.solve(pos, forces, body_force=(0.0, 0.0, 0.0288))
         best = min(best, time.perf_counter() - t)

@@ -245,3 +245,20 @@ def test_check_fails_on_a_slowed_real_kernel(tmp_path, capsys):
     assert h.check(["recovery_fe"], records=records, python=[sys.executable, str(launcher)]) == 1
     row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith(f"| {ratio} |"))
     assert row.endswith("| REGRESSED |")
+
+
+def test_lubrication_times_a_cold_coupled_solve(tmp_path, monkeypatch):
+    """bench_lubrication's best-of-two solve: each repeat on a fresh mobility, so that the second is not
+    started from the first's answer (lubrication_velocity_start) and converged at 0 GMRES iterations (the
+    plain GMRES at the dynamics setting, N = 95, takes 19 on a cold start, as in lubrication.md)."""
+    monkeypatch.setenv("SUSPFLOW_BENCH_OUT", str(tmp_path))
+    monkeypatch.syspath_prepend(str(BENCH))
+    import importlib
+
+    B = importlib.import_module("bench_lubrication")
+    import numpy as np
+
+    box, radii, pos = B.scene(40)
+    forces = np.random.default_rng(0).normal(size=(len(radii), 3))
+    res, seconds = B.solve(box, radii, pos, forces, 1e-2, 1e-2, preconditioned=False, repeat=2)
+    assert res.lubrication_iterations > 0 and seconds > 0
