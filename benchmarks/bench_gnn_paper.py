@@ -31,7 +31,7 @@ from harness import parser, record  # noqa: E402  (benchmarks/harness.py)
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
-SMALLEST = ["--kinds", "mono", "--epochs", "1"]
+SMALLEST = ["--kinds", "mono", "--epochs", "1", "--bases", "3"]
 TARGETS = {"mono": 1e-3, "coupled": 3e-3, "bi": 3e-3}
 
 
@@ -42,15 +42,17 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--bases", type=int, default=7, help="the first N of the paper's 7 bases (smoke runs)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     values = {}
-    epochs = args.epochs if len(args.epochs) > 1 else args.epochs * 7
+    epochs = args.epochs[:args.bases] if len(args.epochs) > 1 else args.epochs * args.bases
     lines = ["# GNN at the paper's settings", "",
              f"Command: `python benchmarks/bench_gnn_paper.py --kinds {' '.join(args.kinds)} "
-             f"--epochs {' '.join(map(str, epochs))} --device {args.device} --threads {args.threads}`", "",
+             f"--epochs {' '.join(map(str, epochs))} --device {args.device} --threads {args.threads}"
+             f"{f' --bases {args.bases}' if args.bases != 7 else ''}`", "",
              f"Machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-             f"{args.threads} thread(s), float64. 7 bases, widths 20 * 2^(i-1), training rule 256 x 128, "
+             f"{args.threads} thread(s), float64. {args.bases} bases, widths 20 * 2^(i-1), training rule 256 x 128, "
              "validation rule 384 x 192 (errors), seed " + str(args.seed) + ".", ""]
     for kind in args.kinds:
         problem = manufactured_problem(kind)
@@ -62,7 +64,7 @@ def main(argv=None):
                   f"{info['error_before']:.3e}, ratio {info['ratio']:.3f}, rel L2 {info['rel_l2']:.2e}",
                   flush=True)
 
-        res = recover_gnn(problem, tol=0.0, n_bases=7, quadrature=(256, 128), epochs=epochs,
+        res = recover_gnn(problem, tol=0.0, n_bases=args.bases, quadrature=(256, 128), epochs=epochs,
                           seed=args.seed, device=args.device, progress=show)
         total = time.perf_counter() - t0
         bases = res.report["bases"]
