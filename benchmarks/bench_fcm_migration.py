@@ -26,7 +26,7 @@ from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 SMALLEST = ["--scene", "cases/small_mono_fcm.toml", "--out", "out/benchmarks/fcm_migration_smallest",
-            "--strain", "0.02", "--window", "0.01"]
+            "--strain", "1", "--window", "0.5"]
 
 
 def window_means(prof, species, width):

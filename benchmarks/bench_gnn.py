@@ -1,7 +1,7 @@
 """Work-precision of the Galerkin neural network recovery, and FE versus GNN at equal error.
 
     python benchmarks/bench_gnn.py            # writes out/benchmarks/gnn.md and gnn.png
-    python benchmarks/bench_gnn.py --epochs 5   # smoke run (a minute)
+    python benchmarks/bench_gnn.py --quick --epochs 5   # smoke run: mono, bases 1-4, FE to 128x64
 
 On the manufactured problems (mono, coupled) it measures, in one run and on one machine:
 energy error (on a 96 x 48 validation rule, never the training rule) against training time
@@ -34,7 +34,8 @@ from harness import command, parser, record  # noqa: E402  (benchmarks/harness.p
 from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
 
 OUT = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
-SMALLEST = ["--epochs", "5"]
+SMALLEST = ["--quick", "--epochs", "5"]
+MESHES = [(4, 2), (8, 4), (16, 8), (32, 16), (64, 32), (128, 64), (256, 128), (512, 256)]
 
 
 def fe_energy_error(problem, fe, forms):
@@ -57,11 +58,12 @@ def main(argv=None):
     ap = parser(__doc__)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--epochs", type=int, default=200)
+    ap.add_argument("--quick", action="store_true", help="mono only, bases 1-4, FE meshes up to 128x64 (smoke run)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     ep = args.epochs
     rows, est_rows, fe_rows, curves = [], [], [], {}
-    for kind in ("mono", "coupled"):
+    for kind in ("mono",) if args.quick else ("mono", "coupled"):
         problem = manufactured_problem(kind)
         forms_v = RecoveryForms(problem, tensor_gauss_legendre(problem.window, VALID))
         zero = float(forms_v.energy_error(None))
@@ -79,6 +81,8 @@ def main(argv=None):
             ("bases 1-3, width0 20, 64x32, no LSQ output", dict(n_bases=3, quadrature=(64, 32), epochs=ep,
                                                                  lsq_output=False)),
         ]
+        if args.quick:
+            configs = [c for c in configs if c[0] == "bases 1-4, width0 20, 64x32"]
         results = {}
         for label, kw in configs:
             res, total, secs, errs = gnn_curve(problem, forms_v, **kw)
@@ -96,7 +100,7 @@ def main(argv=None):
                                      r["estimate"], r["error_before"], r["error_before_validation"],
                                      r["estimate"] / r["error_before"]))
         fe_runs = []
-        for shape in [(4, 2), (8, 4), (16, 8), (32, 16), (64, 32), (128, 64), (256, 128), (512, 256)]:
+        for shape in MESHES[:6] if args.quick else MESHES:
             t0 = time.perf_counter()
             fe = recover_fe(problem, shape=shape, order=2)
             t = time.perf_counter() - t0
@@ -104,7 +108,7 @@ def main(argv=None):
             fe_rows.append((kind, f"{shape[0]}x{shape[1]}", fe.ndofs, err / zero, t))
             fe_runs.append((shape, err, t))
             print(kind, "FE", shape, err / zero, t, flush=True)
-        for label in ("bases 1-4, width0 20, 64x32", "bases 1-6, width0 20, 64x32"):
+        for label in [k for k in ("bases 1-4, width0 20, 64x32", "bases 1-6, width0 20, 64x32") if k in results]:
             res, gnn_time = results[label]
             target = res.report["errors_validation"][-1]
             hit = next(((sh, e, t) for sh, e, t in fe_runs if e <= target), None)
