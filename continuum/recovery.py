@@ -84,9 +84,8 @@ class RecoverySettings:
     C: float = setting(DEFAULT_C, "weight C of the boundary term at y0", lo=0, lo_open=True)
     hindrance: str | None = setting(None, "hindrance function f(phi) of the flux", kind=str,
                                     choices=closures.HINDRANCES, none="richardson-zaki (mono), shauly (bi)")
-    alpha: float = setting(closures.ALPHA, "Richardson-Zaki exponent of the hindrance", lo=0, lo_open=True)
-    phi_m: float = setting(closures.PHI_M, "maximum packing of the hindrance", lo=0, hi=1, lo_open=True,
-                           hi_open=True)
+    alpha: float = closures.ALPHA_PARAMETER.setting()
+    phi_m: float = closures.PHI_M_PARAMETER.setting(doc="maximum packing of the hindrance")
     eps_ab: float = setting(0.0, "Eq. 21 coupling of the small-phase stress into the large flux (bidisperse)",
                             lo=0, hi=1)
     eps_ba: float = setting(0.0, "Eq. 21 coupling of the large-phase stress into the small flux (bidisperse)",
@@ -159,7 +158,8 @@ class RecoveryProblem:
     @classmethod
     def from_profiles(cls, profiles, species=None, window=None, hindrance=None, alpha=_REC.alpha,
                       phi_m=_REC.phi_m, coupling=(_REC.eps_ab, _REC.eps_ba), C=_REC.C, boundary_stress=None,
-                      mu=1.0, phi_field=_REC.phi_field, packing=(closures.PHI_MONO_C, closures.PACKING_C)):
+                      mu=1.0, phi_field=_REC.phi_field, packing=(closures.PHI_MONO_C, closures.PACKING_C),
+                      parameters=None):
         """Build the problem from Profiles data (phi and flux per species).
 
         species: None picks ("all",) for monodisperse data and ("large", "small")
@@ -170,7 +170,9 @@ class RecoveryProblem:
         y = y0, a number, or values on the data's strains (ng,) or (ns, ng); None
         takes it from the data's sigma22 at y0. phi_field: the volume fraction that
         sets k ("phi", "phi_smoothed", or "auto": the smoothed one when present).
-        packing: (phi_mono_c, c) of the Eq. 18 packing in the Shauly hindrance.
+        hindrance: a registered name (continuum.closures); alpha, phi_m, packing =
+        (phi_mono_c, c) of Eq. 18, and ``parameters`` ({name: value}, those of other
+        registered hindrances) are its parameters.
         """
         if species is None:
             species = ("large", "small") if profiles.bidisperse() else ("all",)
@@ -182,12 +184,8 @@ class RecoveryProblem:
         for sp_ in species:
             for name in (phi_field, "flux"):
                 profiles.field(name, sp_)
-        if hindrance is None:
-            hindrance = "shauly" if len(species) == 2 else "richardson-zaki"
-        if hindrance not in closures.HINDRANCES:
-            raise RecoveryError(f"unknown hindrance {hindrance!r}; allowed: {', '.join(closures.HINDRANCES)}")
-        if len(species) == 1 and hindrance.startswith("shauly"):
-            raise RecoveryError("the Shauly hindrance needs bidisperse data (species large and small)")
+        values = dict(parameters or {}, alpha=alpha, phi_m=phi_m, phi_mono_c=packing[0], packing_c=packing[1])
+        law, hindrance = _hindrance_of(hindrance, species, values)
         y, gm = profiles.y, profiles.gamma
         if window is None:
             window = default_window(profiles)
@@ -195,71 +193,96 @@ class RecoveryProblem:
         problem = window_problem(window, y, gm)
         if problem:
             raise RecoveryError(problem)
-        phi_i = {s: GridInterpolant(y, gm, profiles.field(phi_field, s)) for s in species}
-        flux_i = {s: GridInterpolant(y, gm, profiles.field("flux", s)) for s in species}
-        radii = {s: profiles.radius(s) for s in species}
-        lam = radii.get("small", 1.0) / radii.get("large", 1.0)
         if len(species) == 1:
             pmax_data = float(profiles.field(phi_field, species[0]).max())
             if pmax_data >= phi_m:
                 raise RecoveryError(f"volume fraction reaches {pmax_data:.4g} >= phi_m = {phi_m:g}; "
                                     "allowed: phi < phi_m")
-
-        def k(yq, gq):
-            phis = {s: np.clip(phi_i[s](yq, gq), 0.0, None) for s in species}
-            out = []
-            for s in species:
-                if hindrance.startswith("shauly"):
-                    f = closures.hindrance_shauly(phis[s], phis["large"], phis["small"], lam,
-                                                  hindrance == "shauly-total", *packing)
-                else:
-                    f = closures.hindrance(hindrance, phis[s], alpha=alpha, phi_m=phi_m)
-                out.append(closures.mobility_prefactor(radii[s], mu) * f)
-            return np.stack(out)
+        radii = {s: profiles.radius(s) for s in species}
+        k = _mobility(law, values, species, radii, mu, {s: GridInterpolant(y, gm, profiles.field(phi_field, s))
+                                                         for s in species})
+        flux_i = {s: GridInterpolant(y, gm, profiles.field("flux", s)) for s in species}
 
         def j(yq, gq):
             return np.stack([flux_i[s](yq, gq) for s in species])
 
-        if boundary_stress is None:
-            if not all(profiles.has("sigma22", s) for s in species):
-                raise RecoveryError("the data has no sigma22 for the boundary value at y0; "
-                                    "give --boundary-stress (a number)")
-            sig_i = {s: GridInterpolant(y, gm, profiles.field("sigma22", s)) for s in species}
-
-            def g(gq):
-                gq = np.asarray(gq, dtype=float)
-                return np.stack([sig_i[s](np.full_like(gq, y0), gq) for s in species])
-        elif np.ndim(boundary_stress) == 0 or np.size(boundary_stress) == len(species):
-            gval = np.broadcast_to(np.asarray(boundary_stress, dtype=float), (len(species),)).copy()
-            if not np.all(np.isfinite(gval)):
-                raise RecoveryError("boundary stress is not finite")
-
-            def g(gq):
-                gq = np.asarray(gq, dtype=float)
-                return np.stack([np.full_like(gq, v) for v in gval])
-        else:
-            gser = np.asarray(boundary_stress, dtype=float)
-            if gser.ndim == 1:
-                gser = np.broadcast_to(gser, (len(species), gser.size))
-            if gser.shape != (len(species), gm.size):
-                raise RecoveryError(f"boundary stress series has shape {gser.shape}; allowed: one value per strain "
-                                    f"of the data ({gm.size}) for each of {len(species)} species")
-            if not np.all(np.isfinite(gser)):
-                raise RecoveryError("boundary stress series has NaN or inf values")
-            from scipy.interpolate import CubicSpline
-
-            gspl = CubicSpline(gm, gser, axis=1) if gm.size >= 4 else None
-
-            def g(gq):
-                gq = np.clip(np.asarray(gq, dtype=float), gm[0], gm[-1])
-                if gspl is None:
-                    return np.stack([np.interp(gq, gm, row) for row in gser])
-                return gspl(gq)
-
+        g = _boundary(profiles, species, y0, boundary_stress)
         E = coupling_matrix(species, *coupling)
         return cls(species, (y0, y1, g0, g1), k, j, g, E, C,
                    meta={"hindrance": hindrance, "alpha": alpha, "phi_m": phi_m, "radii": radii,
                          "eps_ab": coupling[0], "eps_ba": coupling[1], "phi_field": phi_field})
+
+
+def _hindrance_of(name, species, values):
+    """(registered Hindrance, its name) of a recovery of ``species`` (None: the kind's default);
+    a RecoveryError for an unknown name, one that does not apply, or a parameter out of bounds."""
+    kind = closures.BI if len(species) == 2 else closures.MONO
+    if name is None:
+        name = closures.default_hindrance(kind)
+    if name not in closures.HINDRANCES:
+        raise RecoveryError(f"unknown hindrance {name!r}; allowed: {', '.join(closures.HINDRANCES)}")
+    law = closures.hindrance_law(name)
+    if kind not in law.applies:
+        raise RecoveryError(f"the {name} hindrance needs {' or '.join(law.applies)} data; "
+                            f"allowed for these: {', '.join(closures.hindrance_names(kind))}")
+    for par in law.parameters:
+        v = values.get(par.name, par.default)
+        if not par.ok(v):
+            raise RecoveryError(f"hindrance {name}: {par.name} = {v!r}; allowed: {par.allowed()}")
+    return law, name
+
+
+def _mobility(law, values, species, radii, mu, phi_i):
+    """k(y, gamma) = 2 a^2 / (9 mu) f(phi) per species, with phi from the interpolants ``phi_i``."""
+    lam = radii.get("small", 1.0) / radii.get("large", 1.0)
+
+    def k(yq, gq):
+        phis = {s: np.clip(phi_i[s](yq, gq), 0.0, None) for s in species}
+        mix = dict(phi_L=phis["large"], phi_S=phis["small"], lam=lam) if len(species) == 2 else {}
+        return np.stack([closures.mobility_prefactor(radii[s], mu) * law(phis[s], values, **mix) for s in species])
+    return k
+
+
+def _boundary(profiles, species, y0, boundary_stress):
+    """g(gamma) at y = y0, (ns, ...): the data's sigma22 (None), a number per species, or a series."""
+    y, gm = profiles.y, profiles.gamma
+    if boundary_stress is None:
+        if not all(profiles.has("sigma22", s) for s in species):
+            raise RecoveryError("the data has no sigma22 for the boundary value at y0; "
+                                "give --boundary-stress (a number)")
+        sig_i = {s: GridInterpolant(y, gm, profiles.field("sigma22", s)) for s in species}
+
+        def g(gq):
+            gq = np.asarray(gq, dtype=float)
+            return np.stack([sig_i[s](np.full_like(gq, y0), gq) for s in species])
+        return g
+    if np.ndim(boundary_stress) == 0 or np.size(boundary_stress) == len(species):
+        gval = np.broadcast_to(np.asarray(boundary_stress, dtype=float), (len(species),)).copy()
+        if not np.all(np.isfinite(gval)):
+            raise RecoveryError("boundary stress is not finite")
+
+        def g(gq):
+            gq = np.asarray(gq, dtype=float)
+            return np.stack([np.full_like(gq, v) for v in gval])
+        return g
+    gser = np.asarray(boundary_stress, dtype=float)
+    if gser.ndim == 1:
+        gser = np.broadcast_to(gser, (len(species), gser.size))
+    if gser.shape != (len(species), gm.size):
+        raise RecoveryError(f"boundary stress series has shape {gser.shape}; allowed: one value per strain "
+                            f"of the data ({gm.size}) for each of {len(species)} species")
+    if not np.all(np.isfinite(gser)):
+        raise RecoveryError("boundary stress series has NaN or inf values")
+    from scipy.interpolate import CubicSpline
+
+    gspl = CubicSpline(gm, gser, axis=1) if gm.size >= 4 else None
+
+    def g(gq):
+        gq = np.clip(np.asarray(gq, dtype=float), gm[0], gm[-1])
+        if gspl is None:
+            return np.stack([np.interp(gq, gm, row) for row in gser])
+        return gspl(gq)
+    return g
 
 
 def window_problem(window, y, gamma):

@@ -71,9 +71,7 @@ class SBMSolveError(RuntimeError):
 
 
 # =========================================================================== model
-#: Largest closure coefficient (K_s, K_n, lambda_2, ...: measured values are O(0.001) to O(10)); far
-#: larger ones overflow the model's arithmetic and are refused as mistakes.
-COEFFICIENT_MAX = 1e6
+COEFFICIENT_MAX = closures.COEFFICIENT_MAX
 
 @dataclass(frozen=True)
 class SBMParams:
@@ -82,7 +80,10 @@ class SBMParams:
     phi_m and K_n default to the chosen closure's values (0.68 / 0.75 Morris-Boulay,
     0.585 / 1 Boyer). For bidisperse suspensions the maximum packing in eta_s, eta_n
     is Eq. 18 (phi_mono_c, packing_c) instead of phi_m. The hindrance defaults to
-    Richardson-Zaki (monodisperse) and Shauly (bidisperse).
+    Richardson-Zaki (monodisperse) and Shauly (bidisperse). The closure and hindrance are
+    looked up by name in continuum.closures (their parameters' bounds live there);
+    ``extra`` holds the parameters of registered closures that are no field here, as
+    sorted (name, value) pairs (``with_values`` puts them there).
     """
 
     kind: str = system_setting("kind")
@@ -93,34 +94,65 @@ class SBMParams:
     beta: float = system_setting("beta")
     closure: str = setting("morris-boulay", "closure of the particle stress (docs/physics.md section 4)",
                            choices=closures.CLOSURES)
-    phi_m: float | None = setting(None, "maximum packing (monodisperse)", kind=float, lo=0, hi=1, lo_open=True,
-                                  hi_open=True, none="0.68 Morris-Boulay, 0.585 Boyer")
-    K_s: float = setting(closures.K_S, "coefficient K_s of the particle shear viscosity eta_s", lo=0, hi=COEFFICIENT_MAX)
-    K_n: float | None = setting(None, "normal viscosity coefficient K_n", kind=float, lo=0, lo_open=True,
-                                none="0.75 Morris-Boulay, 1 Boyer", hi=COEFFICIENT_MAX)
+    phi_m: float | None = closures.PHI_M_PARAMETER.setting(None, "maximum packing (monodisperse)",
+                                                           none="0.68 Morris-Boulay, 0.585 Boyer")
+    K_s: float = closures.K_S_PARAMETER.setting()
+    K_n: float | None = closures.K_N_PARAMETER.setting(None, none="0.75 Morris-Boulay, 1 Boyer")
     lambda_2: float = setting(closures.LAMBDA_2, "Q = diag(1, lambda_2, lambda_3): gradient-direction normal stress ratio", lo=0,
                               lo_open=True, hi=COEFFICIENT_MAX)
     lambda_3: float = setting(closures.LAMBDA_3, "Q = diag(1, lambda_2, lambda_3): vorticity-direction normal stress ratio", lo=0, lo_open=True, hi=COEFFICIENT_MAX)
-    mu_1: float = setting(closures.MU_1_BOYER, "Boyer mu(J): mu_1", lo=0, hi=COEFFICIENT_MAX)
-    mu_2: float = setting(closures.MU_2_BOYER, "Boyer mu(J): mu_2", lo=0, hi=COEFFICIENT_MAX)
-    I_0: float = setting(closures.I_0_BOYER, "Boyer mu(J): I_0", lo=0, hi=COEFFICIENT_MAX)
-    phi_mono_c: float = setting(closures.PHI_MONO_C, "Eq. 18 monodisperse packing (bidisperse)", lo=0, hi=1,
-                                lo_open=True, hi_open=True)
-    packing_c: float = setting(closures.PACKING_C, "Eq. 18 coefficient c (bidisperse)", lo=0, hi=COEFFICIENT_MAX)
+    mu_1: float = closures.MU_1_PARAMETER.setting()
+    mu_2: float = closures.MU_2_PARAMETER.setting()
+    I_0: float = closures.I_0_PARAMETER.setting()
+    phi_mono_c: float = closures.PHI_MONO_C_PARAMETER.setting()
+    packing_c: float = closures.PACKING_C_PARAMETER.setting()
     hindrance: str | None = setting(None, "hindrance function of the flux", kind=str, choices=closures.HINDRANCES,
                                     none="richardson-zaki (mono), shauly (bi)")
-    alpha: float = setting(closures.ALPHA, "Richardson-Zaki exponent of the hindrance", lo=0, lo_open=True, hi=COEFFICIENT_MAX)
+    alpha: float = closures.ALPHA_PARAMETER.setting()
     xi: float = setting(1.0, "non-local shear rate coefficient (0: off)", lo=0, hi=COEFFICIENT_MAX)
     eps_ab: float = setting(0.0, "Eq. 21 coupling of the small-phase stress into the large flux", lo=0, hi=1)
     eps_ba: float = setting(0.0, "Eq. 21 coupling of the large-phase stress into the small flux", lo=0, hi=1)
+    extra: tuple = setting((), "parameters of registered closures that are no field here, (name, value) pairs",
+                           kind=list)
 
     def __post_init__(self):
-        if self.phi_m is None:
-            object.__setattr__(self, "phi_m", closures.PHI_M if self.closure != "boyer" else closures.PHI_M_BOYER)
-        if self.K_n is None:
-            object.__setattr__(self, "K_n", closures.K_N if self.closure != "boyer" else 1.0)
+        try:
+            own = closures.closure_law(self.closure).defaults()
+        except ValueError:  # validate() names the closure
+            own = closures.closure_law("morris-boulay").defaults()
+        for key in ("phi_m", "K_n"):
+            if getattr(self, key) is None:
+                object.__setattr__(self, key, own[key])
         if self.hindrance is None:
-            object.__setattr__(self, "hindrance", "shauly" if self.kind == "bidisperse" else "richardson-zaki")
+            object.__setattr__(self, "hindrance", closures.default_hindrance(self.kind))
+        values = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "extra"}
+        object.__setattr__(self, "_values", dict(values, **dict(self.extra)))
+
+    def with_values(self, **values):
+        """A copy with ``values`` replaced: fields by name, other registered closure parameters in ``extra``."""
+        fields_ = {k: v for k, v in values.items() if k in self.__dataclass_fields__}
+        extra = dict(self.extra, **{k: v for k, v in values.items() if k not in self.__dataclass_fields__})
+        return replace(self, **fields_, extra=tuple(sorted(extra.items())))
+
+    def value_of(self, name):
+        """The value of a closure parameter: a field, an ``extra`` entry, or the registered default."""
+        if name in self._values:
+            return self._values[name]
+        par = closures.parameter(name)
+        return par.default if par is not None else None
+
+    @property
+    def closure_values(self):
+        """{name: value} of every field and extra parameter (what the registered closures read)."""
+        return self._values
+
+    @property
+    def viscosity_law(self):
+        return closures.closure_law(self.closure)
+
+    @property
+    def hindrance_law(self):
+        return closures.hindrance_law(self.hindrance)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -174,9 +206,16 @@ class SBMParams:
                 bad(key, v, ">= 0")
         if not self.phi_m < 1:
             bad("phi_m", self.phi_m, "(0, 1)")
-        allowed_h = closures.HINDRANCES if self.bidisperse else ("richardson-zaki", "miller-morris")
+        allowed_h = closures.hindrance_names(self.kind)
         if self.hindrance not in allowed_h:
             bad("hindrance", self.hindrance, " | ".join(allowed_h))
+        own = {p.name: p for law in (self.viscosity_law, self.hindrance_law) for p in law.parameters}
+        for key, v in self.extra:
+            if key not in own:
+                bad(key, v, f"a parameter of closure {self.closure} or hindrance {self.hindrance}: "
+                            + ", ".join(own))
+            if not own[key].ok(v):
+                bad(key, v, own[key].allowed())
         if self.bidisperse:
             if not 0 < self.lam <= 1:
                 bad("lambda", self.lam, "(0, 1]")
@@ -212,11 +251,9 @@ class SBMParams:
         """(eta_s, eta_n) of the total volume fraction with the maximum packing of ``phis``."""
         phi = np.sum(phis, axis=0)
         pm = self.max_packing(phis)
-        if self.closure == "boyer":
-            return (closures.eta_s_boyer(phi, pm, self.mu_1, self.mu_2, self.I_0),
-                    closures.eta_n_boyer(phi, pm, self.K_n))
-        return (closures.eta_s_morris_boulay(phi, pm, self.K_s),
-                closures.eta_n_morris_boulay(phi, pm, self.K_n))
+        law = self.viscosity_law
+        c = law.coefficients(self._values)
+        return law.eta_s(phi, pm, **c), law.eta_n(phi, pm, **c)
 
     def shear_rate(self, phis, y):
         """Signed local shear rate gdot = f_D (h - y) / eta_s (mixture momentum, mu = 1)."""
@@ -239,14 +276,10 @@ class SBMParams:
     def hindrances(self, phis):
         """Hindrance f_a of each species, shape (ns, ...) (closures.hindrance conventions)."""
         phis = np.asarray(phis, dtype=float)
+        law = self.hindrance_law
         if self.bidisperse:
-            if self.hindrance.startswith("shauly"):
-                tot = self.hindrance == "shauly-total"
-                return np.stack([closures.hindrance_shauly(p, phis[0], phis[1], self.lam, tot,
-                                                           self.phi_mono_c, self.packing_c) for p in phis])
-            return np.stack([closures.hindrance(self.hindrance, p, alpha=self.alpha, phi_m=self.phi_m)
-                             for p in phis])
-        return closures.hindrance(self.hindrance, phis[0], alpha=self.alpha, phi_m=self.phi_m)[None]
+            return np.stack([law(p, self._values, phi_L=phis[0], phi_S=phis[1], lam=self.lam) for p in phis])
+        return law(phis[0], self._values)[None]
 
     @property
     def mobility(self):
@@ -582,8 +615,11 @@ class ChannelSBM:
         self._fy = p.f_D * (p.h - self._yq)                      # f_D (h - y) at the Gauss points
         self._Wfy = (self._Wq * self._fy).ravel()
         self._afy_nodes = np.abs(p.f_D * (p.h - self.ydof))
-        self._analytic = (not p.bidisperse and p.closure == "morris-boulay"
-                          and p.hindrance in ("richardson-zaki", "miller-morris"))
+        self._law, self._hind = p.viscosity_law, p.hindrance_law
+        self._law_c = self._law.coefficients(p.closure_values)
+        self._hind_c = closures.own_values(self._hind, p.closure_values)
+        #: the Jacobian's closure terms are analytic (the registered derivatives), else central differences
+        self.analytic_jacobian = not p.bidisperse and self._law.analytic and self._hind.analytic
         self.stats = SolveStats()
         self.step_history = np.empty(0)
 
@@ -646,17 +682,13 @@ class ChannelSBM:
         p = self.params
         if p.bidisperse:
             return p.viscosities(phis)[0]
-        if p.closure == "boyer":
-            return closures.eta_s_boyer(phis[0], p.phi_m, p.mu_1, p.mu_2, p.I_0)
-        return closures.eta_s_morris_boulay(phis[0], p.phi_m, p.K_s)
+        return self._law.eta_s(phis[0], p.phi_m, **self._law_c)
 
     def _eta_n(self, phis):
         p = self.params
         if p.bidisperse:
             return p.viscosities(phis)[1]
-        if p.closure == "boyer":
-            return closures.eta_n_boyer(phis[0], p.phi_m, p.K_n)
-        return closures.eta_n_morris_boulay(phis[0], p.phi_m, p.K_n)
+        return self._law.eta_n(phis[0], p.phi_m, **self._law_c)
 
     def _bulk(self, eta_q, local, Ie, full=False):
         """(U_max, U_z) from eta_s at the Gauss points, the local antiderivatives (int of the total phi
@@ -727,19 +759,13 @@ class ChannelSBM:
         """Pointwise derivatives with gdot_NL fixed: S, dS[k, i] = dSigma_22,i/dphi_k (nodes),
         f, df[k, a] = df_a/dphi_k and dinv[k] = d(1/eta_s)/dphi_k (Gauss points), dS_dg = dSigma/dgdot_NL.
 
-        Analytic for the monodisperse Morris-Boulay closure with Richardson-Zaki or Miller-Morris
-        hindrance, central differences otherwise.
+        Analytic (the registered closures' derivatives) for a monodisperse suspension whose closure
+        and hindrance both have them, central differences otherwise.
         """
         p = self.params
-        if self._analytic:
-            pm, Ks, Kn = p.phi_m, p.K_s, p.K_n
-
+        if self.analytic_jacobian:
             def visc(phi):
-                r = phi / pm
-                s = 1.0 - r
-                eta_s = 1.0 + 2.5 * phi / s + Ks * r**2 / s**2
-                d_eta_s = 2.5 / s + 2.5 * r / s**2 + 2.0 * Ks * r / (pm * s**3)
-                return eta_s, d_eta_s, Kn * r**2 / s**2, 2.0 * Kn * r / (pm * s**3)
+                return self._law.derivatives(phi, p.phi_m, **self._law_c)
 
             phi = Phi[0]
             eta_s, d_eta_s, eta_n, d_eta_n = visc(phi)
@@ -750,13 +776,8 @@ class ChannelSBM:
             phq = Pq[0]
             eq, deq, _, _ = visc(phq)
             dinv = (-deq / eq**2)[None]
-            one = 1.0 - phq
-            if p.hindrance == "richardson-zaki":
-                f = one**p.alpha
-                df = -p.alpha * one ** (p.alpha - 1.0)
-            else:
-                f = (1.0 - phq / pm) * one ** (p.alpha - 1.0)
-                df = -one ** (p.alpha - 1.0) / pm - (p.alpha - 1.0) * (1.0 - phq / pm) * one ** (p.alpha - 2.0)
+            f = self._hind.value(phq, **self._hind_c)
+            df = self._hind.derivative(phq, **self._hind_c)
             return S[None], dS, f[None], df[None, None], dinv, dS_dg
         ns = self.ns
         eye = np.eye(ns)[:, :, None]
@@ -1188,12 +1209,12 @@ def solve_forward(params: SBMParams | None = None, numerics: SBMNumerics | None 
 
     params = params or SBMParams()
     numerics = numerics or SBMNumerics()
-    pkeys = set(SBMParams.__dataclass_fields__)
     nkeys = set(SBMNumerics.__dataclass_fields__)
+    pkeys = (set(SBMParams.__dataclass_fields__) | set(closures.parameters())) - {"extra"}
     unknown = set(overrides) - pkeys - nkeys
     if unknown:
         raise SBMError(f"sbm: unknown parameter(s) {', '.join(sorted(unknown))}")
-    params = replace(params, **{k: v for k, v in overrides.items() if k in pkeys})
+    params = params.with_values(**{k: v for k, v in overrides.items() if k in pkeys})
     numerics = replace(numerics, **{k: v for k, v in overrides.items() if k in nkeys})
     params.validate()
     numerics.validate()
@@ -1213,7 +1234,8 @@ def to_profiles(solver: ChannelSBM, states, times, y, gamma):
     names = per[0][0].keys()
     fields = {sp_name: {f: np.stack([pp[0][sp_name][f] for pp in per], axis=1) for f in per[0][0][sp_name]}
               for sp_name in names}
-    attrs = {k: v for k, v in asdict(p).items() if v is not None}
+    attrs = {k: v for k, v in asdict(p).items() if v is not None and k != "extra"}
+    attrs.update(p.extra)
     attrs.update({f"num_{k}": v for k, v in asdict(solver.num).items()})
     attrs["num_newton_tol"] = solver.num.newton_tolerance
     attrs.update(source="sbm", sigma_w=p.f_D * p.h, radius_large=1.0, phi_B=p.phi_B, H_y=p.H_y, f_D=p.f_D,

@@ -52,7 +52,15 @@ def metadata(doc, *, kind, lo=None, hi=None, lo_open=False, hi_open=False, units
     if kind not in KINDS:
         raise TypeError(f"setting kind {kind!r}; allowed: {KINDS}")
     return dict(doc=doc, kind=kind, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, units=units,
-                choices=tuple(choices) if choices is not None else None, item=item, length=length, none=none)
+                choices=_choices(choices), item=item, length=length, none=none)
+
+
+def _choices(choices):
+    """A tuple of the choices, or a live view as given (e.g. continuum.closures.Names: the names
+    registered when the value is checked)."""
+    if choices is None or getattr(choices, "live", False):
+        return choices
+    return tuple(choices)
 
 
 def spec(cls):

@@ -39,18 +39,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from continuum import closures
 from continuum.sbm import ChannelSBM, SBMError, SBMNumerics, SBMParams, SBMSolveError
 from continuum.smoothing import NoiseModel, estimate_noise, exponential_correlation
 
 MODELS = ("morris-boulay", "boyer", "howard")
 _COMMON = ("K_n", "lambda_2", "xi", "phi_B")
-MODEL_PARAMETERS = {
-    "morris-boulay": _COMMON + ("phi_m", "K_s", "alpha"),
-    "boyer": _COMMON + ("phi_m", "mu_1", "mu_2", "I_0", "alpha"),
-    "howard": _COMMON + ("K_s", "phi_mono_c", "packing_c", "eps_ab", "eps_ba", "beta", "alpha"),
-}
-LINEAR = {"phi_m": (0.05, 0.95), "phi_mono_c": (0.05, 0.95), "phi_B": (1e-3, 0.9), "beta": (1e-3, 1 - 1e-3),
-          "eps_ab": (0.0, 1.0), "eps_ba": (0.0, 1.0)}
+#: Fit ranges of the system's fractions; the closures' parameters carry theirs (closures.Parameter.fit_range).
+SYSTEM_LINEAR = {"phi_B": (1e-3, 0.9), "beta": (1e-3, 1 - 1e-3), "eps_ab": (0.0, 1.0), "eps_ba": (0.0, 1.0)}
 FIELDS = ("phi", "flux", "sigma22")
 DEGENERATE = 0.99
 #: Reduced chi^2 above which the model is reported to misfit the data (residuals beyond the noise).
@@ -132,16 +128,27 @@ class CalibrationResult:
 
 
 def fittable(params: SBMParams):
-    """The parameter names the model of ``params`` has."""
+    """The parameter names the model of ``params`` has: the common ones (K_n, lambda_2, xi, phi_B), its
+    closure's (bidisperse: but phi_m, then the Eq. 18 packing and eps_ab, eps_ba, beta), its hindrance's."""
+    law = params.viscosity_law.parameters
     if params.bidisperse:
-        names = list(MODEL_PARAMETERS["howard"])
-        if params.hindrance.startswith("shauly"):
-            names.remove("alpha")
-        if params.closure == "boyer":
-            names += ["mu_1", "mu_2", "I_0"]
-        return tuple(names)
-    names = list(MODEL_PARAMETERS[params.closure])
-    return tuple(names)
+        names = [p.name for p in law if p.name != "phi_m"] + [p.name for p in closures.PACKING_PARAMETERS]
+        names += ["eps_ab", "eps_ba", "beta"]
+    else:
+        names = [p.name for p in law]
+    names += [p.name for p in params.hindrance_law.parameters]
+    return tuple(dict.fromkeys(_COMMON + tuple(names)))
+
+
+def fit_scale(name):
+    """("linear", (lo, hi)) for a parameter fitted in its own value within bounds, ("log", None) for a
+    positive one fitted in log scale (the closures' parameters: their registered fit_range)."""
+    if name in SYSTEM_LINEAR:
+        return "linear", SYSTEM_LINEAR[name]
+    par = closures.parameter(name)
+    if par is not None and par.fit_range is not None:
+        return "linear", tuple(par.fit_range)
+    return "log", None
 
 
 def model_of(name, base: SBMParams):
@@ -167,7 +174,7 @@ class _Model:
         self._cache = {}
 
     def params(self, theta):
-        return replace(self.base, **dict(zip(self.names, (float(t) for t in theta))))
+        return self.base.with_values(**dict(zip(self.names, (float(t) for t in theta))))
 
     def _run(self, theta, steps=None):
         p = self.params(theta)
@@ -217,7 +224,7 @@ class _Model:
             else:
                 dx = rel * max(1.0, abs(theta[i]))
                 th[i] = theta[i] + dx
-                lo, hi = LINEAR[self.names[i]]
+                lo, hi = scale[i][1]
                 if th[i] > hi:
                     dx, th[i] = -dx, theta[i] - dx
             pert, _ = self._run(th, steps=steps)
@@ -239,6 +246,35 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
     estimate. start: {name: value} (default: base's values). Returns a CalibrationResult.
     """
     t0 = time.perf_counter()
+    names = _fit_names(fit, base, fields)
+    numerics = numerics or SBMNumerics()
+    if numerics.newton_tol is None:
+        numerics = replace(numerics, newton_tol=1e-11)
+    species = tuple(species or (("large", "small") if base.bidisperse else ("all",)))
+    iy, ig = _data_window(data, window, base)
+    y, gamma = data.y[iy], data.gamma[ig]
+    obs, white = _observations(data, fields, species, iy, ig, noise)
+    start = dict(start or {})
+    theta0 = np.array([float(start.get(n, base.value_of(n))) for n in names])
+    scale = [fit_scale(n) for n in names]
+    for i, (kind, _) in enumerate(scale):
+        if kind == "log" and not theta0[i] > 0:
+            raise CalibrationError(f"start value {names[i]} = {theta0[i]:g}; allowed: > 0 (fitted in log scale)")
+    model = _Model(base, names, numerics, y, gamma, species, tuple(fields))
+    sol, residual, jac, to_theta = _least_squares(model, names, scale, theta0, obs, white, max_nfev, progress)
+    theta = to_theta(sol.x)
+    stats = _statistics(residual(sol.x), jac(sol.x), names, theta, scale, degenerate)
+    out, _ = model.value(theta)
+    rmse = {f"{k[1]}/{k[0]}": float(np.sqrt(np.mean((out[k] - obs[k]) ** 2))) for k in obs}
+    return CalibrationResult(
+        names, theta, stats["std"], stats["corr"], model.params(theta), dict(zip(names, theta0)), rmse,
+        stats["chi2"], stats["n_data"], int(sol.nfev), int(sol.njev or 0), model.solves, time.perf_counter() - t0,
+        stats["warnings"], {f"{k[1]}/{k[0]}": v[0].describe() for k, v in white.items()}, str(sol.message),
+        stats["std_noise"], {f"{k[1]}/{k[0]}": float(v[0].rms) for k, v in white.items()})
+
+
+def _fit_names(fit, base, fields):
+    """The distinct names of ``fit``, checked against the model's parameters and the fields."""
     names = list(dict.fromkeys(fit))
     if not names:
         raise CalibrationError("nothing to fit; allowed: a comma-separated list of " + ", ".join(fittable(base)))
@@ -250,10 +286,11 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
     for f in fields:
         if f not in FIELDS:
             raise CalibrationError(f"field {f!r}; allowed: {', '.join(FIELDS)}")
-    numerics = numerics or SBMNumerics()
-    if numerics.newton_tol is None:
-        numerics = replace(numerics, newton_tol=1e-11)
-    species = tuple(species or (("large", "small") if base.bidisperse else ("all",)))
+    return names
+
+
+def _data_window(data, window, base):
+    """Boolean masks (iy, ig) of the data points in ``window`` (all without one), checked."""
     y, gamma = data.y, data.gamma
     iy = np.ones(y.size, bool)
     ig = np.ones(gamma.size, bool)
@@ -268,6 +305,12 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
         raise CalibrationError("data strains must be >= 0 (the model starts from the uniform state at gamma = 0)")
     if y[0] < 0 or y[-1] > base.H_y:
         raise CalibrationError(f"data y in [{y[0]:g}, {y[-1]:g}] leave the channel [0, {base.H_y:g}]")
+    return iy, ig
+
+
+def _observations(data, fields, species, iy, ig, noise):
+    """({(field, species): data}, {(field, species): (NoiseModel, Cholesky factor of its correlation)})."""
+    y, gamma = data.y[iy], data.gamma[ig]
     obs, white = {}, {}
     for f in fields:
         for sp in species:
@@ -283,14 +326,11 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
             obs[(f, sp)] = d
             C = exponential_correlation(gamma, nm.correlation_length)
             white[(f, sp)] = (nm, np.linalg.cholesky(C + 1e-12 * np.eye(gamma.size)))
-    start = dict(start or {})
-    theta0 = np.array([float(start.get(n, getattr(base, n))) for n in names])
-    scale = [("linear", LINEAR[n]) if n in LINEAR else ("log", None) for n in names]
-    for i, (kind, _) in enumerate(scale):
-        if kind == "log" and not theta0[i] > 0:
-            raise CalibrationError(f"start value {names[i]} = {theta0[i]:g}; allowed: > 0 (fitted in log scale)")
-    model = _Model(base, names, numerics, y, gamma, species, tuple(fields))
+    return obs, white
 
+
+def _least_squares(model, names, scale, theta0, obs, white, max_nfev, progress):
+    """Trust-region reflective fit of the whitened residuals; (solution, residual(x), jac(x), to_theta)."""
     def to_theta(x):
         return np.array([np.exp(v) if k == "log" else v for v, (k, _) in zip(x, scale)])
 
@@ -331,17 +371,20 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
 
     from scipy.optimize import least_squares
 
-    lo = [(-np.inf if k == "log" else LINEAR[n][0]) for n, (k, _) in zip(names, scale)]
-    hi = [(np.inf if k == "log" else LINEAR[n][1]) for n, (k, _) in zip(names, scale)]
+    lo = [(-np.inf if k == "log" else b[0]) for k, b in scale]
+    hi = [(np.inf if k == "log" else b[1]) for k, b in scale]
     x0 = np.clip(to_x(theta0), np.array(lo) + 1e-12, np.array(hi) - 1e-12)
     try:
         sol = least_squares(residual, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
                             ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=max_nfev)
     except _Infeasible as exc:
         raise CalibrationError(f"the model cannot run at the start values: {exc}") from None
-    theta = to_theta(sol.x)
-    r = residual(sol.x)
-    J = jac(sol.x)
+    return sol, residual, jac, to_theta
+
+
+def _statistics(r, J, names, theta, scale, degenerate):
+    """Reduced chi^2, Gauss-Newton standard errors (scaled and noise-only), correlations and warnings."""
+    n_data = r.size
     dof = max(n_data - len(names), 1)
     chi2 = float(r @ r) / dof
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
@@ -365,10 +408,4 @@ def calibrate(data, fit, base: SBMParams, numerics: SBMNumerics | None = None, *
         if std[i] > 0.5 * abs(theta[i]):
             warnings_.append(f"{n} is not determined by these data (standard error {std[i]:.3g}, "
                              f"{100 * std[i] / max(abs(theta[i]), 1e-300):.0f}% of its value {theta[i]:.3g})")
-    out, _ = model.value(theta)
-    rmse = {f"{k[1]}/{k[0]}": float(np.sqrt(np.mean((out[k] - obs[k]) ** 2))) for k in obs}
-    return CalibrationResult(
-        names, theta, std, corr, model.params(theta), dict(zip(names, theta0)), rmse, chi2, n_data,
-        int(sol.nfev), int(sol.njev or 0), model.solves, time.perf_counter() - t0, warnings_,
-        {f"{k[1]}/{k[0]}": v[0].describe() for k, v in white.items()}, str(sol.message), std_noise,
-        {f"{k[1]}/{k[0]}": float(v[0].rms) for k, v in white.items()})
+    return dict(chi2=chi2, n_data=n_data, std=std, std_noise=std_noise, corr=corr, warnings=warnings_)

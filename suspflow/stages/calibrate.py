@@ -136,12 +136,12 @@ def fitted_scene_text(result, data_name, command, strain):
     lines += ["", "[sbm]"]
     errors = dict(zip(result.names, result.std_errors))
     scaled = " (includes the misfit)" if result.misfit else ""
-    for key in SBM_KEYS:
+    for key in SBM_KEYS + tuple(k for k, _ in p.extra):  # extra: the parameters of registered closures
         if not p.bidisperse and key in ("phi_mono_c", "packing_c", "eps_ab", "eps_ba"):
             continue
         if p.closure != "boyer" and key in ("mu_1", "mu_2", "I_0"):
             continue
-        v = getattr(p, key)
+        v = p.value_of(key)
         if isinstance(v, float):
             v = float(v)
             if not math.isfinite(v):

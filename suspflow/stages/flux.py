@@ -23,6 +23,7 @@ from continuum.profiles import Profiles
 from continuum.smoothing import CRITERIA, NoiseModel
 
 from .. import named_model, phi_route
+from ..params import key_of
 from ..schema import Key
 
 SCHEMA = {
@@ -60,9 +61,9 @@ SCHEMA = {
     "seed": Key(int, default=0, lo=0, doc="gnn: seed"),
     "method": Key(str, default="fe", choices=("fe", "polyfit"), doc="Eq. 11: derivative of sigma22"),
     "degree": Key(int, default=20, lo=1, hi=60, doc="Eq. 11 polyfit degree (paper: 20)"),
-    "hindrance": Key(str, default="richardson-zaki", choices=("richardson-zaki", "miller-morris"),
-                     doc="Eq. 11 hindrance (monodisperse)"),
-    "alpha": Key(float, default=closures.ALPHA, lo=0, lo_open=True, doc="Eq. 11 hindrance exponent"),
+    "hindrance": Key(str, default=closures.default_hindrance(closures.MONO),
+                     choices=closures.hindrance_names(closures.MONO), doc="Eq. 11 hindrance (monodisperse)"),
+    "alpha": key_of(closures.ALPHA_PARAMETER.metadata(doc="Eq. 11 hindrance exponent")),
 }
 
 #: Eq. 11 closure keys a named model supplies unless given (None: not given).
@@ -300,15 +301,15 @@ def _from_stress(prof, opts, species, closure):
     bi = prof.bidisperse() and all(sp in ("large", "small") for sp in species)
     for sp in species:
         phi = prof.field("phi", sp)
-        if values["hindrance"].startswith("shauly") and not (prof.bidisperse() and sp in ("large", "small")):
-            values, sources = dict(values, hindrance="richardson-zaki"), dict(sources, hindrance="default")
-        if values["hindrance"].startswith("shauly"):
-            lam = prof.radius("small") / prof.radius("large")
-            f = closures.hindrance_shauly(phi, prof.field("phi", "large"), prof.field("phi", "small"), lam,
-                                          values["hindrance"] == "shauly-total", values["phi_mono_c"],
-                                          values["packing_c"])
-        else:
-            f = closures.hindrance(values["hindrance"], phi, alpha=values["alpha"], phi_m=values["phi_m"])
+        pair = prof.bidisperse() and sp in ("large", "small")
+        if not pair and closures.MONO not in closures.hindrance_law(values["hindrance"]).applies:
+            values = dict(values, hindrance=closures.default_hindrance(closures.MONO))
+            sources = dict(sources, hindrance="default")
+        mix = {}
+        if pair:
+            mix = dict(phi_L=prof.field("phi", "large"), phi_S=prof.field("phi", "small"),
+                       lam=prof.radius("small") / prof.radius("large"))
+        f = closures.hindrance(values["hindrance"], phi, **mix, **{k: v for k, v in values.items() if k != "hindrance"})
         k = closures.mobility_prefactor(prof.radius(sp)) * f
         kw = dict(method=opts.get("method", "fe"), degree=opts.get("degree", 20))
         new[sp] = flux_from_stress(prof.y, prof.field("sigma22", sp), k, **kw)

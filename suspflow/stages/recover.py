@@ -157,7 +157,7 @@ def closure_parameters(profiles, opts, species, calibrated=None, base_path=".", 
         sources = {k: "default" for k in values}
     values, sources = named_model.resolve(values, sources, {k: opts.get(k) for k in CLOSURE_FLAGS}, word)
     if values["hindrance"] is None:
-        values["hindrance"] = "shauly" if len(species) == 2 else "richardson-zaki"
+        values["hindrance"] = closures.default_hindrance(closures.BI if len(species) == 2 else closures.MONO)
     return values, sources, model, path
 
 
@@ -206,6 +206,7 @@ def recover_profiles(profiles, opts, progress=False, calibrated=None, reference=
         profiles, species=species, window=window, hindrance=values["hindrance"],
         alpha=values["alpha"], phi_m=values["phi_m"], coupling=(values["eps_ab"], values["eps_ba"]),
         packing=(values["phi_mono_c"], values["packing_c"]), C=opts.get("C", _D.C),
+        parameters=dict(model.extra) if model is not None else None,
         boundary_stress=bs, phi_field=opts.get("phi_field", _D.phi_field))
     bi = len(problem.species) == 2
     report = {"method": opts.get("method", "fe"), "species": list(problem.species),

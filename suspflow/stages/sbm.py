@@ -9,6 +9,7 @@ lambda, beta); every closure parameter can be overridden here. Empty defaults
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from continuum import closures
 from continuum.sbm import SBMError, SBMNumerics, SBMParams, ChannelSBM, to_profiles
 
 from ..resources import check_memory
-from ..params import keys
+from ..params import key_of, keys
 from ..schema import Key
 
 #: The closure keys (SBMParams fields; the system's come from [channel] and [suspension]).
@@ -26,7 +27,7 @@ CLOSURE_FIELDS = ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_
 NUMERICS_FIELDS = ("n_y", "order", "domain", "tol", "method")
 
 
-SCHEMA = {
+_KEYS = {
     **keys(SBMParams, CLOSURE_FIELDS, hindrance=dict(default="auto", choices=("auto",) + closures.HINDRANCES,
                                                       doc="hindrance function of the flux; auto: richardson-zaki "
                                                           "(mono), shauly (bi)")),
@@ -37,6 +38,40 @@ SCHEMA = {
     "plot_strains": Key(list, default=None, item=float, doc="strains drawn in the PNG (nearest output strains)"),
     **keys(SBMNumerics, NUMERICS_FIELDS),
 }
+
+
+def extra_keys():
+    """{key: Key} of the parameters of registered closures that are no SBMParams field (a hindrance
+    registered later: its own coefficients); default None: the closure's own default."""
+    return {n: key_of(p.metadata(default=None, none=f"{p.default:g}"))
+            for n, p in closures.parameters().items() if n not in SBMParams.__dataclass_fields__}
+
+
+class _Schema(Mapping):
+    """The [sbm] keys, read when used: the fixed ones with ``extra_keys()`` after the closure keys."""
+
+    def _all(self):
+        extra = extra_keys()
+        if not extra:
+            return _KEYS
+        out = {}
+        for k, v in _KEYS.items():
+            out[k] = v
+            if k == CLOSURE_FIELDS[-1]:
+                out.update(extra)
+        return out
+
+    def __getitem__(self, key):
+        return self._all()[key]
+
+    def __iter__(self):
+        return iter(self._all())
+
+    def __len__(self):
+        return len(self._all())
+
+
+SCHEMA = _Schema()
 
 _SECTION = {"phi_B": "suspension", "lambda": "suspension", "lam": "suspension", "beta": "suspension",
             "kind": "suspension", "H_y": "channel", "f_D": "channel"}
@@ -53,7 +88,8 @@ def build(scene):
             kw[key] = s[key]
     if s["hindrance"] != "auto":
         kw["hindrance"] = s["hindrance"]
-    params = SBMParams(**kw)
+    extra = {k: s[k] for k in extra_keys() if s.get(k) is not None}
+    params = SBMParams(**kw, extra=tuple(sorted(extra.items())))
     numerics = SBMNumerics(n_y=s["n_y"], order=s["order"], domain=s["domain"], tol=s["tol"], method=s["method"])
     if s["strains"] is not None:
         gamma = np.array(sorted(set(float(g) for g in s["strains"])))
@@ -74,8 +110,9 @@ def validate(scene):
     if not scene.bidisperse and (s["eps_ab"] or s["eps_ba"]):
         key = "eps_ab" if s["eps_ab"] else "eps_ba"
         raise scene.error("sbm", key, s[key], "0 for a monodisperse suspension")
-    if not scene.bidisperse and s["hindrance"].startswith("shauly"):
-        raise scene.error("sbm", "hindrance", s["hindrance"], "richardson-zaki or miller-morris for a monodisperse suspension")
+    mono = closures.hindrance_names(closures.MONO)
+    if not scene.bidisperse and s["hindrance"] not in ("auto",) + mono:
+        raise scene.error("sbm", "hindrance", s["hindrance"], f"{' or '.join(mono)} for a monodisperse suspension")
     lo, hi = (min(s["strains"]), max(s["strains"])) if s["strains"] is not None else (0.0, s["strain"])
     if s["plot_strains"] is not None and not all(lo <= g <= hi for g in s["plot_strains"]):
         raise scene.error("sbm", "plot_strains", s["plot_strains"], f"strains in [{lo:g}, {hi:g}] (the output strains)")
