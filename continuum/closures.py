@@ -543,11 +543,12 @@ class MorrisBoulay(ViscosityLaw):
         return eta_n_morris_boulay(phi, phi_m, K_n)
 
     def derivatives(self, phi, phi_m, *, K_s, K_n, **_):
+        """(eta_s, d eta_s/dphi, eta_n, d eta_n/dphi), r = phi/phi_m."""
         r = phi / phi_m
         s = 1.0 - r
-        eta_s = 1.0 + 2.5 * phi / s + K_s * r**2 / s**2
         d_eta_s = 2.5 / s + 2.5 * r / s**2 + 2.0 * K_s * r / (phi_m * s**3)
-        return eta_s, d_eta_s, K_n * r**2 / s**2, 2.0 * K_n * r / (phi_m * s**3)
+        return (eta_s_morris_boulay(phi, phi_m, K_s), d_eta_s, eta_n_morris_boulay(phi, phi_m, K_n),
+                2.0 * K_n * r / (phi_m * s**3))
 
 
 @register_closure

@@ -17,6 +17,7 @@ from continuum.sbm import SBMNumerics
 
 from .. import phi_route
 from ..schema import Key, fmt
+from .sbm import CLOSURE_FIELDS
 
 SCHEMA = {
     "fit": Key(list, default=["alpha", "K_n", "xi", "phi_m"], item=str, doc="parameters to fit"),
@@ -114,8 +115,8 @@ def calibrate_profiles(prof, fit, params, opts, progress=False):
                      progress=report)
 
 
-SBM_KEYS = ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_1", "mu_2", "I_0", "phi_mono_c",
-            "packing_c", "hindrance", "alpha", "xi", "eps_ab", "eps_ba")
+#: The [sbm] closure keys of a fitted scene: the [sbm] stage's (the SBMParams fields).
+SBM_KEYS = CLOSURE_FIELDS
 
 
 def fitted_scene_text(result, data_name, command, strain):

@@ -15,15 +15,16 @@ from pathlib import Path
 import numpy as np
 
 from continuum import closures
+from continuum.settings import SYSTEM, spec
 from continuum.sbm import SBMError, SBMNumerics, SBMParams, ChannelSBM, to_profiles
 
 from ..resources import check_memory
 from ..params import key_of, keys
 from ..schema import Key
 
-#: The closure keys (SBMParams fields; the system's come from [channel] and [suspension]).
-CLOSURE_FIELDS = ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_1", "mu_2", "I_0",
-                  "phi_mono_c", "packing_c", "hindrance", "alpha", "xi", "eps_ab", "eps_ba")
+#: The closure keys: every SBMParams field but the system's (from [channel] and [suspension]) and
+#: ``extra`` (the parameters of registered closures, ``extra_keys``), in the dataclass's order.
+CLOSURE_FIELDS = tuple(n for n in spec(SBMParams) if n not in SYSTEM and n != "extra")
 NUMERICS_FIELDS = ("n_y", "order", "domain", "tol", "method")
 
 
