@@ -50,8 +50,8 @@ def unset_defaults(scene, section, names):
 def model_values(params, path=None, keys=RECOVERY_KEYS + STRESS_KEYS):
     """({name: value}, {name: source}) of a named model's SBMParams (``path``: its file)."""
     own = model_keys(path)
-    keys = tuple(dict.fromkeys(keys))
-    return {k: getattr(params, k) for k in keys}, {k: MODEL if k in own else MODEL_DEFAULT for k in keys}
+    keys = tuple(dict.fromkeys(keys + tuple(k for k, _ in params.extra)))  # extra: registered closures' own
+    return {k: params.value_of(k) for k in keys}, {k: MODEL if k in own else MODEL_DEFAULT for k in keys}
 
 
 def resolve(values, sources, given, word="flag"):

@@ -181,3 +181,13 @@ def test_a_calibrated_scene_keeps_its_parameter(model_profiles, tmp_path):
     path.write_text(fitted_scene_text(res, "data.h5", "test", 60.0))
     params, *_ = stage.build(load_scene(path))
     assert params.hindrance == "exponential" and params.value_of("c") == pytest.approx(2.0, abs=1e-4)
+
+
+def test_a_named_model_supplies_its_parameter_to_eq11_and_the_recovery(model_profiles, tmp_path):
+    from suspflow.stages import flux, recover
+
+    model = _scene(tmp_path, 'hindrance = "exponential"\nc = 2.5')
+    values, sources = flux.closure_parameters(model_profiles, {"model": str(model)})
+    assert (values["hindrance"], values["c"], sources["c"]) == ("exponential", 2.5, "model")
+    values, sources, params, _ = recover.closure_parameters(model_profiles, {"model": str(model)}, ("all",))
+    assert values["hindrance"] == "exponential" and params.value_of("c") == 2.5
