@@ -17,6 +17,7 @@ from continuum.sbm import SBMNumerics
 
 from .. import phi_route
 from ..schema import Key, fmt, with_defaults
+from .sbm import CLOSURE_FIELDS
 
 SCHEMA = {
     "fit": Key(list, default=["alpha", "K_n", "xi", "phi_m"], item=str, doc="parameters to fit"),
@@ -115,8 +116,8 @@ def calibrate_profiles(prof, fit, params, opts, progress=False):
                      progress=report)
 
 
-SBM_KEYS = ("closure", "phi_m", "K_s", "K_n", "lambda_2", "lambda_3", "mu_1", "mu_2", "I_0", "phi_mono_c",
-            "packing_c", "hindrance", "alpha", "xi", "eps_ab", "eps_ba")
+#: The [sbm] closure keys of a fitted scene: the [sbm] stage's (the SBMParams fields).
+SBM_KEYS = CLOSURE_FIELDS
 
 
 def fitted_scene_text(result, data_name, command, strain):
@@ -137,12 +138,12 @@ def fitted_scene_text(result, data_name, command, strain):
     lines += ["", "[sbm]"]
     errors = dict(zip(result.names, result.std_errors))
     scaled = " (includes the misfit)" if result.misfit else ""
-    for key in SBM_KEYS:
+    for key in SBM_KEYS + tuple(k for k, _ in p.extra):  # extra: the parameters of registered closures
         if not p.bidisperse and key in ("phi_mono_c", "packing_c", "eps_ab", "eps_ba"):
             continue
         if p.closure != "boyer" and key in ("mu_1", "mu_2", "I_0"):
             continue
-        v = getattr(p, key)
+        v = p.value_of(key)
         if isinstance(v, float):
             v = float(v)
             if not math.isfinite(v):
