@@ -129,12 +129,13 @@ def test_recovery_takes_it_and_recovers_the_models_stress(model_profiles):
 
 def test_eq11_flux_takes_it(model_profiles):
     from continuum.derivatives import flux_from_stress
+    from suspflow.schema import with_defaults
     from suspflow.stages.flux import SCHEMA, _from_stress
 
     assert "exponential" in SCHEMA["hindrance"].choices
     prof = model_profiles
     values = {"hindrance": "exponential", "alpha": 5.0, "c": 2.0}
-    out, lines = _from_stress(prof, {}, ["all"], (values, dict.fromkeys(values, "key")))
+    out, lines = _from_stress(prof, with_defaults(SCHEMA, {}), ["all"], (values, dict.fromkeys(values, "key")))
     phi = prof.field("phi", "all")
     k = closures.mobility_prefactor(1.0) * (1 - phi) ** 5 * np.exp(-2 * phi)
     assert np.allclose(out.field("flux", "all"), flux_from_stress(prof.y, prof.field("sigma22", "all"), k))
