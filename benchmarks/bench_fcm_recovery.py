@@ -74,6 +74,38 @@ def symmetrised(prof):
     return out
 
 
+def run_effects(prof):
+    """The FCM effects of the members' runs (from the profiles' history), or None when not recorded."""
+    for entry in prof.attrs.get("history") or []:
+        cfg = entry.get("config") if isinstance(entry, dict) else None
+        if cfg and "effects" in cfg:
+            return tuple(cfg["effects"])
+    return None
+
+
+def dynamics_text(prof):
+    """What the members' particle stress is, from the effects their runs had."""
+    effects = run_effects(prof)
+    if effects is None:
+        return "The members' FCM effects are not recorded in the data. "
+    names = ", ".join(effects)
+    if "stresslets" in effects:
+        return (f"The members are FCM with stresslets ({names}): the measured particle stress is the stresslet "
+                "+ contact stress" + (" + the lubrication stresslet" if "lubrication" in effects else "")
+                + " (the paper's definition), the flux the particles' wall-normal velocity flux. ")
+    return (f"The members are monopole FCM ({names}): the measured particle stress is the contact stress (no "
+            "stresslets in these dynamics), the flux the particles' wall-normal velocity flux. ")
+
+
+def channel_text(prof):
+    """How this channel compares with the paper's h = 20 a."""
+    h = 0.5 * float(prof.attrs.get("H_y"))
+    if abs(h - 20.0) < 1e-9:
+        return "this channel is the paper's gap, h = 20 a: the absolute columns compare directly."
+    return (f"this channel is h = {h:g} a, so its stress gradients and fluxes are about {20.0 / h:.2g} times "
+            "those of the paper's at the same sigma_w: compare the relative columns.")
+
+
 def phi_flux(prof):
     """The flux from phi alone (Eq. 22, the project's phi route) with the data's U_z(gamma)."""
     from suspflow.stages.flux import flux_profiles
@@ -209,16 +241,14 @@ def main(argv=None):
              f"{info.get('seeds', '?')}), averaged at the nominal strains (mean and standard error per point); "
              f"H_y = {avg.attrs.get('H_y')}, sigma_w = {sw:g}; window y in [{window[0]:g}, {window[1]:g}], "
              f"gamma in [{window[2]:g}, {window[3]:g}] ({int(window_mask(avg, window)[1].sum())} strains). "
-             "The members are monopole FCM (walls, contact): the measured particle stress is the contact "
-             "stress (no stresslets in these dynamics), the flux the particles' wall-normal velocity flux. "
+             + dynamics_text(avg)
              + ("Both are averaged with their mirror image about the centreline (flux odd, stress even) before "
                 "use." if not args.no_symmetrise else "Used as they are (not symmetrised)."), "",
              "RMSE as the paper's Eq. 12: over the window's y points at each strain, then mean +- std over the "
              "strains; stresses also / sigma_w. The paper's numbers are for its h = 20 a monodisperse "
              f"channel (flux Eq. 11: {PAPER['flux11'][0]:.3g} +- {PAPER['flux11'][1]:.3g}; GNN recovery: stress "
              f"{PAPER['gnn_stress'][0]} +- {PAPER['gnn_stress'][1]}, flux {PAPER['gnn_flux'][0]:.2g} +- "
-             f"{PAPER['gnn_flux'][1]:.2g}); this channel is h = 5 a, so its stress gradients and fluxes are "
-             "about 4 times larger at the same sigma_w: compare the relative columns.", ""]
+             f"{PAPER['gnn_flux'][1]:.2g}); " + channel_text(avg), ""]
     lines += ["## Eq. 11: flux from the measured stress", "",
               "| data | species | derivative | flux RMSE mean +- std | / rms measured flux | paper |",
               "|---|---|---|---|---|---|"]

@@ -167,3 +167,22 @@ def test_balance_deviation_sees_a_real_imbalance_and_not_the_sub_radius_wiggles(
     assert 0 < res["stderr"] < 0.002
     with pytest.raises(ValueError, match="more than 30"):
         ts.balance_deviation(u, members, expected, sw, H, margin=30.0)
+
+
+def test_the_recovery_report_says_what_the_members_ran_from_their_history():
+    """bench_fcm_recovery described every ensemble as monopole FCM in an h = 5a channel."""
+    import sys
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_fcm_recovery as bfr
+    finally:
+        sys.path.pop(0)
+    stress = SimpleNamespace(attrs={"H_y": 40.0, "history": [{"config": {"effects": ["walls", "contact", "stresslets"]}}]})
+    mono = SimpleNamespace(attrs={"H_y": 10.0, "history": [{"config": {"effects": ["walls", "contact"]}}]})
+    assert "with stresslets" in bfr.dynamics_text(stress) and "monopole" not in bfr.dynamics_text(stress)
+    assert "monopole" in bfr.dynamics_text(mono)
+    assert "not recorded" in bfr.dynamics_text(SimpleNamespace(attrs={"H_y": 40.0}))
+    assert "paper's gap" in bfr.channel_text(stress) and "h = 5 a" in bfr.channel_text(mono)
+    assert "4 times" in bfr.channel_text(mono)
