@@ -74,6 +74,30 @@ def symmetrised(prof):
     return out
 
 
+def truth_noise(prof, window):
+    """{"se": {(field, species): rms of the ensemble's standard error over the window}, "M": members}
+    for sigma22 and the flux (no _stderr fields: an empty "se")."""
+    ym, gm = window_mask(prof, window)
+    members = int((prof.attrs.get("ensemble") or {}).get("members", 0) or 0)
+    out = {}
+    for field in ("sigma22", "flux"):
+        for sp in prof.species:
+            try:
+                se = prof.field(field + "_stderr", sp)
+            except (KeyError, ValueError):
+                continue
+            out[(field, sp)] = float(np.sqrt(np.mean(se[np.ix_(ym, gm)] ** 2)))
+    return {"se": out, "M": members}
+
+
+def noise_of(noise, data_name, field, species):
+    """The truth's noise beside an RMSE: the ensemble's se, or se sqrt(M) for a single member."""
+    v = noise["se"].get((field, species))
+    if v is None:
+        return "-"
+    return f"{v:.3g}" if data_name == "ensemble" else f"{v * np.sqrt(max(noise['M'], 1)):.3g}"
+
+
 def run_effects(prof):
     """The FCM effects of the members' runs (from the profiles' history), or None when not recorded."""
     for entry in prof.attrs.get("history") or []:
@@ -227,6 +251,7 @@ def main(argv=None):
     qy, qg = (int(v) for v in args.gnn_quadrature.split("x"))
     gnn = {"bases": args.gnn_bases, "quadrature": (qy, qg), "epochs": args.gnn_epochs, "tol": args.gnn_tol}
     data = {"ensemble": Profiles.load(ens / "profiles.h5"), "member 0": Profiles.load(ens / "member_0" / "profiles.h5")}
+    noise = truth_noise(data["ensemble"], window)
     if not args.no_symmetrise:
         data = {k: symmetrised(v) for k, v in data.items()}
     avg = data["ensemble"]
@@ -249,22 +274,32 @@ def main(argv=None):
              f"channel (flux Eq. 11: {PAPER['flux11'][0]:.3g} +- {PAPER['flux11'][1]:.3g}; GNN recovery: stress "
              f"{PAPER['gnn_stress'][0]} +- {PAPER['gnn_stress'][1]}, flux {PAPER['gnn_flux'][0]:.2g} +- "
              f"{PAPER['gnn_flux'][1]:.2g}); " + channel_text(avg), ""]
+    lines += ["## Sampling noise of the truth", "",
+              "The ensemble's standard error (the members' scatter / sqrt(M)), rms over the window's points, "
+              "before the mirror average (which lowers it by up to sqrt 2); one member's noise is about sqrt(M) "
+              "times it. An RMSE near these is at the truth's noise floor.", "",
+              "| field | species | ensemble se | one member (se sqrt M) |", "|---|---|---|---|"]
+    for (field, sp), v in noise["se"].items():
+        values.setdefault("noise", []).append(dict(field=field, species=sp, se=v, member=v * np.sqrt(noise["M"])))
+        lines.append(f"| {field} | {sp} | {v:.3g} | {v * np.sqrt(noise['M']):.3g} |")
+    lines += [""]
     lines += ["## Eq. 11: flux from the measured stress", "",
-              "| data | species | derivative | flux RMSE mean +- std | / rms measured flux | paper |",
-              "|---|---|---|---|---|---|"]
+              "| data | species | derivative | flux RMSE mean +- std | / rms measured flux | truth's flux se | paper |",
+              "|---|---|---|---|---|---|---|"]
     for dname, prof in data.items():
         for method in ("polyfit", "fe"):
             for sp, (m, s, _, ref) in eq11(prof, window, method).items():
                 values["eq11"].append(dict(data=dname, species=sp, method=method, rmse=m, std=s, rms_flux=ref))
                 lines.append(f"| {dname} | {sp} | {method}{' (degree 20)' if method == 'polyfit' else ''} | "
-                             f"{m:.3g} +- {s:.2g} | {m / ref:.3f} | {PAPER['flux11'][0]:.3g} +- {PAPER['flux11'][1]:.2g} |")
+                             f"{m:.3g} +- {s:.2g} | {m / ref:.3f} | {noise_of(noise, dname, 'flux', sp)} | "
+                             f"{PAPER['flux11'][0]:.3g} +- {PAPER['flux11'][1]:.2g} |")
     lines += ["", "## Recovery of sigma22 from phi and the flux", "",
               "Flux 'measured': the particles' flux as the data have it (the paper's input); 'from phi': Eq. 22 "
               "(the phi route: conservation with the project's smoother and the data's U_z(gamma)), which "
               "needs phi only. The implied-flux RMSE compares the flux of the recovered stress with the flux "
               "the recovery was given.", "",
               "| data | flux | method | species | sigma22 RMSE mean +- std | / sigma_w | rel. L2 | sign errors | "
-              "implied flux RMSE | seconds |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "implied flux RMSE | truth's sigma22 se | seconds |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     methods = ["fe"] + ([] if args.no_gnn else ["gnn"])
     figs = {}
     for dname, prof in data.items():
@@ -281,7 +316,8 @@ def main(argv=None):
                                                    rel=r["rel"], sign=r["sign"], flux_rmse=r["flux"][:2], seconds=secs))
                     lines.append(f"| {dname} | {route} | {method}{note} | {sp} | {m:.4g} +- {s:.2g} | "
                                  f"{m / sw:.4f} +- {s / sw:.3f} | {r['rel']:.3f} | {r['sign']} | "
-                                 f"{r['flux'][0]:.3g} +- {r['flux'][1]:.2g} | {secs:.0f} |")
+                                 f"{r['flux'][0]:.3g} +- {r['flux'][1]:.2g} | {noise_of(noise, dname, 'sigma22', sp)} | "
+                                 f"{secs:.0f} |")
                 print("\n".join(lines[-len(res):]), flush=True)
     lines += ["", f"Paper (monodisperse, h = 20 a, GNN): sigma22 RMSE {PAPER['gnn_stress'][0]} +- "
               f"{PAPER['gnn_stress'][1]} (/ its sigma_w = 0.576: {PAPER['gnn_stress'][0] / 0.576:.3f}); flux "

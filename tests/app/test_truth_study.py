@@ -186,3 +186,25 @@ def test_the_recovery_report_says_what_the_members_ran_from_their_history():
     assert "not recorded" in bfr.dynamics_text(SimpleNamespace(attrs={"H_y": 40.0}))
     assert "paper's gap" in bfr.channel_text(stress) and "h = 5 a" in bfr.channel_text(mono)
     assert "4 times" in bfr.channel_text(mono)
+
+
+def test_the_recovery_report_shows_the_truths_noise_beside_each_rmse():
+    import sys
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_fcm_recovery as bfr
+    finally:
+        sys.path.pop(0)
+    y, g = np.linspace(0, 40, 81), np.arange(0.0, 21.0)
+    se = {"sigma22_stderr": np.full((y.size, g.size), 0.02), "flux_stderr": np.where(y[:, None] < 10, 1e-3, 3e-3) + 0 * g}
+    prof = SimpleNamespace(y=y, gamma=g, species=("all",), attrs={"ensemble": {"members": 4}},
+                           field=lambda name, sp: se[name])
+    noise = bfr.truth_noise(prof, (5, 20, 5, 20))
+    assert noise["M"] == 4 and noise["se"][("sigma22", "all")] == pytest.approx(0.02)
+    inside = y[(y >= 5) & (y <= 20)]
+    assert noise["se"][("flux", "all")] == pytest.approx(np.sqrt(np.mean(np.where(inside < 10, 1e-6, 9e-6))))
+    assert bfr.noise_of(noise, "ensemble", "sigma22", "all") == "0.02"
+    assert bfr.noise_of(noise, "member 0", "sigma22", "all") == "0.04"
+    assert bfr.noise_of(noise, "ensemble", "sigma22", "large") == "-"
