@@ -5,6 +5,7 @@
     python benchmarks/study_truth.py report --out DIR [--window 5,20] [--record]
     python benchmarks/study_truth.py status --out DIR
     python benchmarks/study_truth.py cost   --out DIR [--variants ...] [--steps 300] [--rounds 2]
+    python benchmarks/study_truth.py bookkeeping --out DIR [--variant ref] [--window 5,20] [--width 1]
 
 ``run`` writes each variant's scene (cases/gap_mono_fcm.toml with the variant's keys changed) to
 DIR/scenes/ and runs it as ``suspflow ensemble DIR/scenes/V.toml -o DIR/V --strain S``, one
@@ -19,6 +20,9 @@ variants alternating over ``--rounds``; the median), so that the costs compare a
 in the same run; ``report`` then takes the seconds per strain unit from DIR/costs.json (N x steps
 per strain unit / rate, the steps per strain unit h / (U_z dt) from the variant's own members, else
 the reference's) instead of the members' own summaries, which depend on the load they ran under.
+``bookkeeping`` checks a variant's shear stress balance over the strain window
+(suspflow.truth_study.shear_bookkeeping: fluid + particle shear stress against sigma_w (1 - y/h)
+more than 2.5a from the walls, as running means over --width a).
 """
 
 from __future__ import annotations
@@ -187,6 +191,27 @@ def cmd_status(a):
     return 0
 
 
+def cmd_bookkeeping(a):
+    out = Path(a.out)
+    members = _members(out, a.variant)
+    if not members:
+        print(f"study_truth.py: error: {out / a.variant}: no members; allowed: a variant that ran "
+              f"(`status` lists them)", file=sys.stderr)
+        return 2
+    g0, g1 = (float(v) for v in a.window.split(","))
+    try:
+        r = ts.shear_bookkeeping(members, (g0, g1), width=a.width)
+    except ValueError as exc:
+        print(f"study_truth.py: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{a.variant}: {r['members']} members, strain window [{g0:g}, {g1:g}]: fluid + particle shear stress "
+          f"against sigma_w (1 - y/h) = {r['sigma_w']:g} (1 - y/h) more than {r['margin']:g} a from the walls: "
+          f"largest deviation {100 * r['max']:.2f} % of sigma_w at y = {r['where']:g} a (members' standard "
+          f"error there {100 * r['stderr']:.2f} %), as {a.width:g} a running means; point by point "
+          f"{100 * r['raw_max']:.2f} %")
+    return 0
+
+
 def cmd_cost(a):
     import statistics
     import tempfile
@@ -246,8 +271,14 @@ def main(argv=None):
     c.add_argument("--variants", default=",".join(v.name for v in ts.VARIANTS))
     c.add_argument("--steps", type=int, default=300)
     c.add_argument("--rounds", type=int, default=2)
+    b = sub.add_parser("bookkeeping")
+    b.add_argument("--out", required=True)
+    b.add_argument("--variant", default="ref")
+    b.add_argument("--window", default="5,20")
+    b.add_argument("--width", type=float, default=1.0)
     a = ap.parse_args(argv)
-    return {"run": cmd_run, "report": cmd_report, "status": cmd_status, "cost": cmd_cost}[a.cmd](a)
+    return {"run": cmd_run, "report": cmd_report, "status": cmd_status, "cost": cmd_cost,
+            "bookkeeping": cmd_bookkeeping}[a.cmd](a)
 
 
 if __name__ == "__main__":
