@@ -42,8 +42,8 @@ from bench_fcm_dynamics import PHASES, geometry  # noqa: E402
 from harness import parser, record  # noqa: E402
 from machine import machine, results_dir  # noqa: E402
 
-from particles.dynamics import SimConfig, State, Stepper, default_mobility  # noqa: E402
-from particles.initial import composition, random_start  # noqa: E402
+from particles.motion.dynamics import SimConfig, State, Stepper, default_mobility  # noqa: E402
+from particles.motion.initial import composition, random_start  # noqa: E402
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 SMALLEST = ["--sizes", "300", "--gpu-large", "--seconds", "0.5", "--study-n", "0"]
@@ -124,7 +124,7 @@ def precision_study(n, kinds, repeats=2):
     per solve (best of ``repeats``, after a warm-up) and the error of velocities and stresslets
     against numba at tol 1e-8, over the CG tolerances STUDY_TOLS (float32 stops at its floor)."""
     from particles import Box, Mobility
-    from particles.torch_fcm import FLOAT32_TOL_FLOOR
+    from particles.backends.torch_fcm import FLOAT32_TOL_FLOOR
 
     comp, pos = start(n)
     lx, ly, lz = geometry(n)

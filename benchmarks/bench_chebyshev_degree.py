@@ -25,7 +25,7 @@ from pathlib import Path
 import bench_fcm_dynamics as B
 from harness import parser, record
 from machine import machine, results_dir
-import particles.lubrication as L
+import particles.near_field.lubrication as L
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 SMALLEST = ["--sizes", "300", "--degrees", "8"]

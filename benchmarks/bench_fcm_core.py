@@ -28,8 +28,9 @@ import numpy as np
 from baseline import previous_fcm
 from harness import parser, record
 from machine import machine, results_dir
-from particles import Box, Mobility, fcm_kernels as K
-from particles.fcm_references import channel_reference, hasimoto
+from particles import Box, Mobility
+from particles.fcm import fcm_kernels as K
+from particles.fcm.fcm_references import channel_reference, hasimoto
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PAPER_BOX = np.array([30.0, 40.0, 60.0])
@@ -321,7 +322,7 @@ def accuracy_wall(spacings, lines, length=40.0, height=40.0):
     lines += [f"## Sphere near a wall: channel {length:.0f} x {height:.0f} x {length:.0f} a, stresslets (tol 1e-4)", "",
               "Reference: Brenner (perpendicular) / Faxen (parallel) for the near wall; far wall by "
               "superposition plus its exact point-force multiple-reflection term; periodic images of the "
-              "box at the same order (particles.fcm_references). Errors in per cent.", "",
+              "box at the same order (particles.fcm.fcm_references). Errors in per cent.", "",
               "| h/a | direction | reference | superposition only | " +
               " | ".join(f"FCM dx=a/{1 / dx:.0f}" for dx in spacings) + " | " +
               " | ".join(f"err a/{1 / dx:.0f}" for dx in spacings) + " | err vs superposition (a/3) |",

@@ -85,9 +85,9 @@ import numpy as np
 from harness import parser, record
 from machine import machine, results_dir
 from particles import Box
-from particles.dynamics import SimConfig, State, Stepper, default_mobility
-from particles.initial import composition, random_start
-from particles.planning import FFTW_FLAGS, isolated_wisdom, roundoff_provenance
+from particles.motion.dynamics import SimConfig, State, Stepper, default_mobility
+from particles.motion.initial import composition, random_start
+from particles.fcm.planning import FFTW_FLAGS, isolated_wisdom, roundoff_provenance
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 PLANNER_SECTION = "## FFTW planners"
@@ -280,7 +280,7 @@ def planner_section(rows, command):
     import datetime
     import platform
 
-    from particles.planning import _cpu_model
+    from particles.fcm.planning import _cpu_model
 
     t = rows[0]["threads"] if rows else {}
     lines = [PLANNER_SECTION, "",
@@ -458,7 +458,7 @@ def run_fused(sizes, argv, rounds=2):
     """Stresslet steps with the warm start fused into the force solve (FUSED_START_AGE, the default)
     against unfused (FUSED_START_AGE = 0, the code before 2026-12-24), same start, alternating."""
     load0 = os.getloadavg()[0]
-    import particles.fcm_mobility as M
+    import particles.fcm.fcm_mobility as M
 
     default_age = M.FUSED_START_AGE
     rows = []
@@ -485,7 +485,7 @@ def run_fused(sizes, argv, rounds=2):
              "steps timed after two warm-up steps. 'fused': a stresslet CG started from the stresslets the "
              "previous solve returned takes the forces and the start in one Stokes solve and estimates ||e0|| "
              f"from the previous solve's A s0, recomputed after {default_age} estimates in a row "
-             f"(particles.fcm_mobility.FUSED_START_AGE = {default_age}, the default); 'unfused': FUSED_START_AGE = 0, "
+             f"(particles.fcm.fcm_mobility.FUSED_START_AGE = {default_age}, the default); 'unfused': FUSED_START_AGE = 0, "
              "a separate Stokes solve applies the start (the code before 2026-12-24). The two alternate, "
              f"{rounds} rounds each, best round each; the Stokes solves (stokes/step) and CG iterations are those "
              "of the best round's timed steps. Random-start steps take more CG iterations than later steps (section "
@@ -547,7 +547,7 @@ def run_velocity_start(sizes, argv, rounds=2, accuracy_n=300):
              "solves), dt = 4e-3, IMEX, numba, from the same random start, steps timed after two warm-up steps. "
              "'previous answer': each coupled solve first tries the previous step's x = (U, W) in one FCM solve with "
              "its lubrication forces and keeps it when the coupled residual is within the tolerance times ||x||, "
-             "else GMRES solves for the correction (particles.mobility.LUBRICATION_START_USEFUL, the default "
+             "else GMRES solves for the correction (particles.fcm.mobility.LUBRICATION_START_USEFUL, the default "
              "lubrication_velocity_start); 'M f': every coupled solve from the velocities without lubrication "
              f"(the code before). The two alternate, {rounds} rounds each, best round each; Stokes solves and GMRES "
              "iterations (matrix-vector products, each one FCM solve) of the best round's timed steps.", "",

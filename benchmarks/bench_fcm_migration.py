@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from particles.averages import trajectory_profiles
+from particles.trajectory.averages import trajectory_profiles
 from suspflow.scenes import load_scene
 
 from harness import parser, record  # noqa: E402  (benchmarks/harness.py)

@@ -28,8 +28,8 @@ import numpy as np
 from harness import command, parser, record
 from machine import machine, results_dir
 from particles import Box, Mobility
-from particles.initial import composition, random_start
-from particles.lubrication import (GAP_TAPER, TABLE_GAPS, Correction, exact_table_data, fcm_table_data,
+from particles.motion.initial import composition, random_start
+from particles.near_field.lubrication import (GAP_TAPER, TABLE_GAPS, Correction, exact_table_data, fcm_table_data,
                                    tangential_modes)
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
@@ -73,7 +73,7 @@ def work_precision(sizes, lines, measured):
         box, radii, pos = scene(n)
         forces = np.random.default_rng(0).normal(size=(len(radii), 3))
         ref, _ = solve(box, radii, pos, forces, 1e-10, 1e-10, repeat=1)
-        from particles.lubrication import LubricationOperator
+        from particles.near_field.lubrication import LubricationOperator
 
         npairs = len(LubricationOperator(pos, radii, box.lengths, True).pairs)
         vmax, wmax = np.abs(ref.velocities).max(), np.abs(ref.rotations).max()

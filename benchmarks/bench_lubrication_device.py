@@ -8,8 +8,8 @@ Per step a lubricated solve builds its operator once (candidate pairs, gaps, tab
 R_lub and the preconditioner once per GMRES iteration (4-5 per step). This benchmark times both
 at a dense random start (phi_B = 0.4, walls, the channel geometry of bench_fcm_dynamics.py: the
 paper's 30a x 40a x 60a at N = 6875) for each array backend this machine has: the host operator
-(particles.lubrication.LubricationOperator, NumPy and scipy sparse), torch on the CPU and, when
-torch sees a GPU, torch on CUDA (particles.torch_lubrication.TorchLubrication). Best of
+(particles.near_field.lubrication.LubricationOperator, NumPy and scipy sparse), torch on the CPU and, when
+torch sees a GPU, torch on CUDA (particles.backends.torch_lubrication.TorchLubrication). Best of
 ``--repeat`` after one warm-up (torch-CUDA synchronised before each clock read). Each device
 row also gives the largest difference of its R_lub y and P y from the host's, relative to the
 host's largest entry (a check that the timed code computes the same thing). Writes
@@ -28,8 +28,8 @@ import numpy as np
 from bench_fcm_dynamics import geometry
 from harness import command, parser, record
 from machine import machine, results_dir
-from particles.initial import composition, random_start
-from particles.lubrication import Correction, LubricationOperator
+from particles.motion.initial import composition, random_start
+from particles.near_field.lubrication import Correction, LubricationOperator
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 SMALLEST = ["--sizes", "300", "--repeat", "1"]
@@ -72,7 +72,7 @@ def measure(n, devices, repeat, host_max):
     for name in devices:
         import torch
 
-        from particles.torch_lubrication import DeviceCorrection, TorchLubrication
+        from particles.backends.torch_lubrication import DeviceCorrection, TorchLubrication
 
         device = torch.device(name)
         sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)

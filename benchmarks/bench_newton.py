@@ -1,4 +1,4 @@
-"""Work-precision of the IMEX contact Newton step (particles.dynamics.imex_newton).
+"""Work-precision of the IMEX contact Newton step (particles.motion.dynamics.imex_newton).
 
     python benchmarks/bench_newton.py [--sizes 1000 6875] [--steps 3 60] [--etas 0 1e-3 1e-2 1e-1]
 
@@ -24,7 +24,7 @@ import numpy as np
 from bench_backends import geometry, start
 from harness import parser, record
 from machine import machine, results_dir
-from particles.dynamics import SimConfig, State, Stepper, default_mobility, imex_newton
+from particles.motion.dynamics import SimConfig, State, Stepper, default_mobility, imex_newton
 
 RESULTS = results_dir()  # out/benchmarks/, or benchmarks/results/ with --record (machine.py)
 SMALLEST = ["--sizes", "1000", "--steps", "3", "--etas", "0", "0.01"]

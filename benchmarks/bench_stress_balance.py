@@ -5,7 +5,7 @@ normal stresses.
         [--develop 20] [--measure 32] [--seeds 6] [--extra RUN ...]
 
 shear:  cases/small_mono_fcm.toml (h = 5 a, phi_B = 0.4) developed with monopoles to strain
-        --develop, then reseeded (jiggle of the paper's rms, particles.reseed) into the same
+        --develop, then reseeded (jiggle of the paper's rms, particles.motion.reseed) into the same
         channel with stresslets and run --measure strain units; frames after the first strain
         unit of the stresslet part are averaged. Total shear stress mu dU/dy (the solver's fluid
         field, solved again at each frame) + Sigma^p_yz (the written stresslet + contact stress)
@@ -37,8 +37,8 @@ SMALLEST = ["--parts", "dilute", "--seeds", "1", "--out", "out/benchmarks/stress
 
 
 def shear_runs(out, develop, measure):
-    from particles.dynamics import simulate
-    from particles.reseed import PAPER_RMS, write_reseeded_run
+    from particles.motion.dynamics import simulate
+    from particles.motion.reseed import PAPER_RMS, write_reseeded_run
     from suspflow.scenes import load_scene
     from suspflow.stages.particles import config_from_scene
 
@@ -60,14 +60,14 @@ def shear_runs(out, develop, measure):
 
 
 def frames_between(traj, lo, hi):
-    from particles.h5md import read_trajectory
+    from particles.trajectory.h5md import read_trajectory
 
     g = read_trajectory(traj)["strain"]
     return np.flatnonzero((g >= lo - 1e-9) & (g <= hi + 1e-9))
 
 
 def shear_part(out, develop, measure, lines, figs):
-    from particles import stress_balance as sb
+    from particles.trajectory import stress_balance as sb
 
     dev, meas, t_dev, t_meas = shear_runs(out, develop, measure)
     lines += ["## Total shear stress in a developed channel", "",
@@ -118,9 +118,9 @@ def shear_part(out, develop, measure, lines, figs):
 
 
 def dilute_part(out, seeds, lines):
-    from particles import stress_balance as sb
-    from particles.dynamics import SimConfig, simulate
-    from particles.h5md import read_trajectory
+    from particles.trajectory import stress_balance as sb
+    from particles.motion.dynamics import SimConfig, simulate
+    from particles.trajectory.h5md import read_trajectory
 
     lines += ["## Relative viscosity of a dilute channel", "",
               "phi_B = 0.05, H_y = 20 a (h = 10 a), 20 a x 20 a periodic (N = 95), f_D h = 0.576, walls, contact, "
@@ -164,8 +164,8 @@ def dilute_part(out, seeds, lines):
 def lubrication_part(out, lines):
     """The same balance with the lubrication effect: a short run from a random start (a step costs
     22-25 times one without), with and without lubrication."""
-    from particles import stress_balance as sb
-    from particles.dynamics import SimConfig, simulate
+    from particles.trajectory import stress_balance as sb
+    from particles.motion.dynamics import SimConfig, simulate
 
     lines += ["## Total shear stress with lubrication", "",
               "phi_B = 0.3, H_y = 10 a, 10 a x 10 a, walls, contact, stresslets, with and without the lubrication "
@@ -192,7 +192,7 @@ def lubrication_part(out, lines):
 
 
 def normal_part(runs, lines):
-    from particles import stress_balance as sb
+    from particles.trajectory import stress_balance as sb
 
     lines += ["## Normal stresses in the bulk (phi_B = 0.4)", "",
               "Time-averaged particle stresses (all species) more than 2 a from the walls, in units of sigma_w; "
@@ -267,7 +267,7 @@ def main(argv=None):
         for run in args.extra:
             traj = Path(run) / "trajectory.h5"
             fr = frames_between(traj, args.extra_from, 1e9)
-            from particles.h5md import read_trajectory
+            from particles.trajectory.h5md import read_trajectory
 
             g = read_trajectory(traj)["strain"]
             normal_runs.append((f"{run} (monopoles: contact stress)", traj, fr, args.extra_from, float(g[-1])))

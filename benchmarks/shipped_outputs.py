@@ -26,7 +26,7 @@ the logs) after masking dates, wall times and the records' own paths, figures (.
 only (matplotlib metadata vary). It prints one line per file and a summary; exit 0 when every file
 is identical (or within the stated --rtol/--atol, printed with --reason), 1 otherwise, 2 on bad
 input. Run to run, the reduced runs are bitwise reproducible on one machine (FCM: planner
-"wisdom", the machine's FFTW plans, particles/planning.py), so no field carries a tolerance; the
+"wisdom", the machine's FFTW plans, particles/fcm/planning.py), so no field carries a tolerance; the
 one file whose bytes vary is a run's FFTW wisdom (``fftw_wisdom.pkl``), compared as the set of its
 entries (:func:`compare_wisdom`: the run that measured a grid's plans lists them in another order
 than the later runs that import them).

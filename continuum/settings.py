@@ -2,7 +2,7 @@
 
 Every engine's settings are one frozen dataclass per solver (continuum.sbm.SBMParams,
 SBMNumerics, continuum.recovery.RecoverySettings, inverse.gnn.GNNSettings,
-inverse.mor_settings.MORSettings, particles.dynamics.SimConfig). Each field is made with
+inverse.mor_settings.MORSettings, particles.motion.dynamics.SimConfig). Each field is made with
 ``setting(...)``, so the dataclass is the one place where a parameter's default, allowed
 range, units and meaning live; the application layer makes the scene schema, the
 command-line flags with their help and the README key tables from these fields

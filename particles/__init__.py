@@ -15,8 +15,8 @@ import os
 # them sleep instead, unless the user chose a policy.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .box import Box  # noqa: E402
-from .mobility import FluidField, Mobility, MobilityResult  # noqa: E402
-from .stokes import StokesGrid, StokesSolver  # noqa: E402
+from .fcm.box import Box  # noqa: E402
+from .fcm.mobility import FluidField, Mobility, MobilityResult  # noqa: E402
+from .fcm.stokes import StokesGrid, StokesSolver  # noqa: E402
 
 __all__ = ["Box", "Mobility", "MobilityResult", "FluidField", "StokesSolver", "StokesGrid"]

@@ -1,7 +1,7 @@
 """Memory of an FCM run on the host, estimated from the box alone (before anything is allocated).
 
-The torch backend's device memory is estimated beside its kernels (particles.torch_fcm.memory_estimate,
-particles.torch_lubrication.lubrication_bytes), where it is checked against the device's free memory.
+The torch backend's device memory is estimated beside its kernels (particles.backends.torch_fcm.memory_estimate,
+particles.backends.torch_lubrication.lubrication_bytes), where it is checked against the device's free memory.
 """
 
 from __future__ import annotations

@@ -76,7 +76,7 @@ def _known_errors():
     except ImportError:
         pass
     try:
-        from particles.dynamics import GuardError
+        from particles.motion.dynamics import GuardError
         from particles.errors import RunError
 
         errs += [GuardError, RunError]

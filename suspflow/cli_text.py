@@ -47,10 +47,10 @@ def record_spellings(parser, argv):
 
 
 def cost_lines(scene, steps=None, strain=None, members=None):
-    """The [particles] stage's up-front cost estimate (particles.planning.estimate_cost), if it has one."""
+    """The [particles] stage's up-front cost estimate (particles.fcm.planning.estimate_cost), if it has one."""
     if "particles" not in scene.stages:
         return []
-    from particles.planning import estimate_cost
+    from particles.fcm.planning import estimate_cost
 
     from .particle_config import config_from_scene
 

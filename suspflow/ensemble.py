@@ -2,7 +2,7 @@
 
 ``suspflow ensemble SCENE -o DIR --members M`` runs M members of a scene's [particles] stage,
 member k with seed ``seed + k`` (independent random starts) or, with ``--reseed-at G0``, restarted
-from the jiggled snapshot of an original run at G0 - 10 (particles.reseed, paper Sec. 2.1), each in
+from the jiggled snapshot of an original run at G0 - 10 (particles.motion.reseed, paper Sec. 2.1), each in
 ``DIR/member_k`` as its own ``suspflow simulate`` process.
 The members are Dask tasks: on a LocalCluster by default (one single-threaded worker per
 core, at most one per member) or on any cluster given by ``--scheduler ADDRESS``. A member is a
@@ -257,7 +257,7 @@ def _at_strains(prof, name, sp, gamma):
 def _prepare_reseeded(scene, out, dirs, seed0, threads, end, original, length, rms, progress):
     """The original run (given, or run here to ``end``) and each member's folder started from its
     jiggled snapshot at ``end - length`` (members that already started are left to resume)."""
-    from particles.reseed import PAPER_RMS, write_reseeded_run
+    from particles.motion.reseed import PAPER_RMS, write_reseeded_run
 
     from .particle_config import config_from_scene
 
@@ -284,7 +284,7 @@ def _prepare_reseeded(scene, out, dirs, seed0, threads, end, original, length, r
 
 
 def _final_strain(run):
-    from particles.h5md import read_trajectory
+    from particles.trajectory.h5md import read_trajectory
 
     try:
         s = read_trajectory(Path(run) / "trajectory.h5")["strain"]
@@ -301,7 +301,7 @@ def check_reseed(reseed_at, length, original=None):
                             f"would start from the snapshot at strain {reseed_at - length:g} < 0); allowed: a length "
                             f"of at most {reseed_at:g}")
     if original is not None:
-        from particles.reseed import snapshot
+        from particles.motion.reseed import snapshot
 
         try:
             snapshot(Path(original) / "trajectory.h5", reseed_at - length)
@@ -597,7 +597,7 @@ def _run(scene, out, dirs, members, seed0, client, where, n, link, threads, step
                 ran_on=where if client is None else f"{where}({n} workers)",
                 member_dirs=[d.name for d in dirs], output_every=every)
     if reseed is not None:
-        from particles.reseed import separation
+        from particles.motion.reseed import separation
 
         curves = [separation(reseed["original"] / "trajectory.h5", d / "trajectory.h5", every) for d in dirs]
         n = min(c[0].size for c in curves)

@@ -1,10 +1,10 @@
-"""The FCM run settings (particles.dynamics.SimConfig) of a scene: its [channel], [suspension] and
+"""The FCM run settings (particles.motion.dynamics.SimConfig) of a scene: its [channel], [suspension] and
 [particles] sections, as the [particles] stage, an ensemble's members and the cost estimate use them."""
 
 from __future__ import annotations
 
 from continuum.settings import spec
-from particles.dynamics import SimConfig
+from particles.motion.dynamics import SimConfig
 
 #: Keys of SimConfig that come from [channel] and [suspension], not from [particles].
 SYSTEM_FIELDS = ("L_x", "H_y", "L_z", "walls", "f_D", "kind", "phi_B", "lam", "beta")

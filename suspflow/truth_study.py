@@ -307,10 +307,10 @@ def balance_deviation(y, totals, expected, sigma_w, height, width=1.0, margin=2.
 
 def shear_bookkeeping(member_dirs, window, width=1.0, margin=2.5, dy=0.25):
     """:func:`balance_deviation` of an ensemble's members (their ``trajectory.h5``) over the frames
-    in the strain ``window`` (particles.stress_balance.shear_balance: the fluid's mu dU/dy solved
+    in the strain ``window`` (particles.trajectory.stress_balance.shear_balance: the fluid's mu dU/dy solved
     again at each frame, plus the written particle stress, antisymmetric part)."""
-    from particles.h5md import read_trajectory
-    from particles.stress_balance import shear_balance
+    from particles.trajectory.h5md import read_trajectory
+    from particles.trajectory.stress_balance import shear_balance
 
     g0, g1 = window
     totals, bal = [], None

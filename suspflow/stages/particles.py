@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from particles.dynamics import IMPLEMENTED_EFFECTS, SimConfig, max_dt, simulate
+from particles.motion.dynamics import IMPLEMENTED_EFFECTS, SimConfig, max_dt, simulate
 
 from ..ensemble import run_ensemble
 from ..params import keys
@@ -81,7 +81,7 @@ def validate(scene):
                  + (f", {together} members at once" if together > 1 else ""),
                  "a smaller box ([channel] L_x, L_z, H_y), a larger grid_spacing or lambda"
                  + (", or fewer members" if together > 1 else ""))
-    from particles.initial import composition
+    from particles.motion.initial import composition
 
     comp = composition(cfg.L_x, cfg.H_y, cfg.L_z, cfg.phi_B, cfg.kind, cfg.lam, cfg.beta)
     if comp.n == 0:
@@ -103,8 +103,8 @@ def validate(scene):
 
 
 def _check_backend(scene, cfg, comp):
-    """backend / device / precision (particles.dynamics.check_run_backend), before anything is written."""
-    from particles.dynamics import check_run_backend
+    """backend / device / precision (particles.motion.dynamics.check_run_backend), before anything is written."""
+    from particles.motion.dynamics import check_run_backend
     from particles.errors import BackendError
 
     try:
@@ -118,7 +118,7 @@ def run(scene, out, progress=True, steps=None, strain=None, single=False):
     ``members`` > 1 (and not ``single``: `suspflow simulate`, which every member runs) the members
     run as an ensemble (suspflow.ensemble) into ``out``/member_k and ``out``/profiles.h5 holds their
     average (mean and standard error per point)."""
-    from particles.averages import trajectory_profiles
+    from particles.trajectory.averages import trajectory_profiles
 
     cfg = config_from_scene(scene)
     out = Path(out)

@@ -1,5 +1,5 @@
 """The files suspflow writes, opened by the clients their users have: MDAnalysis for the H5MD
-trajectory (the line the module docstring of particles.h5md documents), pandas for the CSV
+trajectory (the line the module docstring of particles.trajectory.h5md documents), pandas for the CSV
 export (``read_csv(path)``, no options), and the CSV back through ``suspflow import``."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from app_cli import run_cli, snapshot
 
 from continuum.manufactured import manufactured_profiles
 from continuum.profiles import Profiles
-from particles import h5md
+from particles.trajectory import h5md
 
 
 def _trajectory(path, n=5, frames=4, seed=3):
@@ -33,7 +33,7 @@ def _trajectory(path, n=5, frames=4, seed=3):
 
 def _documented_line():
     lines = [ln.strip() for ln in h5md.__doc__.splitlines() if ln.strip().startswith("u = mda.Universe(")]
-    assert len(lines) == 1, "particles.h5md documents one MDAnalysis line"
+    assert len(lines) == 1, "particles.trajectory.h5md documents one MDAnalysis line"
     return lines[0]
 
 

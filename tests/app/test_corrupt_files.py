@@ -68,7 +68,7 @@ def made(tmp_path_factory):
     with h5py.File(d / "run" / "checkpoint.h5", "r") as f:
         step = int(f.attrs["step"])
     # each command once on the sound files, so that the forked cases find their modules imported
-    import particles.dynamics  # noqa: F401  (imported, nothing compiled or started)
+    import particles.motion.dynamics  # noqa: F401  (imported, nothing compiled or started)
 
     (d / "warm").mkdir()
     with contextlib.redirect_stdout(io.StringIO()):

@@ -108,7 +108,7 @@ WRITERS = {"save", "savefig", "savez", "savez_compressed", "write_text", "write_
            "replace", "rename", "mkstemp", "NamedTemporaryFile", "TemporaryDirectory", "mkdtemp", "tofile", "savetxt"}
 #: (file, function) that write outside the helper, and why: the trajectory is appended in place (its checkpoint
 #: counts the last good frame and a resume truncates to it); the helper itself.
-EXCEPTIONS = {("particles/h5md.py", "__init__"), ("continuum/files.py", "atomic_path"),
+EXCEPTIONS = {("particles/trajectory/h5md.py", "__init__"), ("continuum/files.py", "atomic_path"),
               ("continuum/files.py", "open_log")}
 
 
@@ -421,7 +421,7 @@ def test_a_file_size_limit_is_one_line_for_every_command(inputs, tmp_path):
 
 # ------------------------------------------------------------------ a long run that fills the disk
 def test_a_run_that_fills_the_disk_resumes_bitwise_once_space_is_freed(inputs, tmp_path, capsys):
-    from particles.h5md import read_checkpoint, read_trajectory
+    from particles.trajectory.h5md import read_checkpoint, read_trajectory
 
     scene = tmp_path / "often.toml"
     scene.write_text(FCM.replace("output_every = 0.004", "output_every = 0.001")

@@ -317,7 +317,7 @@ def test_the_mapping_rules():
     assert step("suspflow forward cases/paper_mono.toml -o out/mono.h5", True).rule == "as written"
     assert step("suspflow forward cases/paper_mono.toml -o out/mono.h5", False).cmd.startswith("suspflow check")
     assert _flags(["[--[no-]symmetrize]"]) == ("--symmetrize", "--no-symmetrize")
-    assert step("python -m particles.lubrication --make-table", False).help_of == "python -m particles.lubrication"
+    assert step("python -m particles.near_field.lubrication --make-table", False).help_of == "python -m particles.near_field.lubrication"
     assert step("pytest -m slow tests/continuum", False).tier == "slow"
     with pytest.raises(AssertionError, match="no rule"):
         step("make install", True)

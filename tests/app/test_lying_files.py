@@ -221,7 +221,7 @@ BI_FCM = ("[channel]\nH_y = 8.0\nL_x = 8.0\nL_z = 8.0\n[suspension]\nkind = 'bid
 
 
 def _table_arrays():
-    from particles.lubrication import TABLE
+    from particles.near_field.lubrication import TABLE
 
     with np.load(TABLE.parent / "lubrication_fcm_lam0.6000_dx0.3333.npz") as t:
         arrays = {k: t[k] for k in t.files}
@@ -248,7 +248,7 @@ def _broken_tables():
 
 
 def _write_table(cache, kind):
-    from particles.lubrication import table_name
+    from particles.near_field.lubrication import table_name
 
     path = cache / table_name(0.5, 1 / 3)
     cache.mkdir(exist_ok=True)
@@ -268,7 +268,7 @@ def _write_table(cache, kind):
 @pytest.mark.parametrize("kind,needle", [("garbage", "not an .npz archive"), ("truncated", "not an .npz archive"),
                                          ("object", "holds object arrays")])
 def test_simulate_refuses_a_broken_cached_table_naming_it(tmp_path, capsys, monkeypatch, kind, needle):
-    from particles.lubrication import CACHE_ENV
+    from particles.near_field.lubrication import CACHE_ENV
 
     monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
     table = _write_table(tmp_path / "cache", kind)
@@ -280,7 +280,7 @@ def test_simulate_refuses_a_broken_cached_table_naming_it(tmp_path, capsys, monk
 
 @pytest.mark.parametrize("kind", sorted(_broken_tables()))
 def test_a_cached_table_that_lies_is_one_line(tmp_path, monkeypatch, kind):
-    from particles.lubrication import CACHE_ENV, Correction, find_table
+    from particles.near_field.lubrication import CACHE_ENV, Correction, find_table
 
     monkeypatch.setenv(CACHE_ENV, str(tmp_path))
     path = _write_table(tmp_path, kind)
@@ -295,7 +295,7 @@ def test_a_cached_table_that_lies_is_one_line(tmp_path, monkeypatch, kind):
 
 
 def test_a_sound_cached_table_still_loads(tmp_path, monkeypatch):
-    from particles.lubrication import CACHE_ENV, Correction, table_name
+    from particles.near_field.lubrication import CACHE_ENV, Correction, table_name
 
     monkeypatch.setenv(CACHE_ENV, str(tmp_path))
     np.savez(tmp_path / table_name(0.5, 1 / 3), **_table_arrays())

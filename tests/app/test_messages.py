@@ -12,7 +12,7 @@ from app_cli import ROOT, run_cli, snapshot
 # ----------------------------------------------------------------------------- cost up front
 def test_cost_estimate_of_the_paper_scene(capsys):
     """The paper-sized FCM scene says its size and wall time at `check`, from the stated rate."""
-    from particles.planning import STRESSLET_RATE, estimate_cost
+    from particles.fcm.planning import STRESSLET_RATE, estimate_cost
     from suspflow.scenes import load_scene
     from suspflow.stages.particles import config_from_scene
 
@@ -31,7 +31,7 @@ def test_cost_estimate_of_the_paper_scene(capsys):
 
 
 def test_cost_estimate_scales_with_the_model():
-    from particles.planning import estimate_cost
+    from particles.fcm.planning import estimate_cost
     from suspflow.scenes import load_scene
     from suspflow.stages.particles import config_from_scene
     import dataclasses

@@ -11,7 +11,7 @@ from continuum.sbm import SBMNumerics, SBMParams
 from continuum.settings import SYSTEM, allowed, check_settings, spec
 from inverse.gnn_settings import GNNSettings
 from inverse.mor_settings import MORSettings
-from particles.dynamics import SimConfig
+from particles.motion.dynamics import SimConfig
 from particles.errors import RunError
 from suspflow import params, scenes
 from suspflow.cli import build_parser

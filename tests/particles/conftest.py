@@ -1,13 +1,13 @@
 """Particles tests: the machine FFTW wisdom directory of planner "wisdom"
-(particles.planning) and the cache of bidisperse lubrication tables (particles.lubrication)
+(particles.fcm.planning) and the cache of bidisperse lubrication tables (particles.near_field.lubrication)
 are fresh directories of the test session, not the user's cache; subprocesses inherit them."""
 
 import os
 
 import pytest
 
-from particles.lubrication import CACHE_ENV
-from particles.planning import WISDOM_ENV
+from particles.near_field.lubrication import CACHE_ENV
+from particles.fcm.planning import WISDOM_ENV
 
 
 @pytest.fixture(autouse=True, scope="session")

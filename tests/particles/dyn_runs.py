@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from particles.h5md import read_checkpoint, read_trajectory
+from particles.trajectory.h5md import read_checkpoint, read_trajectory
 
 ARRAYS = ("position", "image", "velocity", "stresslet", "contact_stress", "step", "time",
           "strain", "bulk_velocity")

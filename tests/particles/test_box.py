@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from particles import Box
-from particles.box import min_image
-from particles.contact import (R_REF_FACTOR, contact_force_magnitude, contact_force_stiffness,
+from particles.fcm.box import min_image
+from particles.motion.contact import (R_REF_FACTOR, contact_force_magnitude, contact_force_stiffness,
                                contact_law)
 
 

@@ -1,5 +1,5 @@
 """Documented commands leave the source tree as it was (issue 30, "Documented commands that rewrite
-committed files"): ``python -m particles.lubrication --make-table`` writes to the cache directory
+committed files"): ``python -m particles.near_field.lubrication --make-table`` writes to the cache directory
 unless ``-o`` names a file (the committed table only when named), and the benchmarks write to
 out/benchmarks/ (ignored by git) unless ``--record`` asks for benchmarks/results/."""
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from particles import lubrication
+from particles.near_field import lubrication
 
 ROOT = Path(__file__).resolve().parents[2]
 BENCH = ROOT / "benchmarks"
@@ -68,7 +68,7 @@ def test_make_table_refusals_are_one_line_and_write_nothing(cheap_tables, capsys
     before = sorted(p.name for p in cheap_tables.rglob("*"))
     assert lubrication.main(["--make-table", *argv]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("python -m particles.lubrication: error: ") and says in err
+    assert err.count("\n") == 1 and err.startswith("python -m particles.near_field.lubrication: error: ") and says in err
     assert sorted(p.name for p in cheap_tables.rglob("*")) == before
 
 
@@ -77,7 +77,7 @@ def test_the_real_table_command_leaves_the_tree_unchanged(tmp_path):
     """The command as documented, in a fresh interpreter (the FCM solves: tens of seconds)."""
     before = tree_state()
     env = dict(os.environ, **{lubrication.CACHE_ENV: str(tmp_path)})
-    run = subprocess.run([sys.executable, "-m", "particles.lubrication", "--make-table"], cwd=ROOT, env=env,
+    run = subprocess.run([sys.executable, "-m", "particles.near_field.lubrication", "--make-table"], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr
     assert (tmp_path / lubrication.TABLE.name).is_file()

@@ -5,8 +5,8 @@ import math
 import numpy as np
 
 from dyn_doubles import free_draining
-from particles.averages import cross_sections, frame_profiles, trajectory_profiles
-from particles.dynamics import SimConfig, simulate
+from particles.trajectory.averages import cross_sections, frame_profiles, trajectory_profiles
+from particles.motion.dynamics import SimConfig, simulate
 
 
 def test_cross_sections_integrate_to_volumes():
@@ -40,7 +40,7 @@ def test_trajectory_profiles_conserve_particle_volume(tmp_path):
     dy = prof.y[1] - prof.y[0]
     total = prof.field("phi").sum(axis=0) * dy / 10.0
     parts = (prof.field("phi", "large") + prof.field("phi", "small")).sum(axis=0) * dy / 10.0
-    from particles.initial import composition
+    from particles.motion.initial import composition
     phi = composition(10, 10, 10, 0.4, "bidisperse", 0.6, 0.5).phi
     np.testing.assert_allclose(total, phi, rtol=2e-4)
     np.testing.assert_allclose(parts, total, rtol=1e-12)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dyn_doubles import FD_CONFIG, free_draining
-from particles.dynamics import SimConfig, simulate
+from particles.motion.dynamics import SimConfig, simulate
 from particles.errors import RunError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -248,7 +248,7 @@ def test_a_wisdom_file_is_read_as_data_only(tmp_path):
     import pickle
 
     from particles.errors import RunError
-    from particles.planning import read_wisdom
+    from particles.fcm.planning import read_wisdom
 
     class Crafted:
         def __reduce__(self):

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from particles.cells import NeighbourList
-from particles.contact import (contact_force_magnitude, contact_pressure, pair_contact_forces,
+from particles.fcm.cells import NeighbourList
+from particles.motion.contact import (contact_force_magnitude, contact_pressure, pair_contact_forces,
                                wall_contact_forces)
-from particles.initial import composition, minimum_gaps, random_start
+from particles.motion.initial import composition, minimum_gaps, random_start
 
 
 def brute_pairs(pos, lengths, periodic, rc):

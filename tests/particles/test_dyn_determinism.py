@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from dyn_runs import assert_same_trajectory, frames_on_disk, kill_when, run_process, simulate_command
-from particles.h5md import read_checkpoint, read_trajectory
-from particles.planning import WISDOM_ENV
+from particles.trajectory.h5md import read_checkpoint, read_trajectory
+from particles.fcm.planning import WISDOM_ENV
 
 SCENE = """
 [channel]
@@ -190,7 +190,7 @@ def test_estimate_plans_ignore_earlier_measured_wisdom():
     import pyfftw
 
     from particles import Box, StokesSolver
-    from particles.planning import wisdom_digest
+    from particles.fcm.planning import wisdom_digest
 
     box = Box(8.0, 8.0, 8.0)        # 24 x 25 x 24: MEASURE usually picks other algorithms (2.7e-15 apart)
     force = np.random.default_rng(1).normal(size=(3,) + StokesSolver(box, 1 / 3, planner="FFTW_ESTIMATE").grid.shape)
@@ -263,7 +263,7 @@ def test_resume_across_planners(tmp_path):
     """"wisdom" and "measure" resume from the run's own plans (interchangeable); "estimate"
     plans differently and is refused; a checkpoint from before the planner key resumes."""
     from dyn_doubles import FD_CONFIG, free_draining
-    from particles.dynamics import SimConfig, simulate
+    from particles.motion.dynamics import SimConfig, simulate
 
     cfg = SimConfig(**FD_CONFIG, planner="measure")
     simulate(cfg, tmp_path, steps=5, progress=False, mobility_factory=free_draining)

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from particles.dynamics import SimConfig, State, Stepper, default_mobility, max_dt, simulate
-from particles.initial import composition, random_start
+from particles.motion.dynamics import SimConfig, State, Stepper, default_mobility, max_dt, simulate
+from particles.motion.initial import composition, random_start
 
 # phi_B = 0.4 with walls: 73 spheres in an 8a cube, dense contact network after a few steps
 BASE = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, effects=("walls", "contact"), dt=4e-3)
@@ -96,7 +96,7 @@ def test_inexact_newton_gives_the_tight_solution_for_less_cg(kind, steps):
     on the contact networks a few steps from a random start (both walls, one or two species), the
     displacement is that of CG solved to its absolute floor (eta = 0) well inside the
     Newton tolerance, at the same Newton count, for at most 0.6 of the CG iterations (0.23 at N = 6875)."""
-    from particles.dynamics import imex_newton
+    from particles.motion.dynamics import imex_newton
 
     cfg = dataclasses.replace(BASE, kind=kind, lam=0.6 if kind == "bidisperse" else 1.0,
                               beta=0.5 if kind == "bidisperse" else 0.0)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from dyn_doubles import free_draining
-from particles.dynamics import (GuardError, SimConfig, State, Stepper, build_force_effects,
+from particles.motion.dynamics import (GuardError, SimConfig, State, Stepper, build_force_effects,
                                 max_dt, simulate)
-from particles.h5md import read_trajectory
+from particles.trajectory.h5md import read_trajectory
 
 
 class WaveMobility:
@@ -50,7 +50,7 @@ def test_ab2_is_second_order():
 
 def test_effects_are_composed_from_the_scene():
     radii = np.ones(4)
-    from particles.cells import NeighbourList
+    from particles.fcm.cells import NeighbourList
     nl = NeighbourList(np.array([10.0, 10, 10]), np.array([True, False, True]), 2.01, 0.2)
     names = lambda eff: [e.name for e in build_force_effects(SimConfig(10, 10, 10, effects=eff), radii, nl)]
     assert names(("walls", "contact", "stresslets")) == ["contact", "wall_contact"]
@@ -107,7 +107,7 @@ def test_no_overlap_free_draining_phi04(tmp_path):
 def test_no_overlap_fcm_phi04(tmp_path):
     """Real FCM mobility (monopoles), phi_B = 0.4 with walls: the contact force keeps
     every pair above 2 abar (1 - 0.005) and every particle above a_i (1 - 0.005) from a wall."""
-    pytest.importorskip("particles.mobility")
+    pytest.importorskip("particles.fcm.mobility")
     cfg = SimConfig(L_x=8, H_y=8, L_z=8, f_D=0.144, dt=4e-3, strain=0.6, output_every=0.3,
                     checkpoint_every=1.0, effects=("walls", "contact"))
     lines = simulate(cfg, tmp_path, steps=400, progress=False)

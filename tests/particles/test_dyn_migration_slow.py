@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from particles.averages import trajectory_profiles
+from particles.trajectory.averages import trajectory_profiles
 from suspflow.pipeline import run_stage
 from suspflow.scenes import load_scene
 

@@ -11,8 +11,8 @@ import pytest
 
 from dyn_doubles import FD_CONFIG, free_draining
 from dyn_runs import assert_same_trajectory, frames_on_disk, kill_when
-from particles.dynamics import SimConfig, simulate
-from particles.h5md import read_checkpoint, read_trajectory
+from particles.motion.dynamics import SimConfig, simulate
+from particles.trajectory.h5md import read_checkpoint, read_trajectory
 
 HERE = Path(__file__).parent
 
@@ -45,7 +45,7 @@ def test_resume_is_bitwise_fcm_with_stresslets(tmp_path):
         del f["warm_reference_strain"]
         f["warm_reference_strain"] = np.zeros((1, n, 3))
     before = (tmp_path / "a" / "trajectory.h5").read_bytes()
-    from particles.dynamics import RunError
+    from particles.motion.dynamics import RunError
 
     with pytest.raises(RunError, match=rf"of shapes \(1, {n}, 5\), \(1, {n}, 3\), \(1,\), \(1, {n}, 3\); allowed: \(k, {n}, 5\)"):
         simulate(cfg, tmp_path / "a", steps=50, progress=False)
@@ -85,7 +85,7 @@ KILL_SCRIPT = """
 import json, sys
 sys.path.insert(0, {here!r})
 from dyn_doubles import free_draining
-from particles.dynamics import SimConfig, simulate
+from particles.motion.dynamics import SimConfig, simulate
 simulate(SimConfig(**json.loads(sys.argv[1])), sys.argv[2], steps=int(sys.argv[3]),
          progress=False, mobility_factory=free_draining)
 """
@@ -146,7 +146,7 @@ def test_resume_is_bitwise_with_lubrication(tmp_path):
     assert arrays["lubrication_start"].shape == (6 * n,) and np.all(np.isfinite(arrays["lubrication_start"]))
     simulate(cfg, tmp_path / "b", steps=14, progress=False)
     assert_same_trajectory(tmp_path / "a", tmp_path / "b")
-    from particles.dynamics import RunError
+    from particles.motion.dynamics import RunError
 
     before = {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()}
     for bad, message in ((np.zeros(6 * n + 6), rf"lubrication_start of shape \({6 * n + 6},\); allowed: \({6 * n},\) finite"),

@@ -1,10 +1,10 @@
-"""The force-effect registry (particles.effects): a new FCM body force is one class, here defined in
+"""The force-effect registry (particles.motion.effects): a new FCM body force is one class, here defined in
 this file only, and it runs on the numba and the torch backends from the same law.
 
 The effect: a constant force F_z on each particle. A single sphere (a = 1) in the middle of a
 walled channel, without other effects, then moves at U_z = m F_z / (6 pi mu a) with m the FCM
 monopole mobility of a sphere mid-channel (particles.Mobility without stresslets; the two-wall
-reference of particles.fcm_references within 2 %), and the IMEX step reproduces it exactly: with a
+reference of particles.fcm.fcm_references within 2 %), and the IMEX step reproduces it exactly: with a
 constant force the SBDF2 displacement is h U_z.
 """
 
@@ -15,10 +15,10 @@ import pytest
 
 from continuum.settings import check_settings
 from particles import Box, Mobility
-from particles.dynamics import EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, State, Stepper, default_mobility
-from particles.effects import FORCE_EFFECTS, OneBodyEffect, build_force_effects, register, unregister
+from particles.motion.dynamics import EFFECTS, IMPLEMENTED_EFFECTS, SimConfig, State, Stepper, default_mobility
+from particles.motion.effects import FORCE_EFFECTS, OneBodyEffect, build_force_effects, register, unregister
 from particles.errors import RunError
-from particles.fcm_references import channel_reference
+from particles.fcm.fcm_references import channel_reference
 
 F_Z = 0.3
 L, H = 12.0, 12.0

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from particles.cells import NeighbourList
-from particles.contact import R_REF_FACTOR
-from particles.dynamics import SimConfig, Stepper, imex_newton
-from particles.effects import PairContact, Stiffness, WallContact, build_force_effects
+from particles.fcm.cells import NeighbourList
+from particles.motion.contact import R_REF_FACTOR
+from particles.motion.dynamics import SimConfig, Stepper, imex_newton
+from particles.motion.effects import PairContact, Stiffness, WallContact, build_force_effects
 
 
 def _touching(n_pairs=6, seed=3):

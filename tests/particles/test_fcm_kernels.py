@@ -4,7 +4,8 @@ import numba as nb
 import numpy as np
 import pytest
 
-from particles import Box, Mobility, fcm_kernels as K
+from particles import Box, Mobility
+from particles.fcm import fcm_kernels as K
 
 
 def _factors(y, h, n_nodes, sigma, radius):

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from particles import Box, Mobility, fcm_kernels as K
-from particles.fcm_references import hasimoto
+from particles import Box, Mobility
+from particles.fcm import fcm_kernels as K
+from particles.fcm.fcm_references import hasimoto
 
 ESTIMATE = "FFTW_ESTIMATE"
 
@@ -198,7 +199,7 @@ def test_warm_start_fused_into_the_force_solve(monkeypatch, walls):
     trajectory (two species) the true relative residual, ||E left|| against ||e0|| of a solve
     without stresslets, stays at tol to 1e-3 of it, as the unfused solves' does; the answers of
     the two agree to the tolerance."""
-    import particles.fcm_mobility as M
+    import particles.fcm.fcm_mobility as M
 
     rng = np.random.default_rng(8)
     box = Box(9.0, 10.0, 9.0, walls=walls)
@@ -241,7 +242,7 @@ def test_fused_start_not_taken_after_a_large_move():
     more than FUSED_START_MOVE smallest radii: the start is not fused (2 + CG iterations Stokes solves,
     as an unfused warm start) and the residual relative to the exact ||e0|| is at tol; a move within
     the bound (minimum image across the periodic x boundary included) is fused (1 + iterations)."""
-    import particles.fcm_mobility as M
+    import particles.fcm.fcm_mobility as M
 
     rng = np.random.default_rng(11)
     box = Box(9.0, 10.0, 9.0, walls=True)

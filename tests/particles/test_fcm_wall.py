@@ -1,6 +1,6 @@
 """Sphere near a wall of a 40a channel: FCM mobilities against Brenner / Faxen.
 
-References (particles.fcm_references): the single-wall series of docs/physics.md section 7 for
+References (particles.fcm.fcm_references): the single-wall series of docs/physics.md section 7 for
 the near wall; the far wall by the superposition 1/m = 1/m_1 + 1/m_2 - 1 plus its exact
 point-force correction (the multiple reflections that superposition leaves out, 3 % near
 mid-channel); the periodic images of the 40a x 40a box at the same (point-force) order.
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from particles import Box, Mobility
-from particles.fcm_references import channel_reference
+from particles.fcm.fcm_references import channel_reference
 
 HEIGHT = 40.0
 LENGTH = 40.0

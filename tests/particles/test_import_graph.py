@@ -75,7 +75,7 @@ def cycles(graph):
 
 def test_no_import_circles_in_particles():
     graph = import_graph()
-    assert "particles.mobility" in graph["particles"]
+    assert "particles.fcm.mobility" in graph["particles"]
     assert cycles(graph) == []
 
 
@@ -84,9 +84,9 @@ def test_the_cycle_finder_finds_a_circle():
 
 
 def test_torch_is_imported_only_for_the_torch_backend():
-    code = ("import sys, particles, particles.dynamics, particles.mobility, particles.effects, particles.newton\n"
+    code = ("import sys, particles, particles.motion.dynamics, particles.fcm.mobility, particles.motion.effects, particles.motion.newton\n"
             "assert 'torch' not in sys.modules, 'torch imported'\n"
-            "import particles.torch_effects, particles.torch_fcm, particles.torch_lubrication\n"
+            "import particles.backends.torch_effects, particles.backends.torch_fcm, particles.backends.torch_lubrication\n"
             "assert 'torch' not in sys.modules, 'torch imported by a backend module before use'\n")
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from particles import Box, Mobility
-import particles.lubrication as lub
-from particles.lubrication import (GAP_CUT, TABLE, Correction, LubricationOperator, fcm_table_data, find_table,
+import particles.near_field.lubrication as lub
+from particles.near_field.lubrication import (GAP_CUT, TABLE, Correction, LubricationOperator, fcm_table_data, find_table,
                                    pair_relative_exact, pair_resistance_exact, pair_squeeze_exact,
                                    pair_tangential_exact, pair_tangential_resistance, tangential_modes,
                                    wall_normal_exact, wall_parallel_gcb,
@@ -101,7 +101,7 @@ ACROSS = np.cross(OBLIQUE, [0.3, -0.2, 0.9]) / np.linalg.norm(np.cross(OBLIQUE, 
 def test_two_spheres_tangential_modes_within_five_percent(mobilities, bidisperse, gap, radii):
     """The relative tangential modes (sliding with the rotations that make it torque-balanced, and
     counter-rotation; ``tangential_modes``) of FCM + lubrication against the twin-multipole
-    resistance (particles.twosphere), on an oblique line of centres: the 2 x 2 resistance within 5 %
+    resistance (particles.near_field.twosphere), on an oblique line of centres: the 2 x 2 resistance within 5 %
     (Frobenius) at gaps 0.01-1 abar; FCM alone is 42 % low in sliding at gap 0.01 (equal spheres)."""
     mob = mobilities[0] if radii[1] == 1.0 else bidisperse[0]
     a1, a2 = radii
@@ -251,7 +251,7 @@ def test_bidisperse_table_made_on_demand_and_refusals(monkeypatch, tmp_path):
     assert Correction.for_radii([1.0, 0.5], 0.5).path == corr.path   # and found there next time
     with pytest.raises(ValueError, match="3 particle sizes; allowed: one or two sizes"):
         Correction.for_radii([1.0, 0.5, 0.7], 0.5)
-    with pytest.raises(ValueError, match=r"no table for radius ratio 0.45 .*python -m particles.lubrication"):
+    with pytest.raises(ValueError, match=r"no table for radius ratio 0.45 .*python -m particles.near_field.lubrication"):
         Correction.for_radii([1.0, 0.45], 0.5, make=False)
     with pytest.raises(ValueError, match="unequal radii need the bidisperse table"):
         LubricationOperator(np.array([C - [1.0, 0, 0], C + [0.7, 0, 0]]), [1.0, 0.6], [L, L, L], False)
@@ -264,7 +264,7 @@ def test_lubrication_effect_in_the_dynamics_is_deterministic_and_adds_stress(tmp
     bidisperse lambda = 0.6 with the committed table)."""
     import h5py
 
-    from particles.dynamics import SimConfig, simulate
+    from particles.motion.dynamics import SimConfig, simulate
 
     base = dict(L_x=8.0, H_y=8.0, L_z=8.0, phi_B=0.3, dt=2e-3, strain=1.0, output_every=0.004,
                 checkpoint_every=1.0, inflation_steps=2, planner="estimate", kind=kind)
@@ -293,7 +293,7 @@ def test_preconditioned_gmres_same_answer_fewer_iterations(kind):
     """The near-field preconditioners of the lubrication GMRES: at a dense random start (phi_B = 0.4,
     many pairs below 0.1 abar) the same velocities to the tolerance asked, in at most half the
     iterations (measured at tol 1e-6: none 42, multigrid 15, Chebyshev 15 mono; 45, 17, 17 bidisperse)."""
-    from particles.initial import composition, random_start
+    from particles.motion.initial import composition, random_start
 
     lam = 1.0 if kind == "monodisperse" else 0.6
     comp = composition(10.0, 10.0, 10.0, 0.4, kind, lam, 0.5)
@@ -316,7 +316,7 @@ def test_chebyshev_polynomial_meets_its_bound_and_is_a_fixed_linear_map():
     A-norm error of chebyshev_degree's polynomial is below the accuracy asked (0.1, 1e-3, 1e-8),
     the map is linear and symmetric (to round-off), and a spectrum reaching below the interval's
     lower end converges more slowly but does not diverge."""
-    from particles.lubrication import chebyshev_degree, chebyshev_solve
+    from particles.near_field.lubrication import chebyshev_degree, chebyshev_solve
 
     rng = np.random.default_rng(0)
     q, _ = np.linalg.qr(rng.standard_normal((120, 120)))
@@ -340,8 +340,8 @@ def test_chebyshev_interval_holds_the_near_field_spectrum(kind):
     """The Chebyshev preconditioner's interval [lo, hi] (free draining over the diagonal, and
     Gershgorin) contains every eigenvalue of the scaled R~ + R_lub at a dense random start with
     walls, and its polynomial reaches PRECONDITION_ACCURACY for the inverse."""
-    from particles.initial import composition, random_start
-    from particles.lubrication import PRECONDITION_ACCURACY, Correction, LubricationOperator, chebyshev_solve
+    from particles.motion.initial import composition, random_start
+    from particles.near_field.lubrication import PRECONDITION_ACCURACY, Correction, LubricationOperator, chebyshev_solve
 
     lam = 1.0 if kind == "monodisperse" else 0.6
     comp = composition(8.0, 8.0, 8.0, 0.4, kind, lam, 0.5)
@@ -376,7 +376,7 @@ def test_warm_started_inner_solves_keep_the_answer_in_fewer_stokes_solves():
     solve from the caller's guess), and velocities no further from a reference at 1e-8 than
     the cold ones' (times 1.5). A start worse than zero's is dropped: the same answer, bit for bit,
     as from cold. (Without the coupled solve's own start, lubrication_velocity_start, tested below.)"""
-    from particles.initial import composition, random_start
+    from particles.motion.initial import composition, random_start
 
     comp = composition(8.0, 8.0, 8.0, 0.4, "monodisperse", 1.0, 0.5)
     start = random_start(comp, np.array([8.0, 8.0, 8.0]), True, seed=3)
@@ -444,7 +444,7 @@ def test_warm_starts_with_two_species():
     iterations against 9 cold, 7 stresslet Stokes solves against 55 (14 against 66 in all; 14 against
     57 stresslet solves unfused), velocities 1.4e-2 from a
     1e-8 reference against 7.9e-3 for a cold solve there (both at the 1e-2 asked)."""
-    from particles.initial import composition, random_start
+    from particles.motion.initial import composition, random_start
 
     comp = composition(8.0, 8.0, 8.0, 0.4, "bidisperse", 0.6, 0.5)
     start = random_start(comp, np.array([8.0, 8.0, 8.0]), True, seed=3)
@@ -492,7 +492,7 @@ def test_the_previous_answer_starts_the_coupled_solve(kind):
     78 monodisperse, 27 against 160 bidisperse (lambda = 0.6); max velocity error 7.6e-3 and 1.0e-2,
     against 2.0e-2 and 6.5e-3 from M f at the same positions). A start from another problem (ten times
     the answer) is dropped: the answer bit for bit as without it."""
-    from particles.initial import composition, random_start
+    from particles.motion.initial import composition, random_start
 
     comp = composition(8.0, 8.0, 8.0, 0.4, kind, 1.0 if kind == "monodisperse" else 0.6, 0.5)
     lengths = np.array([8.0, 8.0, 8.0])

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from particles.initial import composition, random_start
-from particles.reseed import PAPER_RMS, jiggle
+from particles.motion.initial import composition, random_start
+from particles.motion.reseed import PAPER_RMS, jiggle
 
 
 def _dense():
@@ -51,10 +51,10 @@ def test_a_reseeded_run_with_other_effects_records_its_own_configuration(tmp_pat
     (what made its new frames) and keeps the original's configuration in its reseeding record."""
     import dataclasses
 
-    from particles.dynamics import SimConfig, simulate
-    from particles.h5md import read_trajectory
-    from particles.reseed import write_reseeded_run
-    from particles.stress_balance import run_config
+    from particles.motion.dynamics import SimConfig, simulate
+    from particles.trajectory.h5md import read_trajectory
+    from particles.motion.reseed import write_reseeded_run
+    from particles.trajectory.stress_balance import run_config
 
     mono = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, kind="monodisperse", phi_B=0.2, effects=("walls", "contact"),
                      dt=4e-3, strain=0.04, output_every=0.01, checkpoint_every=0.02, inflation_steps=5,

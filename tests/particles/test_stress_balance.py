@@ -9,8 +9,8 @@ written stress, or of the solver's mean flow, would break by far.
 import numpy as np
 import pytest
 
-from particles import stress_balance as sb
-from particles.dynamics import SimConfig, simulate
+from particles.trajectory import stress_balance as sb
+from particles.motion.dynamics import SimConfig, simulate
 
 
 def _run(tmp, name, **kw):
@@ -60,7 +60,7 @@ def test_dilute_relative_viscosity_is_einstein_batchelor(runs):
     """phi = 0.05, h = 10 a: Q_0 / Q within 3 % of 1 + 2.5 phi + 5.2 phi^2 (measured +1.0 % for this start)."""
     fl = sb.fluid_profiles(runs["dilute"])
     mu, err, per = sb.relative_viscosity(fl)
-    from particles.h5md import read_trajectory
+    from particles.trajectory.h5md import read_trajectory
 
     n = read_trajectory(runs["dilute"])["radius"].size
     phi = n * 4.0 / 3.0 * np.pi / (10.0 * 20.0 * 10.0)

@@ -14,12 +14,12 @@ import h5py
 import numpy as np
 import pytest
 
-import particles.torch_fcm as T
-import particles.torch_preflight as P
+import particles.backends.torch_fcm as T
+import particles.backends.torch_preflight as P
 from particles import Box, Mobility
-from particles.dynamics import SimConfig, simulate
+from particles.motion.dynamics import SimConfig, simulate
 from particles.errors import BackendError, RunError
-from particles.h5md import read_checkpoint, read_trajectory
+from particles.trajectory.h5md import read_checkpoint, read_trajectory
 
 torch = pytest.importorskip("torch")
 CUDA = torch.cuda.is_available()

@@ -1,4 +1,4 @@
-"""The contact side of a torch step (particles.torch_effects) against the Numba effects.
+"""The contact side of a torch step (particles.backends.torch_effects) against the Numba effects.
 
 Dense contact networks with deep overlaps, both walls or periodic in y, one or two species:
 forces, contact stress and active counts, the linearised stiffness, the step guard (IMEX and
@@ -12,13 +12,13 @@ import math
 import numpy as np
 import pytest
 
-from particles.cells import NeighbourList
-from particles.contact import R_REF_FACTOR
-from particles.dynamics import SimConfig, Stepper, _min_gaps, imex_newton
-from particles.effects import Stiffness, build_force_effects
+from particles.fcm.cells import NeighbourList
+from particles.motion.contact import R_REF_FACTOR
+from particles.motion.dynamics import SimConfig, Stepper, _min_gaps, imex_newton
+from particles.motion.effects import Stiffness, build_force_effects
 
 torch = pytest.importorskip("torch")
-from particles.torch_effects import TorchStiffness, device_effects, imex_newton_torch  # noqa: E402
+from particles.backends.torch_effects import TorchStiffness, device_effects, imex_newton_torch  # noqa: E402
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -130,8 +130,8 @@ def test_imex_newton_step(kind, device):
     """The Newton problem of an SBDF2 step of a channel run (20 steps from a random start, a contact
     network pressed by the flow, both walls) on torch: the Numba step's displacement to 1e-12 a, its
     Newton count, its CG count within 2; and the displacement solves the step."""
-    from particles.dynamics import State, default_mobility
-    from particles.initial import composition, random_start
+    from particles.motion.dynamics import State, default_mobility
+    from particles.motion.initial import composition, random_start
 
     cfg = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, effects=("walls", "contact"), dt=4e-3, kind=kind,
                     lam=0.6 if kind == "bidisperse" else 1.0, beta=0.5 if kind == "bidisperse" else 0.0,
@@ -170,8 +170,8 @@ def test_imex_newton_step(kind, device):
 def test_stepper_runs_the_contact_side_on_the_backend_device():
     """With backend torch the Stepper's contact forces, guard and Newton step are the device
     effects' (and without contacts there are none)."""
-    from particles.dynamics import default_mobility
-    from particles.initial import composition, random_start
+    from particles.motion.dynamics import default_mobility
+    from particles.motion.initial import composition, random_start
 
     cfg = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, f_D=0.144, effects=("walls", "contact"), dt=4e-3,
                     planner="estimate", backend="torch")
@@ -223,7 +223,7 @@ def test_every_scene_effect_has_a_device_counterpart():
         effects = build_force_effects(cfg, np.ones(3), nlist)
         assert [e.name for e in device_effects(effects, torch.device("cpu"))] == [e.name for e in effects]
 
-    from particles.effects import ForceEffect
+    from particles.motion.effects import ForceEffect
 
     class Magnetic(ForceEffect):
         name = "magnetic"

@@ -1,5 +1,5 @@
-"""The lubrication operator assembled on the torch device (particles.torch_lubrication) against the
-host one (particles.lubrication.LubricationOperator), and the lubricated solve of the torch backend
+"""The lubrication operator assembled on the torch device (particles.backends.torch_lubrication) against the
+host one (particles.near_field.lubrication.LubricationOperator), and the lubricated solve of the torch backend
 against the Numba backend's.
 
 Two kinds of positions: dense random starts (phi_B = 0.4, many pairs below 0.1 abar) and placed
@@ -15,10 +15,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from particles.initial import composition, random_start  # noqa: E402
-from particles.lubrication import (GAP_CUT, Correction, LubricationOperator, _psd,  # noqa: E402
+from particles.motion.initial import composition, random_start  # noqa: E402
+from particles.near_field.lubrication import (GAP_CUT, Correction, LubricationOperator, _psd,  # noqa: E402
                                    multigrid_preconditioner)
-from particles.torch_lubrication import DeviceCorrection, DeviceSplines, TorchLubrication, psd2  # noqa: E402
+from particles.backends.torch_lubrication import DeviceCorrection, DeviceSplines, TorchLubrication, psd2  # noqa: E402
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 CASES = [(True, False), (True, True), (False, False), (False, True)]
@@ -200,8 +200,8 @@ def test_too_little_device_memory_is_one_line_before_allocation(monkeypatch):
     allocated there: per solve with the actual pairs (TorchLubrication), and before a run with
     PLANNED_PAIRS_PER_SPHERE pairs per sphere (preflight with lubrication); the free-memory query is
     replaced, as if the CPU were a small GPU."""
-    import particles.torch_fcm as T
-    import particles.torch_preflight as P
+    import particles.backends.torch_fcm as T
+    import particles.backends.torch_preflight as P
     from particles import Box, Mobility
     from particles.errors import BackendError
 

@@ -1,4 +1,4 @@
-"""Two-sphere resistance functions (particles.twosphere, Jeffrey & Onishi 1984) against independent
+"""Two-sphere resistance functions (particles.near_field.twosphere, Jeffrey & Onishi 1984) against independent
 references: the bispherical solution for X^A, the Rotne-Prager-Yamakawa far field, the reciprocal
 theorem, JO's lubrication forms, the wall limit (Brenner; Goldman-Cox-Brenner) and exact contact
 values (Jeffery's X^C, Stimson-Jeffery, JO's tables). All in JO's normalisation; xi, gaps in units
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.special import zeta
 
-from particles import twosphere as ts
-from particles.lubrication import pair_resistance_exact, wall_normal_exact
+from particles.near_field import twosphere as ts
+from particles.near_field.lubrication import pair_resistance_exact, wall_normal_exact
 
 GAPS = [1e-4, 1e-3, 1e-2, 0.1, 1.0, 10.0]
 I3 = np.eye(3)

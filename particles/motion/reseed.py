@@ -26,9 +26,9 @@ import numpy as np
 from continuum.files import atomic_path
 from continuum.h5format import text
 
-from . import h5md
-from .box import Box
-from .errors import RunError
+from ..trajectory import h5md
+from ..fcm.box import Box
+from ..errors import RunError
 
 #: The paper's mean separation just after reseeding (Sec. 2.1), in units of a.
 PAPER_RMS = 0.0077

@@ -1,10 +1,10 @@
 """The IMEX Newton step of the stiff contact forces: Newton for  alpha d - h M0 F_c(pos + d) = rhs.
 
 d is the displacement of the step, M0 = diag(1/(6 pi a_i)) the free-draining mobility and F_c the
-force effects' forces (particles.effects), linearised by their ``linearise`` into a normal stiffness
+force effects' forces (particles.motion.effects), linearised by their ``linearise`` into a normal stiffness
 B = -dF_c/dY. Each Newton correction solves (alpha M0^-1 + h B) x = -g by block-Jacobi
-preconditioned, inexact CG (particles.dynamics describes the scheme). ``newton_loop`` is shared with
-the torch path (particles.torch_effects), whose correction runs on tensors.
+preconditioned, inexact CG (particles.motion.dynamics describes the scheme). ``newton_loop`` is shared with
+the torch path (particles.backends.torch_effects), whose correction runs on tensors.
 """
 
 from __future__ import annotations
@@ -211,7 +211,7 @@ def _initial_displacement(rhs, alpha, h, drag, forces):
 
 def newton_loop(effects, pos, stiff, predictor, correct, tol, newton_max):
     """Newton's loop of the IMEX step, for either array kind (NumPy here, torch in
-    particles.torch_effects): ``stiff`` holds the effects' forces and stiffness, ``predictor(stiff)``
+    particles.backends.torch_effects): ``stiff`` holds the effects' forces and stiffness, ``predictor(stiff)``
     the first displacement from those at ``pos``, ``correct(d, stiff)`` adds one correction to d and
     returns (largest |correction|, CG iterations). Returns (d, Newton iterations, CG iterations,
     converged: the largest correction at most ``tol``)."""

@@ -6,7 +6,7 @@ An effect supplies, for the positions it is given,
   stress (into ``stress``) for the velocity evaluation;
 - ``linearise(y, stiff)``: its forces at ``y`` into ``stiff.forces`` and its normal stiffness
   B = -dF/dY into ``stiff`` (``Stiffness``: per listed pair a unit vector and a stiffness, per
-  particle a wall-normal stiffness), which the IMEX Newton step of ``particles.newton`` solves
+  particle a wall-normal stiffness), which the IMEX Newton step of ``particles.motion.newton`` solves
   with;
 - ``guard(pos, disp, h, mobility) -> ratio``: its term of the step guard (> 1 refuses the step):
   how far a displacement moves particles into its force range against what the step may, and
@@ -16,15 +16,15 @@ An effect supplies, for the positions it is given,
 
 The registry: a class decorated with :func:`register` names the scene ``effects = [...]`` key it
 answers to (``name``) and the SimConfig fields it reads (``parameters``), and builds its objects
-for a run (``build``). The scene's list of allowed effects (particles.dynamics.EFFECTS) and the
+for a run (``build``). The scene's list of allowed effects (particles.motion.dynamics.EFFECTS) and the
 step's sum come from the registry, in the order of registration (pair contact, then wall contact,
 then the rest), so a new effect is one class, not an edit of the guard, the Newton step, the
 evaluation or the validation.
 
 :class:`OneBodyEffect` is the base of a force on each particle alone (a body force, a soft wall):
 one plain-arithmetic law ``law(x, y, z, a, p) -> (f_x, f_y, f_z, k_y)`` (k_y = -dF_y/dy), compiled
-by Numba for the CPU kernels and evaluated on tensors by particles.torch_effects, as
-particles.contact.contact_law is for the contacts.
+by Numba for the CPU kernels and evaluated on tensors by particles.backends.torch_effects, as
+particles.motion.contact.contact_law is for the contacts.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ import math
 import numba
 import numpy as np
 
-from .box import Box, image_component, min_image
+from ..fcm.box import Box, image_component, min_image
 from .contact import R_REF_FACTOR, contact_force_stiffness, pair_contact_forces, wall_contact_forces
-from .errors import BackendError
+from ..errors import BackendError
 from .newton import Stiffness
 
 __all__ = ["Stiffness", "ForceEffect", "OneBodyEffect", "PairContact", "WallContact", "FORCE_EFFECTS", "register",
@@ -46,7 +46,7 @@ __all__ = ["Stiffness", "ForceEffect", "OneBodyEffect", "PairContact", "WallCont
 FORCE_EFFECTS = {}
 #: Scene effects that are no force effect (the walls of the box, the FCM solve's stresslets and lubrication).
 STRUCTURAL_EFFECTS = ("walls", "stresslets", "lubrication")
-#: Called after each registration (particles.dynamics refreshes the allowed scene effects).
+#: Called after each registration (particles.motion.dynamics refreshes the allowed scene effects).
 _ON_REGISTER = []
 
 
@@ -226,7 +226,7 @@ class PairContact(ForceEffect):
                             R_REF_FACTOR - 2.0, self.guard_fraction, h, self.f_ref, mobility)
 
     def on_device(self, device):
-        from .torch_effects import TorchPairContact
+        from ..backends.torch_effects import TorchPairContact
 
         return TorchPairContact(self, device)
 
@@ -250,7 +250,7 @@ class WallContact(ForceEffect):
                             self.f_ref, mobility)
 
     def on_device(self, device):
-        from .torch_effects import TorchWallContact
+        from ..backends.torch_effects import TorchWallContact
 
         return TorchWallContact(self, device)
 
@@ -301,7 +301,7 @@ class OneBodyEffect(ForceEffect):
     k_y = -dF_y/dy (>= 0 for a restoring force; the IMEX Newton step takes it implicitly, the
     explicit scheme's guard bounds h k_y m / (6 pi a) by 1). Plain arithmetic (no branches, no math
     module: write a cut-off as (g + |g|) / 2), so that the same source runs on Numba scalars (the
-    CPU kernels) and on torch tensors (particles.torch_effects.TorchOneBody). No contact stress, no
+    CPU kernels) and on torch tensors (particles.backends.torch_effects.TorchOneBody). No contact stress, no
     contacts counted."""
 
     @staticmethod
@@ -324,7 +324,7 @@ class OneBodyEffect(ForceEffect):
         return self._kernels[2](pos, disp, self.radii, self.params, h, mobility)
 
     def on_device(self, device):
-        from .torch_effects import TorchOneBody
+        from ..backends.torch_effects import TorchOneBody
 
         return TorchOneBody(self, device)
 

@@ -1,12 +1,12 @@
 """The lubrication operator assembled on the torch device: the lubrication side of a ``backend="torch"`` solve.
 
-particles.lubrication.LubricationOperator builds R_lub, the near-field model R~ and the Chebyshev
+particles.near_field.lubrication.LubricationOperator builds R_lub, the near-field model R~ and the Chebyshev
 preconditioner's scaled matrix on the host (NumPy, scipy sparse). Here the same matrices are built
 on the backend's device, with the same arithmetic as whole-array torch operations, so that a
 lubricated step on a GPU does not wait for the host's assembly (1.3 s per step at N = 6875 from a
 dense start, more than the preconditioner itself):
 
-- the candidate pairs come from the host's k-d tree (particles.lubrication.candidate_pairs, 27 ms
+- the candidate pairs come from the host's k-d tree (particles.near_field.lubrication.candidate_pairs, 27 ms
   at N = 6875) and are uploaded as one (P, 2) index array; everything after it runs on the device:
   gaps, the table look-ups (the scipy CubicSplines' piecewise polynomials, evaluated by
   searchsorted and Horner as scipy does), the positive semi-definite parts of the 2 x 2 tangential
@@ -30,9 +30,9 @@ import warnings
 import numpy as np
 
 from . import torch_fcm
-from .box import Box
-from .errors import BackendError
-from .lubrication import (GAP_CUT, GAP_MIN, GAP_TAPER, PRECONDITION_ACCURACY, TANGENTIAL_CUT, candidate_pairs,
+from ..fcm.box import Box
+from ..errors import BackendError
+from ..near_field.lubrication import (GAP_CUT, GAP_MIN, GAP_TAPER, PRECONDITION_ACCURACY, TANGENTIAL_CUT, candidate_pairs,
                           chebyshev_degree, chebyshev_solve, gcb_entries, multigrid_preconditioner,
                           preconditioner_kind, species_of)
 
@@ -116,7 +116,7 @@ def _taper(g):
 
 
 class DeviceCorrection:
-    """particles.lubrication.Correction's modes on the device (the same tables, the same cut-offs,
+    """particles.near_field.lubrication.Correction's modes on the device (the same tables, the same cut-offs,
     tapers and positive semi-definite parts), on gap tensors; ``kind`` and ``species`` are index
     tensors like the gaps. Made once per mobility and device."""
 
@@ -182,7 +182,7 @@ def _cross(n):
 
 
 def _tangential_blocks(d, n, length, mu):
-    """particles.lubrication._add_tangential_blocks on tensors: the (P, k, k, 3, 3) resistance blocks of
+    """particles.near_field.lubrication._add_tangential_blocks on tensors: the (P, k, k, 3, 3) resistance blocks of
     tangential matrices d (P, k, k) about directions n (P, 3), lever arms ``length`` (P,)."""
     torch = _torch()
     k = d.shape[1]
@@ -202,7 +202,7 @@ def _csr(crow, col, values, n):
 
 
 class TorchLubrication:
-    """The lubrication operator of particles.lubrication.LubricationOperator, assembled and applied
+    """The lubrication operator of particles.near_field.lubrication.LubricationOperator, assembled and applied
     on a torch device (see the module docstring): ``resistance(x)`` = R_lub x, ``precondition(y)`` =
     P y with P = (R~ + R_lub)^-1 R~ (``kind`` "chebyshev": the polynomial on the device; "multigrid":
     pyamg on the host; "none"), ``stresslets(u, w)`` the lubrication stress, ``active`` whether any

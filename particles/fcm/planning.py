@@ -119,7 +119,7 @@ class _DataUnpickler(pickle.Unpickler):
 def read_wisdom(path):
     """Wisdom stored in ``path`` (a pickled ``pyfftw.export_wisdom()``: a tuple of bytes), None if
     absent; a RunError (one line) for anything else, nothing of the file executed."""
-    from .errors import RunError
+    from ..errors import RunError
 
     path = Path(path)
     if not path.exists():
@@ -272,7 +272,7 @@ def roundoff_provenance(mobility=None, plan_info=None):
         prov["backend"] = "cpu: numba kernels + pyfftw (FFTW)"
         prov["grid"] = [int(g.nx), int(g.nyp), int(g.nz)]
     elif getattr(mobility, "backend", None) == "torch":
-        from .torch_device import device_description
+        from ..backends.torch_device import device_description
 
         g = mobility.grid
         dev = mobility._torch.device
@@ -399,7 +399,7 @@ def estimate_cost(config, steps=None, strain=None, particles=None):
     import math
 
     if particles is None:
-        from .initial import composition
+        from ..motion.initial import composition
 
         particles = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind,
                                 config.lam, config.beta).n

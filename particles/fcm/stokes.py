@@ -369,7 +369,7 @@ class StokesSolver:
     ``planner``: FFTW planner flag. ``"FFTW_ESTIMATE"`` plans are made on an empty
     process wisdom, so they are the same in every process; ``"FFTW_MEASURE"`` plans
     use the process's wisdom (import a wisdom file first to reproduce a plan; see
-    ``particles.planning``).
+    ``particles.fcm.planning``).
     """
 
     def __init__(self, box: Box, grid_spacing: float, mu: float = 1.0, pad: float = 0.0,

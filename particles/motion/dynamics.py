@@ -10,7 +10,7 @@ effects. Only the effects a scene names are built:
 - ``contact``    Eq. 1 pair forces on a Verlet list (``cells``);
 - ``stresslets`` the rigid-particle stresslets of the mobility solve.
 
-Each force effect is one object (``particles.effects``) that supplies its forces and
+Each force effect is one object (``particles.motion.effects``) that supplies its forces and
 contact stress (``effect(positions, forces, stress) -> active``), its linearised
 stiffness for the IMEX Newton step (``linearise``) and its term of the step guard
 (``guard``); the velocity function sums the effects it was given and calls
@@ -78,9 +78,10 @@ import numba
 import numpy as np
 
 from . import effects as effects_registry
-from . import h5md, planning
-from .box import Box, min_image
-from .cells import NeighbourList, max_displacement
+from ..trajectory import h5md
+from ..fcm import planning
+from ..fcm.box import Box, min_image
+from ..fcm.cells import NeighbourList, max_displacement
 from .contact import F_REF, R_REF_FACTOR
 from .initial import composition, random_start
 
@@ -89,7 +90,7 @@ CONTACT_SCHEMES = ("imex", "explicit")
 
 class _EffectNames(collections.abc.Sequence):
     """The scene effects a run may name, read live from the registry: 'walls', the registered force
-    effects (particles.effects.FORCE_EFFECTS), 'stresslets' and 'lubrication'."""
+    effects (particles.motion.effects.FORCE_EFFECTS), 'stresslets' and 'lubrication'."""
 
     def _names(self):
         return ("walls", *effects_registry.FORCE_EFFECTS, "stresslets", "lubrication")
@@ -108,8 +109,8 @@ class _EffectNames(collections.abc.Sequence):
 EFFECTS = IMPLEMENTED_EFFECTS = _EffectNames()
 
 
-from .errors import BackendError, RunError  # noqa: E402
-from .backends import BACKENDS, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: E402
+from ..errors import BackendError, RunError  # noqa: E402
+from ..backends import BACKENDS, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: E402
 from continuum.files import NoRoom, locked  # noqa: E402
 from continuum.settings import REQUIRED, check_settings, setting, system_setting  # noqa: E402
 
@@ -241,7 +242,7 @@ def check_run_backend(config, radii=None):
     check_backend(config.backend, config.device, config.precision,
                   tols=[("tol", config.tol if "stresslets" in config.effects else None)])
     if config.backend == "torch":
-        from .torch_preflight import preflight
+        from ..backends.torch_preflight import preflight
 
         if radii is None:
             radii = composition(config.L_x, config.H_y, config.L_z, config.phi_B, config.kind, config.lam,
@@ -346,18 +347,18 @@ class Stepper:
         self.imex = config.contact_scheme == "imex" and bool(self.force_effects)
         self.newton_iterations = 0
         self.newton_cg_iterations = 0
-        # the torch backend runs the contact side of the step on its device too (particles.torch_effects)
+        # the torch backend runs the contact side of the step on its device too (particles.backends.torch_effects)
         self.device = getattr(getattr(mobility, "_torch", None), "device", None)
         self.device_effects = None
         if self.device is not None and self.force_effects:
-            from .torch_effects import device_effects
+            from ..backends.torch_effects import device_effects
 
             self.device_effects = device_effects(self.force_effects, self.device)
             self._radii_dev = self._dev(self.radii)
 
     def _dev(self, a):
         """float64 tensor of ``a`` on the backend's device."""
-        from .torch_effects import to_device
+        from ..backends.torch_effects import to_device
 
         return to_device(a, self.device)
 
@@ -366,7 +367,7 @@ class Stepper:
         (``p``: ``pos`` already on the backend's device)."""
         n = pos.shape[0]
         if self.device_effects is not None:
-            from .torch_effects import device_effect_forces
+            from ..backends.torch_effects import device_effect_forces
 
             self.nlist.update(pos)
             return device_effect_forces(self.device_effects, self._dev(pos) if p is None else p, self.device)
@@ -452,7 +453,7 @@ class Stepper:
         self._refresh(pos, rhs / alpha)
         tol = self.NEWTON_TOL * self.radii.min()
         if self.device_effects is not None:
-            from .torch_effects import imex_newton_torch
+            from ..backends.torch_effects import imex_newton_torch
 
             d, its, cgs, ok = imex_newton_torch(self.device_effects, self._dev(pos), self._dev(rhs), alpha, h,
                                                 self._radii_dev, tol, self.NEWTON_MAX, self.CG_MAX, self.NEWTON_ETA)
@@ -549,10 +550,10 @@ def _checkpoint(path, state, stepper, comp, config):
     if lub_guesses:                       # the coupled solve's warm starts (first solve, then GMRES's)
         arrays["lubrication_guess"] = np.stack(lub_guesses)
     lub_start = getattr(stepper.mobility, "lubrication_start_used", None)
-    if lub_start is not None:             # the coupled solve's start (U, W) (particles.mobility.LUBRICATION_START_USEFUL)
+    if lub_start is not None:             # the coupled solve's start (U, W) (particles.fcm.mobility.LUBRICATION_START_USEFUL)
         arrays["lubrication_start"] = lub_start
     refs = getattr(stepper.mobility, "warm_references_used", None)
-    if refs:                              # the fused starts' strain rates (particles.mobility.FUSED_START_AGE)
+    if refs:                              # the fused starts' strain rates (particles.fcm.mobility.FUSED_START_AGE)
         arrays["warm_reference_stresslets"] = np.stack([r[0] for r in refs])
         arrays["warm_reference_strain"] = np.stack([r[1] for r in refs])
         arrays["warm_reference_age"] = np.array([r[2] for r in refs], dtype=np.int64)
@@ -847,7 +848,7 @@ def simulate(config, out, steps=None, strain=None, progress=True, mobility_facto
     except BackendError as exc:
         raise RunError(str(exc)) from None
     if "lubrication" in config.effects:
-        from .lubrication import Correction
+        from ..near_field.lubrication import Correction
 
         try:
             # the table of these radii and grid (made now, before the run folder, if it is missing)

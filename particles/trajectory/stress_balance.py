@@ -7,7 +7,7 @@ FCM's fluid fills the particles too) and Sigma^p(y) the particle stress,
     mu dU_z/dy + Sigma^p_yz(y) = sigma_w (1 - y/h),     sigma_w = f^D h,
 
 up to how a particle's stress is spread over y (FCM spreads the stresslet with its
-Gaussian envelope, the phasic average of ``particles.averages`` with the sphere's cross
+Gaussian envelope, the phasic average of ``particles.trajectory.averages`` with the sphere's cross
 section). Time averages over a developed run make both sides smooth, so this checks the
 stress the simulator writes (stresslet + contact, with the lubrication stresslet when
 that effect is on) against an independent measurement, the velocity of the solver's
@@ -32,11 +32,11 @@ __all__ = ["run_config", "fluid_profiles", "shear_balance", "balance_error", "re
 
 def run_config(traj):
     """SimConfig of a trajectory's run (from its parameters; earlier spellings accepted)."""
-    from .dynamics import LEGACY_NAMES, SimConfig
+    from ..motion.dynamics import LEGACY_NAMES, SimConfig
 
     saved = traj["parameters"].get("config")
     if not saved:
-        from .errors import RunError
+        from ..errors import RunError
 
         raise RunError("the trajectory records no run configuration; allowed: a trajectory that suspflow "
                        "simulate wrote")
@@ -54,12 +54,12 @@ def fluid_profiles(path, frames=None, planner="FFTW_ESTIMATE"):
     ``wall_stress`` (frames, 2) the streamwise shear stress on the walls y = 0 and y = H_y,
     ``strain`` (frames,), ``frames`` (indices), ``config`` (the run's SimConfig).
     """
-    from .dynamics import Stepper, default_mobility
+    from ..motion.dynamics import Stepper, default_mobility
 
     t = read_trajectory(path)
     cfg = run_config(t)
     if not cfg.walls:
-        from .errors import RunError
+        from ..errors import RunError
 
         raise RunError(f"{path}: a triply periodic run has no channel flow profile; allowed: a run with walls")
     idx = np.arange(len(t["strain"])) if frames is None else np.asarray(frames, dtype=np.int64)

@@ -1,7 +1,7 @@
 """FCM spread-solve-interpolate on torch: the ``backend="torch"`` path of particles.Mobility.
 
-The same discretisation as the Numba kernels and the FFTW solver (particles.fcm_kernels,
-particles.stokes; docs/fcm_core.md), written as whole-array torch operations so that one
+The same discretisation as the Numba kernels and the FFTW solver (particles.fcm.fcm_kernels,
+particles.fcm.stokes; docs/fcm_core.md), written as whole-array torch operations so that one
 code runs on the CPU and, through cuFFT and CUDA scatter/gather, on a GPU:
 
 - envelope weights: the 1-D factors gm, gd, dgd of every particle's stencil, (N, 3, w),
@@ -13,13 +13,13 @@ code runs on the CPU and, through cuFFT and CUDA scatter/gather, on a GPU:
   the CPU for a fixed thread count);
 - the Stokes solve: ``torch.fft.rfftn`` / ``ifft`` / ``irfft2`` in the unnormalised
   convention of FFTW, the periodic Green's function as one broadcast expression, and
-  the per-mode wall correction of particles.stokes vectorised over all (kx, kz) at once
+  the per-mode wall correction of particles.fcm.stokes vectorised over all (kx, kz) at once
   (closed-form exponentials instead of the Numba kernel's running products: equal to
   round-off);
 - interpolation: gather of the stencil values, contracted with the z, then the x and y
   factors; the wall quadrature correction likewise.
 
-These operators, and the contact side of a step (particles.torch_effects: contact forces,
+These operators, and the contact side of a step (particles.backends.torch_effects: contact forces,
 stiffness, guard and the IMEX Newton step), run on the device; the stresslet conjugate
 gradients and the lubrication GMRES stay in the caller (float64 on the host: vector
 operations on (N, 5) and (N, 6) arrays between two device solves), which receives the
@@ -34,9 +34,9 @@ import math
 
 import numpy as np
 
-from .backends import BACKENDS, DEVICES, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: F401
-from .errors import BackendError
-from .stokes import _wall_system_inverse, _wavenumbers
+from ..backends import BACKENDS, DEVICES, FLOAT32_TOL_FLOOR, PRECISIONS, check_backend  # noqa: F401
+from ..errors import BackendError
+from ..fcm.stokes import _wall_system_inverse, _wavenumbers
 
 __all__ = ["BACKENDS", "DEVICES", "PRECISIONS", "FLOAT32_TOL_FLOOR", "TorchFCM", "check_backend", "resolve_device"]
 

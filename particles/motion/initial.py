@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .box import Box, min_image
-from .cells import NeighbourList
+from ..fcm.box import Box, min_image
+from ..fcm.cells import NeighbourList
 from .contact import R_REF_FACTOR
 
 SPECIES_NAMES = ("large", "small")

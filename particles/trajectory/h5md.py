@@ -22,7 +22,7 @@ Trajectory layout (``trajectory.h5``, readable by standard H5MD readers)::
                                first run and each resume, with its first step): library
                                versions, FFTW version, thread counts, planner and the
                                digest of the FFTW plans, backend, machine
-                               (particles.planning.roundoff_provenance)
+                               (particles.fcm.planning.roundoff_provenance)
 
 ``step`` and ``time`` are stored once (under position) and hard-linked into every
 other element of the same cadence. Units are the simulation's (a_L = 1, mu = 1; time in
@@ -33,7 +33,7 @@ and it needs its unit conversion off) with the line::
 
     u = mda.Universe(path, format="H5MD", topology_format="MINIMAL", n_atoms=h5py.File(path, "r")["particles/all/position/value"].shape[1], convert_units=False)
 
-or ``u = particles.h5md.mdanalysis_universe(path)``, which runs it; ``u.trajectory`` then holds
+or ``u = particles.trajectory.h5md.mdanalysis_universe(path)``, which runs it; ``u.trajectory`` then holds
 every frame's positions, velocities, box and time in the units above. Each frame is followed by a flush, so a process
 killed between frames leaves a readable file; a resumed run truncates the file to
 the frames its checkpoint has counted.
@@ -57,7 +57,7 @@ import numpy as np
 from continuum.files import atomic_path, room_for
 from continuum.h5format import APPEND_OPTIONS, FILE_OPTIONS, damage, dataset_options, text
 
-from .errors import RunError
+from ..errors import RunError
 
 #: The units of every stored quantity (the simulation's own; H5MD ``unit`` attributes are not used).
 UNITS = {"length": "a_L (radius of the large spheres)", "viscosity": "mu = 1",
@@ -104,7 +104,7 @@ class TrajectoryWriter:
     def _add_provenance(self, entry):
         """Append this segment's provenance; segments that started at or after its first
         step (cut back by the resume) are dropped."""
-        from .planning import roundoff_differences
+        from ..fcm.planning import roundoff_differences
 
         par = self.f["parameters"]
         old = json.loads(par.attrs["provenance"]) if "provenance" in par.attrs else []

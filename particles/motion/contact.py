@@ -25,7 +25,7 @@ import math
 import numba
 import numpy as np
 
-from .box import min_image
+from ..fcm.box import min_image
 
 F_REF = 100.0
 R_REF_FACTOR = 2.01
@@ -36,7 +36,7 @@ def contact_law(r, abar, f_ref, r_ref_factor):
     R_ref = r_ref_factor abar: the one definition of the law, for both backends. Plain arithmetic,
     the cutoff made by the positive part (g + |g|) / 2 of g = R_ref^2 - r^2 (exactly g inside,
     +0 outside), so the same source runs on Numba scalars (:func:`contact_force_stiffness`) and on
-    torch tensors (particles.torch_effects)."""
+    torch tensors (particles.backends.torch_effects)."""
     r_ref = r_ref_factor * abar
     den = r_ref * r_ref - 4.0 * abar * abar
     g = r_ref * r_ref - r * r

@@ -57,7 +57,7 @@ checked against the computed series itself: with them the remainder's coefficien
 
 Accuracy (measured; tests/particles/test_twosphere.py), TERMS = 300:
 
-- X^A against the bispherical solution (particles.lubrication.pair_resistance_exact): relative
+- X^A against the bispherical solution (particles.near_field.lubrication.pair_resistance_exact): relative
   error <= 4e-8 at gaps 1e-4 ... 10 abar for lambda = 1, 0.6, 1/0.6, 0.3 (1e-9 at 1e-4, 1e-8 to
   4e-8 at 1e-2, round-off from 0.1 abar on).
 - X^C at contact against Jeffery's closed forms (X11C = l^3 zeta(3, l/(1+l)) / (1+l)^3,

@@ -1,10 +1,10 @@
 """The force effects and the IMEX Newton step on torch: the contact side of a ``backend="torch"`` step.
 
 With the torch backend the whole per-step work runs on the backend's device (docs/backends.md):
-the FCM solve (particles.torch_fcm) and, here, the contact forces of Eq. 1 and their stress, the
+the FCM solve (particles.backends.torch_fcm) and, here, the contact forces of Eq. 1 and their stress, the
 normal stiffness, the step guard, the closest approaches and the IMEX Newton step with its
 block-Jacobi preconditioned, inexact CG. The arithmetic is that of the Numba effects
-(particles.effects, particles.newton): the same law (particles.contact.contact_law, applied here to
+(particles.motion.effects, particles.motion.newton): the same law (particles.motion.contact.contact_law, applied here to
 tensors) and minimum image (particles.Box.minimum_image), written as whole-array operations over the pair list:
 per-pair quantities in one pass, the forces on the particles by ``index_add_`` (atomic on
 CUDA, so the last bits may change from run to run there; deterministic on the CPU).
@@ -15,7 +15,7 @@ subdivision). Per step the host and the device exchange only (N, 3) arrays: posi
 displacements. Contacts always run in float64, also with ``precision = "float32"``: the Newton
 tolerance is 1e-8 a, out of float32's reach.
 
-Each effect of particles.effects has its device counterpart here (``effect.on_device``,
+Each effect of particles.motion.effects has its device counterpart here (``effect.on_device``,
 :func:`device_effects`; :class:`TorchOneBody` for every one-body law), with the same three duties on tensors: ``__call__(pos, forces, stress) -> active``,
 ``linearise(y, stiff)``, ``guard(pos, disp, h, mobility) -> ratio``, and ``min_gap(pos)``.
 """
@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from .contact import R_REF_FACTOR, contact_law
-from .newton import newton_loop
+from ..motion.contact import R_REF_FACTOR, contact_law
+from ..motion.newton import newton_loop
 
 __all__ = ["TorchStiffness", "TorchPairContact", "TorchWallContact", "TorchOneBody", "device_effects",
            "to_device", "device_effect_forces", "imex_newton_torch"]
@@ -66,7 +66,7 @@ class _DeviceEffect:
 
 
 class TorchPairContact(_DeviceEffect):
-    """particles.effects.PairContact on torch: Eq. 1 between the pairs of the (host) neighbour list."""
+    """particles.motion.effects.PairContact on torch: Eq. 1 between the pairs of the (host) neighbour list."""
 
     name = "contact"
 
@@ -151,7 +151,7 @@ class TorchPairContact(_DeviceEffect):
 
 
 class TorchWallContact(_DeviceEffect):
-    """particles.effects.WallContact on torch: the mirror image in the walls y = 0 and y = H_y."""
+    """particles.motion.effects.WallContact on torch: the mirror image in the walls y = 0 and y = H_y."""
 
     name = "wall_contact"
 
@@ -200,7 +200,7 @@ class TorchWallContact(_DeviceEffect):
 
 
 class TorchOneBody:
-    """particles.effects.OneBodyEffect on torch: the effect's own ``law`` evaluated on tensors."""
+    """particles.motion.effects.OneBodyEffect on torch: the effect's own ``law`` evaluated on tensors."""
 
     def __init__(self, effect, device):
         self.effect, self.device, self.name = effect, device, effect.name
@@ -249,13 +249,13 @@ def device_effect_forces(effects, p, device):
 
 
 def device_effects(effects, device):
-    """The torch counterparts of particles.effects' effects (``effect.on_device``), in the same order.
+    """The torch counterparts of particles.motion.effects' effects (``effect.on_device``), in the same order.
     An effect without one is a one-line BackendError before work, naming the backend that runs it."""
     return [e.on_device(device) for e in effects]
 
 
 def _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta):
-    """particles.newton._newton_correction on tensors: one block-Jacobi preconditioned, inexact
+    """particles.motion.newton._newton_correction on tensors: one block-Jacobi preconditioned, inexact
     CG correction of  alpha d - h M0 F_c(pos + d) = rhs, added to d. Returns (largest |correction|,
     CG iterations)."""
     torch = _torch()
@@ -317,7 +317,7 @@ def _newton_correction(d, rhs, alpha, h, drag, stiff, pairs, tol, cg_max, eta):
 
 
 def imex_newton_torch(effects, pos, rhs, alpha, h, radii, tol, newton_max, cg_max, eta=1e-2):
-    """particles.newton.imex_newton on the device effects: Newton for  alpha d - h M0 F_c(pos + d)
+    """particles.motion.newton.imex_newton on the device effects: Newton for  alpha d - h M0 F_c(pos + d)
     = rhs. ``pos``, ``rhs``, ``radii``: float64 tensors on the effects' device. Returns (d, Newton
     iterations, CG iterations, converged)."""
     drag = 6.0 * math.pi * radii

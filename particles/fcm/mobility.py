@@ -1,8 +1,8 @@
 """FCM mobility problem with the lubrication correction: particles.Mobility.
 
-particles.fcm_mobility solves the FCM problem (velocities, rotation rates and rigidity stresslets;
+particles.fcm.fcm_mobility solves the FCM problem (velocities, rotation rates and rigidity stresslets;
 docs/physics.md section 2). With ``lubrication=True`` the near-field resistance FCM does not
-resolve (particles.lubrication) is added: F, T = applied + lubrication forces and torques, solved
+resolve (particles.near_field.lubrication) is added: F, T = applied + lubrication forces and torques, solved
 together with the mobility by GMRES on (I - M L) x = M f, x = (U, W), each iteration one FCM solve.
 """
 
@@ -13,12 +13,12 @@ import warnings
 
 import numpy as np
 
-from .backends import FLOAT32_TOL_FLOOR, check_backend
+from ..backends import FLOAT32_TOL_FLOOR, check_backend
 from .box import Box
-from .errors import ConvergenceWarning
+from ..errors import ConvergenceWarning
 from .fcm_mobility import (FUSED_START_AGE, FUSED_START_MOVE, LUBRICATION_WARM_USEFUL, STRESSLET_BASIS,  # noqa: F401
                            FCMMobility, FluidField, MobilityResult, check_radii)
-from .lubrication import Correction, LubricationOperator, preconditioner_kind
+from ..near_field.lubrication import Correction, LubricationOperator, preconditioner_kind
 
 __all__ = ["Mobility", "MobilityResult", "FluidField", "STRESSLET_BASIS"]
 
@@ -53,8 +53,8 @@ class Mobility(FCMMobility):
     threads : threads for FFTW and the Numba kernels (default: Numba's).
     planner : FFTW planner flag ("FFTW_MEASURE", "FFTW_ESTIMATE", ...); ESTIMATE plans are
         the same in every process, MEASURE plans are chosen by timing unless taken from
-        imported wisdom (``particles.planning``; the dynamics does this per run).
-    lubrication : add the near-field resistance FCM does not resolve (particles.lubrication: squeeze,
+        imported wisdom (``particles.fcm.planning``; the dynamics does this per run).
+    lubrication : add the near-field resistance FCM does not resolve (particles.near_field.lubrication: squeeze,
         wall normal, tangential pair and wall modes): ``solve`` then returns the velocities and rotation
         rates with F, T = applied + lubrication forces and torques, solved together (GMRES on
         (I - M L) x = M f, x = (U, W), each iteration one mobility solve, to ``lubrication_tol``;
@@ -71,11 +71,11 @@ class Mobility(FCMMobility):
     lubrication_velocity_start : start the coupled solve from the previous coupled solve's answer
         (``lubrication_start``; LUBRICATION_START_USEFUL): kept, when its residual is within the
         GMRES tolerance, at the cost of one FCM solve; False: every coupled solve from M f.
-    backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.torch_fcm: the
+    backend : "numba" (Numba kernels + FFTW, float64, CPU) or "torch" (particles.backends.torch_fcm: the
         spreading, Stokes solve and interpolation as torch operations, on ``device``).
     device : "cpu", "cuda" or "cuda:N" (torch backend only).
     precision : "float64" or "float32" (the torch backend's grid arithmetic; the CG and the
-        results stay float64). float32 refuses tolerances below particles.torch_fcm.FLOAT32_TOL_FLOOR.
+        results stay float64). float32 refuses tolerances below particles.backends.torch_fcm.FLOAT32_TOL_FLOOR.
     """
 
     def __init__(self, box: Box, radii, grid_spacing: float | None = None, stresslets: bool = True,
@@ -120,11 +120,11 @@ class Mobility(FCMMobility):
         return res
 
     def _lubrication_operator(self, positions):
-        """The lubrication operator at ``positions``: on the backend's device (particles.torch_lubrication)
-        or on the host (particles.lubrication.LubricationOperator)."""
+        """The lubrication operator at ``positions``: on the backend's device (particles.backends.torch_lubrication)
+        or on the host (particles.near_field.lubrication.LubricationOperator)."""
         kind = preconditioner_kind(self.lubrication_preconditioner)
         if self._torch is not None:
-            from .torch_lubrication import DeviceCorrection, TorchLubrication
+            from ..backends.torch_lubrication import DeviceCorrection, TorchLubrication
 
             if self._lub_device_correction is None:
                 self._lub_device_correction = DeviceCorrection(self._lub_correction, self._torch.device)

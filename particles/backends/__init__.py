@@ -1,13 +1,13 @@
 """The backends of the FCM solve and of the contact side, and the checks of a backend choice.
 
 Plain Python (torch is not imported): the names and the one-line check that the Mobility, the
-dynamics and the scene validation share; the torch backend itself is particles.torch_fcm and
-particles.torch_effects, imported only when ``backend = "torch"`` is asked for.
+dynamics and the scene validation share; the torch backend itself is particles.backends.torch_fcm and
+particles.backends.torch_effects, imported only when ``backend = "torch"`` is asked for.
 """
 
 from __future__ import annotations
 
-from .errors import BackendError
+from ..errors import BackendError
 
 __all__ = ["BACKENDS", "DEVICES", "PRECISIONS", "FLOAT32_TOL_FLOOR", "check_backend"]
 

@@ -1,5 +1,5 @@
 """FCM mobility problem: particle velocities, rotation rates and rigidity stresslets (the FCM core,
-without the lubrication correction: particles.mobility adds it on top).
+without the lubrication correction: particles.fcm.mobility adds it on top).
 
 Given positions Y_n, radii a_n, forces F_n, torques T_n and a uniform driving force
 f^D, solve (docs/physics.md section 2)
@@ -28,8 +28,8 @@ import numpy as np
 from . import fcm_kernels as K
 from .box import Box
 from .cells import max_displacement
-from .backends import check_backend
-from .errors import ConvergenceWarning
+from ..backends import check_backend
+from ..errors import ConvergenceWarning
 from .stokes import StokesGrid, StokesSolver, fft_threads
 
 __all__ = ["FCMMobility", "MobilityResult", "FluidField", "STRESSLET_BASIS", "check_radii"]
@@ -137,10 +137,10 @@ def check_radii(radii, tol, support):
 
 class FCMMobility:
     """FCM mobility solver for N particles of given radii in a :class:`Box`, without the
-    lubrication correction (the parameters are particles.mobility.Mobility's, less those of
+    lubrication correction (the parameters are particles.fcm.mobility.Mobility's, less those of
     the lubrication)."""
 
-    #: the lubrication correction is particles.mobility.Mobility's
+    #: the lubrication correction is particles.fcm.mobility.Mobility's
     lubrication = False
 
     def __init__(self, box: Box, radii, grid_spacing: float | None = None, stresslets: bool = True,
@@ -180,7 +180,7 @@ class FCMMobility:
         self.grid = g
         self.half = int(max(np.ceil(rmax / h - 1e-12) for h in g.spacing))
         if backend == "torch":
-            from .torch_fcm import TorchFCM
+            from ..backends.torch_fcm import TorchFCM
 
             self._torch = TorchFCM(box, g, self.sigma_m, self.sigma_d, self.trunc, self.half, self.mu,
                                    device=device, precision=precision)
@@ -207,7 +207,7 @@ class FCMMobility:
     def _prepare(self, radii, grid_spacing):
         """What a subclass needs before the Stokes solver is planned (nothing here)."""
 
-    #: (grid spacing, padding) of the Stokes grid (particles.fcm_kernels.grid_setup)
+    #: (grid spacing, padding) of the Stokes grid (particles.fcm.fcm_kernels.grid_setup)
     _grid_setup = staticmethod(K.grid_setup)
 
     @classmethod

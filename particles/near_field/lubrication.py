@@ -11,15 +11,15 @@ is, for each close pair and each sphere near a wall, Delta R(gap) = R_exact(gap)
 - the pair's relative tangential modes, sliding and counter-rotation (``tangential_modes``: the
   4 x 4 tangential block restricted to the motions orthogonal to the pair's rigid translation and
   rotation, so the correction puts no net force or torque on the pair): Jeffrey & Onishi's (1984)
-  resistance functions from the twin-multipole series (particles.twosphere), units mu abar;
+  resistance functions from the twin-multipole series (particles.near_field.twosphere), units mu abar;
 - the wall's translation-rotation block (U.t, a W.b): Goldman, Cox & Brenner (1967), used where
   GCB minus FCM is positive (its positive semi-definite part; it vanishes before TANGENTIAL_CUT).
 
 R_FCM is the same resistance of this project's FCM (monopoles and rigidity stresslets, support 4 s),
-tabulated per size ratio and grid spacing by ``python -m particles.lubrication --make-table`` (into
+tabulated per size ratio and grid spacing by ``python -m particles.near_field.lubrication --make-table`` (into
 the cache directory, or the file ``-o`` names): the equal-sphere table for grid a/3
-(particles/data/lubrication_fcm.npz) and lambda = 0.6 at a_L/3 are committed (rewritten only by
-``-o particles/data/NAME``), others are made on first use into the cache directory. Between table gaps the
+(particles/near_field/data/lubrication_fcm.npz) and lambda = 0.6 at a_L/3 are committed (rewritten only by
+``-o particles/near_field/data/NAME``), others are made on first use into the cache directory. Between table gaps the
 corrections are interpolated in log(gap) (cubic); the pair corrections are tapered to zero over
 [GAP_TAPER, GAP_CUT] = [0.75, 1] abar, where FCM is within 0.4 % (squeeze) and 0.5 % (sliding) of
 exact; below ``GAP_MIN`` = 1e-3 the gap is held at GAP_MIN (the regularisation that keeps the
@@ -43,8 +43,8 @@ import numpy as np
 
 from continuum.files import atomic_path
 
-from .box import Box
-from .fcm_mobility import FCMMobility
+from ..fcm.box import Box
+from ..fcm.fcm_mobility import FCMMobility
 
 TABLE = Path(__file__).parent / "data" / "lubrication_fcm.npz"
 GAP_MIN = 1e-3
@@ -187,7 +187,7 @@ def pair_tangential_exact(a1, a2, gap):
     """Exact tangential resistance (4 x 4) of spheres a1, a2 at surface gap ``gap`` (absolute units):
     x = (U1.t, U2.t, abar W1.b, abar W2.b) -> f = (F1.t, F2.t, T1.b / abar, T2.b / abar) in units of
     mu abar, the force and torque needed for the motion (Jeffrey & Onishi's functions,
-    particles.twosphere)."""
+    particles.near_field.twosphere)."""
     from .twosphere import pair_resistance
 
     r = pair_resistance(a1, a2, gap)
@@ -213,7 +213,7 @@ def wall_tangential_gcb(gap):
 
 def gcb_entries(big):
     """The (0, 0), (0, 1) = (1, 0) and (1, 1) entries of wall_tangential_gcb at L = ``big``, by
-    arithmetic only (NumPy arrays or torch tensors alike: particles.torch_lubrication uses it)."""
+    arithmetic only (NumPy arrays or torch tensors alike: particles.backends.torch_lubrication uses it)."""
     return (6 * math.pi * (8.0 / 15.0 * big + 0.9588), 6 * math.pi * (2.0 / 15.0 * big - 0.2526),
             8 * math.pi * (0.4 * big + 0.3817))
 
@@ -350,8 +350,8 @@ TABLE_MAX_BYTES = 64 << 20
 def _remedy(path):
     path = Path(path)
     if path.parent == TABLE.parent:
-        return ("restore it from the repository (git checkout particles/data) or make it again with "
-                "`python -m particles.lubrication --make-table`" + ("" if path.name == TABLE.name else
+        return ("restore it from the repository (git checkout particles/near_field/data) or make it again with "
+                "`python -m particles.near_field.lubrication --make-table`" + ("" if path.name == TABLE.name else
                                                                      " and this table's --lam and --grid-spacing"))
     return "delete it and the next run that needs it makes it again"
 
@@ -399,7 +399,7 @@ def read_table(path):
     for name, shape in shapes.items():
         a = out.get(name)
         if a is None:
-            bad(f"no array {name!r}; allowed: a table as `python -m particles.lubrication --make-table` writes it")
+            bad(f"no array {name!r}; allowed: a table as `python -m particles.near_field.lubrication --make-table` writes it")
         if a.dtype.kind not in "fiu" or a.shape != shape:
             bad(f"{name} has shape {list(a.shape)} and type {a.dtype}; allowed: numbers of shape {list(shape)}")
         if not np.all(np.isfinite(a)):
@@ -429,7 +429,7 @@ def find_table(lam, grid_spacing):
 
 
 def make_command(lam, grid_spacing):
-    return (f"python -m particles.lubrication --make-table --lam {lam:.6g} --grid-spacing {grid_spacing:.6g} "
+    return (f"python -m particles.near_field.lubrication --make-table --lam {lam:.6g} --grid-spacing {grid_spacing:.6g} "
             "--cache")
 
 
@@ -467,11 +467,11 @@ class Correction:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: the lubrication table is missing; make it with "
-                                    "`python -m particles.lubrication --make-table`")
+                                    "`python -m particles.near_field.lubrication --make-table`")
         t = read_table(path)
         if int(t["version"]) < TABLE_VERSION:
             raise ValueError(f"{path}: lubrication table of format {int(t['version'])}; "
-                             f"allowed: format {TABLE_VERSION} (make it again with `python -m particles.lubrication "
+                             f"allowed: format {TABLE_VERSION} (make it again with `python -m particles.near_field.lubrication "
                              "--make-table`)")
         gaps = t["gaps"]
         x = np.log(gaps)
@@ -514,7 +514,7 @@ class Correction:
             lam = 1.0
         path = find_table(lam, dx)
         if path is None and make:
-            from .planning import file_lock
+            from ..fcm.planning import file_lock
 
             target = cache_dir() / table_name(lam, dx)
             with file_lock(target):
@@ -995,13 +995,13 @@ class LubricationOperator:
 
 
 def main(argv=None):
-    """``python -m particles.lubrication --make-table [--lam L] [--grid-spacing DX] [-o FILE]``."""
+    """``python -m particles.near_field.lubrication --make-table [--lam L] [--grid-spacing DX] [-o FILE]``."""
     import argparse
 
-    prog = "python -m particles.lubrication"
+    prog = "python -m particles.near_field.lubrication"
     ap = argparse.ArgumentParser(prog=prog, description="make the FCM lubrication table for a size ratio and grid "
                                  f"spacing, into the cache directory ({cache_dir()}) or the file -o names; the "
-                                 "committed tables (particles/data/) are rewritten only when -o names them")
+                                 "committed tables (particles/near_field/data/) are rewritten only when -o names them")
     ap.add_argument("--make-table", action="store_true", help="compute and write the table")
     ap.add_argument("--lam", type=float, default=1.0, help="a_S / a_L (0 < lam <= 1; 1: one size)")
     ap.add_argument("--grid-spacing", type=float, default=1.0 / 3.0, help="FCM grid spacing in a_L")

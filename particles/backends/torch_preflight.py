@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import torch_fcm
-from .fcm_kernels import grid_setup
-from .stokes import StokesGrid
+from ..fcm.fcm_kernels import grid_setup
+from ..fcm.stokes import StokesGrid
 from .torch_lubrication import PLANNED_PAIRS_PER_SPHERE, check_lubrication_memory
 
 __all__ = ["preflight"]
@@ -18,7 +18,7 @@ def preflight(box, radii, grid_spacing=None, support=4.0, device="cpu", precisio
     """Check, before anything is allocated or written, that a torch-backend Mobility of these
     arguments can run on ``device``: the device exists and has the memory (one-line BackendError);
     with ``lubrication`` also for the lubrication operator at PLANNED_PAIRS_PER_SPHERE pairs per
-    sphere (particles.torch_lubrication; each step checks its actual pairs again)."""
+    sphere (particles.backends.torch_lubrication; each step checks its actual pairs again)."""
     dev = torch_fcm.resolve_device(device)
     radii = np.atleast_1d(np.asarray(radii, dtype=np.float64))
     spacing, rmax = grid_setup(radii, grid_spacing, float(support))

@@ -1,7 +1,7 @@
 """Cell lists and Verlet neighbour lists with a skin, for the short-range forces.
 
 The box has edges ``lengths = (L_x, L_y, L_z)``; each axis is either periodic
-(minimum image, particles.box.min_image) or bounded (walls, coordinates in [0, L]). Particles are binned in
+(minimum image, particles.fcm.box.min_image) or bounded (walls, coordinates in [0, L]). Particles are binned in
 cells of edge >= cutoff + skin, so a build costs O(N). The list holds every pair
 i < j closer than cutoff + skin; it stays valid until some particle has moved
 more than skin / 2 since the build, which :meth:`NeighbourList.update` checks.
