@@ -63,6 +63,8 @@ VARIANTS = (
     Variant("no_stresslets", {"particles": {"effects": ["walls", "contact"]}},
             "monopole FCM: the spheres carry no stresslet (expected unfaithful)"),
     Variant("dt8e-3", {"particles": {"dt": 8e-3}}, "twice the time step (the guard allows 8.7e-3)"),
+    Variant("dt8e-3_grid0.5", {"particles": {"dt": 8e-3, "grid_spacing": 0.5}},
+            "the two indistinguishable cheapenings together: twice the step on the a/2 grid"),
     Variant("tol1e-1", {"particles": {"tol": 1e-1}}, "ten times looser stresslet CG"),
     Variant("grid0.5", {"particles": {"grid_spacing": 0.5}}, "coarser FCM grid, a/2"),
     Variant("grid0.4", {"particles": {"grid_spacing": 0.4}}, "coarser FCM grid, a/2.5"),
