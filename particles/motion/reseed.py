@@ -94,10 +94,11 @@ def write_reseeded_run(original, out, config, strain, rms, seed):
     rng = np.random.default_rng([int(seed), 0x5EED])
     new = jiggle(pos, t["radius"], t["edges"], bool(t["walls"]), rms, rng)
     lengths = np.asarray(t["edges"], dtype=np.float64)
-    # x and z folded (as the image counts below): the snapshot's y is taken as between walls
-    d = Box.from_lengths(lengths, walls=True).minimum_image(new - pos, copy=False)
+    box = Box.from_lengths(lengths, walls=bool(t["walls"]))
+    # folded on the periodic axes (y too in a triply periodic run), as the image counts below
+    d = box.minimum_image(new - pos, copy=False)
     s0 = float(np.sqrt(np.mean(d[:, 0] ** 2 + d[:, 1] ** 2)))
-    img = np.array(img, dtype=np.int64) + np.floor_divide(pos + d, lengths).astype(np.int64) * [1, 0, 1]
+    img = np.array(img, dtype=np.int64) + np.floor_divide(pos + d, lengths).astype(np.int64) * np.asarray(box.periodic)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / TRAJECTORY, size=traj.stat().st_size) as tmp:
         shutil.copyfile(traj, tmp)

@@ -67,3 +67,26 @@ def test_a_reseeded_run_with_other_effects_records_its_own_configuration(tmp_pat
     assert run_config(t).effects == ("walls", "contact", "stresslets")
     assert t["parameters"]["reseeded"]["original_config"]["effects"] == ["walls", "contact"]
     assert t["strain"][-1] >= 0.06 - 1e-9
+
+
+def test_reseeding_a_triply_periodic_run_folds_and_counts_the_y_images_too(tmp_path):
+    """Without walls y is periodic: a particle jiggled across y = H_y is a small displacement and one
+    more y image, not a jump of H_y (the reseeding folded only x and z)."""
+    from particles.motion.dynamics import CHECKPOINT, SimConfig, simulate
+    from particles.motion.reseed import write_reseeded_run
+    from particles.trajectory import h5md
+
+    cfg = SimConfig(L_x=8.0, H_y=8.0, L_z=8.0, walls=False, f_D=0.0, kind="monodisperse", phi_B=0.2,
+                    effects=("contact",), dt=4e-3, strain=0.02, output_every=0.01, checkpoint_every=0.01,
+                    inflation_steps=5, planner="estimate")
+    simulate(cfg, tmp_path / "dev", steps=3, progress=False)
+    t = h5md.read_trajectory(tmp_path / "dev" / "trajectory.h5")
+    pos, img = np.asarray(t["position"][-1]), np.asarray(t["image"][-1])
+    info = write_reseeded_run(tmp_path / "dev", tmp_path / "more", cfg, float(t["strain"][-1]), 0.6, 3)
+    ck = h5md.read_checkpoint(tmp_path / "more" / CHECKPOINT)[0]
+    new, new_img = np.asarray(ck["positions"]), np.asarray(ck["images"])
+    moved = (new + new_img * 8.0) - (pos + img * 8.0)           # unwrapped displacement, every axis
+    crossed = np.abs(new[:, 1] - pos[:, 1]) > 4.0              # wrapped across y = 0 or H_y
+    assert crossed.any(), "the test needs a particle jiggled across y = 0 or H_y"
+    assert np.max(np.abs(moved)) < 4.0                          # no jump of a box length
+    assert info["S0"] < 1.0, info["S0"]                          # rms x-y of the small moves (rms 0.6)
