@@ -348,3 +348,12 @@ def test_the_checks_see_what_they_check():
     (component,) = _strong_components(graph)
     assert component == {"a", "b", "c"}
     assert sorted(_cycles(graph, component)) == [["a", "b", "a"], ["a", "b", "c", "a"]]
+
+
+def test_the_graph_of_the_tree_holds_the_imports_inside_functions():
+    """Imports inside functions are edges of the real graph (they hid the circles of issue 31)."""
+    graph = _edges()
+    assert "suspflow.particle_config" in graph["suspflow.ensemble"]      # inside _prepare_reseeded
+    assert not graph["suspflow.ensemble"]["suspflow.particle_config"].module_level
+    assert "suspflow.stages._inputs" in graph["suspflow.commands._common"]
+    assert "particles.fcm.mobility" in graph["particles"]
