@@ -273,9 +273,10 @@ class Tolerance:
 
 
 def mask_text(text, roots=()):
-    """Text with dates, wall times, rates and the given folder paths replaced by placeholders."""
-    for i, root in enumerate(sorted((r for r in roots if r), key=len, reverse=True)):
-        text = text.replace(root, f"<ROOT{i}>")
+    """Text with dates, wall times, rates and the given folder paths (the records' roots, all one
+    placeholder: the two records of a comparison live in different folders) replaced by placeholders."""
+    for root in sorted((r for r in roots if r), key=len, reverse=True):     # longest first: a root may
+        text = text.replace(root, "<ROOT>")                                   # begin with another
     text = _DATE.sub("<DATE>", text)
     text = _RATE.sub(r"<N>\1", text)
     text = _RATE_AFTER.sub(r"\1<N>", text)

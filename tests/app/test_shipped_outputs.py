@@ -120,7 +120,7 @@ def test_masking_of_logs():
             "wall time about 5.7 h on one thread; 7 steps\n")
     assert so.mask_text(text, ["/x/out"]).splitlines() == [
         "calibrated on 32768 data in <TIME> (7 model runs)", "  particle-steps/s: <N> (backend numba)",
-        "time FE <TIME>, GNN <TIME>, ratio <N>", "# model (<DATE>): <ROOT0>/a.toml",
+        "time FE <TIME>, GNN <TIME>, ratio <N>", "# model (<DATE>): <ROOT>/a.toml",
         "wall time about <TIME> on one thread; 7 steps"]
 
 
@@ -188,3 +188,10 @@ def test_compare_one_scene_of_a_record(tmp_path, capsys):
     assert out.strip().splitlines()[-1].startswith("SAME: 4 files, 4 identical")
     code, out, err = _compare(capsys, a, b, "--scenes", "none_*")
     assert code == 2 and err.startswith("shipped_outputs: error: --scenes 'none_*' matches no file of")
+
+
+def test_the_two_records_roots_mask_alike_whichever_is_longer():
+    """base (/x/base) against new (/x/new): a log line naming its own record's folder is the same line."""
+    roots = ("/work/golden/base", "/work/golden/new", "/work/golden/base2")
+    assert so.mask_text("wrote /work/golden/base/q/data.h5", roots) == so.mask_text("wrote /work/golden/new/q/data.h5", roots)
+    assert so.mask_text("wrote /work/golden/base2/q/data.h5", roots) == "wrote <ROOT>/q/data.h5"
