@@ -95,7 +95,9 @@ def noise_of(noise, data_name, field, species):
     v = noise["se"].get((field, species))
     if v is None:
         return "-"
-    return f"{v:.3g}" if data_name == "ensemble" else f"{v * np.sqrt(max(noise['M'], 1)):.3g}"
+    if data_name == "ensemble":
+        return f"{v:.3g}"
+    return f"{v * np.sqrt(noise['M']):.3g}" if noise["M"] > 0 else "-"
 
 
 def run_effects(prof):
@@ -280,8 +282,9 @@ def main(argv=None):
               "times it. An RMSE near these is at the truth's noise floor.", "",
               "| field | species | ensemble se | one member (se sqrt M) |", "|---|---|---|---|"]
     for (field, sp), v in noise["se"].items():
-        values.setdefault("noise", []).append(dict(field=field, species=sp, se=v, member=v * np.sqrt(noise["M"])))
-        lines.append(f"| {field} | {sp} | {v:.3g} | {v * np.sqrt(noise['M']):.3g} |")
+        member = v * np.sqrt(noise["M"]) if noise["M"] > 0 else float("nan")
+        values.setdefault("noise", []).append(dict(field=field, species=sp, se=v, member=member))
+        lines.append(f"| {field} | {sp} | {v:.3g} | {member:.3g} |" if noise["M"] > 0 else f"| {field} | {sp} | {v:.3g} | - |")
     lines += [""]
     lines += ["## Eq. 11: flux from the measured stress", "",
               "| data | species | derivative | flux RMSE mean +- std | / rms measured flux | truth's flux se | paper |",

@@ -81,12 +81,14 @@ def record(name, ratios=None, values=None, markdown=None, results=None, argv=Non
         "ratios": {str(k): float(v) for k, v in (ratios or {}).items()},
         "values": values or {},
     }
+    texts = {}
     if markdown is not None:
         md = md or f"{name}.md"
-        _write(results / md, markdown if markdown.endswith("\n") else markdown + "\n")
+        texts[results / md] = markdown if markdown.endswith("\n") else markdown + "\n"
         payload["markdown"] = md
     path = results / f"{name}.json"
-    _write(path, json.dumps(payload, indent=1, default=_plain) + "\n")
+    texts[path] = json.dumps(payload, indent=1, default=_plain) + "\n"
+    _write(texts)
     print(f"wrote {path}", flush=True)
     return path
 
@@ -100,13 +102,16 @@ def _plain(v):
     return str(v)
 
 
-def _write(path, text):
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+def _write(texts):
+    """Write {path: text} (files of one folder) together through continuum.files.atomic_path: the
+    Markdown and the JSON of a record are both the new ones or both the old ones."""
+    from continuum.files import atomic_path
+
+    paths = list(texts)
+    size = sum(len(t.encode()) for t in texts.values())
+    with atomic_path(*paths, size=size) as tmps:
+        for tmp, p in zip(tmps if len(paths) > 1 else (tmps,), paths):
+            Path(tmp).write_text(texts[p])
 
 
 def smallest(name, scripts=HERE):

@@ -193,8 +193,8 @@ def _run(cmd, env, cwd, log_base, timeout):
     except subprocess.TimeoutExpired as exc:
         rc, out, err = "timeout", exc.stdout or "", (exc.stderr or "") + f"\n(killed after {timeout} s)\n"
         out, err = (x.decode() if isinstance(x, bytes) else x for x in (out, err))
-    Path(f"{log_base}.stdout").write_text(out)
-    Path(f"{log_base}.stderr").write_text(err)
+    atomic_write_text(Path(f"{log_base}.stdout"), out)
+    atomic_write_text(Path(f"{log_base}.stderr"), err)
     return rc, time.perf_counter() - t0
 
 
@@ -228,7 +228,7 @@ def record(out, scenes_glob, src, python, timeout, label=""):
     (out / "_scenes").mkdir(parents=True)
     (out / "_logs").mkdir()
     for name, (text, changes, mode) in reduced.items():
-        (out / "_scenes" / f"{name}.toml").write_text(text)
+        atomic_write_text(out / "_scenes" / f"{name}.toml", text)
     manifest = {"src": str(src), "out": str(out), "python": python, "env": THREADS, "suspflow": imported,
                 "label": label, "commit": _git_commit(src),
                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -245,7 +245,7 @@ def record(out, scenes_glob, src, python, timeout, label=""):
         manifest["scenes"][name] = entry
         print(f"{name}: {mode}, check rc {entry['check_rc']} ({entry['check_s']:.1f} s), run rc {entry['run_rc']} "
               f"({entry['run_s']:.1f} s)", flush=True)
-        (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+        atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1) + "\n")
     failed = [n for n, e in manifest["scenes"].items() if e["run_rc"] != 0 or e["check_rc"] != 0]
     print(f"recorded {len(chosen)} scenes into {out}" + (f"; failed: {', '.join(failed)}" if failed else ""))
     return 1 if failed else 0
@@ -257,6 +257,13 @@ def _git_commit(src):
                               timeout=10).stdout.strip() or None
     except OSError:
         return None
+
+
+def atomic_write_text(path, text):
+    """The record's files through the project's one write helper (continuum.files)."""
+    from continuum.files import atomic_write_text as write
+
+    write(path, text)
 
 
 # --------------------------------------------------------------------------- compare

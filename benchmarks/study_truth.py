@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -41,6 +42,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(REPO))
 
+from continuum.files import atomic_write_text  # noqa: E402
 from suspflow import truth_study as ts  # noqa: E402
 
 BASE = REPO / "cases" / "gap_mono_fcm.toml"
@@ -81,7 +83,7 @@ def cmd_run(a):
         scene = out / "scenes" / f"{name}.toml"
         text = ts.scene_text(base, v.changes, header=f"truth study variant {name}: {v.why}\nmade from {BASE.name}")
         if not scene.exists() or scene.read_text() != text:
-            scene.write_text(text)
+            atomic_write_text(scene, text)
         cmd = ["nice", "-n", str(a.nice), sys.executable, "-m", "suspflow.cli", "ensemble", str(scene), "-o",
                str(out / name), "--members", str(a.members), "--workers", str(a.workers), "--threads", "1",
                "--strain", repr(float(a.strain))]
@@ -176,8 +178,8 @@ def cmd_report(a):
     print(text)
     dest = HERE / "results" if a.record else out
     dest.mkdir(parents=True, exist_ok=True)
-    (dest / "truth_study.md").write_text(text)
-    (dest / "truth_study.json").write_text(json.dumps(dict(window=window, bin=a.bin, variants=records), indent=1))
+    atomic_write_text(dest / "truth_study.md", text)
+    atomic_write_text(dest / "truth_study.json", json.dumps(dict(window=window, bin=a.bin, variants=records), indent=1))
     print(f"wrote {dest / 'truth_study.md'}, {dest / 'truth_study.json'}")
     return 0
 
@@ -198,7 +200,17 @@ def cmd_bookkeeping(a):
         print(f"study_truth.py: error: {out / a.variant}: no members; allowed: a variant that ran "
               f"(`status` lists them)", file=sys.stderr)
         return 2
-    g0, g1 = (float(v) for v in a.window.split(","))
+    try:
+        g0, g1 = (float(v) for v in a.window.split(","))
+        if not (math.isfinite(g0) and math.isfinite(g1) and 0 <= g0 < g1):
+            raise ValueError
+    except ValueError:
+        print(f"study_truth.py: error: --window {a.window}: allowed: two strains G0,G1 with 0 <= G0 < G1",
+              file=sys.stderr)
+        return 2
+    if not (math.isfinite(a.width) and a.width >= 0):
+        print(f"study_truth.py: error: --width {a.width:g}: allowed: a running-mean width >= 0 (in a)", file=sys.stderr)
+        return 2
     try:
         r = ts.shear_bookkeeping(members, (g0, g1), width=a.width)
     except ValueError as exc:
@@ -227,7 +239,7 @@ def cmd_cost(a):
         for name in names:
             v = ts.variant(name)
             scene = out / "scenes" / f"cost_{name}.toml"
-            scene.write_text(ts.scene_text(base, v.changes, header=f"cost of variant {name}"))
+            atomic_write_text(scene, ts.scene_text(base, v.changes, header=f"cost of variant {name}"))
             with tempfile.TemporaryDirectory(dir=out) as run:
                 proc = subprocess.run([sys.executable, "-m", "suspflow.cli", "simulate", str(scene), "-o",
                                        str(Path(run) / "r"), "--steps", str(a.steps), "-q"], cwd=REPO, env=env,
@@ -243,8 +255,9 @@ def cmd_cost(a):
     res = {n: dict(N=sizes[n], rate=statistics.median(rates[n]), rates=rates[n]) for n in names}
     from machine import machine
 
-    (out / "costs.json").write_text(json.dumps(dict(machine=machine(), steps=a.steps, rounds=a.rounds,
-                                                    variants=res), indent=1))
+    # one file per cost run: the variants' rates compare as ratios measured in the same run
+    atomic_write_text(out / "costs.json", json.dumps(dict(machine=machine(), steps=a.steps, rounds=a.rounds,
+                                                          variants=res), indent=1))
     print(f"wrote {out / 'costs.json'}")
     return 0
 

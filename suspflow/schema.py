@@ -136,10 +136,12 @@ def setting_doc(md):
 
 
 def with_defaults(schema, opts, unset=()):
-    """``opts`` with every key of ``schema`` it lacks at the key's default (the one place a stage's
-    defaults come from), the keys ``unset`` at None (not given: e.g. a named model supplies them)."""
+    """``opts`` with every key of ``schema`` it lacks, or gives as None, at the key's default (the one
+    place a stage's defaults come from: None means "the default", as for a flag not given), the keys
+    ``unset`` at None (not given: e.g. a named model supplies them)."""
     filled = {k: (None if k in unset else key.default) for k, key in schema.items() if not key.required}
-    return {**filled, **opts}
+    given = {k: v for k, v in opts.items() if v is not None or k not in filled}
+    return {**filled, **given}
 
 
 def fmt(value) -> str:

@@ -318,6 +318,8 @@ def shear_bookkeeping(member_dirs, window, width=1.0, margin=2.5, dy=0.25):
     totals, bal = [], None
     for d in member_dirs:
         path = Path(d) / "trajectory.h5"
+        if not path.is_file():
+            raise ValueError(f"{path}: missing; allowed: the folder of a member run with its trajectory")
         strain = np.asarray(read_trajectory(path)["strain"])
         frames = np.flatnonzero((strain >= g0 - 1e-9) & (strain <= g1 + 1e-9))
         if frames.size == 0:

@@ -553,7 +553,7 @@ def _checkpoint(path, state, stepper, comp, config):
     if lub_start is not None:             # the coupled solve's start (U, W) (particles.fcm.mobility.LUBRICATION_START_USEFUL)
         arrays["lubrication_start"] = lub_start
     refs = getattr(stepper.mobility, "warm_references_used", None)
-    if refs:                              # the fused starts' strain rates (particles.fcm.mobility.FUSED_START_AGE)
+    if refs:                              # the fused starts' strain rates (particles.fcm.fcm_mobility.FUSED_START_AGE)
         arrays["warm_reference_stresslets"] = np.stack([r[0] for r in refs])
         arrays["warm_reference_strain"] = np.stack([r[1] for r in refs])
         arrays["warm_reference_age"] = np.array([r[2] for r in refs], dtype=np.int64)

@@ -35,8 +35,6 @@ SCHEMA = {
 }
 
 
-
-
 def memory_estimate(cfg):
     """(bytes, particles, grid points) a run of ``cfg`` needs, from the box alone (particles.memory)."""
     from particles.memory import run_bytes

@@ -54,3 +54,18 @@ def test_one_wording_of_what_is_allowed():
     hind = next(m for m in spec(RecoverySettings).values() if m["choices"])
     assert allowed(hind) == "one of " + ", ".join(hind["choices"])
     assert key_of(hind).allowed() == "one of " + ", ".join(f'"{c}"' for c in hind["choices"])
+
+
+def test_a_key_given_as_none_means_its_default_as_a_flag_not_given_does():
+    """memory_estimate({"mesh": None}) raised TypeError after with_defaults kept the None."""
+    from suspflow.schema import with_defaults
+    from suspflow.stages import flux, learn, recover
+
+    assert recover.memory_estimate({"mesh": None, "order": None}) == recover.memory_estimate({})
+    assert recover.memory_estimate({"method": "gnn", "width0": None}) == recover.memory_estimate({"method": "gnn"})
+    assert learn.memory_estimate({"width": None, "depth": None, "n_y": None, "batch": None, "dtype": None}) == \
+        learn.memory_estimate({})
+    full = with_defaults(recover.SCHEMA, {"alpha": None, "method": None}, recover.CLOSURE_FLAGS)
+    assert full["alpha"] is None and full["method"] == "fe"          # unset keys stay unset
+    assert all(with_defaults(flux.SCHEMA, {k: None})[k] is None       # None is the default itself here
+               for k, key in flux.SCHEMA.items() if key.default is None and not key.required)

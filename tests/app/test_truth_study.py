@@ -208,3 +208,24 @@ def test_the_recovery_report_shows_the_truths_noise_beside_each_rmse():
     assert bfr.noise_of(noise, "ensemble", "sigma22", "all") == "0.02"
     assert bfr.noise_of(noise, "member 0", "sigma22", "all") == "0.04"
     assert bfr.noise_of(noise, "ensemble", "sigma22", "large") == "-"
+
+
+@pytest.mark.parametrize("argv,line", [
+    (["--window", "5"], "--window 5: allowed: two strains G0,G1 with 0 <= G0 < G1"),
+    (["--window", "a,b"], "--window a,b: allowed: two strains G0,G1 with 0 <= G0 < G1"),
+    (["--window", "20,5"], "--window 20,5: allowed: two strains G0,G1 with 0 <= G0 < G1"),
+    (["--width", "-1"], "--width -1: allowed: a running-mean width >= 0 (in a)"),
+    ([], "trajectory.h5: missing; allowed: the folder of a member run with its trajectory"),
+], ids=["one-strain", "words", "reversed", "negative-width", "no-trajectory"])
+def test_bookkeeping_refuses_bad_input_in_one_line(tmp_path, capsys, argv, line):
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import study_truth
+    finally:
+        sys.path.pop(0)
+    (tmp_path / "ref" / "member_0").mkdir(parents=True)
+    assert study_truth.main(["bookkeeping", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("study_truth.py: error: ") and err.endswith(line)

@@ -192,3 +192,12 @@ def test_a_named_model_supplies_its_parameter_to_eq11_and_the_recovery(model_pro
     assert (values["hindrance"], values["c"], sources["c"]) == ("exponential", 2.5, "model")
     values, sources, params, _ = recover.closure_parameters(model_profiles, {"model": str(model)}, ("all",))
     assert values["hindrance"] == "exponential" and params.value_of("c") == 2.5
+
+
+def test_a_bidisperse_hindrance_on_monodisperse_data_names_the_ones_allowed():
+    """The wording changed with the registry (it said 'needs bidisperse data (species large and small)')."""
+    from continuum.recovery import RecoveryError, _hindrance_of
+
+    with pytest.raises(RecoveryError, match=r"^the shauly hindrance needs bidisperse data; allowed for these: "
+                                            r"richardson-zaki, miller-morris"):
+        _hindrance_of("shauly", ["all"], {})
