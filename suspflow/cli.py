@@ -138,6 +138,12 @@ def main(argv=None):
             code = globals()[f"cmd_{args.command}"](args)
         held.release()
         return code
+    except BrokenPipeError:  # the reader of stdout went away (`suspflow ... | head`): no error of the input
+        import os
+
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at exit
+        return 141                                                          # 128 + SIGPIPE, as other tools
     except _known_errors() as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"suspflow: error: {msg}", file=sys.stderr)

@@ -107,3 +107,21 @@ def test_a_scene_on_cuda_without_a_cuda_device_is_refused_before_any_work(tmp_pa
     assert not (tmp_path / "out").exists()
     code, out, err = run_cli(["learn", "mor", tmp_path / "s.toml", "-o", tmp_path / "m.pt", "--device", "cuda"], capsys)
     assert code == 2 and err == "suspflow: error: --device cuda: no CUDA device is available here; allowed: cpu\n"
+
+
+def test_a_closed_stdout_pipe_is_no_error_message(tmp_path):
+    """`suspflow --help | head -1` printed 'suspflow: error: Broken pipe; allowed: a writable path ...'."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = shutil.which("suspflow", path=str(Path(sys.executable).parent)) or "suspflow"
+    root = Path(__file__).resolve().parents[2]
+    for cmd in (f"{exe} --help | head -1", f"{exe} check {root}/cases/quickstart.toml | head -c 0",
+                f"{exe} run --help | head -c 5"):
+        run = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True,
+                             cwd=tmp_path, timeout=120)
+        assert run.stderr == "", (cmd, run.stderr)
+        assert run.returncode in (0, 141), (cmd, run.returncode)
+    assert list(tmp_path.iterdir()) == []
