@@ -378,7 +378,8 @@ class Hindrance:
         return self.derivative is not None
 
     def value(self, phi, *, phi_L=None, phi_S=None, lam=None, **parameters):
-        raise NotImplementedError
+        """f(phi) of the law; every registered Hindrance defines it (this base has no formula)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no value(); a Hindrance subclass must")
 
     def __call__(self, phi, values=None, *, phi_L=None, phi_S=None, lam=None):
         """f at species volume fraction ``phi`` with this hindrance's parameters taken from the dict
@@ -509,10 +510,12 @@ class ViscosityLaw:
         return {k: v for k, v in own_values(self, values).items() if k != "phi_m"}
 
     def eta_s(self, phi, phi_m, **parameters):
-        raise NotImplementedError
+        """Relative shear viscosity; every registered ViscosityLaw defines it (this base has no formula)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no eta_s(); a ViscosityLaw subclass must")
 
     def eta_n(self, phi, phi_m, **parameters):
-        raise NotImplementedError
+        """Relative normal viscosity; every registered ViscosityLaw defines it (this base has no formula)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no eta_n(); a ViscosityLaw subclass must")
 
 
 def register_closure(cls):

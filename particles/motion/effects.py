@@ -306,7 +306,8 @@ class OneBodyEffect(ForceEffect):
 
     @staticmethod
     def law(x, y, z, a, p):
-        raise NotImplementedError
+        """(f_x, f_y, f_z, k_y); every registered OneBodyEffect defines it (this base has no law)."""
+        raise NotImplementedError("a OneBodyEffect subclass must define its law(x, y, z, a, p)")
 
     def __init__(self, radii, **params):
         self.radii = np.ascontiguousarray(radii, dtype=np.float64)
