@@ -1,0 +1,317 @@
+"""The inverse methods on an FCM truth ensemble, in the paper's windows, beside the paper's numbers (issue 29 item 4).
+
+    python benchmarks/bench_truth_inverse.py --ensemble DIR --name NAME [--parts eq11,fe,gnn,mor,calibrate]
+        [--mor-seeds 3] [--mor-steps 10000] [--gnn-epochs 200] [--fit alpha,K_n,xi,phi_m] [--workers 2]
+
+DIR is a `suspflow ensemble` folder (profiles.h5: the members' mean and standard error). The data
+are averaged with their mirror image about the centreplane (flux and shear stress odd, the rest
+even) as the paper does. One table, one row per method and species:
+
+- eq11: the flux from the measured sigma22 by Eq. 11 (degree-20 polyfit of sigma22, the paper's
+  way) against the measured flux; y/a in [5, 20], gamma in [5, 120] (the paper: 2.99e-4 +- 4.94e-5).
+- fe, gnn: sigma22 recovered by least squares from phi and the flux (FE; the Galerkin network), the
+  flux either measured or from phi alone (Eq. 22, the phi route); same window (the paper's GNN,
+  monodisperse 0.0423 +- 0.0185; bidisperse large 0.0205 +- 0.0063, small 0.0519 +- 0.0175).
+- mor: MOR-Physics trained on the truth's own strain snapshots (the paper's A.3 settings and its
+  60/20/20 split of the snapshots into training, validation and test; --mor-seeds seeds, each
+  drawing its own split), scored on the test snapshots; y/a in [5, 35], gamma in [20, 200] (the
+  paper: 0.0221 +- 0.005 monodisperse; bidisperse beta = 0.5 large 0.022 +- 0.004, small 0.024 +- 0.003).
+- calibrate: the balance model's closure parameters fitted to the truth's phi (y/a in [5, 35],
+  gamma in [5, 200]); the phi RMSE, each parameter with its standard error, and whether the data
+  determine it (relative standard error below 20 % and in no pair the fit cannot tell apart).
+
+Every RMSE is the paper's Eq. 12: over the window's y at each strain, then mean +- std over the
+strains (for MOR over the test strains, pooled over the seeds). A window is cut to the strains the
+data have; the table gives the window used. Beside each RMSE the truth's sampling noise: the rms
+standard error of the compared field over the window, of the mirror-averaged mean (se of the
+members' mean / sqrt 2 where the two halves are independent): an RMSE near it is at the noise
+floor, since the truth the method is scored against carries that much noise itself.
+
+Writes truth_inverse_<name>.md and .json (harness.record: the RMSEs as values; no speed ratio, the
+accuracy is the result) into out/benchmarks/, or benchmarks/results/ with --record.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import tomllib
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from harness import command, parser, record  # noqa: E402  (benchmarks/harness.py)
+from machine import results_dir  # noqa: E402  (benchmarks/machine.py)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import bench_fcm_recovery as rec  # noqa: E402  (benchmarks/bench_fcm_recovery.py)
+
+RESULTS = results_dir()
+PARTS = ("eq11", "fe", "gnn", "mor", "calibrate")
+#: the committed truth-study ensemble (h = 20 a, to strain 20): every part, each at its smallest
+SMALLEST = ["--ensemble", "benchmarks/results/truth_study/dt8e-3", "--name", "smallest", "--mor-seeds", "1",
+            "--mor-steps", "20", "--mor-window", "5,35,5,20", "--gnn-epochs", "5", "--fit", "K_n",
+            "--calibrate-window", "5,35,5,20", "--max-runs", "4", "--workers", "1"]
+WINDOWS = {"eq11": (5.0, 20.0, 5.0, 120.0), "recovery": (5.0, 20.0, 5.0, 120.0), "mor": (5.0, 35.0, 20.0, 200.0),
+           "calibrate": (5.0, 35.0, 5.0, 200.0)}
+#: the paper's numbers (mean, std over strains) per method and species; monodisperse "all", bidisperse beta = 0.5
+PAPER = {"mono": {"eq11": {"all": (2.99e-4, 4.94e-5)}, "gnn": {"all": (0.0423, 0.0185)},
+                  "mor": {"all": (0.0221, 0.005)}},
+         "bi": {"gnn": {"large": (0.0205, 0.0063), "small": (0.0519, 0.0175)},
+                "mor": {"large": (0.022, 0.004), "small": (0.024, 0.003)}}}
+REL_DETERMINED = 0.2  # relative standard error below which a calibrated parameter counts as determined
+
+
+def parse_window(flag, text):
+    """y0,y1,gamma0,gamma1 from a flag's text, or the one-line reason it is not one."""
+    try:
+        w = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        w = ()
+    if len(w) != 4 or not all(np.isfinite(w)) or not (w[0] < w[1] and w[2] < w[3]):
+        return None, f"{flag} {text}: allowed: y0,y1,gamma0,gamma1 with y0 < y1 and gamma0 < gamma1"
+    return w, None
+
+
+def clip(window, prof):
+    """The window cut to the data's strains (y is kept: the data span the channel); None when no strain is left."""
+    y0, y1, g0, g1 = window
+    g0, g1 = max(g0, float(prof.gamma[0])), min(g1, float(prof.gamma[-1]))
+    return (y0, y1, g0, g1) if g0 < g1 else None
+
+
+def mirrored_se(prof, field, species):
+    """The standard error of the mirror-averaged mean, (y, gamma): sqrt(P se^2 / 2) with P the mirror
+    average (the two halves' means independent), or None when the data carry no <field>_stderr."""
+    from continuum.conservation import mirror_operator
+
+    try:
+        se = prof.field(field + "_stderr", species)
+    except (KeyError, ValueError):
+        return None
+    P = mirror_operator(prof.y, float(prof.attrs["H_y"]))
+    return np.sqrt(np.maximum(P @ (se ** 2), 0.0) / 2.0)
+
+
+def noise_floor(raw, field, species, window):
+    """rms over the window of the mirror-averaged mean's standard error (None without _stderr fields)."""
+    se = mirrored_se(raw, field, species)
+    if se is None:
+        return None
+    ym, gm = rec.window_mask(raw, window)
+    return float(np.sqrt(np.mean(se[np.ix_(ym, gm)] ** 2)))
+
+
+def base_params(prof):
+    """The balance model of the truth's system (closure defaults): from the scene the members ran."""
+    from continuum.sbm import SBMParams
+
+    text = prof.attrs.get("scene")
+    if not text:
+        raise SystemExit("bench_truth_inverse: the profiles carry no scene (attrs['scene']); allowed: a "
+                         "`suspflow ensemble` output")
+    scene = tomllib.loads(text)
+    ch, su = scene["channel"], scene["suspension"]
+    kw = dict(kind=su["kind"], H_y=ch["H_y"], f_D=ch["f_D"], phi_B=su["phi_B"])
+    if su["kind"] == "bidisperse":
+        kw.update(lam=su["lambda"], beta=su["beta"])
+    return SBMParams(**kw)
+
+
+def species_of(prof):
+    return ("large", "small") if prof.bidisperse() else ("all",)
+
+
+def mor_job(spec):
+    """One MOR-Physics training on the truth; returns the per-test-strain RMSE (absolute) per species."""
+    import torch
+
+    from continuum.profiles import Profiles
+    from inverse.mor import MORSettings, snapshots_for, split_indices, train
+
+    torch.set_num_threads(1)
+    path, window, seed, steps = spec
+    prof = rec.symmetrised(Profiles.load(path))
+    kw = dict(window=tuple(window), seed=seed)
+    if steps:
+        kw["steps"] = steps
+    st = MORSettings(**kw)
+    snaps = snapshots_for(prof, st, name="truth")
+    t0 = time.perf_counter()
+    model = train(snaps, st)
+    secs = time.perf_counter() - t0
+    te = split_indices(snaps.x.shape[0], st.split, st.seed)[2]
+    pred = model.predict_snapshots(snaps.x[te], snaps.gamma[te])
+    per = np.sqrt(np.mean((pred - snaps.sigma[te]) ** 2, axis=1))  # (test strains, species)
+    return dict(seed=seed, species=list(snaps.species), per_strain=per.tolist(), test_gamma=snaps.gamma[te].tolist(),
+                seconds=secs, best_step=model.report["best_step"], n_train=model.report["n_train"],
+                test_rmse_over_points=model.report["test_rmse"])
+
+
+def part_mor(path, prof, window, seeds, steps, workers):
+    specs = [(str(path), window, s, steps) for s in range(seeds)]
+    if workers > 1 and seeds > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, seeds)) as ex:
+            runs = list(ex.map(mor_job, specs))
+    else:
+        runs = [mor_job(s) for s in specs]
+    out = {}
+    for k, sp in enumerate(runs[0]["species"]):
+        per = np.concatenate([np.asarray(r["per_strain"])[:, k] for r in runs])
+        seed_means = [float(np.mean(np.asarray(r["per_strain"])[:, k])) for r in runs]
+        out[sp] = dict(rmse=float(per.mean()), std=float(per.std()), seed_means=seed_means,
+                       seconds=sum(r["seconds"] for r in runs), n_test=int(per.size))
+    return out, runs
+
+
+def part_calibrate(prof, fit, window, max_runs):
+    from inverse.calibration import calibrate
+
+    base = base_params(prof)
+    t0 = time.perf_counter()
+    res = calibrate(prof, fit, base, window=window, fields=("phi",), max_nfev=max_runs)
+    secs = time.perf_counter() - t0
+    # the fitted model's phi against the truth's, per strain (Eq. 12) over the window
+    from continuum.sbm import SBMNumerics, solve_forward
+
+    ym, gm = rec.window_mask(prof, window)
+    model = solve_forward(res.params, SBMNumerics(), y=prof.y[ym], gamma=prof.gamma[gm])
+    out = {}
+    degenerate = {n for n in res.names if any(n in w for w in res.warnings)}
+    params = []
+    for n, v, e in zip(res.names, res.values, res.std_errors):
+        rel = float(abs(e) / abs(v)) if v else float("inf")
+        params.append(dict(name=n, value=float(v), se=float(e), rel=rel,
+                           determined=bool(rel < REL_DETERMINED and n not in degenerate)))
+    for sp in species_of(prof):
+        r = np.sqrt(np.mean((model.field("phi", sp) - prof.field("phi", sp)[np.ix_(ym, gm)]) ** 2, axis=0))
+        out[sp] = dict(rmse=float(r.mean()), std=float(r.std()), seconds=secs)
+    return out, dict(params=params, chi2=float(res.chi2_reduced), warnings=list(res.warnings),
+                     misfit=res.misfit_note(), nfev=res.nfev, lines=res.lines())
+
+
+def fmt_pm(m, s):
+    return f"{m:.3g} +- {s:.2g}"
+
+
+def main(argv=None):
+    from continuum.profiles import Profiles
+
+    ap = parser(__doc__)
+    ap.add_argument("--ensemble", required=True, help="a `suspflow ensemble` output folder")
+    ap.add_argument("--name", default="truth")
+    ap.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated, from {', '.join(PARTS)}")
+    ap.add_argument("--eq11-window", default=",".join(f"{v:g}" for v in WINDOWS["eq11"]))
+    ap.add_argument("--recovery-window", default=",".join(f"{v:g}" for v in WINDOWS["recovery"]))
+    ap.add_argument("--mor-window", default=",".join(f"{v:g}" for v in WINDOWS["mor"]))
+    ap.add_argument("--calibrate-window", default=",".join(f"{v:g}" for v in WINDOWS["calibrate"]))
+    ap.add_argument("--mor-seeds", type=int, default=3)
+    ap.add_argument("--mor-steps", type=int, default=0, help="MOR training steps (0: the paper's 10000)")
+    ap.add_argument("--gnn-bases", type=int, default=4)
+    ap.add_argument("--gnn-quadrature", default="64x32")
+    ap.add_argument("--gnn-epochs", type=int, default=200)
+    ap.add_argument("--gnn-tol", type=float, default=1e-3)
+    ap.add_argument("--fit", default="alpha,K_n,xi,phi_m", help="calibrated closure parameters")
+    ap.add_argument("--max-runs", type=int, default=60, help="most model runs of the calibration")
+    ap.add_argument("--workers", type=int, default=2, help="processes for the MOR seeds")
+    args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    bad = [p for p in parts if p not in PARTS]
+    if bad:
+        ap.error(f"--parts {args.parts}: {', '.join(bad)}; allowed: {', '.join(PARTS)}")
+    given = {}
+    for k in ("eq11", "recovery", "mor", "calibrate"):
+        given[k], err = parse_window(f"--{k}-window", getattr(args, f"{k}_window"))
+        if err:
+            ap.error(err)
+    ens = Path(args.ensemble)
+    path = ens / "profiles.h5"
+    if not path.is_file():
+        ap.error(f"--ensemble {ens}: no profiles.h5; allowed: a `suspflow ensemble` output folder")
+    raw = Profiles.load(path)
+    prof = rec.symmetrised(raw)
+    kind = "bi" if raw.bidisperse() else "mono"
+    sw = float(raw.attrs.get("sigma_w"))
+    info = raw.attrs.get("ensemble", {})
+    win = {k: clip(w, raw) for k, w in given.items()}
+    for k, w in win.items():
+        if w is None:
+            ap.error(f"--{k}-window {getattr(args, f'{k}_window')}: no strain of the data (gamma {raw.gamma[0]:g}-"
+                     f"{raw.gamma[-1]:g}) in it; allowed: a window that overlaps the data")
+    qy, qg = (int(v) for v in args.gnn_quadrature.split("x"))
+    gnn = {"bases": args.gnn_bases, "quadrature": (qy, qg), "epochs": args.gnn_epochs, "tol": args.gnn_tol}
+    rows, values = [], {"rows": [], "calibration": None, "mor_runs": None}
+
+    def add(key, method, flux, sp, field, window, m, s, secs):
+        floor = noise_floor(raw, field, sp, window)
+        paper = PAPER[kind].get(key, {}).get(sp) if flux != "from phi" else None
+        rows.append(f"| {method} | {flux} | {sp} | {field} | y {window[0]:g}-{window[1]:g}, gamma {window[2]:g}-"
+                    f"{window[3]:g} | {fmt_pm(m, s)} | {f'{m / sw:.3g}' if field == 'sigma22' else '-'} | {'-' if floor is None else f'{floor:.3g}'} | "
+                    f"{'-' if floor is None else f'{m / floor:.2g}'} | {fmt_pm(*paper) if paper else '-'} | "
+                    f"{secs:.0f} |")
+        values["rows"].append(dict(key=key, method=method, flux=flux, species=sp, field=field, window=list(window), rmse=m,
+                                   std=s, over_sigma_w=m / sw, noise_floor=floor, paper=paper, seconds=secs))
+        print(rows[-1], flush=True)
+
+    if "eq11" in parts:
+        t0 = time.perf_counter()
+        res = rec.eq11(prof, win["eq11"], "polyfit")
+        for sp, (m, s, _, _ref) in res.items():
+            add("eq11", "Eq. 11 (polyfit 20)", "-", sp, "flux", win["eq11"], m, s, time.perf_counter() - t0)
+    methods = [m for m in ("fe", "gnn") if m in parts]
+    for route in ("measured", "from phi"):
+        if not methods:
+            break
+        given = prof if route == "measured" else rec.phi_flux(prof)
+        for method in methods:
+            _, res, secs, report = rec.recover(given, win["recovery"], method, gnn)
+            label = "FE recovery" if method == "fe" else f"GNN recovery ({report.get('n_bases')} bases)"
+            for sp, r in res.items():
+                m, s, _ = r["stress"]
+                add(method, label, route, sp, "sigma22", win["recovery"], m, s, secs)
+    if "mor" in parts:
+        res, runs = part_mor(path, raw, win["mor"], args.mor_seeds, args.mor_steps, args.workers)
+        values["mor_runs"] = runs
+        for sp, r in res.items():
+            add("mor", f"MOR-Physics ({args.mor_seeds} seed{'s' if args.mor_seeds > 1 else ''}, {r['n_test']} test strains)",
+                "-", sp, "sigma22", win["mor"], r["rmse"], r["std"], r["seconds"])
+            values["rows"][-1]["seed_means"] = r["seed_means"]
+    cal = None
+    if "calibrate" in parts:
+        fit = [f.strip() for f in args.fit.split(",") if f.strip()]
+        res, cal = part_calibrate(prof, fit, win["calibrate"], args.max_runs)
+        values["calibration"] = {k: v for k, v in cal.items() if k != "lines"}
+        for sp, r in res.items():
+            add("calibrate", f"calibration of {','.join(fit)}", "-", sp, "phi", win["calibrate"], r["rmse"], r["std"], r["seconds"])
+
+    cmd = command("truth_inverse", argv)
+    lines = [f"# The inverse methods on the FCM truth: {args.name}", "",
+             f"Command: `{cmd}`; machine: x86_64 CPU, 2 cores (shared container), one thread per solver; "
+             f"{time.strftime('%Y-%m-%d %H:%M')}.", "",
+             f"Data: {ens} - {info.get('members', '?')} members ({info.get('kind', '?')}, seeds {info.get('seeds', '?')}), "
+             f"strains {raw.gamma[0]:g}-{raw.gamma[-1]:g}, H_y = {raw.attrs.get('H_y')}, sigma_w = {sw:g}. "
+             + rec.dynamics_text(raw) + "Averaged with their mirror image about the centreplane before use.", "",
+             "RMSE as the paper's Eq. 12 (over y at each strain, then mean +- std over the strains; MOR: over its "
+             "test strains, all seeds pooled). 'truth se': rms standard error of the compared field of the "
+             "mirror-averaged truth over the window; 'RMSE / se' near 1 or below means the method is at the "
+             "truth's noise floor. The paper's numbers are for its h = 20a channel (bidisperse: beta = 0.5).", "",
+             "| method | flux given | species | field | window | RMSE mean +- std | / sigma_w | truth se | RMSE / se | "
+             "paper | seconds |", "|---|---|---|---|---|---|---|---|---|---|---|"] + rows + [""]
+    if cal is not None:
+        lines += ["## Calibration (which parameters the data determine)", "",
+                  f"Determined: relative standard error below {REL_DETERMINED:g} and in no pair the fit cannot tell "
+                  "apart.", "", "| parameter | fitted | standard error | relative | determined |", "|---|---|---|---|---|"]
+        lines += [f"| {p['name']} | {p['value']:.4g} | {p['se']:.2g} | {p['rel']:.2g} | "
+                  f"{'yes' if p['determined'] else 'no'} |" for p in cal["params"]]
+        lines += ["", "```", *cal["lines"], "```", ""]
+    text = "\n".join(lines) + "\n"
+    record(f"truth_inverse_{args.name}", values=values, markdown=text, results=RESULTS, argv=argv,
+           study="truth_inverse")
+    print(text)
+    return values
+
+
+if __name__ == "__main__":
+    main()

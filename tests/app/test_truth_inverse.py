@@ -1,0 +1,104 @@
+"""The inverse table on the FCM truth (benchmarks/bench_truth_inverse.py, issue 29 item 4): its noise floor,
+its MOR scoring on the paper's split, its calibration and its refusals. The full runs are benchmarks."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from continuum.profiles import Profiles
+
+ROOT = Path(__file__).resolve().parents[2]
+ENSEMBLE = ROOT / "benchmarks/results/truth_study/dt8e-3"  # committed: 4 members to strain 20, h = 20a
+
+SCENE = """[channel]
+H_y = 40.0
+L_x = 10.0
+L_z = 10.0
+f_D = 0.0288
+
+[suspension]
+kind = "monodisperse"
+phi_B = 0.4
+"""
+
+
+@pytest.fixture(scope="module")
+def bti():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_truth_inverse
+    finally:
+        sys.path.pop(0)
+    return bench_truth_inverse
+
+
+@pytest.mark.parametrize("y", [np.linspace(0, 40, 81), 20 + 20 * np.sin(np.linspace(-np.pi / 2, np.pi / 2, 61))],
+                         ids=["uniform", "non-uniform"])
+def test_the_noise_floor_is_the_mirror_averaged_mean_s_standard_error(bti, y):
+    """A constant se c of both halves gives c / sqrt 2 for their average; a se that differs between the halves
+    (c1 below the centre, c2 above) gives sqrt((c1^2 + c2^2) / 4) away from the centreplane."""
+    g = np.arange(0.0, 11.0)
+    c = np.full((y.size, g.size), 0.02)
+    prof = Profiles(y, g, {"all": {"sigma22": 0 * c, "sigma22_stderr": c}}, {"H_y": 40.0})
+    assert bti.noise_floor(prof, "sigma22", "all", (5, 15, 0, 10)) == pytest.approx(0.02 / np.sqrt(2), rel=1e-6)
+    two = np.where(y[:, None] < 20, 0.01, 0.03) + 0 * g
+    prof = Profiles(y, g, {"all": {"sigma22": 0 * c, "sigma22_stderr": two}}, {"H_y": 40.0})
+    assert bti.noise_floor(prof, "sigma22", "all", (5, 15, 0, 10)) == pytest.approx(np.sqrt((1e-4 + 9e-4) / 4), rel=1e-3)
+    assert bti.noise_floor(prof, "flux", "all", (5, 15, 0, 10)) is None
+
+
+def test_windows_are_cut_to_the_data_and_bad_windows_named(bti):
+    prof = Profiles(np.linspace(0, 40, 5), np.arange(0.0, 122.0), {"all": {"phi": np.zeros((5, 122))}})
+    assert bti.clip((5, 35, 20, 200), prof) == (5, 35, 20, 121)
+    assert bti.clip((5, 35, 130, 200), prof) is None
+    assert bti.parse_window("--mor-window", "5,35,20,200") == ((5, 35, 20, 200), None)
+    for text in ("5,35,20", "a,b,c,d", "35,5,20,200", "5,35,200,20"):
+        w, err = bti.parse_window("--mor-window", text)
+        assert w is None and err == f"--mor-window {text}: allowed: y0,y1,gamma0,gamma1 with y0 < y1 and gamma0 < gamma1"
+
+
+def test_mor_is_scored_per_test_strain_on_the_split_train_used(bti):
+    """The per-strain RMSEs over the test strains pool to train's own test RMSE over the test points (same split,
+    same model): the table scores what MOR was tested on, in the paper's Eq. 12 form."""
+    out = bti.mor_job((str(ENSEMBLE / "profiles.h5"), (5.0, 35.0, 5.0, 20.0), 0, 30))
+    per = np.asarray(out["per_strain"])  # (test strains, species)
+    assert per.shape == (3, 1) and len(out["test_gamma"]) == 3
+    pooled = np.sqrt(np.mean(per[:, 0] ** 2)) / 0.576
+    assert pooled == pytest.approx(out["test_rmse_over_points"][0], rel=1e-6)  # float32 networks
+
+
+def test_calibration_on_model_data_finds_its_parameter_and_calls_it_determined(bti):
+    """Noise-free balance-model phi with K_n = 0.9 (the default 0.75): the fit finds it, the phi RMSE is
+    ~0 and K_n is determined; the parameters come from the scene the data carry."""
+    from continuum.sbm import SBMParams, solve_forward
+
+    truth = solve_forward(SBMParams(H_y=40.0, f_D=0.0288, phi_B=0.4, K_n=0.9), y=np.linspace(0, 40, 81),
+                          gamma=np.arange(0.0, 41.0, 2.0))
+    truth.attrs["scene"] = SCENE
+    res, cal = bti.part_calibrate(truth, ["K_n"], (5.0, 35.0, 2.0, 40.0), 20)
+    (p,) = cal["params"]
+    assert p["name"] == "K_n" and p["value"] == pytest.approx(0.9, rel=2e-3) and p["determined"]
+    assert res["all"]["rmse"] < 1e-3
+
+
+def test_the_paper_s_numbers_stand_beside_the_methods_they_belong_to(bti):
+    assert bti.PAPER["mono"]["eq11"]["all"] == (2.99e-4, 4.94e-5)
+    assert bti.PAPER["mono"]["gnn"]["all"] == (0.0423, 0.0185) and bti.PAPER["mono"]["mor"]["all"] == (0.0221, 0.005)
+    assert bti.PAPER["bi"]["gnn"] == {"large": (0.0205, 0.0063), "small": (0.0519, 0.0175)}
+
+
+@pytest.mark.parametrize("argv,line", [
+    (["--ensemble", "nowhere"], "--ensemble nowhere: no profiles.h5; allowed: a `suspflow ensemble` output folder"),
+    (["--ensemble", str(ENSEMBLE), "--parts", "eq11,fft"], "--parts eq11,fft: fft; allowed: eq11, fe, gnn, mor, calibrate"),
+    (["--ensemble", str(ENSEMBLE), "--mor-window", "5,35,300,400"],
+     "--mor-window 5,35,300,400: no strain of the data (gamma 0-20) in it; allowed: a window that overlaps the data"),
+    (["--ensemble", str(ENSEMBLE), "--eq11-window", "5,20"],
+     "--eq11-window 5,20: allowed: y0,y1,gamma0,gamma1 with y0 < y1 and gamma0 < gamma1"),
+], ids=["no-ensemble", "bad-part", "window-outside", "short-window"])
+def test_bad_arguments_are_one_line(bti, argv, line, capsys):
+    with pytest.raises(SystemExit) as exc:
+        bti.main(argv)
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith(line)
