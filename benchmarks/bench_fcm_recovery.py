@@ -155,10 +155,11 @@ def eq11(prof, window, method):
     return res
 
 
-def recover(prof, window, method, gnn):
+def recover(prof, window, method, gnn, extra=None):
+    """recover_profiles with ``method`` in ``window`` (extra: further [recover] options, e.g. alpha)."""
     from suspflow.stages.recover import recover_profiles
 
-    opts = {"method": method, "window": list(window)}
+    opts = {"method": method, "window": list(window), **(extra or {})}
     if method == "gnn":
         opts.update(n_bases=gnn["bases"], quadrature=gnn["quadrature"], epochs=gnn["epochs"], tol=gnn["tol"])
     t0 = time.perf_counter()

@@ -16,6 +16,15 @@ even) as the paper does. One table, one row per method and species:
   60/20/20 split of the snapshots into training, validation and test; --mor-seeds seeds, each
   drawing its own split), scored on the test snapshots; y/a in [5, 35], gamma in [20, 200] (the
   paper: 0.0221 +- 0.005 monodisperse; bidisperse beta = 0.5 large 0.022 +- 0.004, small 0.024 +- 0.003).
+- noise: how much of the Eq. 11 and FE recovery RMSEs is the truth's sampling noise, from the data: the
+  same methods on ensembles of 1, 2 and M members (every member alone, disjoint pairs, all), the mean
+  RMSE^2 of each size fitted by a + b / size; sqrt(a) is the RMSE the method would have against a
+  noiseless truth (infinitely many members), sqrt(b / M) what M members' noise adds.
+- hindrance: whether the truth obeys Eq. 11 with the model's hindrance f = (1 - phi)^alpha (alpha = 5):
+  the gain of Eq. 11's flux from the measured sigma22 against the smooth flux of the phi route
+  (<j11 j_phi> / <j_phi^2> over the Eq. 11 window; noise in j11 averages out of the numerator), the
+  same for the measured flux, the alpha at which the gain is 1 (fitted on members 0, 1), and the FE
+  recovery with that alpha on the other members (2, 3: noise independent of the fit's).
 - calibrate: the balance model's closure parameters fitted to the truth's phi (y/a in [5, 35],
   gamma in [5, 200]); the phi RMSE, each parameter with its standard error, and whether the data
   determine it (relative standard error below 20 % and in no pair the fit cannot tell apart).
@@ -48,7 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import bench_fcm_recovery as rec  # noqa: E402  (benchmarks/bench_fcm_recovery.py)
 
 RESULTS = results_dir()
-PARTS = ("eq11", "fe", "gnn", "mor", "calibrate")
+PARTS = ("eq11", "fe", "gnn", "mor", "calibrate", "noise", "hindrance")
 #: the committed truth-study ensemble (h = 20 a, to strain 20): every part, each at its smallest
 SMALLEST = ["--ensemble", "benchmarks/results/truth_study/dt8e-3", "--name", "smallest", "--mor-seeds", "1",
             "--mor-steps", "20", "--mor-window", "5,35,5,20", "--gnn-epochs", "5", "--fit", "K_n",
@@ -191,6 +200,116 @@ def part_calibrate(prof, fit, window, max_runs):
                      misfit=res.misfit_note(), nfev=res.nfev, lines=res.lines())
 
 
+def subset_profiles(ens, members, like):
+    """The mean of the given members' profiles at the ensemble's nominal strains, mirror-averaged (no _stderr);
+    the strain series (U_z) the members' mean too."""
+    from suspflow.ensemble import average
+
+    paths = [ens / f"member_{k}" / "profiles.h5" for k in members]
+    info = dict(like.attrs.get("ensemble") or {})
+    avg = average(paths if len(paths) > 1 else paths * 2, info)  # one member: its own mean (a zero spread)
+    keep = (avg.gamma >= like.gamma[0] - 1e-9) & (avg.gamma <= like.gamma[-1] + 1e-9)
+    fields = {sp: {n: a[:, keep] for n, a in fs.items() if not n.endswith("_stderr")} for sp, fs in avg.fields.items()}
+    attrs = dict(avg.attrs)
+    if "bulk_velocity" in attrs:
+        attrs["bulk_velocity"] = list(np.asarray(attrs["bulk_velocity"])[keep])
+    from continuum.profiles import Profiles
+
+    return rec.symmetrised(Profiles(avg.y, avg.gamma[keep], fields, attrs))
+
+
+def noise_fit(sizes, e2):
+    """(a, b) of the least-squares fit RMSE^2 = a + b / size."""
+    n = np.asarray(sizes, float)
+    A = np.stack([np.ones_like(n), 1.0 / n], axis=1)
+    (a, b), *_ = np.linalg.lstsq(A, np.asarray(e2, float), rcond=None)
+    return float(a), float(b)
+
+
+def part_noise(ens, raw, windows):
+    """RMSE^2 of Eq. 11 and the FE recovery against ensembles of 1, 2 and M members, fitted by a + b / size."""
+    m = int((raw.attrs.get("ensemble") or {}).get("members", 0) or 0)
+    sizes = {1: [[k] for k in range(m)], 2: [[k, k + 1] for k in range(0, m - 1, 2)], m: [list(range(m))]}
+    out = {}
+    for size, groups in sizes.items():
+        for members in groups:
+            prof = subset_profiles(ens, members, raw)
+            for sp, (r, _, _, _) in rec.eq11(prof, windows["eq11"], "polyfit").items():
+                out.setdefault(("Eq. 11 (polyfit 20)", "-", sp), {}).setdefault(size, []).append(r ** 2)
+            for route in ("measured", "from phi"):
+                given = prof if route == "measured" else rec.phi_flux(prof)
+                _, res, _, _ = rec.recover(given, windows["recovery"], "fe", None)
+                for sp, r in res.items():
+                    out.setdefault(("FE recovery", route, sp), {}).setdefault(size, []).append(r["stress"][0] ** 2)
+    rows = []
+    for (method, route, sp), by in out.items():
+        n = np.array(sorted(by))
+        e2 = np.array([np.mean(by[k]) for k in n])
+        a, b = noise_fit(n, e2)
+        rows.append(dict(method=method, flux=route, species=sp, sizes=n.tolist(), rmse=np.sqrt(e2).tolist(),
+                         intrinsic=float(np.sqrt(max(a, 0.0))), noise_at_m=float(np.sqrt(max(b, 0.0) / m)), a=float(a),
+                         b=float(b), members=m))
+    return rows
+
+
+def eq11_gain(prof, phi_prof, window, alpha=None):
+    """(gain of Eq. 11's flux, gain of the measured flux) against the phi route's flux over the window."""
+    from suspflow.stages.flux import flux_profiles
+
+    ym, gm = rec.window_mask(prof, window)
+    out = {}
+    for sp in species_of(prof):
+        opts = {"source": "sigma22", "method": "polyfit", "degree": 20, "species": [sp]}
+        if alpha is not None:
+            opts["alpha"] = float(alpha)
+        j11 = flux_profiles(prof, opts)[0].field("flux", sp)[np.ix_(ym, gm)]
+        jp = phi_prof.field("flux", sp)[np.ix_(ym, gm)]
+        jm = prof.field("flux", sp)[np.ix_(ym, gm)]
+        out[sp] = (float(np.sum(j11 * jp) / np.sum(jp * jp)), float(np.sum(jm * jp) / np.sum(jp * jp)))
+    return out
+
+
+def alpha_of_unit_gain(prof, phi_prof, window, sp, lo=0.5, hi=10.0):
+    """The hindrance exponent at which Eq. 11's flux from the measured sigma22 has gain 1 against the phi
+    route's flux (None when no alpha in [lo, hi] does)."""
+    from scipy.optimize import brentq
+
+    def f(a):
+        return eq11_gain(prof, phi_prof, window, a)[sp][0] - 1.0
+
+    if f(lo) * f(hi) > 0:
+        return None
+    return float(brentq(f, lo, hi, xtol=1e-3))
+
+
+def part_hindrance(ens, raw, windows):
+    """Eq. 11's gain at the model's alpha, the alpha of gain 1 from members 0, 1, the FE recovery with it on 2, 3."""
+    from continuum.closures import ALPHA
+
+    prof = rec.symmetrised(raw)
+    phi_prof = rec.phi_flux(prof)
+    w = windows["eq11"]
+    rows = {sp: dict(alpha_model=ALPHA, gain=g, gain_measured=gm) for sp, (g, gm) in eq11_gain(prof, phi_prof, w).items()}
+    m = int((raw.attrs.get("ensemble") or {}).get("members", 0) or 0)
+    if m < 4:
+        return rows
+    fit = subset_profiles(ens, [0, 1], raw)
+    fit_phi = rec.phi_flux(fit)
+    test = subset_profiles(ens, list(range(2, m)), raw)
+    test_phi = rec.phi_flux(test)
+    for sp in rows:
+        a = alpha_of_unit_gain(fit, fit_phi, w, sp)
+        rows[sp]["alpha_fit"] = a
+        if a is None:
+            continue
+        rows[sp]["gain_test"] = eq11_gain(test, test_phi, w, a)[sp][0]
+        for route, given in (("measured", test), ("from phi", test_phi)):
+            for label, alpha in (("model", None), ("fitted", a)):
+                res = rec.recover(given, windows["recovery"], "fe", None, {} if alpha is None else {"alpha": a})[1]
+                rows[sp][f"fe_{route}_{label}"] = res[sp]["stress"][:2]
+    return rows
+
+
 def fmt_pm(m, s):
     return f"{m:.3g} +- {s:.2g}"
 
@@ -286,6 +405,16 @@ def main(argv=None):
         for sp, r in res.items():
             add("calibrate", f"calibration of {','.join(fit)}", "-", sp, "phi", win["calibrate"], r["rmse"], r["std"], r["seconds"])
 
+    noise_rows = None
+    if "noise" in parts:
+        noise_rows = part_noise(ens, raw, win)
+        values["noise"] = noise_rows
+
+    hind = None
+    if "hindrance" in parts:
+        hind = part_hindrance(ens, raw, win)
+        values["hindrance"] = hind
+
     cmd = command("truth_inverse", argv)
     lines = [f"# The inverse methods on the FCM truth: {args.name}", "",
              f"Command: `{cmd}`; machine: x86_64 CPU, 2 cores (shared container), one thread per solver; "
@@ -299,6 +428,37 @@ def main(argv=None):
              "truth's noise floor. The paper's numbers are for its h = 20a channel (bidisperse: beta = 0.5).", "",
              "| method | flux given | species | field | window | RMSE mean +- std | / sigma_w | truth se | RMSE / se | "
              "paper | seconds |", "|---|---|---|---|---|---|---|---|---|---|---|"] + rows + [""]
+    if noise_rows:
+        m = noise_rows[0]["members"]
+        lines += ["## How much of the RMSE is the truth's noise", "",
+                  f"The same method on ensembles of 1, 2 and {m} members (every member alone, disjoint pairs, all; mean "
+                  "RMSE^2 per size) and RMSE^2 = a + b / size fitted: sqrt(a) is what the method would reach against a "
+                  f"noiseless truth, sqrt(b / {m}) what the noise of {m} members adds (in quadrature).", "",
+                  "| method | flux given | species | RMSE at sizes " + ", ".join(str(k) for k in noise_rows[0]["sizes"])
+                  + f" | noiseless (sqrt a) | noise of {m} (sqrt(b / {m})) |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['method']} | {r['flux']} | {r['species']} | {', '.join(f'{v:.3g}' for v in r['rmse'])} | "
+                  f"{r['intrinsic']:.3g}{' (a < 0: all noise)' if r['a'] < 0 else ''} | {r['noise_at_m']:.3g} |"
+                  for r in noise_rows]
+        lines += [""]
+    if hind:
+        w = win["eq11"]
+        lines += ["## Does the truth obey Eq. 11 with the model's hindrance?", "",
+                  f"Over y {w[0]:g}-{w[1]:g}, gamma {w[2]:g}-{w[3]:g}: the gain of a flux against the phi route's "
+                  "(smooth) flux, <j j_phi> / <j_phi^2> (1: the same flux; noise in j averages out). alpha fitted on "
+                  "members 0, 1 (gain 1), tested on the others (their own noise); FE recovery RMSE of sigma22 on "
+                  "those members with the model's alpha and with the fitted one.", "",
+                  "| species | gain of Eq. 11 (alpha = model's) | gain of the measured flux | alpha for gain 1 (members 0, 1) "
+                  "| its gain on the others | FE recovery, measured flux: model alpha / fitted | FE recovery, flux from "
+                  "phi: model alpha / fitted |", "|---|---|---|---|---|---|---|"]
+        for sp, r in hind.items():
+            if r.get("alpha_fit") is None:
+                lines.append(f"| {sp} | {r['gain']:.3g} | {r['gain_measured']:.3g} | - | - | - | - |")
+                continue
+            lines.append(f"| {sp} | {r['gain']:.3g} (alpha {r['alpha_model']:g}) | {r['gain_measured']:.3g} | "
+                         f"{r['alpha_fit']:.3g} | {r['gain_test']:.3g} | {fmt_pm(*r['fe_measured_model'])} / "
+                         f"{fmt_pm(*r['fe_measured_fitted'])} | {fmt_pm(*r['fe_from phi_model'])} / "
+                         f"{fmt_pm(*r['fe_from phi_fitted'])} |")
+        lines += [""]
     if cal is not None:
         lines += ["## Calibration (which parameters the data determine)", "",
                   f"Determined: relative standard error below {REL_DETERMINED:g} and in no pair the fit cannot tell "

@@ -91,7 +91,7 @@ def test_the_paper_s_numbers_stand_beside_the_methods_they_belong_to(bti):
 
 @pytest.mark.parametrize("argv,line", [
     (["--ensemble", "nowhere"], "--ensemble nowhere: no profiles.h5; allowed: a `suspflow ensemble` output folder"),
-    (["--ensemble", str(ENSEMBLE), "--parts", "eq11,fft"], "--parts eq11,fft: fft; allowed: eq11, fe, gnn, mor, calibrate"),
+    (["--ensemble", str(ENSEMBLE), "--parts", "eq11,fft"], "--parts eq11,fft: fft; allowed: eq11, fe, gnn, mor, calibrate, noise, hindrance"),
     (["--ensemble", str(ENSEMBLE), "--mor-window", "5,35,300,400"],
      "--mor-window 5,35,300,400: no strain of the data (gamma 0-20) in it; allowed: a window that overlaps the data"),
     (["--ensemble", str(ENSEMBLE), "--eq11-window", "5,20"],
@@ -102,3 +102,42 @@ def test_bad_arguments_are_one_line(bti, argv, line, capsys):
         bti.main(argv)
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].endswith(line)
+
+
+def test_the_noise_fit_separates_a_method_s_own_error_from_the_truth_s_noise(bti):
+    sizes = np.array([1, 2, 4])
+    assert bti.noise_fit(sizes, 0.03 ** 2 + 0.05 ** 2 / sizes) == pytest.approx((0.03 ** 2, 0.05 ** 2), rel=1e-10)
+
+
+def test_the_all_member_subset_is_the_ensemble_and_its_rmse_the_table_s(bti):
+    """The subsets of the noise part are the ensemble's own averaging: all members reproduce the committed
+    ensemble mean (mirror-averaged) and so the main table's Eq. 11 RMSE."""
+    raw = Profiles.load(ENSEMBLE / "profiles.h5")
+    whole = bti.subset_profiles(ENSEMBLE, [0, 1, 2, 3], raw)
+    ref = bti.rec.symmetrised(raw)
+    for name in ("phi", "flux", "sigma22"):
+        assert np.allclose(whole.field(name), ref.field(name), rtol=0, atol=1e-12)
+    w = (5.0, 20.0, 5.0, 20.0)
+    assert bti.rec.eq11(whole, w, "polyfit")["all"][0] == pytest.approx(bti.rec.eq11(ref, w, "polyfit")["all"][0], rel=1e-10)
+    one = bti.subset_profiles(ENSEMBLE, [2], raw)
+    member = Profiles.load(ENSEMBLE / "member_2" / "profiles.h5")
+    k = int(np.argmin(np.abs(member.gamma - 10.0)))
+    assert abs(member.gamma[k] - 10.0) < 0.01  # a frame within a step of the nominal strain
+    assert np.allclose(one.field("phi")[:, 10], bti.rec.symmetrised(member).field("phi")[:, k], atol=2e-3)
+
+
+@pytest.mark.parametrize("alpha", [5.0, 3.0])
+def test_the_hindrance_check_finds_the_exponent_the_data_obey(bti, alpha):
+    """Balance-model data obey Eq. 11 with their own Richardson-Zaki exponent: against the phi route's flux
+    the measured flux has gain 1, Eq. 11's flux at the model's alpha = 5 gain 1 for alpha = 5 data and
+    ~ <(1 - phi)^2> for alpha = 3 data, and the exponent of gain 1 is the data's (to 1e-2)."""
+    from continuum.sbm import SBMParams, solve_forward
+
+    prof = bti.rec.symmetrised(solve_forward(SBMParams(H_y=40.0, f_D=0.0288, phi_B=0.4, alpha=alpha),
+                                             y=np.linspace(0, 40, 161), gamma=np.arange(0.0, 61.0, 1.0)))
+    phi_prof = bti.rec.phi_flux(prof)
+    w = (5.0, 20.0, 5.0, 60.0)
+    gain, measured = bti.eq11_gain(prof, phi_prof, w)["all"]
+    assert measured == pytest.approx(1.0, abs=2e-3)
+    assert gain == pytest.approx(1.0 if alpha == 5.0 else 0.36, abs=0.02)
+    assert bti.alpha_of_unit_gain(prof, phi_prof, w, "all") == pytest.approx(alpha, abs=1e-2)
