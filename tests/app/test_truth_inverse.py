@@ -141,3 +141,51 @@ def test_the_hindrance_check_finds_the_exponent_the_data_obey(bti, alpha):
     assert measured == pytest.approx(1.0, abs=2e-3)
     assert gain == pytest.approx(1.0 if alpha == 5.0 else 0.36, abs=0.02)
     assert bti.alpha_of_unit_gain(prof, phi_prof, w, "all") == pytest.approx(alpha, abs=1e-2)
+
+
+BI_SCENE = SCENE.replace('kind = "monodisperse"', 'kind = "bidisperse"') + "lambda = 0.6\nbeta = 0.5\n"
+
+
+@pytest.fixture(scope="module")
+def noisy_bidisperse_ensemble(tmp_path_factory):
+    """Four 'members': Howard bidisperse balance-model profiles (lambda 0.6, beta 0.5) with independent white noise
+    of rms S in each species' flux, averaged as `suspflow ensemble` does."""
+    from continuum.sbm import SBMParams, solve_forward
+    from suspflow.ensemble import average
+
+    base = solve_forward(SBMParams(kind="bidisperse", lam=0.6, beta=0.5, H_y=40.0, f_D=0.0288, phi_B=0.4),
+                         y=np.linspace(0, 40, 161), gamma=np.arange(0.0, 41.0, 1.0))
+    folder = tmp_path_factory.mktemp("bi_ensemble")
+    paths = []
+    for k in range(4):
+        rng = np.random.default_rng(k)
+        fields = {sp: dict(fs) for sp, fs in base.fields.items()}
+        for sp in ("large", "small"):
+            fields[sp]["flux"] = fields[sp]["flux"] + NOISE * rng.standard_normal(fields[sp]["flux"].shape)
+        attrs = dict(base.attrs, scene=BI_SCENE)
+        (folder / f"member_{k}").mkdir()
+        paths.append(folder / f"member_{k}" / "profiles.h5")
+        Profiles(base.y, base.gamma, fields, attrs).save(paths[-1])
+    average(paths, {"output_every": 1.0, "kind": "test"}).save(folder / "profiles.h5")
+    return folder
+
+
+NOISE = 4e-4
+
+
+def test_on_both_species_the_noise_part_finds_the_noise_that_was_put_in(bti, noisy_bidisperse_ensemble, tmp_path,
+                                                                        monkeypatch):
+    """Eq. 11 from the clean sigma22 scored against a flux with white noise of rms S: per species the noise part's
+    sqrt(b / M) is the noise of M members' mirror-averaged flux, S / sqrt(2 M), and the noiseless part ~ 0; the
+    main table's Eq. 11 RMSE is the two in quadrature."""
+    monkeypatch.setattr(bti, "RESULTS", tmp_path)
+    values = bti.main(["--ensemble", str(noisy_bidisperse_ensemble), "--parts", "eq11,noise", "--name", "bi_test",
+                       "--eq11-window", "5,20,5,40", "--recovery-window", "5,20,5,40"])
+    eq = {r["species"]: r for r in values["noise"] if r["method"].startswith("Eq. 11")}
+    assert set(eq) == {"large", "small"}
+    for sp, r in eq.items():
+        assert r["noise_at_m"] == pytest.approx(NOISE / np.sqrt(2 * 4), rel=0.1)
+        assert r["intrinsic"] < 0.2 * r["noise_at_m"]
+        main = next(v for v in values["rows"] if v["key"] == "eq11" and v["species"] == sp)
+        assert main["rmse"] == pytest.approx(np.hypot(r["intrinsic"], r["noise_at_m"]), rel=0.1)
+    assert (tmp_path / "truth_inverse_bi_test.md").is_file()
