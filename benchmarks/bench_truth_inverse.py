@@ -25,6 +25,10 @@ even) as the paper does. One table, one row per method and species:
   (<j11 j_phi> / <j_phi^2> over the Eq. 11 window; noise in j11 averages out of the numerator), the
   same for the measured flux, the alpha at which the gain is 1 (fitted on members 0, 1), and the FE
   recovery with that alpha on the other members (2, 3: noise independent of the fit's).
+- mor-members: the same, trained on the mean of the first half of the members and scored at its test
+  strains against the other half's sigma22: neighbouring strain snapshots share their noise (the
+  microstructure decorrelates over a few strain units), so the random split lets the operator learn
+  noise that the test strains share; against other members' noise it cannot.
 - calibrate: the balance model's closure parameters fitted to the truth's phi (y/a in [5, 35],
   gamma in [5, 200]); the phi RMSE, each parameter with its standard error, and whether the data
   determine it (relative standard error below 20 % and in no pair the fit cannot tell apart).
@@ -57,7 +61,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import bench_fcm_recovery as rec  # noqa: E402  (benchmarks/bench_fcm_recovery.py)
 
 RESULTS = results_dir()
-PARTS = ("eq11", "fe", "gnn", "mor", "calibrate", "noise", "hindrance")
+PARTS = ("eq11", "fe", "gnn", "mor", "mor-members", "calibrate", "noise", "hindrance")
 #: the committed truth-study ensemble (h = 20 a, to strain 20): every part, each at its smallest
 SMALLEST = ["--ensemble", "benchmarks/results/truth_study/dt8e-3", "--name", "smallest", "--mor-seeds", "1",
             "--mor-steps", "20", "--mor-window", "5,35,5,20", "--gnn-epochs", "5", "--fit", "K_n",
@@ -128,20 +132,29 @@ def base_params(prof):
     return SBMParams(**kw)
 
 
+def m_of(prof):
+    return int((prof.attrs.get("ensemble") or {}).get("members", 0) or 0)
+
+
 def species_of(prof):
     return ("large", "small") if prof.bidisperse() else ("all",)
 
 
 def mor_job(spec):
-    """One MOR-Physics training on the truth; returns the per-test-strain RMSE (absolute) per species."""
+    """One MOR-Physics training on the truth (spec: path, window, seed, steps[, test path]); returns the RMSE
+    (absolute) per test strain and species. With a test path (profiles of other members, already mirror-averaged,
+    the training file then too): trained on the path's snapshots as usual, scored at the same test strains against
+    the other members' sigma22, whose noise the operator has not seen."""
     import torch
 
     from continuum.profiles import Profiles
     from inverse.mor import MORSettings, snapshots_for, split_indices, train
 
     torch.set_num_threads(1)
-    path, window, seed, steps = spec
-    prof = rec.symmetrised(Profiles.load(path))
+    path, window, seed, steps, *other = spec
+    other = other[0] if other else None
+    prof = Profiles.load(path)
+    prof = prof if other else rec.symmetrised(prof)
     kw = dict(window=tuple(window), seed=seed)
     if steps:
         kw["steps"] = steps
@@ -151,17 +164,22 @@ def mor_job(spec):
     model = train(snaps, st)
     secs = time.perf_counter() - t0
     te = split_indices(snaps.x.shape[0], st.split, st.seed)[2]
+    target = snaps
+    if other:
+        target = snapshots_for(Profiles.load(other), st, name="held-out members")
+        if not np.array_equal(target.gamma, snaps.gamma):
+            raise SystemExit("bench_truth_inverse: the held-out members' strains differ from the training members'")
     pred = model.predict_snapshots(snaps.x[te], snaps.gamma[te])
-    per = np.sqrt(np.mean((pred - snaps.sigma[te]) ** 2, axis=1))  # (test strains, species)
+    per = np.sqrt(np.mean((pred - target.sigma[te]) ** 2, axis=1))  # (test strains, species)
     return dict(seed=seed, species=list(snaps.species), per_strain=per.tolist(), test_gamma=snaps.gamma[te].tolist(),
                 seconds=secs, best_step=model.report["best_step"], n_train=model.report["n_train"],
-                test_rmse_over_points=model.report["test_rmse"])
+                test_rmse_over_points=model.report["test_rmse"], held_out=bool(other))
 
 
-def part_mor(path, prof, window, seeds, steps, workers):
-    specs = [(str(path), window, s, steps) for s in range(seeds)]
-    if workers > 1 and seeds > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, seeds)) as ex:
+def part_mor(path, prof, window, seeds, steps, workers, specs=None):
+    specs = specs or [(str(path), window, s, steps) for s in range(seeds)]
+    if workers > 1 and len(specs) > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, len(specs))) as ex:
             runs = list(ex.map(mor_job, specs))
     else:
         runs = [mor_job(s) for s in specs]
@@ -172,6 +190,19 @@ def part_mor(path, prof, window, seeds, steps, workers):
         out[sp] = dict(rmse=float(per.mean()), std=float(per.std()), seed_means=seed_means,
                        seconds=sum(r["seconds"] for r in runs), n_test=int(per.size))
     return out, runs
+
+
+def part_mor_members(ens, raw, window, seeds, steps, workers, scratch):
+    """MOR trained on the mean of the first half of the members, scored against the other half's at the test
+    strains: the truth's noise in the score is then independent of what the operator learned."""
+    m = int((raw.attrs.get("ensemble") or {}).get("members", 0) or 0)
+    half = m // 2
+    a, b = scratch / "mor_members_first.h5", scratch / "mor_members_second.h5"
+    subset_profiles(ens, list(range(half)), raw).save(a)
+    subset_profiles(ens, list(range(half, m)), raw).save(b)
+    specs = [(str(a), window, s, steps, str(b)) for s in range(seeds)]
+    res, runs = part_mor(None, raw, window, seeds, steps, workers, specs)
+    return res, runs, half, m - half
 
 
 def part_calibrate(prof, fit, window, max_runs):
@@ -363,8 +394,10 @@ def main(argv=None):
     gnn = {"bases": args.gnn_bases, "quadrature": (qy, qg), "epochs": args.gnn_epochs, "tol": args.gnn_tol}
     rows, values = [], {"rows": [], "calibration": None, "mor_runs": None}
 
-    def add(key, method, flux, sp, field, window, m, s, secs):
+    def add(key, method, flux, sp, field, window, m, s, secs, scale=1.0):
+        """One row; scale: the scored truth's noise over the ensemble's (sqrt(M / size) for a subset of members)."""
         floor = noise_floor(raw, field, sp, window)
+        floor = None if floor is None else floor * scale
         paper = PAPER[kind].get(key, {}).get(sp) if flux != "from phi" else None
         rows.append(f"| {method} | {flux} | {sp} | {field} | y {window[0]:g}-{window[1]:g}, gamma {window[2]:g}-"
                     f"{window[3]:g} | {fmt_pm(m, s)} | {f'{m / sw:.3g}' if field == 'sigma22' else '-'} | {'-' if floor is None else f'{floor:.3g}'} | "
@@ -396,6 +429,18 @@ def main(argv=None):
         for sp, r in res.items():
             add("mor", f"MOR-Physics ({args.mor_seeds} seed{'s' if args.mor_seeds > 1 else ''}, {r['n_test']} test strains)",
                 "-", sp, "sigma22", win["mor"], r["rmse"], r["std"], r["seconds"])
+            values["rows"][-1]["seed_means"] = r["seed_means"]
+    if "mor-members" in parts:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            res, runs, na, nb = part_mor_members(ens, raw, win["mor"], args.mor_seeds, args.mor_steps, args.workers,
+                                                 Path(tmp))
+        values["mor_members_runs"] = runs
+        for sp, r in res.items():
+            add("mor-members", f"MOR-Physics trained on {na} members, scored on the other {nb} ({args.mor_seeds} "
+                f"seed{'s' if args.mor_seeds > 1 else ''}, {r['n_test']} test strains)", "-", sp, "sigma22",
+                win["mor"], r["rmse"], r["std"], r["seconds"], scale=np.sqrt(m_of(raw) / nb))
             values["rows"][-1]["seed_means"] = r["seed_means"]
     cal = None
     if "calibrate" in parts:

@@ -91,7 +91,7 @@ def test_the_paper_s_numbers_stand_beside_the_methods_they_belong_to(bti):
 
 @pytest.mark.parametrize("argv,line", [
     (["--ensemble", "nowhere"], "--ensemble nowhere: no profiles.h5; allowed: a `suspflow ensemble` output folder"),
-    (["--ensemble", str(ENSEMBLE), "--parts", "eq11,fft"], "--parts eq11,fft: fft; allowed: eq11, fe, gnn, mor, calibrate, noise, hindrance"),
+    (["--ensemble", str(ENSEMBLE), "--parts", "eq11,fft"], "--parts eq11,fft: fft; allowed: eq11, fe, gnn, mor, mor-members, calibrate, noise, hindrance"),
     (["--ensemble", str(ENSEMBLE), "--mor-window", "5,35,300,400"],
      "--mor-window 5,35,300,400: no strain of the data (gamma 0-20) in it; allowed: a window that overlaps the data"),
     (["--ensemble", str(ENSEMBLE), "--eq11-window", "5,20"],
@@ -189,3 +189,14 @@ def test_on_both_species_the_noise_part_finds_the_noise_that_was_put_in(bti, noi
         main = next(v for v in values["rows"] if v["key"] == "eq11" and v["species"] == sp)
         assert main["rmse"] == pytest.approx(np.hypot(r["intrinsic"], r["noise_at_m"]), rel=0.1)
     assert (tmp_path / "truth_inverse_bi_test.md").is_file()
+
+
+def test_mor_scored_on_other_members_uses_their_sigma22_at_the_same_strains(bti, tmp_path):
+    """Trained on members 0-1, scored against members 2-3: the per-strain RMSE is against the second half's
+    sigma22 (not the training data's), at the training split's test strains."""
+    raw = Profiles.load(ENSEMBLE / "profiles.h5")
+    res, runs, na, nb = bti.part_mor_members(ENSEMBLE, raw, (5.0, 35.0, 5.0, 20.0), 1, 20, 1, tmp_path)
+    assert (na, nb) == (2, 2) and runs[0]["held_out"]
+    own = bti.mor_job((str(tmp_path / "mor_members_first.h5"), (5.0, 35.0, 5.0, 20.0), 0, 20))
+    assert own["test_gamma"] == runs[0]["test_gamma"]          # same split, same strains
+    assert not np.allclose(own["per_strain"], runs[0]["per_strain"])  # scored against other data
