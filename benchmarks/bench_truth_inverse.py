@@ -385,9 +385,12 @@ def main(argv=None):
     kind = "bi" if raw.bidisperse() else "mono"
     sw = float(raw.attrs.get("sigma_w"))
     info = raw.attrs.get("ensemble", {})
+    needs = {"eq11": ("eq11",), "fe": ("recovery",), "gnn": ("recovery",), "mor": ("mor",), "mor-members": ("mor",),
+             "calibrate": ("calibrate",), "noise": ("eq11", "recovery"), "hindrance": ("eq11", "recovery")}
+    used = {k for p in parts for k in needs[p]}
     win = {k: clip(w, raw) for k, w in given.items()}
     for k, w in win.items():
-        if w is None:
+        if w is None and k in used:
             ap.error(f"--{k}-window {getattr(args, f'{k}_window')}: no strain of the data (gamma {raw.gamma[0]:g}-"
                      f"{raw.gamma[-1]:g}) in it; allowed: a window that overlaps the data")
     qy, qg = (int(v) for v in args.gnn_quadrature.split("x"))

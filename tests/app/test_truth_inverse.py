@@ -200,3 +200,12 @@ def test_mor_scored_on_other_members_uses_their_sigma22_at_the_same_strains(bti,
     own = bti.mor_job((str(tmp_path / "mor_members_first.h5"), (5.0, 35.0, 5.0, 20.0), 0, 20))
     assert own["test_gamma"] == runs[0]["test_gamma"]          # same split, same strains
     assert not np.allclose(own["per_strain"], runs[0]["per_strain"])  # scored against other data
+
+
+def test_only_the_windows_of_the_parts_asked_for_must_overlap_the_data(bti, tmp_path, monkeypatch):
+    """A strain-20 ensemble with the default MOR window (gamma 20-200, no strain inside but 20): Eq. 11 alone runs."""
+    monkeypatch.setattr(bti, "RESULTS", tmp_path)
+    values = bti.main(["--ensemble", str(ENSEMBLE), "--parts", "eq11", "--name", "t", "--mor-window", "5,35,30,200",
+                       "--eq11-window", "5,20,5,20"])
+    (row,) = values["rows"]
+    assert row["key"] == "eq11" and row["window"] == [5.0, 20.0, 5.0, 20.0] and 0 < row["rmse"] < 1e-3
