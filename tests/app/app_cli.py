@@ -41,3 +41,15 @@ def snapshot(root):
             with open(p, "rb") as fh:
                 out[p] = hashlib.sha256(fh.read()).hexdigest()
     return out
+
+
+def bench_module(name):
+    """The benchmark script benchmarks/NAME.py imported as a module (its folder on sys.path only while importing)."""
+    import importlib
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.pop(0)

@@ -1,12 +1,12 @@
 """The inverse table on the FCM truth (benchmarks/bench_truth_inverse.py, issue 29 item 4): its noise floor,
 its MOR scoring on the paper's split, its calibration and its refusals. The full runs are benchmarks."""
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from app_cli import bench_module
 from continuum.profiles import Profiles
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,12 +26,7 @@ phi_B = 0.4
 
 @pytest.fixture(scope="module")
 def bti():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_truth_inverse
-    finally:
-        sys.path.pop(0)
-    return bench_truth_inverse
+    return bench_module("bench_truth_inverse")
 
 
 @pytest.mark.parametrize("y", [np.linspace(0, 40, 81), 20 + 20 * np.sin(np.linspace(-np.pi / 2, np.pi / 2, 61))],

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app_cli import bench_module
 from continuum.profiles import Profiles
 from suspflow import truth_study as ts
 from suspflow.scenes import load_scene
@@ -171,14 +172,9 @@ def test_balance_deviation_sees_a_real_imbalance_and_not_the_sub_radius_wiggles(
 
 def test_the_recovery_report_says_what_the_members_ran_from_their_history():
     """bench_fcm_recovery described every ensemble as monopole FCM in an h = 5a channel."""
-    import sys
     from types import SimpleNamespace
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_fcm_recovery as bfr
-    finally:
-        sys.path.pop(0)
+    bfr = bench_module("bench_fcm_recovery")
     stress = SimpleNamespace(attrs={"H_y": 40.0, "history": [{"config": {"effects": ["walls", "contact", "stresslets"]}}]})
     mono = SimpleNamespace(attrs={"H_y": 10.0, "history": [{"config": {"effects": ["walls", "contact"]}}]})
     assert "with stresslets" in bfr.dynamics_text(stress) and "monopole" not in bfr.dynamics_text(stress)
@@ -189,14 +185,9 @@ def test_the_recovery_report_says_what_the_members_ran_from_their_history():
 
 
 def test_the_recovery_report_shows_the_truths_noise_beside_each_rmse():
-    import sys
     from types import SimpleNamespace
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_fcm_recovery as bfr
-    finally:
-        sys.path.pop(0)
+    bfr = bench_module("bench_fcm_recovery")
     y, g = np.linspace(0, 40, 81), np.arange(0.0, 21.0)
     se = {"sigma22_stderr": np.full((y.size, g.size), 0.02), "flux_stderr": np.where(y[:, None] < 10, 1e-3, 3e-3) + 0 * g}
     prof = SimpleNamespace(y=y, gamma=g, species=("all",), attrs={"ensemble": {"members": 4}},
@@ -218,13 +209,8 @@ def test_the_recovery_report_shows_the_truths_noise_beside_each_rmse():
     ([], "trajectory.h5: missing; allowed: the folder of a member run with its trajectory"),
 ], ids=["one-strain", "words", "reversed", "negative-width", "no-trajectory"])
 def test_bookkeeping_refuses_bad_input_in_one_line(tmp_path, capsys, argv, line):
-    import sys
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import study_truth
-    finally:
-        sys.path.pop(0)
+    study_truth = bench_module("study_truth")
     (tmp_path / "ref" / "member_0").mkdir(parents=True)
     assert study_truth.main(["bookkeeping", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err.strip()
