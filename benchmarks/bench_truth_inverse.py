@@ -16,21 +16,23 @@ even) as the paper does. One table, one row per method and species:
   60/20/20 split of the snapshots into training, validation and test; --mor-seeds seeds, each
   drawing its own split), scored on the test snapshots; y/a in [5, 35], gamma in [20, 200] (the
   paper: 0.0221 +- 0.005 monodisperse; bidisperse beta = 0.5 large 0.022 +- 0.004, small 0.024 +- 0.003).
-- noise: how much of the Eq. 11 and FE recovery RMSEs is the truth's sampling noise, from the data: the
-  same methods on ensembles of 1, 2 and M members (every member alone, disjoint pairs, all), the mean
-  RMSE^2 of each size fitted by a + b / size; sqrt(a) is the RMSE the method would have against a
-  noiseless truth (infinitely many members), sqrt(b / M) what M members' noise adds.
+- noise: how much of the Eq. 11 and FE recovery errors is the truth's sampling noise, from the data: the
+  same methods on every subset of the M members, the mean square error over the window of each size
+  fitted by a + b / size; sqrt(a) is the rms error the method would have against a noiseless truth
+  (infinitely many members), sqrt(b / M) what M members' noise adds.
 - hindrance: whether the truth obeys Eq. 11 with the model's hindrance f = (1 - phi)^alpha (alpha = 5):
   the gain of Eq. 11's flux from the measured sigma22 against the smooth flux of the phi route
-  (<j11 j_phi> / <j_phi^2> over the Eq. 11 window; noise in j11 averages out of the numerator), the
-  same for the measured flux, the alpha at which the gain is 1 (fitted on members 0, 1), and the FE
-  recovery with that alpha on the other members (2, 3: noise independent of the fit's).
+  (<j11 j_phi> / <j_phi^2> over the Eq. 11 window; noise in j11 does not bias it but scatters it), the
+  same for the measured flux, each member's gain (their scatter), and (monodisperse) the alpha at which
+  the gain is 1 fitted on one half of the members and the FE recovery with it on the other half (noise
+  independent of the fit's), both ways round.
 - mor-members: the same, trained on the mean of the first half of the members and scored at its test
   strains against the other half's sigma22: neighbouring strain snapshots share their noise (the
   microstructure decorrelates over a few strain units), so the random split lets the operator learn
   noise that the test strains share; against other members' noise it cannot.
-- calibrate: the balance model's closure parameters fitted to the truth's phi (y/a in [5, 35],
-  gamma in [5, 200]); the phi RMSE, each parameter with its standard error, and whether the data
+- calibrate: the balance model's closure parameters fitted to the truth's phi (y/a in [5, 20]: one half
+  of the mirror-averaged channel, on points 1a apart, with the members' noise as its noise model;
+  gamma in [5, 200]; default fit alpha, K_n, xi, phi_m, bidisperse K_n, xi, phi_mono_c); the phi RMSE, each parameter with its standard error, and whether the data
   determine it (relative standard error below 20 % and in no pair the fit cannot tell apart).
 
 Every RMSE is the paper's Eq. 12: over the window's y at each strain, then mean +- std over the
@@ -67,7 +69,7 @@ SMALLEST = ["--ensemble", "benchmarks/results/truth_study/dt8e-3", "--name", "sm
             "--mor-steps", "20", "--mor-window", "5,35,5,20", "--gnn-epochs", "5", "--fit", "K_n",
             "--calibrate-window", "5,35,5,20", "--max-runs", "4", "--workers", "1"]
 WINDOWS = {"eq11": (5.0, 20.0, 5.0, 120.0), "recovery": (5.0, 20.0, 5.0, 120.0), "mor": (5.0, 35.0, 20.0, 200.0),
-           "calibrate": (5.0, 35.0, 5.0, 200.0)}
+           "calibrate": (5.0, 20.0, 5.0, 200.0)}
 #: the paper's numbers (mean, std over strains) per method and species; monodisperse "all", bidisperse beta = 0.5
 PAPER = {"mono": {"eq11": {"all": (2.99e-4, 4.94e-5)}, "gnn": {"all": (0.0423, 0.0185)},
                   "mor": {"all": (0.0221, 0.005)}},
@@ -205,30 +207,66 @@ def part_mor_members(ens, raw, window, seeds, steps, workers, scratch):
     return res, runs, half, m - half
 
 
-def part_calibrate(prof, fit, window, max_runs):
+def gamma_correlation(ens, raw, field, sp, window):
+    """Exponential correlation length along gamma (strain units) of the members' deviations from their mean
+    over the window (mirror-averaged): from the lag-1 correlation, 0 when it is not positive."""
+    m = m_of(raw)
+    ym, gm = rec.window_mask(raw, window)
+    d = np.stack([subset_profiles(ens, [k], raw).field(field, sp)[np.ix_(ym, gm)] for k in range(m)])
+    d = d - d.mean(axis=0)
+    rho = float(np.sum(d[:, :, 1:] * d[:, :, :-1]) / np.sqrt(np.sum(d[:, :, 1:] ** 2) * np.sum(d[:, :, :-1] ** 2)))
+    step = float(np.median(np.diff(raw.gamma[gm])))
+    return -step / np.log(rho) if 0 < rho < 1 else 0.0
+
+
+def part_calibrate(ens, raw, prof, fit, window, max_runs, every=1.0):
+    """The balance model fitted to the mirror-averaged truth's phi over the window (one half of the channel: the
+    other is its mirror image), on y points ``every`` a apart (the truth's noise is correlated over about a radius
+    in y, which the fit's noise model takes as independent), with the noise model of the members: the rms of
+    the mirror-averaged mean's standard error and its correlation along gamma from the members' deviations."""
+    from continuum.profiles import Profiles
+    from continuum.sbm import SBMNumerics, SBMSolveError, solve_forward
+    from continuum.smoothing import NoiseModel
     from inverse.calibration import calibrate
 
     base = base_params(prof)
+    step = float(np.median(np.diff(prof.y)))
+    thin = max(1, int(round(every / step)))
+    iy = np.arange(0, prof.y.size, thin)
+    data = Profiles(prof.y[iy], prof.gamma, {sp: {n: a[iy] for n, a in fs.items()} for sp, fs in prof.fields.items()},
+                    dict(prof.attrs))
+    noise = {}
+    if m_of(raw) >= 2:
+        for sp in species_of(prof):
+            rms = noise_floor(raw, "phi", sp, window)
+            if rms:
+                noise[("phi", sp)] = NoiseModel(rms, gamma_correlation(ens, raw, "phi", sp, window),
+                                                "the members' standard error and their correlation along gamma")
     t0 = time.perf_counter()
-    res = calibrate(prof, fit, base, window=window, fields=("phi",), max_nfev=max_runs)
+    res = calibrate(data, fit, base, window=window, fields=("phi",), noise=noise or None, max_nfev=max_runs)
     secs = time.perf_counter() - t0
-    # the fitted model's phi against the truth's, per strain (Eq. 12) over the window
-    from continuum.sbm import SBMNumerics, solve_forward
-
+    # the fitted model's phi against the truth's, per strain (Eq. 12) over the window, on the data's own y
     ym, gm = rec.window_mask(prof, window)
-    model = solve_forward(res.params, SBMNumerics(), y=prof.y[ym], gamma=prof.gamma[gm])
+    try:  # the calibration's own numerics (inverse.calibration: newton_tol 1e-11)
+        model = solve_forward(res.params, SBMNumerics(newton_tol=1e-11), y=prof.y[ym], gamma=prof.gamma[gm])
+    except SBMSolveError as exc:
+        model, failed = None, str(exc)
     out = {}
     degenerate = {n for n in res.names if any(n in w for w in res.warnings)}
     params = []
     for n, v, e in zip(res.names, res.values, res.std_errors):
         rel = float(abs(e) / abs(v)) if v else float("inf")
         params.append(dict(name=n, value=float(v), se=float(e), rel=rel,
-                           determined=bool(rel < REL_DETERMINED and n not in degenerate)))
+                           determined=bool(np.isfinite(e) and e > 0 and rel < REL_DETERMINED and n not in degenerate)))
     for sp in species_of(prof):
+        if model is None:  # the fitted model does not run over the data's own grid: the fit's rms over its data
+            out[sp] = dict(rmse=float(res.rmse[f"{sp}/phi"]), std=float("nan"), seconds=secs, note=failed)
+            continue
         r = np.sqrt(np.mean((model.field("phi", sp) - prof.field("phi", sp)[np.ix_(ym, gm)]) ** 2, axis=0))
         out[sp] = dict(rmse=float(r.mean()), std=float(r.std()), seconds=secs)
     return out, dict(params=params, chi2=float(res.chi2_reduced), warnings=list(res.warnings),
-                     misfit=res.misfit_note(), nfev=res.nfev, lines=res.lines())
+                     misfit=res.misfit_note(), nfev=res.nfev, lines=res.lines(),
+                     noise={k[1]: v.describe() for k, v in noise.items()}, y_every=float(step * thin))
 
 
 def subset_profiles(ens, members, like):
@@ -250,36 +288,44 @@ def subset_profiles(ens, members, like):
 
 
 def noise_fit(sizes, e2):
-    """(a, b) of the least-squares fit RMSE^2 = a + b / size."""
+    """(a, b, se of a) of the least-squares fit MSE = a + b / size (se from the fit's residuals; nan with two sizes)."""
     n = np.asarray(sizes, float)
     A = np.stack([np.ones_like(n), 1.0 / n], axis=1)
-    (a, b), *_ = np.linalg.lstsq(A, np.asarray(e2, float), rcond=None)
-    return float(a), float(b)
+    e2 = np.asarray(e2, float)
+    (a, b), *_ = np.linalg.lstsq(A, e2, rcond=None)
+    dof = n.size - 2
+    if dof < 1:
+        return float(a), float(b), float("nan")
+    s2 = float(np.sum((A @ np.array([a, b]) - e2) ** 2) / dof)
+    return float(a), float(b), float(np.sqrt(s2 * np.linalg.inv(A.T @ A)[0, 0]))
 
 
 def part_noise(ens, raw, windows):
-    """RMSE^2 of Eq. 11 and the FE recovery against ensembles of 1, 2 and M members, fitted by a + b / size."""
-    m = int((raw.attrs.get("ensemble") or {}).get("members", 0) or 0)
-    sizes = {1: [[k] for k in range(m)], 2: [[k, k + 1] for k in range(0, m - 1, 2)], m: [list(range(m))]}
+    """The mean square error (over the window's y and strains: the square of the Eq. 12 RMSE's rms over the
+    strains) of Eq. 11 and the FE recovery on every subset of the members, per subset size, fitted by a + b / size."""
+    from itertools import combinations
+
+    m = m_of(raw)
     out = {}
-    for size, groups in sizes.items():
-        for members in groups:
-            prof = subset_profiles(ens, members, raw)
-            for sp, (r, _, _, _) in rec.eq11(prof, windows["eq11"], "polyfit").items():
-                out.setdefault(("Eq. 11 (polyfit 20)", "-", sp), {}).setdefault(size, []).append(r ** 2)
+    for size in range(1, m + 1):
+        for members in combinations(range(m), size):
+            prof = subset_profiles(ens, list(members), raw)
+            for sp, (_, _, r, _) in rec.eq11(prof, windows["eq11"], "polyfit").items():
+                out.setdefault(("Eq. 11 (polyfit 20)", "-", sp), {}).setdefault(size, []).append(np.mean(r ** 2))
             for route in ("measured", "from phi"):
                 given = prof if route == "measured" else rec.phi_flux(prof)
                 _, res, _, _ = rec.recover(given, windows["recovery"], "fe", None)
                 for sp, r in res.items():
-                    out.setdefault(("FE recovery", route, sp), {}).setdefault(size, []).append(r["stress"][0] ** 2)
+                    out.setdefault(("FE recovery", route, sp), {}).setdefault(size, []).append(np.mean(r["stress"][2] ** 2))
     rows = []
     for (method, route, sp), by in out.items():
         n = np.array(sorted(by))
         e2 = np.array([np.mean(by[k]) for k in n])
-        a, b = noise_fit(n, e2)
-        rows.append(dict(method=method, flux=route, species=sp, sizes=n.tolist(), rmse=np.sqrt(e2).tolist(),
-                         intrinsic=float(np.sqrt(max(a, 0.0))), noise_at_m=float(np.sqrt(max(b, 0.0) / m)), a=float(a),
-                         b=float(b), members=m))
+        a, b, se_a = noise_fit(n, e2)
+        rows.append(dict(method=method, flux=route, species=sp, sizes=n.tolist(), rms=np.sqrt(e2).tolist(),
+                         subsets=[len(by[k]) for k in n], intrinsic=float(np.sqrt(max(a, 0.0))),
+                         intrinsic_hi=float(np.sqrt(max(a + se_a, 0.0))) if np.isfinite(se_a) else None,
+                         noise_at_m=float(np.sqrt(max(b, 0.0) / m)), a=a, b=b, se_a=se_a, members=m))
     return rows
 
 
@@ -314,30 +360,42 @@ def alpha_of_unit_gain(prof, phi_prof, window, sp, lo=0.5, hi=10.0):
 
 
 def part_hindrance(ens, raw, windows):
-    """Eq. 11's gain at the model's alpha, the alpha of gain 1 from members 0, 1, the FE recovery with it on 2, 3."""
+    """Eq. 11's gain at the model's hindrance: the ensemble's and each member's against the ensemble's phi-route
+    flux (mean +- se over the members); monodisperse also the exponent of gain 1 fitted on one half of the
+    members and the FE recovery with it on the other half, both ways round. The bidisperse hindrance (Shauly)
+    has no exponent: its gains only."""
     from continuum.closures import ALPHA
 
     prof = rec.symmetrised(raw)
     phi_prof = rec.phi_flux(prof)
     w = windows["eq11"]
-    rows = {sp: dict(alpha_model=ALPHA, gain=g, gain_measured=gm) for sp, (g, gm) in eq11_gain(prof, phi_prof, w).items()}
-    m = int((raw.attrs.get("ensemble") or {}).get("members", 0) or 0)
-    if m < 4:
+    bi = raw.bidisperse()
+    rows = {sp: dict(hindrance="shauly" if bi else f"(1 - phi)^{ALPHA:g}", gain=g, gain_measured=gm)
+            for sp, (g, gm) in eq11_gain(prof, phi_prof, w).items()}
+    m = m_of(raw)
+    if m >= 2:
+        per = [eq11_gain(subset_profiles(ens, [k], raw), phi_prof, w) for k in range(m)]
+        for sp in rows:
+            g = np.array([p[sp][0] for p in per])
+            rows[sp].update(member_gains=g.tolist(), gain_mean=float(g.mean()), gain_se=float(g.std(ddof=1) / np.sqrt(m)))
+    if bi or m < 4:
         return rows
-    fit = subset_profiles(ens, [0, 1], raw)
-    fit_phi = rec.phi_flux(fit)
-    test = subset_profiles(ens, list(range(2, m)), raw)
-    test_phi = rec.phi_flux(test)
+    halves = (list(range(m // 2)), list(range(m // 2, m)))
+    subsets = [subset_profiles(ens, h, raw) for h in halves]
+    phis = [rec.phi_flux(p) for p in subsets]
     for sp in rows:
-        a = alpha_of_unit_gain(fit, fit_phi, w, sp)
-        rows[sp]["alpha_fit"] = a
-        if a is None:
-            continue
-        rows[sp]["gain_test"] = eq11_gain(test, test_phi, w, a)[sp][0]
-        for route, given in (("measured", test), ("from phi", test_phi)):
-            for label, alpha in (("model", None), ("fitted", a)):
-                res = rec.recover(given, windows["recovery"], "fe", None, {} if alpha is None else {"alpha": a})[1]
-                rows[sp][f"fe_{route}_{label}"] = res[sp]["stress"][:2]
+        folds = []
+        for fit_i, test_i in ((0, 1), (1, 0)):
+            a = alpha_of_unit_gain(subsets[fit_i], phis[fit_i], w, sp)
+            fold = dict(fit=halves[fit_i], test=halves[test_i], alpha=a)
+            if a is not None:
+                fold["gain_test"] = eq11_gain(subsets[test_i], phis[test_i], w, a)[sp][0]
+                for route, given in (("measured", subsets[test_i]), ("from phi", phis[test_i])):
+                    for label, alpha in (("model", None), ("fitted", a)):
+                        res = rec.recover(given, windows["recovery"], "fe", None, {} if alpha is None else {"alpha": alpha})[1]
+                        fold[f"fe_{route}_{label}"] = list(res[sp]["stress"][:2])
+            folds.append(fold)
+        rows[sp]["folds"] = folds
     return rows
 
 
@@ -362,7 +420,8 @@ def main(argv=None):
     ap.add_argument("--gnn-quadrature", default="64x32")
     ap.add_argument("--gnn-epochs", type=int, default=200)
     ap.add_argument("--gnn-tol", type=float, default=1e-3)
-    ap.add_argument("--fit", default="alpha,K_n,xi,phi_m", help="calibrated closure parameters")
+    ap.add_argument("--fit", default="", help="calibrated closure parameters (default alpha,K_n,xi,phi_m; "
+                    "bidisperse K_n,xi,phi_mono_c)")
     ap.add_argument("--max-runs", type=int, default=60, help="most model runs of the calibration")
     ap.add_argument("--workers", type=int, default=2, help="processes for the MOR seeds")
     args = ap.parse_args(argv)
@@ -371,6 +430,17 @@ def main(argv=None):
     bad = [p for p in parts if p not in PARTS]
     if bad:
         ap.error(f"--parts {args.parts}: {', '.join(bad)}; allowed: {', '.join(PARTS)}")
+    try:
+        qy, qg = (int(v) for v in args.gnn_quadrature.split("x"))
+        if qy < 2 or qg < 2:
+            raise ValueError
+    except ValueError:
+        ap.error(f"--gnn-quadrature {args.gnn_quadrature}: allowed: NYxNG, two whole numbers >= 2 (e.g. 64x32)")
+    for flag, v, lo in (("--mor-seeds", args.mor_seeds, 1), ("--mor-steps", args.mor_steps, 0),
+                        ("--gnn-bases", args.gnn_bases, 1), ("--gnn-epochs", args.gnn_epochs, 1),
+                        ("--max-runs", args.max_runs, 2), ("--workers", args.workers, 1)):
+        if v < lo:
+            ap.error(f"{flag} {v}: allowed: a whole number >= {lo}")
     given = {}
     for k in ("eq11", "recovery", "mor", "calibrate"):
         given[k], err = parse_window(f"--{k}-window", getattr(args, f"{k}_window"))
@@ -383,6 +453,16 @@ def main(argv=None):
     raw = Profiles.load(path)
     prof = rec.symmetrised(raw)
     kind = "bi" if raw.bidisperse() else "mono"
+    fit = [f.strip() for f in (args.fit or ("K_n,xi,phi_mono_c" if kind == "bi" else "alpha,K_n,xi,phi_m")).split(",")
+           if f.strip()]
+    if "calibrate" in parts:
+        from inverse.calibration import fittable
+
+        allowed = fittable(base_params(raw))
+        wrong = [f for f in fit if f not in allowed] or sorted({f for f in fit if fit.count(f) > 1})
+        if wrong or not fit:
+            ap.error(f"--fit {args.fit}: {', '.join(wrong) or 'nothing'}; allowed: distinct names from "
+                     f"{', '.join(allowed)}")
     sw = float(raw.attrs.get("sigma_w"))
     info = raw.attrs.get("ensemble", {})
     needs = {"eq11": ("eq11",), "fe": ("recovery",), "gnn": ("recovery",), "mor": ("mor",), "mor-members": ("mor",),
@@ -393,7 +473,6 @@ def main(argv=None):
         if w is None and k in used:
             ap.error(f"--{k}-window {getattr(args, f'{k}_window')}: no strain of the data (gamma {raw.gamma[0]:g}-"
                      f"{raw.gamma[-1]:g}) in it; allowed: a window that overlaps the data")
-    qy, qg = (int(v) for v in args.gnn_quadrature.split("x"))
     gnn = {"bases": args.gnn_bases, "quadrature": (qy, qg), "epochs": args.gnn_epochs, "tol": args.gnn_tol}
     rows, values = [], {"rows": [], "calibration": None, "mor_runs": None}
 
@@ -447,8 +526,7 @@ def main(argv=None):
             values["rows"][-1]["seed_means"] = r["seed_means"]
     cal = None
     if "calibrate" in parts:
-        fit = [f.strip() for f in args.fit.split(",") if f.strip()]
-        res, cal = part_calibrate(prof, fit, win["calibrate"], args.max_runs)
+        res, cal = part_calibrate(ens, raw, prof, fit, win["calibrate"], args.max_runs)
         values["calibration"] = {k: v for k, v in cal.items() if k != "lines"}
         for sp, r in res.items():
             add("calibrate", f"calibration of {','.join(fit)}", "-", sp, "phi", win["calibrate"], r["rmse"], r["std"], r["seconds"])
@@ -478,39 +556,54 @@ def main(argv=None):
              "paper | seconds |", "|---|---|---|---|---|---|---|---|---|---|---|"] + rows + [""]
     if noise_rows:
         m = noise_rows[0]["members"]
-        lines += ["## How much of the RMSE is the truth's noise", "",
-                  f"The same method on ensembles of 1, 2 and {m} members (every member alone, disjoint pairs, all; mean "
-                  "RMSE^2 per size) and RMSE^2 = a + b / size fitted: sqrt(a) is what the method would reach against a "
-                  f"noiseless truth, sqrt(b / {m}) what the noise of {m} members adds (in quadrature).", "",
-                  "| method | flux given | species | RMSE at sizes " + ", ".join(str(k) for k in noise_rows[0]["sizes"])
-                  + f" | noiseless (sqrt a) | noise of {m} (sqrt(b / {m})) |", "|---|---|---|---|---|---|"]
-        lines += [f"| {r['method']} | {r['flux']} | {r['species']} | {', '.join(f'{v:.3g}' for v in r['rmse'])} | "
-                  f"{r['intrinsic']:.3g}{' (a < 0: all noise)' if r['a'] < 0 else ''} | {r['noise_at_m']:.3g} |"
-                  for r in noise_rows]
+        lines += ["## How much of the error is the truth's noise", "",
+                  f"The same method on every subset of the {m} members (sizes 1 to {m}; "
+                  + ", ".join(str(c) for c in noise_rows[0]["subsets"]) + " subsets), its mean square error over the "
+                  "window (the square of the per-strain RMSEs' rms) averaged per size and fitted by MSE = a + b / size: "
+                  f"sqrt(a) is what the method would reach against a noiseless truth (+ one standard error of a from "
+                  f"the fit's residuals), sqrt(b / {m}) what the noise of {m} members adds; the two add in quadrature "
+                  "to the rms column at the largest size. With four members a is poorly determined: read it as a "
+                  "bound.", "",
+                  "| method | flux given | species | rms error at sizes " + ", ".join(str(k) for k in noise_rows[0]["sizes"])
+                  + f" | noiseless sqrt(a) (sqrt(a + se)) | noise of {m} sqrt(b / {m}) |", "|---|---|---|---|---|---|"]
+        for r in noise_rows:
+            hi = f" ({r['intrinsic_hi']:.3g})" if r.get("intrinsic_hi") is not None else ""
+            lines.append(f"| {r['method']} | {r['flux']} | {r['species']} | {', '.join(f'{v:.3g}' for v in r['rms'])} | "
+                         f"{r['intrinsic']:.3g}{' (a < 0)' if r['a'] < 0 else ''}{hi} | {r['noise_at_m']:.3g} |")
         lines += [""]
     if hind:
         w = win["eq11"]
         lines += ["## Does the truth obey Eq. 11 with the model's hindrance?", "",
-                  f"Over y {w[0]:g}-{w[1]:g}, gamma {w[2]:g}-{w[3]:g}: the gain of a flux against the phi route's "
-                  "(smooth) flux, <j j_phi> / <j_phi^2> (1: the same flux; noise in j averages out). alpha fitted on "
-                  "members 0, 1 (gain 1), tested on the others (their own noise); FE recovery RMSE of sigma22 on "
-                  "those members with the model's alpha and with the fitted one.", "",
-                  "| species | gain of Eq. 11 (alpha = model's) | gain of the measured flux | alpha for gain 1 (members 0, 1) "
-                  "| its gain on the others | FE recovery, measured flux: model alpha / fitted | FE recovery, flux from "
-                  "phi: model alpha / fitted |", "|---|---|---|---|---|---|---|"]
+                  f"Over y {w[0]:g}-{w[1]:g}, gamma {w[2]:g}-{w[3]:g}: the gain of a flux against the phi route's smooth "
+                  "flux of the whole ensemble, <j j_phi> / <j_phi^2> (1: the same flux; noise in j does not bias it, "
+                  "but scatters it: the members' gains, mean +- standard error, show how much).", "",
+                  "| species | hindrance | gain of Eq. 11, ensemble | each member's (mean +- se) | gain of the measured "
+                  "flux |", "|---|---|---|---|---|"]
         for sp, r in hind.items():
-            if r.get("alpha_fit") is None:
-                lines.append(f"| {sp} | {r['gain']:.3g} | {r['gain_measured']:.3g} | - | - | - | - |")
-                continue
-            lines.append(f"| {sp} | {r['gain']:.3g} (alpha {r['alpha_model']:g}) | {r['gain_measured']:.3g} | "
-                         f"{r['alpha_fit']:.3g} | {r['gain_test']:.3g} | {fmt_pm(*r['fe_measured_model'])} / "
-                         f"{fmt_pm(*r['fe_measured_fitted'])} | {fmt_pm(*r['fe_from phi_model'])} / "
-                         f"{fmt_pm(*r['fe_from phi_fitted'])} |")
+            each = (f"{', '.join(f'{g:.2f}' for g in r['member_gains'])} ({r['gain_mean']:.2f} +- {r['gain_se']:.2f})"
+                    if "member_gains" in r else "-")
+            lines.append(f"| {sp} | {r['hindrance']} | {r['gain']:.3g} | {each} | {r['gain_measured']:.3g} |")
+        folds = [(sp, f) for sp, r in hind.items() for f in r.get("folds", [])]
+        if folds:
+            lines += ["", "The exponent alpha of gain 1 fitted on one half of the members and tried on the other "
+                      "(its gain there, and the FE recovery RMSE of sigma22 there with the model's alpha and with the "
+                      "fitted one):", "",
+                      "| species | fitted on | alpha | tried on | gain there | FE, measured flux: model / fitted | "
+                      "FE, flux from phi: model / fitted |", "|---|---|---|---|---|---|---|"]
+            for sp, f in folds:
+                if f["alpha"] is None:
+                    lines.append(f"| {sp} | {f['fit']} | none in [0.5, 10] | {f['test']} | - | - | - |")
+                    continue
+                lines.append(f"| {sp} | {f['fit']} | {f['alpha']:.3g} | {f['test']} | {f['gain_test']:.3g} | "
+                             f"{fmt_pm(*f['fe_measured_model'])} / {fmt_pm(*f['fe_measured_fitted'])} | "
+                             f"{fmt_pm(*f['fe_from phi_model'])} / {fmt_pm(*f['fe_from phi_fitted'])} |")
         lines += [""]
     if cal is not None:
         lines += ["## Calibration (which parameters the data determine)", "",
-                  f"Determined: relative standard error below {REL_DETERMINED:g} and in no pair the fit cannot tell "
-                  "apart.", "", "| parameter | fitted | standard error | relative | determined |", "|---|---|---|---|---|"]
+                  f"On y points {cal['y_every']:g} a apart; noise model: "
+                  + ("; ".join(f"{k}: {v}" for k, v in cal["noise"].items()) or "estimated from the data's roughness")
+                  + f". Determined: relative standard error below {REL_DETERMINED:g} and in no pair the fit cannot "
+                  "tell apart.", "", "| parameter | fitted | standard error | relative | determined |", "|---|---|---|---|---|"]
         lines += [f"| {p['name']} | {p['value']:.4g} | {p['se']:.2g} | {p['rel']:.2g} | "
                   f"{'yes' if p['determined'] else 'no'} |" for p in cal["params"]]
         lines += ["", "```", *cal["lines"], "```", ""]

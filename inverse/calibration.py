@@ -388,12 +388,20 @@ def _statistics(r, J, names, theta, scale, degenerate):
     dof = max(n_data - len(names), 1)
     chi2 = float(r @ r) / dof
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    inv = np.where(sv > sv[0] * 1e-13, 1.0 / np.where(sv > 0, sv, 1.0) ** 2, 0.0)
+    kept = sv > sv[0] * 1e-13 if sv.size and sv[0] > 0 else np.zeros(sv.shape, bool)
+    inv = np.where(kept, 1.0 / np.where(kept, sv, 1.0) ** 2, 0.0)
     dtheta = np.array([t if k == "log" else 1.0 for t, (k, _) in zip(theta, scale)])
     cov_noise = (Vt.T * inv) @ Vt * np.outer(dtheta, dtheta)   # the noise model's variance alone
     cov = cov_noise * max(chi2, 1.0)                            # inflated when the fit is worse than the noise
-    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    std_noise = np.sqrt(np.clip(np.diag(cov_noise), 0.0, None))
+    # a direction the data do not see (a zero singular value, e.g. a zero Jacobian column) has unbounded
+    # variance: each parameter with a part in it is undetermined, not known exactly
+    blind = np.zeros(len(names), bool)
+    if (~kept).any():
+        blind = np.any(np.abs(Vt[~kept]) > 1e-8, axis=0)
+    if Vt.shape[0] < len(names):                                # fewer data than parameters
+        blind[:] = True
+    std = np.where(blind, np.inf, np.sqrt(np.clip(np.diag(cov), 0.0, None)))
+    std_noise = np.where(blind, np.inf, np.sqrt(np.clip(np.diag(cov_noise), 0.0, None)))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
     corr = np.where(np.isfinite(corr), corr, 0.0)
@@ -405,7 +413,10 @@ def _statistics(r, J, names, theta, scale, degenerate):
                     f"{names[i]} and {names[j]} are not told apart by these data (correlation {corr[i, j]:+.4f}): "
                     "only a combination of them is determined; fix one and fit the other")
     for i, n in enumerate(names):
-        if std[i] > 0.5 * abs(theta[i]):
+        if blind[i]:
+            warnings_.append(f"{n} is not determined by these data (the model's response to it is zero here: "
+                             "no standard error)")
+        elif std[i] > 0.5 * abs(theta[i]):
             warnings_.append(f"{n} is not determined by these data (standard error {std[i]:.3g}, "
                              f"{100 * std[i] / max(abs(theta[i]), 1e-300):.0f}% of its value {theta[i]:.3g})")
     return dict(chi2=chi2, n_data=n_data, std=std, std_noise=std_noise, corr=corr, warnings=warnings_)

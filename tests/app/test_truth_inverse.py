@@ -72,7 +72,7 @@ def test_calibration_on_model_data_finds_its_parameter_and_calls_it_determined(b
     truth = solve_forward(SBMParams(H_y=40.0, f_D=0.0288, phi_B=0.4, K_n=0.9), y=np.linspace(0, 40, 81),
                           gamma=np.arange(0.0, 41.0, 2.0))
     truth.attrs["scene"] = SCENE
-    res, cal = bti.part_calibrate(truth, ["K_n"], (5.0, 35.0, 2.0, 40.0), 20)
+    res, cal = bti.part_calibrate(None, truth, truth, ["K_n"], (5.0, 20.0, 2.0, 40.0), 20)
     (p,) = cal["params"]
     assert p["name"] == "K_n" and p["value"] == pytest.approx(0.9, rel=2e-3) and p["determined"]
     assert res["all"]["rmse"] < 1e-3
@@ -91,7 +91,12 @@ def test_the_paper_s_numbers_stand_beside_the_methods_they_belong_to(bti):
      "--mor-window 5,35,300,400: no strain of the data (gamma 0-20) in it; allowed: a window that overlaps the data"),
     (["--ensemble", str(ENSEMBLE), "--eq11-window", "5,20"],
      "--eq11-window 5,20: allowed: y0,y1,gamma0,gamma1 with y0 < y1 and gamma0 < gamma1"),
-], ids=["no-ensemble", "bad-part", "window-outside", "short-window"])
+    (["--ensemble", str(ENSEMBLE), "--gnn-quadrature", "64"],
+     "--gnn-quadrature 64: allowed: NYxNG, two whole numbers >= 2 (e.g. 64x32)"),
+    (["--ensemble", str(ENSEMBLE), "--mor-seeds", "0"], "--mor-seeds 0: allowed: a whole number >= 1"),
+    (["--ensemble", str(ENSEMBLE), "--fit", "K_x"],
+     "--fit K_x: K_x; allowed: distinct names from K_n, lambda_2, xi, phi_B, phi_m, K_s, alpha"),
+], ids=["no-ensemble", "bad-part", "window-outside", "short-window", "quadrature", "no-seeds", "unknown-fit"])
 def test_bad_arguments_are_one_line(bti, argv, line, capsys):
     with pytest.raises(SystemExit) as exc:
         bti.main(argv)
@@ -100,8 +105,11 @@ def test_bad_arguments_are_one_line(bti, argv, line, capsys):
 
 
 def test_the_noise_fit_separates_a_method_s_own_error_from_the_truth_s_noise(bti):
-    sizes = np.array([1, 2, 4])
-    assert bti.noise_fit(sizes, 0.03 ** 2 + 0.05 ** 2 / sizes) == pytest.approx((0.03 ** 2, 0.05 ** 2), rel=1e-10)
+    sizes = np.array([1, 2, 3, 4])
+    a, b, se = bti.noise_fit(sizes, 0.03 ** 2 + 0.05 ** 2 / sizes)
+    assert (a, b) == pytest.approx((0.03 ** 2, 0.05 ** 2), rel=1e-10) and se < 1e-12
+    a, b, se = bti.noise_fit(sizes, 0.03 ** 2 + 0.05 ** 2 / sizes + np.array([1, -1, 1, -1]) * 1e-5)
+    assert se > 1e-6 and abs(a - 0.03 ** 2) < 5 * se
 
 
 def test_the_all_member_subset_is_the_ensemble_and_its_rmse_the_table_s(bti):
@@ -179,10 +187,12 @@ def test_on_both_species_the_noise_part_finds_the_noise_that_was_put_in(bti, noi
     eq = {r["species"]: r for r in values["noise"] if r["method"].startswith("Eq. 11")}
     assert set(eq) == {"large", "small"}
     for sp, r in eq.items():
+        assert r["sizes"] == [1, 2, 3, 4] and r["subsets"] == [4, 6, 4, 1]
         assert r["noise_at_m"] == pytest.approx(NOISE / np.sqrt(2 * 4), rel=0.1)
         assert r["intrinsic"] < 0.2 * r["noise_at_m"]
+        assert r["rms"][-1] == pytest.approx(np.hypot(r["intrinsic"], r["noise_at_m"]), rel=0.05)
         main = next(v for v in values["rows"] if v["key"] == "eq11" and v["species"] == sp)
-        assert main["rmse"] == pytest.approx(np.hypot(r["intrinsic"], r["noise_at_m"]), rel=0.1)
+        assert main["rmse"] == pytest.approx(r["rms"][-1], rel=0.1)  # mean of the per-strain RMSEs ~ their rms
     assert (tmp_path / "truth_inverse_bi_test.md").is_file()
 
 
@@ -192,9 +202,23 @@ def test_mor_scored_on_other_members_uses_their_sigma22_at_the_same_strains(bti,
     raw = Profiles.load(ENSEMBLE / "profiles.h5")
     res, runs, na, nb = bti.part_mor_members(ENSEMBLE, raw, (5.0, 35.0, 5.0, 20.0), 1, 20, 1, tmp_path)
     assert (na, nb) == (2, 2) and runs[0]["held_out"]
-    own = bti.mor_job((str(tmp_path / "mor_members_first.h5"), (5.0, 35.0, 5.0, 20.0), 0, 20))
-    assert own["test_gamma"] == runs[0]["test_gamma"]          # same split, same strains
-    assert not np.allclose(own["per_strain"], runs[0]["per_strain"])  # scored against other data
+    # the expected score: the operator trained on the first half (same seed, same steps: the same model) against
+    # the second half's sigma22 at the test strains
+    import torch
+
+    from inverse.mor import MORSettings, snapshots_for, split_indices, train
+
+    torch.set_num_threads(1)
+    st = MORSettings(window=(5.0, 35.0, 5.0, 20.0), seed=0, steps=20)
+    first = snapshots_for(Profiles.load(tmp_path / "mor_members_first.h5"), st)
+    second = snapshots_for(Profiles.load(tmp_path / "mor_members_second.h5"), st)
+    te = split_indices(first.x.shape[0], st.split, st.seed)[2]
+    pred = train(first, st).predict_snapshots(first.x[te], first.gamma[te])
+    expected = np.sqrt(np.mean((pred - second.sigma[te]) ** 2, axis=1))
+    assert runs[0]["test_gamma"] == first.gamma[te].tolist()
+    assert np.allclose(runs[0]["per_strain"], expected, rtol=1e-6)
+    own = np.sqrt(np.mean((pred - first.sigma[te]) ** 2, axis=1))
+    assert not np.allclose(own, expected, rtol=1e-2)  # scored against the other members, not the training data
 
 
 def test_only_the_windows_of_the_parts_asked_for_must_overlap_the_data(bti, tmp_path, monkeypatch):
@@ -204,3 +228,54 @@ def test_only_the_windows_of_the_parts_asked_for_must_overlap_the_data(bti, tmp_
                        "--eq11-window", "5,20,5,20"])
     (row,) = values["rows"]
     assert row["key"] == "eq11" and row["window"] == [5.0, 20.0, 5.0, 20.0] and 0 < row["rmse"] < 1e-3
+
+
+
+def test_bidisperse_defaults_fit_what_the_howard_model_has_and_the_hindrance_part_reports_gains_only(
+        bti, noisy_bidisperse_ensemble, tmp_path, monkeypatch):
+    """The bidisperse model has no alpha or phi_m (Eq. 18 packing, Shauly hindrance): the default --fit is its own,
+    a monodisperse name is refused in one line before anything runs, and the hindrance part gives each species'
+    gain (about 1 for balance-model data: they obey their own Eq. 11) without an exponent fit."""
+    monkeypatch.setattr(bti, "RESULTS", tmp_path)
+    with pytest.raises(SystemExit):
+        bti.main(["--ensemble", str(noisy_bidisperse_ensemble), "--parts", "calibrate", "--fit", "alpha,K_n"])
+    values = bti.main(["--ensemble", str(noisy_bidisperse_ensemble), "--parts", "hindrance", "--name", "bi_h",
+                       "--eq11-window", "5,20,5,40", "--recovery-window", "5,20,5,40"])
+    for sp in ("large", "small"):
+        r = values["hindrance"][sp]
+        assert r["hindrance"] == "shauly" and "folds" not in r
+        assert r["gain"] == pytest.approx(1.0, abs=0.1) and r["gain_measured"] == pytest.approx(1.0, abs=0.1)
+        assert len(r["member_gains"]) == 4
+
+
+
+def test_the_calibration_s_noise_model_is_the_members_own(bti, tmp_path):
+    """Members whose phi carries noise correlated along gamma (AR(1), correlation length 5 strain units, rms 0.01,
+    independent in y): the correlation length comes back from the members' deviations, and the calibration uses
+    the members' standard error as its noise, not the data's roughness."""
+    from continuum.sbm import SBMParams, solve_forward
+    from suspflow.ensemble import average
+
+    base = solve_forward(SBMParams(H_y=40.0, f_D=0.0288, phi_B=0.4), y=np.linspace(0, 40, 161),
+                         gamma=np.arange(0.0, 61.0, 1.0))
+    rho = np.exp(-1.0 / 5.0)
+    paths = []
+    for k in range(4):
+        rng = np.random.default_rng(10 + k)
+        e = np.empty(base.shape)
+        e[:, 0] = rng.standard_normal(base.y.size)
+        for j in range(1, base.gamma.size):
+            e[:, j] = rho * e[:, j - 1] + np.sqrt(1 - rho ** 2) * rng.standard_normal(base.y.size)
+        fields = {sp: dict(fs) for sp, fs in base.fields.items()}
+        fields["all"]["phi"] = fields["all"]["phi"] + 0.01 * e
+        (tmp_path / f"member_{k}").mkdir()
+        paths.append(tmp_path / f"member_{k}" / "profiles.h5")
+        attrs = {k: base.attrs[k] for k in ("H_y", "sigma_w", "bulk_velocity")}
+        Profiles(base.y, base.gamma, fields, dict(attrs, scene=SCENE)).save(paths[-1])
+    raw = average(paths, {"output_every": 1.0, "kind": "test"})
+    w = (5.0, 20.0, 5.0, 60.0)
+    assert bti.gamma_correlation(tmp_path, raw, "phi", "all", w) == pytest.approx(5.0, rel=0.2)
+    res, cal = bti.part_calibrate(tmp_path, raw, bti.rec.symmetrised(raw), ["K_n"], w, 10)
+    assert "noise rms 0.00" in cal["noise"]["all"] and "the members' standard error" in cal["noise"]["all"]
+    assert float(cal["noise"]["all"].split()[2].rstrip(",")) == pytest.approx(bti.noise_floor(raw, "phi", "all", w), rel=2e-3)
+    assert cal["y_every"] == pytest.approx(1.0)

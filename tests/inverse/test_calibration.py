@@ -211,3 +211,21 @@ def test_fitted_closure_with_known_noise_fits_and_its_error_bars_cover_the_truth
     for name, value, err in zip(res.names, res.values, res.std_errors):
         assert abs(value - true[name]) < 3 * err, (name, value, err)
         assert err < 0.2 * true[name]
+
+
+def test_a_parameter_the_model_does_not_respond_to_is_undetermined_not_exact():
+    """A zero Jacobian column (the model's response to xi vanishes, e.g. at a jammed state) gave a standard
+    error of 0 and a correlation of 0: the parameter looked known exactly. It is undetermined: inf and a warning;
+    the parameters the data do see keep their Gauss-Newton errors."""
+    from inverse.calibration import _statistics
+
+    rng = np.random.default_rng(0)
+    J = np.column_stack([rng.standard_normal(50), np.zeros(50), rng.standard_normal(50)])
+    r = rng.standard_normal(50)
+    theta = np.array([1.0, 0.5, 2.0])
+    st = _statistics(r, J, ["K_n", "xi", "phi_m"], theta, [("log", None), ("log", None), ("linear", (0.05, 0.95))], 0.99)
+    assert np.isinf(st["std"][1]) and np.isinf(st["std_noise"][1])
+    assert np.all(np.isfinite(st["std"][[0, 2]])) and np.all(st["std"][[0, 2]] > 0)
+    assert any(w.startswith("xi is not determined") for w in st["warnings"])
+    zero = _statistics(r, np.zeros((50, 2)), ["K_n", "xi"], theta[:2], [("log", None)] * 2, 0.99)
+    assert np.all(np.isinf(zero["std"]))
