@@ -440,8 +440,24 @@ def _args(ap, argv):
         ap.error(f"--box-check {args.box_check:g}: allowed: 0 (none) or a length in [4, 40] a")
     args.check_phis = _floats(ap, "--box-check-phis", args.box_check_phis, lo=0.0, hi=0.64,
                               what="comma-separated volume fractions in (0, 0.64)")
-    if args.truth and not sorted(Path(args.truth).glob("member_*/trajectory.h5")):
-        ap.error(f"--truth {args.truth}: no member_*/trajectory.h5; allowed: a `suspflow ensemble` output folder")
+    if args.truth:
+        trajs = sorted(Path(args.truth).glob("member_*/trajectory.h5"))
+        if not trajs:
+            ap.error(f"--truth {args.truth}: no member_*/trajectory.h5; allowed: a `suspflow ensemble` output folder")
+        import h5py
+
+        last, radii = [], set()
+        for traj in trajs:
+            with h5py.File(traj, "r") as f:
+                last.append(float(f["observables/strain/value"][-1]))
+                if "particles/all/radius" in f:
+                    radii.update(np.round(np.unique(np.asarray(f["particles/all/radius"][()], float)), 12).tolist())
+        if args.truth_from > max(last) + 1e-6:
+            ap.error(f"--truth-from {args.truth_from:g}: no frame at or after it (the members end at strains "
+                     f"{', '.join(f'{g:g}' for g in last)}); allowed: a strain up to {max(last):g}")
+        if radii - {1.0}:
+            ap.error(f"--truth {args.truth}: spheres of radii {', '.join(f'{r:g}' for r in sorted(radii))}; allowed: a "
+                     "monodisperse truth of radius 1 (the frames are solved as such)")
     return args
 
 

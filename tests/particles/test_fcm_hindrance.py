@@ -34,14 +34,16 @@ def truth_single(bh):
 
 
 def test_one_sphere_is_f_1_and_two_far_apart_spheres_within_2_percent(bh, truth_single):
-    """N = 1 at the centre is the reference (f = 1 exactly); two spheres 10 a and 13.3 a apart in y (same x, z)
+    """N = 1 at the centre is the reference, and it does not depend on where in x, z the sphere sits (2e-3); two spheres 10 a and 13.3 a apart in y (same x, z)
     settle at f = 1 within 2 % in the local frame (measured 0.9991, 1.0002), while the band frame gives 0.75-0.8:
     the band's mean flow differs from the one at the spheres (why the study's f is the local frame's)."""
     box, ref = truth_single
     mob1 = bh.mobility(box, 1)
-    again = bh.settling(mob1, box, np.array([[5.0, 20.0, 5.0]]), TRUTH_BAND)
-    assert again["U_local"] / ref["U_local"] == pytest.approx(1.0, abs=1e-12)
-    assert again["U_settle"] / ref["U_settle"] == pytest.approx(1.0, abs=1e-12)
+    # moved along the periodic directions (x, z) by a non-grid offset: the same settling up to the grid's
+    # discretisation (the reference is not tied to where the sphere sits on the grid)
+    again = bh.settling(mob1, box, np.array([[2.37, 20.0, 7.91]]), TRUTH_BAND)
+    assert again["U_local"] / ref["U_local"] == pytest.approx(1.0, abs=2e-3)
+    assert again["U_settle"] / ref["U_settle"] == pytest.approx(1.0, abs=2e-3)
     # the single sphere settles (U > 0 along -z) at a fraction of the unbounded Stokes velocity: its periodic images
     u_stokes = 1.0 / (6.0 * math.pi)
     assert 0.55 < ref["U_local"] / u_stokes < 0.7 and 0.9 < ref["U_settle"] / u_stokes < 1.0
@@ -165,6 +167,8 @@ def test_fit_alpha_and_local_alpha_recover_a_power_law(bh):
     (["--grid", "0.8"], "--grid 0.8: allowed: a spacing in (0, 0.5] a"),
     (["--starts", "random,lattice"], "--starts random,lattice: allowed: comma-separated, each once, from random, hs"),
     (["--truth", "out/no_such_ensemble"], "--truth out/no_such_ensemble: no member_*/trajectory.h5"),
+    (["--truth", "benchmarks/results/truth_study/dt8e-3", "--truth-from", "500"],
+     "--truth-from 500: no frame at or after it (the members end at strains"),
 ])
 def test_bad_flags_are_one_line_errors(bh, capsys, argv, message):
     with pytest.raises(SystemExit) as e:
