@@ -34,8 +34,8 @@ def truth_single(bh):
 
 
 def test_one_sphere_is_f_1_and_two_far_apart_spheres_within_2_percent(bh, truth_single):
-    """N = 1 at the centre is the reference, and it does not depend on where in x, z the sphere sits (2e-3); two spheres 10 a and 13.3 a apart in y (same x, z)
-    settle at f = 1 within 2 % in the local frame (measured 0.9991, 1.0002), while the band frame gives 0.75-0.8:
+    """N = 1 at the centre is the reference, and it does not depend on where in x, z the sphere sits (2e-3); two
+    spheres 10 a and 13.3 a apart in y (same x, z) settle at f = 1 within 2 % in the local frame (measured 0.9991, 1.0002), while the band frame gives 0.75-0.8:
     the band's mean flow differs from the one at the spheres (why the study's f is the local frame's)."""
     box, ref = truth_single
     mob1 = bh.mobility(box, 1)
