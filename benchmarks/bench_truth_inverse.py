@@ -178,7 +178,7 @@ def mor_job(spec):
                 test_rmse_over_points=model.report["test_rmse"], held_out=bool(other))
 
 
-def part_mor(path, prof, window, seeds, steps, workers, specs=None):
+def part_mor(path, window, seeds, steps, workers, specs=None):
     specs = specs or [(str(path), window, s, steps) for s in range(seeds)]
     if workers > 1 and len(specs) > 1:
         with ProcessPoolExecutor(max_workers=min(workers, len(specs))) as ex:
@@ -197,13 +197,13 @@ def part_mor(path, prof, window, seeds, steps, workers, specs=None):
 def part_mor_members(ens, raw, window, seeds, steps, workers, scratch):
     """MOR trained on the mean of the first half of the members, scored against the other half's at the test
     strains: the truth's noise in the score is then independent of what the operator learned."""
-    m = int((raw.attrs.get("ensemble") or {}).get("members", 0) or 0)
+    m = m_of(raw)
     half = m // 2
     a, b = scratch / "mor_members_first.h5", scratch / "mor_members_second.h5"
     subset_profiles(ens, list(range(half)), raw).save(a)
     subset_profiles(ens, list(range(half, m)), raw).save(b)
     specs = [(str(a), window, s, steps, str(b)) for s in range(seeds)]
-    res, runs = part_mor(None, raw, window, seeds, steps, workers, specs)
+    res, runs = part_mor(None, window, seeds, steps, workers, specs)
     return res, runs, half, m - half
 
 
@@ -506,7 +506,7 @@ def main(argv=None):
                 m, s, _ = r["stress"]
                 add(method, label, route, sp, "sigma22", win["recovery"], m, s, secs)
     if "mor" in parts:
-        res, runs = part_mor(path, raw, win["mor"], args.mor_seeds, args.mor_steps, args.workers)
+        res, runs = part_mor(path, win["mor"], args.mor_seeds, args.mor_steps, args.workers)
         values["mor_runs"] = runs
         for sp, r in res.items():
             add("mor", f"MOR-Physics ({args.mor_seeds} seed{'s' if args.mor_seeds > 1 else ''}, {r['n_test']} test strains)",
