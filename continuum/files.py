@@ -246,11 +246,13 @@ def hold(folder):
 
 
 def open_log(path):
-    """A live log at ``path``, open for writing text line by line (a member's output while it runs).
+    """A live log at ``path``, open for appending text line by line (a member's output while it runs).
 
     A link at the name is removed and never followed (its target is left alone); a plain file
-    there is truncated. The one writer besides :func:`atomic_path` and the trajectories."""
-    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW | os.O_CLOEXEC
+    there is kept and appended to, so a resumed run's log follows the earlier runs' (their lines
+    are the only record of those runs' speed). The one writer besides :func:`atomic_path` and the
+    trajectories."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC
     try:
         fd = os.open(path, flags, 0o666)
     except OSError as exc:

@@ -127,12 +127,17 @@ def run_member(scene, out, seed, threads, steps=None, strain=None):
     try:
         out.mkdir(parents=True, exist_ok=True)
         log = open_log(out / "member.log")
+        cmd = member_command(scene, out, seed, steps, strain)
+        # every run of the member appends to its log under a line saying when and what ran
+        log.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: "
+                  f"simulate {' '.join(cmd[cmd.index('simulate') + 1:])}\n")
+        log.flush()
     except OSError as exc:
         if exc.errno == errno.ENOSPC:
             raise _no_space(out, seed) from None
         raise
     tail, full = collections.deque(maxlen=200), False
-    with subprocess.Popen(member_command(scene, out, seed, steps, strain), env=env, stdout=subprocess.PIPE,
+    with subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, text=True, errors="replace") as proc:
         _LIVE.add(proc)
         try:

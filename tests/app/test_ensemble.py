@@ -180,3 +180,22 @@ def test_an_unreachable_scheduler_is_one_line_and_writes_nothing(tmp_path, capsy
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert "cannot reach the Dask scheduler 'tcp://127.0.0.1:1'" in err and "allowed:" in err
     assert not (tmp_path / "ens").exists()
+
+
+def test_a_resumed_ensemble_keeps_the_earlier_runs_member_logs(runs, tmp_path):
+    """Going on with an ensemble (or only averaging it again) appends to each member's log: the first
+    run's lines (its speed, the only record of what it cost) are still there, under a line per run."""
+    import shutil
+
+    d = tmp_path / "ens"
+    shutil.copytree(runs / "sequential", d)
+    before = (d / "member_1" / "member.log").read_text()
+    assert "particle-steps/s" in before and before.startswith("--- ")
+    code = __import__("suspflow.cli", fromlist=["main"]).main(
+        [str(a) for a in ["ensemble", runs / "tiny.toml", "-o", d, "--members", "2", "--sequential", "-q",
+                          "--strain", "0.05"]])
+    assert code == 0
+    log = (d / "member_1" / "member.log").read_text()
+    assert log.startswith(before)
+    assert log.count("\n--- ") == 1 and "--strain 0.05" in log.splitlines()[len(before.splitlines())]
+    assert "resumed at" in log[len(before):] and log.count("particle-steps/s") == 2
