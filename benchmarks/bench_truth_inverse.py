@@ -600,7 +600,9 @@ def main(argv=None):
         lines += [""]
     if cal is not None:
         lines += ["## Calibration (which parameters the data determine)", "",
-                  f"On y points {cal['y_every']:g} a apart; noise model: "
+                  f"Fitted on y points {cal['y_every']:g} a apart (the fit's own rms, 'rmse' below, is over these); the "
+                  "table's RMSE is the fitted model against every y point of the window, so it also counts the truth's "
+                  "structure finer than the fit's spacing (the layering of the spheres). Noise model: "
                   + ("; ".join(f"{k}: {v}" for k, v in cal["noise"].items()) or "estimated from the data's roughness")
                   + f". Determined: relative standard error below {REL_DETERMINED:g} and in no pair the fit cannot "
                   "tell apart.", "", "| parameter | fitted | standard error | relative | determined |", "|---|---|---|---|---|"]

@@ -6,6 +6,7 @@
     python benchmarks/study_truth.py status --out DIR
     python benchmarks/study_truth.py cost   --out DIR [--variants ...] [--steps 300] [--rounds 2]
     python benchmarks/study_truth.py bookkeeping --out DIR [--variant ref] [--window 5,20] [--width 1]
+                                                 [--record]
 
 ``run`` writes each variant's scene (cases/gap_mono_fcm.toml with the variant's keys changed) to
 DIR/scenes/ and runs it as ``suspflow ensemble DIR/scenes/V.toml -o DIR/V --strain S``, one
@@ -22,7 +23,8 @@ per strain unit / rate, the steps per strain unit h / (U_z dt) from the variant'
 the reference's) instead of the members' own summaries, which depend on the load they ran under.
 ``bookkeeping`` checks a variant's shear stress balance over the strain window
 (suspflow.truth_study.shear_bookkeeping: fluid + particle shear stress against sigma_w (1 - y/h)
-more than 2.5a from the walls, as running means over --width a).
+more than 2.5a from the walls, as running means over --width a); with ``--record`` it adds the
+result to benchmarks/results/truth_bookkeeping.{md,json} (one row per ensemble, window and width).
 """
 
 from __future__ import annotations
@@ -212,6 +214,7 @@ def cmd_bookkeeping(a):
         print(f"study_truth.py: error: --width {a.width:g}: allowed: a running-mean width >= 0 (in a)", file=sys.stderr)
         return 2
     try:
+        entries = bookkeeping_entries() if a.record else None   # a damaged record is refused before the work
         r = ts.shear_bookkeeping(members, (g0, g1), width=a.width)
     except ValueError as exc:
         print(f"study_truth.py: error: {exc}", file=sys.stderr)
@@ -221,7 +224,72 @@ def cmd_bookkeeping(a):
           f"largest deviation {100 * r['max']:.2f} % of sigma_w at y = {r['where']:g} a (members' standard "
           f"error there {100 * r['stderr']:.2f} %), as {a.width:g} a running means; point by point "
           f"{100 * r['raw_max']:.2f} %")
+    if a.record:
+        path = record_bookkeeping(out, a, (g0, g1), r, entries)
+        print(f"wrote {path}, {path.with_suffix('.json')}")
     return 0
+
+
+BOOKKEEPING_LIMIT = 0.03   # the issue's criterion: within 3 % of sigma_w more than 2.5a from the walls
+
+
+def bookkeeping_entries():
+    """The entries of benchmarks/results/truth_bookkeeping.json ([] when there is none yet)."""
+    jpath = HERE / "results" / "truth_bookkeeping.json"
+    if not jpath.is_file():
+        return []
+    try:
+        entries = json.loads(jpath.read_text())["entries"]
+        for e in entries:
+            (e["ensemble"], e["window"], e["width"])
+        return entries
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        raise ValueError(f"{jpath}: not a bookkeeping record; allowed: the file `bookkeeping --record` writes "
+                         "(remove it to start a new one)") from None
+
+
+def record_bookkeeping(out, a, window, r, entries):
+    """Add (or replace) this variant's entry in benchmarks/results/truth_bookkeeping.{json,md}: one row per
+    ensemble folder, window and width, with the command that remakes it."""
+    import time as _time
+
+    from machine import machine
+
+    dest = HERE / "results"
+    dest.mkdir(parents=True, exist_ok=True)
+    jpath = dest / "truth_bookkeeping.json"
+    try:
+        shown = Path(out).resolve().relative_to(REPO)
+    except ValueError:
+        shown = Path(out)
+    entry = dict(ensemble=str(shown / a.variant), members=int(r["members"]), window=list(window), width=a.width,
+                 margin=float(r["margin"]), sigma_w=float(r["sigma_w"]), max=float(r["max"]), where=float(r["where"]),
+                 stderr=float(r["stderr"]), raw_max=float(r["raw_max"]),
+                 within=bool(r["max"] <= BOOKKEEPING_LIMIT),
+                 command=(f"python benchmarks/study_truth.py bookkeeping --out {shown} --variant {a.variant} "
+                          f"--window {window[0]:g},{window[1]:g} --width {a.width:g} --record"),
+                 date=_time.strftime("%Y-%m-%d %H:%M UTC", _time.gmtime()), machine=machine())
+    key = (entry["ensemble"], entry["window"], entry["width"])
+    entries = [e for e in entries if (e["ensemble"], e["window"], e["width"]) != key] + [entry]
+    entries.sort(key=lambda e: (e["ensemble"], e["window"], e["width"]))
+    rows = ["# Shear stress bookkeeping of the FCM truth ensembles", "",
+            "Fluid + particle shear stress (suspflow.truth_study.shear_bookkeeping: per member the fluid's mu dU/dy "
+            "solved again at each frame with the run's own mobility, plus the written particle shear stress, "
+            "stresslet + contact; the part odd about the centreplane, averaged over the frames in the strain window "
+            "and over the members) against sigma_w (1 - y/h). 'largest': the largest deviation more than 'margin' a "
+            f"from the walls, as running means over 'width' a, in % of sigma_w; the issue's criterion is "
+            f"{100 * BOOKKEEPING_LIMIT:g} %. 'se': the members' standard error there; 'point by point': the "
+            "largest deviation without the running mean.", "",
+            "| ensemble | members | strain window | width [a] | largest [% sigma_w] | at y [a] | se [%] | "
+            "point by point [%] | within 3 % | date, machine | command |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for e in entries:
+        rows.append(f"| {e['ensemble']} | {e['members']} | {e['window'][0]:g}-{e['window'][1]:g} | {e['width']:g} | "
+                    f"{100 * e['max']:.2f} | {e['where']:.2f} | {100 * e['stderr']:.2f} | {100 * e['raw_max']:.2f} | "
+                    f"{'yes' if e['within'] else 'no'} | {e['date']}, {e['machine']} | `{e['command']}` |")
+    atomic_write_text(jpath, json.dumps(dict(entries=entries), indent=1))
+    atomic_write_text(dest / "truth_bookkeeping.md", "\n".join(rows) + "\n")
+    return dest / "truth_bookkeeping.md"
 
 
 def cmd_cost(a):
@@ -289,6 +357,8 @@ def main(argv=None):
     b.add_argument("--variant", default="ref")
     b.add_argument("--window", default="5,20")
     b.add_argument("--width", type=float, default=1.0)
+    b.add_argument("--record", action="store_true",
+                   help="add the result to benchmarks/results/truth_bookkeeping.{md,json}")
     a = ap.parse_args(argv)
     return {"run": cmd_run, "report": cmd_report, "status": cmd_status, "cost": cmd_cost,
             "bookkeeping": cmd_bookkeeping}[a.cmd](a)

@@ -215,3 +215,30 @@ def test_bookkeeping_refuses_bad_input_in_one_line(tmp_path, capsys, argv, line)
     assert study_truth.main(["bookkeeping", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and err.startswith("study_truth.py: error: ") and err.endswith(line)
+
+
+def test_bookkeeping_record_keeps_one_row_per_ensemble_window_and_width(tmp_path, monkeypatch, capsys):
+    """--record: the result goes to benchmarks/results/truth_bookkeeping.{md,json} (here a temporary folder), a
+    second run of the same ensemble, window and width replaces its row, others add rows, and a damaged record is
+    refused in one line before any work."""
+    from types import SimpleNamespace
+
+    study_truth = bench_module("study_truth")
+    monkeypatch.setattr(study_truth, "HERE", tmp_path)
+    r = dict(members=4, margin=2.5, sigma_w=0.576, max=0.0116, where=2.875, stderr=0.0018, raw_max=0.043)
+    args = SimpleNamespace(variant="gap_mono", width=1.0)
+    study_truth.record_bookkeeping(tmp_path / "truth", args, (20.0, 72.0), r, study_truth.bookkeeping_entries())
+    study_truth.record_bookkeeping(tmp_path / "truth", args, (20.0, 72.0), dict(r, max=0.0312),
+                                   study_truth.bookkeeping_entries())
+    study_truth.record_bookkeeping(tmp_path / "truth", args, (20.0, 200.0), r, study_truth.bookkeeping_entries())
+    entries = study_truth.bookkeeping_entries()
+    assert [(e["window"], e["max"], e["within"]) for e in entries] == [([20.0, 72.0], 0.0312, False),
+                                                                      ([20.0, 200.0], 0.0116, True)]
+    md = (tmp_path / "results" / "truth_bookkeeping.md").read_text()
+    assert md.count("| ") > 0 and "| 3.12 | 2.88 | 0.18 | 4.30 | no |" in md and "| 1.16 | 2.88 |" in md
+    assert "--window 20,200 --width 1 --record" in entries[1]["command"]
+    (tmp_path / "results" / "truth_bookkeeping.json").write_text("{not json")
+    (tmp_path / "ref" / "member_0").mkdir(parents=True)
+    assert study_truth.main(["bookkeeping", "--out", str(tmp_path), "--record"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "truth_bookkeeping.json: not a bookkeeping record; allowed:" in err
