@@ -45,6 +45,17 @@ PROFILES = "profiles.h5"
 THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 #: Seconds to wait for a scheduler's answer and for its first worker (``--connect-timeout``).
 CONNECT_TIMEOUT = 30.0
+
+#: Dask settings of the LocalCluster. Its workers only start member processes and wait on them for hours,
+#: so the workers' statistical profiler (a sample every 10 ms), the 20 ms event-loop ticks and the 0.5 s
+#: system monitor are pure overhead: with Dask's defaults the scheduler and two waiting workers took 15-17 %
+#: of a core, 1.6-2.2 % with these (benchmarks/bench_ensemble_overhead.py; on a 2-core machine running 4
+#: members, the 4 workers and the scheduler took about 0.3 of a core from them). A scheduler given by
+#: address keeps its own workers' settings.
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                        "distributed.admin.tick.interval": "500ms",
+                        "distributed.admin.system-monitor.interval": "5s",
+                        "distributed.worker.memory.monitor-interval": "1s"}
 #: Files of a single `suspflow simulate` run; an ensemble folder holds them only in member_k/.
 RUN_FILES = ("trajectory.h5", "checkpoint.h5")
 # A member dies with the process that started it (Linux: PR_SET_PDEATHSIG = 1; it checks that this
@@ -412,11 +423,15 @@ def connect(scheduler=None, workers=None, members=1, timeout=CONNECT_TIMEOUT, da
         return client, None, f"scheduler {scheduler}", n, link
     import logging
 
+    import dask
+
     n = workers or max(1, min(members, os.cpu_count() or 1))
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", scheduler_kwargs={"dashboard": bool(dashboard)},
-                           silence_logs=logging.WARNING if verbose else logging.CRITICAL + 10)
-    client = Client(cluster)
+    # the nannies keep the settings they start with (also for a worker they restart)
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", scheduler_kwargs={"dashboard": bool(dashboard)},
+                               silence_logs=logging.WARNING if verbose else logging.CRITICAL + 10)
+        client = Client(cluster)
     return client, cluster, "LocalCluster", n, (cluster.dashboard_link if dashboard else None)
 
 

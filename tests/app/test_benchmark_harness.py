@@ -136,7 +136,7 @@ def _flags(tree):
 
 STUDIES = sorted(p.stem[len("bench_"):] for p in BENCH.glob("bench_*.py"))
 # the studies whose records carry speed ratios, so that `run.py --check NAME` compares something
-WITH_RATIOS = {"backends", "fcm_core", "fcm_dynamics", "gnn_output_solver", "lubrication", "lubrication_device",
+WITH_RATIOS = {"backends", "ensemble_overhead", "fcm_core", "fcm_dynamics", "gnn_output_solver", "lubrication", "lubrication_device",
                "newton", "recovery_fe", "sbm"}
 
 

@@ -199,3 +199,22 @@ def test_a_resumed_ensemble_keeps_the_earlier_runs_member_logs(runs, tmp_path):
     assert log.startswith(before)
     assert log.count("\n--- ") == 1 and "--strain 0.05" in log.splitlines()[len(before.splitlines())]
     assert "resumed at" in log[len(before):] and log.count("particle-steps/s") == 2
+
+
+def test_the_local_clusters_workers_run_without_dasks_profiler_and_fast_ticks():
+    """The LocalCluster's workers only wait on their members: Dask's statistical profiler (every 10 ms) and its
+    20 ms ticks would take 15-17 % of a core from the members for two workers (benchmarks/bench_ensemble_overhead.py);
+    the ensemble's workers run with LOCAL_CLUSTER_CONFIG, and the caller's own Dask settings are left as they were."""
+    import dask
+
+    from suspflow.ensemble import LOCAL_CLUSTER_CONFIG, connect
+
+    client, cluster, where, n, _ = connect(workers=1, members=1)
+    try:
+        got = client.run(lambda: {k: __import__("dask").config.get(k) for k in LOCAL_CLUSTER_CONFIG})
+    finally:
+        client.close()
+        cluster.close()
+    assert where == "LocalCluster" and n == 1
+    assert list(got.values()) == [LOCAL_CLUSTER_CONFIG]
+    assert dask.config.get("distributed.worker.profile.enabled") is True
