@@ -220,6 +220,8 @@ def _check_bench(tokens):
         defined = {a.value for n in ast.walk(ast.parse(script.read_text()))
                    if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "add_argument"
                    for a in n.args if isinstance(a, ast.Constant) and isinstance(a.value, str)}
+        if "results_dir(" in script.read_text():
+            defined.add("--record")   # machine.results_dir takes it out of argv: into benchmarks/results/
         for f in _flags(tokens[2:]):
             assert f in defined, f"{tokens[1]} defines no {f} (it has {sorted(defined)})"
     return check
